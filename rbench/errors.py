@@ -1,0 +1,46 @@
+"""Error hierarchy of rbench.
+
+Every error a user can cause (a bad file, an unknown dataset, a bad option) is an
+:class:`RbenchError`; the CLI prints it as one line and exits 1.  Anything else is a
+bug and keeps its traceback.
+"""
+from __future__ import annotations
+
+
+class RbenchError(Exception):
+    """Root of all errors rbench raises on purpose."""
+
+
+class FormatError(RbenchError):
+    """A dataset file is malformed.  Printed as ``path:line: message``.
+
+    Parameters
+    ----------
+    path : str
+        File name (or ``"<string>"`` for in-memory input).
+    line : int or None
+        1-based line number, or None when the problem concerns the whole file.
+    message : str
+        What is wrong, in the user's terms.
+    """
+
+    def __init__(self, path: str, line: int | None, message: str):
+        self.path = str(path)
+        self.line = line
+        self.message = message
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        where = f"{self.path}:{self.line}" if self.line is not None else self.path
+        return f"{where}: {self.message}"
+
+    def __reduce__(self):  # keep picklable (multiprocessing, Dask)
+        return (type(self), (self.path, self.line, self.message))
+
+
+class DatasetError(RbenchError):
+    """A dataset cannot be found, fetched, verified or used (not a parse error)."""
+
+
+class ConfigError(RbenchError):
+    """A specification (CLI option, TOML config) is invalid."""
