@@ -1,0 +1,237 @@
+"""The ``rbench`` command line.  Each command parses options, calls one library function
+and renders its result; errors rbench raises on purpose print as one line and exit 1."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import RbenchError
+
+RATIO_HELP = ("R = fraction of loop closures in the corrupted graph that are outliers: "
+              "n_out = round(R*L/(1-R)) with L the original loop closures, 0 <= R < 1.")
+
+
+def _read_options(f):
+    """Reader options shared by every command that loads a dataset."""
+    f = click.option("--toro-dialect", type=click.Choice(["toro", "isam"]), default=None,
+                     help="Entry order of 2D TORO-family information: toro = I11 I12 I22 I33 "
+                          "I13 I23, isam = I11 I12 I13 I22 I23 I33.  Default: detected (the "
+                          "only order that makes every edge's information positive definite).")(f)
+    f = click.option("--skip-unknown", is_flag=True, default=None,
+                     help="Skip lines with tags rbench does not read (landmarks, BR, ...) "
+                          "instead of failing.  Default: fail.")(f)
+    f = click.option("--indefinite", type=click.Choice(["error", "block-diagonal"]),
+                     default=None, help="Non-positive-definite information: error (default) "
+                     "or block-diagonal (drop translation-rotation cross terms).")(f)
+    f = click.option("--equiv", type=click.Choice(["ignore", "error"]), default=None,
+                     help="TORO EQUIV lines: ignore (default, recorded) or error.")(f)
+    return f
+
+
+def _read_kw(toro_dialect, skip_unknown, indefinite, equiv) -> dict:
+    return {"toro_dialect": toro_dialect, "skip_unknown": skip_unknown,
+            "indefinite": indefinite, "equiv": equiv}
+
+
+class _Group(click.Group):
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except RbenchError as exc:
+            click.echo(f"rbench: error: {exc}", err=True)
+            sys.exit(1)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="rbench")
+def main():
+    """rbench: like-for-like benchmarks of robust pose-graph back-ends.
+
+    Datasets are named registry variants (see `rbench datasets list`), `synthetic:`
+    generator specs, or file paths (g2o, TORO, iSAM).  Units: metres and radians in files;
+    thresholds in whitened sigma units.  Public datasets are looked for in the directories
+    of RBENCH_DATA_PATH, the gtsam wheel and the download cache (RBENCH_CACHE).
+    """
+
+
+# ------------------------------------------------------------------------------ datasets
+@main.group()
+def datasets():
+    """List, inspect and fetch registered datasets."""
+
+
+@datasets.command("list")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+def datasets_list(as_json):
+    """Table of registered dataset variants: name, dimension, poses, edges, loop closures
+    (edges whose ids differ by more than one), ground truth, and where the file is
+    available here (data-path, gtsam, cache, generated, fetchable, missing)."""
+    from . import registry
+
+    rows = []
+    for e in registry.load_registry().values():
+        gt = "yes" if (e.ground_truth or e.synthetic) else "no"
+        rows.append({"name": e.name, "dim": e.dim, "poses": e.poses, "edges": e.edges,
+                     "loops": e.loops, "ground_truth": gt,
+                     "available": registry.availability(e)})
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+        return
+    cols = ["name", "dim", "poses", "edges", "loops", "ground_truth", "available"]
+    heads = ["name", "dim", "poses", "edges", "loops", "gt", "available"]
+    cells = [[("-" if r[c] is None else str(r[c])) for c in cols] for r in rows]
+    w = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(heads)]
+    right = {1, 2, 3, 4}
+    fmt = lambda vals: "  ".join(v.rjust(w[i]) if i in right else v.ljust(w[i])  # noqa: E731
+                                 for i, v in enumerate(vals)).rstrip()
+    click.echo(fmt(heads))
+    for c in cells:
+        click.echo(fmt(c))
+
+
+@datasets.command("info")
+@click.argument("dataset")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
+@_read_options
+def datasets_info(dataset, as_json, **read):
+    """Load DATASET (a registry name, synthetic:GEN?k=v&..., or a file path) and print
+    its counts, format, reader decisions and provenance."""
+    from . import registry
+
+    g = registry.load_dataset(dataset, **_read_kw(**read))
+    info = g.summary()
+    info["meta"] = g.meta
+    try:
+        e = registry.get_entry(dataset)
+        info.update(origin=e.origin, notes=e.notes)
+    except RbenchError:
+        pass
+    if as_json:
+        click.echo(json.dumps(info, indent=2, default=str))
+        return
+    for k in ("name", "dim", "poses", "edges", "odometry", "loop_closures", "outliers",
+              "ground_truth"):
+        click.echo(f"{k:14s} {info[k]}")
+    m = g.meta
+    for k in ("source", "format", "toro_dialect", "initial_guess", "skipped_tags",
+              "information_repaired", "information_defaulted", "equiv", "sha256",
+              "generator"):
+        if k in m:
+            click.echo(f"{k:14s} {m[k]}")
+    if "ground_truth" in m:
+        click.echo(f"{'gt source':14s} {m['ground_truth']}")
+    for k in ("origin", "notes"):
+        if info.get(k):
+            click.echo(f"{k:14s} {info[k]}")
+
+
+@datasets.command("fetch")
+@click.argument("dataset")
+@click.option("--force", is_flag=True, help="Download again even if cached.")
+def datasets_fetch(dataset, force):
+    """Download DATASET (and its ground truth) into the cache, verifying sha256."""
+    from . import registry
+
+    for p in registry.fetch_entry(registry.get_entry(dataset), force=force):
+        click.echo(str(p))
+
+
+# ------------------------------------------------------------------------------ convert
+@main.command()
+@click.argument("source")
+@click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(["g2o", "toro"]), default=None,
+              help="Output format.  Default: from TARGET's extension (.g2o, .graph).")
+@_read_options
+def convert(source, target, fmt, **read):
+    """Convert SOURCE (file or dataset name) to TARGET (g2o or TORO).  Information is
+    converted through rbench's tangent convention, so g2o's quaternion-part rotation
+    information and TORO's entry order come out right."""
+    from . import io, registry
+
+    g = registry.load_dataset(source, **_read_kw(**read))
+    io.write(g, target, fmt)
+    click.echo(f"wrote {target}: {g.n_poses} poses, {g.n_edges} edges")
+
+
+# ------------------------------------------------------------------------------ inject
+@main.command(help="Write DATASET with injected false loop closures and their ground-truth "
+                   "labels.  " + RATIO_HELP)
+@click.argument("dataset")
+@click.option("--outliers", "ratio", type=float, default=None, help=RATIO_HELP)
+@click.option("--count", type=int, default=None, help="Absolute number of outliers instead "
+              "of --outliers.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed; the same "
+              "dataset, options and seed give byte-identical output.")
+@click.option("--model", type=click.Choice(["random", "local", "group", "local-group"]),
+              default="random", show_default=True,
+              help="Endpoint model: random (uniform, |i-j|>=2), local (second endpoint "
+                   "within --window of the first), group (runs of --group-size consecutive "
+                   "outliers sharing one transform: perceptual aliasing), local-group.")
+@click.option("--window", type=int, default=20, show_default=True,
+              help="Local models: max index distance of the two endpoints (poses).")
+@click.option("--group-size", type=int, default=5, show_default=True,
+              help="Group models: outliers per run.")
+@click.option("--measurement", type=click.Choice(["uniform", "gaussian"]), default="uniform",
+              show_default=True, help="uniform: random rotation, translation uniform within "
+              "the trajectory's extent; gaussian: around identity with --sigma-trans and "
+              "--sigma-rot-deg.")
+@click.option("--sigma-trans", type=float, default=0.3, show_default=True,
+              help="gaussian measurement: translation std (metres).")
+@click.option("--sigma-rot-deg", type=float, default=10.0, show_default=True,
+              help="gaussian measurement: rotation std (degrees).")
+@click.option("--information", default="copy", show_default=True,
+              help="copy (from the dataset's loop closures) or comma-separated values: the "
+                   "diagonal (3 in 2D, 6 in 3D) or the upper triangle (6 / 21), tangent "
+                   "order translation then rotation.")
+@click.option("--reject-consistent", is_flag=True,
+              help="Redraw candidates consistent with the reference (ground truth, else the "
+                   "initial guess): chi2 test of r^T Omega r at --reject-prob.")
+@click.option("--reject-prob", type=float, default=0.99, show_default=True,
+              help="Probability of the chi2 test of --reject-consistent.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Corrupted graph (.g2o or .graph).  Labels: each outlier edge is preceded "
+                   "by the comment '# rbench:outlier'; OUTPUT.json holds the full spec.")
+@_read_options
+def inject(dataset, ratio, count, seed, model, window, group_size, measurement, sigma_trans,
+           sigma_rot_deg, information, reject_consistent, reject_prob, output, **read):
+    from . import io, registry
+    from .outliers import OutlierSpec, inject as do_inject
+    from .errors import ConfigError
+
+    if information != "copy":
+        try:
+            information = tuple(float(v) for v in information.split(","))
+        except ValueError:
+            raise ConfigError(f"--information: {information!r} is not 'copy' or numbers") from None
+    spec = OutlierSpec(ratio=ratio, count=count, seed=seed, model=model, window=window,
+                       group_size=group_size, measurement=measurement,
+                       sigma_trans=sigma_trans, sigma_rot_deg=sigma_rot_deg,
+                       information=information, reject_consistent=reject_consistent,
+                       reject_prob=reject_prob)
+    g = registry.load_dataset(dataset, **_read_kw(**read))
+    out = do_inject(g, spec)
+    io.write(out, output)
+    sidecar = output.with_name(output.name + ".json")
+    labels = {
+        "rbench": __version__, "dataset": dataset, "source_sha256": g.meta.get("sha256"),
+        "graph_hash": g.content_hash(), "spec": spec.to_dict(),
+        "reference": out.meta.get("outliers", {}).get("reference"),
+        "n_edges": out.n_edges, "n_outliers": out.n_outliers,
+        "n_original_loops": g.n_loops,
+        "outliers": [{"edge": int(k), "i": int(out.ids[out.edge_i[k]]),
+                      "j": int(out.ids[out.edge_j[k]])} for k in
+                     out.is_outlier.nonzero()[0]],
+    }
+    sidecar.write_text(json.dumps(labels, indent=1, sort_keys=True) + "\n")
+    click.echo(f"wrote {output}: {g.n_loops} loop closures + {out.n_outliers} outliers "
+               f"({out.n_outliers / max(1, g.n_loops + out.n_outliers):.3f} of loop closures); "
+               f"labels in {sidecar}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
