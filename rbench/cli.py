@@ -3,6 +3,7 @@ and renders its result; errors rbench raises on purpose print as one line and ex
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -223,11 +224,14 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
         "reference": out.meta.get("outliers", {}).get("reference"),
         "n_edges": out.n_edges, "n_outliers": out.n_outliers,
         "n_original_loops": g.n_loops,
-        "outliers": [{"edge": int(k), "i": int(out.ids[out.edge_i[k]]),
-                      "j": int(out.ids[out.edge_j[k]])} for k in
-                     out.is_outlier.nonzero()[0]],
+        "outlier_columns": ["edge", "id_i", "id_j"],
+        "outliers": [[int(k), int(out.ids[out.edge_i[k]]), int(out.ids[out.edge_j[k]])]
+                     for k in out.is_outlier.nonzero()[0]],
     }
-    sidecar.write_text(json.dumps(labels, indent=1, sort_keys=True) + "\n")
+    text = json.dumps(labels, indent=1, sort_keys=True)
+    # one outlier per line keeps the sidecar short and diff-able
+    text = re.sub(r"\[\n\s+(\d+),\n\s+(\d+),\n\s+(\d+)\n\s+\]", r"[\1, \2, \3]", text)
+    sidecar.write_text(text + "\n")
     click.echo(f"wrote {output}: {g.n_loops} loop closures + {out.n_outliers} outliers "
                f"({out.n_outliers / max(1, g.n_loops + out.n_outliers):.3f} of loop closures); "
                f"labels in {sidecar}")

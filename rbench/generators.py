@@ -106,7 +106,7 @@ def prefix_compose(dim: int, poses: np.ndarray) -> np.ndarray:
     out[1::2] = pp
     n_even = (n - 1) // 2                                  # even indices 2, 4, ... <= n - 1
     if n_even:
-        out[2::2] = lie.compose(dim, a[2::2], pp[:n_even])
+        out[2::2] = lie.compose(dim, pp[:n_even], a[2::2])
     return out
 
 

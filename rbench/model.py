@@ -242,19 +242,27 @@ class PoseGraph:
 def information_problems(info: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
     """Indices of information matrices that are not symmetric positive definite.
 
-    Symmetry is checked to ``rtol`` relative to the largest entry; definiteness by the
-    smallest eigenvalue being positive.  Vectorized over the leading axis.
+    Symmetry is checked to ``rtol`` relative to the largest entry; definiteness by a
+    Cholesky factorization written over the d <= 6 columns and vectorized over the leading
+    axis (LAPACK's batched routine loops per matrix and is ~10x slower for 10^6 edges).
     """
     info = np.asarray(info, dtype=float)
-    if info.shape[0] == 0:
+    m = info.shape[0]
+    if m == 0:
         return np.zeros(0, dtype=np.int64)
-    scale = np.max(np.abs(info), axis=(1, 2))
-    asym = np.max(np.abs(info - np.swapaxes(info, 1, 2)), axis=(1, 2)) > rtol * scale
+    d = info.shape[1]
     finite = np.all(np.isfinite(info), axis=(1, 2))
-    eig = np.full(info.shape[0], -1.0)
-    ok = finite & ~asym
-    if np.any(ok):
-        sym = 0.5 * (info[ok] + np.swapaxes(info[ok], 1, 2))
-        eig[ok] = np.linalg.eigvalsh(sym)[:, 0]
-    bad = ~finite | asym | ~(eig > 0)
-    return np.flatnonzero(bad)
+    A = np.where(finite[:, None, None], info, 0.0)
+    scale = np.max(np.abs(A), axis=(1, 2))
+    asym = np.max(np.abs(A - np.swapaxes(A, 1, 2)), axis=(1, 2)) > rtol * scale
+    L = np.zeros_like(A)
+    pd = np.ones(m, dtype=bool)
+    for k in range(d):
+        piv = A[:, k, k] - np.einsum("mj,mj->m", L[:, k, :k], L[:, k, :k])
+        pd &= piv > 0
+        diag = np.sqrt(np.where(pd, piv, 1.0))
+        L[:, k, k] = diag
+        if k + 1 < d:
+            off = A[:, k + 1:, k] - np.einsum("mij,mj->mi", L[:, k + 1:, :k], L[:, k, :k])
+            L[:, k + 1:, k] = off / diag[:, None]
+    return np.flatnonzero(~finite | asym | ~pd)

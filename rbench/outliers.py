@@ -38,9 +38,10 @@ gap is at least the index gap).
     The last group is truncated so that the total is exactly ``n_out``.
 
 Pairs are never sorted: the ``"random"`` and ``"group"`` models draw ordered pairs, so both
-orders are equally likely; for the local models a fair coin decides the order.  Outliers may coincide with an existing edge's pair or with each other
-(no de-duplication): they are independent draws, and a false loop closure between two
-poses that also share a true one is still a false measurement.
+orders are equally likely; for the local models a fair coin decides the order.  Outliers
+may coincide with an existing edge's pair or with each other (no de-duplication): they are
+independent draws, and a false loop closure between two poses that also share a true one
+is still a false measurement.
 
 Measurements
 ------------
@@ -367,7 +368,7 @@ def _pairs_local(rng: np.random.Generator, m: np.ndarray, window: int):
     u = rng.integers(0, n_left + n_right)
     j = np.where(u < n_left, lo + u, i + 2 + (u - n_left))
     swap = rng.random(k) < 0.5
-    return i, j
+    return np.where(swap, j, i), np.where(swap, i, j)
 
 
 def _n_partners(i, m, window):
@@ -432,8 +433,10 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
     ------
     ConfigError
         On a spec that does not fit the graph: explicit information of the wrong size or
-        not positive definite, a graph with fewer than 3 poses (or fewer than
-        ``group_size + 2`` for group models), no edge to copy information from, a bad
+        not positive definite (checked even when ``n_out == 0``); when ``n_out > 0``, a
+        graph with fewer than 3 poses (or fewer than ``g + 2`` for runs of ``g``
+        outliers), no edge to copy information from; a graph that already holds labelled
+        outliers, a bad
         ``reference``, or ``reject_consistent`` failing to find enough inconsistent
         candidates in :data:`_MAX_REJECT_ROUNDS` rounds.
     """

@@ -88,6 +88,7 @@ def test_manhattan_loops_revisit_same_cell_and_are_capped():
     gt = g.ground_truth
     np.testing.assert_array_equal(gt[g.edge_i[lp], :2], gt[g.edge_j[lp], :2])
     assert np.bincount(g.edge_j[lp]).max() <= 3
+    assert np.unique(g.edge_i * g.n_poses + g.edge_j).size == g.n_edges  # no duplicates
     assert g.n_loops > G.manhattan_2d(3000, seed=4).n_loops
     assert G.manhattan_2d(3000, seed=4, max_loops_per_pose=0).n_loops == 0
 

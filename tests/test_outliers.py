@@ -380,7 +380,8 @@ def test_explicit_information(g2, g3, dim, values, expected):
     spec = OutlierSpec(count=9, seed=33, information=values, model="group", group_size=2)
     np.testing.assert_allclose(information_matrix(spec, dim), expected, rtol=0, atol=1e-15)
     new = _new(gr, inject(gr, spec))
-    np.testing.assert_allclose(new["information"], np.broadcast_to(expected, (9,) + expected.shape),
+    np.testing.assert_allclose(new["information"],
+                               np.broadcast_to(expected, (9,) + expected.shape),
                                rtol=0, atol=1e-15)
 
 

@@ -29,7 +29,7 @@ from ..errors import FormatError
 from ..initialization import DisconnectedGraph, chain_poses
 from ..model import PoseGraph, classify_edges
 from . import reader
-from .text import TagRows, read_text, to_floats
+from .text import TagRows, read_text, split_lines, to_floats
 
 KINDS = ("pose-table", "graph", "edge-table")
 
@@ -58,7 +58,7 @@ def attach_ground_truth(graph: PoseGraph, path, kind: str) -> PoseGraph:
 
 def _untagged_rows(name: str, text: str) -> TagRows:
     rows = TagRows("row")
-    for lineno, raw in enumerate(text.splitlines(), start=1):
+    for lineno, raw in enumerate(split_lines(text), start=1):
         s = raw.strip()
         if not s or s[0] == "#":
             continue
@@ -92,7 +92,14 @@ def _pose_table(name: str, rows: TagRows, graph: PoseGraph) -> np.ndarray:
     if np.any(ids != np.round(ids)):
         raise FormatError(name, rows.lines[int(np.flatnonzero(ids != np.round(ids))[0])],
                           "first column (id) is not an integer")
-    return _align(name, graph, ids.astype(np.int64), vals[:, 1:], graph.dim)
+    ids = ids.astype(np.int64)
+    srt = np.argsort(ids, kind="stable")
+    dup = np.flatnonzero(ids[srt][1:] == ids[srt][:-1])
+    if dup.size:
+        a, b = sorted((srt[dup[0]], srt[dup[0] + 1]))
+        raise FormatError(name, rows.lines[b], f"duplicate vertex id {ids[b]} (first on line "
+                                               f"{rows.lines[a]})")
+    return _align(name, graph, ids, vals[:, 1:], graph.dim)
 
 
 def _edge_table(name: str, rows: TagRows, graph: PoseGraph) -> np.ndarray:
@@ -110,10 +117,14 @@ def _edge_table(name: str, rows: TagRows, graph: PoseGraph) -> np.ndarray:
     idx = np.searchsorted(ids, ij)
     kind = classify_edges(ij[:, 0], ij[:, 1])
     try:
-        poses = chain_poses(graph.dim, ids.size, idx[:, 0], idx[:, 1], vals[:, 2:], kind)
+        with np.errstate(over="ignore", invalid="ignore"):  # checked below
+            poses = chain_poses(graph.dim, ids.size, idx[:, 0], idx[:, 1], vals[:, 2:], kind)
     except DisconnectedGraph as exc:
         raise FormatError(name, None, f"ground-truth edges do not connect all poses "
                                       f"({exc.n_components} parts)") from None
+    if not np.all(np.isfinite(poses)):
+        raise FormatError(name, None, "chaining the ground-truth edges overflows to infinity "
+                                      "(measurements too large)")
     return _align(name, graph, ids, poses, graph.dim)
 
 

@@ -160,19 +160,22 @@ def parse(text: str, name: str, options: ReadOptions | None = None, **kw) -> Pos
     # ---------------------------------------------------------------- edges
     if edges:
         erows = _merge_rows(edges)
-        eid, meas, info_upper, info_given = _parse_edges(name, erows, dim, family, opts, meta)
+        eid, meas, meas_params, info_upper, info_given = _parse_edges(
+            name, erows, dim, family, opts, meta, has_vertices=bool(vertices))
     else:
         erows = TagRows("EDGE")
         eid = np.zeros((0, 2), np.int64)
         meas = np.zeros((0, lie.pose_size(dim)))
+        meas_params = np.zeros((0, lie.tangent_size(dim)))
         info_upper, info_given = np.zeros((0, lie.tangent_size(dim) * (lie.tangent_size(dim) + 1) // 2)), True
     d = lie.tangent_size(dim)
-    info_file = upper_to_matrix(info_upper, d)
-    bad = information_problems(info_file)
+    dialect = meta.get("toro_dialect")
+    info_file = P.file_information(info_upper, d, dialect)
+    bad = _not_positive_definite(info_file)
     if bad.size and opts.indefinite == "block-diagonal":
         info_file = _block_diagonal(info_file, bad, dim)
         meta["information_repaired"] = {"count": int(bad.size), "how": "block-diagonal"}
-        bad = information_problems(info_file)
+        bad = _not_positive_definite(info_file)
     if bad.size:
         k = int(bad[0])
         raise FormatError(name, erows.lines[k], f"{erows.tag}: information matrix is not "
@@ -180,7 +183,13 @@ def parse(text: str, name: str, options: ReadOptions | None = None, **kw) -> Pos
                           + ("" if opts.indefinite != "error" else
                              "; indefinite='block-diagonal' / --indefinite block-diagonal "
                              "drops its translation-rotation cross terms"))
-    info = _to_tangent(erows, dim, family, info_file)
+    info = P.to_tangent(info_file, dim, family, dialect, meas_params)
+    # the conversion can underflow subnormal entries (0.25 * 5e-324 == 0)
+    bad = _not_positive_definite(info) if info is not info_file else bad
+    if bad.size:
+        raise FormatError(name, erows.lines[int(bad[0])], f"{erows.tag}: information matrix "
+                          "is not positive definite once converted to rbench's tangent "
+                          "convention (entries too close to zero)")
 
     if ids is None:
         ids = np.unique(eid)
@@ -201,11 +210,15 @@ def parse(text: str, name: str, options: ReadOptions | None = None, **kw) -> Pos
     if poses is None:
         meta["initial_guess"] = "chained"
         try:
-            poses = chain_poses(dim, ids.size, edge_idx[:, 0], edge_idx[:, 1], meas, kind)
+            with np.errstate(over="ignore", invalid="ignore"):  # checked just below
+                poses = chain_poses(dim, ids.size, edge_idx[:, 0], edge_idx[:, 1], meas, kind)
         except DisconnectedGraph as exc:
             raise FormatError(name, None, f"edge-only file whose edges do not connect all "
                               f"poses ({exc.n_components} parts), so no initial guess can "
                               "be chained") from None
+        if not np.all(np.isfinite(poses)):
+            raise FormatError(name, None, "chaining the edges' measurements into an initial "
+                              "guess overflows to infinity (measurements too large)")
     else:
         meta["initial_guess"] = "file"
 
@@ -284,36 +297,55 @@ def _check_quaternions(name: str, r: TagRows, q: np.ndarray) -> None:
                                             f"{n[k]:.6g}, expected 1")
 
 
-def _parse_edges(name, r: TagRows, dim, family, opts: ReadOptions, meta):
+def _parse_edges(name, r: TagRows, dim, family, opts: ReadOptions, meta, has_vertices):
+    """Ids ``(m, 2)``, measurements ``(m, p)``, the file's measurement numbers ``(m, d)``,
+    the information entries as a row-major upper triangle, and whether they were given."""
     d = lie.tangent_size(dim)
     nu = d * (d + 1) // 2
     if r.tag == "EDGE_SE2":
         check_field_counts(name, r, (11,), "i j x y theta + 6 information entries")
         meas = to_floats(name, r, slice(2, 5), "measurement")
         upper = to_floats(name, r, slice(5, 11), "information")
+        params = meas
     elif r.tag == "EDGE_SE3:QUAT":
         check_field_counts(name, r, (30,), "i j x y z qx qy qz qw + 21 information entries")
         meas = to_floats(name, r, slice(2, 9), "measurement")
         _check_quaternions(name, r, meas[:, 3:])
         upper = to_floats(name, r, slice(9, 30), "information")
+        params = np.zeros((meas.shape[0], d))  # not needed by the g2o conversion
     elif dim == 2:  # EDGE2 / ODOMETRY
         check_field_counts(name, r, (11,), "i j x y theta + 6 information entries")
         meas = to_floats(name, r, slice(2, 5), "measurement")
         raw = to_floats(name, r, slice(5, 11), "information")
         upper = _toro2d_dialect(name, r, raw, opts, meta)
+        params = meas
     else:  # EDGE3
+        _toro3d_dialect(opts, meta, has_vertices)
         n = check_field_counts(name, r, (8, 29), "i j x y z roll pitch yaw [+ 21 information]")
         v = to_floats(name, r, slice(2, 8), "measurement")
-        meas = euler_pose_to_quat(v)
+        meas, params = euler_pose_to_quat(v), v
         if n == 29:
             upper = to_floats(name, r, slice(8, 29), "information")
         else:
             upper = np.tile(np.eye(d)[np.triu_indices(d)], (v.shape[0], 1))
             meta["information_defaulted"] = "identity (EDGE3 lines carry no information)"
             ids = to_ints(name, r, slice(0, 2), "vertex id")
-            return ids, meas, upper, False
+            return ids, meas, params, upper, False
     assert upper.shape[1] == nu
-    return to_ints(name, r, slice(0, 2), "vertex id"), meas, upper, True
+    return to_ints(name, r, slice(0, 2), "vertex id"), meas, params, upper, True
+
+
+def _toro3d_dialect(opts: ReadOptions, meta, has_vertices: bool) -> None:
+    """3D EDGE3 lines list the same 21 numbers in TORO/HOG-Man files (information) and iSAM
+    files (square-root information); iSAM files have no vertex lines, TORO files do."""
+    if opts.toro_dialect is not None:
+        meta["toro_dialect"], meta["toro_dialect_rule"] = opts.toro_dialect, "given"
+    elif has_vertices:
+        meta["toro_dialect"] = "toro"
+        meta["toro_dialect_rule"] = "3D file with VERTEX3 lines (iSAM files have none)"
+    else:
+        meta["toro_dialect"] = "isam"
+        meta["toro_dialect_rule"] = "3D edge-only file (TORO/HOG-Man files have VERTEX3 lines)"
 
 
 def _toro2d_dialect(name, r: TagRows, raw: np.ndarray, opts: ReadOptions, meta) -> np.ndarray:
@@ -322,7 +354,7 @@ def _toro2d_dialect(name, r: TagRows, raw: np.ndarray, opts: ReadOptions, meta) 
         meta["toro_dialect"] = opts.toro_dialect
         meta["toro_dialect_rule"] = "given"
         return readings[opts.toro_dialect]
-    bad = {k: information_problems(upper_to_matrix(v, 3)) for k, v in readings.items()}
+    bad = {k: _not_positive_definite(upper_to_matrix(v, 3)) for k, v in readings.items()}
     ok = [k for k in TORO_DIALECTS if bad[k].size == 0]
     if len(ok) == 1:
         meta["toro_dialect"] = ok[0]
@@ -345,6 +377,22 @@ def _toro2d_dialect(name, r: TagRows, raw: np.ndarray, opts: ReadOptions, meta) 
                       f"{n - bad[best].size} of {n} edges)")
 
 
+_SYM_LIMIT = np.finfo(np.float64).max / 2
+
+
+def _not_positive_definite(info: np.ndarray) -> np.ndarray:
+    """:func:`information_problems`, except that matrices with entries above half the
+    float64 maximum count as not positive definite instead of overflowing into inf and
+    making ``eigvalsh`` raise LinAlgError."""
+    huge = np.any(np.abs(info) > _SYM_LIMIT, axis=(1, 2))
+    if not np.any(huge):
+        return information_problems(info)
+    keep = np.flatnonzero(~huge)
+    bad = huge.copy()
+    bad[keep[information_problems(info[keep])]] = True
+    return np.flatnonzero(bad)
+
+
 def _block_diagonal(info: np.ndarray, bad: np.ndarray, dim: int) -> np.ndarray:
     """Zero the translation-rotation cross blocks of the matrices ``bad``."""
     info = info.copy()
@@ -356,12 +404,6 @@ def _block_diagonal(info: np.ndarray, bad: np.ndarray, dim: int) -> np.ndarray:
 
 def _dialect_note(meta) -> str:
     return f" (read in {meta['toro_dialect']} order)" if "toro_dialect" in meta else ""
-
-
-def _to_tangent(r: TagRows, dim: int, family: str, info_file: np.ndarray) -> np.ndarray:
-    if family == "g2o" and dim == 3:
-        return P.g2o_se3_to_tangent(info_file)
-    return info_file
 
 
 def _parse_fixed(name: str, rows: dict[str, TagRows], ids: np.ndarray) -> np.ndarray:

@@ -44,13 +44,22 @@ def read_text(source: str | os.PathLike) -> tuple[str, str]:
 
 
 def decode(name: str, data: bytes) -> str:
+    if data.startswith(b"\xef\xbb\xbf"):  # UTF-8 byte-order mark (Windows editors)
+        data = data[3:]
     if b"\x00" in data:
         raise FormatError(name, None, "binary content (NUL bytes): not a pose-graph text file")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        line = data[: exc.start].count(b"\n") + 1
+        line = len(split_lines(data[: exc.start].decode("utf-8")))
         raise FormatError(name, line, "not UTF-8 text: not a pose-graph text file") from None
+
+
+def split_lines(text: str) -> list[str]:
+    """Lines as editors and Python's universal newlines count them: ended by ``\\n``,
+    ``\\r\\n`` or ``\\r`` only (``str.splitlines`` also breaks at form feeds, ``\\x1c``-``\\x1e``,
+    ``\\x85``, U+2028/U+2029, which shifts line numbers and splits comments)."""
+    return text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
 
 
 def tokenize(name: str, text: str) -> tuple[dict[str, TagRows], list[tuple[int, str]]]:
@@ -60,7 +69,7 @@ def tokenize(name: str, text: str) -> tuple[dict[str, TagRows], list[tuple[int, 
     rows: dict[str, TagRows] = {}
     order: list[tuple[int, str]] = []
     flag = False
-    for lineno, raw in enumerate(text.splitlines(), start=1):
+    for lineno, raw in enumerate(split_lines(text), start=1):
         s = raw.strip()
         if not s:
             continue

@@ -78,17 +78,17 @@ def _write(g: PoseGraph, fh, fmt: str) -> None:
     if fmt == "g2o":
         vtag, etag = ("VERTEX_SE2", "EDGE_SE2") if g.dim == 2 else ("VERTEX_SE3:QUAT", "EDGE_SE3:QUAT")
         poses, meas = g.poses, g.measurements
-        info = g.information if g.dim == 2 else P.tangent_to_g2o_se3(g.information)
-        info_cols = matrix_to_upper(info)
+        info_cols = matrix_to_upper(P.from_tangent(g.information, g.dim, "g2o"))
     else:
         vtag, etag = ("VERTEX2", "EDGE2") if g.dim == 2 else ("VERTEX3", "EDGE3")
         if g.dim == 2:
             poses, meas = g.poses, g.measurements
-            info_cols = P.upper_to_toro2d_entries(matrix_to_upper(g.information))
+            info_cols = P.upper_to_toro2d_entries(
+                matrix_to_upper(P.from_tangent(g.information, 2, "toro")))
         else:
             poses = _quat_pose_to_euler(g.poses)
             meas = _quat_pose_to_euler(g.measurements)
-            info_cols = matrix_to_upper(g.information)
+            info_cols = matrix_to_upper(P.from_tangent(g.information, 3, "toro"))
     for line in _rows(ids, poses):
         fh.write(f"{vtag} {line}\n")
     lines = _rows(ids[g.edge_i], ids[g.edge_j], meas, info_cols)
