@@ -189,7 +189,7 @@ def parse(text: str, name: str, options: ReadOptions | None = None, **kw) -> Pos
     if bad.size:
         raise FormatError(name, erows.lines[int(bad[0])], f"{erows.tag}: information matrix "
                           "is not positive definite once converted to rbench's tangent "
-                          "convention (entries too close to zero)")
+                          "convention (entries underflow to zero or overflow)")
 
     if ids is None:
         ids = np.unique(eid)

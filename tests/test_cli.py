@@ -1,0 +1,87 @@
+"""The rbench command line, through click's CliRunner (no network)."""
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from rbench import io
+from rbench.cli import main
+
+
+def run(*args, ok=True):
+    r = CliRunner().invoke(main, list(args), catch_exceptions=False)
+    if ok:
+        assert r.exit_code == 0, r.output
+    return r
+
+
+@pytest.mark.parametrize("cmd", [[], ["datasets"], ["datasets", "list"], ["datasets", "info"],
+                                 ["datasets", "fetch"], ["convert"], ["inject"]])
+def test_help_everywhere(cmd):
+    out = run(*cmd, "--help").output
+    assert "Usage:" in out
+
+
+def test_inject_help_states_the_ratio_definition():
+    out = " ".join(run("inject", "--help").output.split())
+    assert "n_out = round(R*L/(1-R))" in out and "0 <= R < 1" in out
+    assert "default: random" in out and "metres" in out and "degrees" in out
+
+
+def test_datasets_list_and_info(data_dir):
+    out = run("datasets", "list").output
+    assert "INTEL-vertigo" in out and "sphere2500" in out
+    rows = json.loads(run("datasets", "list", "--json").output)
+    by = {r["name"]: r for r in rows}
+    assert by["sphere2500"]["available"] in ("data-path", "gtsam")
+    assert by["M3500"]["loops"] == 1954
+    info = json.loads(run("datasets", "info", "sphere2500", "--json").output)
+    assert (info["poses"], info["edges"], info["loop_closures"]) == (2500, 4949, 2450)
+    assert info["meta"]["toro_dialect"] == "isam" and info["ground_truth"] is True
+    text = run("datasets", "info", "w10000").output
+    assert "toro" in text and "equiv" in text
+
+
+def test_errors_are_one_line(tmp_path):
+    r = run("datasets", "info", "INTEL", ok=False)
+    assert r.exit_code == 1 and r.output.count("\n") == 1
+    assert "did you mean INTEL-sesync" in r.output
+    bad = tmp_path / "bad.g2o"
+    bad.write_text("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 0 1 0 0\n")
+    r = run("datasets", "info", str(bad), ok=False)
+    assert r.exit_code == 1 and f"{bad}:2: duplicate vertex id 0" in r.output
+
+
+def test_convert_and_read_options(data_dir, tmp_path):
+    out = tmp_path / "fr079.g2o"
+    run("convert", "FR079-toro", str(out))
+    a, b = io.load(out), io.load(data_dir / "FR079_P_toro.graph")
+    assert np.array_equal(a.information, b.information)
+    r = run("convert", str(data_dir / "FR079_P_toro.graph"), str(tmp_path / "x.g2o"),
+            "--toro-dialect", "isam", ok=False)
+    assert r.exit_code == 1 and "positive definite" in r.output
+    r = run("convert", "FR079", str(tmp_path / "x.txt"), ok=False)
+    assert "extension" in r.output
+
+
+def test_inject_is_byte_identical_and_labelled(data_dir, tmp_path):
+    a, b = tmp_path / "a.g2o", tmp_path / "b.g2o"
+    for p in (a, b):
+        run("inject", "INTEL-carlone", "--outliers", "0.5", "--seed", "7", "-o", str(p))
+    assert a.read_bytes() == b.read_bytes()
+    assert (tmp_path / "a.g2o.json").read_bytes() == (tmp_path / "b.g2o.json").read_bytes()
+    side = json.loads((tmp_path / "a.g2o.json").read_text())
+    g = io.load(a)
+    assert side["n_outliers"] == g.n_outliers == 256        # R=0.5 doubles L = 256
+    assert side["spec"]["ratio"] == 0.5 and side["spec"]["seed"] == 7
+    flagged = np.flatnonzero(g.is_outlier)
+    assert [o[0] for o in side["outliers"]] == flagged.tolist()
+    run("inject", "INTEL-carlone", "--outliers", "0.5", "--seed", "8", "-o", str(b))
+    assert a.read_bytes() != b.read_bytes()
+
+
+def test_inject_bad_ratio_is_a_clear_error(tmp_path):
+    r = run("inject", "manhattan2d-1k", "--outliers", "1.0", "-o", str(tmp_path / "x.g2o"),
+            ok=False)
+    assert r.exit_code == 1 and "rbench: error:" in r.output
