@@ -52,11 +52,12 @@ import numpy as np
 
 from . import lie
 from .errors import ConfigError
+from .initialization import chain_odometry
 from .model import EdgeKind, PoseGraph
 
 __all__ = [
     "manhattan_2d", "sphere_3d", "grid_3d", "GENERATORS", "generate", "parse_synthetic_name",
-    "synthetic_name", "prefix_compose", "chain_odometry", "GENERATOR_VERSION",
+    "synthetic_name", "GENERATOR_VERSION",
 ]
 
 #: Bumped whenever a generator's output for given parameters changes.
@@ -71,86 +72,6 @@ _SALT = {"manhattan2d": 0x4D414E48, "sphere3d": 0x53504852, "grid3d": 0x47524944
 _DIRS = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=np.int64)
 # heading angle of each code, already wrapped to [-pi, pi) as lie.wrap_angle does
 _HEADINGS = np.array([0.0, 0.5 * np.pi, -np.pi, -0.5 * np.pi])
-
-
-# ============================================================================ composition
-def prefix_compose(dim: int, poses: np.ndarray) -> np.ndarray:
-    """Inclusive prefix products ``P_k = A_0 * A_1 * ... * A_k`` of a sequence of poses.
-
-    A work-efficient parallel scan: neighbouring pairs are composed, the half-length
-    sequence is scanned recursively and the even entries are filled in afterwards.  Total
-    work is ``O(n)`` compositions, done in ``O(log n)`` vectorized calls of
-    :func:`rbench.lie.compose` (no Python loop over elements).  The grouping differs from a
-    left-to-right product, so results agree with it to rounding only.
-
-    Parameters
-    ----------
-    dim : int
-        2 (SE(2), poses ``(n, 3)``) or 3 (SE(3), poses ``(n, 7)``).
-    poses : (n, p) array_like
-        The factors ``A_k``, in order.
-
-    Returns
-    -------
-    (n, p) ndarray
-        ``P_k`` for ``k = 0..n-1``.
-    """
-    a = np.asarray(poses, dtype=float)
-    n = a.shape[0]
-    if n <= 1:
-        return a.copy()
-    pairs = lie.compose(dim, a[0:n - 1:2], a[1:n:2])      # A_2i * A_2i+1, i < n // 2
-    pp = prefix_compose(dim, pairs)                        # pp[i] = P_{2i+1}
-    out = np.empty_like(a)
-    out[0] = a[0]
-    out[1::2] = pp
-    n_even = (n - 1) // 2                                  # even indices 2, 4, ... <= n - 1
-    if n_even:
-        out[2::2] = lie.compose(dim, pp[:n_even], a[2::2])
-    return out
-
-
-def chain_odometry(dim: int, first: np.ndarray, steps: np.ndarray) -> np.ndarray:
-    """Poses ``X_0 = first``, ``X_{k+1} = X_k * steps[k]`` (dead reckoning), vectorized.
-
-    In 2D the chain is computed exactly as ``theta_k = theta_0 + sum(dtheta)`` and
-    ``t_k = t_0 + sum R(theta_i) dt_i`` with ``cumsum``; in 3D with :func:`prefix_compose`.
-
-    Parameters
-    ----------
-    dim : int
-        2 or 3.
-    first : (p,) array_like
-        Pose of the first vertex.
-    steps : (n-1, p) array_like
-        Relative poses ``X_k^-1 X_{k+1}`` (e.g. odometry measurements).
-
-    Returns
-    -------
-    (n, p) ndarray
-        The chained poses; 2D angles wrapped to [-pi, pi), 3D quaternions unit with qw >= 0.
-    """
-    first = np.asarray(first, dtype=float)
-    steps = np.asarray(steps, dtype=float).reshape(-1, lie.pose_size(dim))
-    if dim == 2:
-        n = steps.shape[0] + 1
-        theta = np.empty(n)
-        theta[0] = first[2]
-        np.cumsum(steps[:, 2], out=theta[1:])
-        theta[1:] += first[2]
-        c, s = np.cos(theta[:-1]), np.sin(theta[:-1])
-        inc = np.column_stack([c * steps[:, 0] - s * steps[:, 1],
-                               s * steps[:, 0] + c * steps[:, 1]])
-        out = np.empty((n, 3))
-        out[0, :2] = first[:2]
-        np.cumsum(inc, axis=0, out=out[1:, :2])
-        out[1:, :2] += first[:2]
-        out[:, 2] = lie.wrap_angle(theta)
-        return out
-    seq = np.concatenate([first[None, :], steps], axis=0)
-    out = prefix_compose(3, seq)
-    out[0] = np.concatenate([first[:3], lie.quat_normalize(first[3:])])
-    return out
 
 
 # ============================================================================ validation

@@ -102,10 +102,41 @@ def compose_along_tree(dim: int, parent: np.ndarray, rel: np.ndarray, root_pose=
     return out
 
 
+def chain_odometry(dim: int, first: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """Dead reckoning ``X_0 = first``, ``X_{k+1} = X_k * steps[k]``, vectorized.
+
+    In 2D exactly by cumulative sums, ``theta_k = theta_0 + sum(dtheta)`` and
+    ``t_k = t_0 + sum R(theta_i) dt_i``; in 3D by :func:`compose_along_tree` on the path.
+    Angles are wrapped to [-pi, pi); quaternions are unit with ``qw >= 0``.
+    """
+    first = np.asarray(first, dtype=float)
+    steps = np.asarray(steps, dtype=float).reshape(-1, lie.pose_size(dim))
+    n = steps.shape[0] + 1
+    if dim == 2:
+        theta = np.empty(n)
+        theta[0] = first[2]
+        np.cumsum(steps[:, 2], out=theta[1:])
+        theta[1:] += first[2]
+        c, s = np.cos(theta[:-1]), np.sin(theta[:-1])
+        inc = np.column_stack([c * steps[:, 0] - s * steps[:, 1],
+                               s * steps[:, 0] + c * steps[:, 1]])
+        out = np.empty((n, 3))
+        out[0, :2] = first[:2]
+        np.cumsum(inc, axis=0, out=out[1:, :2])
+        out[1:, :2] += first[:2]
+        out[:, 2] = lie.wrap_angle(theta)
+        return out
+    parent = np.maximum(np.arange(n) - 1, 0)
+    rel = np.concatenate([lie.identity(3)[None], steps], axis=0)
+    first_unit = np.concatenate([first[:3], lie.quat_normalize(first[3:])])
+    return compose_along_tree(3, parent, rel, first_unit)
+
+
 def chain_poses(dim: int, n: int, edge_i, edge_j, measurements, kind, root: int = 0,
                 root_pose=None) -> np.ndarray:
     """Absolute poses ``(n, p)`` obtained by composing measurements along a spanning tree
-    rooted at ``root`` (whose pose is ``root_pose``, identity by default)."""
+    rooted at ``root`` (whose pose is ``root_pose``, identity by default).  When the tree is
+    the path 0 -> 1 -> ... -> n-1 (an ordinary trajectory) this is :func:`chain_odometry`."""
     parent, edge, forward = spanning_tree_parents(n, edge_i, edge_j, kind, root)
     rel = np.tile(lie.identity(dim), (n, 1))
     child = np.flatnonzero(edge >= 0)
@@ -114,4 +145,7 @@ def chain_poses(dim: int, n: int, edge_i, edge_j, measurements, kind, root: int 
     if np.any(back):
         z[back] = lie.inverse(dim, z[back])
     rel[child] = z
+    if root == 0 and np.array_equal(parent[1:], np.arange(n - 1)):
+        first = lie.identity(dim) if root_pose is None else np.asarray(root_pose, float)
+        return chain_odometry(dim, first, rel[1:])
     return compose_along_tree(dim, parent, rel, root_pose)

@@ -138,9 +138,15 @@ def rotmat_to_euler(R: np.ndarray) -> np.ndarray:
     """Inverse of :func:`euler_to_rotmat`: ``(..., 3)`` = ``[roll, pitch, yaw]``,
     pitch in [-pi/2, pi/2]."""
     R = np.asarray(R, dtype=float)
-    pitch = np.arctan2(-R[..., 2, 0], np.hypot(R[..., 0, 0], R[..., 1, 0]))
+    cp = np.hypot(R[..., 0, 0], R[..., 1, 0])
+    pitch = np.arctan2(-R[..., 2, 0], cp)
     roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
     yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    # gimbal lock (pitch = +-90 deg): only yaw -+ roll is defined; report roll = 0
+    lock = cp < 1e-12
+    if np.any(lock):
+        roll = np.where(lock, 0.0, roll)
+        yaw = np.where(lock, np.arctan2(-R[..., 0, 1], R[..., 1, 1]), yaw)
     return np.stack([roll, pitch, yaw], -1)
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rbench import generators as G
+from rbench import initialization, generators as G
 from rbench import lie
 from rbench.errors import ConfigError
 from rbench.model import EdgeKind, classify_edges
@@ -227,16 +227,32 @@ def random_steps(dim, n, rng):
 
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("n", [1, 2, 3, 8, 37, 64])
-def test_prefix_scan_matches_sequential(dim, n):
+def test_vectorized_chaining_matches_sequential(dim, n):
+    """Dead reckoning (2D cumsum, 3D pointer jumping) and the spanning-tree chaining of
+    edge lists equal a naive sequential composition."""
     rng = np.random.default_rng(100 + n)
     first = random_steps(dim, 1, rng)[0]
     steps = random_steps(dim, n - 1, rng)
     ref = naive_chain(dim, first, steps)
-    got = G.chain_odometry(dim, first, steps)
+    got = initialization.chain_odometry(dim, first, steps)
     assert got.shape == ref.shape
     assert_same_poses(dim, got, ref, atol=1e-10)
-    seq = np.concatenate([first[None], steps])
-    assert_same_poses(dim, G.prefix_compose(dim, seq), ref, atol=1e-10)
+    # the same chain as a shuffled edge list, some edges stored backwards
+    order = rng.permutation(n - 1)
+    i, j = np.arange(n - 1), np.arange(1, n)
+    z = steps.copy()
+    flip = rng.random(n - 1) < 0.5
+    if n > 1:
+        z[flip] = lie.inverse(dim, steps[flip])
+    ei, ej = np.where(flip, j, i), np.where(flip, i, j)
+    kind = np.zeros(n - 1, np.int8)
+    tree = initialization.chain_poses(dim, n, ei[order], ej[order], z[order], kind,
+                                      root_pose=first)
+    assert_same_poses(dim, tree, ref, atol=1e-10)
+    # a tree that is not a path (root in the middle) goes through pointer jumping
+    mid = n // 2
+    tree = initialization.chain_poses(dim, n, ei, ej, z, kind, root=mid, root_pose=ref[mid])
+    assert_same_poses(dim, tree, ref, atol=1e-9)
 
 
 # ----------------------------------------------------------------------------- registry, names

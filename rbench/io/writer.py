@@ -61,7 +61,7 @@ def _rows(*cols: np.ndarray) -> list[str]:
     parts = []
     for c in cols:
         c = np.asarray(c)
-        c = c.reshape(c.shape[0], -1)
+        c = c.reshape(c.shape[0], int(np.prod(c.shape[1:], dtype=np.int64)))
         parts.append(c.tolist())
     out = []
     for row in zip(*parts):
