@@ -5,8 +5,6 @@ check that nothing but FormatError escapes, and that g2o/TORO round trips are ex
 from __future__ import annotations
 
 import dataclasses
-import math
-import os
 import tempfile
 from pathlib import Path
 
@@ -215,8 +213,10 @@ def _per_dialect_cases():
     amb = text_of([TORO2.vertex(0), TORO2.vertex(1), TORO2.vertex(2),
                    TORO2.edge(0, 1)[:6] + AMBIGUOUS, TORO2.edge(1, 2)[:6] + AMBIGUOUS])
     yield "toro2-ambiguous-dialect", Case(amb, None, ("both", "toro_dialect", "EDGE2"))
-    neither = setting(TORO2, E12, info_pos(TORO2, 2), "-5")  # I22 < 0 / I13 < 0
-    neither = neither.replace("EDGE2 1 2 1 0 0 1 0 -5 1 0 0", "EDGE2 1 2 1 0 0 1 0 -5 -5 0 0")
+    lines = base_lines(TORO2)
+    # a negative diagonal entry in both readings: I22 (TORO order) and I22 (iSAM order)
+    lines[E12 - 1][info_pos(TORO2, 0):] = ["1", "0", "-5", "-5", "0", "0"]
+    neither = text_of(lines)
     yield "toro2-pd-in-neither-order", Case(neither, E12, ("not positive definite",
                                                            "either entry order"))
     # TORO-order identity entries read in the (given) iSAM order have I33 = 0
@@ -261,8 +261,8 @@ def _per_dialect_cases():
                                           {"indefinite": "clip"})
 
 
-# entries positive definite in both TORO order [[10,0,0],[0,1,1],[0,1,10]] and iSAM order
-# [[10,0,1],[0,10,0],[1,0,1]] -- different matrices, so the dialect cannot be told
+# entries positive definite both in the TORO order [[10,0,0],[0,1,1],[0,1,10]] and read as a
+# row-major upper triangle (iSAM order) [[10,0,1],[0,10,0],[1,0,1]]: the dialect cannot be told
 AMBIGUOUS = ["10", "0", "1", "10", "0", "1"]
 CASES = dict(_per_dialect_cases())
 
@@ -406,6 +406,7 @@ GT_CASES = {
     "not-a-number": ("pose-table", "0 0 0\n1 0 abc\n2 0 0\n", 2, ("'abc'", "not a number")),
     "nan": ("pose-table", "0 0 0\n1 0 0\n2 nan 0\n", 3, ("NaN or infinity",)),
     "id-not-integer": ("pose-table", "0 0 0 0\n1.5 0 0 0\n2 0 0 0\n", 2, ("not an integer",)),
+    "id-beyond-int64": ("pose-table", "0 0 0 0\n1 0 0 0\n1e300 0 0 0\n", 3, ("not an integer",)),
     "duplicate-id": ("pose-table", "0 0 0 0\n1 0 0 0\n# c\n1 5 0 0\n2 0 0 0\n", 4,
                      ("duplicate vertex id 1", "line 2")),
     "empty": ("pose-table", "# nothing\n\n", None, ("empty ground-truth file",)),
@@ -697,9 +698,9 @@ def unit_quaternions(draw, n, away_from_gimbal_lock=False):
 
 @st.composite
 def pose_graphs(draw, dim, away_from_gimbal_lock=False):
-    n = draw(st.integers(2, 6))
+    n = draw(st.integers(1, 6))
     ids = sorted(draw(st.sets(st.integers(-10**6, 10**12), min_size=n, max_size=n)))
-    m = draw(st.integers(1, 8))  # >= 1 edge: the writer cannot write edge-free graphs
+    m = draw(st.integers(0, 8)) if n >= 2 else 0
     ei = np.array(draw(st.lists(st.integers(0, n - 1), min_size=m, max_size=m)), np.int64)
     ej = np.array(draw(st.lists(st.integers(0, max(n - 2, 0)), min_size=m, max_size=m)),
                   np.int64)
@@ -770,22 +771,31 @@ def test_round_trip_toro_3d_within_1e12(g):
             assert _rotation_distance(a[:, 3:], b[:, 3:]).max() <= 1e-12, f
 
 
-@pytest.mark.xfail(strict=True, reason="rbench.lie.rotmat_to_euler has no gimbal-lock branch: "
-                   "TORO 3D output of a pitch of +-90 degrees loses roll/yaw (writer/lie bug, "
-                   "not owned by this test file)")
-def test_round_trip_toro_3d_at_gimbal_lock():
-    q = lie.quat_normalize(np.array([0.3, 0.7, -0.3, 0.7]))  # pitch exactly 90 degrees
+def _toro3d_pose_round_trip_error(q) -> float:
     g = PoseGraph.build(3, [0], np.r_[0.0, 0.0, 0.0, q][None], np.zeros(0), np.zeros(0),
                         np.zeros((0, 7)), np.zeros((0, 6, 6)))
     h = loads(dumps(g, "toro"), name="rt.graph")
-    assert _rotation_distance(g.poses[:, 3:], h.poses[:, 3:]).max() <= 1e-12
+    return float(_rotation_distance(g.poses[:, 3:], h.poses[:, 3:]).max())
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="rbench.io.writer._rows cannot reshape an empty edge array: a graph "
-                   "without edges cannot be written (writer bug, not owned by this test file)")
+def test_round_trip_toro_3d_at_gimbal_lock():
+    """Pitch exactly +-90 degrees (regression: roll and yaw were both lost)."""
+    for q in ([0.3, 0.7, -0.3, 0.7], [0.3, -0.7, 0.3, 0.7], [0, 1, 0, 1]):
+        assert _toro3d_pose_round_trip_error(lie.quat_normalize(np.array(q, float))) <= 1e-12
+
+
+@pytest.mark.xfail(strict=True, reason="rbench.lie.rotmat_to_euler near (not at) gimbal lock: "
+                   "roll and yaw come from atan2 of entries ~cos(pitch), so a pitch 1e-9 from "
+                   "90 degrees round-trips through TORO 3D with ~2e-7 rotation error (lie.py, "
+                   "not owned by this test file); the property test stays 8 degrees away")
+def test_round_trip_toro_3d_near_gimbal_lock():
+    R = lie.euler_to_rotmat(np.array(0.4), np.array(np.pi / 2 - 1e-9), np.array(-1.1))
+    assert _toro3d_pose_round_trip_error(lie.rotmat_to_quat(R)) <= 1e-12
+
+
 @pytest.mark.parametrize("fmt", ["g2o", "toro"])
 def test_round_trip_graph_without_edges(fmt):
+    """Regression: the writer could not reshape an empty edge array."""
     g = PoseGraph.build(2, [0, 5], np.zeros((2, 3)), np.zeros(0), np.zeros(0),
                         np.zeros((0, 3)), np.zeros((0, 3, 3)))
     _assert_same(g, loads(dumps(g, fmt), name="rt", toro_dialect="toro"), fixed=False)

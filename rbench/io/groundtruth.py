@@ -89,8 +89,9 @@ def _pose_table(name: str, rows: TagRows, graph: PoseGraph) -> np.ndarray:
                                           f"{graph.n_poses} poses")
         return vals
     ids = vals[:, 0]
-    if np.any(ids != np.round(ids)):
-        raise FormatError(name, rows.lines[int(np.flatnonzero(ids != np.round(ids))[0])],
+    not_id = (ids != np.round(ids)) | (np.abs(ids) >= 2.0**63)  # int64 ids only
+    if np.any(not_id):
+        raise FormatError(name, rows.lines[int(np.flatnonzero(not_id)[0])],
                           "first column (id) is not an integer")
     ids = ids.astype(np.int64)
     srt = np.argsort(ids, kind="stable")

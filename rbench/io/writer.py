@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import __version__, lie
 from ..errors import ConfigError
-from ..model import PoseGraph
+from ..model import EdgeKind, PoseGraph
 from . import parametrization as P
 from .text import OUTLIER_MARKER, matrix_to_upper
 
@@ -71,6 +71,9 @@ def _rows(*cols: np.ndarray) -> list[str]:
 
 
 def _write(g: PoseGraph, fh, fmt: str) -> None:
+    if np.any(g.kind == EdgeKind.PRIOR):
+        raise ConfigError("g2o/TORO pose-graph files have no prior edges; this graph has "
+                          f"{int(np.count_nonzero(g.kind == EdgeKind.PRIOR))}")
     fh.write(f"# written by rbench {__version__}: {g.n_poses} poses, {g.n_edges} edges"
              + (f", {g.n_outliers} labelled outliers" if g.n_outliers else "") + "\n")
     ids = g.ids
