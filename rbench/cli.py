@@ -19,9 +19,11 @@ RATIO_HELP = ("R = fraction of loop closures in the corrupted graph that are out
 def _read_options(f):
     """Reader options shared by every command that loads a dataset."""
     f = click.option("--toro-dialect", type=click.Choice(["toro", "isam"]), default=None,
-                     help="Entry order of 2D TORO-family information: toro = I11 I12 I22 I33 "
-                          "I13 I23, isam = I11 I12 I13 I22 I23 I33.  Default: detected (the "
-                          "only order that makes every edge's information positive definite).")(f)
+                     help="Meaning of EDGE2/ODOMETRY/EDGE3 information.  toro: information, "
+                          "2D order I11 I12 I22 I33 I13 I23.  isam: upper-triangular square-"
+                          "root information, order I11 I12 I13 I22 I23 I33.  Default: detected "
+                          "(2D: the only order making every edge positive definite; 3D: toro "
+                          "if the file has VERTEX3 lines, else isam).")(f)
     f = click.option("--skip-unknown", is_flag=True, default=None,
                      help="Skip lines with tags rbench does not read (landmarks, BR, ...) "
                           "instead of failing.  Default: fail.")(f)

@@ -17,11 +17,13 @@ EDGE3              toro    i j x y z roll pitch yaw [+ 21 information (upper tri
 EQUIV              toro    id id   (see ``equiv``)
 =================  ======  ===========================================================
 
-TORO's 2D information comes in two dialects: TORO writes ``I11 I12 I22 I33 I13 I23``
-(w10000.graph: ``100 0 100 400 0 0``) while iSAM files use g2o's row-major upper triangle
-(city10000.txt: ``50 0 0 50 0 100``).  The dialect is decided once per file: it is the entry
-order under which *every* 2D edge's information is positive definite.  If both orders
-qualify the file is ambiguous and ``toro_dialect`` must be given; it always overrides.
+TORO-family tags come in two dialects (see :mod:`rbench.io.parametrization`): ``toro``
+(information; 2D entries ``I11 I12 I22 I33 I13 I23``) and ``isam`` (upper-triangular
+square-root information in g2o's entry order, on iSAM's additive error).  The dialect is
+decided once per file: in 2D it is the entry order under which *every* edge's numbers form a
+positive-definite matrix (both orders qualifying is an error asking for ``toro_dialect``);
+in 3D files with ``VERTEX3`` lines are ``toro`` and edge-only files ``isam``.
+``toro_dialect`` always overrides.
 """
 from __future__ import annotations
 
