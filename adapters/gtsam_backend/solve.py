@@ -1,0 +1,275 @@
+"""Run GTSAM's optimizers on an rbench :class:`~rbench.model.PoseGraph`.
+
+* :func:`solve_least_squares` -- ``LevenbergMarquardtOptimizer`` (``options.algorithm ==
+  "lm"``) or ``GaussNewtonOptimizer`` (``"gn"``), optionally with a robust noise model on
+  the loop closures (``robust``, see :func:`graph.build`).
+* :func:`solve_gnc` -- ``GncLMOptimizer`` (TLS or GM), weights returned per edge.
+
+Honoured :class:`~rbench.adapter.SolveOptions`: ``algorithm``, ``max_iterations``,
+``rel_cost_tol`` (GTSAM ``relativeErrorTol``; ``absoluteErrorTol`` is set to
+:data:`ABS_ERROR_TOL` so that the relative test decides), ``timeout_s`` (checked after each
+iteration by the iteration hook, which aborts ``optimize()``), ``initial``.  Not honoured:
+``step_tol`` (GTSAM has no step-size test), ``linear_solver`` (GTSAM uses its default
+multifrontal Cholesky with COLAMD ordering).  ``residual="g2o"`` is refused.
+
+Timing: ``solver_time_s`` is the wall time of ``optimize()`` alone (building the graph and
+converting values are outside it).  The per-iteration log comes from GTSAM's
+``iterationHook`` (one Python call per outer iteration, negligible): cost before/after each
+iteration and LM's lambda.  ``step_norm`` is NaN (not recorded: computing it would need a
+copy and ``localCoordinates`` of all values inside the timed region); for robust solves
+``weight_min``/``weight_mean`` are NaN and ``active_edges`` is the edge count.
+
+Status: ``CONVERGED`` when GTSAM's own ``checkConvergence`` holds for the last iteration
+(this includes LM giving up at its lambda bound, when the error no longer changes),
+``MAX_ITERATIONS`` when the cap was hit first, ``TIMEOUT``, or ``DIVERGED`` when the
+error is not finite.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from rbench.adapter import IterationRecord, SolveOptions, SolveResult, Status
+from rbench.errors import ConfigError
+from rbench.model import PoseGraph
+
+from . import graph as G
+
+__all__ = ["ABS_ERROR_TOL", "solve_least_squares", "solve_gnc", "initial_poses"]
+
+#: GTSAM ``absoluteErrorTol`` (cost units, ½ convention): small so ``rel_cost_tol`` decides.
+ABS_ERROR_TOL = 1e-12
+
+
+class _Timeout(Exception):
+    """Raised by the iteration hook to abort ``optimize()`` (pybind11 propagates it)."""
+
+
+def initial_poses(graph: PoseGraph, options: SolveOptions) -> np.ndarray:
+    """Starting poses per ``options.initial``; also refuses options GTSAM cannot honour."""
+    if options.residual != "log":
+        raise ConfigError("the gtsam adapter only supports residual='log' "
+                          "(GTSAM's BetweenFactor error is Log(Z^-1 Xi^-1 Xj))")
+    if options.initial == "ground-truth":
+        if graph.ground_truth is None:
+            raise ConfigError(f"{graph.name or 'graph'} has no ground truth to start from")
+        return np.asarray(graph.ground_truth, dtype=float)
+    return np.asarray(graph.poses, dtype=float)
+
+
+def _configure(params, options: SolveOptions) -> None:
+    params.setMaxIterations(int(options.max_iterations))
+    params.setRelativeErrorTol(float(options.rel_cost_tol))
+    params.setAbsoluteErrorTol(ABS_ERROR_TOL)
+    params.setErrorTol(0.0)
+
+
+class _Recorder:
+    """Iteration hook: records (iteration, error before, error after, lambda, time) and
+    enforces the timeout."""
+
+    def __init__(self, timeout_s: float | None):
+        self.timeout_s = timeout_s
+        self.rows: list[tuple[int, float, float, float, float]] = []
+        self.optimizer = None          # set after construction (for LM's lambda)
+        self.t0 = 0.0
+        self.timed_out = False
+
+    def start(self):
+        self.t0 = time.perf_counter()
+
+    def __call__(self, iteration, before, after):
+        now = time.perf_counter() - self.t0
+        lam = self.optimizer.lambda_() if hasattr(self.optimizer, "lambda_") else 0.0
+        self.rows.append((int(iteration), float(before), float(after), float(lam), now))
+        if self.timeout_s is not None and now > self.timeout_s:
+            self.timed_out = True
+            raise _Timeout()
+
+
+def _status(rec: _Recorder, params, options: SolveOptions, final_error: float) -> Status:
+    if rec.timed_out:
+        return Status.TIMEOUT
+    if not np.isfinite(final_error):
+        return Status.DIVERGED
+    if not rec.rows:
+        return Status.CONVERGED       # initial error <= errorTol (exactly 0)
+    it, before, after = rec.rows[-1][:3]
+    if gtsam.checkConvergence(params, before, after):
+        return Status.CONVERGED
+    return Status.MAX_ITERATIONS if it >= options.max_iterations else Status.FAILED
+
+
+def _log(rec: _Recorder, m: int, robust: bool, lambda0: float) -> tuple[IterationRecord, ...]:
+    if not rec.rows:
+        return ()
+    wmin = wmean = float("nan") if robust else 1.0
+    out = [IterationRecord(0, rec.rows[0][1], 0.0, lambda0, m, wmin, wmean, 0.0)]
+    for it, _, after, lam, t in rec.rows:
+        out.append(IterationRecord(it, after, float("nan"), lam, m, wmin, wmean, t))
+    return tuple(out)
+
+
+def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, robust=None,
+                        *, gauge: str = "prior") -> SolveResult:
+    """Least squares (or M-estimation with ``robust``) with GTSAM LM or GN.
+
+    ``robust`` is passed to :func:`graph.build`: an mEstimator (applied to loop closures)
+    or ``(mEstimator, mask)``.  ``cost`` is ``factor_graph.error(result)`` (½ convention,
+    robust if ``robust``, gauge factors included; they are ~0); ``extra["rbench_cost"]`` is
+    rbench's plain ½ Σ rᵀΩr at the result.
+    """
+    options = options or SolveOptions()
+    P0 = initial_poses(graph, options)
+    fg, values, info = G.build(graph, robust=robust, gauge=gauge, poses=P0)
+    rec = _Recorder(options.timeout_s)
+    if options.algorithm == "lm":
+        params = gtsam.LevenbergMarquardtParams()
+        Optimizer = gtsam.LevenbergMarquardtOptimizer
+        lambda0 = params.getlambdaInitial()
+    else:
+        params = gtsam.GaussNewtonParams()
+        Optimizer = gtsam.GaussNewtonOptimizer
+        lambda0 = 0.0
+    _configure(params, options)
+    params.iterationHook = rec
+    opt = Optimizer(fg, values, params)
+    rec.optimizer = opt
+    rec.start()
+    try:
+        result = opt.optimize()
+    except _Timeout:
+        result = opt.values()
+    solver_time = time.perf_counter() - rec.t0
+    cost = float(fg.error(result))
+    poses = G.poses_from_values(result, graph.dim, graph.n_poses)
+    status = _status(rec, params, options, cost)
+    extra: dict[str, Any] = {
+        "rbench_cost": G.rbench_cost(graph, poses),
+        "initial_cost": float(rec.rows[0][1]) if rec.rows else cost,
+        "gauge": info["gauge"], "gauge_vertices": info["gauge_vertices"].tolist(),
+        "gauge_error": float(sum(fg.at(int(s)).error(result) for s in info["gauge_slots"])),
+        "optimizer": Optimizer.__name__,
+        "linear_solver": "MULTIFRONTAL_CHOLESKY/COLAMD",
+    }
+    msg = {Status.TIMEOUT: f"timeout after {solver_time:.3f} s",
+           Status.FAILED: "GTSAM stopped without meeting its convergence test"}.get(status, "")
+    return SolveResult(
+        poses=poses, status=status, iterations=int(opt.iterations()),
+        solver_time_s=solver_time, cost=cost, weights=None, message=msg,
+        log=_log(rec, graph.n_edges, robust is not None, lambda0), extra=extra)
+
+
+# ----------------------------------------------------------------------------- GNC
+def _known_inlier_edges(graph: PoseGraph, known_inliers) -> np.ndarray:
+    """Edge indices declared inliers: ``"odometry"`` = every edge that is not a loop closure
+    (odometry and priors); ``None``/``"none"`` = no edge; else a bool mask or indices."""
+    if known_inliers is None or (isinstance(known_inliers, str) and known_inliers == "none"):
+        return np.zeros(0, np.int64)
+    if isinstance(known_inliers, str):
+        if known_inliers != "odometry":
+            raise ConfigError(f"known_inliers must be 'odometry', 'none', a mask or indices, "
+                              f"got {known_inliers!r}")
+        return np.flatnonzero(~graph.loop_mask)
+    k = np.asarray(known_inliers)
+    if k.dtype == bool:
+        if k.shape != (graph.n_edges,):
+            raise ConfigError(f"known_inliers mask has shape {k.shape}, expected "
+                              f"({graph.n_edges},)")
+        return np.flatnonzero(k)
+    return np.unique(k.astype(np.int64))
+
+
+_LOSSES = {"TLS": "TLS", "GM": "GM"}
+
+
+def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str = "TLS",
+              barc_sq: float | None = None, known_inliers="odometry", *,
+              max_outer_iterations: int | None = None, gauge: str = "prior") -> SolveResult:
+    """Graduated non-convexity with ``gtsam.GncLMOptimizer``.
+
+    Parameters
+    ----------
+    loss : {"TLS", "GM"}
+    barc_sq : float, optional
+        ``setInlierCostThresholds(barc_sq)`` -- a threshold on the factor error ½x² (so
+        c̄ = √(2·barc_sq) in σ units); default GTSAM's ½·χ²⁻¹(0.99, d).
+    known_inliers : "odometry", "none", bool mask or edge indices
+        Edges whose weight is fixed at 1; gauge factors are always known inliers.
+    max_outer_iterations : int, optional
+        GNC outer iterations (GTSAM default 100).
+
+    ``options`` configure the inner LM (max_iterations, rel_cost_tol); ``timeout_s`` is
+    checked after every inner iteration (on timeout the initial poses are returned).
+
+    Returns a :class:`SolveResult` with ``weights`` per edge, ``iterations`` = GNC outer
+    iterations (inner LM runs after the initial least-squares run), ``cost`` = the final
+    weighted cost Σ w u (½ convention), and in ``extra``: ``inner_iterations`` (total),
+    ``runs`` (inner iterations and final cost per LM run), ``barc_sq``, ``l2_cost``.
+    """
+    options = options or SolveOptions()
+    if loss not in _LOSSES:
+        raise ConfigError(f"loss must be 'TLS' or 'GM', got {loss!r}")
+    P0 = initial_poses(graph, options)
+    fg, values, info = G.build(graph, gauge=gauge, poses=P0)
+    if gauge == "equality":
+        raise ConfigError("GncLMOptimizer needs noise-model factors; use gauge='prior'")
+    edge_slots = info["edge_slots"]
+    inl_edges = _known_inlier_edges(graph, known_inliers)
+    slots = np.union1d(edge_slots[inl_edges], info["gauge_slots"]).astype(int).tolist()
+
+    base = gtsam.LevenbergMarquardtParams()
+    _configure(base, options)
+    rec = _Recorder(options.timeout_s)
+    base.iterationHook = rec
+    params = gtsam.GncLMParams(base)
+    params.setLossType(getattr(gtsam.GncLossType, _LOSSES[loss]))
+    if slots:
+        params.setKnownInliers(slots)
+    if max_outer_iterations is not None:
+        params.maxIterations = int(max_outer_iterations)   # setMaxIterations prints a warning
+    opt = gtsam.GncLMOptimizer(fg, values, params)
+    if barc_sq is not None:
+        opt.setInlierCostThresholds(float(barc_sq))
+    rec.start()
+    try:
+        result = opt.optimize()
+    except _Timeout:
+        result = None
+    solver_time = time.perf_counter() - rec.t0
+
+    runs: list[dict[str, float]] = []
+    for it, _, after, _, _ in rec.rows:
+        if it == 1 or not runs:
+            runs.append({"iterations": 0, "cost": float("nan")})
+        runs[-1]["iterations"] = it
+        runs[-1]["cost"] = after
+    outer = max(len(runs) - 1, 0)
+    thresholds = np.asarray(opt.getInlierCostThresholds(), dtype=float).ravel()
+    extra: dict[str, Any] = {
+        "loss": loss, "inner_iterations": int(sum(r["iterations"] for r in runs)),
+        "runs": runs, "barc_sq": float(thresholds[0]) if thresholds.size else None,
+        "known_inlier_edges": int(inl_edges.size), "gauge": info["gauge"],
+        "gauge_vertices": info["gauge_vertices"].tolist(),
+    }
+    if result is None:
+        return SolveResult(poses=P0.copy(), status=Status.TIMEOUT, iterations=outer,
+                           solver_time_s=solver_time, cost=float("nan"), weights=None,
+                           message=f"timeout after {solver_time:.3f} s", extra=extra)
+    w_all = np.asarray(opt.getWeights(), dtype=float)
+    u = G.edge_errors(fg, result, range(fg.size()))
+    cost = float(np.dot(w_all, u))
+    poses = G.poses_from_values(result, graph.dim, graph.n_poses)
+    extra["l2_cost"] = G.rbench_cost(graph, poses)
+    if not np.isfinite(cost):
+        status = Status.DIVERGED
+    elif outer >= params.maxIterations:
+        status = Status.MAX_ITERATIONS
+    else:
+        status = Status.CONVERGED
+    return SolveResult(poses=poses, status=status, iterations=outer,
+                       solver_time_s=solver_time, cost=cost, weights=w_all[edge_slots],
+                       extra=extra)

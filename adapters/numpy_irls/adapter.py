@@ -1,0 +1,147 @@
+"""The NumPy back-end behind rbench's adapter interface: the reference implementation of
+every method (IRLS with any canonical kernel inside GN/LM, GNC-TLS and GNC-GM)."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from rbench import gnc
+from rbench.adapter import Availability, SolveOptions, SolveResult, Status
+from rbench.errors import ConfigError
+from rbench.methods import MethodSpec
+from rbench.model import EdgeKind, PoseGraph
+
+from .solver import LoopResult, Problem, least_squares
+
+
+class NumpyAdapter:
+    """``--adapter numpy``."""
+
+    name = "numpy"
+
+    def available(self) -> Availability:
+        import numpy
+        import scipy
+
+        from .linsolve import available_backends
+
+        return Availability(True, "", {"numpy": numpy.__version__, "scipy": scipy.__version__,
+                                       "linear_solvers": ",".join(available_backends())})
+
+    def supports(self, method: MethodSpec) -> bool | str:
+        from rbench.kernels import KERNELS
+
+        if method.kernel not in KERNELS:
+            return f"unknown kernel {method.kernel!r}"
+        return True
+
+    def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
+        ok = self.supports(method)
+        if ok is not True:
+            raise ConfigError(str(ok))
+        if options.residual != "log":
+            raise ConfigError("the NumPy engine's g2o residual convention is not implemented yet")
+        t0 = time.perf_counter()
+        deadline = None if options.timeout_s is None else t0 + options.timeout_s
+        x0 = graph.poses
+        if options.initial == "ground-truth":
+            if graph.ground_truth is None:
+                raise ConfigError(f"{graph.name} has no ground truth to start from")
+            x0 = graph.ground_truth
+        prob = Problem.from_graph(graph, options.linear_solver)
+        robust = (graph.kind == EdgeKind.LOOP) if method.robustify == "loops" \
+            else np.ones(graph.n_edges, bool)
+        kernel = method.make_kernel(graph.tangent_dim)
+        if method.strategy == "gnc":
+            res, extra = _gnc(prob, x0, robust, kernel, method, options, deadline, t0)
+        else:
+            res = least_squares(prob, x0, _irls_weigh(kernel, robust), options,
+                                deadline=deadline, t0=t0)
+            extra = {}
+        extra["linear_solver"] = prob.linear.backend
+        return SolveResult(poses=res.poses, status=res.status, iterations=res.iterations,
+                           solver_time_s=time.perf_counter() - t0, cost=res.cost,
+                           weights=res.weights, message=res.message, log=tuple(res.log),
+                           extra=extra)
+
+
+def _irls_weigh(kernel, robust: np.ndarray):
+    """Per-edge GTSAM-convention cost and IRLS weight: the kernel on robust edges, L2 on
+    the others."""
+    def weigh(x2):
+        terms = 0.5 * x2.copy()
+        w = np.ones_like(x2)
+        if np.any(robust):
+            rho = kernel.rho(x2[robust])
+            terms[robust] = 0.5 * rho[0]
+            w[robust] = rho[1]
+        return terms, w
+    return weigh
+
+
+def _fixed_weigh(w_fixed: np.ndarray):
+    def weigh(x2):
+        return 0.5 * w_fixed * x2, w_fixed
+    return weigh
+
+
+def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
+         deadline, t0) -> tuple[LoopResult, dict]:
+    """GNC outer loop.  ``warm``: least squares first, then each outer iteration runs
+    ``gnc_inner_iterations`` LM/GN iterations from the previous estimate; ``gtsam``: GTSAM's
+    schedule -- mu0 from the initial values and every inner solve restarting from them."""
+    loss = "tls" if method.kernel == "tls" else "gm"
+    cbar2 = float(kernel.threshold) ** 2
+    n_e = prob.edge_i.shape[0]
+    ones = np.ones(n_e)
+    log: list = []
+    iterations = 0
+    if method.gnc_schedule == "gtsam":
+        start = np.asarray(x0, float)
+        base = least_squares(prob, start, _fixed_weigh(ones), opts, deadline=deadline, t0=t0)
+        x2_mu = prob.x2(start)            # GTSAM: mu0 from the initial values
+    else:
+        base = least_squares(prob, x0, _fixed_weigh(ones), opts, deadline=deadline, t0=t0)
+        x2_mu = prob.x2(base.poses)
+    iterations += base.iterations
+    log += base.log
+    mu = gnc.initial_mu(loss, x2_mu[robust], cbar2)
+    if mu is None:                         # every residual already inside the threshold
+        return base, {"gnc_outer_iterations": 0, "gnc_mu_final": None}
+    X, damping = base.poses, base.damping
+    w = ones.copy()
+    res = base
+    prev_cost = np.inf
+    outer = 0
+    status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
+    for outer in range(1, method.gnc_max_outer + 1):
+        x2 = prob.x2(X)
+        w = ones.copy()
+        w[robust] = gnc.weights(loss, x2[robust], mu, cbar2)
+        if method.gnc_schedule == "gtsam":
+            res = least_squares(prob, x0, _fixed_weigh(w), opts, deadline=deadline, t0=t0,
+                                it_offset=iterations)
+        else:
+            res = least_squares(prob, X, _fixed_weigh(w), opts,
+                                max_iterations=method.gnc_inner_iterations, deadline=deadline,
+                                t0=t0, damping=damping, it_offset=iterations)
+        iterations += res.iterations
+        log += res.log
+        X, damping = res.poses, res.damping
+        if res.status in (Status.FAILED, Status.DIVERGED, Status.TIMEOUT):
+            status, message = res.status, f"GNC inner solve: {res.message}"
+            break
+        cost = float(np.sum(w * prob.x2(X)))
+        mu_used = mu
+        if gnc.converged(loss, w[robust], mu_used):
+            status, message = Status.CONVERGED, "GNC weights converged"
+            break
+        if np.isfinite(prev_cost) and abs(prev_cost - cost) <= 1e-5 * max(cost, 1e-300):
+            status, message = Status.CONVERGED, "GNC weighted cost converged"
+            break
+        prev_cost = cost
+        mu = gnc.update_mu(loss, mu, method.gnc_step)
+    final_cost = float(0.5 * np.sum(w * prob.x2(X)))
+    out = LoopResult(X, status, iterations, final_cost, w, message, log, damping)
+    return out, {"gnc_outer_iterations": outer, "gnc_mu_final": mu}

@@ -1,0 +1,177 @@
+"""Gauss-Newton / Levenberg-Marquardt on the manifold with per-edge robust weights.
+
+One loop serves plain least squares, IRLS with a robust kernel (weights recomputed at every
+linearization from the current residuals) and the inner solves of GNC (weights held fixed).
+The caller supplies ``weigh(x2) -> (cost_terms, w)``: the per-edge cost in GTSAM's 1/2
+convention and the IRLS weight, both functions of the squared whitened residual
+``x2 = r^T Omega r``.
+
+Levenberg-Marquardt: Marquardt's scaled damping ``H + lambda diag(H)`` with Nielsen's
+update of lambda from the gain ratio (Madsen, Nielsen, Tingleff, "Methods for non-linear
+least squares problems", 2004, sec. 3.2).  Steps are accepted when the robust cost
+decreases.  Stopping: relative cost decrease of an accepted step below ``rel_cost_tol``,
+step infinity norm below ``step_tol``, the iteration cap, the deadline, or a non-finite
+cost.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import numpy as np
+
+from rbench import lie
+from rbench.adapter import IterationRecord, SolveOptions, Status
+
+from .linearize import linearize, residuals, retract
+from .linsolve import NotPositiveDefinite, SPDSolver
+from .normal_equations import Pattern, assemble, build_pattern, free_index
+
+Weigh = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclasses.dataclass
+class Problem:
+    """A pose graph prepared for solving (arrays only)."""
+
+    dim: int
+    edge_i: np.ndarray
+    edge_j: np.ndarray
+    measurements: np.ndarray
+    information: np.ndarray
+    var: np.ndarray                     # free-variable index per vertex, -1 if fixed
+    linear: SPDSolver
+    patterns: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def from_graph(cls, graph, linear_solver: str = "auto") -> "Problem":
+        fixed = graph.fixed if graph.fixed.size else np.array([0])
+        return cls(graph.dim, graph.edge_i, graph.edge_j, graph.measurements,
+                   graph.information, free_index(graph.n_poses, fixed), SPDSolver(linear_solver))
+
+    @property
+    def d(self) -> int:
+        return lie.tangent_size(self.dim)
+
+    def x2(self, poses: np.ndarray) -> np.ndarray:
+        r = residuals(self.dim, poses, self.edge_i, self.edge_j, self.measurements)
+        return np.einsum("ei,eij,ej->e", r, self.information, r)
+
+    def pattern(self, active: np.ndarray) -> Pattern:
+        """Pattern for the active edge set (cached; re-built when the set changes)."""
+        key = np.packbits(active).tobytes()
+        p = self.patterns.get(key)
+        if p is None:
+            if len(self.patterns) > 8:
+                self.patterns.clear()
+            p = self.patterns[key] = build_pattern(self.var, self.edge_i, self.edge_j,
+                                                   np.flatnonzero(active), self.d)
+        return p
+
+
+@dataclasses.dataclass
+class LoopResult:
+    poses: np.ndarray
+    status: Status
+    iterations: int
+    cost: float
+    weights: np.ndarray
+    message: str
+    log: list
+    damping: float
+
+
+def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOptions, *,
+                  max_iterations: int | None = None, deadline: float | None = None,
+                  t0: float | None = None, damping: float = 1e-4,
+                  it_offset: int = 0) -> LoopResult:
+    """Minimize ``sum cost_terms`` from ``poses0`` (see module doc)."""
+    t0 = time.perf_counter() if t0 is None else t0
+    max_it = opts.max_iterations if max_iterations is None else max_iterations
+    lm = opts.algorithm == "lm"
+    X = np.array(poses0, dtype=float)
+    x2 = prob.x2(X)
+    terms, w = weigh(x2)
+    cost = float(terms.sum())
+    lam, nu = (damping if lm else 0.0), 2.0
+    log: list[IterationRecord] = []
+    status, message = Status.MAX_ITERATIONS, f"reached {max_it} iterations"
+    if not np.isfinite(cost):
+        return LoopResult(X, Status.DIVERGED, 0, cost, w, "initial cost is not finite", log, lam)
+    it = 0
+    for it in range(1, max_it + 1):
+        r, Ji, Jj = linearize(prob.dim, X, prob.edge_i, prob.edge_j, prob.measurements)
+        active = w > 0.0
+        p = prob.pattern(active)
+        a = p.edges
+        W = w[a, None, None] * prob.information[a]
+        H, g = assemble(p, r[a], Ji[a], Jj[a], W)
+        h_diag = H.data[p.diag_slots].copy()
+        # a free vertex that no active edge touches (all its edges weighted 0) stays put
+        h_diag[h_diag == 0.0] = 1.0
+        H.data[p.diag_slots] = h_diag
+        diag = np.maximum(h_diag, 1e-12 * float(h_diag.max(initial=1.0)))
+        accepted, step = False, 0.0
+        while True:
+            if lm:
+                H.data[p.diag_slots] = h_diag + lam * diag
+            try:
+                dx = prob.linear.solve(H, -g)
+            except NotPositiveDefinite as exc:
+                if lm and lam < 1e12:
+                    lam, nu = lam * nu, nu * 2.0
+                    continue
+                status, message = Status.FAILED, f"normal equations not positive definite: {exc}"
+                break
+            delta = np.zeros((X.shape[0], prob.d))
+            free = prob.var >= 0
+            delta[free] = dx.reshape(-1, prob.d)
+            X_new = retract(prob.dim, X, delta)
+            x2_new = prob.x2(X_new)
+            terms_new, w_new = weigh(x2_new)
+            cost_new = float(terms_new.sum())
+            step = float(np.max(np.abs(dx))) if dx.size else 0.0
+            if not lm:
+                accepted = np.isfinite(cost_new)
+                break
+            pred = 0.5 * float(dx @ (lam * diag * dx - g))
+            gain = (cost - cost_new) / pred if pred > 0 else -1.0
+            if np.isfinite(cost_new) and cost_new < cost and gain > 0:
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+                nu = 2.0
+                accepted = True
+                break
+            lam, nu = lam * nu, nu * 2.0
+            if lam > 1e16 or step < opts.step_tol:
+                break
+        if status is Status.FAILED:
+            break
+        now = time.perf_counter() - t0
+        if accepted:
+            decrease = cost - cost_new
+            X, x2, w, cost = X_new, x2_new, w_new, cost_new
+        else:
+            decrease = 0.0
+        log.append(IterationRecord(it_offset + it, cost, step if accepted else 0.0, lam,
+                                   int(np.count_nonzero(w > 0)), float(w.min(initial=1.0)),
+                                   float(w.mean()) if w.size else 1.0, now))
+        if not np.isfinite(cost):
+            status, message = Status.DIVERGED, "cost is not finite"
+            break
+        if not accepted:
+            status, message = Status.CONVERGED, "no step decreases the cost (LM damping maxed)"
+            break
+        if not lm and decrease < 0:
+            status, message = Status.DIVERGED, "Gauss-Newton step increased the cost"
+            break
+        if cost == 0.0 or abs(decrease) <= opts.rel_cost_tol * cost:
+            status, message = Status.CONVERGED, "relative cost decrease below tolerance"
+            break
+        if step < opts.step_tol:
+            status, message = Status.CONVERGED, "step below tolerance"
+            break
+        if deadline is not None and time.perf_counter() > deadline:
+            status, message = Status.TIMEOUT, "time limit reached"
+            break
+    return LoopResult(X, status, it, cost, w, message, log, lam)

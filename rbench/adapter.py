@@ -1,0 +1,180 @@
+"""The one small interface every back-end implements, and plugin discovery.
+
+An adapter turns ``(PoseGraph, MethodSpec, SolveOptions)`` into a :class:`SolveResult` and
+does nothing else: no file I/O, no metrics, no storage.  Adapters are found through the
+``rbench.adapters`` entry-point group (rbench's own included, so third-party adapters use the
+same door); loading an entry point must not import the adapter's library -- that happens in
+``available()``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+from importlib import metadata
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from .errors import ConfigError, RbenchError
+from .methods import MethodSpec
+from .model import PoseGraph
+
+ENTRY_POINT_GROUP = "rbench.adapters"
+
+
+class Status(str, enum.Enum):
+    """How a solve ended.  Values are what users type and what the result store holds."""
+
+    CONVERGED = "converged"
+    MAX_ITERATIONS = "max-iterations"
+    DIVERGED = "diverged"
+    FAILED = "failed"
+    TIMEOUT = "timeout"
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveOptions:
+    """Options every adapter honours (where its library has the knob).
+
+    Attributes
+    ----------
+    algorithm : {"lm", "gn"}
+        Levenberg-Marquardt (default) or Gauss-Newton.
+    max_iterations : int
+        Cap on (inner) iterations.
+    rel_cost_tol : float
+        Stop when the relative cost decrease of an accepted step is below this.
+    step_tol : float
+        Stop when the step's infinity norm (tangent units: m, rad) is below this.
+    timeout_s : float or None
+        Wall-time limit of the solve, seconds; exceeded -> ``Status.TIMEOUT``.
+    initial : {"file", "ground-truth"}
+        Start from the graph's poses (default) or its ground truth.
+    residual : {"log", "g2o"}
+        Residual convention: rbench's ``Log(Z^-1 Xi^-1 Xj)`` or g2o's (plain SE(2)
+        coordinates; SE(3) translation + quaternion vector part).
+    linear_solver : {"auto", "cholmod", "scipy"}
+        Sparse solver of the NumPy engine.
+    """
+
+    algorithm: str = "lm"
+    max_iterations: int = 100
+    rel_cost_tol: float = 1e-6
+    step_tol: float = 1e-9
+    timeout_s: float | None = None
+    initial: str = "file"
+    residual: str = "log"
+    linear_solver: str = "auto"
+
+    def __post_init__(self):
+        choices = {"algorithm": ("lm", "gn"), "initial": ("file", "ground-truth"),
+                   "residual": ("log", "g2o"), "linear_solver": ("auto", "cholmod", "scipy")}
+        for field, allowed in choices.items():
+            if getattr(self, field) not in allowed:
+                raise ConfigError(f"{field} must be one of {', '.join(allowed)}, "
+                                  f"got {getattr(self, field)!r}")
+        if self.max_iterations < 1:
+            raise ConfigError("max_iterations must be >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class IterationRecord:
+    """One line of a solver's iteration log."""
+
+    iteration: int
+    cost: float              # robust cost, GTSAM's 1/2 convention: sum 1/2 rho(x^2)
+    step_norm: float         # infinity norm of the accepted step (m, rad); 0 if rejected
+    damping: float           # LM lambda (0 for GN)
+    active_edges: int        # edges with non-zero weight in the normal equations
+    weight_min: float
+    weight_mean: float
+    time_s: float            # wall time since the solve started
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveResult:
+    """What an adapter returns: plain arrays and numbers, ready to become a record."""
+
+    poses: np.ndarray
+    status: Status
+    iterations: int
+    solver_time_s: float
+    cost: float
+    weights: np.ndarray | None = None
+    message: str = ""
+    log: tuple[IterationRecord, ...] = ()
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class Availability:
+    ok: bool
+    reason: str = ""
+    versions: dict[str, str] = dataclasses.field(default_factory=dict)
+
+
+@runtime_checkable
+class Adapter(Protocol):
+    """A back-end.  ``name`` is what ``--adapter`` takes."""
+
+    name: str
+
+    def available(self) -> Availability: ...
+
+    def supports(self, method: MethodSpec) -> bool | str: ...
+
+    def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult: ...
+
+
+class AdapterUnavailable(RbenchError):
+    def __init__(self, adapter: str, reason: str):
+        self.adapter, self.reason = adapter, reason
+        super().__init__(f"adapter {adapter!r} is unavailable: {reason}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadedAdapter:
+    name: str
+    package: str
+    obj: Adapter | None
+    error: str = ""
+
+
+def discover(entry_points=None) -> dict[str, LoadedAdapter]:
+    """All adapters registered under ``rbench.adapters``, loaded, sorted by name.  A
+    plugin that fails to load or does not implement :class:`Adapter` is returned with
+    ``obj=None`` and the reason, never raised."""
+    eps = entry_points if entry_points is not None else metadata.entry_points(group=ENTRY_POINT_GROUP)
+    out: dict[str, LoadedAdapter] = {}
+    for ep in sorted(eps, key=lambda e: e.name):
+        pkg = getattr(getattr(ep, "dist", None), "name", "") or ""
+        try:
+            factory = ep.load()
+            obj = factory() if isinstance(factory, type) or callable(factory) else factory
+        except Exception as exc:  # a broken plugin must not break rbench
+            out[ep.name] = LoadedAdapter(ep.name, pkg, None, f"failed to load: {exc!r}")
+            continue
+        if not isinstance(obj, Adapter):
+            out[ep.name] = LoadedAdapter(ep.name, pkg, None,
+                                         "does not implement rbench.adapter.Adapter")
+            continue
+        if obj.name != ep.name:
+            out[ep.name] = LoadedAdapter(ep.name, pkg, None,
+                                         f"entry point {ep.name!r} names adapter {obj.name!r}")
+            continue
+        out[ep.name] = LoadedAdapter(ep.name, pkg, obj)
+    return out
+
+
+def get_adapter(name: str, entry_points=None) -> Adapter:
+    """The adapter called ``name``, checked to be available."""
+    found = discover(entry_points)
+    if name not in found:
+        raise ConfigError(f"unknown adapter {name!r}; installed: {', '.join(found) or 'none'}")
+    la = found[name]
+    if la.obj is None:
+        raise AdapterUnavailable(name, la.error)
+    av = la.obj.available()
+    if not av.ok:
+        raise AdapterUnavailable(name, av.reason)
+    return la.obj

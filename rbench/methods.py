@@ -1,0 +1,112 @@
+"""A *method*: one canonical robust kernel with its threshold, plus a strategy.
+
+The same :class:`MethodSpec` is given to every adapter; the mapping layer turns it into each
+library's constructor.  Names as users type them: ``l2``, ``huber``, ``cauchy``, ...
+(plain IRLS / Levenberg-Marquardt with that kernel), and ``gnc-tls``, ``gnc-gm``
+(graduated non-convexity, Yang et al. RA-L 2020).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from .errors import ConfigError
+
+STRATEGIES = ("irls", "gnc")
+ROBUSTIFY = ("loops", "all")
+GNC_SCHEDULES = ("warm", "gtsam")
+GNC_KERNELS = ("tls", "geman-mcclure")
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodSpec:
+    """What to run.
+
+    Attributes
+    ----------
+    kernel : str
+        Canonical kernel name (see ``rbench.kernels.KERNELS``).
+    threshold : float or None
+        The kernel's parameter in its canonical units (sigma units; squared units for DCS's
+        Phi).  None: the kernel's default, or ``probability``.
+    probability : float or None
+        Alternatively a chi-square probability for the edge's dimension d: the threshold is
+        ``sqrt(chi2.ppf(p, d))`` (sigma units) or ``chi2.ppf(p, d)`` (squared units).
+    strategy : {"irls", "gnc"}
+        Plain iteratively reweighted least squares inside GN/LM, or GNC around it.
+    robustify : {"loops", "all"}
+        Edges the kernel applies to: loop closures only (odometry trusted, the default) or
+        every edge.  For GNC the non-robustified edges are the known inliers.
+    params : tuple of (name, value)
+        Extra kernel parameters (Barron's alpha, Tolerant's beta).
+    gnc_step : float
+        GNC control-parameter factor per outer iteration (paper and GTSAM: 1.4).
+    gnc_schedule : {"warm", "gtsam"}
+        "warm": each outer iteration continues from the previous estimate with a few
+        GN steps (rbench's default); "gtsam": GTSAM's exact schedule (every inner solve
+        restarts from the initial values), for like-for-like comparisons.
+    gnc_max_outer : int
+        Cap on GNC outer iterations.
+    gnc_inner_iterations : int
+        GN/LM iterations per outer iteration with the warm schedule.
+    """
+
+    kernel: str = "l2"
+    threshold: float | None = None
+    probability: float | None = None
+    strategy: str = "irls"
+    robustify: str = "loops"
+    params: tuple[tuple[str, float], ...] = ()
+    gnc_step: float = 1.4
+    gnc_schedule: str = "warm"
+    gnc_max_outer: int = 100
+    gnc_inner_iterations: int = 3
+
+    def __post_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise ConfigError(f"strategy must be one of {', '.join(STRATEGIES)}")
+        if self.robustify not in ROBUSTIFY:
+            raise ConfigError(f"robustify must be one of {', '.join(ROBUSTIFY)}")
+        if self.threshold is not None and self.probability is not None:
+            raise ConfigError("give a threshold or a probability, not both")
+        if self.probability is not None and not 0.0 < self.probability < 1.0:
+            raise ConfigError(f"probability must be in (0, 1), got {self.probability}")
+        if self.threshold is not None and not self.threshold > 0:
+            raise ConfigError(f"threshold must be positive, got {self.threshold}")
+        if self.strategy == "gnc":
+            if self.kernel not in GNC_KERNELS:
+                raise ConfigError(f"GNC is defined for {', '.join(GNC_KERNELS)}, not "
+                                  f"{self.kernel!r}")
+            if self.gnc_schedule not in GNC_SCHEDULES:
+                raise ConfigError(f"gnc_schedule must be one of {', '.join(GNC_SCHEDULES)}")
+            if not self.gnc_step > 1.0:
+                raise ConfigError("gnc_step must be > 1")
+            if self.gnc_max_outer < 1 or self.gnc_inner_iterations < 1:
+                raise ConfigError("gnc_max_outer and gnc_inner_iterations must be >= 1")
+        object.__setattr__(self, "params", tuple(sorted((str(k), float(v))
+                                                        for k, v in dict(self.params).items())))
+
+    @classmethod
+    def parse(cls, name: str, **kw) -> "MethodSpec":
+        """``"gnc-tls"`` / ``"gnc-gm"`` -> GNC; any other name -> IRLS with that kernel."""
+        aliases = {"gnc-gm": "geman-mcclure", "gm": "geman-mcclure", "gnc-tls": "tls"}
+        if name.startswith("gnc-"):
+            return cls(kernel=aliases.get(name, name[4:]), strategy="gnc", **kw)
+        return cls(kernel=aliases.get(name, name), **kw)
+
+    @property
+    def label(self) -> str:
+        k = "gm" if self.kernel == "geman-mcclure" else self.kernel
+        return f"gnc-{k}" if self.strategy == "gnc" else self.kernel
+
+    def make_kernel(self, dof: int):
+        """The canonical :class:`rbench.kernels.Kernel` for edges of dimension ``dof``."""
+        from .kernels import make_kernel
+
+        return make_kernel(self.kernel, self.threshold, probability=self.probability, dof=dof,
+                           **dict(self.params))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["params"] = dict(self.params)
+        return d
