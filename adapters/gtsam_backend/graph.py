@@ -15,26 +15,39 @@ Conventions, and why the built problem is rbench's problem bit for bit
   rbench (no permutation); Pose3 is ``(omega, rho)``, rotation first, so rows and columns are
   permuted by ``[3, 4, 5, 0, 1, 2]``.  ``factor.error = 1/2 r^T Omega r``.
 * Factor slots: edge ``e`` is slot ``e`` (edges are added first, in rbench order); gauge
-  factors follow.  :class:`BuildInfo`-style dict returned by :func:`build` records both.
+  factors follow; the dict returned by :func:`build` records both.
 
 Gauge
 -----
 The vertices in ``graph.fixed`` are held fixed, or vertex 0 when ``fixed`` is empty and the
 graph has no prior edges (a graph with priors is already anchored; nothing is added).
 
-``gauge="prior"`` (default) adds ``PriorFactorPose*(k, X_k)`` with an isotropic sigma of
-:data:`GAUGE_SIGMA` = 1e-8 (information 1e16).  Chosen by measurement (see the report in
-``tests/test_gtsam_backend.py::test_gauge_choices`` and the adapter notes): on INTEL, M3500
-and sphere2500 GTSAM LM with this prior reaches the same cost as a solve whose first pose
-is held exactly fixed (relative difference < 1e-9) and keeps pose 0 at its initial value to
-< 1e-12, in the same iterations as without any gauge; it is a noise-model factor, so GNC
-accepts it (as a known inlier).  The alternatives:
+``gauge="equality"`` (default) adds ``NonlinearEqualityPose*(k, X_k)``: the pose is held
+exactly (its linearization is a hard constraint; LM/GN solve it -- presumably GTSAM's
+``EliminatePreferCholesky`` switches to QR for the clique holding a constrained factor).
+Chosen by measurement (GTSAM 4.3.0 LM on INTEL-sesync, M3500, sphere2500; numbers below with
+relative tolerance 1e-15 unless said otherwise):
 
-* ``"equality"``: ``NonlinearEqualityPose*``: exact, but not a ``NoiseModelFactor``, so
-  ``GncLMOptimizer`` refuses the graph; under LM it behaves like the prior.
-* ``"constrained"``: ``PriorFactor`` with ``noiseModel.Constrained.All``: the multifrontal
-  Cholesky solver used by LM cannot factor a constrained (sigma = 0) model and fails.
-* ``"none"``: no gauge factor; LM's damping keeps the problem solvable, but pose 0 drifts.
+* ``"equality"``: pose 0 moves by exactly 0.0 under LM, GN and GNC (as a known inlier,
+  weight 1) -- it *is* the "first pose exactly fixed" problem.  Same iterations and time
+  per iteration as the prior gauge (M3500 6 it, sphere2500 6 it at rel tol 1e-6, times
+  within 1 %).
+* ``"prior"``: ``PriorFactorPose*(k, X_k)`` with isotropic sigma ``gauge_sigma``
+  (:data:`GAUGE_SIGMA` = 1e-8, information 1e16).  Reaches the same optimum to numerical
+  resolution: cost within 4e-12 relative of the equality solve (INTEL 3.9e-12, M3500
+  4.1e-12, sphere2500 1e-15), poses within 1e-6 / 5e-6 / 6e-13.  The 2D optima are flat to
+  that level: sigmas 1e-2 .. 1e-10 all land 1e-6 .. 8e-6 from the equality solution, and the
+  gradient at poses 1..n-1 is the same size for prior and equality solutions (2e-4 vs
+  1.3e-4 INTEL, 3.6e-4 vs 4.7e-4 M3500, 1e-5 both sphere2500; initially 1e2 .. 1e4).  Pose 0
+  is held to < 1e-20 with sigma 1e-8 (2e-9 with 1e-2, 2e-13 with 1e-4).  Kept as the
+  fallback for code that needs every factor to be a ``NoiseModelFactor``.
+* ``"constrained"``: ``PriorFactor`` with ``noiseModel.Constrained.All``: identical to
+  ``"equality"`` under LM/GN (same linearization), **but not under GNC**: GNC rebuilds each
+  noise model as ``Gaussian.Information(w * information)``, which loses the constraint --
+  pose 0 drifted by 0.47 m (manhattan2d, 200 poses) and 1.2e-2 (INTEL-carlone).
+  :func:`solve.solve_gnc` refuses it.
+* ``"none"``: no gauge factor; LM's damping keeps the problem solvable, but pose 0 drifts
+  (8e-2 .. 23 m) and LM stops a little earlier (cost 2e-11 relative higher on INTEL).
 """
 from __future__ import annotations
 
@@ -48,10 +61,10 @@ from rbench import lie
 from rbench.errors import ConfigError
 from rbench.model import EdgeKind, PoseGraph
 
-__all__ = ["GAUGES", "GAUGE_SIGMA", "POSE3_PERM", "build", "gauge_vertices",
+__all__ = ["GAUGES", "GAUGE_SIGMA", "POSE3_PERM", "build", "edge_errors", "gauge_vertices",
            "gtsam_information", "initial_values", "poses_from_values", "rbench_cost"]
 
-GAUGES = ("prior", "equality", "constrained", "none")
+GAUGES = ("equality", "prior", "constrained", "none")
 #: Isotropic sigma (metres and radians) of the ``"prior"`` gauge factor.
 GAUGE_SIGMA = 1e-8
 #: rbench tangent index of each GTSAM Pose3 tangent index: GTSAM ``(omega, rho)``.
@@ -147,7 +160,7 @@ def _robust_mask(graph: PoseGraph, robust) -> tuple[Any, np.ndarray]:
     return mest, mask
 
 
-def build(graph: PoseGraph, *, robust=None, gauge: str = "prior",
+def build(graph: PoseGraph, *, robust=None, gauge: str = "equality",
           poses: np.ndarray | None = None, gauge_sigma: float = GAUGE_SIGMA) -> tuple["gtsam.NonlinearFactorGraph",
                                                      "gtsam.Values", dict]:
     """The GTSAM factor graph, initial values and slot bookkeeping of ``graph``.
@@ -158,10 +171,12 @@ def build(graph: PoseGraph, *, robust=None, gauge: str = "prior",
     robust : None, mEstimator, or (mEstimator, mask)
         Wrap the noise of the masked edges (default: loop closures) in
         ``noiseModel.Robust.Create(mEstimator, gaussian)``.
-    gauge : {"prior", "equality", "constrained", "none"}
+    gauge : {"equality", "prior", "constrained", "none"}
         How the gauge vertices (:func:`gauge_vertices`) are held (module docstring).
     poses : array, optional
         Initial values (default ``graph.poses``); the gauge holds these values.
+    gauge_sigma : float
+        Sigma of the ``"prior"`` gauge.
 
     Returns
     -------

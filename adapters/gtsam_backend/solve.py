@@ -20,9 +20,13 @@ copy and ``localCoordinates`` of all values inside the timed region); for robust
 ``weight_min``/``weight_mean`` are NaN and ``active_edges`` is the edge count.
 
 Status: ``CONVERGED`` when GTSAM's own ``checkConvergence`` holds for the last iteration
-(this includes LM giving up at its lambda bound, when the error no longer changes),
-``MAX_ITERATIONS`` when the cap was hit first, ``TIMEOUT``, or ``DIVERGED`` when the
-error is not finite.
+(this includes LM giving up at its lambda bound after at least one accepted step; the
+message says so), ``MAX_ITERATIONS`` when the cap was hit first, ``TIMEOUT``, ``DIVERGED``
+when the error is not finite, ``FAILED`` when GTSAM raised (GN's
+``IndeterminateSystemException``; the last iterate is returned) or LM took no step at all
+(GTSAM would call that converged: on INTEL-carlone, whose edge 160 has an information
+eigenvalue of 2.7e12, every Cholesky at the initial values is declared indeterminate and
+LM raises lambda to its bound without moving).
 """
 from __future__ import annotations
 
@@ -90,17 +94,28 @@ class _Recorder:
             raise _Timeout()
 
 
-def _status(rec: _Recorder, params, options: SolveOptions, final_error: float) -> Status:
+def _status(rec: _Recorder, params, options: SolveOptions, final_error: float,
+            opt=None) -> tuple[Status, str]:
     if rec.timed_out:
-        return Status.TIMEOUT
+        return Status.TIMEOUT, f"timeout after {rec.rows[-1][4]:.3f} s"
     if not np.isfinite(final_error):
-        return Status.DIVERGED
+        return Status.DIVERGED, "the error is not finite"
     if not rec.rows:
-        return Status.CONVERGED       # initial error <= errorTol (exactly 0)
+        return Status.CONVERGED, ""       # initial error <= errorTol (exactly 0)
+    gave_up = (isinstance(params, gtsam.LevenbergMarquardtParams) and opt is not None
+               and opt.lambda_() >= params.getlambdaUpperBound())
+    if gave_up and opt.iterations() == 0:
+        # GTSAM counts this as converged (the error did not change), but no step was taken:
+        # every linear solve failed (e.g. IndeterminateSystemException) or increased the error
+        return Status.FAILED, ("LM took no step: lambda reached its upper bound "
+                               f"({params.getlambdaUpperBound():g}) at the initial values")
     it, before, after = rec.rows[-1][:3]
+    msg = "LM stopped at its lambda upper bound" if gave_up else ""
     if gtsam.checkConvergence(params, before, after):
-        return Status.CONVERGED
-    return Status.MAX_ITERATIONS if it >= options.max_iterations else Status.FAILED
+        return Status.CONVERGED, msg
+    if it >= options.max_iterations:
+        return Status.MAX_ITERATIONS, msg
+    return Status.FAILED, msg or "GTSAM stopped without meeting its convergence test"
 
 
 def _log(rec: _Recorder, m: int, robust: bool, lambda0: float) -> tuple[IterationRecord, ...]:
@@ -114,7 +129,7 @@ def _log(rec: _Recorder, m: int, robust: bool, lambda0: float) -> tuple[Iteratio
 
 
 def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, robust=None,
-                        *, gauge: str = "prior") -> SolveResult:
+                        *, gauge: str = "equality") -> SolveResult:
     """Least squares (or M-estimation with ``robust``) with GTSAM LM or GN.
 
     ``robust`` is passed to :func:`graph.build`: an mEstimator (applied to loop closures)
@@ -139,14 +154,19 @@ def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, r
     opt = Optimizer(fg, values, params)
     rec.optimizer = opt
     rec.start()
+    error = ""
     try:
         result = opt.optimize()
     except _Timeout:
         result = opt.values()
+    except RuntimeError as exc:        # e.g. GN's IndeterminateSystemException
+        result, error = opt.values(), " ".join(str(exc).split())[:300]
     solver_time = time.perf_counter() - rec.t0
     cost = float(fg.error(result))
     poses = G.poses_from_values(result, graph.dim, graph.n_poses)
-    status = _status(rec, params, options, cost)
+    status, msg = _status(rec, params, options, cost, opt)
+    if error:
+        status, msg = Status.FAILED, f"GTSAM raised: {error}"
     extra: dict[str, Any] = {
         "rbench_cost": G.rbench_cost(graph, poses),
         "initial_cost": float(rec.rows[0][1]) if rec.rows else cost,
@@ -155,8 +175,6 @@ def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, r
         "optimizer": Optimizer.__name__,
         "linear_solver": "MULTIFRONTAL_CHOLESKY/COLAMD",
     }
-    msg = {Status.TIMEOUT: f"timeout after {solver_time:.3f} s",
-           Status.FAILED: "GTSAM stopped without meeting its convergence test"}.get(status, "")
     return SolveResult(
         poses=poses, status=status, iterations=int(opt.iterations()),
         solver_time_s=solver_time, cost=cost, weights=None, message=msg,
@@ -188,7 +206,7 @@ _LOSSES = {"TLS": "TLS", "GM": "GM"}
 
 def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str = "TLS",
               barc_sq: float | None = None, known_inliers="odometry", *,
-              max_outer_iterations: int | None = None, gauge: str = "prior") -> SolveResult:
+              max_outer_iterations: int | None = None, gauge: str = "equality") -> SolveResult:
     """Graduated non-convexity with ``gtsam.GncLMOptimizer``.
 
     Parameters
@@ -215,8 +233,9 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         raise ConfigError(f"loss must be 'TLS' or 'GM', got {loss!r}")
     P0 = initial_poses(graph, options)
     fg, values, info = G.build(graph, gauge=gauge, poses=P0)
-    if gauge == "equality":
-        raise ConfigError("GncLMOptimizer needs noise-model factors; use gauge='prior'")
+    if gauge == "constrained":
+        raise ConfigError("gauge='constrained' does not hold under GNC (GNC rebuilds the noise "
+                          "model as a plain Gaussian); use 'equality' or 'prior'")
     edge_slots = info["edge_slots"]
     inl_edges = _known_inlier_edges(graph, known_inliers)
     slots = np.union1d(edge_slots[inl_edges], info["gauge_slots"]).astype(int).tolist()
@@ -235,10 +254,13 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
     if barc_sq is not None:
         opt.setInlierCostThresholds(float(barc_sq))
     rec.start()
+    error = ""
     try:
         result = opt.optimize()
     except _Timeout:
-        result = None
+        result, error = None, "timeout"
+    except RuntimeError as exc:
+        result, error = None, " ".join(str(exc).split())[:300]
     solver_time = time.perf_counter() - rec.t0
 
     runs: list[dict[str, float]] = []
@@ -256,9 +278,12 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         "gauge_vertices": info["gauge_vertices"].tolist(),
     }
     if result is None:
-        return SolveResult(poses=P0.copy(), status=Status.TIMEOUT, iterations=outer,
-                           solver_time_s=solver_time, cost=float("nan"), weights=None,
-                           message=f"timeout after {solver_time:.3f} s", extra=extra)
+        timeout = error == "timeout"
+        return SolveResult(poses=P0.copy(), status=Status.TIMEOUT if timeout else Status.FAILED,
+                           iterations=outer, solver_time_s=solver_time, cost=float("nan"),
+                           weights=None, extra=extra,
+                           message=(f"timeout after {solver_time:.3f} s" if timeout
+                                    else f"GTSAM raised: {error}"))
     w_all = np.asarray(opt.getWeights(), dtype=float)
     u = G.edge_errors(fg, result, range(fg.size()))
     cost = float(np.dot(w_all, u))

@@ -66,34 +66,49 @@ def _se2_adjoint_inv(T: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- SE(3)
 
 
+def _outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[:, :, None] * b[:, None, :]
+
+
 def _so3_jr_inv(w: np.ndarray) -> np.ndarray:
-    """Inverse right Jacobian of SO(3): ``I + W/2 + D W^2``, ``D = (1 - (t/2)cot(t/2))/t^2``."""
-    th = np.linalg.norm(w, axis=-1)
+    """Inverse right Jacobian of SO(3): ``I + W/2 + D W^2``, ``D = (1 - (t/2)cot(t/2))/t^2``,
+    with ``W^2 = w w^T - t^2 I``."""
+    th2 = np.einsum("ki,ki->k", w, w)
+    th = np.sqrt(th2)
     small = th < 1e-4
     ts = np.where(small, 1.0, th)
-    D = np.where(small, 1 / 12 + th * th / 720 + th ** 4 / 30240,
+    D = np.where(small, 1 / 12 + th2 / 720 + th2 * th2 / 30240,
                  (1.0 - 0.5 * ts / np.tan(0.5 * ts)) / (ts * ts))
-    W = lie.hat3(w)
-    return np.eye(3) + 0.5 * W + D[:, None, None] * (W @ W)
+    out = 0.5 * lie.hat3(w) + D[:, None, None] * _outer(w, w)
+    out += (1.0 - D * th2)[:, None, None] * np.eye(3)
+    return out
 
 
 def _se3_q(rho: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Barfoot's ``Q(rho, phi)`` block of the SE(3) left Jacobian."""
-    th = np.linalg.norm(w, axis=-1)
+    """Barfoot's ``Q(rho, phi)`` block of the SE(3) left Jacobian,
+    ``Q = P/2 + c1 (WP + PW + WPW) + c2 (W^2 P + P W^2 - 3 WPW) + c3 (WPW^2 + W^2 PW)``,
+    evaluated without matrix products through ``[a]x[b]x = b a^T - (a.b) I``:
+    ``WPW = -(w.rho) W`` and the other products reduce to outer products of w, rho and
+    ``W rho``."""
+    th2 = np.einsum("ki,ki->k", w, w)
+    th = np.sqrt(th2)
     small = th < 0.05
     t = np.where(small, 1.0, th)
-    t2 = th * th
-    c1 = np.where(small, 1 / 6 - t2 / 120 + t2 * t2 / 5040, (t - np.sin(t)) / t ** 3)
-    c2 = np.where(small, 1 / 24 - t2 / 720 + t2 * t2 / 40320,
+    c1 = np.where(small, 1 / 6 - th2 / 120 + th2 * th2 / 5040, (t - np.sin(t)) / t ** 3)
+    c2 = np.where(small, 1 / 24 - th2 / 720 + th2 * th2 / 40320,
                   (t * t + 2 * np.cos(t) - 2) / (2 * t ** 4))
-    c3 = np.where(small, 1 / 120 - t2 / 2520 + t2 * t2 / 120960,
+    c3 = np.where(small, 1 / 120 - th2 / 2520 + th2 * th2 / 120960,
                   (2 * t - 3 * np.sin(t) + t * np.cos(t)) / (2 * t ** 5))
-    P, W = lie.hat3(rho), lie.hat3(w)
-    WP, PW = W @ P, P @ W
-    WPW = WP @ W
-    return (0.5 * P + c1[:, None, None] * (WP + PW + WPW)
-            + c2[:, None, None] * (W @ WP + PW @ W - 3 * WPW)
-            + c3[:, None, None] * (WPW @ W + W @ WPW))
+    wr = np.einsum("ki,ki->k", w, rho)
+    W = lie.hat3(w)
+    Wr = np.cross(w, rho)
+    c = lambda v: v[:, None, None]  # noqa: E731
+    out = 0.5 * lie.hat3(rho)
+    out += c(c1) * (_outer(rho, w) + _outer(w, rho) - c(wr) * W)
+    out += c(c2) * (_outer(Wr, w) - _outer(w, Wr) + c(wr) * W)
+    out += c(-2.0 * c3 * wr) * _outer(w, w)
+    out += c(-2.0 * c1 * wr + 2.0 * c3 * wr * th2) * np.eye(3)
+    return out
 
 
 def _se3_jr_inv(r: np.ndarray) -> np.ndarray:
@@ -129,16 +144,26 @@ def residuals(dim: int, poses: np.ndarray, edge_i, edge_j, measurements) -> np.n
     return lie.log(dim, lie.between(dim, measurements, T))
 
 
-def linearize(dim: int, poses: np.ndarray, edge_i, edge_j, measurements):
-    """Residuals ``(m, d)`` and Jacobians ``J_i, J_j`` ``(m, d, d)`` w.r.t. right
-    perturbations of ``X_i`` and ``X_j``."""
+def relative_and_residuals(dim: int, poses: np.ndarray, edge_i, edge_j, measurements):
+    """``T = Xi^-1 Xj`` and ``r = Log(Z^-1 T)`` for every edge."""
     T = lie.between(dim, poses[edge_i], poses[edge_j])
-    r = lie.log(dim, lie.between(dim, measurements, T))
+    return T, lie.log(dim, lie.between(dim, measurements, T))
+
+
+def jacobians(dim: int, T: np.ndarray, r: np.ndarray):
+    """``J_i, J_j`` ``(m, d, d)`` from the relative poses and residuals."""
     if dim == 2:
         Jinv, Adi = _se2_jr_inv(r), _se2_adjoint_inv(T)
     else:
         Jinv, Adi = _se3_jr_inv(r), _se3_adjoint_inv(T)
-    return r, -Jinv @ Adi, Jinv
+    return -Jinv @ Adi, Jinv
+
+
+def linearize(dim: int, poses: np.ndarray, edge_i, edge_j, measurements):
+    """Residuals ``(m, d)`` and Jacobians ``J_i, J_j`` ``(m, d, d)`` w.r.t. right
+    perturbations of ``X_i`` and ``X_j``."""
+    T, r = relative_and_residuals(dim, poses, edge_i, edge_j, measurements)
+    return (r, *jacobians(dim, T, r))
 
 
 def retract(dim: int, poses: np.ndarray, delta: np.ndarray) -> np.ndarray:

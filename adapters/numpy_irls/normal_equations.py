@@ -24,7 +24,7 @@ class Pattern:
     d: int                      # tangent dimension
     indptr: np.ndarray
     indices: np.ndarray
-    slots: np.ndarray           # (k, 4, d, d) position in H.data of each block entry, -1 unused
+    slots: np.ndarray           # (k, 4, d, d) position in H.data of each block entry; nnz = unused
     edges: np.ndarray           # (k,) edge indices in this pattern
     var_i: np.ndarray           # (k,) free-variable index of edge end i, -1 if fixed
     var_j: np.ndarray
@@ -67,7 +67,8 @@ def build_pattern(var: np.ndarray, edge_i, edge_j, edges: np.ndarray, d: int) ->
     counts = np.bincount(col_of, minlength=N)
     indptr[1:] = np.cumsum(counts)
     indices = (uniq % N).astype(np.int32)
-    slots = np.full(rows.shape, -1, np.int64)
+    # unused block entries (touching a fixed vertex) go to a spare bin past the end
+    slots = np.full(rows.shape, uniq.shape[0], np.int64)
     nblk = int(ok.sum()) * d * d
     slots[ok] = inv[:nblk].reshape(-1, d, d)
     diag_slots = inv[nblk:]
@@ -82,9 +83,9 @@ def assemble(p: Pattern, r: np.ndarray, Ji: np.ndarray, Jj: np.ndarray, W: np.nd
     d = p.d
     WJi, WJj = W @ Ji, W @ Jj
     JiT, JjT = np.swapaxes(Ji, 1, 2), np.swapaxes(Jj, 1, 2)
-    blocks = np.stack([JiT @ WJi, JiT @ WJj, JjT @ WJi, JjT @ WJj], axis=1)  # (k, 4, d, d)
-    m = p.slots >= 0
-    data = np.bincount(p.slots[m], weights=blocks[m], minlength=p.nnz)
+    Hij = JiT @ WJj
+    blocks = np.stack([JiT @ WJi, Hij, np.swapaxes(Hij, 1, 2), JjT @ WJj], axis=1)
+    data = np.bincount(p.slots.ravel(), weights=blocks.ravel(), minlength=p.nnz + 1)[:p.nnz]
     Wr = np.einsum("kab,kb->ka", W, r)
     gi = np.einsum("kba,kb->ka", Ji, Wr)
     gj = np.einsum("kba,kb->ka", Jj, Wr)

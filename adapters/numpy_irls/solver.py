@@ -24,9 +24,12 @@ import numpy as np
 from rbench import lie
 from rbench.adapter import IterationRecord, SolveOptions, Status
 
-from .linearize import linearize, residuals, retract
+from .linearize import jacobians, relative_and_residuals, retract
 from .linsolve import NotPositiveDefinite, SPDSolver
 from .normal_equations import Pattern, assemble, build_pattern, free_index
+
+LM_MIN_DECREASE = 0.1   # smallest factor applied to lambda after a good step (Nielsen: 1/3)
+LM_INITIAL_DAMPING = 1e-6   # relative to diag(H); chosen by measurement (BENCHMARKS.md)
 
 Weigh = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -54,9 +57,14 @@ class Problem:
     def d(self) -> int:
         return lie.tangent_size(self.dim)
 
+    def evaluate(self, poses: np.ndarray):
+        """``(x2, T, r)``: squared whitened residuals, relative poses, residuals."""
+        T, r = relative_and_residuals(self.dim, poses, self.edge_i, self.edge_j,
+                                      self.measurements)
+        return np.einsum("ei,eij,ej->e", r, self.information, r), T, r
+
     def x2(self, poses: np.ndarray) -> np.ndarray:
-        r = residuals(self.dim, poses, self.edge_i, self.edge_j, self.measurements)
-        return np.einsum("ei,eij,ej->e", r, self.information, r)
+        return self.evaluate(poses)[0]
 
     def pattern(self, active: np.ndarray) -> Pattern:
         """Pattern for the active edge set (cached; re-built when the set changes)."""
@@ -84,24 +92,24 @@ class LoopResult:
 
 def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOptions, *,
                   max_iterations: int | None = None, deadline: float | None = None,
-                  t0: float | None = None, damping: float = 1e-4,
+                  t0: float | None = None, damping: float | None = None,
                   it_offset: int = 0) -> LoopResult:
     """Minimize ``sum cost_terms`` from ``poses0`` (see module doc)."""
     t0 = time.perf_counter() if t0 is None else t0
     max_it = opts.max_iterations if max_iterations is None else max_iterations
     lm = opts.algorithm == "lm"
     X = np.array(poses0, dtype=float)
-    x2 = prob.x2(X)
+    x2, T, r = prob.evaluate(X)
     terms, w = weigh(x2)
     cost = float(terms.sum())
-    lam, nu = (damping if lm else 0.0), 2.0
+    lam, nu = ((LM_INITIAL_DAMPING if damping is None else damping) if lm else 0.0), 2.0
     log: list[IterationRecord] = []
     status, message = Status.MAX_ITERATIONS, f"reached {max_it} iterations"
     if not np.isfinite(cost):
         return LoopResult(X, Status.DIVERGED, 0, cost, w, "initial cost is not finite", log, lam)
     it = 0
     for it in range(1, max_it + 1):
-        r, Ji, Jj = linearize(prob.dim, X, prob.edge_i, prob.edge_j, prob.measurements)
+        Ji, Jj = jacobians(prob.dim, T, r)
         active = w > 0.0
         p = prob.pattern(active)
         a = p.edges
@@ -128,17 +136,18 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
             free = prob.var >= 0
             delta[free] = dx.reshape(-1, prob.d)
             X_new = retract(prob.dim, X, delta)
-            x2_new = prob.x2(X_new)
+            x2_new, T_new, r_new = prob.evaluate(X_new)
             terms_new, w_new = weigh(x2_new)
             cost_new = float(terms_new.sum())
             step = float(np.max(np.abs(dx))) if dx.size else 0.0
             if not lm:
                 accepted = np.isfinite(cost_new)
                 break
-            pred = 0.5 * float(dx @ (lam * diag * dx - g))
+            # elementwise, not a BLAS dot: numpy's threaded BLAS would spin beside CHOLMOD's
+            pred = 0.5 * float(np.sum(dx * (lam * diag * dx - g)))
             gain = (cost - cost_new) / pred if pred > 0 else -1.0
             if np.isfinite(cost_new) and cost_new < cost and gain > 0:
-                lam *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+                lam *= max(LM_MIN_DECREASE, 1.0 - (2.0 * gain - 1.0) ** 3)
                 nu = 2.0
                 accepted = True
                 break
@@ -148,11 +157,19 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
         if status is Status.FAILED:
             break
         now = time.perf_counter() - t0
+        decrease = cost - cost_new if accepted else 0.0
+        if not lm and not accepted:
+            status, message = Status.DIVERGED, "Gauss-Newton step gave a non-finite cost"
+        if not lm and accepted and decrease < 0:
+            # Gauss-Newton overshot: keep the better estimate; an increase at rounding
+            # level means the optimum is reached
+            accepted = False
+            if -decrease <= 1e-10 * max(cost, 1e-300):
+                status, message = Status.CONVERGED, "Gauss-Newton step no longer decreases the cost"
+            else:
+                status, message = Status.DIVERGED, "Gauss-Newton step increased the cost"
         if accepted:
-            decrease = cost - cost_new
-            X, x2, w, cost = X_new, x2_new, w_new, cost_new
-        else:
-            decrease = 0.0
+            X, x2, T, r, w, cost = X_new, x2_new, T_new, r_new, w_new, cost_new
         log.append(IterationRecord(it_offset + it, cost, step if accepted else 0.0, lam,
                                    int(np.count_nonzero(w > 0)), float(w.min(initial=1.0)),
                                    float(w.mean()) if w.size else 1.0, now))
@@ -160,10 +177,8 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
             status, message = Status.DIVERGED, "cost is not finite"
             break
         if not accepted:
-            status, message = Status.CONVERGED, "no step decreases the cost (LM damping maxed)"
-            break
-        if not lm and decrease < 0:
-            status, message = Status.DIVERGED, "Gauss-Newton step increased the cost"
+            if lm:
+                status, message = Status.CONVERGED, "no step decreases the cost (LM damping maxed)"
             break
         if cost == 0.0 or abs(decrease) <= opts.rel_cost_tol * cost:
             status, message = Status.CONVERGED, "relative cost decrease below tolerance"
