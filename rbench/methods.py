@@ -14,7 +14,7 @@ from .errors import ConfigError
 
 STRATEGIES = ("irls", "gnc")
 ROBUSTIFY = ("loops", "all")
-GNC_SCHEDULES = ("warm", "gtsam")
+GNC_SCHEDULES = ("restart", "warm", "gtsam")
 GNC_KERNELS = ("tls", "geman-mcclure")
 
 
@@ -41,14 +41,16 @@ class MethodSpec:
         Extra kernel parameters (Barron's alpha, Tolerant's beta).
     gnc_step : float
         GNC control-parameter factor per outer iteration (paper and GTSAM: 1.4).
-    gnc_schedule : {"warm", "gtsam"}
-        "warm": each outer iteration continues from the previous estimate with a few
-        GN steps (rbench's default); "gtsam": GTSAM's exact schedule (every inner solve
-        restarts from the initial values), for like-for-like comparisons.
+    gnc_schedule : {"restart", "warm", "gtsam"}
+        "restart" (default): each outer iteration runs ``gnc_inner_iterations`` LM
+        iterations from the initial values, then one full solve polishes the result;
+        "warm": the inner iterations continue from the previous estimate; "gtsam":
+        GTSAM's exact schedule (least squares first, every inner solve run to convergence
+        from the initial values), for like-for-like comparisons.  See BENCHMARKS.md.
     gnc_max_outer : int
         Cap on GNC outer iterations.
     gnc_inner_iterations : int
-        GN/LM iterations per outer iteration with the warm schedule.
+        LM iterations per outer iteration ("restart" and "warm").
     """
 
     kernel: str = "l2"
@@ -58,7 +60,7 @@ class MethodSpec:
     robustify: str = "loops"
     params: tuple[tuple[str, float], ...] = ()
     gnc_step: float = 1.4
-    gnc_schedule: str = "warm"
+    gnc_schedule: str = "restart"
     gnc_max_outer: int = 100
     gnc_inner_iterations: int = 3
 

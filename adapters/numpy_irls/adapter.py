@@ -14,7 +14,6 @@ from rbench.model import EdgeKind, PoseGraph
 
 from .solver import LoopResult, Problem, least_squares
 
-GNC_MU0_FROM = "initial"   # "initial" (GTSAM) or "least-squares" (residuals of the LS solution)
 
 
 class NumpyAdapter:
@@ -90,53 +89,59 @@ def _fixed_weigh(w_fixed: np.ndarray):
 
 def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
          deadline, t0) -> tuple[LoopResult, dict]:
-    """GNC outer loop.  ``warm``: least squares first, then each outer iteration runs
-    ``gnc_inner_iterations`` LM/GN iterations from the previous estimate; ``gtsam``: GTSAM's
-    schedule -- mu0 from the initial values and every inner solve restarting from them."""
+    """GNC outer loop (Yang et al. 2020, Algorithm 1), mu0 from the residuals at the initial
+    values as GTSAM computes it.  Schedules (``MethodSpec.gnc_schedule``):
+
+    ``restart`` (default)
+        each outer iteration runs ``gnc_inner_iterations`` LM iterations from the initial
+        values under the new weights; once the weights have converged, one full LM solve
+        from the last estimate polishes it.
+    ``warm``
+        the inner iterations continue from the previous estimate instead (measured worse:
+        GNC-GM then follows the outlier-ruined early estimates into a minimum 10-100x
+        worse in ATE; TLS is unaffected).
+    ``gtsam``
+        GTSAM's schedule: a least-squares solve first, every inner solve run to convergence
+        from the initial values (like-for-like comparisons with ``GncLMOptimizer``).
+    """
     loss = "tls" if method.kernel == "tls" else "gm"
     cbar2 = float(kernel.threshold) ** 2
-    n_e = prob.edge_i.shape[0]
-    ones = np.ones(n_e)
+    ones = np.ones(prob.edge_i.shape[0])
     log: list = []
     iterations = 0
     start = np.asarray(x0, float)
-    base = least_squares(prob, start, _fixed_weigh(ones), opts, deadline=deadline, t0=t0)
-    # mu0 from the residuals at the initial values, as GTSAM does (an LS-based mu0 starts
-    # less convex: measured on a 30 %-outlier grid world it lost 60 % precision)
-    x2_mu = prob.x2(start) if GNC_MU0_FROM == "initial" else prob.x2(base.poses)
-    iterations += base.iterations
-    log += base.log
-    mu = gnc.initial_mu(loss, x2_mu[robust], cbar2)
-    if mu is None:                         # every residual already inside the threshold
-        return base, {"gnc_outer_iterations": 0, "gnc_mu_final": None}
-    X, damping = base.poses, base.damping
+    schedule = method.gnc_schedule
+    mu = gnc.initial_mu(loss, prob.x2(start)[robust], cbar2)
+    if schedule == "gtsam" or mu is None:
+        base = least_squares(prob, start, _fixed_weigh(ones), opts, deadline=deadline, t0=t0)
+        iterations += base.iterations
+        log += base.log
+        if mu is None:                     # every residual already inside the threshold
+            return base, {"gnc_outer_iterations": 0, "gnc_mu_final": None}
+        X = base.poses
+    else:
+        X = start
     w = ones.copy()
-    res = base
     prev_cost = np.inf
     outer = 0
     status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
     for outer in range(1, method.gnc_max_outer + 1):
-        x2 = prob.x2(X)
         w = ones.copy()
-        w[robust] = gnc.weights(loss, x2[robust], mu, cbar2)
-        if method.gnc_schedule == "gtsam":
-            res = least_squares(prob, x0, _fixed_weigh(w), opts, deadline=deadline, t0=t0,
-                                it_offset=iterations)
-        else:
-            # LM from the previous estimate with fresh damping: measured, a carried-over
-            # lambda (or plain GN) lets the estimate lag the weights and loses inliers
-            res = least_squares(prob, X, _fixed_weigh(w), opts,
-                                max_iterations=method.gnc_inner_iterations, deadline=deadline,
-                                t0=t0, it_offset=iterations)
+        w[robust] = gnc.weights(loss, prob.x2(X)[robust], mu, cbar2)
+        # fresh LM damping every outer iteration (measured: a carried-over lambda, or plain
+        # GN, lets the estimate lag the weights and loses inliers)
+        inner_from = X if schedule == "warm" else start
+        cap = None if schedule == "gtsam" else method.gnc_inner_iterations
+        res = least_squares(prob, inner_from, _fixed_weigh(w), opts, max_iterations=cap,
+                            deadline=deadline, t0=t0, it_offset=iterations)
         iterations += res.iterations
         log += res.log
-        X, damping = res.poses, res.damping
+        X = res.poses
         if res.status in (Status.FAILED, Status.DIVERGED, Status.TIMEOUT):
             status, message = res.status, f"GNC inner solve: {res.message}"
             break
         cost = float(np.sum(w * prob.x2(X)))
-        mu_used = mu
-        if gnc.converged(loss, w[robust], mu_used):
+        if gnc.converged(loss, w[robust], mu):
             status, message = Status.CONVERGED, "GNC weights converged"
             break
         if np.isfinite(prev_cost) and abs(prev_cost - cost) <= 1e-5 * max(cost, 1e-300):
@@ -144,6 +149,14 @@ def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptio
             break
         prev_cost = cost
         mu = gnc.update_mu(loss, mu, method.gnc_step)
+    if status is Status.CONVERGED and schedule != "gtsam":
+        res = least_squares(prob, X, _fixed_weigh(w), opts, deadline=deadline, t0=t0,
+                            it_offset=iterations)
+        iterations += res.iterations
+        log += res.log
+        X = res.poses
+        if res.status is Status.TIMEOUT:
+            status, message = res.status, "time limit reached in the final solve"
     final_cost = float(0.5 * np.sum(w * prob.x2(X)))
-    out = LoopResult(X, status, iterations, final_cost, w, message, log, damping)
+    out = LoopResult(X, status, iterations, final_cost, w, message, log, 0.0)
     return out, {"gnc_outer_iterations": outer, "gnc_mu_final": mu}
