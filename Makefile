@@ -12,7 +12,7 @@ CHOLMOD_PIP := -e '.[cholmod]'
 RBENCH_DATA_PATH ?= $(abspath ../shared/datasets)
 export RBENCH_DATA_PATH
 
-.PHONY: setup demo test test-fast clean
+.PHONY: setup demo test test-fast bench clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,13 +34,17 @@ $(STAMP): pyproject.toml Makefile
 setup: $(STAMP)  ## create/refresh the virtual environment
 
 demo: $(STAMP)   ## the main job on the embedded default (no network, no ../shared)
-	RBENCH_DATA_PATH= $(VENV)/bin/rbench datasets info sphere2500
+	RBENCH_DATA_PATH= $(VENV)/bin/rbench run --method gnc-tls --outliers 0.5
 
 test: $(STAMP)   ## the whole test suite (public datasets via RBENCH_DATA_PATH)
 	$(PY) -m pytest -q
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
+
+bench: $(STAMP)  ## benchmarks (NumPy vs GTSAM), writes BENCHMARKS.md (takes tens of minutes)
+	$(PY) -m pip install --quiet 'matplotlib>=3.9,<4'
+	$(PY) benchmarks/run.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info

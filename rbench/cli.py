@@ -239,5 +239,69 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
                f"labels in {sidecar}")
 
 
+# ------------------------------------------------------------------------------ run
+@main.command(help="Solve one (optionally corrupted) dataset with one method and adapter "
+                   "and print ATE, RPE, outlier precision/recall, iterations, time, status.  "
+                   "Default: the embedded synthetic Manhattan world manhattan2d-1k (1000 "
+                   "poses, exact ground truth).  " + RATIO_HELP)
+@click.option("--dataset", default="manhattan2d-1k", show_default=True,
+              help="Registry name, synthetic:GEN?k=v&..., or a file path.")
+@click.option("--method", "method_name", default="gnc-tls", show_default=True,
+              help="l2, huber, cauchy, geman-mcclure, tukey, welsch, fair, pseudo-huber, "
+                   "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), or "
+                   "gnc-tls / gnc-gm (graduated non-convexity).")
+@click.option("--threshold", type=float, default=None,
+              help="Kernel parameter in sigma units (DCS: Phi, squared units).  Default: the "
+                   "kernel's (95 %-efficiency constants; TLS/GNC: chi2 0.99).")
+@click.option("--prob", type=float, default=None,
+              help="Threshold as a chi2 probability for the edge dimension instead.")
+@click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
+              show_default=True, help="Edges the kernel applies to (odometry trusted).")
+@click.option("--gnc-schedule", type=click.Choice(["restart", "warm", "gtsam"]),
+              default="restart", show_default=True, help="GNC inner-solve schedule.")
+@click.option("--adapter", default="numpy", show_default=True, help="Back-end (rbench methods).")
+@click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)
+@click.option("--max-iterations", type=int, default=100, show_default=True)
+@click.option("--timeout", "timeout_s", type=float, default=None,
+              help="Solver time limit in seconds (default: none).")
+@click.option("--outliers", "ratio", type=float, default=None, help="Outlier ratio R.")
+@click.option("--count", type=int, default=None, help="Absolute number of outliers.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Outlier seed.")
+@click.option("--model", type=click.Choice(["random", "local", "group", "local-group"]),
+              default="random", show_default=True, help="Outlier endpoint model.")
+@click.option("--json", "as_json", is_flag=True, help="Print the machine-readable record.")
+def run(dataset, method_name, threshold, prob, robustify, gnc_schedule, adapter, algorithm,
+        max_iterations, timeout_s, ratio, count, seed, model, as_json):
+    from . import api
+    from .adapter import SolveOptions
+    from .methods import MethodSpec
+    from .outliers import OutlierSpec
+
+    method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
+                              robustify=robustify, gnc_schedule=gnc_schedule)
+    outl = None
+    if ratio is not None or count is not None:
+        outl = OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
+    spec = api.RunSpec(dataset=dataset, outliers=outl, method=method, adapter=adapter,
+                       options=SolveOptions(algorithm=algorithm, max_iterations=max_iterations,
+                                            timeout_s=timeout_s))
+    record, _ = api.run(spec)
+    if as_json:
+        click.echo(json.dumps(record, indent=1, default=str))
+        return
+    f = lambda k, fmt="{:.4g}": "-" if record.get(k) is None else fmt.format(record[k])  # noqa: E731
+    click.echo(f"{record['dataset']}: {record['poses']} poses, {record['edges']} edges, "
+               f"{record['outliers']} outliers | {record['method']} on {record['adapter']}")
+    click.echo(f"status {record['status']}  iterations {f('iterations', '{}')}  "
+               f"time {f('solver_time_s', '{:.3f}')} s  cost {f('cost')}")
+    click.echo(f"ATE {f('ate_trans_m')} m / {f('ate_rot_deg')} deg  RPE {f('rpe_trans_m')} m / "
+               f"{f('rpe_rot_deg')} deg  (reference: {record.get('reference', '-')})")
+    if "precision" in record:
+        click.echo(f"outliers: precision {f('precision', '{:.3f}')}  recall "
+                   f"{f('recall', '{:.3f}')}  F1 {f('f1', '{:.3f}')}")
+    if record["status"] in ("failed", "diverged"):
+        click.echo(f"message: {record.get('message')}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -85,3 +85,21 @@ def test_inject_bad_ratio_is_a_clear_error(tmp_path):
     r = run("inject", "manhattan2d-1k", "--outliers", "1.0", "-o", str(tmp_path / "x.g2o"),
             ok=False)
     assert r.exit_code == 1 and "rbench: error:" in r.output
+
+
+def test_run_end_to_end_json():
+    r = run("run", "--dataset", "synthetic:manhattan2d?n=300&seed=4", "--outliers", "0.3",
+            "--seed", "1", "--json")
+    rec = json.loads(r.output)
+    assert rec["status"] == "converged" and rec["adapter"] == "numpy"
+    assert rec["method"] == "gnc-tls" and rec["reference"] == "ground-truth"
+    assert rec["outliers"] > 0 and rec["precision"] > 0.9 and rec["recall"] > 0.9
+    assert rec["spec"]["outliers"]["ratio"] == 0.3
+    assert rec["ate_trans_m"] < 1.0
+
+
+def test_run_text_summary_and_unknown_adapter():
+    out = run("run", "--dataset", "synthetic:manhattan2d?n=200&seed=4", "--method", "huber").output
+    assert "status" in out and "ATE" in out
+    r = run("run", "--adapter", "nope", ok=False)
+    assert r.exit_code == 1 and "unknown adapter 'nope'" in r.output

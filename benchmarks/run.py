@@ -1,0 +1,292 @@
+"""rbench benchmarks: NumPy engine vs GTSAM, measured side by side in one run.
+
+    make bench                      # everything, writes BENCHMARKS.md and benchmarks/*.png
+    python benchmarks/run.py --only clean,gnc --quick
+
+Sections: ``clean`` (L2 LM/GN on clean M3500 and sphere2500, with the time of one sparse
+factorization of the same system as the floor), ``gnc`` (GNC-TLS at 50 % outliers, NumPy vs
+GTSAM's GncLMOptimizer: time, ATE, precision, recall), ``ratio`` (time per iteration
+against the outlier ratio), ``scaling`` (time and peak memory per LM iteration on synthetic
+graphs from 1e3 to 1e6 poses, each size in its own process).  Times are wall-clock seconds,
+minimum over repetitions; ratios are NumPy / GTSAM from the same run.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from adapters.gtsam_backend.solve import solve_gnc, solve_least_squares  # noqa: E402
+from adapters.numpy_irls.adapter import NumpyAdapter  # noqa: E402
+from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
+from adapters.numpy_irls.linearize import jacobians  # noqa: E402
+from adapters.numpy_irls.solver import Problem  # noqa: E402
+from rbench import metrics, registry  # noqa: E402
+from rbench.adapter import SolveOptions, Status  # noqa: E402
+from rbench.methods import MethodSpec  # noqa: E402
+from rbench.outliers import OutlierSpec, inject  # noqa: E402
+
+NUMPY = NumpyAdapter()
+
+
+def best_of_pair(fa, fb, reps):
+    """Run ``fa`` and ``fb`` alternately ``reps`` times each (so that machine noise hits
+    both alike) and keep each one's fastest result."""
+    best = [None, None]
+    for _ in range(reps):
+        for k, f in enumerate((fa, fb)):
+            r = f()
+            if best[k] is None or r.solver_time_s < best[k].solver_time_s:
+                best[k] = r
+    return best
+
+
+def factor_floor(graph) -> float:
+    """Seconds of one numeric sparse factorization of the first GN system."""
+    prob = Problem.from_graph(graph)
+    x2, T, r = prob.evaluate(graph.poses)
+    Ji, Jj = jacobians(graph.dim, T, r)
+    p = prob.pattern(np.ones(graph.n_edges, bool))
+    H, _ = assemble(p, r, Ji, Jj, graph.information)
+    prob.linear.factor_only(H)
+    return min(prob.linear.factor_only(H) for _ in range(3))
+
+
+def reference_for(graph):
+    if graph.ground_truth is not None:
+        return graph.ground_truth, "ground truth"
+    clean = NUMPY.solve(graph, MethodSpec("l2"), SolveOptions())
+    return clean.poses, "clean L2 optimum"
+
+
+# ------------------------------------------------------------------------------ sections
+def clean(datasets, reps):
+    rows = []
+    for name in datasets:
+        g = registry.load_dataset(name)
+        floor = factor_floor(g)
+        for alg in ("lm", "gn"):
+            o = SolveOptions(algorithm=alg)
+            ours, ref = best_of_pair(lambda: NUMPY.solve(g, MethodSpec("l2"), o),
+                                     lambda: solve_least_squares(g, o), reps)
+            rows.append({
+                "dataset": name, "algorithm": alg,
+                "numpy_s": ours.solver_time_s, "numpy_it": ours.iterations,
+                "gtsam_s": ref.solver_time_s, "gtsam_it": ref.iterations,
+                "ratio": ours.solver_time_s / ref.solver_time_s,
+                "numpy_s_per_it": ours.solver_time_s / ours.iterations,
+                "gtsam_s_per_it": ref.solver_time_s / ref.iterations,
+                "factor_s": floor,
+                "cost_rel_diff": abs(ours.cost - ref.extra["rbench_cost"]) / ref.extra["rbench_cost"],
+            })
+            print("clean", rows[-1], flush=True)
+    return rows
+
+
+def gnc(datasets, ratio, timeout_s):
+    rows = []
+    for name in datasets:
+        g = registry.load_dataset(name)
+        ref, ref_kind = reference_for(g)
+        c = inject(g, OutlierSpec(ratio=ratio, seed=1))
+        method = MethodSpec.parse("gnc-tls")
+        cbar = method.make_kernel(g.tangent_dim).threshold
+        runs = {
+            "numpy": NUMPY.solve(c, method, SolveOptions(timeout_s=timeout_s)),
+            "numpy (gtsam schedule)": NUMPY.solve(
+                c, MethodSpec.parse("gnc-tls", gnc_schedule="gtsam"),
+                SolveOptions(timeout_s=timeout_s)),
+            "gtsam": solve_gnc(c, SolveOptions(timeout_s=timeout_s), loss="TLS",
+                               barc_sq=cbar ** 2 / 2),
+        }
+        for who, r in runs.items():
+            e = metrics.ate(g.dim, r.poses, ref)
+            d = metrics.detection(c.is_outlier, r.weights, mask=c.loop_mask) \
+                if r.weights is not None else None
+            rows.append({"dataset": name, "ratio": ratio, "who": who, "status": r.status.value,
+                         "time_s": r.solver_time_s, "iterations": r.iterations,
+                         "ate_m": e.trans_rmse_m, "ate_deg": e.rot_rmse_deg,
+                         "precision": d.precision if d else None,
+                         "recall": d.recall if d else None, "reference": ref_kind})
+            print("gnc", rows[-1], flush=True)
+    return rows
+
+
+def ratio_sweep(datasets, ratios, timeout_s):
+    rows = []
+    for name in datasets:
+        g = registry.load_dataset(name)
+        for R in ratios:
+            c = inject(g, OutlierSpec(ratio=R, seed=1)) if R > 0 else g
+            ours = NUMPY.solve(c, MethodSpec.parse("gnc-tls"), SolveOptions(timeout_s=timeout_s))
+            lm = solve_least_squares(c, SolveOptions(max_iterations=2, timeout_s=timeout_s))
+            rows.append({"dataset": name, "ratio": R, "numpy_gnc_s_per_it":
+                         ours.solver_time_s / max(1, ours.iterations),
+                         "numpy_gnc_status": ours.status.value, "numpy_gnc_s": ours.solver_time_s,
+                         "gtsam_lm_s_per_it": lm.solver_time_s / max(1, lm.iterations)})
+            print("ratio", rows[-1], flush=True)
+    return rows
+
+
+def scaling_one(gen: str, n: int) -> dict:
+    """One size, in this process (called through a subprocess for a clean peak RSS)."""
+    spec = (f"synthetic:manhattan2d?n={n}&seed=0" if gen == "manhattan2d" else
+            f"synthetic:sphere3d?rings={int(round(np.sqrt(n)))}&per_ring={int(round(np.sqrt(n)))}&seed=0")
+    g = registry.load_dataset(spec)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    r = NUMPY.solve(g, MethodSpec("l2"), SolveOptions(max_iterations=3))
+    per_it = r.solver_time_s / r.iterations
+    floor = factor_floor(g)
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"generator": gen, "poses": g.n_poses, "edges": g.n_edges, "s_per_it": per_it,
+            "factor_s": floor, "peak_rss_mb": rss1 / 1024, "rss_before_mb": rss0 / 1024,
+            "iterations": r.iterations}
+
+
+def scaling(sizes, gens):
+    rows = []
+    for gen in gens:
+        for n in sizes[gen]:
+            out = subprocess.run([sys.executable, __file__, "--scaling-one", gen, str(n)],
+                                 capture_output=True, text=True, timeout=3600)
+            if out.returncode != 0:
+                rows.append({"generator": gen, "poses": n, "error": out.stderr[-300:]})
+            else:
+                rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+            print("scaling", rows[-1], flush=True)
+    return rows
+
+
+# ------------------------------------------------------------------------------ report
+def plot_scaling(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for gen in sorted({r["generator"] for r in rows}):
+        rr = [r for r in rows if r["generator"] == gen and "error" not in r]
+        n = [r["poses"] for r in rr]
+        ax[0].loglog(n, [r["s_per_it"] for r in rr], "o-", label=f"{gen}: LM iteration")
+        ax[0].loglog(n, [r["factor_s"] for r in rr], "x--", label=f"{gen}: one factorization")
+        ax[1].loglog(n, [r["peak_rss_mb"] for r in rr], "o-", label=gen)
+    ax[0].set_xlabel("poses")
+    ax[0].set_ylabel("seconds")
+    ax[0].legend(fontsize=7)
+    ax[0].grid(True, which="both", alpha=0.3)
+    ax[1].set_xlabel("poses")
+    ax[1].set_ylabel("peak RSS (MB)")
+    ax[1].legend(fontsize=7)
+    ax[1].grid(True, which="both", alpha=0.3)
+    fig.suptitle("NumPy engine scaling (synthetic graphs, L2 LM)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def table(rows, cols, fmt):
+    head = "| " + " | ".join(cols) + " |\n|" + "|".join("---" for _ in cols) + "|\n"
+    body = ""
+    for r in rows:
+        cells = []
+        for c in cols:
+            v = r.get(c)
+            cells.append("–" if v is None else (fmt.get(c, "{}").format(v)))
+        body += "| " + " | ".join(cells) + " |\n"
+    return head + body
+
+
+def write_report(results, command, path):
+    f3 = "{:.3f}"
+    lines = [f"# BENCHMARKS\n\nProduced by `{command}` on {datetime.date.today()} "
+             f"({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}). "
+             "All numbers of one section come from one run, side by side; times are wall "
+             "clock, solver only (GTSAM: `optimize()`), minimum of the repetitions.\n"]
+    if "clean" in results:
+        lines.append("## Clean L2: NumPy LM/GN vs GTSAM LM/GN\n\nTarget: NumPy LM at or under "
+                     "1.5x GTSAM LM.  `factor_s` is one numeric CHOLMOD factorization of the "
+                     "same system (the floor of an iteration).\n")
+        lines.append(table(results["clean"], ["dataset", "algorithm", "numpy_s", "numpy_it",
+                                              "gtsam_s", "gtsam_it", "ratio", "numpy_s_per_it",
+                                              "gtsam_s_per_it", "factor_s", "cost_rel_diff"],
+                           {"numpy_s": f3, "gtsam_s": f3, "ratio": "{:.2f}",
+                            "numpy_s_per_it": "{:.4f}", "gtsam_s_per_it": "{:.4f}",
+                            "factor_s": "{:.4f}", "cost_rel_diff": "{:.1e}"}))
+    if "gnc" in results:
+        lines.append("\n## GNC-TLS at 50 % outliers: NumPy vs GTSAM GncLMOptimizer\n\nTarget: "
+                     "at least 5x faster with equal or better ATE.  Same corrupted instance "
+                     "(random model, seed 1), same threshold (chi2 0.99), odometry known "
+                     "inliers.  ATE against the ground truth (sphere2500, M3500's Olson ground "
+                     "truth).\n")
+        lines.append(table(results["gnc"], ["dataset", "who", "status", "time_s", "iterations",
+                                            "ate_m", "ate_deg", "precision", "recall"],
+                           {"time_s": "{:.2f}", "ate_m": "{:.4f}", "ate_deg": "{:.3f}",
+                            "precision": "{:.3f}", "recall": "{:.3f}"}))
+    if "ratio" in results:
+        lines.append("\n## Time per iteration against the outlier ratio\n\nNumPy GNC-TLS "
+                     "(whole solve / iterations; zero-weight edges leave the normal equations) "
+                     "and GTSAM LM on the same corrupted graph (2 iterations).\n")
+        lines.append(table(results["ratio"], ["dataset", "ratio", "numpy_gnc_s_per_it",
+                                              "numpy_gnc_s", "numpy_gnc_status",
+                                              "gtsam_lm_s_per_it"],
+                           {"numpy_gnc_s_per_it": "{:.4f}", "numpy_gnc_s": "{:.2f}",
+                            "gtsam_lm_s_per_it": "{:.4f}"}))
+    if "scaling" in results:
+        lines.append("\n## Scaling\n\n![scaling](benchmarks/scaling.png)\n\n")
+        lines.append(table(results["scaling"], ["generator", "poses", "edges", "s_per_it",
+                                                "factor_s", "peak_rss_mb", "error"],
+                           {"s_per_it": "{:.4f}", "factor_s": "{:.4f}",
+                            "peak_rss_mb": "{:.0f}"}))
+    notes = ROOT / "benchmarks" / "NOTES.md"
+    if notes.exists():
+        lines.append("\n" + notes.read_text())
+    Path(path).write_text("\n".join(lines))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--only", default="clean,gnc,ratio,scaling")
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions and sizes")
+    ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results.json"))
+    ap.add_argument("--timeout", type=float, default=300.0)
+    ap.add_argument("--scaling-one", nargs=2, metavar=("GEN", "N"))
+    a = ap.parse_args()
+    if a.scaling_one:
+        print(json.dumps(scaling_one(a.scaling_one[0], int(a.scaling_one[1]))))
+        return
+    only = set(a.only.split(","))
+    reps = 1 if a.quick else 3
+    res_path = Path(a.json)
+    results = json.loads(res_path.read_text()) if res_path.exists() else {}
+    t0 = time.time()
+    if "clean" in only:
+        results["clean"] = clean(["M3500", "sphere2500"], reps)
+    if "gnc" in only:
+        results["gnc"] = gnc(["M3500", "sphere2500"], 0.5, a.timeout)
+    if "ratio" in only:
+        results["ratio"] = ratio_sweep(["M3500", "sphere2500"], [0.0, 0.1, 0.5, 0.8], a.timeout)
+    if "scaling" in only:
+        sizes = {"manhattan2d": [1000, 10000, 100000] + ([] if a.quick else [1000000]),
+                 "sphere3d": [1024, 10000, 99856]}
+        results["scaling"] = scaling(sizes, ["manhattan2d", "sphere3d"])
+        plot_scaling(results["scaling"], ROOT / "benchmarks" / "scaling.png")
+    res_path.write_text(json.dumps(results, indent=1))
+    cmd = "make bench" if not a.quick and only == {"clean", "gnc", "ratio", "scaling"} else \
+        "python benchmarks/run.py " + " ".join(sys.argv[1:])
+    write_report(results, cmd, a.out)
+    print(f"wrote {a.out} in {time.time() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

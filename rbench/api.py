@@ -1,0 +1,90 @@
+"""A run is a pure function from a :class:`RunSpec` to a plain record (a dict of plain
+values, JSON-ready): load the dataset, corrupt it, solve with one adapter, measure.  Sweeps,
+the result store and the CLI all call :func:`run`."""
+from __future__ import annotations
+
+import dataclasses
+import platform
+from typing import Any
+
+import numpy as np
+
+from . import __version__, metrics, registry
+from .adapter import SolveOptions, Status, get_adapter
+from .methods import MethodSpec
+from .outliers import OutlierSpec, inject
+
+DEFAULT_DATASET = "manhattan2d-1k"
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines one run (its canonical dict is its identity)."""
+
+    dataset: str = DEFAULT_DATASET
+    outliers: OutlierSpec | None = None
+    method: MethodSpec = dataclasses.field(default_factory=MethodSpec)
+    adapter: str = "numpy"
+    options: SolveOptions = dataclasses.field(default_factory=SolveOptions)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"dataset": self.dataset,
+                "outliers": None if self.outliers is None else self.outliers.to_dict(),
+                "method": self.method.to_dict(), "adapter": self.adapter,
+                "options": dataclasses.asdict(self.options)}
+
+
+def prepare(spec: RunSpec):
+    """The (possibly corrupted) graph a spec solves."""
+    g = registry.load_dataset(spec.dataset)
+    if spec.outliers is not None:
+        g = inject(g, spec.outliers)
+    return g
+
+
+def reference(graph, spec: RunSpec):
+    """Reference trajectory: ground truth where the dataset has it, else the outlier-free
+    L2 optimum (computed with the NumPy engine at tight tolerance)."""
+    if graph.ground_truth is not None:
+        return graph.ground_truth, "ground-truth"
+    clean = registry.load_dataset(spec.dataset)
+    ad = get_adapter("numpy")
+    r = ad.solve(clean, MethodSpec("l2"), SolveOptions(rel_cost_tol=1e-12, max_iterations=200))
+    return r.poses, "clean-l2-optimum"
+
+
+def run(spec: RunSpec) -> tuple[dict[str, Any], Any]:
+    """Execute ``spec``; return ``(record, result)``: the plain record and the adapter's
+    :class:`~rbench.adapter.SolveResult` (poses and weights for writing out)."""
+    graph = prepare(spec)
+    adapter = get_adapter(spec.adapter)
+    try:
+        result = adapter.solve(graph, spec.method, spec.options)
+    except Exception as exc:  # a crashed back-end is a failed run, not a crashed sweep
+        record = _base_record(spec, graph)
+        record.update(status=Status.FAILED.value, message=f"{type(exc).__name__}: {exc}")
+        return record, None
+    ref, ref_kind = reference(graph, spec)
+    record = _base_record(spec, graph)
+    e = metrics.ate(graph.dim, result.poses, ref)
+    rp = metrics.rpe(graph.dim, result.poses, ref)
+    record.update(status=result.status.value, message=result.message,
+                  iterations=result.iterations, solver_time_s=result.solver_time_s,
+                  cost=result.cost, reference=ref_kind, ate_trans_m=e.trans_rmse_m,
+                  ate_rot_deg=e.rot_rmse_deg, rpe_trans_m=rp.trans_rmse_m,
+                  rpe_rot_deg=rp.rot_rmse_deg)
+    if result.weights is not None:
+        d = metrics.detection(graph.is_outlier, result.weights, mask=graph.loop_mask)
+        record.update(precision=d.precision, recall=d.recall, f1=d.f1, tp=d.tp, fp=d.fp,
+                      fn=d.fn)
+    record["extra"] = {k: v for k, v in result.extra.items()
+                       if isinstance(v, (int, float, str, bool, type(None)))}
+    return record, result
+
+
+def _base_record(spec: RunSpec, graph) -> dict[str, Any]:
+    return {"spec": spec.to_dict(), "dataset": graph.name, "poses": graph.n_poses,
+            "edges": graph.n_edges, "loop_closures": graph.n_loops,
+            "outliers": graph.n_outliers, "graph_hash": graph.content_hash(),
+            "method": spec.method.label, "adapter": spec.adapter, "rbench": __version__,
+            "machine": platform.machine(), "numpy": np.__version__}
