@@ -14,7 +14,7 @@ from .errors import ConfigError
 
 STRATEGIES = ("irls", "gnc")
 ROBUSTIFY = ("loops", "all")
-GNC_SCHEDULES = ("restart", "warm", "gtsam")
+GNC_SCHEDULES = ("gtsam", "restart", "warm")
 GNC_KERNELS = ("tls", "geman-mcclure")
 
 
@@ -41,12 +41,14 @@ class MethodSpec:
         Extra kernel parameters (Barron's alpha, Tolerant's beta).
     gnc_step : float
         GNC control-parameter factor per outer iteration (paper and GTSAM: 1.4).
-    gnc_schedule : {"restart", "warm", "gtsam"}
-        "restart" (default): each outer iteration runs ``gnc_inner_iterations`` LM
-        iterations from the initial values, then one full solve polishes the result;
-        "warm": the inner iterations continue from the previous estimate; "gtsam":
-        GTSAM's exact schedule (least squares first, every inner solve run to convergence
-        from the initial values), for like-for-like comparisons.  See BENCHMARKS.md.
+    gnc_schedule : {"gtsam", "restart", "warm"}
+        "gtsam" (default): GTSAM's schedule -- least squares first, every inner solve run
+        to convergence from the initial values; measured the most robust (M3500 at 50 %
+        outliers: ATE equal to the clean optimum's, 0.72 m) and identical to GTSAM's
+        ``GncLMOptimizer`` result.  "restart": ``gnc_inner_iterations`` LM iterations from
+        the initial values per outer iteration, then one full solve (faster, fragile: 1.6 m
+        there, 22 m with 6 inner iterations).  "warm": the inner iterations continue from
+        the previous estimate (23 m there).  See BENCHMARKS.md.
     gnc_max_outer : int
         Cap on GNC outer iterations.
     gnc_inner_iterations : int
@@ -60,7 +62,7 @@ class MethodSpec:
     robustify: str = "loops"
     params: tuple[tuple[str, float], ...] = ()
     gnc_step: float = 1.4
-    gnc_schedule: str = "restart"
+    gnc_schedule: str = "gtsam"
     gnc_max_outer: int = 100
     gnc_inner_iterations: int = 3
 

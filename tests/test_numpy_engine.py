@@ -106,3 +106,12 @@ def test_gnc_gtsam_schedule_matches_gtsam_weights(small):
     ref = solve_gnc(small, SolveOptions(), loss="TLS", barc_sq=cbar ** 2 / 2)
     agree = np.mean((ours.weights > 0.5) == (ref.weights > 0.5))
     assert agree > 0.99, agree
+
+
+@pytest.mark.parametrize("schedule", ["restart", "warm"])
+def test_other_gnc_schedules_run(small, schedule):
+    r = NumpyAdapter().solve(small, MethodSpec.parse("gnc-tls", gnc_schedule=schedule),
+                             SolveOptions())
+    assert r.status is Status.CONVERGED
+    p, rec = detection(small, r.weights)
+    assert rec > 0.95
