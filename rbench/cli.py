@@ -257,8 +257,8 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
               help="Threshold as a chi2 probability for the edge dimension instead.")
 @click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
-@click.option("--gnc-schedule", type=click.Choice(["gtsam", "restart", "warm"]),
-              default="gtsam", show_default=True,
+@click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
+              default="restart", show_default=True,
               help="GNC inner-solve schedule (README: GNC).")
 @click.option("--adapter", default="numpy", show_default=True, help="Back-end (rbench methods).")
 @click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)

@@ -14,7 +14,7 @@ from .errors import ConfigError
 
 STRATEGIES = ("irls", "gnc")
 ROBUSTIFY = ("loops", "all")
-GNC_SCHEDULES = ("gtsam", "restart", "warm")
+GNC_SCHEDULES = ("restart", "gtsam", "warm")
 GNC_KERNELS = ("tls", "geman-mcclure")
 
 
@@ -41,14 +41,15 @@ class MethodSpec:
         Extra kernel parameters (Barron's alpha, Tolerant's beta).
     gnc_step : float
         GNC control-parameter factor per outer iteration (paper and GTSAM: 1.4).
-    gnc_schedule : {"gtsam", "restart", "warm"}
-        "gtsam" (default): GTSAM's schedule -- least squares first, every inner solve run
-        to convergence from the initial values; measured the most robust (M3500 at 50 %
-        outliers: ATE equal to the clean optimum's, 0.72 m) and identical to GTSAM's
-        ``GncLMOptimizer`` result.  "restart": ``gnc_inner_iterations`` LM iterations from
-        the initial values per outer iteration, then one full solve (faster, fragile: 1.6 m
-        there, 22 m with 6 inner iterations).  "warm": the inner iterations continue from
-        the previous estimate (23 m there).  See BENCHMARKS.md.
+    gnc_schedule : {"restart", "gtsam", "warm"}
+        "restart" (default): ``gnc_inner_iterations`` LM iterations from the initial
+        values per outer iteration, then one full solve.  "gtsam": GTSAM's schedule --
+        least squares first, every inner solve run to convergence from the initial values
+        (identical to ``GncLMOptimizer``'s result; exact but slow).  "warm": the inner
+        iterations continue from the previous estimate.  Measured at 50 % outliers (README
+        "GNC", BENCHMARKS.md): restart is the only one that finishes sphere2500 within
+        300 s (ATE 0.19 m); on M3500 it reaches 1.6 m in 17 s where gtsam reaches the clean
+        optimum's 0.72 m in 135 s; warm lands in 23 m there.
     gnc_max_outer : int
         Cap on GNC outer iterations.
     gnc_inner_iterations : int
@@ -62,7 +63,7 @@ class MethodSpec:
     robustify: str = "loops"
     params: tuple[tuple[str, float], ...] = ()
     gnc_step: float = 1.4
-    gnc_schedule: str = "gtsam"
+    gnc_schedule: str = "restart"
     gnc_max_outer: int = 100
     gnc_inner_iterations: int = 3
 

@@ -92,17 +92,17 @@ def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptio
     """GNC outer loop (Yang et al. 2020, Algorithm 1), mu0 from the residuals at the initial
     values as GTSAM computes it.  Schedules (``MethodSpec.gnc_schedule``):
 
-    ``gtsam`` (default)
-        GTSAM's schedule: a least-squares solve first, every inner solve run to convergence
-        from the initial values (identical results to ``GncLMOptimizer``; measured the
-        most robust, see :class:`rbench.methods.MethodSpec`).
-    ``restart``
+    ``restart`` (default)
         each outer iteration runs ``gnc_inner_iterations`` LM iterations from the initial
         values under the new weights; once the weights have converged, one full LM solve
         from the last estimate polishes it.
+    ``gtsam``
+        GTSAM's schedule: a least-squares solve first, every inner solve run to convergence
+        from the initial values (identical results to ``GncLMOptimizer``).
     ``warm``
         the inner iterations continue from the previous estimate instead (GNC-GM then
         follows the outlier-ruined early estimates into a minimum 10-100x worse in ATE).
+    Measurements behind the default: :class:`rbench.methods.MethodSpec`.
     """
     loss = "tls" if method.kernel == "tls" else "gm"
     cbar2 = float(kernel.threshold) ** 2
