@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # CHOLMOD (sparse Cholesky) for the NumPy back-end: Debian packages + the binding, pinned.
 # scikit-sparse 0.5.x needs SuiteSparse 7; 0.4.16 builds from source against bookworm's 5.12.
 CHOLMOD_APT := libsuitesparse-dev libopenblas0-pthread
-CHOLMOD_PIP := -e '.[cholmod]'
+CHOLMOD_PIP := -e .[cholmod]
 # default public data folder: ../shared/datasets next to the repository (override freely)
 RBENCH_DATA_PATH ?= $(abspath ../shared/datasets)
 export RBENCH_DATA_PATH
@@ -25,9 +25,9 @@ $(STAMP): pyproject.toml Makefile
 	  apt-get update -q && apt-get install -y -q --no-install-recommends $(CHOLMOD_APT); \
 	fi
 	@if dpkg -s libsuitesparse-dev >/dev/null 2>&1; then \
-	  $(PY) -m pip install --quiet '$(CHOLMOD_PIP)'; \
+	  $(PY) -m pip install --quiet $(CHOLMOD_PIP); \
 	else \
-	  echo "warning: libsuitesparse-dev is not installed (and not root): no CHOLMOD, the NumPy back-end uses SciPy's splu; install: apt-get install $(CHOLMOD_APT) && $(PY) -m pip install '$(CHOLMOD_PIP)'" >&2; \
+	  echo "warning: libsuitesparse-dev is not installed (and not root): no CHOLMOD, the NumPy back-end uses SciPy's splu; install: apt-get install $(CHOLMOD_APT) && $(PY) -m pip install $(CHOLMOD_PIP)" >&2; \
 	fi
 	touch $(STAMP)
 
