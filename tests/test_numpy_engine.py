@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from adapters.numpy_irls.adapter import NumpyAdapter
-from rbench import lie, registry
+from rbench import metrics, registry
 from rbench.adapter import SolveOptions, Status
 from rbench.kernels import KERNELS
 from rbench.methods import MethodSpec
@@ -18,19 +18,12 @@ def small():
 
 
 def detection(graph, w):
-    out = w < 0.5
-    tp = np.count_nonzero(out & graph.is_outlier)
-    precision = tp / max(1, np.count_nonzero(out))
-    recall = tp / max(1, graph.n_outliers)
-    return precision, recall
+    d = metrics.detection(graph.is_outlier, w, mask=graph.loop_mask)
+    return d.precision, d.recall
 
 
 def ate(graph, poses):
-    """Translation RMSE after aligning the first pose (enough for relative comparisons)."""
-    dim = graph.dim
-    A = lie.compose(dim, graph.ground_truth[0], lie.inverse(dim, poses[0]))
-    aligned = lie.compose(dim, np.broadcast_to(A, poses.shape), poses)
-    return float(np.sqrt(np.mean(np.sum((aligned[:, :dim] - graph.ground_truth[:, :dim]) ** 2, 1))))
+    return metrics.ate(graph.dim, poses, graph.ground_truth).trans_rmse_m
 
 
 @pytest.mark.parametrize("kernel", sorted(k for k in KERNELS if k not in ("tolerant", "barron")))

@@ -138,12 +138,6 @@ def _se3_adjoint_inv(T: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- public
 
 
-def residuals(dim: int, poses: np.ndarray, edge_i, edge_j, measurements) -> np.ndarray:
-    """``r_e = Log(Z_e^-1 X_i^-1 X_j)`` for every edge, ``(m, d)``."""
-    T = lie.between(dim, poses[edge_i], poses[edge_j])
-    return lie.log(dim, lie.between(dim, measurements, T))
-
-
 def relative_and_residuals(dim: int, poses: np.ndarray, edge_i, edge_j, measurements):
     """``T = Xi^-1 Xj`` and ``r = Log(Z^-1 T)`` for every edge."""
     T = lie.between(dim, poses[edge_i], poses[edge_j])
