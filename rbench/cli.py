@@ -260,6 +260,8 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
 @click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
               default="restart", show_default=True,
               help="GNC inner-solve schedule (README: GNC).")
+@click.option("--gnc-inner-iterations", type=int, default=3, show_default=True,
+              help="LM iterations per GNC outer iteration (restart and warm schedules).")
 @click.option("--adapter", default="numpy", show_default=True, help="Back-end (rbench methods).")
 @click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)
 @click.option("--max-iterations", type=int, default=100, show_default=True)
@@ -271,7 +273,8 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
 @click.option("--model", type=click.Choice(["random", "local", "group", "local-group"]),
               default="random", show_default=True, help="Outlier endpoint model.")
 @click.option("--json", "as_json", is_flag=True, help="Print the machine-readable record.")
-def run(dataset, method_name, threshold, prob, robustify, gnc_schedule, adapter, algorithm,
+def run(dataset, method_name, threshold, prob, robustify, gnc_schedule, gnc_inner_iterations,
+        adapter, algorithm,
         max_iterations, timeout_s, ratio, count, seed, model, as_json):
     from . import api
     from .adapter import SolveOptions
@@ -279,7 +282,8 @@ def run(dataset, method_name, threshold, prob, robustify, gnc_schedule, adapter,
     from .outliers import OutlierSpec
 
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
-                              robustify=robustify, gnc_schedule=gnc_schedule)
+                              robustify=robustify, gnc_schedule=gnc_schedule,
+                              gnc_inner_iterations=gnc_inner_iterations)
     outl = None
     if ratio is not None or count is not None:
         outl = OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
