@@ -33,7 +33,7 @@ from adapters.numpy_irls.adapter import NumpyAdapter  # noqa: E402
 from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.linearize import jacobians  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
-from rbench import metrics, registry  # noqa: E402
+from rbench import api, metrics, registry  # noqa: E402
 from rbench.adapter import SolveOptions, Status  # noqa: E402
 from rbench.methods import MethodSpec  # noqa: E402
 from rbench.outliers import OutlierSpec, inject  # noqa: E402
@@ -64,13 +64,6 @@ def factor_floor(graph) -> float:
     return min(prob.linear.factor_only(H) for _ in range(3))
 
 
-def reference_for(graph):
-    if graph.ground_truth is not None:
-        return graph.ground_truth, "ground truth"
-    clean = NUMPY.solve(graph, MethodSpec("l2"), SolveOptions())
-    return clean.poses, "clean L2 optimum"
-
-
 # ------------------------------------------------------------------------------ sections
 def clean(datasets, reps):
     rows = []
@@ -99,7 +92,7 @@ def gnc(datasets, ratio, timeout_s):
     rows = []
     for name in datasets:
         g = registry.load_dataset(name)
-        ref, ref_kind = reference_for(g)
+        ref, ref_kind = api.reference(g)
         c = inject(g, OutlierSpec(ratio=ratio, seed=1))
         method = MethodSpec.parse("gnc-tls")
         cbar = method.make_kernel(g.tangent_dim).threshold

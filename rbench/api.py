@@ -42,14 +42,14 @@ def prepare(spec: RunSpec):
     return g
 
 
-def reference(graph, spec: RunSpec):
-    """Reference trajectory: ground truth where the dataset has it, else the outlier-free
-    L2 optimum (computed with the NumPy engine at tight tolerance)."""
-    if graph.ground_truth is not None:
-        return graph.ground_truth, "ground-truth"
-    clean = registry.load_dataset(spec.dataset)
-    ad = get_adapter("numpy")
-    r = ad.solve(clean, MethodSpec("l2"), SolveOptions(rel_cost_tol=1e-12, max_iterations=200))
+def reference(clean):
+    """Reference trajectory of a clean (outlier-free) graph: its ground truth where the
+    dataset has one, else its L2 optimum (NumPy engine, tight tolerance).  Returns
+    ``(poses, kind)`` with kind ``"ground-truth"`` or ``"clean-l2-optimum"``."""
+    if clean.ground_truth is not None:
+        return clean.ground_truth, "ground-truth"
+    r = get_adapter("numpy").solve(clean, MethodSpec("l2"),
+                                   SolveOptions(rel_cost_tol=1e-12, max_iterations=200))
     return r.poses, "clean-l2-optimum"
 
 
@@ -64,7 +64,9 @@ def run(spec: RunSpec) -> tuple[dict[str, Any], Any]:
         record = _base_record(spec, graph)
         record.update(status=Status.FAILED.value, message=f"{type(exc).__name__}: {exc}")
         return record, None
-    ref, ref_kind = reference(graph, spec)
+    # the corrupted graph carries the dataset's ground truth; otherwise solve the clean one
+    ref, ref_kind = reference(graph if graph.ground_truth is not None
+                              else registry.load_dataset(spec.dataset))
     record = _base_record(spec, graph)
     e = metrics.ate(graph.dim, result.poses, ref)
     rp = metrics.rpe(graph.dim, result.poses, ref)

@@ -103,3 +103,11 @@ def test_run_text_summary_and_unknown_adapter():
     assert "status" in out and "ATE" in out
     r = run("run", "--adapter", "nope", ok=False)
     assert r.exit_code == 1 and "unknown adapter 'nope'" in r.output
+
+
+def test_run_without_ground_truth_uses_the_clean_optimum(data_dir):
+    rec = json.loads(run("run", "--dataset", "MITb", "--method", "l2", "--json").output)
+    assert rec["reference"] == "clean-l2-optimum"
+    # the run stops at rel. cost decrease 1e-6, the reference at 1e-12: MITb's optimum is
+    # flat, the two differ by ~2 cm on a map hundreds of metres across
+    assert rec["status"] == "converged" and rec["ate_trans_m"] < 0.1
