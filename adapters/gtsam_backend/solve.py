@@ -206,7 +206,8 @@ _LOSSES = {"TLS": "TLS", "GM": "GM"}
 
 def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str = "TLS",
               barc_sq: float | None = None, known_inliers="odometry", *,
-              max_outer_iterations: int | None = None, gauge: str = "equality") -> SolveResult:
+              max_outer_iterations: int | None = None, lambda_step: float | None = None,
+              gauge: str = "equality") -> SolveResult:
     """Graduated non-convexity with ``gtsam.GncLMOptimizer``.
 
     Parameters
@@ -219,6 +220,8 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         Edges whose weight is fixed at 1; gauge factors are always known inliers.
     max_outer_iterations : int, optional
         GNC outer iterations (GTSAM default 100).
+    lambda_step : float, optional
+        Factor of the GNC control parameter per outer iteration (GTSAM default 1.4).
 
     ``options`` configure the inner LM (max_iterations, rel_cost_tol); ``timeout_s`` is
     checked after every inner iteration (on timeout the initial poses are returned).
@@ -250,6 +253,8 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         params.setKnownInliers(slots)
     if max_outer_iterations is not None:
         params.maxIterations = int(max_outer_iterations)   # setMaxIterations prints a warning
+    if lambda_step is not None:
+        params.setLambdaStep(float(lambda_step))
     opt = gtsam.GncLMOptimizer(fg, values, params)
     if barc_sq is not None:
         opt.setInlierCostThresholds(float(barc_sq))
