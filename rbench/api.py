@@ -12,6 +12,7 @@ import numpy as np
 from . import __version__, metrics, registry
 from .adapter import SolveOptions, Status, get_adapter
 from .methods import MethodSpec
+from .model import EdgeKind
 from .outliers import OutlierSpec, inject
 
 DEFAULT_DATASET = "manhattan2d-1k"
@@ -53,9 +54,22 @@ def reference(clean):
     return r.poses, "clean-l2-optimum"
 
 
-def run(spec: RunSpec) -> tuple[dict[str, Any], Any]:
-    """Execute ``spec``; return ``(record, result)``: the plain record and the adapter's
-    :class:`~rbench.adapter.SolveResult` (poses and weights for writing out)."""
+@dataclasses.dataclass(frozen=True)
+class RunOutcome:
+    """What :func:`run` returns: the plain ``record`` (JSON-ready; what stores and reports
+    keep) and, for writing files, the solved ``graph``, the adapter's ``result``
+    (:class:`~rbench.adapter.SolveResult`, None if the back-end raised) and the
+    ``reference`` poses the metrics used (None if none was computed)."""
+
+    record: dict[str, Any]
+    graph: Any
+    result: Any = None
+    reference: np.ndarray | None = None
+
+
+def run(spec: RunSpec) -> RunOutcome:
+    """Execute ``spec``: prepare the graph, solve with one adapter, measure against the
+    reference trajectory (:func:`reference`)."""
     graph = prepare(spec)
     adapter = get_adapter(spec.adapter)
     try:
@@ -63,7 +77,7 @@ def run(spec: RunSpec) -> tuple[dict[str, Any], Any]:
     except Exception as exc:  # a crashed back-end is a failed run, not a crashed sweep
         record = _base_record(spec, graph)
         record.update(status=Status.FAILED.value, message=f"{type(exc).__name__}: {exc}")
-        return record, None
+        return RunOutcome(record, graph)
     # the corrupted graph carries the dataset's ground truth; otherwise solve the clean one
     ref, ref_kind = reference(graph if graph.ground_truth is not None
                               else registry.load_dataset(spec.dataset))
@@ -81,7 +95,46 @@ def run(spec: RunSpec) -> tuple[dict[str, Any], Any]:
                       fn=d.fn)
     record["extra"] = {k: v for k, v in result.extra.items()
                        if isinstance(v, (int, float, str, bool, type(None)))}
-    return record, result
+    return RunOutcome(record, graph, result, ref)
+
+
+def write_outputs(outcome: RunOutcome, directory) -> dict[str, str]:
+    """Write a run's files into ``directory`` (created): ``record.json``; when the solve
+    returned poses, ``trajectory.g2o`` (the solved graph with the optimized poses),
+    ``trajectory.tum`` and ``reference.tum`` (TUM, timestamp = vertex id; for evo:
+    ``evo_ape tum reference.tum trajectory.tum -a``) and ``weights.csv`` (one row per edge:
+    index, vertex ids, kind, ground-truth outlier flag, final weight or empty).  Returns
+    ``{name: path}``."""
+    import csv
+    import json
+    from pathlib import Path
+
+    from .io import trajectory, writer
+
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"record": out / "record.json"}
+    paths["record"].write_text(json.dumps(outcome.record, indent=1, default=str) + "\n")
+    g, res = outcome.graph, outcome.result
+    if res is not None:
+        paths["trajectory_g2o"] = out / "trajectory.g2o"
+        writer.write(g.replace(poses=np.asarray(res.poses, float)), paths["trajectory_g2o"])
+        paths["trajectory_tum"] = out / "trajectory.tum"
+        trajectory.write_tum(paths["trajectory_tum"], g.dim, res.poses, g.ids)
+        if outcome.reference is not None:
+            paths["reference_tum"] = out / "reference.tum"
+            trajectory.write_tum(paths["reference_tum"], g.dim, outcome.reference, g.ids)
+        paths["weights"] = out / "weights.csv"
+        kinds = [EdgeKind(k).name.lower() for k in g.kind.tolist()]
+        weights = [""] * g.n_edges if res.weights is None else \
+            [repr(float(v)) for v in res.weights]
+        with open(paths["weights"], "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(["edge", "from_id", "to_id", "kind", "is_outlier", "weight"])
+            w.writerows(zip(range(g.n_edges), g.ids[g.edge_i].tolist(),
+                            g.ids[g.edge_j].tolist(), kinds,
+                            g.is_outlier.astype(int).tolist(), weights))
+    return {k: str(v) for k, v in paths.items()}
 
 
 def _base_record(spec: RunSpec, graph) -> dict[str, Any]:

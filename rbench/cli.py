@@ -273,9 +273,12 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
 @click.option("--model", type=click.Choice(["random", "local", "group", "local-group"]),
               default="random", show_default=True, help="Outlier endpoint model.")
 @click.option("--json", "as_json", is_flag=True, help="Print the machine-readable record.")
+@click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
+              "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
 def run(dataset, method_name, threshold, prob, robustify, gnc_schedule, gnc_inner_iterations,
         adapter, algorithm,
-        max_iterations, timeout_s, ratio, count, seed, model, as_json):
+        max_iterations, timeout_s, ratio, count, seed, model, as_json, output_dir):
     from . import api
     from .adapter import SolveOptions
     from .methods import MethodSpec
@@ -290,7 +293,13 @@ def run(dataset, method_name, threshold, prob, robustify, gnc_schedule, gnc_inne
     spec = api.RunSpec(dataset=dataset, outliers=outl, method=method, adapter=adapter,
                        options=SolveOptions(algorithm=algorithm, max_iterations=max_iterations,
                                             timeout_s=timeout_s))
-    record, _ = api.run(spec)
+    outcome = api.run(spec)
+    record = outcome.record
+    if output_dir is not None:
+        written = api.write_outputs(outcome, output_dir)
+        if not as_json:
+            click.echo(f"wrote {', '.join(sorted(Path(p).name for p in written.values()))} "
+                       f"to {output_dir}")
     if as_json:
         click.echo(json.dumps(record, indent=1, default=str))
         return
