@@ -317,5 +317,94 @@ def run(dataset, method_name, threshold, prob, robustify, gnc_schedule, gnc_inne
         click.echo(f"message: {record.get('message')}")
 
 
+@main.command(help="What to pass to GTSAM, g2o and Ceres for the same canonical kernel "
+                   "(rbench.mapping).  KERNEL: l2, huber, cauchy, geman-mcclure, tukey, "
+                   "welsch, fair, pseudo-huber, dcs, tls, l2-deadzone, arctan, tolerant, barron.")
+@click.argument("kernel")
+@click.option("--k", "threshold", type=float, default=None,
+              help="Threshold in the kernel's canonical units (sigma; DCS: Phi, squared).  "
+                   "Default: the kernel's default.")
+@click.option("--prob", type=float, default=None,
+              help="Threshold as a chi2 inlier probability instead (needs --dof).")
+@click.option("--dof", type=int, default=None,
+              help="Edge dimension for --prob and the TLS default (3: SE(2), 6: SE(3)).")
+@click.option("--beta", type=float, default=None, help="Tolerant's beta (squared units).")
+@click.option("--alpha", type=float, default=None, help="Barron's shape alpha.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+def thresholds(kernel, threshold, prob, dof, beta, alpha, as_json):
+    from .kernels import make_kernel
+    from .mapping import LIBRARIES, map_gnc, mapping_table
+
+    extra = {k: v for k, v in (("beta", beta), ("alpha", alpha)) if v is not None}
+    k = make_kernel(kernel, threshold, probability=prob, dof=dof, **extra)
+    rows = mapping_table(k)
+    gnc = [map_gnc(k, lib) for lib in LIBRARIES] if k.name in ("tls", "geman-mcclure") else []
+    if as_json:
+        click.echo(json.dumps({"kernel": k.name, "threshold": k.threshold,
+                               "units": k.info.units, "params": dict(k.params),
+                               "libraries": [r.to_dict() for r in rows],
+                               "gnc": [g.__dict__ for g in gnc]}, indent=1))
+        return
+    unit = "squared units" if k.info.units == "squared" else "sigma units"
+    params = "".join(f", {n} = {v:.10g}" for n, v in k.params)
+    click.echo(f"{k.name}: {k.info.symbol} = {k.threshold:.10g} ({unit}){params}; "
+               f"{k.info.formula}")
+    click.echo(f"{'library':<8} {'constructor':<52} {'arguments'}")
+    for r in rows:
+        click.echo(f"{r.library:<8} {r.call:<52} {r.units}")
+        if r.note:
+            click.echo(f"{'':<8}   {r.note}")
+    for g in gnc:
+        click.echo(f"GNC ({g.library}): {g.call}")
+        click.echo(f"{'':<8}   {g.note}")
+
+
+@main.command(help="Which method runs on which adapter (installed back-ends, plugins "
+                   "included), and why not where it does not.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+def methods(as_json):
+    from .adapter import discover
+    from .kernels import KERNELS
+    from .methods import MethodSpec
+
+    names = list(KERNELS) + ["gnc-tls", "gnc-gm"]
+    # kernels without a default threshold are listed at a placeholder one (availability
+    # does not depend on its value)
+    kw = {"tolerant": {"params": (("beta", 1.0),), "threshold": 1.0},
+          "barron": {"params": (("alpha", 1.0),)}}
+    found = discover()
+    table: dict[str, dict[str, str]] = {}
+    for a, la in found.items():
+        av = la.obj.available() if la.obj is not None else None
+        for n in names:
+            m = MethodSpec.parse(n, **kw.get(n, {}))
+            if la.obj is None:
+                cell = f"no: {la.error}"
+            elif not av.ok:
+                cell = f"no: {av.reason}"
+            else:
+                ok = la.obj.supports(m)
+                cell = "yes" if ok is True else f"no: {ok}"
+            table.setdefault(n, {})[a] = cell
+    if as_json:
+        click.echo(json.dumps(table, indent=1))
+        return
+    adapters = list(found)
+    click.echo(f"{'method':<14} " + " ".join(f"{a:<7}" for a in adapters))
+    reasons: dict[str, int] = {}
+    for n in names:
+        cells = []
+        for a in adapters:
+            c = table[n][a]
+            if c == "yes":
+                cells.append(f"{'yes':<7}")
+            else:
+                ref = reasons.setdefault(c[4:], len(reasons) + 1)
+                cells.append(f"{'no [' + str(ref) + ']':<7}")
+        click.echo(f"{n:<14} " + " ".join(cells))
+    for why, ref in reasons.items():
+        click.echo(f"[{ref}] {why}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -233,8 +233,9 @@ def map_gnc(kernel: Kernel, library: str) -> LibraryGnc:
         return LibraryGnc(library, loss, True,
                           f"GncLMParams(lossType={loss.upper()}); "
                           f"opt.setInlierCostThresholds({barc:.10g})", c, barc,
-                          "barcSq is a cost ½x², c̄ = √(2·barcSq) (P15); GNC-GM's final "
-                          "kernel is canonical GM with k = c̄")
+                          "barcSq is a cost ½x², c̄ = √(2·barcSq) (P15)" +
+                          ("; GNC-GM's final kernel is canonical GM with k = c̄"
+                           if loss == "gm" else ""))
     return LibraryGnc(library, loss, True, f"rbench GNC outer loop, c̄ = {c:.10g}", c, c,
                       f"{library} has no GNC: rbench re-weights the edges per outer "
                       f"iteration (rbench.gnc, Yang et al. 2020)")

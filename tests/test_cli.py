@@ -111,3 +111,39 @@ def test_run_without_ground_truth_uses_the_clean_optimum(data_dir):
     # the run stops at rel. cost decrease 1e-6, the reference at 1e-12: MITb's optimum is
     # flat, the two differ by ~2 cm on a map hundreds of metres across
     assert rec["status"] == "converged" and rec["ate_trans_m"] < 0.1
+
+
+def test_thresholds_prints_each_librarys_constructor():
+    out = run("thresholds", "geman-mcclure", "--k", "1.5").output
+    assert "gtsam.noiseModel.mEstimator.GemanMcClure(1.5)" in out
+    assert "g2o.RobustKernelGemanMcClure(2.25)" in out           # δ = k², P1
+    assert "GncLMParams(lossType=GM); opt.setInlierCostThresholds(1.125)" in out
+    out = run("thresholds", "arctan", "--k", "2").output
+    assert "ceres::ArctanLoss(4)" in out and out.count("unsupported") == 2
+    d = json.loads(run("thresholds", "tls", "--prob", "0.99", "--dof", "3", "--json").output)
+    assert d["threshold"] == pytest.approx(3.368214, rel=1e-6)
+    assert {r["library"]: r["supported"] for r in d["libraries"]} == \
+        {"gtsam": True, "g2o": True, "ceres": True}
+    assert d["gnc"][0]["library_threshold"] == pytest.approx(0.5 * 3.368214 ** 2, rel=1e-6)
+    r = run("thresholds", "hubr", ok=False)
+    assert r.exit_code == 1 and "huber" in r.output
+
+
+def test_methods_lists_availability_per_adapter():
+    d = json.loads(run("methods", "--json").output)
+    assert d["huber"]["numpy"] == "yes" and d["huber"]["gtsam"] == "yes"
+    assert d["pseudo-huber"]["gtsam"].startswith("no: ") and "mEstimator" in d["pseudo-huber"]["gtsam"]
+    assert d["gnc-tls"]["gtsam"] == "yes"
+    table = run("methods").output
+    assert table.splitlines()[0].split()[0] == "method" and "[1]" in table
+
+
+def test_run_writes_outputs(tmp_path):
+    out = run("run", "--method", "huber", "--outliers", "0.1", "--max-iterations", "5",
+              "-o", str(tmp_path / "r")).output
+    assert "wrote" in out
+    names = {p.name for p in (tmp_path / "r").iterdir()}
+    assert names == {"record.json", "trajectory.g2o", "trajectory.tum", "reference.tum",
+                     "weights.csv"}
+    rec = json.loads((tmp_path / "r" / "record.json").read_text())
+    assert rec["method"] == "huber" and rec["reference"] == "ground-truth"
