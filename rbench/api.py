@@ -43,15 +43,44 @@ def prepare(spec: RunSpec):
     return g
 
 
-def reference(clean):
+REFERENCE_OPTIONS = SolveOptions(rel_cost_tol=1e-12, max_iterations=200)
+"""How the outlier-free optimum is computed (NumPy LM, tight tolerance)."""
+
+
+def reference(clean, cache: bool = True):
     """Reference trajectory of a clean (outlier-free) graph: its ground truth where the
-    dataset has one, else its L2 optimum (NumPy engine, tight tolerance).  Returns
-    ``(poses, kind)`` with kind ``"ground-truth"`` or ``"clean-l2-optimum"``."""
+    dataset has one, else its L2 optimum.  Returns ``(poses, kind)`` with kind
+    ``"ground-truth"`` or ``"clean-l2-optimum"``.
+
+    The optimum is computed once per graph content (NumPy LM at
+    :data:`REFERENCE_OPTIONS`), cross-checked against GTSAM's LM on the same problem, and
+    cached under ``$RBENCH_CACHE/references/<content hash>.npz`` with the check's numbers
+    (:func:`reference_check`)."""
     if clean.ground_truth is not None:
         return clean.ground_truth, "ground-truth"
-    r = get_adapter("numpy").solve(clean, MethodSpec("l2"),
-                                   SolveOptions(rel_cost_tol=1e-12, max_iterations=200))
+    path = registry.cache_dir() / "references" / f"{clean.content_hash()}.npz"
+    if cache and path.exists():
+        with np.load(path) as z:
+            return z["poses"], "clean-l2-optimum"
+    r = get_adapter("numpy").solve(clean, MethodSpec("l2"), REFERENCE_OPTIONS)
+    check = reference_check(clean, r.poses, r.cost)
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, poses=r.poses, **{k: np.asarray(v) for k, v in check.items()})
+        tmp.replace(path)
     return r.poses, "clean-l2-optimum"
+
+
+def reference_check(clean, poses, cost) -> dict[str, float]:
+    """GTSAM's LM optimum of the same clean problem against rbench's: relative cost
+    difference (positive: GTSAM's is higher) and the largest pose-coordinate difference."""
+    try:
+        g = get_adapter("gtsam").solve(clean, MethodSpec("l2"), REFERENCE_OPTIONS)
+    except Exception as exc:  # GTSAM missing or failing must not stop a run
+        return {"gtsam_error": f"{type(exc).__name__}: {exc}"}
+    return {"gtsam_cost_rel": float((g.cost - cost) / max(abs(cost), 1e-300)),
+            "gtsam_max_pose_diff": float(np.max(np.abs(g.poses - poses), initial=0.0))}
 
 
 @dataclasses.dataclass(frozen=True)
