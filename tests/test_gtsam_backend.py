@@ -11,7 +11,7 @@ gauge, GNC finds injected outliers.
 import numpy as np
 import pytest
 
-gtsam = pytest.importorskip("gtsam")
+import gtsam  # noqa: E402  (a core dependency: missing is a failure, not a skip)
 
 from adapters.gtsam_backend import build, poses_from_values, rbench_cost  # noqa: E402
 from adapters.gtsam_backend import graph as G  # noqa: E402

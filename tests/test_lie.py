@@ -4,7 +4,7 @@ import pytest
 
 from rbench import lie
 
-gtsam = pytest.importorskip("gtsam")
+import gtsam  # noqa: E402  (a core dependency: missing is a failure, not a skip)
 
 RNG = np.random.default_rng(12345)
 

@@ -38,11 +38,17 @@ class NumpyAdapter:
         return True
 
     def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
+        """Solve ``graph`` with ``method``.  ``options.residual="g2o"`` minimises g2o's
+        objective (g2o's error, the file-convention information; see
+        :mod:`.g2o_residual`): costs, weights, kernel thresholds and GNC then all act on
+        g2o's ``x^2``."""
         ok = self.supports(method)
         if ok is not True:
             raise ConfigError(str(ok))
-        if options.residual != "log":
-            raise ConfigError("the NumPy engine's g2o residual convention is not implemented yet")
+        if np.any(graph.kind == EdgeKind.PRIOR):
+            raise ConfigError(f"{graph.name or 'graph'} has prior edges (i == j), which the "
+                              "NumPy engine does not linearize; the gauge is graph.fixed or "
+                              "vertex 0")
         t0 = time.perf_counter()
         deadline = None if options.timeout_s is None else t0 + options.timeout_s
         x0 = graph.poses
@@ -50,7 +56,7 @@ class NumpyAdapter:
             if graph.ground_truth is None:
                 raise ConfigError(f"{graph.name} has no ground truth to start from")
             x0 = graph.ground_truth
-        prob = Problem.from_graph(graph, options.linear_solver)
+        prob = Problem.from_graph(graph, options.linear_solver, options.residual)
         robust = (graph.kind == EdgeKind.LOOP) if method.robustify == "loops" \
             else np.ones(graph.n_edges, bool)
         kernel = method.make_kernel(graph.tangent_dim)

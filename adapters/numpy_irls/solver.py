@@ -23,8 +23,10 @@ import numpy as np
 
 from rbench import lie
 from rbench.adapter import IterationRecord, SolveOptions, Status
+from rbench.io.parametrization import from_tangent
 
-from .linearize import jacobians, relative_and_residuals, retract
+from . import g2o_residual, linearize
+from .linearize import retract
 from .linsolve import NotPositiveDefinite, SPDSolver
 from .normal_equations import Pattern, assemble, build_pattern, free_index
 
@@ -33,10 +35,18 @@ LM_INITIAL_DAMPING = 1e-6   # relative to diag(H); chosen by measurement (BENCHM
 
 Weigh = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
+#: residual convention -> module with ``relative_and_residuals`` and ``jacobians``
+CONVENTIONS = {"log": linearize, "g2o": g2o_residual}
+
 
 @dataclasses.dataclass
 class Problem:
-    """A pose graph prepared for solving (arrays only)."""
+    """A pose graph prepared for solving (arrays only).
+
+    ``residual`` picks the residual convention (:data:`CONVENTIONS`); ``information`` is on
+    that residual, so ``x2``, costs and robust weights are all in that convention: for
+    ``"g2o"`` it is g2o's error with the file-convention information ``Omega_g2o``
+    (:mod:`.g2o_residual`), i.e. exactly g2o's objective."""
 
     dim: int
     edge_i: np.ndarray
@@ -46,12 +56,18 @@ class Problem:
     var: np.ndarray                     # free-variable index per vertex, -1 if fixed
     linear: SPDSolver
     patterns: dict = dataclasses.field(default_factory=dict)
+    residual: str = "log"
 
     @classmethod
-    def from_graph(cls, graph, linear_solver: str = "auto") -> "Problem":
+    def from_graph(cls, graph, linear_solver: str = "auto", residual: str = "log") -> "Problem":
+        if residual not in CONVENTIONS:
+            raise ValueError(f"unknown residual convention {residual!r}")
         fixed = graph.fixed if graph.fixed.size else np.array([0])
-        return cls(graph.dim, graph.edge_i, graph.edge_j, graph.measurements,
-                   graph.information, free_index(graph.n_poses, fixed), SPDSolver(linear_solver))
+        info = graph.information if residual == "log" else \
+            from_tangent(graph.information, graph.dim, "g2o")
+        return cls(graph.dim, graph.edge_i, graph.edge_j, graph.measurements, info,
+                   free_index(graph.n_poses, fixed), SPDSolver(linear_solver),
+                   residual=residual)
 
     @property
     def d(self) -> int:
@@ -59,9 +75,13 @@ class Problem:
 
     def evaluate(self, poses: np.ndarray):
         """``(x2, T, r)``: squared whitened residuals, relative poses, residuals."""
-        T, r = relative_and_residuals(self.dim, poses, self.edge_i, self.edge_j,
-                                      self.measurements)
+        T, r = CONVENTIONS[self.residual].relative_and_residuals(
+            self.dim, poses, self.edge_i, self.edge_j, self.measurements)
         return np.einsum("ei,eij,ej->e", r, self.information, r), T, r
+
+    def jacobians(self, T: np.ndarray, r: np.ndarray):
+        """``J_i, J_j`` of this problem's residual from :meth:`evaluate`'s ``T, r``."""
+        return CONVENTIONS[self.residual].jacobians(self.dim, T, r)
 
     def x2(self, poses: np.ndarray) -> np.ndarray:
         return self.evaluate(poses)[0]
@@ -109,7 +129,7 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
         return LoopResult(X, Status.DIVERGED, 0, cost, w, "initial cost is not finite", log, lam)
     it = 0
     for it in range(1, max_it + 1):
-        Ji, Jj = jacobians(prob.dim, T, r)
+        Ji, Jj = prob.jacobians(T, r)
         active = w > 0.0
         p = prob.pattern(active)
         a = p.edges
