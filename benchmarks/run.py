@@ -127,8 +127,10 @@ def ratio_sweep(datasets, ratios, timeout_s):
             lm = solve_least_squares(c, SolveOptions(max_iterations=2, timeout_s=timeout_s))
             rows.append({"dataset": name, "ratio": R, "numpy_gnc_s_per_it":
                          ours.solver_time_s / max(1, ours.iterations),
-                         "numpy_gnc_status": ours.status.value, "numpy_gnc_s": ours.solver_time_s,
-                         "gtsam_lm_s_per_it": lm.solver_time_s / max(1, lm.iterations)})
+                         "numpy_gnc_s": ours.solver_time_s, "numpy_gnc_it": ours.iterations,
+                         "numpy_gnc_status": ours.status.value,
+                         "gtsam_lm_s_per_it": lm.solver_time_s / max(1, lm.iterations),
+                         "gtsam_lm_it": lm.iterations})
             print("ratio", rows[-1], flush=True)
     return rows
 
@@ -230,8 +232,8 @@ def write_report(results, command, path):
                      "(whole solve / iterations; zero-weight edges leave the normal equations) "
                      "and GTSAM LM on the same corrupted graph (2 iterations).\n")
         lines.append(table(results["ratio"], ["dataset", "ratio", "numpy_gnc_s_per_it",
-                                              "numpy_gnc_s", "numpy_gnc_status",
-                                              "gtsam_lm_s_per_it"],
+                                              "numpy_gnc_s", "numpy_gnc_it", "numpy_gnc_status",
+                                              "gtsam_lm_s_per_it", "gtsam_lm_it"],
                            {"numpy_gnc_s_per_it": "{:.4f}", "numpy_gnc_s": "{:.2f}",
                             "gtsam_lm_s_per_it": "{:.4f}"}))
     if "scaling" in results:
@@ -254,6 +256,9 @@ def main():
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results.json"))
     ap.add_argument("--timeout", type=float, default=300.0)
     ap.add_argument("--scaling-one", nargs=2, metavar=("GEN", "N"))
+    ap.add_argument("--ratios", default="0,0.1,0.5,0.8",
+                    help="outlier ratios of the ratio section; rows of other ratios already "
+                         "in results.json are kept")
     a = ap.parse_args()
     if a.scaling_one:
         print(json.dumps(scaling_one(a.scaling_one[0], int(a.scaling_one[1]))))
@@ -268,14 +273,18 @@ def main():
     if "gnc" in only:
         results["gnc"] = gnc(["M3500", "sphere2500"], 0.5, a.timeout)
     if "ratio" in only:
-        results["ratio"] = ratio_sweep(["M3500", "sphere2500"], [0.0, 0.1, 0.5, 0.8], a.timeout)
+        ratios = [float(v) for v in a.ratios.split(",")]
+        new = ratio_sweep(["M3500", "sphere2500"], ratios, a.timeout)
+        keep = [r for r in results.get("ratio", []) if r["ratio"] not in ratios]
+        results["ratio"] = sorted(keep + new, key=lambda r: (r["dataset"], r["ratio"]))
     if "scaling" in only:
         sizes = {"manhattan2d": [1000, 10000, 100000] + ([] if a.quick else [1000000]),
                  "sphere3d": [1024, 10000, 99856]}
         results["scaling"] = scaling(sizes, ["manhattan2d", "sphere3d"])
         plot_scaling(results["scaling"], ROOT / "benchmarks" / "scaling.png")
     res_path.write_text(json.dumps(results, indent=1))
-    cmd = "make bench" if not a.quick and only == {"clean", "gnc", "ratio", "scaling"} else \
+    cmd = "make bench" if not a.quick and only == {"clean", "gnc", "ratio", "scaling"} \
+        and a.ratios == ap.get_default("ratios") else \
         "python benchmarks/run.py " + " ".join(sys.argv[1:])
     write_report(results, cmd, a.out)
     print(f"wrote {a.out} in {time.time() - t0:.0f} s")

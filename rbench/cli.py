@@ -406,5 +406,57 @@ def methods(as_json):
         click.echo(f"[{ref}] {why}")
 
 
+@main.command(help="Run the same methods on the same corrupted instance through every "
+                   "back-end and print how far each library lands from the NumPy engine run "
+                   "in that library's residual convention (dpose_m, drot_deg, cost_rel, "
+                   "inliers_differ) and in rbench's own (dpose_m_log).  l2 runs on the clean "
+                   "graph.  " + RATIO_HELP)
+@click.option("--dataset", default="manhattan2d-1k", show_default=True)
+@click.option("--outliers", "ratio", type=float, default=0.1, show_default=True,
+              help="Outlier ratio R.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--model", type=click.Choice(["random", "local", "group", "local-group"]),
+              default="random", show_default=True)
+@click.option("--methods", "method_names", default="l2,huber,cauchy,gnc-tls",
+              show_default=True, help="Comma-separated method names.")
+@click.option("--adapters", "adapter_names", default=None,
+              help="Comma-separated adapters (default: every available one).")
+@click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
+              default="gtsam", show_default=True,
+              help="GNC schedule for the back-ends that run rbench's outer loop (GTSAM has "
+                   "only its own, 'gtsam').")
+@click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
+def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_schedule,
+               as_json):
+    from . import api, registry
+    from .crosscheck import crosscheck as run_crosscheck
+    from .outliers import OutlierSpec, inject
+
+    clean = registry.load_dataset(dataset)
+    corrupted = inject(clean, OutlierSpec(ratio=ratio, seed=seed, model=model))
+    ref, ref_kind = api.reference(clean)
+    rows = run_crosscheck(clean, corrupted, [m.strip() for m in method_names.split(",")],
+                          None if adapter_names is None else
+                          [a.strip() for a in adapter_names.split(",")],
+                          gnc_schedule=gnc_schedule, reference=ref)
+    if as_json:
+        click.echo(json.dumps({"dataset": clean.name, "outliers": corrupted.n_outliers,
+                               "reference": ref_kind, "rows": rows}, indent=1))
+        return
+    click.echo(f"{clean.name}: {clean.n_poses} poses, {corrupted.n_outliers} outliers "
+               f"(seed {seed}); ATE against the {ref_kind}")
+    cols = [("method", "{}"), ("adapter", "{}"), ("status", "{}"), ("time_s", "{:.3f}"),
+            ("ate_m", "{:.4f}"), ("dpose_m", "{:.2e}"), ("drot_deg", "{:.2e}"),
+            ("dpose_m_log", "{:.2e}"), ("cost_rel", "{:.1e}"), ("inliers_differ", "{}")]
+    cells = [[c for c, _ in cols]] + [
+        ["-" if r.get(c) is None else fmt.format(r[c]) for c, fmt in cols] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(cols))]
+    for row in cells:
+        click.echo("  ".join(v.ljust(w) for v, w in zip(row, widths)).rstrip())
+    for r in rows:
+        if r.get("message") and r["status"] in ("unsupported", "failed", "unavailable"):
+            click.echo(f"{r['method']} on {r['adapter']}: {r['message']}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()
