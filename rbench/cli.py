@@ -408,9 +408,10 @@ def methods(as_json):
 
 @main.command(help="Run the same methods on the same corrupted instance through every "
                    "back-end and print how far each library lands from the NumPy engine run "
-                   "in that library's residual convention (dpose_m, drot_deg, cost_rel, "
-                   "inliers_differ) and in rbench's own (dpose_m_log).  l2 runs on the clean "
-                   "graph.  " + RATIO_HELP)
+                   "in that library's residual convention (dpose_m, drot_deg: largest pose "
+                   "difference; ate_between_m: aligned RMSE between the two; cost_rel; "
+                   "inliers_differ: loop closures classified differently at weight 0.5) and "
+                   "in rbench's own (dpose_m_log).  l2 runs on the clean graph.  " + RATIO_HELP)
 @click.option("--dataset", default="manhattan2d-1k", show_default=True)
 @click.option("--outliers", "ratio", type=float, default=0.1, show_default=True,
               help="Outlier ratio R.")
@@ -447,7 +448,8 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
                f"(seed {seed}); ATE against the {ref_kind}")
     cols = [("method", "{}"), ("adapter", "{}"), ("status", "{}"), ("time_s", "{:.3f}"),
             ("ate_m", "{:.4f}"), ("dpose_m", "{:.2e}"), ("drot_deg", "{:.2e}"),
-            ("dpose_m_log", "{:.2e}"), ("cost_rel", "{:.1e}"), ("inliers_differ", "{}")]
+            ("dpose_m_log", "{:.2e}"), ("ate_between_m", "{:.1e}"), ("cost_rel", "{:.1e}"),
+            ("inliers_differ", "{}")]
     cells = [[c for c, _ in cols]] + [
         ["-" if r.get(c) is None else fmt.format(r[c]) for c, fmt in cols] for r in rows]
     widths = [max(len(row[i]) for row in cells) for i in range(len(cols))]

@@ -119,6 +119,7 @@ def _row(method, adapter, conv, graph, res, base, base_log, ref) -> dict[str, An
         dt, dr = pose_difference(graph.dim, res.poses, b.poses)
         row[f"dpose_m{tag}"], row[f"drot_deg{tag}"] = dt, dr
     if base is not None:
+        row["ate_between_m"] = metrics.ate(graph.dim, res.poses, base.poses).trans_rmse_m
         row["cost_rel"] = (res.cost - base.cost) / max(abs(base.cost), 1e-300)
         if res.weights is not None and base.weights is not None:
             row["inliers_differ"] = int(np.count_nonzero(
