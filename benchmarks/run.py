@@ -256,6 +256,8 @@ def main():
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results.json"))
     ap.add_argument("--timeout", type=float, default=300.0)
     ap.add_argument("--scaling-one", nargs=2, metavar=("GEN", "N"))
+    ap.add_argument("--datasets", default="M3500,sphere2500",
+                    help="datasets of the ratio section")
     ap.add_argument("--ratios", default="0,0.1,0.5,0.8",
                     help="outlier ratios of the ratio section; rows of other ratios already "
                          "in results.json are kept")
@@ -274,8 +276,10 @@ def main():
         results["gnc"] = gnc(["M3500", "sphere2500"], 0.5, a.timeout)
     if "ratio" in only:
         ratios = [float(v) for v in a.ratios.split(",")]
-        new = ratio_sweep(["M3500", "sphere2500"], ratios, a.timeout)
-        keep = [r for r in results.get("ratio", []) if r["ratio"] not in ratios]
+        names = a.datasets.split(",")
+        new = ratio_sweep(names, ratios, a.timeout)
+        keep = [r for r in results.get("ratio", [])
+                if r["ratio"] not in ratios or r["dataset"] not in names]
         results["ratio"] = sorted(keep + new, key=lambda r: (r["dataset"], r["ratio"]))
     if "scaling" in only:
         sizes = {"manhattan2d": [1000, 10000, 100000] + ([] if a.quick else [1000000]),
@@ -284,7 +288,8 @@ def main():
         plot_scaling(results["scaling"], ROOT / "benchmarks" / "scaling.png")
     res_path.write_text(json.dumps(results, indent=1))
     cmd = "make bench" if not a.quick and only == {"clean", "gnc", "ratio", "scaling"} \
-        and a.ratios == ap.get_default("ratios") else \
+        and a.ratios == ap.get_default("ratios") \
+        and a.datasets == ap.get_default("datasets") else \
         "python benchmarks/run.py " + " ".join(sys.argv[1:])
     write_report(results, cmd, a.out)
     print(f"wrote {a.out} in {time.time() - t0:.0f} s")
