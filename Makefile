@@ -8,11 +8,16 @@ STAMP  := $(VENV)/.installed
 # scikit-sparse 0.5.x needs SuiteSparse 7; 0.4.16 builds from source against bookworm's 5.12.
 CHOLMOD_APT := libsuitesparse-dev libopenblas0-pthread
 CHOLMOD_PIP := -e .[cholmod]
+# Ceres back-end helper (adapters/ceres_backend/cpp): Debian's Ceres 2.1 + JSON parser + toolchain,
+# built with CMake (Release, -O2) into a git-ignored directory.
+CERES_APT   := libceres-dev nlohmann-json3-dev cmake g++
+CERES_SRC   := adapters/ceres_backend/cpp
+CERES_BUILD := build/ceres
 # default public data folder: ../shared/datasets next to the repository (override freely)
 RBENCH_DATA_PATH ?= $(abspath ../shared/datasets)
 export RBENCH_DATA_PATH
 
-.PHONY: setup demo test test-fast bench clean
+.PHONY: setup demo test test-fast bench clean ceres
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,7 +41,23 @@ setup: $(STAMP)  ## create/refresh the virtual environment
 demo: $(STAMP)   ## the main job on the embedded default (no network, no ../shared)
 	RBENCH_DATA_PATH= $(VENV)/bin/rbench run --method gnc-tls --outliers 0.5
 
-test: $(STAMP)   ## the whole test suite (public datasets via RBENCH_DATA_PATH)
+# The Ceres helper: its build dependencies are installed when missing (as root only), then
+# CMake builds $(CERES_BUILD)/rbench_ceres.  Without the packages and not root it warns and
+# builds nothing; the Ceres tests then skip (fail with RBENCH_REQUIRE_CERES=1, as in CI).
+ceres:           ## build the Ceres helper into build/ceres (installs libceres-dev as root)
+	@if ! dpkg -s $(CERES_APT) >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    export DEBIAN_FRONTEND=noninteractive; \
+	    apt-get update -q && apt-get install -y -q --no-install-recommends $(CERES_APT); \
+	  else \
+	    echo "warning: the Ceres helper needs $(CERES_APT) (not root, not installing): apt-get install $(CERES_APT) && make ceres" >&2; \
+	    exit 0; \
+	  fi; \
+	fi; \
+	cmake -S $(CERES_SRC) -B $(CERES_BUILD) -DCMAKE_BUILD_TYPE=Release >/dev/null && \
+	cmake --build $(CERES_BUILD) -j2
+
+test: $(STAMP) ceres  ## the whole test suite (public datasets via RBENCH_DATA_PATH)
 	$(PY) -m pytest -q
 
 test-fast: $(STAMP)

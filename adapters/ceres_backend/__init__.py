@@ -1,0 +1,1 @@
+"""Ceres Solver back-end: a C++ helper (``cpp/``, built by ``make ceres``) run as a subprocess."""

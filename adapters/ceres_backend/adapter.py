@@ -1,0 +1,283 @@
+"""``--adapter ceres``: Ceres Solver behind rbench's adapter interface.
+
+Ceres has no Python pose-graph factors, so rbench ships a small C++ program,
+``rbench_ceres`` (``adapters/ceres_backend/cpp``, linked against Debian's ``libceres-dev``
+2.1; ``make ceres`` builds it into ``build/ceres/``), and this adapter runs it as a
+subprocess: one call per solve runs the whole method (IRLS, or GNC's outer loop inside the
+helper).  ``RBENCH_CERES_HELPER`` overrides the helper's path.
+
+What one :meth:`CeresAdapter.solve` does -- its only I/O is a private temporary directory:
+
+1. map the method: ``rbench.mapping.map_kernel(kernel, "ceres")`` (IRLS) or
+   ``map_gnc(kernel, "ceres")`` (GNC, canonical c̄ in σ units); unsupported -> ConfigError;
+2. write the graph with :func:`rbench.io.writer.write` (g2o: ``EDGE_SE2`` /
+   ``EDGE_SE3:QUAT``, information in g2o's convention, edges in rbench's edge order) and a
+   JSON spec into a :class:`tempfile.TemporaryDirectory`;
+3. run ``rbench_ceres GRAPH SPEC OUT`` with an argument list (never a shell) and a
+   timeout of ``options.timeout_s + grace_s``; a helper that overruns is killed (its
+   process group) and the result is ``Status.TIMEOUT`` (initial poses); a crash, a
+   non-zero exit or malformed output raises :class:`rbench.errors.RbenchError` carrying
+   the helper's stderr (which ``rbench.api.run`` records as a failed run);
+4. read OUT into a :class:`~rbench.adapter.SolveResult`: poses in ``graph.ids`` order,
+   weights in edge order, total inner iterations, the helper's status,
+   ``solver_time_s`` = the helper's own wall time of its ``ceres::Solve`` calls, and
+   ``extra["total_time_s"]`` = this call's wall time including the file I/O and the
+   subprocess.
+
+Conventions in the helper (README "Ceres adapter"):
+
+* residual ``options.residual``: ``"g2o"`` = g2o's (SE(2) plain ``(x, y, θ)`` of
+  ``E = Z⁻¹ Xi⁻¹ Xj``, θ wrapped; SE(3) translation + quaternion vector part, ``w ≥ 0``),
+  with the file's information as written; ``"log"`` (the default) = rbench's
+  ``Log(E)`` with the information converted back to it exactly.  Whitened in the cost
+  function (``f = Lᵀr``, ``Ω = LLᵀ``), so Ceres' loss sees ``s = x²`` (σ units).
+* manifolds: right perturbations ``X Exp(δ)`` for SE(2) and SE(3) (written in the
+  helper; Ceres 2.1's quaternion manifolds are left perturbations).
+* gauge: ``graph.fixed``, or the first vertex when the graph fixes none (as the NumPy
+  engine); linear solver ``SPARSE_NORMAL_CHOLESKY`` (SuiteSparse); trust region LM.
+* tolerances: ``rel_cost_tol`` -> ``function_tolerance`` (same meaning: |Δcost|/cost);
+  ``step_tol`` -> ``parameter_tolerance`` (Ceres' is relative: |Δx| ≤ tol·(|x| + tol));
+  ``max_iterations`` -> ``max_num_iterations`` (per Solve call; GNC: per final/gtsam
+  solve, ``gnc_inner_iterations`` for the capped ones); ``timeout_s`` ->
+  ``max_solver_time_in_seconds`` over all Solve calls of the method.
+* Ceres has no Gauss-Newton: ``algorithm="gn"`` is refused.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rbench.adapter import Availability, SolveOptions, SolveResult, Status
+from rbench.errors import ConfigError, RbenchError
+from rbench.mapping import map_gnc, map_kernel
+from rbench.methods import MethodSpec
+from rbench.model import EdgeKind, PoseGraph
+
+HELPER_ENV = "RBENCH_CERES_HELPER"
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_HELPER = REPO_ROOT / "build" / "ceres" / "rbench_ceres"
+NOT_BUILT = "rbench_ceres helper not built: run `make ceres` (needs libceres-dev)"
+
+# Ceres' LM starts at damping 1/initial_trust_region_radius relative to diag(JᵀJ) (its
+# default radius 1e4 means 1e-4).  The NumPy engine starts at 1e-6
+# (adapters/numpy_irls/solver.py LM_INITIAL_DAMPING); GNC's "restart" schedule runs only a
+# few LM iterations per outer iteration, so the starting damping decides how far each gets.
+# Matching it keeps the two back-ends' GNC schedules the same algorithm.
+INITIAL_TRUST_REGION_RADIUS = 1e6
+
+
+def helper_path() -> Path:
+    """The helper binary: ``$RBENCH_CERES_HELPER`` or ``build/ceres/rbench_ceres``."""
+    env = os.environ.get(HELPER_ENV)
+    return Path(env) if env else DEFAULT_HELPER
+
+
+def _run(cmd: list[str], timeout: float | None) -> subprocess.CompletedProcess | None:
+    """Run ``cmd`` (no shell) in its own process group; None when it overran ``timeout``,
+    after the whole group -- the helper and anything it started -- was killed (SIGKILL).
+    Killing only the helper could leave a child holding the pipes open, and reading them
+    would then block."""
+    with subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True, start_new_session=True) as p:
+        try:
+            out, err = p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.communicate()
+            return None
+        except BaseException:               # KeyboardInterrupt: do not leave it running
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            raise
+    return subprocess.CompletedProcess(cmd, p.returncode, out, err)
+
+
+class CeresAdapter:
+    """``--adapter ceres``.
+
+    Parameters
+    ----------
+    helper : path, optional
+        The ``rbench_ceres`` binary (default: :func:`helper_path`, looked up per call).
+    grace_s : float
+        Seconds the subprocess may run beyond ``options.timeout_s`` (reading the graph,
+        building the problem, writing the result) before it is killed.
+    """
+
+    name = "ceres"
+
+    def __init__(self, helper: str | os.PathLike | None = None, grace_s: float = 30.0):
+        self._helper = Path(helper) if helper is not None else None
+        self.grace_s = float(grace_s)
+
+    @property
+    def helper(self) -> Path:
+        return self._helper if self._helper is not None else helper_path()
+
+    # ------------------------------------------------------------------ protocol
+    def available(self) -> Availability:
+        exe = self.helper
+        if not (exe.is_file() and os.access(exe, os.X_OK)):
+            where = f" ({HELPER_ENV}={exe})" if os.environ.get(HELPER_ENV) and \
+                self._helper is None else f" (looked for {exe})"
+            return Availability(False, NOT_BUILT + where)
+        try:
+            p = subprocess.run([str(exe), "--version"], capture_output=True, text=True,
+                               timeout=30)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            return Availability(False, f"rbench_ceres helper at {exe} does not run: {exc}")
+        words = p.stdout.split()
+        if p.returncode != 0 or len(words) < 4 or words[0] != "rbench_ceres":
+            msg = (p.stderr or p.stdout).strip().splitlines()
+            return Availability(False, f"rbench_ceres helper at {exe} does not run "
+                                       f"(exit {p.returncode}): {msg[-1] if msg else ''}; "
+                                       "rebuild with `make ceres`")
+        return Availability(True, "", {"ceres": words[3], "helper": str(exe)})
+
+    def supports(self, method: MethodSpec) -> bool | str:
+        try:
+            kernel = method.make_kernel(3)
+        except ConfigError as exc:
+            return str(exc)
+        if method.strategy == "gnc":
+            return True
+        m = map_kernel(kernel, "ceres")
+        return True if m.supported else f"ceres: {m.note}"
+
+    def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
+        t_start = time.perf_counter()
+        ok = self.supports(method)
+        if ok is not True:
+            raise ConfigError(str(ok))
+        if options.algorithm != "lm":
+            raise ConfigError("ceres: Ceres has no Gauss-Newton minimizer; use algorithm='lm' "
+                              "(trust-region Levenberg-Marquardt)")
+        if np.any(graph.kind == EdgeKind.PRIOR):
+            raise ConfigError("ceres: the helper reads g2o files, which have no prior edges; "
+                              f"{graph.name or 'this graph'} has "
+                              f"{int(np.count_nonzero(graph.kind == EdgeKind.PRIOR))}")
+        if options.initial == "ground-truth":
+            if graph.ground_truth is None:
+                raise ConfigError(f"{graph.name} has no ground truth to start from")
+            start = graph.replace(poses=graph.ground_truth)
+        else:
+            start = graph
+        exe = self.helper
+        if not exe.is_file():
+            raise RbenchError(NOT_BUILT + f" (looked for {exe})")
+        spec, call = self._spec(graph, method, options)
+
+        from rbench.io import writer
+
+        with tempfile.TemporaryDirectory(prefix="rbench-ceres-") as tmp:
+            gpath, spath, opath = (Path(tmp) / n for n in ("graph.g2o", "spec.json", "out.json"))
+            writer.write(start, gpath, "g2o")
+            spath.write_text(json.dumps(spec), encoding="utf-8")
+            limit = None if options.timeout_s is None else options.timeout_s + self.grace_s
+            t_run = time.perf_counter()
+            proc = _run([str(exe), str(gpath), str(spath), str(opath)], limit)
+            if proc is None:
+                elapsed = time.perf_counter() - t_run
+                return SolveResult(
+                    poses=np.array(start.poses), status=Status.TIMEOUT, iterations=0,
+                    solver_time_s=elapsed, cost=math.nan, weights=None,
+                    message=f"rbench_ceres killed after {elapsed:.3g} s (timeout_s "
+                            f"{options.timeout_s} + grace {self.grace_s} s)",
+                    extra={"total_time_s": time.perf_counter() - t_start,
+                           "library_call": call})
+            if proc.returncode != 0:
+                how = f"was killed by signal {-proc.returncode}" if proc.returncode < 0 \
+                    else f"exited with status {proc.returncode}"
+                err = proc.stderr.strip() or "(no message on stderr)"
+                raise RbenchError(f"rbench_ceres {how}: {err}")
+            try:
+                out = json.loads(opath.read_text(encoding="utf-8"))
+            except (OSError, ValueError) as exc:
+                raise RbenchError(f"rbench_ceres wrote no readable result ({exc}); "
+                                  f"stderr: {proc.stderr.strip()}") from None
+        return self._result(graph, out, call, time.perf_counter() - t_start, proc.stderr)
+
+    # ------------------------------------------------------------------ helpers
+    def _spec(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions):
+        kernel = method.make_kernel(graph.tangent_dim)
+        robust = graph.kind == EdgeKind.LOOP if method.robustify == "loops" \
+            else np.ones(graph.n_edges, bool)
+        fixed = graph.fixed if graph.fixed.size else np.array([0])
+        solver = {"algorithm": "lm", "max_iterations": int(options.max_iterations),
+                  "function_tolerance": float(options.rel_cost_tol),
+                  "parameter_tolerance": float(options.step_tol),
+                  "max_time_s": None if options.timeout_s is None else float(options.timeout_s),
+                  "initial_trust_region_radius": INITIAL_TRUST_REGION_RADIUS}
+        spec = {"residual": options.residual,
+                "robust": [int(e) for e in np.flatnonzero(robust)],
+                "fixed": [int(i) for i in graph.ids[fixed]], "solver": solver}
+        if method.strategy == "gnc":
+            g = map_gnc(kernel, "ceres")
+            spec.update(loss={"name": "trivial", "args": []}, strategy="gnc",
+                        gnc={"loss": g.loss, "cbar": g.library_threshold,
+                             "step": float(method.gnc_step), "schedule": method.gnc_schedule,
+                             "max_outer": int(method.gnc_max_outer),
+                             "inner_iterations": int(method.gnc_inner_iterations)})
+            return spec, g.call
+        m = map_kernel(kernel, "ceres")
+        spec.update(loss={"name": m.name, "args": list(m.args)}, strategy="irls")
+        return spec, m.call
+
+    @staticmethod
+    def _result(graph: PoseGraph, out, call: str, total: float, stderr: str) -> SolveResult:
+        def bad(why: str):
+            return RbenchError(f"rbench_ceres wrote a malformed result: {why}"
+                               + (f"; stderr: {stderr.strip()}" if stderr.strip() else ""))
+
+        if not isinstance(out, dict):
+            raise bad("not a JSON object")
+        missing = {"ids", "poses", "weights", "iterations", "status", "solver_time_s",
+                   "cost"} - set(out)
+        if missing:
+            raise bad(f"missing {', '.join(sorted(missing))}")
+        try:
+            ids = np.asarray(out["ids"], dtype=np.int64)
+            poses = np.asarray(out["poses"], dtype=float)
+            weights = np.asarray([math.nan if w is None else w for w in out["weights"]],
+                                 dtype=float)
+            status = Status(out["status"])
+            iterations = int(out["iterations"])
+            solver_time = float(out["solver_time_s"])
+            cost = math.nan if out["cost"] is None else float(out["cost"])
+        except (TypeError, ValueError) as exc:
+            raise bad(str(exc)) from None
+        p = 3 if graph.dim == 2 else 7
+        if poses.shape != (graph.n_poses, p) or ids.shape != (graph.n_poses,):
+            raise bad(f"poses of shape {poses.shape}, expected {(graph.n_poses, p)}")
+        if not np.array_equal(ids, graph.ids):
+            order = {int(v): k for k, v in enumerate(ids)}
+            try:
+                poses = poses[[order[int(v)] for v in graph.ids]]
+            except KeyError as exc:
+                raise bad(f"vertex id {exc} missing") from None
+        if weights.shape != (graph.n_edges,):
+            raise bad(f"{weights.size} weights for {graph.n_edges} edges")
+        extra = {"total_time_s": total, "library_call": call,
+                 "helper_total_time_s": out.get("total_time_s"),
+                 "termination": out.get("termination", ""), "solves": out.get("solves"),
+                 "residual": out.get("residual"), "ceres_version": out.get("ceres")}
+        gnc = out.get("gnc")
+        if isinstance(gnc, dict):
+            extra.update(gnc_outer_iterations=gnc.get("outer_iterations"),
+                         gnc_mu_final=gnc.get("mu_final"), gnc_schedule=gnc.get("schedule"))
+        return SolveResult(poses=poses, status=status, iterations=iterations,
+                           solver_time_s=solver_time, cost=cost, weights=weights,
+                           message=str(out.get("message", "")), extra=extra)

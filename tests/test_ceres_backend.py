@@ -1,0 +1,420 @@
+"""The Ceres back-end: rbench's C++ helper (``make ceres``) behind ``--adapter ceres``.
+
+The tests need the helper.  When it is not built they skip -- except with
+RBENCH_REQUIRE_CERES=1 (``.ci/run`` sets it), where a missing helper is a failure, as a
+missing data folder is with RBENCH_REQUIRE_DATA=1 (tests/conftest.py).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from adapters.ceres_backend.adapter import HELPER_ENV, NOT_BUILT, CeresAdapter, helper_path
+from rbench import lie, registry
+from rbench.adapter import AdapterUnavailable, SolveOptions, Status, get_adapter
+from rbench.errors import ConfigError, RbenchError
+from rbench.io import parametrization, writer
+from rbench.kernels import KERNELS, make_kernel
+from rbench.mapping import map_kernel
+from rbench.methods import MethodSpec
+from rbench.model import PoseGraph
+from rbench.outliers import OutlierSpec, inject
+
+
+def _require() -> bool:
+    return os.environ.get("RBENCH_REQUIRE_CERES") == "1"
+
+
+@pytest.fixture(scope="module")
+def helper() -> str:
+    av = CeresAdapter().available()
+    if not av.ok:
+        if _require():
+            pytest.fail(f"RBENCH_REQUIRE_CERES=1 but {av.reason}")
+        pytest.skip(av.reason)
+    return str(helper_path())
+
+
+@pytest.fixture(scope="module")
+def ceres(helper) -> CeresAdapter:
+    return CeresAdapter()
+
+
+@pytest.fixture(scope="module")
+def numpy_adapter():
+    return get_adapter("numpy")
+
+
+@pytest.fixture(scope="module")
+def g2d() -> PoseGraph:
+    return registry.load_dataset("manhattan2d-1k")
+
+
+@pytest.fixture(scope="module")
+def g3d() -> PoseGraph:
+    return registry.load_dataset("sphere3d-2500")
+
+
+def _eval_loss(helper: str, name: str, args, s: np.ndarray) -> np.ndarray:
+    cmd = [helper, "--eval-loss", name, *[repr(float(a)) for a in args], "--",
+           *[repr(float(v)) for v in s]]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=True)
+    out = np.array([[float(t) for t in line.split()] for line in p.stdout.splitlines()])
+    assert out.shape == (len(s), 3)
+    return out.T
+
+
+def _run_helper(helper: str, tmp_path, graph_text: str, spec: dict | str):
+    gpath, spath, opath = tmp_path / "g.g2o", tmp_path / "spec.json", tmp_path / "out.json"
+    gpath.write_text(graph_text)
+    spath.write_text(spec if isinstance(spec, str) else json.dumps(spec))
+    p = subprocess.run([helper, str(gpath), str(spath), str(opath)], capture_output=True,
+                       text=True, timeout=60)
+    out = json.loads(opath.read_text()) if p.returncode == 0 else None
+    return p, out, gpath, spath
+
+
+def _max_rot_diff(dim: int, a: np.ndarray, b: np.ndarray) -> float:
+    if dim == 2:
+        return float(np.max(np.abs(lie.wrap_angle(a[:, 2] - b[:, 2]))))
+    return float(np.max(np.linalg.norm(lie.log(3, lie.between(3, a, b))[:, 3:], axis=1)))
+
+
+def _max_trans_diff(dim: int, a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.linalg.norm(a[:, :dim] - b[:, :dim], axis=1)))
+
+
+# ---------------------------------------------------------------------------- (a) losses
+# thresholds != 1 so that a k / k² mix-up cannot pass (kernel-conventions.md §3)
+LOSS_CASES = {
+    "l2": (None, {}),
+    "huber": (1.5, {}),
+    "cauchy": (1.2, {}),
+    "geman-mcclure": (1.7, {}),
+    "tukey": (3.0, {}),
+    "welsch": (2.2, {}),
+    "fair": (1.3, {}),
+    "pseudo-huber": (1.1, {}),
+    "dcs": (2.0, {}),
+    "tls": (2.5, {}),
+    "l2-deadzone": (0.8, {}),
+    "arctan": (1.6, {}),
+    "tolerant": (2.0, {"beta": 0.7}),
+}
+
+
+def _any_kernel(name: str):
+    if name in LOSS_CASES:
+        thr, params = LOSS_CASES[name]
+        return make_kernel(name, thr, **params)
+    return make_kernel(name, 1.5, **{p: 0.5 for p in KERNELS[name].extra_params})
+
+
+def test_loss_cases_cover_every_kernel_ceres_supports():
+    """A kernel the mapping newly marks supported for Ceres must be added above."""
+    supported = {n for n in KERNELS if map_kernel(_any_kernel(n), "ceres").supported}
+    assert supported == set(LOSS_CASES)
+
+
+@pytest.mark.parametrize("name", sorted(LOSS_CASES))
+def test_loss_matches_canonical_kernel(helper, name):
+    thr, params = LOSS_CASES[name]
+    kernel = make_kernel(name, thr, **params)
+    m = map_kernel(kernel, "ceres")
+    assert m.supported
+    x = np.linspace(0.0, 20.0, 2001)
+    if name == "tls":   # the weight jumps at cbar: checked exactly below
+        x = x[np.abs(x - kernel.threshold) > 1e-9]
+    s = x * x
+    rho = _eval_loss(helper, m.name, m.args, s)
+    ref = kernel.rho(s)
+    np.testing.assert_allclose(rho[1], kernel.weight(x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rho[0], ref[0], rtol=1e-12, atol=1e-12)
+    # rho'' (Ceres' Hessian correction uses it): relative, away from s = 0 where fair's
+    # is singular (both evaluate it at max(u, DBL_MIN), but 1/sqrt of it is ~1e154)
+    pos = s > 0
+    np.testing.assert_allclose(rho[2][pos], ref[2][pos], rtol=1e-9, atol=1e-12)
+
+
+def test_tls_boundary_is_inclusive(helper):
+    cbar = 2.5
+    x = np.array([cbar, np.nextafter(cbar, np.inf), np.nextafter(cbar, 0.0)])
+    rho = _eval_loss(helper, "tls", [cbar], x * x)
+    assert list(rho[1]) == [1.0, 0.0, 1.0]
+    np.testing.assert_array_equal(rho[1], make_kernel("tls", cbar).weight(x))
+
+
+def test_eval_loss_rejects_bad_input(helper):
+    for args in (["bogus", "1", "--", "1"], ["huber", "--", "1"], ["huber", "-1", "--", "1"],
+                 ["huber", "1", "1"], ["huber", "1", "--", "-2"]):
+        p = subprocess.run([helper, "--eval-loss", *args], capture_output=True, text=True,
+                           timeout=30)
+        assert p.returncode == 2, args
+        assert len(p.stderr.strip().splitlines()) == 1 and p.stderr.startswith("rbench_ceres:")
+
+
+# ---------------------------------------------------------------------- residual convention
+@pytest.mark.parametrize("dim", [2, 3])
+def test_residual_conventions(helper, tmp_path, g2d, g3d, dim):
+    """The helper's initial cost is the g2o error with the file's information, or rbench's
+    Log residual with rbench's information, to rounding."""
+    g = g2d if dim == 2 else g3d
+    rel = lie.between(dim, g.measurements, lie.between(dim, g.poses[g.edge_i], g.poses[g.edge_j]))
+    if dim == 2:
+        r = rel.copy()
+        r[:, 2] = lie.wrap_angle(r[:, 2])
+    else:
+        q = lie.quat_normalize(rel[:, 3:])
+        r = np.concatenate([rel[:, :3], q[:, :3]], axis=1)
+    info = parametrization.from_tangent(g.information, dim, "g2o")
+    want = {"g2o": 0.5 * np.einsum("ei,eij,ej->", r, info, r),
+            "log": 0.5 * float(np.sum(g.mahalanobis_sq()))}
+    for residual, cost in want.items():
+        spec = {"loss": {"name": "trivial"}, "residual": residual,
+                "solver": {"max_iterations": 1}}
+        p, out, _, _ = _run_helper(helper, tmp_path, writer.dumps(g), spec)
+        assert p.returncode == 0, p.stderr
+        assert out["residual"] == residual
+        assert out["initial_cost"] == pytest.approx(cost, rel=1e-11)
+
+
+# ------------------------------------------------------------------------- (b) clean L2
+# Ceres' LM converges slowly in the tail: at function_tolerance 1e-14 it stops 6e-14
+# (relative cost) above the optimum, 6e-6 m away on sphere3d-2500; at 1e-15, 8.7e-8 m.
+TIGHT = dict(rel_cost_tol=1e-15, step_tol=1e-15, max_iterations=500)
+
+
+def _numpy_or_skip(numpy_adapter, g, residual):
+    try:
+        return numpy_adapter.solve(g, MethodSpec("l2"), SolveOptions(**TIGHT, residual=residual))
+    except ConfigError as exc:                     # the NumPy engine lacks that convention
+        pytest.skip(f"NumPy engine: {exc}")
+
+
+@pytest.mark.parametrize("residual", ["log", "g2o"])
+@pytest.mark.parametrize("which", ["2d", "3d"])
+def test_clean_l2_matches_numpy(ceres, numpy_adapter, g2d, g3d, which, residual):
+    """The same objective in both engines (rbench's Log residual, or g2o's error with the
+    file's information).  Started at NumPy's optimum Ceres stays there (measured <= 1.1e-8 m:
+    both are stationary points of one cost); from the file's poses both reach it to 1e-5
+    (measured 2.4e-8 / 8.7e-8 m for log, 7.4e-6 m for g2o in 3D: sphere3d's optimum is flat
+    at that level -- NumPy restarted from Ceres' estimate moves 2.3e-6 m for a cost change
+    of 1e-15 relative)."""
+    g = g2d if which == "2d" else g3d
+    rn = _numpy_or_skip(numpy_adapter, g, residual)
+    rc = ceres.solve(g, MethodSpec("l2"), SolveOptions(**TIGHT, residual=residual))
+    assert rc.status is Status.CONVERGED, rc.message
+    assert rc.extra["residual"] == residual
+    assert _max_trans_diff(g.dim, rc.poses, rn.poses) < 1e-5
+    assert _max_rot_diff(g.dim, rc.poses, rn.poses) < 1e-6
+    assert rc.cost == pytest.approx(rn.cost, rel=1e-12)
+    np.testing.assert_array_equal(rc.poses[0], g.poses[0])       # the gauge: vertex 0 fixed
+    np.testing.assert_array_equal(rc.weights, np.ones(g.n_edges))
+    assert rc.iterations > 0 and 0 < rc.solver_time_s <= rc.extra["total_time_s"]
+    warm = ceres.solve(g.replace(poses=rn.poses), MethodSpec("l2"),
+                       SolveOptions(**TIGHT, residual=residual))
+    assert _max_trans_diff(g.dim, warm.poses, rn.poses) < 1e-7
+    assert _max_rot_diff(g.dim, warm.poses, rn.poses) < 1e-8
+
+
+def test_g2o_and_log_optima_are_close(ceres, g3d):
+    """The two conventions are different objectives with the same first-order statistics:
+    optima within 1 mm / 1e-4 rad on sphere3d-2500 (measured 9.7e-5 m, 7.1e-6 rad)."""
+    a = ceres.solve(g3d, MethodSpec("l2"), SolveOptions(**TIGHT, residual="log"))
+    b = ceres.solve(g3d, MethodSpec("l2"), SolveOptions(**TIGHT, residual="g2o"))
+    assert 0 < _max_trans_diff(3, a.poses, b.poses) < 1e-3
+    assert _max_rot_diff(3, a.poses, b.poses) < 1e-4
+
+
+def test_initial_ground_truth(ceres, g2d):
+    """initial="ground-truth" starts there: one iteration stays nearer the ground truth
+    than the file's (odometry-chained) poses are."""
+    r = ceres.solve(g2d, MethodSpec("l2"), SolveOptions(initial="ground-truth",
+                                                        max_iterations=1))
+    assert _max_trans_diff(2, r.poses, g2d.ground_truth) < \
+        _max_trans_diff(2, g2d.poses, g2d.ground_truth)
+
+
+# -------------------------------------------------------------- (c) robust and GNC vs NumPy
+def _inliers(w: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return w[mask] > 0.5
+
+
+@pytest.mark.parametrize("meth,ratio", [("huber", 0.1), ("gnc-tls", 0.5)])
+def test_robust_matches_numpy_inlier_set(ceres, numpy_adapter, g2d, meth, ratio):
+    g = inject(g2d, OutlierSpec(ratio=ratio, seed=1))
+    m = MethodSpec.parse(meth)
+    rn = numpy_adapter.solve(g, m, SolveOptions())
+    rc = ceres.solve(g, m, SolveOptions())
+    assert rc.status is Status.CONVERGED, rc.message
+    np.testing.assert_array_equal(_inliers(rc.weights, g.loop_mask),
+                                  _inliers(rn.weights, g.loop_mask))
+    assert np.all(rc.weights[~g.loop_mask] == 1.0)      # odometry: not robustified
+    if meth == "gnc-tls":
+        assert set(np.unique(rc.weights)) <= {0.0, 1.0}
+        assert rc.extra["gnc_outer_iterations"] == rn.extra["gnc_outer_iterations"]
+        # measured 1.3e-2 m: the 3-step restart schedule leaves both short of the optimum
+        assert _max_trans_diff(2, rc.poses, rn.poses) < 0.1
+    else:
+        # IRLS weights are the loss's rho'(s) at the final residual
+        x = np.sqrt(g.mahalanobis_sq(rc.poses))
+        np.testing.assert_allclose(rc.weights[g.loop_mask],
+                                   m.make_kernel(3).weight(x)[g.loop_mask], atol=1e-9)
+
+
+def test_gnc_gm_and_schedules_run(ceres, numpy_adapter, g2d):
+    g = inject(g2d, OutlierSpec(ratio=0.5, seed=1))
+    for meth, sched in [("gnc-gm", "restart"), ("gnc-tls", "warm")]:
+        m = MethodSpec.parse(meth, gnc_schedule=sched)
+        rc = ceres.solve(g, m, SolveOptions())
+        rn = numpy_adapter.solve(g, m, SolveOptions())
+        assert rc.status is Status.CONVERGED and rc.extra["gnc_schedule"] == sched
+        # measured: 0 disagreements for both
+        assert np.count_nonzero(_inliers(rc.weights, g.loop_mask) !=
+                                _inliers(rn.weights, g.loop_mask)) <= 2
+
+
+def test_gnc_without_outliers_is_least_squares(ceres, g2d):
+    """Every residual below c̄ at the start: GNC-TLS is plain least squares, weights 1."""
+    r = ceres.solve(g2d, MethodSpec.parse("gnc-tls", threshold=1e3), SolveOptions())
+    assert r.extra["gnc_outer_iterations"] == 0
+    np.testing.assert_array_equal(r.weights, np.ones(g2d.n_edges))
+
+
+# ---------------------------------------------------------------------- (d) failure handling
+VERTS = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 2 0 0\n"
+EDGE = "EDGE_SE2 {} {} 1 0 0 1 0 0 1 0 1\n"
+GOOD = VERTS + EDGE.format(0, 1) + EDGE.format(1, 2)
+
+
+def test_tiny_graph_solves(helper, tmp_path):
+    p, out, _, _ = _run_helper(helper, tmp_path, GOOD, {"loss": {"name": "trivial"}})
+    assert p.returncode == 0, p.stderr
+    assert out["status"] == "converged" and out["ids"] == [0, 1, 2]
+    np.testing.assert_allclose(out["poses"], [[0, 0, 0], [1, 0, 0], [2, 0, 0]], atol=1e-12)
+
+
+@pytest.mark.parametrize("text,line,words", [
+    (VERTS + "EDGE_SE2 0 1 1 0 zero 1 0 0 1 0 1\n", 4, "not a number"),
+    (VERTS + "EDGE_SE2 0 1 1 0 0 1 0 0 1 0\n", 4, "needs 11 fields"),
+    ("# comment\n\n" + VERTS + "VERTEX_XYZ 3 0 0 0\n", 6, "unsupported tag"),
+    (VERTS + EDGE.format(0, 7), 4, "vertex 7"),
+    (VERTS + "EDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1\n", 4, "not positive definite"),
+    (VERTS + "VERTEX_SE2 1 0 0 0\n", 4, "defined twice"),
+    (VERTS + "EDGE_SE3:QUAT 0 1 " + "0 " * 6 + "1" + " 1" * 21 + "\n", 4, "mixed"),
+    (VERTS + EDGE.format(1, 1), 4, "itself"),
+    (VERTS + "EDGE_SE2 0 1 1 0 nan 1 0 0 1 0 1\n", 4, "not finite"),
+])
+def test_malformed_graph_names_file_and_line(helper, tmp_path, text, line, words):
+    p, _, gpath, _ = _run_helper(helper, tmp_path, text, {"loss": {"name": "trivial"}})
+    assert p.returncode == 2
+    msg = p.stderr.strip()
+    assert len(msg.splitlines()) == 1
+    assert msg.startswith(f"rbench_ceres: {gpath}:{line}: ") and words in msg, msg
+
+
+@pytest.mark.parametrize("spec,words", [
+    ("{not json", "not valid JSON"),
+    ({"loss": {"name": "huberr", "args": [1]}}, "unknown loss 'huberr'"),
+    ({"loss": {"name": "huber", "args": []}}, "takes 1 argument"),
+    ({"loss": {"name": "trivial"}, "robust": [5]}, "robust edge index 5"),
+    ({"loss": {"name": "trivial"}, "fixed": [9]}, "fixed vertex id 9"),
+    ({"loss": {"name": "trivial"}, "solvr": {}}, "unknown key 'solvr'"),
+    ({"loss": {"name": "trivial"}, "strategy": "gnc"}, "gnc.cbar"),
+    ({"loss": {"name": "trivial"}, "solver": {"algorithm": "gn"}}, "solver.algorithm"),
+])
+def test_malformed_spec_is_a_clear_error(helper, tmp_path, spec, words):
+    p, _, _, spath = _run_helper(helper, tmp_path, GOOD, spec)
+    assert p.returncode == 2
+    msg = p.stderr.strip()
+    assert len(msg.splitlines()) == 1 and words in msg, msg
+
+
+def test_own_time_limit_gives_timeout(ceres, g3d):
+    """A tiny timeout on a bigger graph: Ceres' own time limit stops it, promptly."""
+    g = inject(g3d, OutlierSpec(ratio=0.5, seed=1))
+    t0 = time.perf_counter()
+    r = ceres.solve(g, MethodSpec.parse("gnc-tls"), SolveOptions(timeout_s=0.05))
+    assert r.status is Status.TIMEOUT, r.message
+    assert time.perf_counter() - t0 < 30
+
+
+def _fake_helper(tmp_path, body: str) -> str:
+    exe = tmp_path / "fake_rbench_ceres"
+    exe.write_text("#!/bin/sh\n" + body + "\n")
+    exe.chmod(0o755)
+    return str(exe)
+
+
+def test_hanging_helper_is_killed(tmp_path, g2d):
+    exe = _fake_helper(tmp_path, 'case "$1" in --version) echo "rbench_ceres 1 ceres 2.1.0";;'
+                                 ' *) sleep 300;; esac')
+    a = CeresAdapter(helper=exe, grace_s=0.5)
+    assert a.available().ok
+    t0 = time.perf_counter()
+    r = a.solve(g2d, MethodSpec("l2"), SolveOptions(timeout_s=0.2))
+    assert time.perf_counter() - t0 < 20
+    assert r.status is Status.TIMEOUT and "killed" in r.message
+    np.testing.assert_array_equal(r.poses, g2d.poses)
+
+
+def test_hanging_helper_with_a_child_is_killed(tmp_path, g2d):
+    """A child holding the pipes open must not keep the adapter waiting."""
+    exe = _fake_helper(tmp_path, "sleep 300 & sleep 300")
+    t0 = time.perf_counter()
+    r = CeresAdapter(helper=exe, grace_s=0.5).solve(g2d, MethodSpec("l2"),
+                                                     SolveOptions(timeout_s=0.2))
+    assert time.perf_counter() - t0 < 20 and r.status is Status.TIMEOUT
+
+
+@pytest.mark.parametrize("body,words", [
+    ("kill -9 $$", "killed by signal 9"),
+    ('echo "rbench_ceres: boom" >&2; exit 1', "boom"),
+    ('echo "{}" > "$3"', "malformed"),
+    ('echo "not json" > "$3"', "no readable result"),
+    ("exit 0", "no readable result"),
+])
+def test_crashing_helper_raises_with_stderr(tmp_path, g2d, body, words):
+    exe = _fake_helper(tmp_path, body)
+    with pytest.raises(RbenchError, match=words):
+        CeresAdapter(helper=exe).solve(g2d, MethodSpec("l2"), SolveOptions())
+
+
+def test_missing_helper_is_unavailable(tmp_path, monkeypatch):
+    av = CeresAdapter(helper=tmp_path / "nope").available()
+    assert not av.ok and av.reason.startswith(NOT_BUILT)
+    monkeypatch.setenv(HELPER_ENV, str(tmp_path / "nope"))
+    av = CeresAdapter().available()
+    assert not av.ok and av.reason.startswith(NOT_BUILT) and HELPER_ENV in av.reason
+    with pytest.raises(AdapterUnavailable, match="make ceres"):
+        get_adapter("ceres")
+
+
+def test_refusals(ceres, g2d):
+    assert isinstance(ceres.supports(MethodSpec("barron", params=(("alpha", 0.5),))), str)
+    with pytest.raises(ConfigError, match="Barron"):
+        ceres.solve(g2d, MethodSpec("barron", params=(("alpha", 0.5),)), SolveOptions())
+    with pytest.raises(ConfigError, match="Gauss-Newton"):
+        ceres.solve(g2d, MethodSpec("l2"), SolveOptions(algorithm="gn"))
+    prior = PoseGraph.build(2, [0, 1], np.zeros((2, 3)), [0, 0], [0, 1], np.zeros((2, 3)),
+                            np.tile(np.eye(3), (2, 1, 1)))
+    with pytest.raises(ConfigError, match="prior"):
+        ceres.solve(prior, MethodSpec("l2"), SolveOptions())
+
+
+def test_every_supported_method_solves(ceres, g2d):
+    """Every kernel Ceres supports runs through a solve (weights finite, in [0, 1] for the
+    outlier kernels)."""
+    g = inject(g2d, OutlierSpec(ratio=0.2, seed=3))
+    for name, (thr, params) in LOSS_CASES.items():
+        m = MethodSpec(name, threshold=thr, params=tuple(params.items()))
+        r = ceres.solve(g, m, SolveOptions(max_iterations=20))
+        assert r.status in (Status.CONVERGED, Status.MAX_ITERATIONS), (name, r.message)
+        assert np.all(np.isfinite(r.weights)) and math.isfinite(r.cost), name
+        assert np.all((r.weights >= 0) & (r.weights <= 1)), name
