@@ -56,7 +56,8 @@ def crosscheck(clean, corrupted, methods=DEFAULT_METHODS, adapters=None,
     reference : poses, optional
         For ATE (default: ``clean.ground_truth``, else no ATE).
     """
-    options = options or SolveOptions(rel_cost_tol=1e-10, max_iterations=300)
+    # tight: g2o's LM at 1e-10 stops 6.6e-6 m short of the 3D optimum along a flat direction
+    options = options or SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
     found = discover()
     names = list(adapters) if adapters is not None else \
         [n for n, la in found.items() if la.obj is not None and la.obj.available().ok]

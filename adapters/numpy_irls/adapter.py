@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from rbench import gnc
-from rbench.adapter import Availability, SolveOptions, SolveResult, Status
+from rbench.adapter import Availability, SolveOptions, SolveResult
 from rbench.errors import ConfigError
 from rbench.methods import MethodSpec
 from rbench.model import EdgeKind, PoseGraph
@@ -95,74 +95,16 @@ def _fixed_weigh(w_fixed: np.ndarray):
 
 def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
          deadline, t0) -> tuple[LoopResult, dict]:
-    """GNC outer loop (Yang et al. 2020, Algorithm 1), mu0 from the residuals at the initial
-    values as GTSAM computes it.  Schedules (``MethodSpec.gnc_schedule``):
+    """GNC through the shared outer loop :func:`rbench.gnc.run` (schedules, stopping and
+    the measurements behind them are documented there); the inner solve is this engine's
+    GN/LM with the GNC weights held fixed, fresh damping every call."""
+    def solve(x_from, w, cap):
+        res = least_squares(prob, x_from, _fixed_weigh(w), opts, max_iterations=cap,
+                            deadline=deadline, t0=t0)
+        return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
 
-    ``restart`` (default)
-        each outer iteration runs ``gnc_inner_iterations`` LM iterations from the initial
-        values under the new weights; once the weights have converged, one full LM solve
-        from the last estimate polishes it.
-    ``gtsam``
-        GTSAM's schedule: a least-squares solve first, every inner solve run to convergence
-        from the initial values (identical results to ``GncLMOptimizer``).
-    ``warm``
-        the inner iterations continue from the previous estimate instead (GNC-GM then
-        follows the outlier-ruined early estimates into a minimum 10-100x worse in ATE).
-    Measurements behind the default: :class:`rbench.methods.MethodSpec`.
-    """
     loss = "tls" if method.kernel == "tls" else "gm"
-    cbar2 = float(kernel.threshold) ** 2
-    ones = np.ones(prob.edge_i.shape[0])
-    log: list = []
-    iterations = 0
-    start = np.asarray(x0, float)
-    schedule = method.gnc_schedule
-    mu = gnc.initial_mu(loss, prob.x2(start)[robust], cbar2)
-    if schedule == "gtsam" or mu is None:
-        base = least_squares(prob, start, _fixed_weigh(ones), opts, deadline=deadline, t0=t0)
-        iterations += base.iterations
-        log += base.log
-        if mu is None:                     # every residual already inside the threshold
-            return base, {"gnc_outer_iterations": 0, "gnc_mu_final": None}
-        X = base.poses
-    else:
-        X = start
-    w = ones.copy()
-    prev_cost = np.inf
-    outer = 0
-    status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
-    for outer in range(1, method.gnc_max_outer + 1):
-        w = ones.copy()
-        w[robust] = gnc.weights(loss, prob.x2(X)[robust], mu, cbar2)
-        # fresh LM damping every outer iteration (measured: a carried-over lambda, or plain
-        # GN, lets the estimate lag the weights and loses inliers)
-        inner_from = X if schedule == "warm" else start
-        cap = None if schedule == "gtsam" else method.gnc_inner_iterations
-        res = least_squares(prob, inner_from, _fixed_weigh(w), opts, max_iterations=cap,
-                            deadline=deadline, t0=t0, it_offset=iterations)
-        iterations += res.iterations
-        log += res.log
-        X = res.poses
-        if res.status in (Status.FAILED, Status.DIVERGED, Status.TIMEOUT):
-            status, message = res.status, f"GNC inner solve: {res.message}"
-            break
-        cost = float(np.sum(w * prob.x2(X)))
-        if gnc.converged(loss, w[robust], mu):
-            status, message = Status.CONVERGED, "GNC weights converged"
-            break
-        if np.isfinite(prev_cost) and abs(prev_cost - cost) <= 1e-5 * max(cost, 1e-300):
-            status, message = Status.CONVERGED, "GNC weighted cost converged"
-            break
-        prev_cost = cost
-        mu = gnc.update_mu(loss, mu, method.gnc_step)
-    if status is Status.CONVERGED and schedule != "gtsam":
-        res = least_squares(prob, X, _fixed_weigh(w), opts, deadline=deadline, t0=t0,
-                            it_offset=iterations)
-        iterations += res.iterations
-        log += res.log
-        X = res.poses
-        if res.status is Status.TIMEOUT:
-            status, message = res.status, "time limit reached in the final solve"
-    final_cost = float(0.5 * np.sum(w * prob.x2(X)))
-    out = LoopResult(X, status, iterations, final_cost, w, message, log, 0.0)
-    return out, {"gnc_outer_iterations": outer, "gnc_mu_final": mu}
+    out = gnc.run(loss, float(kernel.threshold) ** 2, robust, x0, solve, prob.x2, method)
+    res = LoopResult(out.poses, out.status, out.iterations, out.cost, out.weights,
+                     out.message, out.log, 0.0)
+    return res, {"gnc_outer_iterations": out.outer_iterations, "gnc_mu_final": out.mu}

@@ -1,0 +1,90 @@
+"""Cross-library agreement: the proof that the mapping layer is right.
+
+The same corrupted instance, the same canonical method, every back-end (NumPy, GTSAM, g2o,
+Ceres), through :func:`rbench.crosscheck.crosscheck`, which compares each library with the
+NumPy engine run in *that library's* residual convention.  Tolerances (measured values in
+BENCHMARKS.md / the closing notes of issue 4):
+
+* clean L2, started at the library's own starting point: costs within 1e-9 relative and
+  poses within 2e-5 of NumPy's in the same convention.  The optima are flat at the 1e-6
+  level (GTSAM's own LM and GN land 8e-6 apart on M3500, see test_numpy_vs_gtsam.py; Ceres'
+  LM stops 1.3e-6 m short on the synthetic sphere even at rel_cost_tol 1e-12), so a cold
+  start cannot show 1e-6.  Started *at NumPy's optimum*, every library stays within 1e-6
+  (it finds no better point): that is the 1e-6 equality of optima.
+* robust methods: the same inlier set (loop closures classified alike at weight 0.5), and
+  the aligned ATE between the library and NumPy at most 1 % of the ATE that plain L2 gets
+  on the corrupted graph (what "the same solution" has to mean against what outliers do).
+"""
+import dataclasses
+
+import pytest
+
+from rbench import metrics, registry
+from rbench.adapter import SolveOptions, discover, get_adapter
+from rbench.crosscheck import adapter_residual, crosscheck, pose_difference
+from rbench.methods import MethodSpec
+from rbench.outliers import OutlierSpec, inject
+
+LIBRARIES = ("gtsam", "g2o", "ceres")
+ROBUST = ("huber", "cauchy", "gnc-tls")
+
+
+COLD_POSE_TOL = 2e-5
+WARM_POSE_TOL = 1e-6
+
+
+def available():
+    found = discover()
+    return [a for a in LIBRARIES if a in found and found[a].obj is not None
+            and found[a].obj.available().ok]
+
+
+def check(clean, corrupted, methods=("l2",) + ROBUST):
+    libs = available()
+    assert "gtsam" in libs and "g2o" in libs, f"libraries missing: {libs}"
+    rows = crosscheck(clean, corrupted, methods, libs)
+    by = {(r["method"], r["adapter"]): r for r in rows}
+    l2_bad = get_adapter("numpy").solve(corrupted, MethodSpec("l2"), SolveOptions())
+    tight = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
+    for lib in libs:
+        r = by[("l2", lib)]
+        assert r["status"] in ("converged",), r
+        assert r["dpose_m"] <= COLD_POSE_TOL, r
+        assert abs(r["cost_rel"]) <= 1e-9, r
+        a = get_adapter(lib)
+        opts = dataclasses.replace(tight, residual=adapter_residual(a))
+        ours = get_adapter("numpy").solve(clean, MethodSpec("l2"), opts)
+        warm = a.solve(clean.replace(poses=ours.poses), MethodSpec("l2"), opts)
+        dt, _ = pose_difference(clean.dim, warm.poses, ours.poses)
+        assert dt <= WARM_POSE_TOL, (lib, dt)
+    clean_l2 = get_adapter("numpy").solve(clean, MethodSpec("l2"), SolveOptions())
+    scale = metrics.ate(clean.dim, l2_bad.poses, clean_l2.poses).trans_rmse_m
+    assert scale > 0
+    for m in methods:
+        if m == "l2":
+            continue
+        for lib in libs:
+            r = by[(m, lib)]
+            if r["status"] == "unsupported":
+                continue
+            assert r["status"] in ("converged", "max-iterations"), r
+            assert r["inliers_differ"] == 0, r
+            assert r["ate_between_m"] <= 0.01 * scale, (r, scale)
+    return rows
+
+
+def test_synthetic_default_instance():
+    clean = registry.load_dataset("manhattan2d-1k")
+    check(clean, inject(clean, OutlierSpec(ratio=0.1, seed=1)))
+
+
+def test_synthetic_3d_instance():
+    clean = registry.load_dataset("synthetic:sphere3d?rings=10&per_ring=20&seed=2")
+    check(clean, inject(clean, OutlierSpec(ratio=0.1, seed=1)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["INTEL", "M3500", "sphere2500"])
+def test_public_datasets_at_10_percent(name, data_dir):
+    clean = registry.load_dataset(name)
+    check(clean, inject(clean, OutlierSpec(ratio=0.1, seed=1)))
