@@ -44,7 +44,7 @@ def pose_difference(dim: int, a: np.ndarray, b: np.ndarray) -> tuple[float, floa
 
 def crosscheck(clean, corrupted, methods=DEFAULT_METHODS, adapters=None,
                options: SolveOptions | None = None, gnc_schedule: str = "gtsam",
-               reference=None) -> list[dict[str, Any]]:
+               reference=None, with_poses: bool = False) -> list[dict[str, Any]]:
     """One row per (method, back-end) plus the NumPy rows in each convention used.
 
     Parameters
@@ -55,6 +55,8 @@ def crosscheck(clean, corrupted, methods=DEFAULT_METHODS, adapters=None,
     adapters : names, default every available adapter
     reference : poses, optional
         For ATE (default: ``clean.ground_truth``, else no ATE).
+    with_poses : bool
+        Also put each solution's poses in its row (``"poses"``), for further checks.
     """
     # tight: g2o's LM at 1e-10 stops 6.6e-6 m short of the 3D optimum along a flat direction
     options = options or SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
@@ -76,7 +78,7 @@ def crosscheck(clean, corrupted, methods=DEFAULT_METHODS, adapters=None,
                 baselines[conv] = numpy.solve(graph, method,
                                               dataclasses.replace(options, residual=conv))
                 rows.append(_row(mname, f"numpy ({conv})", conv, graph, baselines[conv],
-                                 None, None, ref))
+                                 None, None, ref, with_poses))
             return baselines[conv]
 
         baseline("log")
@@ -101,14 +103,17 @@ def crosscheck(clean, corrupted, methods=DEFAULT_METHODS, adapters=None,
                 rows.append({"method": mname, "adapter": a, "status": "failed",
                              "message": f"{type(exc).__name__}: {exc}"})
                 continue
-            rows.append(_row(mname, a, conv, graph, res, base, baselines["log"], ref))
+            rows.append(_row(mname, a, conv, graph, res, base, baselines["log"], ref,
+                             with_poses))
     return rows
 
 
-def _row(method, adapter, conv, graph, res, base, base_log, ref) -> dict[str, Any]:
+def _row(method, adapter, conv, graph, res, base, base_log, ref, with_poses) -> dict[str, Any]:
     row: dict[str, Any] = {"method": method, "adapter": adapter, "residual": conv,
                            "status": res.status.value, "iterations": res.iterations,
                            "time_s": res.solver_time_s, "cost": res.cost}
+    if with_poses:
+        row["poses"] = res.poses
     if ref is not None:
         row["ate_m"] = metrics.ate(graph.dim, res.poses, ref).trans_rmse_m
     if res.weights is not None and graph.n_outliers:
