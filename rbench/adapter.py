@@ -126,6 +126,16 @@ class Adapter(Protocol):
     def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult: ...
 
 
+def start_poses(graph: PoseGraph, options: SolveOptions) -> np.ndarray:
+    """The poses a solve starts from, per ``options.initial``: the graph's own, or its
+    ground truth (a clear error when it has none)."""
+    if options.initial == "ground-truth":
+        if graph.ground_truth is None:
+            raise ConfigError(f"{graph.name or 'graph'} has no ground truth to start from")
+        return np.asarray(graph.ground_truth, dtype=float)
+    return np.asarray(graph.poses, dtype=float)
+
+
 class AdapterUnavailable(RbenchError):
     def __init__(self, adapter: str, reason: str):
         self.adapter, self.reason = adapter, reason

@@ -241,6 +241,21 @@ def map_gnc(kernel: Kernel, library: str) -> LibraryGnc:
                       f"iteration (rbench.gnc, Yang et al. 2020)")
 
 
+def library_support(method, library: str) -> bool | str:
+    """``True`` when ``library`` can run ``method`` (a :class:`rbench.methods.MethodSpec`),
+    else the reason: what every library adapter's ``supports`` answers.  GNC runs
+    everywhere (GTSAM's own, or rbench's outer loop); IRLS needs an exact kernel mapping,
+    which does not depend on the edge dimension."""
+    try:
+        kernel = method.make_kernel(3)
+    except ConfigError as exc:
+        return str(exc)
+    if method.strategy == "gnc":
+        return True
+    m = map_kernel(kernel, library)
+    return True if m.supported else f"{library} cannot run {method.kernel}: {m.note}"
+
+
 def mapping_table(kernel: Kernel) -> list[LibraryKernel]:
     """``kernel`` for every library, in :data:`LIBRARIES` order."""
     return [map_kernel(kernel, lib) for lib in LIBRARIES]

@@ -104,6 +104,14 @@ class MethodSpec:
         k = "gm" if self.kernel == "geman-mcclure" else self.kernel
         return f"gnc-{k}" if self.strategy == "gnc" else self.kernel
 
+    def robust_mask(self, graph):
+        """Edges of ``graph`` the kernel (or GNC) applies to: loop closures, or every edge
+        with ``robustify="all"``.  The others are trusted (GNC's known inliers)."""
+        import numpy as np
+
+        return graph.loop_mask.copy() if self.robustify == "loops" \
+            else np.ones(graph.n_edges, bool)
+
     def make_kernel(self, dof: int):
         """The canonical :class:`rbench.kernels.Kernel` for edges of dimension ``dof``."""
         from .kernels import make_kernel

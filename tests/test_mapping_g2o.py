@@ -21,23 +21,12 @@ mix-up (g2o's GemanMcClure takes k^2, P1) cannot pass.
 import numpy as np
 import pytest
 
-g2o = pytest.importorskip("g2opy")
+import g2opy as g2o  # noqa: E402  (installed by `make setup`; missing is a failure)
 
-from rbench.kernels import KERNELS, make_kernel  # noqa: E402
+from rbench.kernels import KERNELS  # noqa: E402
 from rbench.mapping import map_kernel  # noqa: E402
+from kernel_cases import OMEGA, THRESHOLDS, X, kernel  # noqa: E402
 
-THRESHOLDS = {"huber": 1.5, "cauchy": 1.2, "geman-mcclure": 1.7, "tukey": 3.0,
-              "welsch": 2.2, "fair": 1.3, "pseudo-huber": 1.1, "dcs": 2.0, "tls": 2.5,
-              "l2-deadzone": 0.8, "arctan": 1.6, "tolerant": 2.0, "barron": 1.4}
-EXTRA = {"tolerant": {"beta": 0.7}, "barron": {"alpha": -1.0}}
-X = np.linspace(0.0, 20.0, 2001)
-OMEGA = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, -0.4], [0.5, -0.4, 2.0]])
-
-
-def kernel(name):
-    if name == "l2":
-        return make_kernel("l2")
-    return make_kernel(name, THRESHOLDS[name], **EXTRA.get(name, {}))
 
 
 def g2o_kernel(name, args):

@@ -13,19 +13,8 @@ import pytest
 
 from rbench.kernels import KERNELS, make_kernel
 from rbench.mapping import LIBRARIES, map_gnc, map_kernel, mapping_table
+from kernel_cases import OMEGA, X, kernel  # noqa: E402
 
-THRESHOLDS = {"huber": 1.5, "cauchy": 1.2, "geman-mcclure": 1.7, "tukey": 3.0,
-              "welsch": 2.2, "fair": 1.3, "pseudo-huber": 1.1, "dcs": 2.0, "tls": 2.5,
-              "l2-deadzone": 0.8, "arctan": 1.6, "tolerant": 2.0, "barron": 1.4}
-EXTRA = {"tolerant": {"beta": 0.7}, "barron": {"alpha": -1.0}}
-X = np.linspace(0.0, 20.0, 2001)
-OMEGA = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, -0.4], [0.5, -0.4, 2.0]])
-
-
-def kernel(name):
-    if name == "l2":
-        return make_kernel("l2")
-    return make_kernel(name, THRESHOLDS[name], **EXTRA.get(name, {}))
 
 
 def gtsam_weights(mest, x: np.ndarray) -> np.ndarray:

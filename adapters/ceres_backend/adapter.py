@@ -55,9 +55,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rbench.adapter import Availability, SolveOptions, SolveResult, Status
+from rbench.adapter import Availability, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError, RbenchError
-from rbench.mapping import map_gnc, map_kernel
+from rbench.mapping import library_support, map_gnc, map_kernel
 from rbench.methods import MethodSpec
 from rbench.model import EdgeKind, PoseGraph
 
@@ -148,14 +148,7 @@ class CeresAdapter:
         return Availability(True, "", {"ceres": words[3], "helper": str(exe)})
 
     def supports(self, method: MethodSpec) -> bool | str:
-        try:
-            kernel = method.make_kernel(3)
-        except ConfigError as exc:
-            return str(exc)
-        if method.strategy == "gnc":
-            return True
-        m = map_kernel(kernel, "ceres")
-        return True if m.supported else f"ceres: {m.note}"
+        return library_support(method, "ceres")
 
     def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
         t_start = time.perf_counter()
@@ -169,12 +162,7 @@ class CeresAdapter:
             raise ConfigError("ceres: the helper reads g2o files, which have no prior edges; "
                               f"{graph.name or 'this graph'} has "
                               f"{int(np.count_nonzero(graph.kind == EdgeKind.PRIOR))}")
-        if options.initial == "ground-truth":
-            if graph.ground_truth is None:
-                raise ConfigError(f"{graph.name} has no ground truth to start from")
-            start = graph.replace(poses=graph.ground_truth)
-        else:
-            start = graph
+        start = graph.replace(poses=start_poses(graph, options))
         exe = self.helper
         if not exe.is_file():
             raise RbenchError(NOT_BUILT + f" (looked for {exe})")
@@ -213,8 +201,7 @@ class CeresAdapter:
     # ------------------------------------------------------------------ helpers
     def _spec(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions):
         kernel = method.make_kernel(graph.tangent_dim)
-        robust = graph.kind == EdgeKind.LOOP if method.robustify == "loops" \
-            else np.ones(graph.n_edges, bool)
+        robust = method.robust_mask(graph)
         fixed = graph.fixed if graph.fixed.size else np.array([0])
         solver = {"algorithm": "lm", "max_iterations": int(options.max_iterations),
                   "function_tolerance": float(options.rel_cost_tol),

@@ -44,10 +44,9 @@ from importlib import metadata
 import numpy as np
 
 from rbench import gnc
-from rbench.adapter import Availability, SolveOptions, SolveResult
+from rbench.adapter import Availability, SolveOptions, SolveResult, start_poses
 from rbench.errors import ConfigError
-from rbench.kernels import KERNELS
-from rbench.mapping import map_gnc, map_kernel
+from rbench.mapping import library_support, map_gnc, map_kernel
 from rbench.methods import MethodSpec
 from rbench.model import PoseGraph
 
@@ -80,15 +79,7 @@ class G2oAdapter:
         return Availability(True, "", {"g2opy": version, "linear_solver": LINEAR_SOLVER})
 
     def supports(self, method: MethodSpec) -> bool | str:
-        if method.kernel not in KERNELS:
-            return f"unknown kernel {method.kernel!r}"
-        if method.strategy == "gnc":
-            return True                      # rbench's outer loop, any library
-        try:
-            lk = map_kernel(method.make_kernel(3), "g2o")   # support does not depend on dof
-        except ConfigError as exc:
-            return str(exc)
-        return True if lk.supported else f"g2o cannot run {method.kernel}: {lk.note}"
+        return library_support(method, "g2o")
 
     def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
         ok = self.supports(method)
@@ -98,14 +89,9 @@ class G2oAdapter:
 
         t0 = time.perf_counter()
         deadline = None if options.timeout_s is None else t0 + options.timeout_s
-        x0 = graph.poses
-        if options.initial == "ground-truth":
-            if graph.ground_truth is None:
-                raise ConfigError(f"{graph.name or 'graph'} has no ground truth to start from")
-            x0 = graph.ground_truth
+        x0 = start_poses(graph, options)
         gg = G.build(graph, x0, options.algorithm)
-        robust = graph.loop_mask.copy() if method.robustify == "loops" \
-            else np.ones(graph.n_edges, bool)
+        robust = method.robust_mask(graph)
         kernel = method.make_kernel(graph.tangent_dim)
         extra = {"residual": "g2o", "linear_solver": G.LINEAR_SOLVER,
                  "optimizer": "levenberg" if options.algorithm == "lm" else "gauss-newton"}

@@ -24,9 +24,9 @@ import numpy as np
 
 from rbench.adapter import Availability, SolveOptions, SolveResult
 from rbench.errors import ConfigError
-from rbench.mapping import map_gnc, map_kernel
+from rbench.mapping import library_support, map_gnc, map_kernel
 from rbench.methods import MethodSpec
-from rbench.model import EdgeKind, PoseGraph
+from rbench.model import PoseGraph
 
 
 class GtsamAdapter:
@@ -44,14 +44,7 @@ class GtsamAdapter:
         return Availability(True, "", {"gtsam": metadata.version("gtsam")})
 
     def supports(self, method: MethodSpec) -> bool | str:
-        try:
-            kernel = method.make_kernel(3)
-        except ConfigError as exc:
-            return str(exc)
-        if method.strategy == "gnc":
-            return True
-        m = map_kernel(kernel, "gtsam")
-        return True if m.supported else f"gtsam: {m.note}"
+        return library_support(method, "gtsam")
 
     def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
         ok = self.supports(method)
@@ -62,8 +55,7 @@ class GtsamAdapter:
         from .solve import solve_gnc, solve_least_squares
 
         kernel = method.make_kernel(graph.tangent_dim)
-        robust = graph.kind == EdgeKind.LOOP if method.robustify == "loops" \
-            else np.ones(graph.n_edges, bool)
+        robust = method.robust_mask(graph)
         if method.strategy == "gnc":
             g = map_gnc(kernel, "gtsam")
             res = solve_gnc(graph, options, loss=g.loss.upper(), barc_sq=g.library_threshold,

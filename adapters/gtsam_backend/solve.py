@@ -36,7 +36,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from rbench.adapter import IterationRecord, SolveOptions, SolveResult, Status
+from rbench.adapter import IterationRecord, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError
 from rbench.model import PoseGraph
 
@@ -57,11 +57,7 @@ def initial_poses(graph: PoseGraph, options: SolveOptions) -> np.ndarray:
     if options.residual != "log":
         raise ConfigError("the gtsam adapter only supports residual='log' "
                           "(GTSAM's BetweenFactor error is Log(Z^-1 Xi^-1 Xj))")
-    if options.initial == "ground-truth":
-        if graph.ground_truth is None:
-            raise ConfigError(f"{graph.name or 'graph'} has no ground truth to start from")
-        return np.asarray(graph.ground_truth, dtype=float)
-    return np.asarray(graph.poses, dtype=float)
+    return start_poses(graph, options)
 
 
 def _configure(params, options: SolveOptions) -> None:

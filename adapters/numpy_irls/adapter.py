@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from rbench import gnc
-from rbench.adapter import Availability, SolveOptions, SolveResult
+from rbench.adapter import Availability, SolveOptions, SolveResult, start_poses
 from rbench.errors import ConfigError
 from rbench.methods import MethodSpec
 from rbench.model import EdgeKind, PoseGraph
@@ -51,14 +51,9 @@ class NumpyAdapter:
                               "vertex 0")
         t0 = time.perf_counter()
         deadline = None if options.timeout_s is None else t0 + options.timeout_s
-        x0 = graph.poses
-        if options.initial == "ground-truth":
-            if graph.ground_truth is None:
-                raise ConfigError(f"{graph.name} has no ground truth to start from")
-            x0 = graph.ground_truth
+        x0 = start_poses(graph, options)
         prob = Problem.from_graph(graph, options.linear_solver, options.residual)
-        robust = (graph.kind == EdgeKind.LOOP) if method.robustify == "loops" \
-            else np.ones(graph.n_edges, bool)
+        robust = method.robust_mask(graph)
         kernel = method.make_kernel(graph.tangent_dim)
         if method.strategy == "gnc":
             res, extra = _gnc(prob, x0, robust, kernel, method, options, deadline, t0)
