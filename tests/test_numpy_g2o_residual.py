@@ -6,13 +6,13 @@ import pytest
 
 from adapters.numpy_irls import g2o_residual
 from adapters.numpy_irls.adapter import NumpyAdapter
-from adapters.numpy_irls.linearize import retract
 from adapters.numpy_irls.normal_equations import assemble
 from adapters.numpy_irls.solver import Problem
 from rbench import lie, registry
 from rbench.adapter import SolveOptions
 from rbench.io.parametrization import from_tangent
 from rbench.methods import MethodSpec
+from test_numpy_linearize import numeric as fd_jacobian
 
 
 def g2o_error(dim, X, ei, ej, Z):
@@ -52,18 +52,9 @@ def problem(dim, angles, rng):
     return X, ei, ej, Z
 
 
-def numeric(dim, X, ei, ej, Z, k, end, h=1e-5):
-    """Central differences of the definition under ``X Exp(delta)`` (error ~1e-8)."""
-    d = lie.tangent_size(dim)
-    v = (ei if end == "i" else ej)[k]
-    out = np.empty((d, d))
-    for c in range(d):
-        dd = np.zeros((X.shape[0], d))
-        dd[v, c] = h
-        rp = g2o_error(dim, retract(dim, X, dd), ei, ej, Z)[k]
-        rm = g2o_error(dim, retract(dim, X, -dd), ei, ej, Z)[k]
-        out[:, c] = (rp - rm) / (2 * h)
-    return out
+def numeric(dim, X, ei, ej, Z, k, end):
+    """Central differences of g2o's error under ``X Exp(delta)`` (error ~1e-8)."""
+    return fd_jacobian(dim, X, ei, ej, Z, k, end, residual_fn=g2o_error)
 
 
 # angles of E: identity, series-size, moderate, large, and within 1e-3 of pi (2D: both

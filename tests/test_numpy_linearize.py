@@ -31,17 +31,19 @@ def random_problem(dim, n=7, noise=0.3, rng=RNG):
     return X, ei, ej, Z, info
 
 
-def numeric(dim, X, ei, ej, Z, k, end, h=1e-5):
-    """Central differences; h = 1e-5 balances truncation against the ~1e-13 rounding of
-    the residual (error ~1e-8)."""
+def numeric(dim, X, ei, ej, Z, k, end, h=1e-5, residual_fn=None):
+    """Central differences of ``residual_fn`` (default: rbench's residual) under
+    ``X Exp(delta)``; h = 1e-5 balances truncation against the ~1e-13 rounding of the
+    residual (error ~1e-8)."""
+    residual_fn = residuals if residual_fn is None else residual_fn
     d = lie.tangent_size(dim)
     v = (ei if end == "i" else ej)[k]
     out = np.empty((d, d))
     for c in range(d):
         dd = np.zeros((X.shape[0], d))
         dd[v, c] = h
-        rp = residuals(dim, retract(dim, X, dd), ei, ej, Z)[k]
-        rm = residuals(dim, retract(dim, X, -dd), ei, ej, Z)[k]
+        rp = residual_fn(dim, retract(dim, X, dd), ei, ej, Z)[k]
+        rm = residual_fn(dim, retract(dim, X, -dd), ei, ej, Z)[k]
         out[:, c] = (rp - rm) / (2 * h)
     return out
 
