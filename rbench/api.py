@@ -1,149 +1,220 @@
-"""A run is a pure function from a :class:`RunSpec` to a plain record (a dict of plain
-values, JSON-ready): load the dataset, corrupt it, solve with one adapter, measure.  Sweeps,
-the result store and the CLI all call :func:`run`."""
+"""The one door to rbench: every command, sweep and benchmark goes through here.
+
+* :func:`run` -- a :class:`RunSpec` to a :class:`~rbench.record.RunRecord`: validate the
+  spec (user errors raise :class:`~rbench.errors.ConfigError` before any solve), build the
+  instance (:mod:`rbench.instance`), resolve its reference (:mod:`rbench.reference`),
+  solve with one adapter, measure.  A back-end that crashes is a ``failed`` record, never
+  an exception.
+* :func:`crosscheck` -- the same instance through every back-end against the NumPy engine.
+* :func:`inject_to_file` -- a corrupted graph and its labels sidecar on disk.
+* :func:`methods_matrix` -- which method runs on which adapter, and why not.
+"""
 from __future__ import annotations
 
 import dataclasses
-import platform
+import datetime
+import json
+import re
+import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from . import __version__, metrics, registry
-from .adapter import SolveOptions, Status, get_adapter
+from . import instance as instance_mod
+from . import metrics
+from . import reference as reference_mod
+from .adapter import Adapter, SolveOptions, SolveResult, Status, discover, get_adapter
+from .errors import ConfigError, RbenchError, check_keys
 from .methods import MethodSpec
 from .model import EdgeKind
 from .outliers import OutlierSpec, inject
+from .record import RunRecord, environment, spec_hash
 
 DEFAULT_DATASET = "manhattan2d-1k"
+UNSUPPORTED, UNAVAILABLE = "unsupported", "unavailable"
 
 
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
-    """Everything that defines one run (its canonical dict is its identity)."""
+    """Everything that defines one run; its canonical JSON (:meth:`to_dict`) is its
+    identity (:attr:`hash`).
+
+    ``labels``: a labels file for a file dataset (:func:`rbench.instance.read_labels`).
+    ``reference``: ``auto``, ``ground-truth``, ``clean-l2-optimum``,
+    ``l2-optimum-of-input``, ``none`` or a file (:mod:`rbench.reference`).
+    ``allow_disconnected``: solve graphs whose poses are not all tied to the gauge."""
 
     dataset: str = DEFAULT_DATASET
     outliers: OutlierSpec | None = None
     method: MethodSpec = dataclasses.field(default_factory=MethodSpec)
     adapter: str = "numpy"
     options: SolveOptions = dataclasses.field(default_factory=SolveOptions)
+    labels: str | None = None
+    reference: str = "auto"
+    allow_disconnected: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return {"dataset": self.dataset,
                 "outliers": None if self.outliers is None else self.outliers.to_dict(),
                 "method": self.method.to_dict(), "adapter": self.adapter,
-                "options": dataclasses.asdict(self.options)}
+                "options": dataclasses.asdict(self.options), "labels": self.labels,
+                "reference": self.reference, "allow_disconnected": self.allow_disconnected}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RunSpec":
+        d = check_keys(cls, d, "run spec")
+        if d.get("outliers") is not None:
+            d["outliers"] = OutlierSpec.from_dict(d["outliers"])
+        if "method" in d:
+            d["method"] = MethodSpec.from_dict(d["method"])
+        if "options" in d:
+            d["options"] = SolveOptions(**d["options"])
+        return cls(**d)
 
-def prepare(spec: RunSpec):
-    """The (possibly corrupted) graph a spec solves."""
-    g = registry.load_dataset(spec.dataset)
-    if spec.outliers is not None:
-        g = inject(g, spec.outliers)
-    return g
-
-
-REFERENCE_OPTIONS = SolveOptions(rel_cost_tol=1e-12, max_iterations=200)
-"""How the outlier-free optimum is computed (NumPy LM, tight tolerance)."""
-
-
-def reference(clean, cache: bool = True):
-    """Reference trajectory of a clean (outlier-free) graph: its ground truth where the
-    dataset has one, else its L2 optimum.  Returns ``(poses, kind)`` with kind
-    ``"ground-truth"`` or ``"clean-l2-optimum"``.
-
-    The optimum is computed once per graph content (NumPy LM at
-    :data:`REFERENCE_OPTIONS`), cross-checked against GTSAM's LM on the same problem, and
-    cached under ``$RBENCH_CACHE/references/<content hash>.npz`` with the check's numbers
-    (:func:`reference_check`)."""
-    if clean.ground_truth is not None:
-        return clean.ground_truth, "ground-truth"
-    path = registry.cache_dir() / "references" / f"{clean.content_hash()}.npz"
-    if cache and path.exists():
-        with np.load(path) as z:
-            return z["poses"], "clean-l2-optimum"
-    r = get_adapter("numpy").solve(clean, MethodSpec("l2"), REFERENCE_OPTIONS)
-    check = reference_check(clean, r.poses, r.cost)
-    if cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, poses=r.poses, **{k: np.asarray(v) for k, v in check.items()})
-        tmp.replace(path)
-    return r.poses, "clean-l2-optimum"
-
-
-def reference_check(clean, poses, cost) -> dict[str, float]:
-    """GTSAM's LM optimum of the same clean problem against rbench's: relative cost
-    difference (positive: GTSAM's is higher) and the largest pose-coordinate difference."""
-    try:
-        g = get_adapter("gtsam").solve(clean, MethodSpec("l2"), REFERENCE_OPTIONS)
-    except Exception as exc:  # GTSAM missing or failing must not stop a run
-        return {"gtsam_error": f"{type(exc).__name__}: {exc}"}
-    return {"gtsam_cost_rel": float((g.cost - cost) / max(abs(cost), 1e-300)),
-            "gtsam_max_pose_diff": float(np.max(np.abs(g.poses - poses), initial=0.0))}
+    @property
+    def hash(self) -> str:
+        return spec_hash(self.to_dict())
 
 
 @dataclasses.dataclass(frozen=True)
 class RunOutcome:
-    """What :func:`run` returns: the plain ``record`` (JSON-ready; what stores and reports
-    keep) and, for writing files, the solved ``graph``, the adapter's ``result``
-    (:class:`~rbench.adapter.SolveResult`, None if the back-end raised) and the
-    ``reference`` poses the metrics used (None if none was computed)."""
+    """What :func:`run` returns: the ``record`` (what stores and reports keep) and, for
+    writing files, the solved ``graph``, the adapter's ``result`` (None if the back-end
+    raised) and the ``reference`` poses the metrics used (None without a reference)."""
 
-    record: dict[str, Any]
+    record: RunRecord
     graph: Any
-    result: Any = None
+    result: SolveResult | None = None
     reference: np.ndarray | None = None
 
 
-def run(spec: RunSpec) -> RunOutcome:
-    """Execute ``spec``: prepare the graph, solve with one adapter, measure against the
-    reference trajectory (:func:`reference`)."""
-    graph = prepare(spec)
+# ------------------------------------------------------------------------------ run
+def validate(spec: RunSpec) -> Adapter:
+    """Check what can be checked without the instance; return the adapter.  Raises
+    ConfigError (unknown or unavailable adapter, a method it does not support)."""
     adapter = get_adapter(spec.adapter)
+    ok = adapter.supports(spec.method)
+    if ok is not True:
+        raise ConfigError(f"{spec.method.label} is not supported by the {spec.adapter} "
+                          f"adapter: {ok}")
+    if spec.reference not in reference_mod.KINDS and not Path(spec.reference).is_file():
+        raise ConfigError(f"--reference {spec.reference}: neither a file nor one of "
+                          f"{', '.join(reference_mod.KINDS)}")
+    return adapter
+
+
+def build_instance(spec: RunSpec) -> instance_mod.Instance:
+    return instance_mod.build(spec.dataset, spec.outliers, spec.labels,
+                              spec.allow_disconnected)
+
+
+def prepare(spec: RunSpec):
+    """The (possibly corrupted) graph a spec solves."""
+    return build_instance(spec).graph
+
+
+def run(spec: RunSpec) -> RunOutcome:
+    """Execute ``spec`` (module doc)."""
+    t0, started = time.perf_counter(), _now()
+    adapter = validate(spec)
+    inst = build_instance(spec)
+    spec.method.make_kernel(inst.graph.tangent_dim)        # kernel parameters complete?
+    ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
+    return execute(spec, adapter, inst, ref, t0, started)
+
+
+def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
+            ref: reference_mod.Reference, t0: float | None = None,
+            started: str | None = None) -> RunOutcome:
+    """Solve a built instance and measure it (:func:`run` after validation)."""
+    t0 = time.perf_counter() if t0 is None else t0
+    started = started or _now()
+    graph = inst.graph
+    base = _base_fields(spec, inst, ref, started)
     try:
         result = adapter.solve(graph, spec.method, spec.options)
+    except RbenchError:
+        raise                                   # the user's request, not the back-end
     except Exception as exc:  # a crashed back-end is a failed run, not a crashed sweep
-        record = _base_record(spec, graph)
-        record.update(status=Status.FAILED.value, message=f"{type(exc).__name__}: {exc}")
-        return RunOutcome(record, graph)
-    # the corrupted graph carries the dataset's ground truth; otherwise solve the clean one
-    ref, ref_kind = reference(graph if graph.ground_truth is not None
-                              else registry.load_dataset(spec.dataset))
-    record = _base_record(spec, graph)
-    e = metrics.ate(graph.dim, result.poses, ref)
-    rp = metrics.rpe(graph.dim, result.poses, ref)
-    record.update(status=result.status.value, message=result.message,
-                  iterations=result.iterations, solver_time_s=result.solver_time_s,
-                  cost=result.cost, reference=ref_kind, ate_trans_m=e.trans_rmse_m,
-                  ate_rot_deg=e.rot_rmse_deg, rpe_trans_m=rp.trans_rmse_m,
-                  rpe_rot_deg=rp.rot_rmse_deg)
-    if result.weights is not None:
-        d = metrics.detection(graph.is_outlier, result.weights, mask=graph.loop_mask)
-        record.update(precision=d.precision, recall=d.recall, f1=d.f1, tp=d.tp, fp=d.fp,
-                      fn=d.fn)
-    record["extra"] = {k: v for k, v in result.extra.items()
+        rec = RunRecord(**base, status=Status.FAILED.value,
+                        message=f"{type(exc).__name__}: {exc}",
+                        total_time_s=time.perf_counter() - t0)
+        return RunOutcome(rec, graph, None, ref.poses)
+    fields = dict(base, status=result.status.value, message=result.message,
+                  iterations=int(result.iterations), solver_time_s=float(result.solver_time_s),
+                  cost=float(result.cost))
+    fields.update(measure(graph, result, ref.poses, inst.labelled))
+    fields["extra"] = {k: v for k, v in result.extra.items()
                        if isinstance(v, (int, float, str, bool, type(None)))}
-    return RunOutcome(record, graph, result, ref)
+    fields["total_time_s"] = time.perf_counter() - t0
+    return RunOutcome(RunRecord(**fields), graph, result, ref.poses)
 
 
+def measure(graph, result: SolveResult, ref_poses, labelled: bool) -> dict[str, Any]:
+    """ATE/RPE against ``ref_poses`` (None: no reference) and outlier detection from the
+    final weights (None without labels or without weights), as record fields."""
+    out: dict[str, Any] = {}
+    if ref_poses is not None:
+        e = metrics.ate(graph.dim, result.poses, ref_poses)
+        rp = metrics.rpe(graph.dim, result.poses, ref_poses)
+        out.update(ate_trans_m=e.trans_rmse_m, ate_rot_deg=e.rot_rmse_deg,
+                   ate_trans_max_m=e.trans_max_m, rpe_trans_m=rp.trans_rmse_m,
+                   rpe_rot_deg=rp.rot_rmse_deg)
+    if labelled and result.weights is not None:
+        d = metrics.detection(graph.is_outlier, result.weights, mask=graph.loop_mask)
+        out.update(precision=d.precision, recall=d.recall, f1=d.f1, tp=d.tp, fp=d.fp,
+                   fn=d.fn, tn=d.tn)
+    return out
+
+
+def _base_fields(spec: RunSpec, inst, ref: reference_mod.Reference, started: str) -> dict:
+    g, q = inst.graph, ref.quality
+    warnings = []
+    if q.ok is False:
+        warnings.append(f"reference not sound: {q.note}")
+    env = environment()
+    return dict(
+        spec=spec.to_dict(), spec_hash=spec.hash, dataset=spec.dataset, graph_name=g.name,
+        source_dataset=inst.source_dataset, graph_hash=g.content_hash(),
+        clean_graph_hash=None if inst.clean is None else inst.clean.content_hash(),
+        dim=g.dim, poses=g.n_poses, edges=g.n_edges, loop_closures=g.n_loops,
+        outliers=g.n_outliers if inst.labelled else None, labels=inst.labels,
+        initial_guess=spec.options.initial, method=spec.method.label, adapter=spec.adapter,
+        reference=q.kind, reference_source=q.source, reference_ok=q.ok,
+        reference_status=q.status, reference_iterations=q.iterations,
+        reference_gtsam_cost_rel=q.gtsam_cost_rel,
+        reference_gtsam_max_pose_diff=q.gtsam_max_pose_diff, started_at_utc=started,
+        warnings=tuple(warnings), **env)
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def reference(clean, cache: bool = True):
+    """Reference of a clean graph: its ground truth, else its L2 optimum
+    (:mod:`rbench.reference`).  Returns ``(poses, kind)``."""
+    r = reference_mod.resolve("auto", clean, clean, clean.name, cache)
+    return r.poses, r.quality.kind
+
+
+# ------------------------------------------------------------------------------ outputs
 def write_outputs(outcome: RunOutcome, directory) -> dict[str, str]:
     """Write a run's files into ``directory`` (created): ``record.json``; when the solve
     returned poses, ``trajectory.g2o`` (the solved graph with the optimized poses),
     ``trajectory.tum`` and ``reference.tum`` (TUM, timestamp = vertex id; for evo:
     ``evo_ape tum reference.tum trajectory.tum -a``) and ``weights.csv`` (one row per edge:
-    index, vertex ids, kind, ground-truth outlier flag, final weight or empty).  Returns
-    ``{name: path}``."""
+    index, vertex ids, kind, ground-truth outlier flag (empty without labels), final weight
+    or empty).  Returns ``{name: path}``."""
     import csv
-    import json
-    from pathlib import Path
 
     from .io import trajectory, writer
 
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"record": out / "record.json"}
-    paths["record"].write_text(json.dumps(outcome.record, indent=1, default=str) + "\n")
+    paths["record"].write_text(json.dumps(outcome.record.to_dict(), indent=1) + "\n")
     g, res = outcome.graph, outcome.result
     if res is not None:
         paths["trajectory_g2o"] = out / "trajectory.g2o"
@@ -157,18 +228,175 @@ def write_outputs(outcome: RunOutcome, directory) -> dict[str, str]:
         kinds = [EdgeKind(k).name.lower() for k in g.kind.tolist()]
         weights = [""] * g.n_edges if res.weights is None else \
             [repr(float(v)) for v in res.weights]
+        labels = g.is_outlier.astype(int).tolist() if outcome.record.outliers is not None \
+            else [""] * g.n_edges
         with open(paths["weights"], "w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
             w.writerow(["edge", "from_id", "to_id", "kind", "is_outlier", "weight"])
             w.writerows(zip(range(g.n_edges), g.ids[g.edge_i].tolist(),
-                            g.ids[g.edge_j].tolist(), kinds,
-                            g.is_outlier.astype(int).tolist(), weights))
+                            g.ids[g.edge_j].tolist(), kinds, labels, weights))
     return {k: str(v) for k, v in paths.items()}
 
 
-def _base_record(spec: RunSpec, graph) -> dict[str, Any]:
-    return {"spec": spec.to_dict(), "dataset": graph.name, "poses": graph.n_poses,
-            "edges": graph.n_edges, "loop_closures": graph.n_loops,
-            "outliers": graph.n_outliers, "graph_hash": graph.content_hash(),
-            "method": spec.method.label, "adapter": spec.adapter, "rbench": __version__,
-            "machine": platform.machine(), "numpy": np.__version__}
+# ------------------------------------------------------------------------------ inject
+def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = None) -> dict:
+    """Write ``dataset`` with ``spec``'s outliers to ``output`` (g2o or TORO, outliers
+    marked ``# rbench:outlier``) and the labels sidecar ``OUTPUT.json``; returns the
+    sidecar's content.  The sidecar names the source dataset and its content hash, so
+    ``rbench run --dataset OUTPUT`` finds the same ground truth and reference as the
+    in-memory instance (:mod:`rbench.instance`)."""
+    from . import __version__, io, registry
+
+    output = Path(output)
+    g = registry.load_dataset(dataset, **(read or {}))
+    out = inject(g, spec)
+    io.write(out, output)
+    labels = {
+        "rbench": __version__, "dataset": dataset, "source_sha256": g.meta.get("sha256"),
+        "graph_hash": g.content_hash(ground_truth=False), "spec": spec.to_dict(),
+        "reference": out.meta.get("outliers", {}).get("reference"),
+        "n_edges": out.n_edges, "n_outliers": out.n_outliers,
+        "n_original_loops": g.n_loops,
+        "outlier_columns": ["edge", "id_i", "id_j"],
+        "outliers": [[int(k), int(out.ids[out.edge_i[k]]), int(out.ids[out.edge_j[k]])]
+                     for k in out.is_outlier.nonzero()[0]],
+    }
+    text = json.dumps(labels, indent=1, sort_keys=True)
+    # one outlier per line keeps the sidecar short and diff-able
+    text = re.sub(r"\[\n\s+(\d+),\n\s+(\d+),\n\s+(\d+)\n\s+\]", r"[\1, \2, \3]", text)
+    output.with_name(output.name + ".json").write_text(text + "\n")
+    return labels
+
+
+# ------------------------------------------------------------------------------ methods
+# kernels without a default threshold are listed at a placeholder one (availability does
+# not depend on its value)
+_PLACEHOLDER = {"tolerant": {"params": (("beta", 1.0),), "threshold": 1.0},
+                "barron": {"params": (("alpha", 1.0),)}}
+
+
+def method_names() -> list[str]:
+    from .kernels import KERNELS
+
+    return list(KERNELS) + ["gnc-tls", "gnc-gm"]
+
+
+def methods_matrix() -> dict[str, dict[str, str]]:
+    """``{method: {adapter: "yes" | "no: <reason>"}}`` over every discovered adapter."""
+    table: dict[str, dict[str, str]] = {}
+    for a, la in discover().items():
+        av = la.obj.available() if la.obj is not None else None
+        for n in method_names():
+            m = MethodSpec.parse(n, **_PLACEHOLDER.get(n, {}))
+            if la.obj is None:
+                cell = f"no: {la.error}"
+            elif not av.ok:
+                cell = f"no: {av.reason}"
+            else:
+                ok = la.obj.supports(m)
+                cell = "yes" if ok is True else f"no: {ok}"
+            table.setdefault(n, {})[a] = cell
+    return table
+
+
+# ------------------------------------------------------------------------------ crosscheck
+@dataclasses.dataclass(frozen=True)
+class CrosscheckRow:
+    """One back-end's run (``record``) and how far it lands from the NumPy engine run in
+    the same library's residual convention (``baseline``; see :mod:`rbench.crosscheck`)."""
+
+    record: RunRecord
+    residual: str
+    baseline: str | None = None
+    dpose_m: float | None = None
+    drot_deg: float | None = None
+    dpose_m_log: float | None = None
+    drot_deg_log: float | None = None
+    ate_between_m: float | None = None
+    cost_rel: float | None = None
+    inliers_differ: int | None = None
+    poses: np.ndarray | None = dataclasses.field(default=None, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+             if f.name not in ("record", "poses")}
+        return {"record": self.record.to_dict(), **d}
+
+
+CROSSCHECK_OPTIONS = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
+"""Tight: g2o's LM at 1e-10 stops 6.6e-6 m short of the 3D optimum along a flat direction."""
+
+
+def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=None,
+               gnc_schedule: str = "gtsam", options: SolveOptions | None = None,
+               with_poses: bool = False) -> list[CrosscheckRow]:
+    """The same instance, the same methods, every back-end (``adapters``, default every
+    available one), each compared with the NumPy engine in its residual convention.
+    ``l2`` runs on the clean graph, other methods on the corrupted instance.  GNC runs
+    ``gnc_schedule`` everywhere (GTSAM's ``GncLMOptimizer`` has only its own)."""
+    from .crosscheck import adapter_residual
+
+    options = options or CROSSCHECK_OPTIONS
+    found = discover()
+    names = list(adapters) if adapters is not None else \
+        [n for n, la in found.items() if la.obj is not None and la.obj.available().ok]
+    clean_spec = RunSpec(dataset=dataset, options=options)
+    clean_inst = build_instance(clean_spec)
+    corrupted_inst = build_instance(dataclasses.replace(clean_spec, outliers=outliers)) \
+        if outliers is not None else clean_inst
+    ref = reference_mod.resolve("auto", clean_inst.graph, clean_inst.clean,
+                                clean_inst.source_dataset)
+    numpy = get_adapter("numpy")
+    rows: list[CrosscheckRow] = []
+    for mname in methods:
+        method = MethodSpec.parse(mname)
+        if method.strategy == "gnc":
+            method = dataclasses.replace(method, gnc_schedule=gnc_schedule)
+        is_l2 = method.kernel == "l2" and method.strategy == "irls"
+        inst = clean_inst if is_l2 else corrupted_inst
+        spec0 = RunSpec(dataset=dataset, outliers=None if is_l2 else outliers, method=method,
+                        options=options)
+        baselines: dict[str, RunOutcome] = {}
+
+        def baseline(conv: str) -> RunOutcome:
+            if conv not in baselines:
+                s = dataclasses.replace(spec0, adapter="numpy",
+                                        options=dataclasses.replace(options, residual=conv))
+                baselines[conv] = execute(s, numpy, inst, ref)
+                rows.append(_xrow(baselines[conv], conv, f"numpy ({conv})", None, None,
+                                  with_poses))
+            return baselines[conv]
+
+        baseline("log")
+        for a in names:
+            if a == "numpy":
+                continue
+            s = dataclasses.replace(spec0, adapter=a)
+            la = found.get(a)
+            if la is None or la.obj is None or not la.obj.available().ok:
+                why = "not installed" if la is None else (la.error or la.obj.available().reason)
+                rows.append(CrosscheckRow(_stub_record(s, inst, ref, UNAVAILABLE, why), "-"))
+                continue
+            ok = la.obj.supports(method)
+            if ok is not True:
+                rows.append(CrosscheckRow(_stub_record(s, inst, ref, UNSUPPORTED, str(ok)), "-"))
+                continue
+            conv = adapter_residual(la.obj)
+            base = baseline(conv)
+            s = dataclasses.replace(s, options=dataclasses.replace(options, residual=conv))
+            out = execute(s, la.obj, inst, ref)
+            rows.append(_xrow(out, conv, f"numpy ({conv})", base, baselines["log"], with_poses))
+    return rows
+
+
+def _xrow(out: RunOutcome, conv, label, base, base_log, with_poses) -> CrosscheckRow:
+    from .crosscheck import compare
+
+    nums = {} if out.result is None or base is None else \
+        compare(out.graph, out.result, base.result, base_log.result)
+    return CrosscheckRow(out.record, conv, label if base is not None else None, **nums,
+                         poses=out.result.poses if with_poses and out.result else None)
+
+
+def _stub_record(spec: RunSpec, inst, ref, status: str, message: str) -> RunRecord:
+    return RunRecord(**_base_fields(spec, inst, ref, _now()), status=status, message=message)

@@ -3,7 +3,6 @@ and renders its result; errors rbench raises on purpose print as one line and ex
 from __future__ import annotations
 
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -202,9 +201,9 @@ def convert(source, target, fmt, **read):
 @_read_options
 def inject(dataset, ratio, count, seed, model, window, group_size, measurement, sigma_trans,
            sigma_rot_deg, information, reject_consistent, reject_prob, output, **read):
-    from . import io, registry
-    from .outliers import OutlierSpec, inject as do_inject
+    from . import api
     from .errors import ConfigError
+    from .outliers import OutlierSpec
 
     if information != "copy":
         try:
@@ -216,34 +215,37 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
                        sigma_trans=sigma_trans, sigma_rot_deg=sigma_rot_deg,
                        information=information, reject_consistent=reject_consistent,
                        reject_prob=reject_prob)
-    g = registry.load_dataset(dataset, **_read_kw(**read))
-    out = do_inject(g, spec)
-    io.write(out, output)
-    sidecar = output.with_name(output.name + ".json")
-    labels = {
-        "rbench": __version__, "dataset": dataset, "source_sha256": g.meta.get("sha256"),
-        "graph_hash": g.content_hash(), "spec": spec.to_dict(),
-        "reference": out.meta.get("outliers", {}).get("reference"),
-        "n_edges": out.n_edges, "n_outliers": out.n_outliers,
-        "n_original_loops": g.n_loops,
-        "outlier_columns": ["edge", "id_i", "id_j"],
-        "outliers": [[int(k), int(out.ids[out.edge_i[k]]), int(out.ids[out.edge_j[k]])]
-                     for k in out.is_outlier.nonzero()[0]],
-    }
-    text = json.dumps(labels, indent=1, sort_keys=True)
-    # one outlier per line keeps the sidecar short and diff-able
-    text = re.sub(r"\[\n\s+(\d+),\n\s+(\d+),\n\s+(\d+)\n\s+\]", r"[\1, \2, \3]", text)
-    sidecar.write_text(text + "\n")
-    click.echo(f"wrote {output}: {g.n_loops} loop closures + {out.n_outliers} outliers "
-               f"({out.n_outliers / max(1, g.n_loops + out.n_outliers):.3f} of loop closures); "
-               f"labels in {sidecar}")
+    labels = api.inject_to_file(dataset, spec, output, _read_kw(**read))
+    n_out, L = labels["n_outliers"], labels["n_original_loops"]
+    click.echo(f"wrote {output}: {L} loop closures + {n_out} outliers "
+               f"({n_out / max(1, L + n_out):.3f} of loop closures); "
+               f"labels in {output.with_name(output.name + '.json')}")
 
 
 # ------------------------------------------------------------------------------ run
+EXIT_BACKEND = 3
+"""Exit status of ``rbench run`` when the back-end failed, diverged or timed out."""
+
+REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
+                  "its L2 optimum, else none), ground-truth, clean-l2-optimum, "
+                  "l2-optimum-of-input (the L2 optimum of the graph as given, outliers "
+                  "included: only for inputs known to be clean), none, or a FILE of poses "
+                  "(TUM with vertex-id timestamps, g2o/TORO vertices, or a pose table).")
+LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON list of "
+               "edge indices or [id_i, id_j] pairs, or text with one 'edge', 'id_i id_j' or "
+               "'n id_i id_j' per line (Vertigo's .outliers.txt).  Default: the file's "
+               "'# rbench:outlier' markers or its FILE.json sidecar; none -> precision and "
+               "recall are null.")
+
+
 @main.command(help="Solve one (optionally corrupted) dataset with one method and adapter "
                    "and print ATE, RPE, outlier precision/recall, iterations, time, status.  "
                    "Default: the embedded synthetic Manhattan world manhattan2d-1k (1000 "
-                   "poses, exact ground truth).  " + RATIO_HELP)
+                   "poses, exact ground truth).  " + RATIO_HELP + "  Exit status: 0 when the "
+                   "solve converged or stopped at its iteration cap (status converged / "
+                   "max-iterations), 1 on a user error (nothing is solved), 2 on a usage "
+                   "error, 3 when the back-end failed, diverged or timed out (the record "
+                   "says which).")
 @click.option("--dataset", default="manhattan2d-1k", show_default=True,
               help="Registry name, synthetic:GEN?k=v&..., or a file path.")
 @click.option("--method", "method_name", default="gnc-tls", show_default=True,
@@ -252,9 +254,14 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
                    "gnc-tls / gnc-gm (graduated non-convexity).")
 @click.option("--threshold", type=float, default=None,
               help="Kernel parameter in sigma units (DCS: Phi, squared units).  Default: the "
-                   "kernel's (95 %-efficiency constants; TLS/GNC: chi2 0.99).")
+                   "kernel's (95 %-efficiency constants; TLS/GNC: chi2 0.99; tolerant has "
+                   "none: required).")
 @click.option("--prob", type=float, default=None,
               help="Threshold as a chi2 probability for the edge dimension instead.")
+@click.option("--alpha", type=float, default=None,
+              help="Barron's shape parameter alpha (required for barron).")
+@click.option("--beta", type=float, default=None,
+              help="Tolerant's beta, squared sigma units (required for tolerant).")
 @click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
 @click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
@@ -266,55 +273,84 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
 @click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)
 @click.option("--max-iterations", type=int, default=100, show_default=True)
 @click.option("--timeout", "timeout_s", type=float, default=None,
-              help="Solver time limit in seconds (default: none).")
+              help="Solver time limit in seconds, > 0 (default: none).")
+@click.option("--initial", type=click.Choice(["file", "ground-truth"]), default="file",
+              show_default=True, help="Initial guess: the file's poses or the ground truth.")
 @click.option("--outliers", "ratio", type=float, default=None, help="Outlier ratio R.")
 @click.option("--count", type=int, default=None, help="Absolute number of outliers.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Outlier seed.")
 @click.option("--model", type=click.Choice(["random", "local", "group", "local-group"]),
               default="random", show_default=True, help="Outlier endpoint model.")
+@click.option("--labels", "labels", default=None, help=LABELS_HELP)
+@click.option("--reference", "reference", default="auto", show_default=True,
+              help=REFERENCE_HELP)
+@click.option("--allow-disconnected", is_flag=True,
+              help="Solve a graph whose poses are not all connected to the gauge (an error "
+                   "otherwise).")
 @click.option("--json", "as_json", is_flag=True, help="Print the machine-readable record.")
 @click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
-def run(dataset, method_name, threshold, prob, robustify, gnc_schedule, gnc_inner_iterations,
-        adapter, algorithm,
-        max_iterations, timeout_s, ratio, count, seed, model, as_json, output_dir):
+def run(dataset, method_name, threshold, prob, alpha, beta, robustify, gnc_schedule,
+        gnc_inner_iterations, adapter, algorithm, max_iterations, timeout_s, initial, ratio,
+        count, seed, model, labels, reference, allow_disconnected, as_json, output_dir):
     from . import api
     from .adapter import SolveOptions
     from .methods import MethodSpec
     from .outliers import OutlierSpec
 
+    params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta)) if v is not None)
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
                               robustify=robustify, gnc_schedule=gnc_schedule,
-                              gnc_inner_iterations=gnc_inner_iterations)
+                              gnc_inner_iterations=gnc_inner_iterations, params=params)
     outl = None
     if ratio is not None or count is not None:
         outl = OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
     spec = api.RunSpec(dataset=dataset, outliers=outl, method=method, adapter=adapter,
                        options=SolveOptions(algorithm=algorithm, max_iterations=max_iterations,
-                                            timeout_s=timeout_s))
+                                            timeout_s=timeout_s, initial=initial),
+                       labels=labels, reference=reference,
+                       allow_disconnected=allow_disconnected)
     outcome = api.run(spec)
-    record = outcome.record
+    rec = outcome.record
+    for w in rec.warnings:
+        click.echo(f"rbench: warning: {w}", err=True)
     if output_dir is not None:
         written = api.write_outputs(outcome, output_dir)
         if not as_json:
             click.echo(f"wrote {', '.join(sorted(Path(p).name for p in written.values()))} "
                        f"to {output_dir}")
     if as_json:
-        click.echo(json.dumps(record, indent=1, default=str))
-        return
-    f = lambda k, fmt="{:.4g}": "-" if record.get(k) is None else fmt.format(record[k])  # noqa: E731
-    click.echo(f"{record['dataset']}: {record['poses']} poses, {record['edges']} edges, "
-               f"{record['outliers']} outliers | {record['method']} on {record['adapter']}")
-    click.echo(f"status {record['status']}  iterations {f('iterations', '{}')}  "
-               f"time {f('solver_time_s', '{:.3f}')} s  cost {f('cost')}")
-    click.echo(f"ATE {f('ate_trans_m')} m / {f('ate_rot_deg')} deg  RPE {f('rpe_trans_m')} m / "
-               f"{f('rpe_rot_deg')} deg  (reference: {record.get('reference', '-')})")
-    if "precision" in record:
-        click.echo(f"outliers: precision {f('precision', '{:.3f}')}  recall "
-                   f"{f('recall', '{:.3f}')}  F1 {f('f1', '{:.3f}')}")
-    if record["status"] in ("failed", "diverged"):
-        click.echo(f"message: {record.get('message')}")
+        click.echo(json.dumps(rec.to_dict(), indent=1))
+    else:
+        _print_record(rec)
+    if not rec.ok:
+        sys.exit(EXIT_BACKEND)
+
+
+def _print_record(rec) -> None:
+    def f(v, fmt="{:.4g}"):
+        return "-" if v is None else fmt.format(v)
+
+    outl = "unlabelled" if rec.outliers is None else f"{rec.outliers} outliers"
+    click.echo(f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {outl} | "
+               f"{rec.method} on {rec.adapter}")
+    click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
+               f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
+               f" s)  cost {f(rec.cost)}")
+    ref = rec.reference + (f" {rec.reference_source}" if rec.reference_source else "")
+    if rec.reference_ok is False:
+        ref += ", NOT SOUND"
+    click.echo(f"ATE {f(rec.ate_trans_m)} m / {f(rec.ate_rot_deg)} deg  RPE {f(rec.rpe_trans_m)}"
+               f" m / {f(rec.rpe_rot_deg)} deg  (reference: {ref})")
+    if rec.outliers is None:
+        click.echo("outliers: precision -  recall -  F1 -  (no labels)")
+    elif rec.tp is not None:
+        click.echo(f"outliers: precision {f(rec.precision, '{:.3f}')}  recall "
+                   f"{f(rec.recall, '{:.3f}')}  F1 {f(rec.f1, '{:.3f}')}  (tp {rec.tp}, "
+                   f"fp {rec.fp}, fn {rec.fn}; labels: {rec.labels})")
+    if rec.status not in ("converged",) and rec.message:
+        click.echo(f"message: {rec.message}")
 
 
 @main.command(help="What to pass to GTSAM, g2o and Ceres for the same canonical kernel "
@@ -363,33 +399,14 @@ def thresholds(kernel, threshold, prob, dof, beta, alpha, as_json):
                    "included), and why not where it does not.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def methods(as_json):
-    from .adapter import discover
-    from .kernels import KERNELS
-    from .methods import MethodSpec
+    from . import api
 
-    names = list(KERNELS) + ["gnc-tls", "gnc-gm"]
-    # kernels without a default threshold are listed at a placeholder one (availability
-    # does not depend on its value)
-    kw = {"tolerant": {"params": (("beta", 1.0),), "threshold": 1.0},
-          "barron": {"params": (("alpha", 1.0),)}}
-    found = discover()
-    table: dict[str, dict[str, str]] = {}
-    for a, la in found.items():
-        av = la.obj.available() if la.obj is not None else None
-        for n in names:
-            m = MethodSpec.parse(n, **kw.get(n, {}))
-            if la.obj is None:
-                cell = f"no: {la.error}"
-            elif not av.ok:
-                cell = f"no: {av.reason}"
-            else:
-                ok = la.obj.supports(m)
-                cell = "yes" if ok is True else f"no: {ok}"
-            table.setdefault(n, {})[a] = cell
+    table = api.methods_matrix()
+    names = list(table)
     if as_json:
         click.echo(json.dumps(table, indent=1))
         return
-    adapters = list(found)
+    adapters = list(next(iter(table.values()), {}))
     click.echo(f"{'method':<14} " + " ".join(f"{a:<7}" for a in adapters))
     reasons: dict[str, int] = {}
     for n in names:
@@ -429,35 +446,41 @@ def methods(as_json):
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
 def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_schedule,
                as_json):
-    from . import api, registry
-    from .crosscheck import crosscheck as run_crosscheck
-    from .outliers import OutlierSpec, inject
+    from . import api
+    from .outliers import OutlierSpec
 
-    clean = registry.load_dataset(dataset)
-    corrupted = inject(clean, OutlierSpec(ratio=ratio, seed=seed, model=model))
-    ref, ref_kind = api.reference(clean)
-    rows = run_crosscheck(clean, corrupted, [m.strip() for m in method_names.split(",")],
+    rows = api.crosscheck(dataset, OutlierSpec(ratio=ratio, seed=seed, model=model),
+                          [m.strip() for m in method_names.split(",")],
                           None if adapter_names is None else
                           [a.strip() for a in adapter_names.split(",")],
-                          gnc_schedule=gnc_schedule, reference=ref)
+                          gnc_schedule=gnc_schedule)
+    first = rows[0].record
     if as_json:
-        click.echo(json.dumps({"dataset": clean.name, "outliers": corrupted.n_outliers,
-                               "reference": ref_kind, "rows": rows}, indent=1))
+        click.echo(json.dumps([r.to_dict() for r in rows], indent=1))
         return
-    click.echo(f"{clean.name}: {clean.n_poses} poses, {corrupted.n_outliers} outliers "
-               f"(seed {seed}); ATE against the {ref_kind}")
-    cols = [("method", "{}"), ("adapter", "{}"), ("status", "{}"), ("time_s", "{:.3f}"),
-            ("ate_m", "{:.4f}"), ("dpose_m", "{:.2e}"), ("drot_deg", "{:.2e}"),
+    n_out = max((r.record.outliers or 0) for r in rows)
+    click.echo(f"{first.graph_name}: {first.poses} poses, {n_out} outliers (seed {seed}); ATE "
+               f"against the {first.reference}")
+    cols = [("method", "{}"), ("adapter", "{}"), ("status", "{}"), ("solver_time_s", "{:.3f}"),
+            ("ate_trans_m", "{:.4f}"), ("dpose_m", "{:.2e}"), ("drot_deg", "{:.2e}"),
             ("dpose_m_log", "{:.2e}"), ("ate_between_m", "{:.1e}"), ("cost_rel", "{:.1e}"),
             ("inliers_differ", "{}")]
+
+    def value(r, c):
+        v = getattr(r.record, c) if hasattr(r.record, c) else getattr(r, c)
+        if c == "adapter" and r.baseline is None and r.record.adapter == "numpy":
+            v = f"numpy ({r.residual})"
+        return v
+
     cells = [[c for c, _ in cols]] + [
-        ["-" if r.get(c) is None else fmt.format(r[c]) for c, fmt in cols] for r in rows]
+        ["-" if value(r, c) is None else fmt.format(value(r, c)) for c, fmt in cols]
+        for r in rows]
     widths = [max(len(row[i]) for row in cells) for i in range(len(cols))]
     for row in cells:
         click.echo("  ".join(v.ljust(w) for v, w in zip(row, widths)).rstrip())
     for r in rows:
-        if r.get("message") and r["status"] in ("unsupported", "failed", "unavailable"):
-            click.echo(f"{r['method']} on {r['adapter']}: {r['message']}")
+        if r.record.message and r.record.status in ("unsupported", "failed", "unavailable"):
+            click.echo(f"{r.record.method} on {r.record.adapter}: {r.record.message}")
 
 
 if __name__ == "__main__":  # pragma: no cover

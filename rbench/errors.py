@@ -44,3 +44,15 @@ class DatasetError(RbenchError):
 
 class ConfigError(RbenchError):
     """A specification (CLI option, TOML config) is invalid."""
+
+
+def check_keys(cls, d, what: str) -> dict:
+    """A copy of mapping ``d`` after checking that every key names a field of dataclass
+    ``cls`` (ConfigError naming ``what`` and the unknown keys otherwise)."""
+    import dataclasses
+
+    d = dict(d)
+    unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+    if unknown:
+        raise ConfigError(f"{what}: unknown key(s) {', '.join(map(repr, unknown))}")
+    return d

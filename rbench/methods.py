@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from .errors import ConfigError
+from .errors import ConfigError, check_keys
 
 STRATEGIES = ("irls", "gnc")
 ROBUSTIFY = ("loops", "all")
@@ -68,6 +68,9 @@ class MethodSpec:
     gnc_inner_iterations: int = 3
 
     def __post_init__(self):
+        from .kernels import resolve_name
+
+        object.__setattr__(self, "kernel", resolve_name(self.kernel))   # ConfigError if unknown
         if self.strategy not in STRATEGIES:
             raise ConfigError(f"strategy must be one of {', '.join(STRATEGIES)}")
         if self.robustify not in ROBUSTIFY:
@@ -94,10 +97,22 @@ class MethodSpec:
     @classmethod
     def parse(cls, name: str, **kw) -> "MethodSpec":
         """``"gnc-tls"`` / ``"gnc-gm"`` -> GNC; any other name -> IRLS with that kernel."""
+        from .kernels import KERNELS, resolve_name
+
         aliases = {"gnc-gm": "geman-mcclure", "gm": "geman-mcclure", "gnc-tls": "tls"}
-        if name.startswith("gnc-"):
-            return cls(kernel=aliases.get(name, name[4:]), strategy="gnc", **kw)
-        return cls(kernel=aliases.get(name, name), **kw)
+        gnc = name.startswith("gnc-")
+        kernel = aliases.get(name, name[4:] if gnc else name)
+        try:
+            resolve_name(kernel)
+        except ConfigError:
+            import difflib
+
+            known = list(KERNELS) + ["gnc-tls", "gnc-gm"]
+            close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
+            hint = f" Did you mean {', '.join(close)}?" if close else ""
+            raise ConfigError(f"unknown method {name!r}.{hint} Known methods: "
+                              f"{', '.join(known)}.") from None
+        return cls(kernel=kernel, strategy="gnc" if gnc else "irls", **kw)
 
     @property
     def label(self) -> str:
@@ -123,3 +138,11 @@ class MethodSpec:
         d = dataclasses.asdict(self)
         d["params"] = dict(self.params)
         return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "MethodSpec":
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        d = check_keys(cls, d, "method")
+        if isinstance(d.get("params"), dict):
+            d["params"] = tuple(d["params"].items())
+        return cls(**d)

@@ -39,9 +39,9 @@ class Detection:
     fp: int
     fn: int
     tn: int
-    precision: float
-    recall: float
-    f1: float
+    precision: float | None
+    recall: float | None
+    f1: float | None
 
 
 def align(dim: int, est: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -91,8 +91,10 @@ def rpe(dim: int, est: np.ndarray, ref: np.ndarray, delta: int = 1) -> RPE:
 def detection(is_outlier: np.ndarray, weights: np.ndarray, threshold: float = 0.5,
               mask: np.ndarray | None = None) -> Detection:
     """Outliers are the positive class; an edge is declared an outlier when its weight is
-    below ``threshold``.  ``mask`` restricts the count (e.g. to loop closures).  0/0 is
-    defined as 1 for precision and recall (nothing to find, nothing wrongly found)."""
+    below ``threshold``.  ``mask`` restricts the count (e.g. to loop closures).  A ratio
+    that is 0/0 is undefined and returned as None, never 0 or 1: precision when nothing
+    was declared an outlier, recall when there was nothing to find, F1
+    (= 2tp / (2tp + fp + fn)) when both."""
     truth = np.asarray(is_outlier, bool)
     said = np.asarray(weights, float) < threshold
     if mask is not None:
@@ -101,7 +103,7 @@ def detection(is_outlier: np.ndarray, weights: np.ndarray, threshold: float = 0.
     fp = int(np.count_nonzero(said & ~truth))
     fn = int(np.count_nonzero(~said & truth))
     tn = int(np.count_nonzero(~said & ~truth))
-    precision = tp / (tp + fp) if tp + fp else 1.0
-    recall = tp / (tp + fn) if tp + fn else 1.0
-    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    precision = tp / (tp + fp) if tp + fp else None
+    recall = tp / (tp + fn) if tp + fn else None
+    f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
     return Detection(tp, fp, fn, tn, precision, recall, f1)

@@ -223,9 +223,10 @@ class PoseGraph:
             "ground_truth": self.ground_truth is not None,
         }
 
-    def content_hash(self) -> str:
+    def content_hash(self, ground_truth: bool = True) -> str:
         """sha256 over every array and the dimension: identical graphs hash alike on any
-        machine (arrays are hashed as little-endian bytes)."""
+        machine (arrays are hashed as little-endian bytes).  ``ground_truth=False`` leaves
+        the ground truth out: the hash of what a file can hold."""
         h = hashlib.sha256(f"rbench-posegraph-v1 dim={self.dim}".encode())
         fields = ["ids", "poses", "edge_i", "edge_j", "measurements", "information", "kind",
                   "is_outlier", "fixed"]
@@ -233,7 +234,7 @@ class PoseGraph:
             a = getattr(self, f)
             h.update(f.encode())
             h.update(np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<")).tobytes())
-        if self.ground_truth is not None:
+        if ground_truth and self.ground_truth is not None:
             h.update(b"ground_truth")
             h.update(np.ascontiguousarray(self.ground_truth, dtype="<f8").tobytes())
         return h.hexdigest()

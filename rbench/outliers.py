@@ -87,7 +87,7 @@ import numpy as np
 from scipy import stats
 
 from . import lie
-from .errors import ConfigError
+from .errors import ConfigError, check_keys
 from .model import EdgeKind, PoseGraph, information_problems
 
 __all__ = ["OutlierSpec", "SPEC_VERSION", "MODELS", "MEASUREMENTS", "n_outliers_for",
@@ -256,10 +256,7 @@ class OutlierSpec:
                               f"(this rbench reads version {SPEC_VERSION})")
         for k in _META_KEYS:
             d.pop(k, None)
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"outliers: unknown key(s) {', '.join(map(repr, unknown))}")
+        d = check_keys(cls, d, "outliers")
         if isinstance(d.get("information"), list):
             d["information"] = tuple(d["information"])
         return cls(**d)

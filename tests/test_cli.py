@@ -1,5 +1,6 @@
 """The rbench command line, through click's CliRunner (no network)."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -147,3 +148,72 @@ def test_run_writes_outputs(tmp_path):
                      "weights.csv"}
     rec = json.loads((tmp_path / "r" / "record.json").read_text())
     assert rec["method"] == "huber" and rec["reference"] == "ground-truth"
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--method", "dcss"], "unknown method 'dcss'. Did you mean dcs"),
+    (["--method", "dcs", "--adapter", "g2o"], "dcs is not supported by the g2o adapter"),
+    (["--method", "barron"], "barron needs parameter.*alpha"),
+    (["--method", "tolerant", "--threshold", "2"], "tolerant needs parameter.*beta"),
+    (["--method", "tolerant", "--beta", "1"], "tolerant"),
+    (["--timeout", "-1"], "timeout must be positive"),
+    (["--max-iterations", "0"], "max_iterations must be >= 1"),
+    (["--threshold", "1", "--prob", "0.9"], "threshold or a probability, not both"),
+    (["--reference", "nowhere.tum"], "--reference nowhere.tum: neither a file nor one of"),
+])
+def test_user_errors_exit_1_before_any_solve(args, match, monkeypatch):
+    """A user's mistake is `rbench: error: ...` with exit status 1, never a failed run."""
+    from rbench import api
+
+    def no_solve(*a, **k):
+        raise AssertionError("nothing may be solved on a user error")
+
+    monkeypatch.setattr(api, "execute", no_solve)
+    r = run("run", "--dataset", "synthetic:manhattan2d?n=50&seed=1", *args, ok=False)
+    assert r.exit_code == 1, r.output
+    assert r.output.startswith("rbench: error: ") and re.search(match, r.output), r.output
+
+
+def test_every_kernel_parameter_has_an_option():
+    out = run("run", "--dataset", "synthetic:manhattan2d?n=50&seed=1", "--method", "barron",
+              "--alpha", "1", "--outliers", "0.1", "--json").output
+    rec = json.loads(out)
+    assert rec["spec"]["method"]["params"] == {"alpha": 1.0} and rec["status"] == "converged"
+    out = run("run", "--dataset", "synthetic:manhattan2d?n=50&seed=1", "--method", "tolerant",
+              "--threshold", "2", "--beta", "1", "--json").output
+    assert json.loads(out)["spec"]["method"]["params"] == {"beta": 1.0}
+
+
+def test_backend_timeout_is_a_recorded_run_with_exit_3():
+    r = run("run", "--dataset", "synthetic:manhattan2d?n=2000&seed=1", "--outliers", "0.5",
+            "--method", "gnc-tls", "--timeout", "0.01", "--json", ok=False)
+    assert r.exit_code == 3, r.output
+    rec = json.loads(r.output)
+    assert rec["status"] == "timeout" and rec["solver_time_s"] is not None
+
+
+def test_unlabelled_file_prints_null_detection(tmp_path):
+    from rbench import registry
+
+    path = tmp_path / "own.g2o"
+    io.write(registry.load_dataset("synthetic:manhattan2d?n=100&seed=9").replace(name="x"),
+             path)
+    text = path.read_text().replace("VERTEX_SE2 0 4.0 4.0", "VERTEX_SE2 0 4.5 4.0", 1)
+    path.write_text(text)                  # no longer the generator's content
+    out = run("run", "--dataset", str(path), "--method", "cauchy").output
+    assert "unlabelled" in out and "precision -  recall -  F1 -  (no labels)" in out
+    assert "reference: none" in out and "ATE - m" in out
+    rec = json.loads(run("run", "--dataset", str(path), "--method", "cauchy", "--json").output)
+    assert rec["precision"] is None and rec["outliers"] is None and rec["ate_trans_m"] is None
+    r = run("run", "--dataset", str(path), "--reference", "ground-truth", ok=False)
+    assert r.exit_code == 1 and "has no ground truth" in r.output
+    # clean runs of labelled data: 0/0 is null too
+    rec = json.loads(run("run", "--dataset", "synthetic:manhattan2d?n=100&seed=9", "--method",
+                         "cauchy", "--json").output)
+    assert rec["outliers"] == 0 and rec["recall"] is None
+    assert rec["precision"] is None or rec["precision"] == 0.0
+
+
+def test_unsound_reference_warns(data_dir):
+    r = run("run", "--dataset", "INTEL-carlone", "--method", "l2", "--max-iterations", "3")
+    assert "rbench: warning: reference not sound" in r.output and "NOT SOUND" in r.output

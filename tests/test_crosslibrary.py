@@ -29,7 +29,8 @@ import pytest
 
 from rbench import metrics, registry
 from rbench.adapter import SolveOptions, discover, get_adapter
-from rbench.crosscheck import adapter_residual, crosscheck, pose_difference
+from rbench.api import crosscheck
+from rbench.crosscheck import adapter_residual, pose_difference
 from rbench.methods import MethodSpec
 from rbench.outliers import OutlierSpec, inject
 
@@ -47,19 +48,21 @@ def available():
             and found[a].obj.available().ok]
 
 
-def check(clean, corrupted, methods=("l2",) + ROBUST, same_minimum=("cauchy", "gnc-tls")):
+def check(name, spec, methods=("l2",) + ROBUST, same_minimum=("cauchy", "gnc-tls")):
     libs = available()
     assert "gtsam" in libs and "g2o" in libs, f"libraries missing: {libs}"
-    rows = crosscheck(clean, corrupted, methods, libs, with_poses=True)
-    by = {(r["method"], r["adapter"]): r for r in rows}
+    clean = registry.load_dataset(name)
+    corrupted = inject(clean, spec)
+    rows = crosscheck(name, spec, methods, libs, with_poses=True)
+    by = {(r.record.method, r.record.adapter): r for r in rows if r.record.adapter != "numpy"}
     numpy = get_adapter("numpy")
     tight = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
     if "l2" in methods:
         for lib in libs:
             r = by[("l2", lib)]
-            assert r["status"] in ("converged",), r
-            assert r["dpose_m"] <= COLD_POSE_TOL, r
-            assert abs(r["cost_rel"]) <= 1e-9, r
+            assert r.record.status in ("converged",), r
+            assert r.dpose_m <= COLD_POSE_TOL, r
+            assert abs(r.cost_rel) <= 1e-9, r
             a = get_adapter(lib)
             opts = dataclasses.replace(tight, residual=adapter_residual(a))
             ours = numpy.solve(clean, MethodSpec("l2"), opts)
@@ -76,33 +79,31 @@ def check(clean, corrupted, methods=("l2",) + ROBUST, same_minimum=("cauchy", "g
         method = MethodSpec.parse(m)
         for lib in libs:
             r = by[(m, lib)]
-            if r["status"] == "unsupported":
+            if r.record.status == "unsupported":
                 continue
-            assert r["status"] == "converged", r
+            assert r.record.status == "converged", r
             if method.strategy == "irls":
-                opts = dataclasses.replace(tight, residual=r["residual"])
-                again = numpy.solve(corrupted.replace(poses=r["poses"]), method, opts)
-                assert again.cost >= r["cost"] * (1.0 - 1e-8), (lib, m, r["cost"], again.cost)
+                opts = dataclasses.replace(tight, residual=r.residual)
+                again = numpy.solve(corrupted.replace(poses=r.poses), method, opts)
+                assert again.cost >= r.record.cost * (1.0 - 1e-8), (lib, m, r.record.cost,
+                                                                   again.cost)
             if m in same_minimum:
-                assert r["inliers_differ"] == 0, r
-                assert r["ate_between_m"] <= 0.01 * scale, (r, scale)
+                assert r.inliers_differ == 0, r
+                assert r.ate_between_m <= 0.01 * scale, (r, scale)
     return rows
 
 
 def test_synthetic_default_instance():
-    clean = registry.load_dataset("manhattan2d-1k")
-    check(clean, inject(clean, OutlierSpec(ratio=0.1, seed=1)))
+    check("manhattan2d-1k", OutlierSpec(ratio=0.1, seed=1))
 
 
 def test_synthetic_3d_instance():
-    clean = registry.load_dataset("synthetic:sphere3d?rings=10&per_ring=20&seed=2")
-    check(clean, inject(clean, OutlierSpec(ratio=0.1, seed=1)))
+    check("synthetic:sphere3d?rings=10&per_ring=20&seed=2", OutlierSpec(ratio=0.1, seed=1))
 
 
 @pytest.mark.slow
 def test_intel_at_10_percent(data_dir):
-    clean = registry.load_dataset("INTEL-sesync")
-    check(clean, inject(clean, OutlierSpec(ratio=0.1, seed=1)))
+    check("INTEL-sesync", OutlierSpec(ratio=0.1, seed=1))
 
 
 @pytest.mark.slow
@@ -111,5 +112,4 @@ def test_m3500_and_sphere2500_at_10_percent(name, data_dir):
     """L2 and Cauchy only: Huber does not converge within 500 LM iterations on M3500 at
     10 % in any library (ATE ~20 m), and GNC-TLS with GTSAM's schedule takes 275 s for the
     four back-ends on M3500 (measured; BENCHMARKS.md gives the comparison)."""
-    clean = registry.load_dataset(name)
-    check(clean, inject(clean, OutlierSpec(ratio=0.1, seed=1)), methods=("l2", "cauchy"))
+    check(name, OutlierSpec(ratio=0.1, seed=1), methods=("l2", "cauchy"))

@@ -227,7 +227,7 @@ def test_lm_that_cannot_step_is_failed_not_converged(data_dir):
 
 def test_timeout_stops_the_solve():
     g = generators.manhattan_2d(n_poses=300, seed=2)
-    r = solve_least_squares(g, SolveOptions(timeout_s=0.0))
+    r = solve_least_squares(g, SolveOptions(timeout_s=1e-9))
     assert r.status == Status.TIMEOUT and r.iterations == 1
     assert r.poses.shape == g.poses.shape and np.all(np.isfinite(r.poses))
 

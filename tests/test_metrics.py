@@ -42,5 +42,10 @@ def test_detection_counts():
     d = metrics.detection(truth, w)
     assert (d.tp, d.fp, d.fn, d.tn) == (2, 1, 1, 2)
     assert d.precision == pytest.approx(2 / 3) and d.recall == pytest.approx(2 / 3)
+    # 0/0 is undefined: null, never 0 or 1
     none = metrics.detection(np.zeros(3, bool), np.ones(3))
-    assert none.precision == none.recall == 1.0
+    assert none.precision is None and none.recall is None and none.f1 is None
+    missed = metrics.detection(np.array([True, False]), np.ones(2))
+    assert missed.precision is None and missed.recall == 0.0 and missed.f1 == 0.0
+    wrong = metrics.detection(np.zeros(2, bool), np.zeros(2))
+    assert wrong.precision == 0.0 and wrong.recall is None and wrong.f1 == 0.0

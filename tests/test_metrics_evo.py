@@ -5,6 +5,8 @@ evo conventions used (evo 1.38): ``PoseTrajectory3D.align(ref, correct_scale=Fal
 Umeyama without scale; APE with ``PoseRelation.translation_part`` / ``rotation_angle_deg``;
 RPE with ``delta=1``, ``delta_unit=Unit.frames``, ``all_pairs=False``; statistic RMSE.
 """
+import json
+
 import numpy as np
 import pytest
 from evo.core import metrics as em
@@ -83,7 +85,7 @@ def test_the_run_outputs_are_evo_readable_and_agree(tmp_path):
     est.align(ref, correct_scale=False)
     m = em.APE(em.PoseRelation.translation_part)
     m.process_data((ref, est))
-    assert out.record["ate_trans_m"] == pytest.approx(m.get_statistic(em.StatisticsType.rmse),
+    assert out.record.ate_trans_m == pytest.approx(m.get_statistic(em.StatisticsType.rmse),
                                                       rel=1e-9)
     # our reader reads what we wrote, exactly
     stamps, poses = trajectory.read_tum(paths["trajectory_tum"])
@@ -102,6 +104,9 @@ def test_trajectory_g2o_holds_the_optimized_poses(tmp_path):
 
 
 def test_failed_run_writes_only_the_record(tmp_path):
-    g = registry.load_dataset("manhattan2d-1k")
-    failed = RunOutcome({"status": "failed", "message": "RuntimeError: boom"}, g)
+    ok = run(RunSpec(method=MethodSpec("l2"), options=SolveOptions(max_iterations=3)))
+    rec = ok.record.replace(status="failed", message="RuntimeError: boom")
+    failed = RunOutcome(rec, ok.graph)
     assert set(write_outputs(failed, tmp_path / "f")) == {"record"}
+    assert json.loads((tmp_path / "f" / "record.json").read_text())["message"] == \
+        "RuntimeError: boom"

@@ -44,6 +44,7 @@ Conventions in the helper (README "Ceres adapter"):
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -145,7 +146,9 @@ class CeresAdapter:
             return Availability(False, f"rbench_ceres helper at {exe} does not run "
                                        f"(exit {p.returncode}): {msg[-1] if msg else ''}; "
                                        "rebuild with `make ceres`")
-        return Availability(True, "", {"ceres": words[3], "helper": str(exe)})
+        sha = hashlib.sha256(exe.read_bytes()).hexdigest()[:16]
+        return Availability(True, "", {"ceres": words[3], "helper": str(exe),
+                                       "helper_sha256": sha})
 
     def supports(self, method: MethodSpec) -> bool | str:
         return library_support(method, "ceres")

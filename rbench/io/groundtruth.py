@@ -14,6 +14,13 @@ Kinds (``kind`` argument and the registry's ``ground_truth.kind``):
 ``edge-table``
     Untagged noise-free edges ``i j dx dy dtheta ...`` (extra columns ignored), chained.
     Examples: ``manhattanOlson3500_edges_groundTruth.dat``, ``ring_groundTruth_edges.txt``.
+``tum``
+    A TUM trajectory ``t x y z qx qy qz qw`` whose timestamps are vertex ids (what
+    ``rbench run -o`` writes); for a 2D graph every pose must be planar (z = 0, rotation
+    about z only).
+``auto``
+    Tagged lines -> ``graph``; 8 columns on a 2D graph -> ``tum``; otherwise ``pose-table``
+    (a 3D TUM file with vertex-id timestamps *is* an id + pose table).
 
 Whatever the layout, the result is an ``(n, 3)``/``(n, 7)`` array aligned with the graph's
 vertex ids, expressed in a frame whose first pose is the file's own first pose.
@@ -31,7 +38,7 @@ from ..model import PoseGraph, classify_edges
 from . import reader
 from .text import TagRows, read_text, split_lines, to_floats
 
-KINDS = ("pose-table", "graph", "edge-table")
+KINDS = ("pose-table", "graph", "edge-table", "tum", "auto")
 
 
 def load_ground_truth(path: str | os.PathLike, graph: PoseGraph, kind: str) -> np.ndarray:
@@ -39,14 +46,52 @@ def load_ground_truth(path: str | os.PathLike, graph: PoseGraph, kind: str) -> n
     if kind not in KINDS:
         raise FormatError(str(path), None, f"unknown ground-truth kind {kind!r}; use one of "
                                            f"{', '.join(KINDS)}")
+    name, text = read_text(path)
+    if kind == "auto":
+        kind = _detect_kind(text, graph.dim)
     if kind == "graph":
         gt = reader.load(path)
         return _align(str(path), graph, gt.ids, gt.poses, gt.dim)
-    name, text = read_text(path)
     rows = _untagged_rows(name, text)
+    if kind == "tum":
+        return _tum(name, rows, graph)
     if kind == "pose-table":
         return _pose_table(name, rows, graph)
     return _edge_table(name, rows, graph)
+
+
+def _detect_kind(text: str, dim: int) -> str:
+    for line in split_lines(text):
+        f = line.split()
+        if not f or f[0].startswith("#"):
+            continue
+        if f[0][:1].isalpha():
+            return "graph"
+        return "tum" if dim == 2 and len(f) == 8 else "pose-table"
+    return "pose-table"
+
+
+def _tum(name: str, rows: TagRows, graph: PoseGraph) -> np.ndarray:
+    if len(rows.fields[0]) != 8:
+        raise FormatError(name, rows.lines[0], "a TUM line has 8 numbers (t x y z qx qy qz "
+                                               f"qw), found {len(rows.fields[0])}")
+    vals = to_floats(name, rows, slice(0, 8), "TUM pose")
+    stamps = vals[:, 0]
+    bad = np.flatnonzero(stamps != np.round(stamps))
+    if bad.size:
+        raise FormatError(name, rows.lines[int(bad[0])], "the timestamp is not a vertex id "
+                                                         "(an integer)")
+    q = lie.quat_normalize(vals[:, 4:8])
+    poses = np.concatenate([vals[:, 1:4], q], axis=1)
+    if graph.dim == 2:
+        tilt = np.abs(vals[:, 3]) + np.linalg.norm(q[:, :2], axis=1)
+        bad = np.flatnonzero(tilt > 1e-9)
+        if bad.size:
+            raise FormatError(name, rows.lines[int(bad[0])], "not a planar pose (z or "
+                                                             "roll/pitch non-zero) for a 2D graph")
+        poses = np.column_stack([vals[:, 1], vals[:, 2], 2.0 * np.arctan2(q[:, 2], q[:, 3])])
+        poses[:, 2] = lie.wrap_angle(poses[:, 2])
+    return _align(name, graph, stamps.astype(np.int64), poses, graph.dim)
 
 
 def attach_ground_truth(graph: PoseGraph, path, kind: str) -> PoseGraph:

@@ -1,0 +1,234 @@
+"""The one typed run record: what :func:`rbench.api.run` returns, what ``rbench run --json``
+prints, what crosscheck rows and the benchmarks carry, and -- field for field -- the columns
+of the result store.
+
+Rules the fields follow:
+
+* units are in the names (``_s``, ``_m``, ``_deg``); counts are plain ints;
+* a metric that is undefined is ``None`` (JSON ``null``), never 0 or 1: ATE without a
+  reference, precision/recall without labels or with 0/0;
+* the spec's canonical JSON (sorted keys, shortest round-trip floats) and its sha256
+  (``spec_hash``) are the run's identity;
+* the environment (library versions, rbench commit, host, CPU) travels with every record,
+  since a number without them cannot be compared with another.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import os
+import platform
+import socket
+import subprocess
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+
+RECORD_VERSION = 1
+"""Bumped when a field changes meaning (the store migrates on it)."""
+
+# statuses a record can have besides a solve's own (rbench.adapter.Status)
+SKIPPED = "skipped"
+
+
+def canonical_json(obj: Any) -> str:
+    """Sorted keys, no spaces, ``repr`` floats; NaN/inf are refused (not JSON)."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def spec_hash(spec_dict: dict[str, Any]) -> str:
+    return hashlib.sha256(canonical_json(spec_dict).encode()).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceQuality:
+    """How far the reference trajectory can be trusted.
+
+    ``kind``: ``ground-truth`` (the dataset's), ``clean-l2-optimum`` (L2 optimum of the
+    outlier-free graph), ``user-file`` (``--reference FILE``), ``l2-optimum-of-input`` (L2
+    optimum of the graph as given, outliers included: only what the user asked for) or
+    ``none``.  For optima: the reference solve's ``status`` and ``iterations`` and GTSAM's
+    LM on the same problem (``gtsam_cost_rel`` = (GTSAM - rbench) / rbench cost,
+    ``gtsam_max_pose_diff``: largest pose-coordinate difference, m or rad).  ``ok`` is
+    False when the solve did not converge or disagrees with GTSAM beyond the tolerances of
+    :mod:`rbench.reference`; None when there is no reference."""
+
+    kind: str = "none"
+    source: str | None = None
+    ok: bool | None = None
+    status: str | None = None
+    iterations: int | None = None
+    gtsam_cost_rel: float | None = None
+    gtsam_max_pose_diff: float | None = None
+    note: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunRecord:
+    """One finished (or failed) run.  See the module doc for the rules; README "Run
+    record" lists every field."""
+
+    # identity
+    spec: dict[str, Any]
+    spec_hash: str
+    # the instance
+    dataset: str                     # as the user named it (registry name, file, synthetic:)
+    graph_name: str
+    source_dataset: str | None       # registry entry of the clean graph, when known
+    graph_hash: str                  # content hash of the solved (corrupted) graph
+    clean_graph_hash: str | None     # of the outlier-free graph, when known
+    dim: int
+    poses: int
+    edges: int
+    loop_closures: int               # loop-closure edges in the solved graph (outliers incl.)
+    outliers: int | None             # labelled outliers; None without labels
+    labels: str                      # injected | file-markers | sidecar | user-file | dataset | none
+    initial_guess: str               # file | ground-truth
+    # what ran
+    method: str
+    adapter: str
+    status: str
+    message: str = ""
+    iterations: int | None = None
+    solver_time_s: float | None = None
+    total_time_s: float | None = None   # instance, solve, reference and metrics
+    cost: float | None = None
+    # reference and accuracy
+    reference: str = "none"
+    reference_source: str | None = None
+    reference_ok: bool | None = None
+    reference_status: str | None = None
+    reference_iterations: int | None = None
+    reference_gtsam_cost_rel: float | None = None
+    reference_gtsam_max_pose_diff: float | None = None
+    ate_trans_m: float | None = None
+    ate_rot_deg: float | None = None
+    ate_trans_max_m: float | None = None
+    rpe_trans_m: float | None = None
+    rpe_rot_deg: float | None = None
+    # outlier detection (outliers = positive class, loop closures only)
+    precision: float | None = None
+    recall: float | None = None
+    f1: float | None = None
+    tp: int | None = None
+    fp: int | None = None
+    fn: int | None = None
+    tn: int | None = None
+    # environment
+    rbench_version: str = __version__
+    rbench_commit: str | None = None
+    versions: dict[str, str] = dataclasses.field(default_factory=dict)
+    host: str = ""
+    cpu_model: str = ""
+    machine: str = ""
+    started_at_utc: str = ""
+    warnings: tuple[str, ...] = ()
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    record_version: int = RECORD_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready dict (non-finite floats become None)."""
+        d = dataclasses.asdict(self)
+        d["warnings"] = list(self.warnings)
+        return _finite(d)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RunRecord":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown run-record fields: {', '.join(sorted(unknown))}")
+        d = dict(d)
+        d["warnings"] = tuple(d.get("warnings", ()))
+        return cls(**d)
+
+    def replace(self, **changes) -> "RunRecord":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def ok(self) -> bool:
+        """The solve finished (converged or at its iteration cap)."""
+        return self.status in ("converged", "max-iterations")
+
+
+def field_names() -> list[str]:
+    """The record's fields in order: the store's columns."""
+    return [f.name for f in dataclasses.fields(RunRecord)]
+
+
+def _finite(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+# ------------------------------------------------------------------------------ environment
+@functools.lru_cache(maxsize=1)
+def environment() -> dict[str, Any]:
+    """Versions of every library a run can involve, rbench's git commit, host and CPU.
+    Computed once per process."""
+    versions: dict[str, str] = {}
+    for dist in ("numpy", "scipy", "gtsam", "g2opy", "scikit-sparse"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            pass
+    versions.update(_backend_versions())
+    return {"rbench_version": __version__, "rbench_commit": git_commit(),
+            "versions": versions, "host": socket.gethostname(), "cpu_model": cpu_model(),
+            "machine": platform.machine()}
+
+
+def _backend_versions() -> dict[str, str]:
+    """What each available adapter reports (Ceres and its helper, linear solvers...),
+    prefixed by the adapter's name where it is not a library name already."""
+    from .adapter import discover
+
+    out: dict[str, str] = {}
+    for name, la in discover().items():
+        if la.obj is None:
+            continue
+        try:
+            av = la.obj.available()
+        except Exception:  # a broken plugin must not stop a run's record
+            continue
+        if not av.ok:
+            continue
+        for k, v in av.versions.items():
+            out[k if k in ("ceres", "gtsam", "g2opy", "numpy", "scipy") else f"{name}.{k}"] = str(v)
+    return out
+
+
+def git_commit() -> str | None:
+    """rbench's source commit (``+dirty`` with local changes), or None outside a checkout."""
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return None
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                "--untracked-files=no"], capture_output=True, text=True,
+                               timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return rev + ("+dirty" if dirty else "")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip() + f" ({os.cpu_count()} cpus)"
+    except OSError:
+        pass
+    return (platform.processor() or platform.machine()) + f" ({os.cpu_count()} cpus)"

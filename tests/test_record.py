@@ -1,0 +1,99 @@
+"""The one typed run record: frozen, JSON round trip, canonical spec hash, environment,
+null for undefined metrics."""
+import dataclasses
+import json
+
+import pytest
+
+from rbench import api, record
+from rbench.adapter import SolveOptions
+from rbench.errors import ConfigError
+from rbench.methods import MethodSpec
+from rbench.outliers import OutlierSpec
+
+SPEC = api.RunSpec(dataset="synthetic:manhattan2d?n=150&seed=2",
+                   outliers=OutlierSpec(ratio=0.3, seed=5),
+                   method=MethodSpec.parse("cauchy", threshold=2.0),
+                   options=SolveOptions(max_iterations=50))
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return api.run(SPEC).record
+
+
+def test_record_is_frozen_and_typed(rec):
+    assert isinstance(rec, record.RunRecord)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rec.status = "x"
+    assert rec.status == "converged" and rec.ok
+    assert rec.solver_time_s <= rec.total_time_s
+    assert rec.labels == "injected" and rec.outliers == rec.tp + rec.fn
+    assert rec.reference == "ground-truth" and rec.reference_ok is True
+    assert rec.initial_guess == "file" and rec.method == "cauchy" and rec.adapter == "numpy"
+    assert rec.started_at_utc.endswith("+00:00")
+
+
+def test_json_round_trip_is_strict(rec):
+    text = json.dumps(rec.to_dict())
+
+    def refuse(c):
+        raise ValueError(c)
+
+    back = record.RunRecord.from_dict(json.loads(text, parse_constant=refuse))
+    assert back == rec
+    assert list(rec.to_dict()) == record.field_names()
+    with pytest.raises(ValueError, match="unknown run-record fields: nope"):
+        record.RunRecord.from_dict({**rec.to_dict(), "nope": 1})
+    # non-finite numbers are not JSON: they become null
+    assert rec.replace(cost=float("inf")).to_dict()["cost"] is None
+
+
+def test_spec_identity(rec):
+    assert rec.spec == SPEC.to_dict() and rec.spec_hash == SPEC.hash
+    again = api.RunSpec.from_dict(json.loads(json.dumps(SPEC.to_dict())))
+    assert again == SPEC and again.hash == SPEC.hash
+    other = dataclasses.replace(SPEC, method=MethodSpec.parse("cauchy", threshold=2.5))
+    assert other.hash != SPEC.hash
+    assert record.canonical_json({"b": 1, "a": 0.1}) == '{"a":0.1,"b":1}'
+    with pytest.raises(ValueError):
+        record.canonical_json({"x": float("nan")})
+    with pytest.raises(ConfigError, match="unknown key"):
+        api.RunSpec.from_dict({"dataset": "x", "colour": 1})
+
+
+def test_environment_names_every_library(rec):
+    v = rec.versions
+    for lib in ("numpy", "scipy", "gtsam", "g2opy"):
+        assert v.get(lib), (lib, v)
+    assert rec.host and rec.cpu_model and rec.machine
+    assert rec.rbench_commit is None or len(rec.rbench_commit.split("+")[0]) == 40
+
+
+def test_same_record_from_api_and_cli(rec):
+    """The CLI prints the API's record (timing and environment aside)."""
+    from click.testing import CliRunner
+
+    from rbench.cli import main
+
+    out = CliRunner().invoke(main, ["run", "--dataset", SPEC.dataset, "--outliers", "0.3",
+                                    "--seed", "5", "--method", "cauchy", "--threshold", "2",
+                                    "--max-iterations", "50", "--json"])
+    assert out.exit_code == 0, out.output
+    cli = json.loads(out.output)
+    volatile = {"solver_time_s", "total_time_s", "started_at_utc", "extra"}
+    for k, v in rec.to_dict().items():
+        if k not in volatile:
+            assert cli[k] == v, k
+
+
+def test_failed_backend_is_a_record(monkeypatch):
+    from adapters.numpy_irls import adapter as numpy_adapter
+
+    def crash(self, *a, **k):
+        raise RuntimeError("segfault-like")
+
+    monkeypatch.setattr(numpy_adapter.NumpyAdapter, "solve", crash)
+    r = api.run(SPEC).record
+    assert r.status == "failed" and "segfault-like" in r.message and not r.ok
+    assert r.ate_trans_m is None and r.iterations is None and r.total_time_s > 0
