@@ -20,7 +20,7 @@ What each library feeds its kernel (why the arguments differ):
   whitens (P10); rbench's Ceres helper returns whitened residuals, so ``s = x²``.  Arctan
   and Tolerant take their parameters on s (P11): ``ArctanLoss(k²)``,
   ``TolerantLoss(k², β)``.  Kernels Ceres lacks are LossFunctions written in rbench's
-  helper (``builtin=False``), evaluated from the canonical definitions.
+  helper (``origin="rbench-written"``), evaluated from the canonical definitions.
 
 Examples
 --------
@@ -34,6 +34,8 @@ False
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
 
 from .errors import ConfigError
 from .kernels import KERNELS, Kernel
@@ -41,8 +43,45 @@ from .kernels import KERNELS, Kernel
 LIBRARIES = ("gtsam", "g2o", "ceres")
 
 
+ORIGINS = ("native", "rbench-written", "unsupported")
+"""What a (kernel, library) row runs -- the one rule for "supported" (README *Threshold
+mapping*): ``native`` is the library's own class; ``rbench-written`` is code rbench ships
+and runs inside the library (the Ceres helper's LossFunctions and GNC loop, rbench's GNC
+outer loop around g2o); ``unsupported`` is neither, and the row's note says why.  A pair is
+supported -- :func:`library_support`, every adapter's ``supports()`` -- exactly when its
+origin is not ``unsupported``."""
+
+#: the import line every library's ``call`` needs (Ceres' is JSON for rbench's helper)
+IMPORTS = {"gtsam": "import gtsam", "g2o": "import g2opy as g2o", "ceres": ""}
+
+
+def _py(args) -> str:
+    """Arguments as Python / C++ source: ``repr`` is the shortest round-trip float."""
+    return ", ".join(repr(float(a)) for a in args)
+
+
+def _json(obj) -> str:
+    """The JSON text rbench's Ceres helper reads (floats shortest round trip, no NaN)."""
+    return json.dumps(obj, allow_nan=False)
+
+
+class _Printed:
+    """``to_dict`` of the printed mapping rows (:class:`LibraryKernel`, :class:`LibraryGnc`):
+    the fields, the derived ``imports``, ``call`` and ``cpp``, and tuples as lists."""
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.update(imports=self.imports, call=self.call, cpp=self.cpp)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @property
+    def imports(self) -> str:
+        """The import line ``call`` needs ("" for Ceres' JSON and unsupported rows)."""
+        return IMPORTS[self.library] if self.origin != "unsupported" else ""
+
+
 @dataclasses.dataclass(frozen=True)
-class LibraryKernel:
+class LibraryKernel(_Printed):
     """One canonical kernel expressed for one library.
 
     Attributes
@@ -50,8 +89,10 @@ class LibraryKernel:
     library : {"gtsam", "g2o", "ceres"}
     kernel : str
         Canonical kernel name.
-    supported : bool
-        False when the library has no exact equivalent; ``note`` says why.
+    origin : {"native", "rbench-written", "unsupported"}
+        :data:`ORIGINS`: the library's own class, a loss rbench writes inside the
+        library's extension point (the Ceres helper's LossFunctions), or none
+        (``note`` says why).
     name : str
         The library's identifier: a ``gtsam.noiseModel.mEstimator`` class, a g2o
         ``RobustKernel*`` class, or a Ceres loss name as rbench's Ceres helper spells it
@@ -62,53 +103,48 @@ class LibraryKernel:
         Constructor arguments in the library's own units.
     units : str
         What the arguments mean, for people.
-    builtin : bool
-        The library's own kernel (True) or written by rbench inside the library's
-        extension point (the Ceres helper's LossFunctions).
     note : str
         Why this mapping (or why none exists).
     """
 
     library: str
     kernel: str
-    supported: bool
+    origin: str
     name: str = ""
     args: tuple[float, ...] = ()
     units: str = ""
-    builtin: bool = True
     note: str = ""
 
     @property
-    def call(self) -> str:
-        """The constructor call as a user would type it (for ``rbench thresholds``)."""
-        if not self.supported:
-            return "unsupported"
-        prefix = {"gtsam": "gtsam.noiseModel.mEstimator.", "g2o": "g2o.",
-                  "ceres": "ceres::"}[self.library]
-        if self.library == "g2o" and not self.name:
-            return "no robust kernel"
-        if self.library == "ceres":
-            cls = _CERES_CLASS.get(self.name)
-            if cls is None:
-                return f"rbench helper loss {self.name}({_fmt(self.args)})"
-            return f"{prefix}{cls}({_fmt(self.args)})" if self.args or cls != "TrivialLoss" \
-                else f"{prefix}TrivialLoss()"
-        return f"{prefix}{self.name}({_fmt(self.args)})"
+    def supported(self) -> bool:
+        """The library can run this kernel exactly (``origin`` is not ``unsupported``)."""
+        return self.origin != "unsupported"
 
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["args"] = list(self.args)
-        d["call"] = self.call
-        return d
+    @property
+    def call(self) -> str | None:
+        """Exact code for the object (None when unsupported): a Python expression after
+        :attr:`imports` for GTSAM (an mEstimator) and g2o (a ``g2opy`` robust kernel --
+        ``import g2opy as g2o`` -- or ``None``: no kernel), and for Ceres the JSON spec rbench's helper reads
+        (``rbench_ceres GRAPH SPEC OUT``)."""
+        if not self.supported:
+            return None
+        if self.library == "gtsam":
+            return f"gtsam.noiseModel.mEstimator.{self.name}({_py(self.args)})"
+        if self.library == "g2o":
+            return f"g2o.{self.name}({_py(self.args)})" if self.name else "None"
+        return _json({"loss": {"name": self.name, "args": list(self.args)}})
+
+    @property
+    def cpp(self) -> str | None:
+        """Ceres' own loss as C++ (``new ceres::HuberLoss(1.5)``); None otherwise."""
+        if self.library != "ceres" or self.origin != "native":
+            return None
+        return f"new ceres::{_CERES_CLASS[self.name]}({_py(self.args)})"
 
 
 _CERES_CLASS = {"trivial": "TrivialLoss", "huber": "HuberLoss", "soft_l1": "SoftLOneLoss",
                 "cauchy": "CauchyLoss", "arctan": "ArctanLoss", "tukey": "TukeyLoss",
                 "tolerant": "TolerantLoss"}
-
-
-def _fmt(args) -> str:
-    return ", ".join(f"{a:.10g}" for a in args)
 
 
 def _sigma(k: Kernel) -> tuple[float, ...]:
@@ -137,8 +173,9 @@ _GTSAM = {
     "l2-deadzone": ("L2WithDeadZone", _sigma, "k, σ units", ""),
     "pseudo-huber": None, "arctan": None, "tolerant": None, "barron": None,
 }
-_GTSAM_MISSING = ("GTSAM 4.3.0 has no such mEstimator (mEstimator.Custom would be rbench's "
-                  "code, not the library's kernel)")
+_GTSAM_MISSING = ("GTSAM 4.3.0 has no such mEstimator, and rbench writes none (an "
+                  "mEstimator.Custom would call back into Python at every factor "
+                  "evaluation; rbench's adapter does not build one)")
 
 _G2O = {
     "l2": ("", lambda k: (), "", "no robust kernel on the edge: ρ(e) = e"),
@@ -158,7 +195,8 @@ _G2O_MISSING = {
            "4Φ²(Φ − e)/(Φ + e)³ is negative for e > Φ (P2; since g2o commit f0820744), and "
            "no δ reproduces min(1, (2Φ/(Φ + x²))²)",
 }
-_G2O_DEFAULT_MISSING = "g2o has no such robust kernel (P14)"
+_G2O_DEFAULT_MISSING = ("g2o has no such robust kernel (P14), and rbench cannot write one: "
+                        "g2opy's robustify() is not overridable from Python (P6)")
 
 _CERES = {
     "l2": ("trivial", lambda k: (), "", "TrivialLoss: ρ(s) = s"),
@@ -195,50 +233,75 @@ def map_kernel(kernel: Kernel, library: str) -> LibraryKernel:
     if row is None:
         note = {"gtsam": _GTSAM_MISSING, "ceres": _CERES_MISSING}.get(library) or \
             _G2O_MISSING.get(kernel.name, _G2O_DEFAULT_MISSING)
-        return LibraryKernel(library, kernel.name, False, note=note)
+        return LibraryKernel(library, kernel.name, "unsupported", note=note)
     name, args, units, note = row
-    builtin = not (library == "ceres" and name in _CERES_HELPER)
-    if not builtin:
+    origin = "rbench-written" if library == "ceres" and name in _CERES_HELPER else "native"
+    if origin == "rbench-written":
         note = (note + "; " if note else "") + \
             "Ceres has none: a LossFunction in rbench's helper (canonical ρ, ρ′, ρ″)"
-    return LibraryKernel(library, kernel.name, True, name, tuple(args(kernel)), units,
-                         builtin, note)
+    return LibraryKernel(library, kernel.name, origin, name, tuple(args(kernel)), units,
+                         note)
+
+
+_GNC_KERNEL = {"tls": "tls", "gm": "geman-mcclure"}
 
 
 @dataclasses.dataclass(frozen=True)
-class LibraryGnc:
-    """GNC expressed for a library.  Only GTSAM has its own GNC (``GncLMOptimizer``);
-    for g2o and Ceres rbench runs the outer loop (:mod:`rbench.gnc`) around the library
-    and passes the canonical threshold c̄ (σ units)."""
+class LibraryGnc(_Printed):
+    """GNC expressed for a library.  Only GTSAM has its own GNC (``GncLMOptimizer``,
+    ``origin="native"``); for g2o and Ceres rbench runs the outer loop (:mod:`rbench.gnc`,
+    the helper's copy for Ceres; ``origin="rbench-written"``) around the library and passes
+    the canonical threshold c̄ (σ units)."""
 
     library: str
     loss: str                # "tls" or "gm"
-    supported: bool
-    call: str
+    origin: str              # "native" (GTSAM) or "rbench-written"
     threshold: float         # c̄, σ units
     library_threshold: float  # what the library is given (GTSAM: barcSq = c̄²/2)
     note: str = ""
 
+    @property
+    def imports(self) -> str:
+        return {"g2o": "import rbench.methods"}.get(self.library, IMPORTS[self.library])
+
+    @property
+    def call(self) -> str:
+        """Exact code: GTSAM statements building ``optimizer`` from the user's ``graph``
+        (``NonlinearFactorGraph``) and ``initial`` (``Values``); for g2o the
+        :class:`rbench.methods.MethodSpec` rbench's g2o adapter runs; for Ceres the JSON spec
+        rbench's helper reads."""
+        if self.library == "gtsam":
+            return (f"params = gtsam.GncLMParams()\n"
+                    f"params.setLossType(gtsam.GncLossType.{self.loss.upper()})\n"
+                    f"optimizer = gtsam.GncLMOptimizer(graph, initial, params)\n"
+                    f"optimizer.setInlierCostThresholds({self.library_threshold!r})")
+        if self.library == "g2o":
+            return (f"rbench.methods.MethodSpec(kernel={_GNC_KERNEL[self.loss]!r}, "
+                    f"threshold={self.threshold!r}, strategy='gnc')")
+        return _json({"loss": {"name": "trivial", "args": []}, "strategy": "gnc",
+                      "gnc": {"loss": self.loss, "cbar": self.library_threshold}})
+
+    cpp = None
+
 
 def map_gnc(kernel: Kernel, library: str) -> LibraryGnc:
     """GNC with canonical ``kernel`` (tls or geman-mcclure) for ``library``."""
-    if kernel.name not in ("tls", "geman-mcclure"):
+    if kernel.name not in _GNC_KERNEL.values():
         raise ConfigError(f"GNC is defined for tls and geman-mcclure, not {kernel.name!r}")
     if library not in LIBRARIES:
         raise ConfigError(f"unknown library {library!r}; known: {', '.join(LIBRARIES)}")
     loss = "tls" if kernel.name == "tls" else "gm"
     c = float(kernel.threshold)
     if library == "gtsam":
-        barc = 0.5 * c * c
-        return LibraryGnc(library, loss, True,
-                          f"GncLMParams(lossType={loss.upper()}); "
-                          f"opt.setInlierCostThresholds({barc:.10g})", c, barc,
-                          "barcSq is a cost ½x², c̄ = √(2·barcSq) (P15)" +
-                          ("; GNC-GM's final kernel is canonical GM with k = c̄"
-                           if loss == "gm" else ""))
-    return LibraryGnc(library, loss, True, f"rbench GNC outer loop, c̄ = {c:.10g}", c, c,
+        return LibraryGnc(library, loss, "native", c, 0.5 * c * c,
+                          "barcSq is a cost ½x², c̄ = √(2·barcSq) (P15); graph and initial "
+                          "are yours" + ("; GNC-GM's final kernel is canonical GM with "
+                                         "k = c̄" if loss == "gm" else ""))
+    where = {"g2o": "run it with rbench's g2o adapter (--adapter g2o)",
+             "ceres": "the loop runs inside rbench's Ceres helper"}[library]
+    return LibraryGnc(library, loss, "rbench-written", c, c,
                       f"{library} has no GNC: rbench re-weights the edges per outer "
-                      f"iteration (rbench.gnc, Yang et al. 2020)")
+                      f"iteration (rbench.gnc, Yang et al. 2020); {where}")
 
 
 def library_support(method, library: str) -> bool | str:
@@ -260,5 +323,30 @@ def mapping_table(kernel: Kernel) -> list[LibraryKernel]:
     """``kernel`` for every library, in :data:`LIBRARIES` order."""
     return [map_kernel(kernel, lib) for lib in LIBRARIES]
 
+
+FILTERS = ("all", "native", "rbench-written")
+
+
+def _strict(v):
+    """A JSON-safe value: ±∞ (Barron's α) as the strings "inf" / "-inf"."""
+    return ("inf" if v > 0 else "-inf") if isinstance(v, float) and math.isinf(v) else v
+
+
+def report(kernel: Kernel, origin: str = "all") -> dict:
+    """What ``rbench thresholds`` prints (its ``--json`` and, rendered, its text): the
+    kernel, its rows for every library and, for tls / geman-mcclure, GNC's -- only those of
+    ``origin`` (``"all"``, ``"native"`` or ``"rbench-written"``).  Strict JSON: no NaN or
+    infinity (an infinite α is ``"inf"`` / ``"-inf"``; l2's threshold is None)."""
+    if origin not in FILTERS:
+        raise ConfigError(f"origin must be one of {', '.join(FILTERS)}, got {origin!r}")
+    gnc = [map_gnc(kernel, lib) for lib in LIBRARIES] \
+        if kernel.name in _GNC_KERNEL.values() else []
+    keep = lambda rows: [r.to_dict() for r in rows if origin in ("all", r.origin)]  # noqa: E731
+    info = kernel.info
+    return {"kernel": kernel.name,
+            "threshold": kernel.threshold if info.has_threshold else None,
+            "symbol": info.symbol, "units": info.units, "formula": info.formula,
+            "params": {n: _strict(v) for n, v in kernel.params}, "origin": origin,
+            "libraries": keep(mapping_table(kernel)), "gnc": keep(gnc)}
 
 assert set(_GTSAM) == set(_G2O) == set(_CERES) == set(KERNELS), "mapping tables incomplete"

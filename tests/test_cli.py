@@ -117,13 +117,14 @@ def test_thresholds_prints_each_librarys_constructor():
     out = run("thresholds", "geman-mcclure", "--k", "1.5").output
     assert "gtsam.noiseModel.mEstimator.GemanMcClure(1.5)" in out
     assert "g2o.RobustKernelGemanMcClure(2.25)" in out           # δ = k², P1
-    assert "GncLMParams(lossType=GM); opt.setInlierCostThresholds(1.125)" in out
+    assert "params.setLossType(gtsam.GncLossType.GM)" in out
+    assert "optimizer.setInlierCostThresholds(1.125)" in out
     out = run("thresholds", "arctan", "--k", "2").output
-    assert "ceres::ArctanLoss(4)" in out and out.count("unsupported") == 2
+    assert "new ceres::ArctanLoss(4.0)" in out and out.count("unsupported") == 2
     d = json.loads(run("thresholds", "tls", "--prob", "0.99", "--dof", "3", "--json").output)
     assert d["threshold"] == pytest.approx(3.368214, rel=1e-6)
-    assert {r["library"]: r["supported"] for r in d["libraries"]} == \
-        {"gtsam": True, "g2o": True, "ceres": True}
+    assert {r["library"]: r["origin"] for r in d["libraries"]} == \
+        {"gtsam": "native", "g2o": "native", "ceres": "rbench-written"}
     assert d["gnc"][0]["library_threshold"] == pytest.approx(0.5 * 3.368214 ** 2, rel=1e-6)
     r = run("thresholds", "hubr", ok=False)
     assert r.exit_code == 1 and "huber" in r.output

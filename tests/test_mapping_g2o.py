@@ -78,7 +78,7 @@ def test_supported_set_is_what_g2o_has():
     assert map_kernel(kernel("geman-mcclure"), "g2o").args == (1.7 ** 2,)    # P1: δ = k²
     for n in set(KERNELS) - set(SUPPORTED):
         m = map_kernel(kernel(n), "g2o")
-        assert m.call == "unsupported" and m.note
+        assert m.origin == "unsupported" and m.call is None and m.note
 
 
 def test_the_probe_sees_the_information_matrix():

@@ -43,7 +43,7 @@ def test_supported_set_is_what_gtsam_has():
                               "fair", "dcs", "tls", "l2-deadzone"}
     for n in set(KERNELS) - set(SUPPORTED):
         m = map_kernel(kernel(n), "gtsam")
-        assert "no such mEstimator" in m.note and m.call == "unsupported"
+        assert "no such mEstimator" in m.note and m.origin == "unsupported" and m.call is None
         assert not hasattr(gtsam.noiseModel.mEstimator, n.title().replace("-", ""))
 
 
