@@ -124,8 +124,8 @@ class LibraryKernel(_Printed):
     def call(self) -> str | None:
         """Exact code for the object (None when unsupported): a Python expression after
         :attr:`imports` for GTSAM (an mEstimator) and g2o (a ``g2opy`` robust kernel --
-        ``import g2opy as g2o`` -- or ``None``: no kernel), and for Ceres the JSON spec rbench's helper reads
-        (``rbench_ceres GRAPH SPEC OUT``)."""
+        ``import g2opy as g2o`` -- or ``None``: no kernel), and for Ceres the JSON spec
+        rbench's helper reads (``rbench_ceres GRAPH SPEC OUT``)."""
         if not self.supported:
             return None
         if self.library == "gtsam":
