@@ -97,7 +97,7 @@ class LibraryKernel(_Printed):
         The library's identifier: a ``gtsam.noiseModel.mEstimator`` class, a g2o
         ``RobustKernel*`` class, or a Ceres loss name as rbench's Ceres helper spells it
         (``trivial``, ``huber``, ``soft_l1``, ``cauchy``, ``arctan``, ``tukey``,
-        ``tolerant``; helper-written: ``geman_mcclure``, ``welsch``, ``fair``, ``dcs``,
+        ``tolerant``; rbench-written: ``geman_mcclure``, ``welsch``, ``fair``, ``dcs``,
         ``tls``, ``l2_deadzone``).  Empty for L2 in g2o (no kernel) and when unsupported.
     args : tuple of float
         Constructor arguments in the library's own units.

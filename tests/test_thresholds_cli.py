@@ -35,7 +35,7 @@ from click.testing import CliRunner
 
 from adapters.ceres_backend.adapter import CeresAdapter
 from rbench import registry
-from rbench.adapter import SolveOptions, get_adapter
+from rbench.adapter import SolveOptions, discover
 from rbench.cli import main
 from rbench.io import writer
 from rbench.kernels import KERNELS, make_kernel
@@ -67,7 +67,12 @@ def _extra_flags(name: str) -> list[str]:
 
 
 CASES = [(n, f) for n in KERNELS for f in _flags(n)]
-IDS = [" ".join([n, *f]) for n, f in CASES]
+
+
+def _cases(*names: str) -> list:
+    """The CASES of ``names`` (default: all) as pytest params with readable ids."""
+    return [pytest.param(n, f, id=" ".join([n, *f])) for n, f in CASES
+            if not names or n in names]
 
 
 def canonical(name: str, flags: list[str]):
@@ -139,7 +144,9 @@ def check_g2o(row: dict, kernel) -> None:
     np.testing.assert_allclose(g2o_weights(obj, x), kernel.weight(x), rtol=0, atol=1e-12)
 
 
-def check_ceres(row: dict, kernel, helper) -> None:
+def check_ceres(row: dict, kernel) -> None:
+    """The JSON is what the Ceres adapter sends; the C++ names Ceres' class with the same
+    arguments (both run in the helper / libceres below)."""
     spec = strict(row["call"])
     graph = _graph()
     sent, _ = CeresAdapter()._spec(graph, _method(kernel), SolveOptions())
@@ -149,6 +156,12 @@ def check_ceres(row: dict, kernel, helper) -> None:
         assert row["cpp"].startswith("new ceres::")
         cls, args = re.fullmatch(r"new ceres::(\w+Loss)\((.*)\)", row["cpp"]).groups()
         assert ast.literal_eval(f"({args},)" if args else "()") == tuple(spec["loss"]["args"])
+
+
+@pytest.mark.parametrize("name,flags", _cases(*(n for n in KERNELS if n != "barron")))
+def test_printed_ceres_loss_is_canonical_in_the_helper(name, flags, helper):
+    kernel = canonical(name, flags)
+    spec = strict(printed(name, flags)["libraries"][2]["call"])
     x = _weight_points(kernel)
     rho = _eval_loss(helper, spec["loss"]["name"], spec["loss"]["args"], x * x)
     np.testing.assert_allclose(rho[1], kernel.weight(x), rtol=0, atol=1e-12)
@@ -171,15 +184,14 @@ def _graph():
 
 
 # ------------------------------------------------------------------------------- tests
-@pytest.mark.parametrize("name,flags", CASES, ids=IDS)
-def test_printed_calls_build_the_canonical_kernel(name, flags, helper):
+@pytest.mark.parametrize("name,flags", _cases())
+def test_printed_calls_build_the_canonical_kernel(name, flags):
     kernel = canonical(name, flags)
     d = printed(name, flags)
     assert d["kernel"] == name and [r["library"] for r in d["libraries"]] == list(LIBRARIES)
     if kernel.info.has_threshold:
         assert d["threshold"] == kernel.threshold            # exact, not rounded
-    check = {"gtsam": check_gtsam, "g2o": check_g2o,
-             "ceres": lambda r, k: check_ceres(r, k, helper)}
+    check = {"gtsam": check_gtsam, "g2o": check_g2o, "ceres": check_ceres}
     for row in d["libraries"]:
         if row["origin"] == "unsupported":
             assert row["call"] is None and row["imports"] == "" and row["note"]
@@ -187,10 +199,8 @@ def test_printed_calls_build_the_canonical_kernel(name, flags, helper):
         check[row["library"]](row, kernel)
 
 
-@pytest.mark.parametrize("name,flags", [c for c in CASES if c[0] in ("tls", "geman-mcclure")],
-                         ids=[i for i, c in zip(IDS, CASES) if c[0] in ("tls",
-                                                                          "geman-mcclure")])
-def test_printed_gnc_code_runs(name, flags, helper, tmp_path):
+@pytest.mark.parametrize("name,flags", _cases("tls", "geman-mcclure"))
+def test_printed_gnc_code_runs(name, flags):
     kernel = canonical(name, flags)
     c = kernel.threshold
     rows = {r["library"]: r for r in printed(name, flags)["gnc"]}
@@ -216,14 +226,13 @@ def test_printed_gnc_code_runs(name, flags, helper, tmp_path):
     exec(rows["g2o"]["imports"], ns)
     method = eval(rows["g2o"]["call"], ns)
     assert method == _method(kernel, "gnc")
-    assert get_adapter("g2o").supports(method) is True
+    assert discover()["g2o"].obj.supports(method) is True
     assert map_gnc(method.make_kernel(3), "g2o").threshold == c
-    # Ceres: what the adapter sends, and the helper runs it
+    # Ceres: what the adapter sends (the helper runs it: below)
     spec = strict(rows["ceres"]["call"])
     sent, _ = CeresAdapter()._spec(_graph(), _method(kernel, "gnc"), SolveOptions())
     assert spec == {"loss": sent["loss"], "strategy": sent["strategy"],
                     "gnc": {k: sent["gnc"][k] for k in ("loss", "cbar")}}
-    _helper_accepts(helper, tmp_path, spec)
 
 
 def _helper_accepts(helper, tmp_path, spec: dict) -> None:
@@ -238,9 +247,11 @@ def _helper_accepts(helper, tmp_path, spec: dict) -> None:
 @pytest.mark.parametrize("name", [n for n in KERNELS
                                   if map_kernel(canonical(n, _flags(n)[-1]), "ceres").supported])
 def test_printed_ceres_spec_solves_in_the_helper(name, helper, tmp_path):
-    row = printed(name, _flags(name)[-1])["libraries"][2]
-    assert row["library"] == "ceres"
-    _helper_accepts(helper, tmp_path, strict(row["call"]))
+    d = printed(name, _flags(name)[-1])
+    assert d["libraries"][2]["library"] == "ceres"
+    _helper_accepts(helper, tmp_path, strict(d["libraries"][2]["call"]))
+    for g in d["gnc"][2:]:
+        _helper_accepts(helper, tmp_path, strict(g["call"]))
 
 
 def test_printed_ceres_cpp_compiles_and_evaluates_canonically(tmp_path):
@@ -290,7 +301,7 @@ def test_printed_ceres_cpp_compiles_and_evaluates_canonically(tmp_path):
         np.testing.assert_allclose(rho[0], ref[0], rtol=1e-12, atol=1e-12, err_msg=cpp)
 
 
-def test_wrong_call_strings_fail_the_checks(helper):
+def test_wrong_call_strings_fail_the_checks():
     """Guard on the checkers: the old printing (10 digits, k² for g2o GM as GTSAM's, the
     bare module name) and a units mix-up do not pass."""
     k = make_kernel("geman-mcclure", probability=0.9, dof=3)
@@ -301,18 +312,16 @@ def test_wrong_call_strings_fail_the_checks(helper):
              (check_gtsam, {**gt, "call": f"gtsam.noiseModel.mEstimator.GemanMcClure({a * a!r})"}),
              (check_g2o, {**g2, "call": f"g2o.RobustKernelGemanMcClure({a!r})"}),
              (check_g2o, {**g2, "imports": "import g2opy"}),
-             (lambda r, k: check_ceres(r, k, helper),
-              {**ce, "call": json.dumps({"loss": {"name": "geman_mcclure", "args": [a * a]}})})]
+             (check_ceres, {**ce, "call": json.dumps({"loss": {"name": "geman_mcclure",
+                                                               "args": [a * a]}})})]
     for check, row in wrong:
         with pytest.raises((AssertionError, NameError)):
             check(row, k)
-    for check, row in ((check_gtsam, gt), (check_g2o, g2)):
+    for check, row in ((check_gtsam, gt), (check_g2o, g2), (check_ceres, ce)):
         check(row, k)                                       # the printed ones pass
 
 
-@pytest.mark.parametrize("name,flags", [c for c in CASES if c[0] in ("huber", "tls", "arctan")],
-                         ids=[i for i, c in zip(IDS, CASES) if c[0] in ("huber", "tls",
-                                                                          "arctan")])
+@pytest.mark.parametrize("name,flags", _cases("huber", "tls", "arctan"))
 def test_text_shows_the_json_code_verbatim(name, flags):
     """Every code line of --json is a line of the text output (indented 4), and each
     GTSAM / g2o block, dedented, runs as pasted."""
@@ -356,10 +365,11 @@ def test_origin_is_the_one_rule_for_supported(name):
     flags = _flags(name)[-1]
     kernel = canonical(name, flags)
     rows = printed(name, flags)["libraries"]
+    adapters = discover()              # supports() needs no helper binary, so no available()
     for row in rows:
         ok = library_support(_method(kernel), row["library"])
         assert (ok is True) == (row["origin"] != "unsupported"), row
-        assert get_adapter(row["library"]).supports(_method(kernel)) == ok
+        assert adapters[row["library"]].obj.supports(_method(kernel)) == ok
         if row["origin"] == "unsupported":
             assert row["note"] in ok
     for origin in ("native", "rbench-written"):
