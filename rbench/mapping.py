@@ -290,7 +290,7 @@ def map_gnc(kernel: Kernel, library: str) -> LibraryGnc:
         raise ConfigError(f"GNC is defined for tls and geman-mcclure, not {kernel.name!r}")
     if library not in LIBRARIES:
         raise ConfigError(f"unknown library {library!r}; known: {', '.join(LIBRARIES)}")
-    loss = "tls" if kernel.name == "tls" else "gm"
+    loss = next(g for g, name in _GNC_KERNEL.items() if name == kernel.name)
     c = float(kernel.threshold)
     if library == "gtsam":
         return LibraryGnc(library, loss, "native", c, 0.5 * c * c,
@@ -324,7 +324,8 @@ def mapping_table(kernel: Kernel) -> list[LibraryKernel]:
     return [map_kernel(kernel, lib) for lib in LIBRARIES]
 
 
-FILTERS = ("all", "native", "rbench-written")
+FILTERS = ("all",) + ORIGINS[:2]
+"""``rbench thresholds --origin``: every row, or only one supported origin."""
 
 
 def _strict(v):
@@ -348,5 +349,6 @@ def report(kernel: Kernel, origin: str = "all") -> dict:
             "symbol": info.symbol, "units": info.units, "formula": info.formula,
             "params": {n: _strict(v) for n, v in kernel.params}, "origin": origin,
             "libraries": keep(mapping_table(kernel)), "gnc": keep(gnc)}
+
 
 assert set(_GTSAM) == set(_G2O) == set(_CERES) == set(KERNELS), "mapping tables incomplete"
