@@ -196,7 +196,8 @@ _G2O_MISSING = {
            "no δ reproduces min(1, (2Φ/(Φ + x²))²)",
 }
 _G2O_DEFAULT_MISSING = ("g2o has no such robust kernel (P14), and rbench cannot write one: "
-                        "g2opy's robustify() is not overridable from Python (P6)")
+                        "g2opy's BaseRobustKernel has no constructor and g2o never calls a "
+                        "Python subclass's robustify(), measured; cf. P6)")
 
 _CERES = {
     "l2": ("trivial", lambda k: (), "", "TrivialLoss: ρ(s) = s"),

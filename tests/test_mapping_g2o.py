@@ -127,3 +127,20 @@ def test_g2o_dcs_is_not_the_canonical_dcs():
     assert abs(w[3]) < 1e-6 and np.all(w[4:] < 0) and np.all(k.weight(x) > 0)
     m = map_kernel(k, "g2o")
     assert not m.supported and "negative" in m.note
+
+
+def test_rbench_cannot_write_a_g2o_kernel_in_python():
+    """Why g2o's missing kernels are "unsupported", not "rbench-written": g2opy's
+    BaseRobustKernel has no constructor, and g2o ignores a Python subclass's robustify()
+    (the subclass keeps its base class's weights)."""
+    with pytest.raises(TypeError):
+        type("K", (g2o.BaseRobustKernel,), {})()
+
+    class Quarter(g2o.RobustKernelHuber):
+        def robustify(self, e2, rho):
+            rho[0], rho[1], rho[2] = 0.25 * e2, 0.25, 0.0
+
+    x = np.array([0.5, 1.0, 2.0])
+    np.testing.assert_allclose(g2o_weights(Quarter(1.0), x), [1.0, 1.0, 0.5],
+                               rtol=0, atol=1e-12)            # Huber(1)'s, not 0.25
+    assert "Python subclass" in map_kernel(kernel("arctan"), "g2o").note
