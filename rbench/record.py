@@ -156,6 +156,34 @@ class RunRecord:
         return self.status in ("converged", "max-iterations")
 
 
+# libraries whose version can change an adapter's numbers (others' do not)
+ADAPTER_LIBRARIES = {
+    "numpy": ("numpy", "scipy", "scikit-sparse", "numpy.linear_solvers"),
+    "gtsam": ("gtsam",),
+    "g2o": ("g2opy", "g2o.linear_solver"),
+    "ceres": ("ceres", "ceres.helper_sha256"),
+}
+
+
+def run_key(spec_hash_: str, graph_hash: str, adapter: str, versions: dict[str, str]) -> str:
+    """A run's identity in the result store: the hash of everything that determines its
+    numbers -- the spec (method, options, outlier spec and seed, reference, labels), the
+    solved graph's content, rbench's version and the versions of the libraries the adapter
+    uses (numpy and scipy always: the metrics use them).  rbench's git commit is recorded
+    but not part of the key, so a sweep re-run after an unrelated commit skips what is
+    done."""
+    libs = ("numpy", "scipy") + ADAPTER_LIBRARIES.get(adapter, tuple(
+        k for k in versions if k.startswith(adapter + ".")))
+    used = {k: versions[k] for k in sorted(set(libs)) if k in versions}
+    return spec_hash(
+        {"spec": spec_hash_, "graph": graph_hash, "rbench": __version__, "libraries": used})
+
+
+def record_key(rec: "RunRecord") -> str:
+    """:func:`run_key` of a finished record."""
+    return run_key(rec.spec_hash, rec.graph_hash, rec.adapter, rec.versions)
+
+
 def field_names() -> list[str]:
     """The record's fields in order: the store's columns."""
     return [f.name for f in dataclasses.fields(RunRecord)]

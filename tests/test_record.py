@@ -97,3 +97,16 @@ def test_failed_backend_is_a_record(monkeypatch):
     r = api.run(SPEC).record
     assert r.status == "failed" and "segfault-like" in r.message and not r.ok
     assert r.ate_trans_m is None and r.iterations is None and r.total_time_s > 0
+
+
+def test_run_key_covers_what_determines_the_numbers(rec):
+    key = record.record_key(rec)
+    v = dict(rec.versions)
+    assert record.run_key(rec.spec_hash, rec.graph_hash, "numpy", v) == key
+    assert record.run_key(rec.spec_hash, "other graph", "numpy", v) != key
+    assert record.run_key("other spec", rec.graph_hash, "numpy", v) != key
+    assert record.run_key(rec.spec_hash, rec.graph_hash, "numpy", {**v, "scipy": "0"}) != key
+    # a library the adapter does not use does not change the key
+    assert record.run_key(rec.spec_hash, rec.graph_hash, "numpy", {**v, "gtsam": "0"}) == key
+    assert record.run_key(rec.spec_hash, rec.graph_hash, "gtsam", {**v, "gtsam": "0"}) != \
+        record.run_key(rec.spec_hash, rec.graph_hash, "gtsam", v)
