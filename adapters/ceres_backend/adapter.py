@@ -265,6 +265,10 @@ class CeresAdapter:
         if isinstance(gnc, dict):
             extra.update(gnc_outer_iterations=gnc.get("outer_iterations"),
                          gnc_mu_final=gnc.get("mu_final"), gnc_schedule=gnc.get("schedule"))
+        message = str(out.get("message", ""))
+        if not math.isfinite(cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
+            # Ceres' tolerance tests pass on NaN (e.g. "Gradient max norm: nan <= 1e-10")
+            status, message = Status.DIVERGED, f"the cost is not finite ({message})"
         return SolveResult(poses=poses, status=status, iterations=iterations,
                            solver_time_s=solver_time, cost=cost, weights=weights,
-                           message=str(out.get("message", "")), extra=extra)
+                           message=message, extra=extra)

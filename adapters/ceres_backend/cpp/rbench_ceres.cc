@@ -465,9 +465,13 @@ class Runner {
     ceres::Solve(opt, &gp_.problem(), &sum);
     st.time_s = Seconds(a, Clock::now());
     time_s_ += st.time_s;
-    st.iterations = sum.num_successful_steps + sum.num_unsuccessful_steps;
+    // Ceres' summary counts iteration 0 (the initial evaluation) as a successful step;
+    // rbench counts steps, so max_iterations = 1 reports at most 1 (the adapter contract)
+    int successful = 0;
+    for (const auto& it : sum.iterations) successful += it.iteration > 0 && it.step_is_successful;
+    st.iterations = std::max(0, static_cast<int>(sum.iterations.size()) - 1);
     iterations_ += st.iterations;
-    successful_ += sum.num_successful_steps;
+    successful_ += successful;
     ++solves_;
     st.termination = std::string(ceres::TerminationTypeToString(sum.termination_type)) + ": " +
                      sum.message;
