@@ -123,3 +123,21 @@ class MethodSpec:
         d = dataclasses.asdict(self)
         d["params"] = dict(self.params)
         return d
+
+
+#: kernels without a default threshold or with required parameters, as listed in the
+#: methods matrix (``rbench methods``): a placeholder value (availability does not depend
+#: on it)
+MATRIX_PLACEHOLDERS: dict[str, dict[str, Any]] = {
+    "tolerant": {"params": (("beta", 1.0),), "threshold": 1.0},
+    "barron": {"params": (("alpha", 1.0),)},
+}
+
+
+def method_matrix() -> dict[str, MethodSpec]:
+    """Every method name of the methods matrix (each canonical kernel with IRLS, then
+    ``gnc-tls`` and ``gnc-gm``) with the spec it stands for."""
+    from .kernels import KERNELS
+
+    return {n: MethodSpec.parse(n, **MATRIX_PLACEHOLDERS.get(n, {}))
+            for n in list(KERNELS) + ["gnc-tls", "gnc-gm"]}
