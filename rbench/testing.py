@@ -34,8 +34,10 @@ contract runs in seconds per adapter.  Every check is a test method:
     (:func:`rbench.crosscheck.adapter_residual`): cost within :attr:`cost_rtol` relative,
     poses within :attr:`pose_tol_m` / :attr:`rot_tol_deg`.
 ``test_robust_weights``
-    every robust method of the matrix the adapter supports: weights of shape ``(n_edges,)``,
-    finite, in [0, 1], 1 on the edges the method does not robustify (odometry).
+    every robust method of the matrix the adapter supports (30 iterations on a corrupted
+    graph): status converged or max-iterations, a finite cost, weights of shape
+    ``(n_edges,)``, finite, in [0, 1], 1 on the edges the method does not robustify
+    (odometry).
 ``test_finds_gross_outliers``
     GNC-TLS and Cauchy (where supported) on an easy corrupted instance (a few uniformly
     random false loop closures): every outlier weighs less than 0.5 and less than every
@@ -45,8 +47,9 @@ contract runs in seconds per adapter.  Every check is a test method:
     :class:`rbench.errors.ConfigError` (no other exception, no result).
 ``test_timeout``
     ``SolveOptions(timeout_s=1e-3)`` on a problem that takes tens of iterations (Huber on a
-    500-pose grid world with 50 % outliers, tight tolerance) returns ``Status.TIMEOUT``,
-    in less than half the wall time of the same solve without a limit.  An adapter that
+    500-pose grid world with 50 % outliers, tight tolerance; GNC-TLS on 300 poses with
+    40 %) returns ``Status.TIMEOUT``, in less than half the wall time of the same solve
+    without a limit.  An adapter that
     cannot honour a time limit says why in :attr:`timeout_unsupported` (the check skips
     with that reason).
 ``test_failure``
@@ -110,9 +113,11 @@ def corrupted_graph(dim: int = 2) -> PoseGraph:
 
 
 @functools.cache
-def timeout_graph() -> PoseGraph:
-    """A problem that needs tens of iterations: 500-pose grid world, 50 % outliers."""
-    return inject(generators.manhattan_2d(n_poses=500, seed=2), OutlierSpec(ratio=0.5, seed=1))
+def timeout_graph(strategy: str = "irls") -> PoseGraph:
+    """Problems that need tens of iterations (measured 20-130): for IRLS a 500-pose grid
+    world with 50 % outliers, for GNC (slower per iteration in GTSAM) 300 poses, 40 %."""
+    n, ratio = (500, 0.5) if strategy == "irls" else (300, 0.4)
+    return inject(generators.manhattan_2d(n_poses=n, seed=2), OutlierSpec(ratio=ratio, seed=1))
 
 
 @functools.cache
@@ -185,8 +190,7 @@ class AdapterContract:
     cost_rtol: float = 1e-9
     pose_tol_m: float = 2e-5
     rot_tol_deg: float = 1e-3
-    #: the method of the timeout check, and the reason when the adapter cannot time out
-    timeout_method: str = "huber"
+    #: the reason when the adapter cannot honour a time limit
     timeout_unsupported: str | None = None
 
     @pytest.fixture
@@ -257,6 +261,8 @@ class AdapterContract:
                 continue
             r = ready.solve(g, m, SolveOptions(max_iterations=30))
             self.check_result(g, r)
+            assert r.status in (Status.CONVERGED, Status.MAX_ITERATIONS), (n, r.message)
+            assert math.isfinite(r.cost), (n, r.cost)
             w = r.weights
             assert w is not None and np.shape(w) == (g.n_edges,), (n, np.shape(w))
             assert np.all(np.isfinite(w)) and np.all((w >= 0) & (w <= 1)), (n, w.min(), w.max())
@@ -287,10 +293,14 @@ class AdapterContract:
                             f"{type(exc).__name__}: {exc}")
             pytest.fail(f"{n}: supports() says {why!r} but solve() returned {r.status}")
 
-    def test_timeout(self, ready):
+    @pytest.mark.parametrize("name", ["huber", "gnc-tls"])
+    def test_timeout(self, ready, name):
         if self.timeout_unsupported:
             pytest.skip(self.timeout_unsupported)
-        g, m = timeout_graph(), MethodSpec.parse(self.timeout_method)
+        m = MethodSpec.parse(name)
+        if ready.supports(m) is not True:
+            pytest.skip(f"{ready.name} does not run {name}")
+        g = timeout_graph(m.strategy)
         t0 = time.perf_counter()
         full = ready.solve(g, m, TIGHT)
         t_full = time.perf_counter() - t0

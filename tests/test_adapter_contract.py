@@ -128,7 +128,8 @@ class Broken(EchoNumpy):
                                    iterations=r.iterations + 1)
 
 
-ARGS = {"test_clean_optimum": (3,), "test_finds_gross_outliers": ("cauchy",)}
+ARGS = {"test_clean_optimum": (3,), "test_finds_gross_outliers": ("cauchy",),
+        "test_timeout": ("gnc-tls",)}
 
 
 @pytest.mark.parametrize("check", [n for n in dir(AdapterContract) if n.startswith("test_")
