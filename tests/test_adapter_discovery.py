@@ -4,17 +4,10 @@ from importlib.metadata import EntryPoint
 
 import pytest
 
-from rbench.adapter import Adapter, AdapterUnavailable, discover, get_adapter
+from rbench.adapter import AdapterUnavailable, discover, get_adapter
 from rbench.errors import ConfigError
 
 GROUP = "rbench.adapters"
-
-
-def test_numpy_adapter_is_registered():
-    found = discover()
-    assert "numpy" in found and found["numpy"].obj is not None
-    assert isinstance(found["numpy"].obj, Adapter)
-    assert found["numpy"].obj.available().ok
 
 
 class NotAnAdapter:

@@ -7,7 +7,6 @@ missing data folder is with RBENCH_REQUIRE_DATA=1 (tests/conftest.py).
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import time
@@ -197,16 +196,16 @@ def _numpy_or_skip(numpy_adapter, g, residual):
         pytest.skip(f"NumPy engine: {exc}")
 
 
-@pytest.mark.parametrize("residual", ["log", "g2o"])
 @pytest.mark.parametrize("which", ["2d", "3d"])
-def test_clean_l2_matches_numpy(ceres, numpy_adapter, g2d, g3d, which, residual):
-    """The same objective in both engines (rbench's Log residual, or g2o's error with the
-    file's information).  Started at NumPy's optimum Ceres stays there (measured <= 1.1e-8 m:
-    both are stationary points of one cost); from the file's poses both reach it to 1e-5
-    (measured 2.4e-8 / 8.7e-8 m for log, 7.4e-6 m for g2o in 3D: sphere3d's optimum is flat
-    at that level -- NumPy restarted from Ceres' estimate moves 2.3e-6 m for a cost change
-    of 1e-15 relative)."""
-    g = g2d if which == "2d" else g3d
+def test_clean_l2_matches_numpy(ceres, numpy_adapter, g2d, g3d, which):
+    """g2o's residual convention (g2o's error with the file's information) in both engines;
+    rbench's Log residual, the adapter's default, is the adapter contract's clean-optimum
+    check (tests/test_adapter_contract.py; measured here 2.4e-8 / 8.7e-8 m in 2D / 3D).
+    Started at NumPy's optimum Ceres stays there (measured <= 1.1e-8 m: both are stationary
+    points of one cost); from the file's poses both reach it to 1e-5 (measured 7.4e-6 m in
+    3D: sphere3d's optimum is flat at that level -- NumPy restarted from Ceres' estimate
+    moves 2.3e-6 m for a cost change of 1e-15 relative)."""
+    g, residual = (g2d if which == "2d" else g3d), "g2o"
     rn = _numpy_or_skip(numpy_adapter, g, residual)
     rc = ceres.solve(g, MethodSpec("l2"), SolveOptions(**TIGHT, residual=residual))
     assert rc.status is Status.CONVERGED, rc.message
@@ -336,15 +335,6 @@ def test_malformed_spec_is_a_clear_error(helper, tmp_path, spec, words):
     assert len(msg.splitlines()) == 1 and words in msg, msg
 
 
-def test_own_time_limit_gives_timeout(ceres, g3d):
-    """A tiny timeout on a bigger graph: Ceres' own time limit stops it, promptly."""
-    g = inject(g3d, OutlierSpec(ratio=0.5, seed=1))
-    t0 = time.perf_counter()
-    r = ceres.solve(g, MethodSpec.parse("gnc-tls"), SolveOptions(timeout_s=0.05))
-    assert r.status is Status.TIMEOUT, r.message
-    assert time.perf_counter() - t0 < 30
-
-
 def _fake_helper(tmp_path, body: str) -> str:
     exe = tmp_path / "fake_rbench_ceres"
     exe.write_text("#!/bin/sh\n" + body + "\n")
@@ -397,24 +387,10 @@ def test_missing_helper_is_unavailable(tmp_path, monkeypatch):
 
 
 def test_refusals(ceres, g2d):
-    assert isinstance(ceres.supports(MethodSpec("barron", params=(("alpha", 0.5),))), str)
-    with pytest.raises(ConfigError, match="Barron"):
-        ceres.solve(g2d, MethodSpec("barron", params=(("alpha", 0.5),)), SolveOptions())
+    """(Unsupported methods: the adapter contract.)"""
     with pytest.raises(ConfigError, match="Gauss-Newton"):
         ceres.solve(g2d, MethodSpec("l2"), SolveOptions(algorithm="gn"))
     prior = PoseGraph.build(2, [0, 1], np.zeros((2, 3)), [0, 0], [0, 1], np.zeros((2, 3)),
                             np.tile(np.eye(3), (2, 1, 1)))
     with pytest.raises(ConfigError, match="prior"):
         ceres.solve(prior, MethodSpec("l2"), SolveOptions())
-
-
-def test_every_supported_method_solves(ceres, g2d):
-    """Every kernel Ceres supports runs through a solve (weights finite, in [0, 1] for the
-    outlier kernels)."""
-    g = inject(g2d, OutlierSpec(ratio=0.2, seed=3))
-    for name, (thr, params) in LOSS_CASES.items():
-        m = MethodSpec(name, threshold=thr, params=tuple(params.items()))
-        r = ceres.solve(g, m, SolveOptions(max_iterations=20))
-        assert r.status in (Status.CONVERGED, Status.MAX_ITERATIONS), (name, r.message)
-        assert np.all(np.isfinite(r.weights)) and math.isfinite(r.cost), name
-        assert np.all((r.weights >= 0) & (r.weights <= 1)), name

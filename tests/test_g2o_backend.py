@@ -25,7 +25,7 @@ pytest.importorskip("g2opy")
 from adapters.g2o_backend import graph as G  # noqa: E402
 from adapters.g2o_backend.adapter import INSTALL_HINT, G2oAdapter  # noqa: E402
 from rbench import lie, metrics, registry  # noqa: E402
-from rbench.adapter import Adapter, SolveOptions, Status, get_adapter  # noqa: E402
+from rbench.adapter import SolveOptions, Status, get_adapter  # noqa: E402
 from rbench.errors import ConfigError  # noqa: E402
 from rbench.io.parametrization import from_tangent  # noqa: E402
 from rbench.methods import MethodSpec  # noqa: E402
@@ -66,13 +66,6 @@ def g2o_cost(graph, poses):
 
 
 # ----------------------------------------------------------------------------- discovery
-def test_available_and_discovered_through_the_entry_point():
-    a = get_adapter("g2o")
-    assert isinstance(a, G2oAdapter) and isinstance(a, Adapter) and a.name == "g2o"
-    av = a.available()
-    assert av.ok and av.versions["g2opy"]
-
-
 def test_loading_the_entry_point_does_not_import_g2o():
     code = ("import sys; from rbench.adapter import discover; d = discover(); "
             "assert d['g2o'].obj is not None; print('g2opy' in sys.modules)")
@@ -239,17 +232,6 @@ def test_cauchy_is_better_than_l2_under_outliers(corrupted):
     assert ate(cau) < 0.2 * ate(l2)
 
 
-def test_unsupported_kernel_is_a_clear_config_error(m2d):
-    a = G2oAdapter()
-    note = a.supports(MethodSpec("dcs", threshold=2.0))
-    assert isinstance(note, str) and "negative" in note and "dcs" in note
-    with pytest.raises(ConfigError, match="g2o cannot run dcs"):
-        a.solve(m2d, MethodSpec("dcs", threshold=2.0), SolveOptions())
-    for name in ("l2-deadzone", "arctan"):
-        assert "no such robust kernel" in a.supports(MethodSpec(name, threshold=1.0))
-    assert a.supports(MethodSpec.parse("gnc-tls")) is True
-
-
 # ----------------------------------------------------------------------------- GNC
 @pytest.fixture(scope="module")
 def half(m2d):
@@ -284,20 +266,6 @@ def test_gnc_gm_runs_to_mu_one(small3d):
 
 
 # ----------------------------------------------------------------------------- status
-def test_timeout(m2d, half):
-    opts = SolveOptions(timeout_s=0.01, rel_cost_tol=0.0, max_iterations=10 ** 6)
-    r = G2oAdapter().solve(m2d, MethodSpec("l2"), opts)
-    assert r.status is Status.TIMEOUT and 1 <= r.iterations < 10 ** 6
-    assert np.all(np.isfinite(r.poses))
-    r = G2oAdapter().solve(half, MethodSpec.parse("gnc-tls"), SolveOptions(timeout_s=0.05))
-    assert r.status is Status.TIMEOUT
-
-
-def test_max_iterations(m2d):
-    r = G2oAdapter().solve(m2d, MethodSpec("l2"), SolveOptions(max_iterations=2))
-    assert r.status is Status.MAX_ITERATIONS and r.iterations == 2
-
-
 def test_residual_option_is_recorded(m2d):
     for residual in ("log", "g2o"):
         r = G2oAdapter().solve(m2d, MethodSpec("l2"),

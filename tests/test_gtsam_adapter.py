@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from rbench import registry
-from rbench.adapter import SolveOptions, Status, discover, get_adapter
-from rbench.errors import ConfigError
+from rbench.adapter import SolveOptions, Status, get_adapter
 from rbench.methods import MethodSpec
 from rbench.outliers import OutlierSpec, inject
 
@@ -22,13 +21,6 @@ TIGHT = SolveOptions(rel_cost_tol=1e-12, max_iterations=300)
 @pytest.fixture(scope="module")
 def corrupted():
     return inject(registry.load_dataset("manhattan2d-1k"), OutlierSpec(ratio=0.2, seed=1))
-
-
-def test_registered_and_available():
-    found = discover()
-    assert "gtsam" in found and found["gtsam"].obj is not None
-    av = found["gtsam"].obj.available()
-    assert av.ok and av.versions["gtsam"].startswith("4.3")
 
 
 @pytest.mark.parametrize("name", ["huber", "cauchy", "tukey", "dcs"])
@@ -59,16 +51,6 @@ def test_gnc_step_and_outer_cap_reach_gtsam(corrupted):
     m = MethodSpec.parse("gnc-tls", gnc_max_outer=2, gnc_step=2.0)
     r = get_adapter("gtsam").solve(corrupted, m, SolveOptions())
     assert r.iterations == 2 and r.status is Status.MAX_ITERATIONS
-
-
-@pytest.mark.parametrize("name", ["pseudo-huber", "arctan", "barron"])
-def test_unsupported_kernels_are_clear_errors(corrupted, name):
-    a = get_adapter("gtsam")
-    m = MethodSpec.parse(name, params=(("alpha", 1.0),) if name == "barron" else ())
-    why = a.supports(m)
-    assert isinstance(why, str) and "no such mEstimator" in why
-    with pytest.raises(ConfigError, match="no such mEstimator"):
-        a.solve(corrupted, m, SolveOptions())
 
 
 def test_robustify_all_puts_the_kernel_on_odometry_too(corrupted):

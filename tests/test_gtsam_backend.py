@@ -225,13 +225,6 @@ def test_lm_that_cannot_step_is_failed_not_converged(data_dir):
     assert gn.status == Status.FAILED and "Indeterminate" in gn.message
 
 
-def test_timeout_stops_the_solve():
-    g = generators.manhattan_2d(n_poses=300, seed=2)
-    r = solve_least_squares(g, SolveOptions(timeout_s=0.0))
-    assert r.status == Status.TIMEOUT and r.iterations == 1
-    assert r.poses.shape == g.poses.shape and np.all(np.isfinite(r.poses))
-
-
 def test_robust_lm_downweights_outliers():
     g = outliers.inject(generators.manhattan_2d(n_poses=300, seed=0),
                         outliers.OutlierSpec(ratio=0.2, seed=3))

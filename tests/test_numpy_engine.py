@@ -84,12 +84,6 @@ def test_zero_weight_edges_leave_the_normal_equations(small):
     assert r.status is Status.CONVERGED
 
 
-def test_timeout_is_a_status(small):
-    r = NumpyAdapter().solve(small, MethodSpec.parse("gnc-tls"),
-                             SolveOptions(timeout_s=1e-9))
-    assert r.status is Status.TIMEOUT
-
-
 def test_gnc_gtsam_schedule_matches_gtsam_weights(small):
     """Like for like: with GTSAM's schedule the NumPy GNC-TLS reaches GTSAM's inlier set."""
     from adapters.gtsam_backend.solve import solve_gnc
