@@ -73,6 +73,7 @@ contract runs in seconds per adapter.  Every check is a test method:
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import functools
 import math
 import multiprocessing
@@ -139,23 +140,30 @@ def numpy_reference(dim: int, residual: str) -> SolveResult:
                                 dataclasses.replace(TIGHT, residual=residual))
 
 
+def _outcome(adapter, graph: PoseGraph, method: MethodSpec, options: SolveOptions):
+    """``adapter.solve`` as plain data: ``("result", status, message, poses shape, all
+    finite)`` or ``("raised", the exception type's MRO names, text)``."""
+    try:
+        r = adapter.solve(graph, method, options)
+    except BaseException as exc:  # noqa: BLE001 - reported, judged by the caller
+        return ("raised", [c.__name__ for c in type(exc).__mro__],
+                "".join(traceback.format_exception_only(type(exc), exc)).strip())
+    return ("result", getattr(r.status, "value", r.status), r.message, np.shape(r.poses),
+            bool(np.all(np.isfinite(r.poses))))
+
+
 def _solve_in_child(adapter, graph: PoseGraph, method: MethodSpec, options: SolveOptions,
                     timeout_s: float = 120.0):
-    """``adapter.solve`` in a forked child: ``("result", status, message, poses shape,
-    all finite)``, ``("raised", exception type's MRO names, text)`` or ``("crashed",
-    exitcode)``."""
+    """:func:`_outcome` in a forked child, or ``("crashed", how)`` when the child dies or
+    does not answer.  Without ``fork`` (Windows) it runs in this process."""
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return _outcome(adapter, graph, method, options)
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
 
     def child():
-        try:
-            r = adapter.solve(graph, method, options)
-            out = ("result", getattr(r.status, "value", r.status), r.message,
-                   np.shape(r.poses), bool(np.all(np.isfinite(r.poses))))
-        except BaseException as exc:  # noqa: BLE001 - reported to the parent
-            out = ("raised", [c.__name__ for c in type(exc).__mro__],
-                   "".join(traceback.format_exception_only(type(exc), exc)).strip())
-        send.send(out)
+        faulthandler.disable()          # a crash is reported by the parent, not dumped
+        send.send(_outcome(adapter, graph, method, options))
         send.close()
 
     p = ctx.Process(target=child, daemon=True)
@@ -169,7 +177,7 @@ def _solve_in_child(adapter, graph: PoseGraph, method: MethodSpec, options: Solv
         out = recv.recv()
     except EOFError:
         p.join()
-        return ("crashed", p.exitcode)
+        return ("crashed", f"exit code {p.exitcode}")
     p.join()
     return out
 
@@ -316,7 +324,7 @@ class AdapterContract:
         g = absurd_graph()
         out = _solve_in_child(ready, g, MethodSpec("l2"), SolveOptions())
         if out[0] == "crashed":
-            pytest.fail(f"the solve crashed the process (exit code {out[1]})")
+            pytest.fail(f"the solve crashed the process: {out[1]}")
         if out[0] == "raised":
             assert "Exception" in out[1], f"raised a non-Exception: {out[2]}"
             return

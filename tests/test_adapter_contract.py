@@ -142,3 +142,19 @@ def test_every_check_can_fail(check):
 def test_a_non_adapter_fails():
     with pytest.raises(AssertionError):
         AdapterContract().test_is_an_adapter(object())
+
+
+class Crashing(EchoNumpy):
+    def solve(self, graph, method, options):
+        os.abort()                       # what a segfaulting library does to its process
+
+
+class Raising(EchoNumpy):
+    def solve(self, graph, method, options):
+        raise RuntimeError("the library threw")
+
+
+def test_failure_rule_allows_an_exception_and_catches_a_crash():
+    AdapterContract().test_failure(Raising())
+    with pytest.raises(pytest.fail.Exception, match="crashed the process: exit code -6"):
+        AdapterContract().test_failure(Crashing())
