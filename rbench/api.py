@@ -269,25 +269,14 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
 
 
 # ------------------------------------------------------------------------------ methods
-# kernels without a default threshold are listed at a placeholder one (availability does
-# not depend on its value)
-_PLACEHOLDER = {"tolerant": {"params": (("beta", 1.0),), "threshold": 1.0},
-                "barron": {"params": (("alpha", 1.0),)}}
-
-
-def method_names() -> list[str]:
-    from .kernels import KERNELS
-
-    return list(KERNELS) + ["gnc-tls", "gnc-gm"]
-
-
 def methods_matrix() -> dict[str, dict[str, str]]:
     """``{method: {adapter: "yes" | "no: <reason>"}}`` over every discovered adapter."""
+    from .methods import method_matrix
+
     table: dict[str, dict[str, str]] = {}
     for a, la in discover().items():
         av = la.obj.available() if la.obj is not None else None
-        for n in method_names():
-            m = MethodSpec.parse(n, **_PLACEHOLDER.get(n, {}))
+        for n, m in method_matrix().items():
             if la.obj is None:
                 cell = f"no: {la.error}"
             elif not av.ok:
