@@ -200,42 +200,63 @@ def reference(clean, cache: bool = True):
 
 
 # ------------------------------------------------------------------------------ outputs
-def write_outputs(outcome: RunOutcome, directory) -> dict[str, str]:
-    """Write a run's files into ``directory`` (created): ``record.json``; when the solve
-    returned poses, ``trajectory.g2o`` (the solved graph with the optimized poses),
+def artifacts(outcome: RunOutcome) -> dict[str, str]:
+    """A run's files as ``{file name: text}``: ``record.json``; when the solve returned
+    poses, ``trajectory.g2o`` (the solved graph with the optimized poses),
     ``trajectory.tum`` and ``reference.tum`` (TUM, timestamp = vertex id; for evo:
-    ``evo_ape tum reference.tum trajectory.tum -a``) and ``weights.csv`` (one row per edge:
+    ``evo_ape tum reference.tum trajectory.tum -a``), ``weights.csv`` (one row per edge:
     index, vertex ids, kind, ground-truth outlier flag (empty without labels), final weight
-    or empty).  Returns ``{name: path}``."""
+    or empty) and ``iterations.csv`` (the solver's iteration log)."""
     import csv
+    import io as _io
 
     from .io import trajectory, writer
 
+    files = {"record.json": json.dumps(outcome.record.to_dict(), indent=1) + "\n"}
+    g, res = outcome.graph, outcome.result
+    if res is None:
+        return files
+    files["trajectory.g2o"] = writer.dumps(g.replace(poses=np.asarray(res.poses, float)))
+    files["trajectory.tum"] = trajectory.dumps_tum(g.dim, res.poses, g.ids)
+    if outcome.reference is not None:
+        files["reference.tum"] = trajectory.dumps_tum(g.dim, outcome.reference, g.ids)
+    kinds = [EdgeKind(k).name.lower() for k in g.kind.tolist()]
+    weights = [""] * g.n_edges if res.weights is None else [repr(float(v)) for v in res.weights]
+    labels = g.is_outlier.astype(int).tolist() if outcome.record.outliers is not None \
+        else [""] * g.n_edges
+    buf = _io.StringIO(newline="")
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["edge", "from_id", "to_id", "kind", "is_outlier", "weight"])
+    w.writerows(zip(range(g.n_edges), g.ids[g.edge_i].tolist(), g.ids[g.edge_j].tolist(),
+                    kinds, labels, weights))
+    files["weights.csv"] = buf.getvalue()
+    if res.log:
+        buf = _io.StringIO(newline="")
+        w = csv.writer(buf, lineterminator="\n")
+        names = [f.name for f in dataclasses.fields(res.log[0])]
+        w.writerow(names)
+        w.writerows([repr(getattr(r, n)) if isinstance(getattr(r, n), float) else
+                     getattr(r, n) for n in names] for r in res.log)
+        files["iterations.csv"] = buf.getvalue()
+    return files
+
+
+def write_outputs(outcome: RunOutcome, directory) -> dict[str, str]:
+    """Write :func:`artifacts` into ``directory`` (created); returns ``{name: path}`` with
+    names ``record``, ``trajectory_g2o``, ``trajectory_tum``, ``reference_tum``,
+    ``weights``, ``iterations``."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"record": out / "record.json"}
-    paths["record"].write_text(json.dumps(outcome.record.to_dict(), indent=1) + "\n")
-    g, res = outcome.graph, outcome.result
-    if res is not None:
-        paths["trajectory_g2o"] = out / "trajectory.g2o"
-        writer.write(g.replace(poses=np.asarray(res.poses, float)), paths["trajectory_g2o"])
-        paths["trajectory_tum"] = out / "trajectory.tum"
-        trajectory.write_tum(paths["trajectory_tum"], g.dim, res.poses, g.ids)
-        if outcome.reference is not None:
-            paths["reference_tum"] = out / "reference.tum"
-            trajectory.write_tum(paths["reference_tum"], g.dim, outcome.reference, g.ids)
-        paths["weights"] = out / "weights.csv"
-        kinds = [EdgeKind(k).name.lower() for k in g.kind.tolist()]
-        weights = [""] * g.n_edges if res.weights is None else \
-            [repr(float(v)) for v in res.weights]
-        labels = g.is_outlier.astype(int).tolist() if outcome.record.outliers is not None \
-            else [""] * g.n_edges
-        with open(paths["weights"], "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(["edge", "from_id", "to_id", "kind", "is_outlier", "weight"])
-            w.writerows(zip(range(g.n_edges), g.ids[g.edge_i].tolist(),
-                            g.ids[g.edge_j].tolist(), kinds, labels, weights))
-    return {k: str(v) for k, v in paths.items()}
+    paths = {}
+    for fname, text in artifacts(outcome).items():
+        (out / fname).write_text(text, encoding="utf-8")
+        paths[_OUTPUT_NAMES[fname]] = str(out / fname)
+    return paths
+
+
+_OUTPUT_NAMES = {"record.json": "record", "trajectory.g2o": "trajectory_g2o",
+                 "trajectory.tum": "trajectory_tum", "reference.tum": "reference_tum",
+                 "weights.csv": "weights", "iterations.csv": "iterations"}
 
 
 # ------------------------------------------------------------------------------ inject

@@ -539,5 +539,78 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
             click.echo(f"{r.record.method} on {r.record.adapter}: {r.record.message}")
 
 
+# ------------------------------------------------------------------------------ sweep
+@main.command(help="Run a sweep: every combination of a TOML definition's datasets, "
+                   "outliers, seeds, methods and adapters (README: Sweeps), each run in its "
+                   "own process, results in the store.  CONFIG: a file or a shipped config "
+                   "name (quick, paper, crosslib, aliasing, sphere-exercise).  Runs already "
+                   "in the store are skipped, so an interrupted sweep resumes.")
+@click.argument("config")
+@click.option("--jobs", type=int, default=1, show_default=True,
+              help="Runs in parallel (local processes).")
+@click.option("--timeout", "timeout_s", type=float, default=None,
+              help="Hard wall-time limit per run, seconds: the run's process is killed "
+                   "(default: 2 x the solver timeout + 30 s, none without one).")
+@click.option("--dry-run", is_flag=True, help="Print the expanded runs and an estimate; "
+              "run nothing.")
+@click.option("--rerun", type=click.Choice(["failed", "all"]), default=None,
+              help="Redo stored runs: failed (not converged / max-iterations) or all.")
+@click.option("--store", "store_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Result store (default results/rbench.sqlite).")
+@click.option("--scheduler", default=None,
+              help="Address of a Dask scheduler (tcp://host:8786): run on that cluster.")
+@click.option("--unsupported", "on_unsupported",
+              type=click.Choice(["error", "record", "skip"]), default=None,
+              help="Method x adapter pairs an adapter does not support: an error before "
+                   "anything runs (default), recorded as 'unsupported' rows, or skipped.")
+@click.option("--timing", is_flag=True, help="One run at a time, the machine's load "
+              "average recorded with each run.")
+def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_unsupported,
+          timing):
+    from . import sweep as sweep_mod
+
+    spec = sweep_mod.load(config, on_unsupported)
+    if jobs < 1:
+        from .errors import ConfigError
+
+        raise ConfigError(f"--jobs must be >= 1, got {jobs}")
+    from .store import DEFAULT_PATH, Store
+
+    store = Store(store_path or DEFAULT_PATH)
+    if dry_run:
+        click.echo(sweep_mod.runner.describe(spec, store))
+        return
+    n = len(spec.runs) + len(spec.unsupported)
+    click.echo(f"sweep {spec.name}: {n} runs ({spec.path}); store {store.path}")
+    summary = sweep_mod.run_sweep(spec, store, jobs=jobs, timeout_s=timeout_s, rerun=rerun,
+                                  scheduler=scheduler, timing=timing,
+                                  progress=_progress(n))
+    click.echo(f"sweep {spec.name}: {summary.done} done, {summary.failed} failed, "
+               f"{summary.unsupported} unsupported, {summary.skipped} skipped (already "
+               f"stored) in {summary.wall_s:.1f} s; results in {store.path} "
+               f"(rbench results list --sweep {spec.name})")
+
+
+def _progress(total: int):
+    """A tqdm bar on a terminal, periodic plain lines otherwise."""
+    from .sweep.runner import plain_progress
+
+    if not sys.stderr.isatty():
+        return plain_progress()
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit="run", dynamic_ncols=True, file=sys.stderr)
+
+    def report(s, current):
+        finished = s.done + s.failed + s.skipped + s.unsupported
+        bar.update(finished - bar.n)
+        bar.set_postfix_str(f"{s.done} ok, {s.failed} failed, {s.remaining} left | "
+                            f"{current[:40]}", refresh=True)
+        if s.remaining == 0:
+            bar.close()
+    return report
+
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -146,7 +146,7 @@ def test_run_writes_outputs(tmp_path):
     assert "wrote" in out
     names = {p.name for p in (tmp_path / "r").iterdir()}
     assert names == {"record.json", "trajectory.g2o", "trajectory.tum", "reference.tum",
-                     "weights.csv"}
+                     "weights.csv", "iterations.csv"}
     rec = json.loads((tmp_path / "r" / "record.json").read_text())
     assert rec["method"] == "huber" and rec["reference"] == "ground-truth"
 

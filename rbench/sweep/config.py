@@ -1,0 +1,317 @@
+"""Sweep definitions: a TOML file -> a validated, frozen :class:`SweepSpec` (a tuple of
+:class:`~rbench.api.RunSpec`), before anything runs.
+
+Format (README "Sweeps" has the full key list)::
+
+    name = "quick"                     # default: the file's stem
+    description = "..."
+    datasets = ["manhattan2d-1k", {name = "m.g2o", labels = "m.txt", reference = "r.tum"}]
+    adapters = ["numpy", "gtsam"]
+    seeds = 3                          # 0, 1, 2 (or a list)
+    on_unsupported = "error"           # or "record" (an `unsupported` row) or "skip"
+
+    [outliers]                         # rbench.outliers.OutlierSpec fields, scalars or lists
+    model = "random"
+    ratio = [0.0, 0.2, 0.5]
+
+    [[methods]]                        # method name as `rbench run --method`, plus
+    name = "huber"                     # MethodSpec fields (threshold, probability,
+    threshold = [1.0, 1.345]           # robustify, gnc_schedule, ...) and alpha / beta
+
+    [options]                          # rbench.adapter.SolveOptions fields
+    max_iterations = 100
+
+    [[exclude]]                        # runs matching every key are dropped
+    method = "dcs"
+    adapter = "g2o"
+
+    [[include]]                        # extra runs beyond the cross product
+    dataset = "M3500"
+    method = "gnc-tls"
+    adapter = "gtsam"
+    ratio = 0.5
+
+Every list is crossed with every other.  A ratio of 0 (or count 0) is the clean graph:
+one run, whatever the seeds.  Errors name the file, the key and the value.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from ..adapter import SolveOptions, discover
+from ..errors import ConfigError, FormatError, RbenchError
+from ..methods import MethodSpec
+from ..outliers import OutlierSpec
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+TOP_KEYS = {"name", "description", "datasets", "adapters", "seeds", "outliers", "methods",
+            "options", "exclude", "include", "on_unsupported"}
+DATASET_KEYS = {"name", "labels", "reference", "allow_disconnected"}
+ON_UNSUPPORTED = ("error", "record", "skip")
+METHOD_PARAMS = ("alpha", "beta")
+MATCH_KEYS = {"dataset", "adapter", "method", "seed", "ratio", "count", "model",
+              "threshold", "probability"}
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """``runs`` to do; ``unsupported`` runs (spec, reason) that ``on_unsupported =
+    "record"`` keeps as rows; ``axes`` of each run (for matching and reports)."""
+
+    name: str
+    path: str
+    description: str
+    runs: tuple
+    unsupported: tuple = ()
+    on_unsupported: str = "error"
+
+
+def find_config(name_or_path: str) -> Path:
+    """A path, or the name of a shipped config (``quick`` -> ``configs/quick.toml``)."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    shipped = CONFIG_DIR / f"{name_or_path}.toml"
+    if shipped.is_file():
+        return shipped
+    names = sorted(q.stem for q in CONFIG_DIR.glob("*.toml"))
+    raise ConfigError(f"{name_or_path}: no such sweep file, nor a shipped config "
+                      f"({', '.join(names)})")
+
+
+def load(name_or_path: str, on_unsupported: str | None = None) -> SweepSpec:
+    path = find_config(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"\(at line (\d+), column \d+\)", str(exc))
+        raise FormatError(str(path), int(m.group(1)) if m else None,
+                          f"not valid TOML: {exc}") from None
+    return expand(data, str(path), on_unsupported)
+
+
+def _err(path: str, key: str, value: Any, problem: str) -> ConfigError:
+    return ConfigError(f"{path}: {key} = {value!r}: {problem}")
+
+
+def _as_list(v) -> list:
+    return list(v) if isinstance(v, list) else [v]
+
+
+def _cross(table: dict[str, Any]) -> list[dict[str, Any]]:
+    keys = list(table)
+    return [dict(zip(keys, combo)) for combo in itertools.product(
+        *(_as_list(table[k]) for k in keys))]
+
+
+def expand(data: dict[str, Any], path: str = "<sweep>",
+           on_unsupported: str | None = None) -> SweepSpec:
+    """Validate a parsed sweep definition and expand it into run specs."""
+    unknown = sorted(set(data) - TOP_KEYS)
+    if unknown:
+        raise _err(path, unknown[0], data[unknown[0]], f"unknown key (known: "
+                   f"{', '.join(sorted(TOP_KEYS))})")
+    name = data.get("name", Path(path).stem)
+    policy = on_unsupported or data.get("on_unsupported", "error")
+    if policy not in ON_UNSUPPORTED:
+        raise _err(path, "on_unsupported", policy, f"must be one of {', '.join(ON_UNSUPPORTED)}")
+    datasets = [_dataset(path, d) for d in _required(path, data, "datasets")]
+    adapters = _adapters(path, _as_list(data.get("adapters", ["numpy"])))
+    seeds = data.get("seeds", [0])
+    seeds = list(range(seeds)) if isinstance(seeds, int) and not isinstance(seeds, bool) \
+        else _as_list(seeds)
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                            for s in seeds):
+        raise _err(path, "seeds", data.get("seeds"), "a count or a list of integers >= 0")
+    outliers = _outliers(path, data.get("outliers"), seeds)
+    methods = [m for i, t in enumerate(_required(path, data, "methods"))
+               for m in _methods(path, i, t)]
+    options = _options(path, data.get("options", {}))
+    excludes = [_match(path, f"exclude[{i}]", e) for i, e in enumerate(data.get("exclude", []))]
+
+    found = discover()
+    runs, unsupported, seen = [], [], set()
+
+    def add(ds, outl, mname, method, adapter, opts):
+        from ..api import RunSpec
+
+        axes = {"dataset": ds["name"], "adapter": adapter, "method": mname,
+                "seed": None if outl is None else outl.seed,
+                "ratio": None if outl is None else outl.ratio,
+                "count": None if outl is None else outl.count,
+                "model": None if outl is None else outl.model,
+                "threshold": method.threshold, "probability": method.probability}
+        if any(_matches(e, axes) for e in excludes):
+            return
+        spec = RunSpec(dataset=ds["name"], outliers=outl, method=method, adapter=adapter,
+                       options=opts, labels=ds.get("labels"),
+                       reference=ds.get("reference", "auto"),
+                       allow_disconnected=ds.get("allow_disconnected", False))
+        if spec.hash in seen:
+            return
+        seen.add(spec.hash)
+        la = found.get(adapter)
+        ok = la.obj.supports(method) if la is not None and la.obj is not None else \
+            "adapter not installed"
+        if ok is True:
+            runs.append(spec)
+        elif policy == "error":
+            raise _err(path, "methods", mname, f"not supported by the {adapter} adapter: {ok} "
+                       "(add an [[exclude]] rule, or on_unsupported = \"record\" / \"skip\")")
+        elif policy == "record":
+            unsupported.append((spec, str(ok)))
+
+    for ds, outl, (mname, method), adapter in itertools.product(datasets, outliers, methods,
+                                                                 adapters):
+        add(ds, outl, mname, method, adapter, options)
+    for i, inc in enumerate(data.get("include", [])):
+        ds, outl, mname, method, adapter = _include(path, i, inc, seeds, data)
+        add(ds, outl, mname, method, adapter, options)
+    if not runs and not unsupported:
+        raise ConfigError(f"{path}: the sweep expands to no runs")
+    return SweepSpec(name, path, data.get("description", ""), tuple(runs), tuple(unsupported),
+                     policy)
+
+
+def _required(path, data, key) -> list:
+    if key not in data or not _as_list(data[key]):
+        raise ConfigError(f"{path}: {key} is required (a non-empty list)")
+    return _as_list(data[key])
+
+
+def _dataset(path: str, d) -> dict:
+    from .. import registry
+    from ..instance import is_file_name
+
+    entry = {"name": d} if isinstance(d, str) else d
+    if not isinstance(entry, dict) or "name" not in entry:
+        raise _err(path, "datasets", d, "a dataset name or a table with 'name'")
+    bad = sorted(set(entry) - DATASET_KEYS)
+    if bad:
+        raise _err(path, f"datasets.{bad[0]}", entry[bad[0]],
+                   f"unknown key (known: {', '.join(sorted(DATASET_KEYS))})")
+    name = entry["name"]
+    base = Path(path).parent
+    out = dict(entry)
+    for k in ("name", "labels", "reference"):       # files relative to the sweep file
+        v = entry.get(k)
+        if isinstance(v, str) and k != "name" and (base / v).is_file():
+            out[k] = str(base / v)
+    if is_file_name(name):
+        p = Path(name) if Path(name).is_file() else base / name
+        if not p.is_file():
+            raise _err(path, "datasets", name, "no such file")
+        out["name"] = str(p)
+    elif not name.startswith("synthetic:"):
+        try:
+            registry.get_entry(name)
+        except RbenchError as exc:
+            raise _err(path, "datasets", name, str(exc)) from None
+    return out
+
+
+def _adapters(path: str, names: list) -> list[str]:
+    found = discover()
+    for a in names:
+        if a not in found:
+            raise _err(path, "adapters", a, f"unknown adapter (installed: {', '.join(found)})")
+    return names
+
+
+def _outliers(path: str, table, seeds) -> list[OutlierSpec | None]:
+    if table is None:
+        return [None]
+    if not isinstance(table, dict):
+        raise _err(path, "outliers", table, "a table of OutlierSpec fields")
+    if "seed" in table:
+        raise _err(path, "outliers.seed", table["seed"], "use the top-level 'seeds'")
+    fields = {f.name for f in dataclasses.fields(OutlierSpec)} - {"seed"}
+    bad = sorted(set(table) - fields)
+    if bad:
+        raise _err(path, f"outliers.{bad[0]}", table[bad[0]],
+                   f"unknown key (known: {', '.join(sorted(fields))})")
+    out: list[OutlierSpec | None] = []
+    for combo in _cross(table):
+        clean = combo.get("ratio") == 0 or combo.get("count") == 0
+        if clean:
+            if None not in out:
+                out.append(None)
+            continue
+        for s in seeds:
+            try:
+                out.append(OutlierSpec(**combo, seed=s))
+            except (RbenchError, TypeError) as exc:
+                raise _err(path, "outliers", combo, str(exc)) from None
+    return out
+
+
+def _methods(path: str, i: int, table) -> list[tuple[str, MethodSpec]]:
+    if not isinstance(table, dict) or "name" not in table:
+        raise _err(path, f"methods[{i}]", table, "a table with 'name'")
+    fields = {f.name for f in dataclasses.fields(MethodSpec)} - {"kernel", "strategy", "params"}
+    allowed = fields | set(METHOD_PARAMS) | {"name"}
+    bad = sorted(set(table) - allowed)
+    if bad:
+        raise _err(path, f"methods[{i}].{bad[0]}", table[bad[0]],
+                   f"unknown key (known: {', '.join(sorted(allowed))})")
+    out = []
+    for combo in _cross({k: v for k, v in table.items()}):
+        name = combo.pop("name")
+        params = tuple((k, combo.pop(k)) for k in METHOD_PARAMS if k in combo)
+        try:
+            m = MethodSpec.parse(name, params=params, **combo)
+            m.make_kernel(3)      # required parameters present?
+        except (RbenchError, TypeError) as exc:
+            raise _err(path, f"methods[{i}]", {"name": name, **combo}, str(exc)) from None
+        out.append((name, m))
+    return out
+
+
+def _options(path: str, table) -> SolveOptions:
+    fields = {f.name for f in dataclasses.fields(SolveOptions)}
+    if not isinstance(table, dict):
+        raise _err(path, "options", table, "a table of SolveOptions fields")
+    bad = sorted(set(table) - fields)
+    if bad:
+        raise _err(path, f"options.{bad[0]}", table[bad[0]],
+                   f"unknown key (known: {', '.join(sorted(fields))})")
+    try:
+        return SolveOptions(**table)
+    except (RbenchError, TypeError) as exc:
+        raise _err(path, "options", table, str(exc)) from None
+
+
+def _match(path: str, key: str, rule) -> dict:
+    if not isinstance(rule, dict) or not rule:
+        raise _err(path, key, rule, "a non-empty table of axis values")
+    bad = sorted(set(rule) - MATCH_KEYS)
+    if bad:
+        raise _err(path, f"{key}.{bad[0]}", rule[bad[0]],
+                   f"unknown key (known: {', '.join(sorted(MATCH_KEYS))})")
+    return rule
+
+
+def _matches(rule: dict, axes: dict) -> bool:
+    return all(axes.get(k) in _as_list(v) for k, v in rule.items())
+
+
+def _include(path, i, inc, seeds, data):
+    key = f"include[{i}]"
+    if not isinstance(inc, dict) or not {"dataset", "method"} <= set(inc):
+        raise _err(path, key, inc, "a table with at least 'dataset' and 'method'")
+    rest = {k: v for k, v in inc.items() if k not in ("dataset", "method", "adapter", "seed")}
+    outl_keys = {f.name for f in dataclasses.fields(OutlierSpec)} - {"seed"}
+    outl_table = {k: v for k, v in rest.items() if k in outl_keys}
+    meth = {k: v for k, v in rest.items() if k not in outl_keys}
+    ds = _dataset(path, inc["dataset"])
+    outl = _outliers(path, outl_table, [inc.get("seed", 0)])[0] if outl_table else None
+    methods = _methods(path, i, {"name": inc["method"], **meth})
+    if len(methods) != 1:
+        raise _err(path, key, inc, "an include names one run (no lists)")
+    adapter = _adapters(path, [inc.get("adapter", "numpy")])[0]
+    return ds, outl, methods[0][0], methods[0][1], adapter

@@ -1,0 +1,390 @@
+"""Running a sweep: every run isolated in its own process, results in the store.
+
+* **Once per instance.**  Runs are grouped by instance (dataset, outliers, labels,
+  reference); each instance is built and its reference resolved once
+  (:func:`rbench.api.build_instance`, :func:`rbench.reference.resolve`, cached on disk),
+  then every method and adapter on it runs in a child forked from the process that holds
+  the instance, so nothing is loaded, corrupted or pickled again per run.
+* **Isolation.**  A child runs :func:`rbench.api.execute` in its own process group and dies
+  with its parent (``PR_SET_PDEATHSIG``); one that outlives its hard timeout is killed with
+  its whole group (the Ceres helper included) and stored as ``timeout``; one that dies
+  (a segfault in C++, ``os._exit``) is stored as ``failed`` with its signal or exit code.
+* **Resume.**  A run's store key is :func:`rbench.record.run_key` (spec, instance content,
+  library versions).  Keys already stored are skipped (``rerun="failed"`` redoes runs whose
+  status is not converged / max-iterations, ``rerun="all"`` everything).  Each record is
+  committed in its own transaction by the parent, so killing a sweep loses at most the runs
+  in flight and duplicates nothing.
+* **Dask.**  With ``scheduler=ADDRESS`` the runs are tasks on a ``distributed`` cluster;
+  each worker builds (and keeps) the instances it needs and forks the same isolated child;
+  the records come back to this process, which writes the store.
+"""
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import functools
+import os
+import pickle
+import signal
+import sys
+import tempfile
+import time
+import traceback
+from typing import Any, Callable
+
+from .. import api
+from .. import reference as reference_mod
+from ..adapter import Status, get_adapter
+from ..record import RunRecord, environment, run_key
+from .config import SweepSpec
+
+GRACE_S = 30.0
+"""Hard limit of a run beyond its solver timeout (instance set-up, metrics, slack)."""
+
+
+@dataclasses.dataclass
+class Summary:
+    total: int = 0
+    skipped: int = 0
+    done: int = 0
+    failed: int = 0
+    unsupported: int = 0
+    wall_s: float = 0.0
+    solver_s: float = 0.0
+    keys: list = dataclasses.field(default_factory=list, repr=False)
+
+    @property
+    def remaining(self) -> int:
+        return self.total - self.skipped - self.done - self.failed - self.unsupported
+
+
+def instance_key(spec: api.RunSpec) -> tuple:
+    return (spec.dataset, None if spec.outliers is None else spec.outliers.to_dict().__repr__(),
+            spec.labels, spec.reference, spec.allow_disconnected)
+
+
+def plan(sweep: SweepSpec) -> dict[tuple, list[api.RunSpec]]:
+    """Runs grouped by instance, in the sweep's order."""
+    groups: dict[tuple, list[api.RunSpec]] = {}
+    for s in sweep.runs:
+        groups.setdefault(instance_key(s), []).append(s)
+    return groups
+
+
+def hard_timeout(spec: api.RunSpec, timeout_s: float | None) -> float | None:
+    """The wall-time limit after which a run's process is killed."""
+    if timeout_s is not None:
+        return timeout_s
+    t = spec.options.timeout_s
+    return None if t is None else 2.0 * t + GRACE_S
+
+
+# ------------------------------------------------------------------------------ one run
+def _child(out_path: str, spec: api.RunSpec, inst, ref) -> None:
+    """Body of a forked run: execute, pickle ``(record dict, artifacts)`` to ``out_path``
+    (written whole, then renamed), exit without running the parent's clean-up."""
+    code = 0
+    try:
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL)             # PR_SET_PDEATHSIG: die with the parent
+        except (OSError, AttributeError):
+            pass
+        os.setpgid(0, 0)
+        try:
+            adapter = get_adapter(spec.adapter)
+            out = api.execute(spec, adapter, inst, ref)
+            msg = (out.record.to_dict(), api.artifacts(out))
+        except BaseException as exc:  # noqa: BLE001 -- reported as a failed run
+            msg = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}")
+        with open(out_path + ".part", "wb") as fh:
+            pickle.dump(msg, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(out_path + ".part", out_path)
+    except BaseException:  # noqa: BLE001
+        code = 70
+    finally:
+        os._exit(code)
+
+
+class _Running:
+    """One run in a forked child (``os.fork``: works inside daemonic processes such as
+    Dask workers, and the child inherits the instance without pickling it)."""
+
+    def __init__(self, spec, key, inst, ref, limit):
+        self.spec, self.key, self.inst, self.ref = spec, key, inst, ref
+        self.limit = limit
+        fd, self.out_path = tempfile.mkstemp(prefix="rbench-run-", suffix=".pkl")
+        os.close(fd)
+        os.unlink(self.out_path)
+        self.t0 = time.perf_counter()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self.pid = os.fork()
+        if self.pid == 0:
+            _child(self.out_path, spec, inst, ref)
+        try:
+            os.setpgid(self.pid, self.pid)            # (also set by the child: no race)
+        except OSError:
+            pass
+        self.status = None
+
+    def poll(self):
+        """None while running, else ``(record, artifacts)``."""
+        if self.status is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid == 0:
+                if self.limit is not None and time.perf_counter() - self.t0 > self.limit:
+                    self.kill()
+                    return _stub(self.spec, self.inst, self.ref, Status.TIMEOUT.value,
+                                 f"killed after {self.limit:g} s (hard limit of the sweep)",
+                                 time.perf_counter() - self.t0), {}
+                return None
+            self.status = status
+        wall = time.perf_counter() - self.t0
+        try:
+            with open(self.out_path, "rb") as fh:
+                msg = pickle.load(fh)
+            os.unlink(self.out_path)
+        except (OSError, EOFError, pickle.UnpicklingError):
+            msg = None
+        self._reap_group()
+        if msg is None:
+            st = self.status
+            why = f"killed by signal {os.WTERMSIG(st)}" if os.WIFSIGNALED(st) else \
+                f"exited with status {os.waitstatus_to_exitcode(st)}"
+            return _stub(self.spec, self.inst, self.ref, Status.FAILED.value,
+                         f"the run's process died ({why}) without a result", wall), {}
+        if msg[0] == "error":
+            return _stub(self.spec, self.inst, self.ref, Status.FAILED.value, msg[1], wall), {}
+        return RunRecord.from_dict(msg[0]), msg[1]
+
+    def _reap_group(self):
+        try:                                  # helper processes the run left behind
+            os.killpg(self.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def kill(self):
+        self._reap_group()
+        if self.status is None:
+            try:
+                _, self.status = os.waitpid(self.pid, 0)
+            except ChildProcessError:
+                self.status = 0
+        for p in (self.out_path, self.out_path + ".part"):
+            if os.path.exists(p):
+                os.unlink(p)
+
+
+def _stub(spec, inst, ref, status, message, wall_s) -> RunRecord:
+    rec = api._stub_record(spec, inst, ref, status, message)
+    return rec.replace(total_time_s=wall_s)
+
+
+def run_isolated(spec: api.RunSpec, inst, ref, limit: float | None):
+    """One run in a forked child, waited for: ``(record, artifacts)``."""
+    r = _Running(spec, None, inst, ref, limit)
+    while True:
+        out = r.poll()
+        if out is not None:
+            return out
+        time.sleep(0.01)
+
+
+# ------------------------------------------------------------------------------ a sweep
+def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = None,
+              rerun: str | None = None, scheduler: str | None = None, timing: bool = False,
+              progress: Callable[[Summary, str], None] | None = None) -> Summary:
+    """Run every spec of ``sweep`` not yet in ``store`` (module doc)."""
+    if rerun not in (None, "failed", "all"):
+        raise ValueError(f"rerun must be None, 'failed' or 'all', got {rerun!r}")
+    jobs = 1 if timing else max(1, int(jobs))
+    summary = Summary(total=len(sweep.runs) + len(sweep.unsupported))
+    t0 = time.perf_counter()
+    report = progress or (lambda s, current: None)
+    versions = environment()["versions"]
+    done = store.keys(status=None)
+    redo = set()
+    if rerun == "failed":
+        ok = store.keys(status=["converged", "max-iterations"])
+        redo = done - ok
+    elif rerun == "all":
+        redo = set(done)
+
+    def record(rec: RunRecord, key: str, files: dict) -> None:
+        if timing:
+            rec = rec.replace(extra={**rec.extra, "load_avg_1m": os.getloadavg()[0]})
+        store.put(rec, key=key, sweep=sweep.name, artifacts=files or None)
+        summary.keys.append(key)
+        if rec.status == "unsupported":
+            summary.unsupported += 1
+        elif rec.ok:
+            summary.done += 1
+        else:
+            summary.failed += 1
+        summary.solver_s += rec.solver_time_s or 0.0
+        summary.wall_s = time.perf_counter() - t0
+        report(summary, f"{rec.method} on {rec.adapter}, {rec.dataset}: {rec.status}")
+
+    pending = _pending(sweep, store, versions, done, redo, summary, record, report)
+    if scheduler is not None:
+        _run_dask(pending, scheduler, timeout_s, record)
+    else:
+        _run_local(pending, jobs, timeout_s, record, report, summary)
+    summary.wall_s = time.perf_counter() - t0
+    return summary
+
+
+def _pending(sweep, store, versions, done, redo, summary, record, report):
+    """Yield ``(spec, key, instance, reference)`` of each run to do, building each
+    instance once; records unsupported rows; counts skips."""
+    unsupported = {s.hash: why for s, why in sweep.unsupported}
+    groups = plan(sweep)
+    for s, _ in sweep.unsupported:
+        groups.setdefault(instance_key(s), []).append(s)
+    for specs in groups.values():
+        try:
+            inst = api.build_instance(specs[0])
+            ref = reference_mod.resolve(specs[0].reference, inst.graph, inst.clean,
+                                        inst.source_dataset)
+        except Exception as exc:  # an instance that cannot be built fails its runs
+            for s in specs:
+                summary.failed += 1
+                report(summary, f"{s.dataset}: {type(exc).__name__}: {exc}")
+            continue
+        ghash = inst.graph.content_hash()
+        for s in specs:
+            key = run_key(s.hash, ghash, s.adapter, versions)
+            if key in done and key not in redo:
+                store.add_to_sweep(key, sweep.name)
+                summary.skipped += 1
+                report(summary, f"skipped {s.method.label} on {s.adapter} (done)")
+                continue
+            if s.hash in unsupported:
+                record(api._stub_record(s, inst, ref, api.UNSUPPORTED, unsupported[s.hash]),
+                       key, {})
+                continue
+            yield s, key, inst, ref
+
+
+def _run_local(pending, jobs, timeout_s, record, report, summary) -> None:
+    running: list[_Running] = []
+    it = iter(pending)
+    exhausted = False
+    try:
+        while True:
+            while not exhausted and len(running) < jobs:
+                try:
+                    spec, key, inst, ref = next(it)
+                except StopIteration:
+                    exhausted = True
+                    break
+                running.append(_Running(spec, key, inst, ref, hard_timeout(spec, timeout_s)))
+                report(summary, f"started {spec.method.label} on {spec.adapter}, "
+                                f"{spec.dataset}")
+            if not running:
+                break
+            time.sleep(0.005)
+            for r in list(running):
+                out = r.poll()
+                if out is not None:
+                    running.remove(r)
+                    record(out[0], r.key, out[1])
+    finally:
+        for r in running:
+            r.kill()
+
+
+# ------------------------------------------------------------------------------ Dask
+@functools.lru_cache(maxsize=8)
+def _worker_instance(spec_json: str):
+    import json
+
+    spec = api.RunSpec.from_dict(json.loads(spec_json))
+    inst = api.build_instance(spec)
+    ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
+    return inst, ref
+
+
+def dask_task(spec_dict: dict[str, Any], limit: float | None):
+    """What a Dask worker runs: the instance (cached per worker), one isolated run."""
+    import json
+
+    spec = api.RunSpec.from_dict(spec_dict)
+    inst_spec = dataclasses.replace(spec, method=api.MethodSpec(), adapter="numpy")
+    inst, ref = _worker_instance(json.dumps(inst_spec.to_dict(), sort_keys=True))
+    rec, files = run_isolated(spec, inst, ref, limit)
+    return rec.to_dict(), files
+
+
+def _run_dask(pending, scheduler, timeout_s, record) -> None:
+    from distributed import Client, as_completed
+
+    with Client(scheduler) as client:
+        futures = {}
+        for spec, key, inst, ref in pending:
+            f = client.submit(dask_task, spec.to_dict(), hard_timeout(spec, timeout_s),
+                              pure=False, key=f"rbench-{key[:16]}-{time.time_ns()}")
+            futures[f] = (spec, key, inst, ref)
+        for f in as_completed(futures):
+            spec, key, inst, ref = futures.pop(f)
+            try:
+                rec_dict, files = f.result()
+                rec = RunRecord.from_dict(rec_dict)
+            except Exception as exc:  # a lost worker or a task error is a failed run
+                rec, files = _stub(spec, inst, ref, Status.FAILED.value,
+                                   f"Dask: {type(exc).__name__}: {exc}", 0.0), {}
+            record(rec, key, files)
+
+
+def plain_progress(stream=sys.stderr, every_s: float = 10.0):
+    """Periodic one-line progress for a stream that is not a terminal."""
+    last = [0.0]
+
+    def report(s: Summary, current: str) -> None:
+        now = time.monotonic()
+        if now - last[0] >= every_s or s.remaining == 0:
+            last[0] = now
+            print(f"sweep: {s.done} done, {s.failed} failed, {s.skipped} skipped, "
+                  f"{s.remaining} remaining ({s.wall_s:.0f} s) | {current}", file=stream,
+                  flush=True)
+    return report
+
+
+def describe(sweep: SweepSpec, store) -> str:
+    """What ``--dry-run`` prints: the expanded runs per axis, how many are stored already,
+    and an estimate of the rest from the store's past runs of the same dataset, method and
+    adapter (median wall time), where it has any."""
+    import collections
+    import statistics
+
+    versions = environment()["versions"]
+    done = store.keys(status=None)
+    past: dict[tuple, list[float]] = collections.defaultdict(list)
+    for r in store.records():
+        if r.total_time_s is not None:
+            past[(r.dataset, r.method, r.adapter)].append(r.total_time_s)
+    lines = [f"sweep {sweep.name} ({sweep.path}): {len(sweep.runs)} runs"
+             + (f" + {len(sweep.unsupported)} unsupported rows" if sweep.unsupported else "")]
+    for axis, get in (("datasets", lambda s: s.dataset), ("methods", lambda s: s.method.label),
+                      ("adapters", lambda s: s.adapter)):
+        c = collections.Counter(get(s) for s in sweep.runs)
+        lines.append(f"  {axis}: " + ", ".join(f"{k} ({v})" for k, v in c.items()))
+    todo, estimate, unknown = 0, 0.0, 0
+    for specs in plan(sweep).values():
+        ghash = api.build_instance(specs[0]).graph.content_hash()
+        for s in specs:
+            if run_key(s.hash, ghash, s.adapter, versions) in done:
+                continue
+            todo += 1
+            t = past.get((s.dataset, s.method.label, s.adapter))
+            if t:
+                estimate += statistics.median(t)
+            else:
+                unknown += 1
+    lines.append(f"  stored already: {len(sweep.runs) - todo}; to run: {todo}")
+    if todo:
+        known = todo - unknown
+        lines.append(f"  estimate: {estimate:.0f} s of run time for the {known} runs with a "
+                     f"stored history" + (f"; {unknown} runs have none" if unknown else ""))
+    return "\n".join(lines)

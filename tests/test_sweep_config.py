@@ -1,0 +1,116 @@
+"""Sweep definitions: TOML -> validated run specs, errors naming file, key and value
+before anything runs; the shipped configs expand."""
+import pytest
+
+from rbench import sweep
+from rbench.errors import ConfigError, FormatError
+from rbench.sweep import config
+
+
+def write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+BASE = '''
+datasets = ["manhattan2d-1k"]
+adapters = ["numpy", "gtsam"]
+seeds = [0, 1]
+[outliers]
+ratio = [0.0, 0.3]
+[[methods]]
+name = "huber"
+threshold = [1.0, 2.0]
+[[methods]]
+name = "gnc-tls"
+probability = 0.95
+'''
+
+
+def test_lists_are_crossed_and_ratio_zero_is_one_clean_run(tmp_path):
+    s = sweep.load(write(tmp_path, BASE))
+    # datasets 1 x (clean + 1 ratio x 2 seeds) x (2 huber + 1 gnc) x 2 adapters
+    assert len(s.runs) == 1 * 3 * 3 * 2 and s.name == "s"
+    assert len({r.hash for r in s.runs}) == len(s.runs)
+    clean = [r for r in s.runs if r.outliers is None]
+    assert len(clean) == 3 * 2
+    thr = sorted({r.method.threshold for r in s.runs if r.method.kernel == "huber"})
+    assert thr == [1.0, 2.0]
+    assert {r.method.probability for r in s.runs if r.method.strategy == "gnc"} == {0.95}
+
+
+def test_exclude_and_include(tmp_path):
+    text = BASE + '''
+[[exclude]]
+method = "gnc-tls"
+adapter = "gtsam"
+[[exclude]]
+threshold = 2.0
+[[include]]
+dataset = "synthetic:manhattan2d?n=100&seed=1"
+method = "cauchy"
+adapter = "gtsam"
+ratio = 0.5
+seed = 4
+'''
+    s = sweep.load(write(tmp_path, text))
+    assert not any(r.method.strategy == "gnc" and r.adapter == "gtsam" for r in s.runs)
+    assert not any(r.method.threshold == 2.0 for r in s.runs)
+    inc = [r for r in s.runs if r.method.kernel == "cauchy"]
+    assert len(inc) == 1 and inc[0].outliers.seed == 4 and inc[0].outliers.ratio == 0.5
+
+
+@pytest.mark.parametrize("text, match", [
+    ('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "dcss"\n', r"methods\[0\] = .*dcss"),
+    ('datasets = ["nope"]\n[[methods]]\nname = "l2"\n', r"datasets = 'nope': unknown dataset"),
+    ('datasets = ["x.g2o"]\n[[methods]]\nname = "l2"\n', r"datasets = 'x.g2o': no such file"),
+    ('datasets = ["manhattan2d-1k"]\nadapters = ["gtsm"]\n[[methods]]\nname = "l2"\n',
+     r"adapters = 'gtsm': unknown adapter"),
+    ('datasets = ["manhattan2d-1k"]\ncolour = 1\n[[methods]]\nname = "l2"\n',
+     r"colour = 1: unknown key"),
+    ('datasets = ["manhattan2d-1k"]\n[outliers]\nratio = 1.5\n[[methods]]\nname = "l2"\n',
+     r"outliers = .*1\.5"),
+    ('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "huber"\nthreshhold = 1\n',
+     r"methods\[0\]\.threshhold = 1: unknown key"),
+    ('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "barron"\n', r"alpha"),
+    ('datasets = ["manhattan2d-1k"]\n[options]\ntimeout_s = -1\n[[methods]]\nname = "l2"\n',
+     r"options = .*timeout must be positive"),
+    ('datasets = ["manhattan2d-1k"]\nadapters = ["g2o"]\n[[methods]]\nname = "dcs"\n',
+     r"methods = 'dcs': not supported by the g2o adapter"),
+    ('datasets = ["manhattan2d-1k"]\n', r"methods is required"),
+    ('datasets = ["manhattan2d-1k"]\nseeds = -2\n[[methods]]\nname = "l2"\n', r"seeds = -2"),
+])
+def test_errors_name_file_key_and_value(text, match, tmp_path):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError, match=match) as e:
+        sweep.load(path)
+    assert str(e.value).startswith(path)
+
+
+def test_bad_toml_names_the_line(tmp_path):
+    with pytest.raises(FormatError, match=r"s.toml:2: not valid TOML"):
+        sweep.load(write(tmp_path, 'name = "x"\ndatasets = [1,,]\n'))
+
+
+def test_unsupported_pairs_recorded_or_skipped(tmp_path):
+    path = write(tmp_path, 'datasets = ["manhattan2d-1k"]\nadapters = ["numpy", "g2o"]\n'
+                           '[[methods]]\nname = "dcs"\n')
+    rec = sweep.load(path, on_unsupported="record")
+    assert len(rec.runs) == 1 and len(rec.unsupported) == 1
+    assert rec.unsupported[0][0].adapter == "g2o" and "DCS" in rec.unsupported[0][1]
+    skip = sweep.load(path, on_unsupported="skip")
+    assert len(skip.runs) == 1 and not skip.unsupported
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in config.CONFIG_DIR.glob("*.toml")))
+def test_shipped_configs_expand(name, data_dir):
+    s = sweep.load(name)
+    assert s.runs and s.description
+    first = open(config.find_config(name)).readline()
+    assert first.startswith(f"# {name} -- ")          # each documented in its header
+
+
+def test_unknown_config_lists_the_shipped_ones():
+    with pytest.raises(ConfigError, match="quick"):
+        sweep.load("nope")

@@ -1,0 +1,182 @@
+"""Running sweeps: every run isolated (a hang is killed, a crash is one failed run), the
+store keyed by run, resumed after SIGKILL with nothing lost or duplicated, and the same
+sweep on a real Dask LocalCluster."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from importlib import metadata
+
+import pytest
+
+from rbench import adapter as adapter_mod
+from rbench import sweep
+from rbench.adapter import Availability
+from rbench.store import Store
+
+SMALL = '''
+name = "small"
+datasets = ["synthetic:manhattan2d?n=80&seed=3"]
+adapters = ["numpy", "gtsam"]
+seeds = 2
+[outliers]
+ratio = [0.0, 0.3]
+[[methods]]
+name = "cauchy"
+[[methods]]
+name = "gnc-tls"
+'''
+N_SMALL = 1 * (1 + 2) * 2 * 2      # datasets x (clean + seeds) x methods x adapters
+
+
+def cfg(tmp_path, text=SMALL, name="small.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+def test_sweep_stores_every_run_and_resumes(tmp_path):
+    store = Store(tmp_path / "r.sqlite")
+    s = sweep.load(cfg(tmp_path))
+    first = sweep.run_sweep(s, store, jobs=2)
+    assert (first.done, first.failed, first.skipped) == (N_SMALL, 0, 0)
+    assert len(store.keys()) == N_SMALL and store.keys(sweep="small") == set(first.keys)
+    recs = store.records(sweep="small")
+    assert {r.adapter for r in recs} == {"numpy", "gtsam"}
+    assert all(r.ok and r.reference == "ground-truth" for r in recs)
+    # same instance, same numbers: each stored run equals a direct api.run
+    from rbench import api
+
+    direct = api.run(s.runs[-1]).record
+    stored = [r for r in recs if r.spec_hash == direct.spec_hash]
+    assert len(stored) == 1 and stored[0].cost == direct.cost
+    assert stored[0].ate_trans_m == direct.ate_trans_m
+    again = sweep.run_sweep(s, store, jobs=2)
+    assert (again.done, again.skipped) == (0, N_SMALL)
+    redo = sweep.run_sweep(s, store, jobs=1, rerun="all")
+    assert redo.done == N_SMALL and len(store.keys()) == N_SMALL
+    art = store.artifact_dir(first.keys[0])
+    assert {"record.json", "trajectory.tum", "weights.csv"} <= {p.name for p in art.iterdir()}
+
+
+class Hang:
+    name = "hang"
+
+    def available(self):
+        return Availability(True, "", {"hang": "1"})
+
+    def supports(self, method):
+        return True
+
+    def solve(self, graph, method, options):
+        time.sleep(3600)
+
+
+class Crash(Hang):
+    name = "crash"
+
+    def solve(self, graph, method, options):
+        os.abort()
+
+
+@pytest.fixture
+def plugins(monkeypatch):
+    real = metadata.entry_points
+    extra = [metadata.EntryPoint(n, f"{__name__}:{c}", adapter_mod.ENTRY_POINT_GROUP)
+             for n, c in (("hang", "Hang"), ("crash", "Crash"))]
+
+    def eps(**kw):
+        found = real(**kw)
+        if kw.get("group") == adapter_mod.ENTRY_POINT_GROUP:
+            return list(found) + extra
+        return found
+
+    monkeypatch.setattr(adapter_mod.metadata, "entry_points", eps)
+
+
+def test_hang_is_killed_and_crash_is_one_failed_run(tmp_path, plugins):
+    text = SMALL.replace('adapters = ["numpy", "gtsam"]', 'adapters = ["hang", "crash", "numpy"]')
+    text = text.replace("seeds = 2", "seeds = 1").replace("[0.0, 0.3]", "[0.3]")
+    store = Store(tmp_path / "r.sqlite")
+    t0 = time.monotonic()
+    summary = sweep.run_sweep(sweep.load(cfg(tmp_path, text)), store, jobs=2, timeout_s=3.0)
+    assert time.monotonic() - t0 < 600
+    by = {}
+    for r in store.records():
+        by.setdefault(r.adapter, []).append(r)
+    assert {r.status for r in by["hang"]} == {"timeout"}
+    assert all("killed after 3 s" in r.message for r in by["hang"])
+    assert {r.status for r in by["crash"]} == {"failed"}
+    assert all("signal 6" in r.message for r in by["crash"])
+    assert {r.status for r in by["numpy"]} == {"converged"}
+    assert summary.failed == 4 and summary.done == 2
+
+
+BIG = SMALL.replace("seeds = 2", "seeds = 6").replace('"synthetic:manhattan2d?n=80&seed=3"',
+                                                      '"synthetic:manhattan2d?n=300&seed=3"')
+
+
+def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
+    path = cfg(tmp_path, BIG)
+    total = len(sweep.load(path).runs)
+    db = tmp_path / "r.sqlite"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    p = subprocess.Popen([sys.executable, "-m", "rbench.cli", "sweep", path, "--store", str(db),
+                          "--jobs", "2"], env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:
+        if db.exists() and len(Store(db).keys()) >= 4:
+            break
+        assert p.poll() is None, "the sweep ended before it could be killed"
+        time.sleep(0.2)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    before = {e.key: e.stored_at_utc for e in Store(db).entries()}
+    assert 4 <= len(before) < total
+    time.sleep(1.0)     # children die with their parent: nothing is written after the kill
+    assert {e.key: e.stored_at_utc for e in Store(db).entries()} == before
+    resumed = sweep.run_sweep(sweep.load(path), Store(db), jobs=2)
+    assert resumed.skipped == len(before) and resumed.done == total - len(before)
+    after = {e.key: e.stored_at_utc for e in Store(db).entries()}
+    assert len(after) == total and all(after[k] == v for k, v in before.items())
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_gives_the_same_results(tmp_path):
+    from distributed import LocalCluster
+
+    s = sweep.load(cfg(tmp_path))
+    local = Store(tmp_path / "local.sqlite")
+    sweep.run_sweep(s, local, jobs=2)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        remote = Store(tmp_path / "dask.sqlite")
+        summary = sweep.run_sweep(s, remote, scheduler=cluster.scheduler_address)
+    assert summary.done == N_SMALL
+    a = {r.spec_hash: r for r in local.records()}
+    b = {r.spec_hash: r for r in remote.records()}
+    assert set(a) == set(b) and local.keys() == remote.keys()
+    for h in a:
+        assert (a[h].status, a[h].cost, a[h].ate_trans_m) == (b[h].status, b[h].cost,
+                                                              b[h].ate_trans_m)
+
+
+def test_cli_dry_run_then_run(tmp_path):
+    from click.testing import CliRunner
+
+    from rbench.cli import main
+
+    path, db = cfg(tmp_path), str(tmp_path / "r.sqlite")
+    r = CliRunner().invoke(main, ["sweep", path, "--store", db, "--dry-run"])
+    assert r.exit_code == 0, r.output
+    assert f"{N_SMALL} runs" in r.output and "to run: 12" in r.output
+    assert "numpy (6), gtsam (6)" in r.output
+    r = CliRunner().invoke(main, ["sweep", path, "--store", db, "--jobs", "2"])
+    assert r.exit_code == 0, r.output
+    assert f"{N_SMALL} done, 0 failed" in r.output and "rbench results list --sweep small" in r.output
+    r = CliRunner().invoke(main, ["sweep", path, "--store", db, "--dry-run"])
+    assert "stored already: 12; to run: 0" in r.output
+    r = CliRunner().invoke(main, ["sweep", path, "--store", db, "--jobs", "0"])
+    assert r.exit_code == 1 and "--jobs must be >= 1" in r.output
