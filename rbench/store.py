@@ -162,6 +162,8 @@ class Store:
     @property
     def _conn(self) -> sqlite3.Connection:
         if self._conn_obj is None or self._pid != os.getpid():
+            if self._conn_obj is not None:    # forked: the parent's, never used nor closed
+                _INHERITED.append(self._conn_obj)
             conn = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
             conn.execute(f"PRAGMA busy_timeout = {int(self.timeout_s * 1000)}")
             if conn.execute("PRAGMA journal_mode = WAL").fetchone()[0].lower() != "wal":
@@ -171,8 +173,11 @@ class Store:
         return self._conn_obj
 
     def close(self) -> None:
-        if self._conn_obj is not None and self._pid == os.getpid():
-            self._conn_obj.close()
+        if self._conn_obj is not None:
+            if self._pid == os.getpid():
+                self._conn_obj.close()
+            else:
+                _INHERITED.append(self._conn_obj)
         self._conn_obj = None
 
     def __enter__(self) -> "Store":
@@ -407,6 +412,8 @@ class Store:
         return problems
 
 
+_INHERITED: list[sqlite3.Connection] = []
+"""Connections a forked child inherited: closing them there could disturb the parent's."""
 _ENTRY_COLUMNS = "key, record_json, artifact_names, stored_at_utc"
 _DTYPES = {"INTEGER": "Int64", "bool": "boolean", "REAL": "float64"}
 

@@ -1,0 +1,386 @@
+"""The result store: round trip, keys and filters, artifacts, migrations, parallel writers
+and writers killed mid-write."""
+import json
+import multiprocessing
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rbench import api, record, store
+from rbench.outliers import OutlierSpec
+from rbench.store import Store, StoreError
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = api.RunSpec(dataset="synthetic:manhattan2d?n=100&seed=1",
+                   outliers=OutlierSpec(ratio=0.1, seed=0))
+
+
+@pytest.fixture(scope="module")
+def outcome():
+    return api.run(SPEC)
+
+
+@pytest.fixture(scope="module")
+def rec(outcome):
+    return outcome.record
+
+
+def variant(rec: record.RunRecord, i: int, **changes) -> record.RunRecord:
+    """Another run (another spec, hence another key) with the same numbers."""
+    spec = {**rec.spec, "options": {**rec.spec["options"], "max_iterations": 1000 + i}}
+    return rec.replace(spec=spec, spec_hash=record.spec_hash(spec), **changes)
+
+
+def odd_records(rec):
+    """Records with None metrics, a failed and a timed-out run, warnings, nested extras."""
+    none = {f: None for f in ("ate_trans_m", "ate_rot_deg", "ate_trans_max_m", "rpe_trans_m",
+                              "rpe_rot_deg", "precision", "recall", "f1", "tp", "fp", "fn",
+                              "tn", "outliers", "reference_ok", "cost", "iterations")}
+    return [
+        rec,
+        variant(rec, 1, **none, labels="none", reference="none"),
+        variant(rec, 2, **none, status="failed", message="RuntimeError: boom\nline 2",
+                solver_time_s=None),
+        variant(rec, 3, status="timeout", reference_ok=False,
+                warnings=("reference not sound: x", "ünïcode ✓")),
+        variant(rec, 4, extra={"nested": {"a": [1, 2.5, None]}, "flag": True, "s": "x"},
+                versions={}, rbench_commit=None),
+        variant(rec, 5, cost=0.0, recall=1.0, tp=0, reference_ok=False, dim=3),
+    ]
+
+
+@pytest.fixture
+def st(tmp_path):
+    with Store(tmp_path / "res" / "rbench.sqlite") as s:
+        yield s
+
+
+# ------------------------------------------------------------------------------ round trip
+def test_open_creates_wal_database_at_version_1(tmp_path):
+    path = tmp_path / "a" / "b" / "rbench.sqlite"
+    with Store(path) as s:
+        assert path.is_file() and s.user_version == store.schema_version() == 1
+        assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        assert s._conn.execute("PRAGMA busy_timeout").fetchone()[0] >= 5000
+        cols = store._table_columns(s._conn, "runs")
+    assert cols == ["key", *record.field_names(), "record_json", "artifact_names",
+                    "stored_at_utc"]
+    assert store.DEFAULT_PATH == Path("results/rbench.sqlite")
+    with pytest.raises(StoreError, match=f"no result store at {tmp_path / 'nope.sqlite'}"):
+        Store(tmp_path / "nope.sqlite", create=False)
+
+
+def test_round_trip_and_columns(st, rec):
+    recs = odd_records(rec)
+    keys = [st.put(r) for r in recs]
+    assert keys == [record.record_key(r) for r in recs] and len(set(keys)) == len(recs)
+    assert len(st) == len(recs)
+    for k, r in zip(keys, recs):
+        assert st.has(k) and st.get(k) == r
+    assert st.records() == recs
+    # the columns hold the record's values with their types (JSON text for dicts/tuples)
+    kinds = store.record_columns()
+    conn = sqlite3.connect(st.path)
+    conn.row_factory = sqlite3.Row
+    rows = {r["key"]: r for r in conn.execute("SELECT * FROM runs")}
+    for k, r in zip(keys, recs):
+        d = r.to_dict()
+        for name, kind in kinds.items():
+            assert store._python_value(kind, rows[k][name]) == d[name], name
+        assert json.loads(rows[k]["record_json"]) == d
+    assert tuple(conn.execute("SELECT typeof(iterations), typeof(cost), typeof(spec) FROM "
+                              "runs WHERE key = ?", (keys[0],)).fetchone()) == \
+        ("integer", "real", "text")
+    conn.close()
+    assert {"spec": "json", "versions": "json", "warnings": "json", "extra": "json",
+            "reference_ok": "bool", "cost": "REAL", "poses": "INTEGER",
+            "status": "TEXT"}.items() <= kinds.items()
+
+
+def test_non_finite_numbers_are_stored_as_null(st, rec):
+    k = st.put(rec.replace(cost=float("nan"), ate_trans_m=float("inf")))
+    back = st.get(k)
+    assert back.cost is None and back.ate_trans_m is None
+    assert back == rec.replace(cost=None, ate_trans_m=None)
+
+
+def test_reput_replaces_and_keeps_sweeps(st, rec):
+    k = st.put(rec, sweep="s1")
+    t0 = st.entry(k).stored_at_utc
+    assert st.put(rec.replace(status="failed", message="rerun"), key=k, sweep="s2") == k
+    assert len(st) == 1 and st.get(k).message == "rerun"
+    e = st.entry(k)
+    assert e.sweeps == ("s1", "s2") and e.stored_at_utc >= t0
+    st.add_to_sweep(k, "s3")
+    st.add_to_sweep(k, "s3")
+    assert st.sweeps() == {"s1": 1, "s2": 1, "s3": 1}
+    with pytest.raises(StoreError, match="no run"):
+        st.add_to_sweep("0" * 64, "s3")
+
+
+def test_keys_and_filters(st, rec):
+    recs = [variant(rec, i, method=m, adapter=a, status=s, dataset=d)
+            for i, (m, a, s, d) in enumerate([("l2", "numpy", "converged", "d1"),
+                                              ("huber", "numpy", "failed", "d1"),
+                                              ("huber", "gtsam", "timeout", "d2"),
+                                              ("cauchy", "g2o", "skipped", "d2")])]
+    keys = [st.put(r, sweep="even" if i % 2 == 0 else "odd") for i, r in enumerate(recs)]
+    st.add_to_sweep(keys[1], "even")
+    assert st.keys() == set(keys)
+    assert st.keys("odd") == {keys[1], keys[3]}
+    assert st.keys(sweep="even") == {keys[0], keys[1], keys[2]}
+    assert st.keys(status="failed") == {keys[1]}
+    assert st.keys("odd", status=["failed", "skipped"]) == {keys[1], keys[3]}
+    assert st.keys(sweep="nope") == set()
+    assert st.records(method="huber") == recs[1:3]
+    assert st.records(adapter=["gtsam", "g2o"], dataset="d2") == recs[2:]
+    assert st.records(sweep=["odd", "even"], status="converged") == recs[:1]
+    df = st.dataframe(method=["huber", "cauchy"], sweep="even")
+    assert list(df["key"]) == keys[1:3] and list(df["status"]) == ["failed", "timeout"]
+    assert list(df.columns) == ["key", *record.field_names(), "artifact_names",
+                                "stored_at_utc"]
+    assert str(df["poses"].dtype) == "Int64" and str(df["reference_ok"].dtype) == "boolean"
+    assert len(st.dataframe(status="nope")) == 0
+    assert list(st.dataframe(status="nope").columns) == list(df.columns)
+    with pytest.raises(TypeError, match="unknown filter"):
+        st.keys(kernel="l2")
+
+
+def test_get_by_unique_prefix(st, rec):
+    recs = [variant(rec, i) for i in range(40)]
+    keys = [st.put(r) for r in recs]
+    k = keys[7]
+    unique = next(k[:n] for n in range(1, 65) if sum(x.startswith(k[:n]) for x in keys) == 1)
+    assert st.get(unique) == recs[7] and st.get(k) == recs[7]
+    firsts = [x[0] for x in keys]
+    shared = next(c for c in firsts if firsts.count(c) > 1)     # 40 keys, 16 hex digits
+    with pytest.raises(StoreError, match="ambiguous key prefix"):
+        st.get(shared)
+    with pytest.raises(StoreError, match="no run 'zz'"):
+        st.get("zz")
+    with pytest.raises(StoreError, match="no run"):
+        st.get("")
+
+
+# ------------------------------------------------------------------------------ artifacts
+def test_artifacts_written_atomically_and_replaced(st, outcome):
+    files = store.outcome_artifacts(outcome)
+    assert {"record.json", "trajectory.g2o", "trajectory.tum", "reference.tum",
+            "weights.csv", "iterations.csv"} <= set(files)
+    log = files["iterations.csv"].decode().splitlines()
+    assert log[0].startswith("iteration,cost,") and len(log) == len(outcome.result.log) + 1
+    k = st.put(outcome.record, artifacts=files)
+    d = st.artifact_dir(k)
+    assert d == st.path.parent / "artifacts" / k
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == files
+    assert st.entry(k).artifact_names == tuple(sorted(files))
+    # a re-put replaces the folder, text artifacts are UTF-8
+    st.put(outcome.record, artifacts={"note.txt": "ré-run\n", "raw.bin": b"\0\1"})
+    assert sorted(p.name for p in d.iterdir()) == ["note.txt", "raw.bin"]
+    assert (d / "note.txt").read_text(encoding="utf-8") == "ré-run\n"
+    # a re-put without artifacts removes them; nothing temporary is left behind
+    st.put(outcome.record)
+    assert not d.exists() and st.entry(k).artifact_names == ()
+    assert list((st.path.parent / "artifacts").iterdir()) == []
+    assert st.verify() == []
+
+
+def test_failed_put_keeps_old_row_and_files(st, rec):
+    k = st.put(rec, artifacts={"a.txt": "old"})
+    bad = rec.replace(dim="not an int")      # STRICT table: the INSERT fails
+    with pytest.raises(sqlite3.IntegrityError):
+        st.put(bad, key=k, artifacts={"a.txt": "new"})
+    assert st.get(k) == rec and (st.artifact_dir(k) / "a.txt").read_text() == "old"
+    assert sorted(p.name for p in (st.path.parent / "artifacts").iterdir()) == [k]
+    for name in ("../x", ".hidden", "a/b", ""):
+        with pytest.raises(StoreError, match="invalid artifact name"):
+            st.put(rec, artifacts={name: "x"})
+    with pytest.raises(StoreError, match="invalid run key"):
+        st.put(rec, key="../escape")
+    assert st.get(k) == rec and st.verify() == []
+
+
+# ------------------------------------------------------------------------------ migrations
+def test_newer_schema_is_a_clear_error(tmp_path):
+    path = tmp_path / "rbench.sqlite"
+    Store(path).close()
+    with sqlite3.connect(path) as c:
+        c.execute("PRAGMA user_version = 99")
+    with pytest.raises(StoreError, match=f"{path}: schema version 99 is newer"):
+        Store(path)
+
+
+def _older_store(path, rec, drop=("ate_trans_m", "warnings", "reference_ok")):
+    """A store as an older rbench left it: records in, some record columns missing."""
+    with Store(path) as s:
+        keys = [s.put(r) for r in odd_records(rec)]
+    with sqlite3.connect(path) as c:
+        for col in drop:
+            c.execute(f"ALTER TABLE runs DROP COLUMN {col}")
+    return keys
+
+
+def test_migration_adds_missing_columns_from_record_json(tmp_path, rec, monkeypatch):
+    path = tmp_path / "rbench.sqlite"
+    keys = _older_store(path, rec)
+    with pytest.raises(StoreError, match="fields reference_ok, ate_trans_m, warnings have "
+                                         "no column at schema version 1: add a migration"):
+        Store(path)
+    # the step a new record field needs: a migrate_to_2 that adds its column
+    monkeypatch.setattr(store, "MIGRATIONS", [store.migrate_to_1, store._add_record_columns])
+    with Store(path) as s:
+        assert s.user_version == 2
+        assert store._table_columns(s._conn, "runs")[-3:] == ["reference_ok", "ate_trans_m",
+                                                            "warnings"]
+        recs = odd_records(rec)
+        assert [s.get(k) for k in keys] == recs
+        got = {k: (a, w, ok) for k, a, w, ok in s._conn.execute(
+            "SELECT key, ate_trans_m, warnings, reference_ok FROM runs")}
+        for k, r in zip(keys, recs):
+            d = r.to_dict()
+            assert got[k] == (d["ate_trans_m"], record.canonical_json(d["warnings"]),
+                              store._column_value("bool", d["reference_ok"]))
+        assert s.records(status="timeout") == [recs[3]]
+    with Store(path) as s:                     # migrated once
+        assert s.user_version == 2
+
+
+def test_migrations_run_from_version_0_and_roll_back_on_failure(tmp_path, monkeypatch):
+    path = tmp_path / "rbench.sqlite"
+
+    def broken(conn):
+        conn.execute("CREATE TABLE half (x)")
+        raise RuntimeError("migration bug")
+
+    monkeypatch.setattr(store, "MIGRATIONS", [store.migrate_to_1, broken])
+    with pytest.raises(RuntimeError, match="migration bug"):
+        Store(path)
+    with sqlite3.connect(path) as c:         # step 1 committed, step 2 rolled back
+        assert c.execute("PRAGMA user_version").fetchone()[0] == 1
+        tables = {t for (t,) in c.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    assert tables == {"runs", "sweep_runs"}
+    monkeypatch.setattr(store, "MIGRATIONS", [store.migrate_to_1])
+    with Store(path) as s:
+        assert s.user_version == 1 and len(s) == 0
+
+
+# ------------------------------------------------------------------------------ concurrency
+N_PROCS, N_RECORDS = 4, 12
+
+
+def _writer(path_or_store, rec, worker, barrier, errors):
+    try:
+        with (path_or_store if isinstance(path_or_store, Store) else Store(path_or_store)) as s:
+            barrier.wait(timeout=120)
+            for j in range(N_RECORDS):
+                i = 1000 * worker + j
+                s.put(variant(rec, i), sweep=f"w{worker}",
+                      artifacts={"trajectory.tum": f"{i}\n" * 50, "weights.csv": b"x" * 4096})
+                s.add_to_sweep(record.record_key(variant(rec, i)), "all")
+    except BaseException as exc:  # reported to the parent
+        errors.put(f"worker {worker}: {type(exc).__name__}: {exc}")
+        raise
+
+
+def test_parallel_writers(tmp_path, rec):
+    """N processes put M records each at once: half open the store themselves (creating
+    it at the same time), half use a Store the parent opened (reopened after the fork)."""
+    path = tmp_path / "shared" / "rbench.sqlite"
+    ctx = multiprocessing.get_context("fork")
+    barrier, errors = ctx.Barrier(N_PROCS), ctx.Queue()
+    procs = [ctx.Process(target=_writer, args=(path, rec, w, barrier, errors))
+             for w in range(0, N_PROCS, 2)]
+    for p in procs:
+        p.start()
+    inherited = Store(path)
+    procs += [ctx.Process(target=_writer, args=(inherited, rec, w, barrier, errors))
+              for w in range(1, N_PROCS, 2)]
+    for p in procs[N_PROCS // 2:]:
+        p.start()
+    for p in procs:
+        p.join(timeout=300)
+    assert len(inherited) == N_PROCS * N_RECORDS        # the parent's connection still works
+    inherited.close()
+    problems = []
+    while not errors.empty():
+        problems.append(errors.get())
+    assert problems == [] and [p.exitcode for p in procs] == [0] * N_PROCS
+    with Store(path) as s:
+        assert len(s) == N_PROCS * N_RECORDS
+        expected = {record.record_key(variant(rec, 1000 * w + j))
+                    for w in range(N_PROCS) for j in range(N_RECORDS)}
+        assert s.keys() == expected == s.keys(sweep="all")
+        assert s.sweeps() == {"all": N_PROCS * N_RECORDS,
+                              **{f"w{w}": N_RECORDS for w in range(N_PROCS)}}
+        assert s.verify() == []
+        assert all(s.get(k).spec["options"]["max_iterations"] >= 1000 for k in expected)
+
+
+_SCRIPT = """
+import json, sys, time
+from rbench import record, store
+rec = record.RunRecord.from_dict(json.load(open(sys.argv[2])))
+s = store.Store(sys.argv[1])
+if sys.argv[3] == "inside":          # hold a write transaction with a half-written row
+    with s._write() as c:
+        c.execute("INSERT INTO runs (key, record_json, stored_at_utc) VALUES ('partial', '{}', 'x')")
+        print("inside", flush=True)
+        time.sleep(600)
+else:                                # write as fast as possible until killed
+    for i in range(100000):
+        spec = {**rec.spec, "seed": i}
+        s.put(rec.replace(spec=spec, spec_hash=record.spec_hash(spec)),
+              artifacts={"trajectory.tum": "x" * 20000, "weights.csv": str(i)})
+        print(i, flush=True)
+"""
+
+
+def _start_writer(tmp_path, rec, mode):
+    path = tmp_path / "rbench.sqlite"
+    Store(path).close()
+    (tmp_path / "rec.json").write_text(json.dumps(rec.to_dict()))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get(
+        "PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-c", _SCRIPT, str(path),
+                             str(tmp_path / "rec.json"), mode],
+                            stdout=subprocess.PIPE, text=True, env=env)
+    return path, proc
+
+
+def _kill_after(proc, lines: int) -> None:
+    for _ in range(lines):
+        assert proc.stdout.readline(), "the writer died before it was killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    proc.stdout.close()
+    assert proc.returncode == -signal.SIGKILL
+
+
+def test_writer_killed_inside_a_transaction(tmp_path, rec):
+    path, proc = _start_writer(tmp_path, rec, "inside")
+    _kill_after(proc, 1)
+    with Store(path, timeout_s=60) as s:
+        assert not s.has("partial") and len(s) == 0     # rolled back by WAL recovery
+        k = s.put(rec)                                  # and the write lock is free
+        assert s.keys() == {k} and s.verify() == []
+
+
+def test_writer_killed_while_writing(tmp_path, rec):
+    path, proc = _start_writer(tmp_path, rec, "loop")
+    _kill_after(proc, 8)
+    with Store(path, timeout_s=60) as s:
+        assert s.verify() == []
+        n = len(s)
+        assert n >= 8
+        for e in s.entries():
+            assert e.record.status == rec.status
+            assert sorted(p.name for p in s.artifact_dir(e.key).iterdir()) == \
+                ["trajectory.tum", "weights.csv"]
+        s.put(rec)
+        assert len(s) == n + 1
