@@ -156,7 +156,14 @@ class Store:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         self._conn_obj: sqlite3.Connection | None = None
         self._pid = -1
-        self._migrate()
+        try:
+            self._migrate()
+        except sqlite3.DatabaseError as exc:
+            self.close()
+            raise StoreError(f"{self.path}: not a result store ({exc})") from exc
+        except BaseException:
+            self.close()
+            raise
 
     # connection -------------------------------------------------------------------
     @property
@@ -202,6 +209,10 @@ class Store:
                 version = conn.execute("PRAGMA user_version").fetchone()[0]
                 if version >= schema_version():
                     break           # another process migrated meanwhile
+                tables = conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
+                if version == 0 and tables:
+                    raise StoreError(f"{self.path}: not a result store (tables but no "
+                                     "schema version)")
                 MIGRATIONS[version](conn)
                 conn.execute(f"PRAGMA user_version = {version + 1}")
         missing = [n for n in record_columns() if n not in _table_columns(conn, "runs")]

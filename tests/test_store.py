@@ -216,6 +216,16 @@ def test_newer_schema_is_a_clear_error(tmp_path):
         Store(path)
 
 
+def test_other_files_are_not_stores(tmp_path):
+    (tmp_path / "text.sqlite").write_text("not a database, " * 100)
+    with pytest.raises(StoreError, match="text.sqlite: not a result store"):
+        Store(tmp_path / "text.sqlite")
+    with sqlite3.connect(tmp_path / "other.sqlite") as c:
+        c.execute("CREATE TABLE t (x)")
+    with pytest.raises(StoreError, match="other.sqlite: not a result store"):
+        Store(tmp_path / "other.sqlite")
+
+
 def _older_store(path, rec, drop=("ate_trans_m", "warnings", "reference_ok")):
     """A store as an older rbench left it: records in, some record columns missing."""
     with Store(path) as s:
