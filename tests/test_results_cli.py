@@ -49,7 +49,8 @@ def test_missing_store_is_an_error(tmp_path):
     missing = tmp_path / "none.sqlite"
     for cmd in (["list"], ["show", "abc"], ["export", "-o", tmp_path / "x.csv"]):
         r = run("results", *cmd, "--store", missing, ok=False)
-        assert r.exit_code == 1 and r.output.strip() == f"rbench: error: no result store at {missing}"
+        assert r.exit_code == 1
+        assert r.output.strip() == f"rbench: error: no result store at {missing}"
     assert not missing.exists()
 
 

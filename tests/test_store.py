@@ -7,7 +7,6 @@ import signal
 import sqlite3
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -339,7 +338,8 @@ rec = record.RunRecord.from_dict(json.load(open(sys.argv[2])))
 s = store.Store(sys.argv[1])
 if sys.argv[3] == "inside":          # hold a write transaction with a half-written row
     with s._write() as c:
-        c.execute("INSERT INTO runs (key, record_json, stored_at_utc) VALUES ('partial', '{}', 'x')")
+        c.execute("INSERT INTO runs (key, record_json, stored_at_utc) "
+                  "VALUES ('partial', '{}', 'x')")
         print("inside", flush=True)
         time.sleep(600)
 else:                                # write as fast as possible until killed
