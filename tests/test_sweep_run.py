@@ -77,6 +77,9 @@ class Crash(Hang):
     name = "crash"
 
     def solve(self, graph, method, options):
+        import faulthandler
+
+        faulthandler.disable()      # a C library's abort, without pytest's dump
         os.abort()
 
 
