@@ -17,7 +17,7 @@ CERES_BUILD := build/ceres
 RBENCH_DATA_PATH ?= $(abspath ../shared/datasets)
 export RBENCH_DATA_PATH
 
-.PHONY: setup demo test test-fast bench clean ceres
+.PHONY: setup demo test test-fast bench clean ceres sweep-quick sweep-paper sweep-crosslib
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,6 +40,17 @@ setup: $(STAMP)  ## create/refresh the virtual environment
 
 demo: $(STAMP)   ## the main job on the embedded default (no network, no ../shared)
 	RBENCH_DATA_PATH= $(VENV)/bin/rbench run --method gnc-tls --outliers 0.5
+
+# Sweeps (README "Sweeps"): results go to results/rbench.sqlite (rbench results list).
+JOBS ?= 2
+sweep-quick: $(STAMP)    ## the quick sweep: synthetic data only, a few minutes on 2 cores
+	$(VENV)/bin/rbench sweep quick --jobs $(JOBS)
+
+sweep-paper: $(STAMP) ceres   ## the classic comparison (hours; needs the public datasets)
+	$(VENV)/bin/rbench sweep paper --jobs $(JOBS)
+
+sweep-crosslib: $(STAMP) ceres   ## one kernel through every adapter (needs the public datasets)
+	$(VENV)/bin/rbench sweep crosslib --jobs $(JOBS)
 
 # The Ceres helper: its build dependencies are installed when missing (as root only), then
 # CMake builds $(CERES_BUILD)/rbench_ceres.  Without the packages and not root it warns and
