@@ -200,13 +200,15 @@ def reference(clean, cache: bool = True):
 
 
 # ------------------------------------------------------------------------------ outputs
-def artifacts(outcome: RunOutcome) -> dict[str, str]:
+def artifacts(outcome: RunOutcome, full: bool = True) -> dict[str, str]:
     """A run's files as ``{file name: text}``: ``record.json``; when the solve returned
-    poses, ``trajectory.g2o`` (the solved graph with the optimized poses),
-    ``trajectory.tum`` and ``reference.tum`` (TUM, timestamp = vertex id; for evo:
-    ``evo_ape tum reference.tum trajectory.tum -a``), ``weights.csv`` (one row per edge:
-    index, vertex ids, kind, ground-truth outlier flag (empty without labels), final weight
-    or empty) and ``iterations.csv`` (the solver's iteration log)."""
+    poses, ``trajectory.tum`` (TUM, timestamp = vertex id), ``weights.csv`` (one row per
+    edge: index, vertex ids, kind, ground-truth outlier flag (empty without labels), final
+    weight or empty), ``iterations.csv`` (the solver's iteration log) and, with ``full``,
+    ``trajectory.g2o`` (the solved graph with the optimized poses) and ``reference.tum``
+    (for evo: ``evo_ape tum reference.tum trajectory.tum -a``).  Sweeps store the short
+    set: the instance and its reference are the same for every run on it, and writing
+    them per run costs more than a small solve."""
     import csv
     import io as _io
 
@@ -216,9 +218,10 @@ def artifacts(outcome: RunOutcome) -> dict[str, str]:
     g, res = outcome.graph, outcome.result
     if res is None:
         return files
-    files["trajectory.g2o"] = writer.dumps(g.replace(poses=np.asarray(res.poses, float)))
+    if full:
+        files["trajectory.g2o"] = writer.dumps(g.replace(poses=np.asarray(res.poses, float)))
     files["trajectory.tum"] = trajectory.dumps_tum(g.dim, res.poses, g.ids)
-    if outcome.reference is not None:
+    if full and outcome.reference is not None:
         files["reference.tum"] = trajectory.dumps_tum(g.dim, outcome.reference, g.ids)
     kinds = [EdgeKind(k).name.lower() for k in g.kind.tolist()]
     weights = [""] * g.n_edges if res.weights is None else [repr(float(v)) for v in res.weights]

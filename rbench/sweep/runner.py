@@ -94,7 +94,7 @@ def _child(out_path: str, spec: api.RunSpec, inst, ref) -> None:
         try:
             adapter = get_adapter(spec.adapter)
             out = api.execute(spec, adapter, inst, ref)
-            msg = (out.record.to_dict(), api.artifacts(out))
+            msg = (out.record.to_dict(), api.artifacts(out, full=False))
         except BaseException as exc:  # noqa: BLE001 -- reported as a failed run
             msg = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}")
         with open(out_path + ".part", "wb") as fh:

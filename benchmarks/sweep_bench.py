@@ -1,0 +1,79 @@
+"""Sweep overhead and parallel efficiency, measured side by side in one run.
+
+* Overhead: a sweep of 100 small INTEL runs (5 methods x 20 seeds at 10 % outliers, NumPy
+  engine) with ``--jobs 1``; the share of the sweep's wall time spent inside the solvers
+  (sum of ``solver_time_s`` over the sweep's wall time).  Goal: >= 90 %.
+* Parallel efficiency of ``--jobs 2`` on the same runs: ``T(jobs 1) / (2 T(jobs 2))``.
+  Goal: >= 0.9 (needs an idle 2-core machine; the load average is printed with the
+  numbers).
+
+Usage: ``python benchmarks/sweep_bench.py [--runs-per-method 20] [-o benchmarks/sweep.md]``
+(``make bench`` runs it).  References are cached before the timed sweeps, as they would be
+after a sweep's first instance.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from rbench import sweep
+from rbench.store import Store
+
+METHODS = ("l2", "huber", "cauchy", "dcs", "gnc-tls")
+
+
+def definition(seeds: int) -> dict:
+    return {"name": "overhead", "datasets": ["INTEL-sesync"], "adapters": ["numpy"],
+            "seeds": seeds, "outliers": {"ratio": 0.1},
+            "methods": [{"name": m} for m in METHODS]}
+
+
+def timed(spec, jobs: int, root: Path):
+    store = Store(root / f"jobs{jobs}.sqlite")
+    t0 = time.perf_counter()
+    s = sweep.run_sweep(spec, store, jobs=jobs)
+    wall = time.perf_counter() - t0
+    recs = store.records()
+    solver = sum(r.solver_time_s or 0.0 for r in recs)
+    return s, wall, solver, len(recs)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs-per-method", type=int, default=20)
+    ap.add_argument("-o", "--output", type=Path, default=None)
+    args = ap.parse_args(argv)
+    spec = sweep.config.expand(definition(args.runs_per_method), "overhead")
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        sweep.run_sweep(sweep.config.expand(definition(1), "warm-up"), Store(root / "w.sqlite"))
+        load0 = os.getloadavg()[0]
+        s1, wall1, solver1, n1 = timed(spec, 1, root)
+        s2, wall2, solver2, n2 = timed(spec, 2, root)
+        load1 = os.getloadavg()[0]
+    share = solver1 / wall1
+    eff = wall1 / (2.0 * wall2)
+    cmd = "python benchmarks/sweep_bench.py " + " ".join(argv or sys.argv[1:])
+    text = "\n".join([
+        f"Command: `{cmd.strip()}`; {n1} runs (INTEL-sesync, 10 % random outliers, "
+        f"{', '.join(METHODS)} x {args.runs_per_method} seeds, NumPy); load average "
+        f"{load0:.2f} before, {load1:.2f} after.",
+        "",
+        "| jobs | runs | failed | sweep wall s | solver s (sum) | solver share | parallel efficiency |",
+        "|---|---|---|---|---|---|---|",
+        f"| 1 | {n1} | {s1.failed} | {wall1:.1f} | {solver1:.1f} | {share:.3f} | - |",
+        f"| 2 | {n2} | {s2.failed} | {wall2:.1f} | {solver2:.1f} | {solver2 / wall2 / 2:.3f} "
+        f"| {eff:.3f} |",
+        ""])
+    print(text)
+    if args.output:
+        args.output.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
