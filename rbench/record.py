@@ -15,7 +15,6 @@ Rules the fields follow:
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import json
 import math
@@ -200,10 +199,26 @@ def _finite(obj):
 
 
 # ------------------------------------------------------------------------------ environment
-@functools.lru_cache(maxsize=1)
+_ENVIRONMENT: dict[str, Any] | None = None
+
+
 def environment() -> dict[str, Any]:
     """Versions of every library a run can involve, rbench's git commit, host and CPU.
-    Computed once per process."""
+    Computed once per process (a sweep hands its own to every run's process:
+    :func:`use_environment`)."""
+    global _ENVIRONMENT
+    if _ENVIRONMENT is None:
+        _ENVIRONMENT = _compute_environment()
+    return _ENVIRONMENT
+
+
+def use_environment(env: dict[str, Any]) -> None:
+    """Take ``env`` (another process's :func:`environment`) as this process's."""
+    global _ENVIRONMENT
+    _ENVIRONMENT = env
+
+
+def _compute_environment() -> dict[str, Any]:
     versions: dict[str, str] = {}
     for dist in ("numpy", "scipy", "gtsam", "g2opy", "scikit-sparse"):
         try:

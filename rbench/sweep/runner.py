@@ -23,6 +23,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import functools
+import multiprocessing as mp
 import os
 import pickle
 import signal
@@ -35,7 +36,7 @@ from typing import Any, Callable
 from .. import api
 from .. import reference as reference_mod
 from ..adapter import Status, get_adapter
-from ..record import RunRecord, environment, run_key
+from ..record import RunRecord, environment, run_key, use_environment
 from .config import SweepSpec
 
 GRACE_S = 30.0
@@ -80,9 +81,29 @@ def hard_timeout(spec: api.RunSpec, timeout_s: float | None) -> float | None:
 
 
 # ------------------------------------------------------------------------------ one run
-def _child(out_path: str, spec: api.RunSpec, inst, ref) -> None:
-    """Body of a forked run: execute, pickle ``(record dict, artifacts)`` to ``out_path``
-    (written whole, then renamed), exit without running the parent's clean-up."""
+PRELOAD = "rbench.sweep.preload"
+_CONTEXT = None
+
+
+def _context():
+    """The multiprocessing context runs start from: a fork server, i.e. a fresh process
+    (exec'd, never a copy of this one) that has imported numpy, SciPy, CHOLMOD, GTSAM and
+    g2o but never run them.  Children forked from a process that has used OpenMP or a
+    threaded BLAS hang in their first parallel region (CHOLMOD's supernodal factorization
+    does, measured); children of the fork server start clean and cost a fork, not an
+    interpreter start."""
+    global _CONTEXT
+    if _CONTEXT is None:
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload([PRELOAD])
+        _CONTEXT = ctx
+    return _CONTEXT
+
+
+def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, env: dict,
+           renv: dict) -> None:
+    """Body of a run: execute, pickle ``(record dict, artifacts)`` to ``out_path``
+    (written whole, then renamed)."""
     code = 0
     try:
         try:
@@ -91,8 +112,10 @@ def _child(out_path: str, spec: api.RunSpec, inst, ref) -> None:
         except (OSError, AttributeError):
             pass
         os.setpgid(0, 0)
+        os.environ.clear()
+        os.environ.update(env)                        # the sweep's, not the fork server's
+        use_environment(renv)                         # versions, commit, host: the sweep's
         try:
-            adapter = get_adapter(spec.adapter)
             out = api.execute(spec, adapter, inst, ref)
             msg = (out.record.to_dict(), api.artifacts(out, full=False))
         except BaseException as exc:  # noqa: BLE001 -- reported as a failed run
@@ -103,12 +126,13 @@ def _child(out_path: str, spec: api.RunSpec, inst, ref) -> None:
     except BaseException:  # noqa: BLE001
         code = 70
     finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
         os._exit(code)
 
 
 class _Running:
-    """One run in a forked child (``os.fork``: works inside daemonic processes such as
-    Dask workers, and the child inherits the instance without pickling it)."""
+    """One run in its own process (:func:`_context`), in its own process group."""
 
     def __init__(self, spec, key, inst, ref, limit):
         self.spec, self.key, self.inst, self.ref = spec, key, inst, ref
@@ -117,29 +141,30 @@ class _Running:
         os.close(fd)
         os.unlink(self.out_path)
         self.t0 = time.perf_counter()
-        sys.stdout.flush()
-        sys.stderr.flush()
-        self.pid = os.fork()
-        if self.pid == 0:
-            _child(self.out_path, spec, inst, ref)
+        self.proc = _context().Process(
+            target=_child, args=(self.out_path, spec, get_adapter(spec.adapter), inst, ref,
+                                 dict(os.environ), environment()))
+        cfg = mp.current_process()._config        # Dask workers are daemonic processes;
+        daemonic = cfg.pop("daemon", None)        # our runs are waited for, never orphaned
         try:
-            os.setpgid(self.pid, self.pid)            # (also set by the child: no race)
-        except OSError:
-            pass
+            self.proc.start()
+        finally:
+            if daemonic is not None:
+                cfg["daemon"] = daemonic
+        self.pid = self.proc.pid
         self.status = None
 
     def poll(self):
         """None while running, else ``(record, artifacts)``."""
         if self.status is None:
-            pid, status = os.waitpid(self.pid, os.WNOHANG)
-            if pid == 0:
+            if self.proc.exitcode is None:
                 if self.limit is not None and time.perf_counter() - self.t0 > self.limit:
                     self.kill()
                     return _stub(self.spec, self.inst, self.ref, Status.TIMEOUT.value,
                                  f"killed after {self.limit:g} s (hard limit of the sweep)",
                                  time.perf_counter() - self.t0), {}
                 return None
-            self.status = status
+            self.status = self.proc.exitcode
         wall = time.perf_counter() - self.t0
         try:
             with open(self.out_path, "rb") as fh:
@@ -149,9 +174,8 @@ class _Running:
             msg = None
         self._reap_group()
         if msg is None:
-            st = self.status
-            why = f"killed by signal {os.WTERMSIG(st)}" if os.WIFSIGNALED(st) else \
-                f"exited with status {os.waitstatus_to_exitcode(st)}"
+            code = self.status
+            why = f"killed by signal {-code}" if code < 0 else f"exited with status {code}"
             return _stub(self.spec, self.inst, self.ref, Status.FAILED.value,
                          f"the run's process died ({why}) without a result", wall), {}
         if msg[0] == "error":
@@ -166,11 +190,8 @@ class _Running:
 
     def kill(self):
         self._reap_group()
-        if self.status is None:
-            try:
-                _, self.status = os.waitpid(self.pid, 0)
-            except ChildProcessError:
-                self.status = 0
+        self.proc.join(10)
+        self.status = self.proc.exitcode if self.proc.exitcode is not None else -9
         for p in (self.out_path, self.out_path + ".part"):
             if os.path.exists(p):
                 os.unlink(p)
