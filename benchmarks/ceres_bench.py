@@ -5,9 +5,10 @@
 
 Sections: ``clean`` (L2 LM on the clean graph) and ``gnc`` (GNC-TLS, default ``restart``
 schedule, at 50 % random outliers, seed 1).  Per run: the adapter's own solver time
-(``SolveResult.solver_time_s``; Ceres: the helper's wall time of its ``ceres::Solve``
-calls) and the total wall time of ``adapter.solve`` (Ceres: including writing the g2o
-file, the subprocess and reading its output), minimum over ``--reps``; ATE against the
+(the run record's ``solver_time_s``; Ceres: the helper's wall time of its ``ceres::Solve``
+calls) and the total wall time of the run (``api.execute``: the adapter's solve -- Ceres:
+including writing the g2o file, the subprocess and reading its output -- and the metrics),
+minimum over ``--reps``; ATE against the
 reference (ground truth, else the clean L2 optimum), and precision / recall of the outlier
 detection.  Prints a markdown table; writes nothing.
 """
@@ -18,15 +19,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rbench import api, metrics, registry  # noqa: E402
 from rbench.adapter import SolveOptions, get_adapter  # noqa: E402
 from rbench.methods import MethodSpec  # noqa: E402
-from rbench.outliers import OutlierSpec, inject  # noqa: E402
+from run import Instance  # noqa: E402  (benchmarks/run.py)
 
 GNC_TIMEOUT_S = 300.0
 
@@ -41,11 +39,13 @@ def adapters(names):
     return out
 
 
-def measure(adapter, graph, method, options, reps):
+def measure(inst, adapter, method, options, reps):
+    """The run record with the shortest total time (``api.execute``: the adapter's solve,
+    metrics) over ``reps`` runs, and that time."""
     best, best_total = None, None
     for _ in range(reps):
         t0 = time.perf_counter()
-        r = adapter.solve(graph, method, options)
+        r = inst.run(adapter, method, options)
         total = time.perf_counter() - t0
         if best is None or total < best_total:
             best, best_total = r, total
@@ -65,13 +65,11 @@ def main(argv=None):
     ads = adapters(args.adapters.split(","))
     rows = []
     for name in args.datasets.split(","):
-        clean = registry.load_dataset(name)
-        ref, ref_kind = api.reference(clean)
         for section in args.sections.split(","):
             if section == "clean":
-                g, method, opts = clean, MethodSpec("l2"), SolveOptions()
+                inst, method, opts = Instance(name), MethodSpec("l2"), SolveOptions()
             else:
-                g = inject(clean, OutlierSpec(ratio=0.5, seed=1))
+                inst = Instance(name, 0.5)
                 method, opts = MethodSpec.parse("gnc-tls"), SolveOptions(timeout_s=GNC_TIMEOUT_S)
             for an, a in ads.items():
                 if section == "gnc" and an == "gtsam" and not args.gtsam_gnc:
@@ -79,20 +77,16 @@ def main(argv=None):
                 if a.supports(method) is not True:
                     continue
                 try:
-                    r, total = measure(a, g, method, opts, args.reps)
+                    r, total = measure(inst, an, method, opts, args.reps)
                 except Exception as exc:
                     rows.append((name, section, an, "error", f"{type(exc).__name__}: {exc}"))
                     continue
-                ate = metrics.ate(g.dim, r.poses, ref).trans_rmse_m
-                pr = ""
-                if section == "gnc" and r.weights is not None:
-                    d = metrics.detection(g.is_outlier, r.weights, mask=g.loop_mask)
-                    pr = f"{d.precision:.4f} / {d.recall:.4f}"
+                pr = "" if section != "gnc" or r.precision is None else \
+                    f"{r.precision:.4f} / {r.recall:.4f}"
                 helper = r.extra.get("helper_total_time_s")
-                rows.append((name, section, an, r.status.value,
-                             f"{r.solver_time_s:.2f}", f"{total:.2f}",
-                             "" if helper is None else f"{helper:.2f}",
-                             str(r.iterations), f"{ate:.4f}", pr, ref_kind))
+                rows.append((name, section, an, r.status, f"{r.solver_time_s:.2f}",
+                             f"{total:.2f}", "" if helper is None else f"{helper:.2f}",
+                             str(r.iterations), f"{r.ate_trans_m:.4f}", pr, r.reference))
                 print(f"  {rows[-1]}", file=sys.stderr, flush=True)
     print("| dataset | run | adapter | status | solver s | total s | helper s | iterations "
           "| ATE m | P / R | reference |")

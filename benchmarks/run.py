@@ -28,22 +28,39 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from adapters.gtsam_backend.solve import solve_gnc, solve_least_squares  # noqa: E402
-from adapters.numpy_irls.adapter import NumpyAdapter  # noqa: E402
 from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.linearize import jacobians  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
-from rbench import api, metrics, registry  # noqa: E402
-from rbench.adapter import SolveOptions, Status  # noqa: E402
+from rbench import api, reference  # noqa: E402
+from rbench.adapter import SolveOptions, get_adapter  # noqa: E402
 from rbench.methods import MethodSpec  # noqa: E402
-from rbench.outliers import OutlierSpec, inject  # noqa: E402
+from rbench.outliers import OutlierSpec  # noqa: E402
 
-NUMPY = NumpyAdapter()
+# result columns written by older versions of this script, under the run record's names
+RENAMED = {"time_s": "solver_time_s", "ate_m": "ate_trans_m", "ate_deg": "ate_rot_deg"}
+
+
+class Instance:
+    """One corrupted (or clean) instance, built and given its reference once, through
+    rbench.api; :meth:`run` returns the run's :class:`~rbench.record.RunRecord`."""
+
+    def __init__(self, dataset: str, ratio: float = 0.0, seed: int = 1):
+        outl = OutlierSpec(ratio=ratio, seed=seed) if ratio > 0 else None
+        self.base = api.RunSpec(dataset=dataset, outliers=outl)
+        self.inst = api.build_instance(self.base)
+        self.graph = self.inst.graph
+        self.ref = reference.resolve("auto", self.graph, self.inst.clean,
+                                     self.inst.source_dataset)
+
+    def run(self, adapter: str, method: MethodSpec, options: SolveOptions):
+        spec = api.RunSpec(dataset=self.base.dataset, outliers=self.base.outliers,
+                           method=method, adapter=adapter, options=options)
+        return api.execute(spec, get_adapter(adapter), self.inst, self.ref).record
 
 
 def best_of_pair(fa, fb, reps):
     """Run ``fa`` and ``fb`` alternately ``reps`` times each (so that machine noise hits
-    both alike) and keep each one's fastest result."""
+    both alike) and keep each one's fastest record."""
     best = [None, None]
     for _ in range(reps):
         for k, f in enumerate((fa, fb)):
@@ -68,12 +85,12 @@ def factor_floor(graph) -> float:
 def clean(datasets, reps):
     rows = []
     for name in datasets:
-        g = registry.load_dataset(name)
-        floor = factor_floor(g)
+        inst = Instance(name)
+        floor = factor_floor(inst.graph)
         for alg in ("lm", "gn"):
             o = SolveOptions(algorithm=alg)
-            ours, ref = best_of_pair(lambda: NUMPY.solve(g, MethodSpec("l2"), o),
-                                     lambda: solve_least_squares(g, o), reps)
+            ours, ref = best_of_pair(lambda: inst.run("numpy", MethodSpec("l2"), o),
+                                     lambda: inst.run("gtsam", MethodSpec("l2"), o), reps)
             rows.append({
                 "dataset": name, "algorithm": alg,
                 "numpy_s": ours.solver_time_s, "numpy_it": ours.iterations,
@@ -90,29 +107,21 @@ def clean(datasets, reps):
 
 def gnc(datasets, ratio, timeout_s):
     rows = []
+    opts = SolveOptions(timeout_s=timeout_s)
     for name in datasets:
-        g = registry.load_dataset(name)
-        ref, ref_kind = api.reference(g)
-        c = inject(g, OutlierSpec(ratio=ratio, seed=1))
-        method = MethodSpec.parse("gnc-tls")
-        cbar = method.make_kernel(g.tangent_dim).threshold
+        inst = Instance(name, ratio)
         runs = {
-            "numpy": NUMPY.solve(c, method, SolveOptions(timeout_s=timeout_s)),
-            "numpy (gtsam schedule)": NUMPY.solve(
-                c, MethodSpec.parse("gnc-tls", gnc_schedule="gtsam"),
-                SolveOptions(timeout_s=timeout_s)),
-            "gtsam": solve_gnc(c, SolveOptions(timeout_s=timeout_s), loss="TLS",
-                               barc_sq=cbar ** 2 / 2),
+            "numpy": inst.run("numpy", MethodSpec.parse("gnc-tls"), opts),
+            "numpy (gtsam schedule)": inst.run(
+                "numpy", MethodSpec.parse("gnc-tls", gnc_schedule="gtsam"), opts),
+            "gtsam": inst.run("gtsam", MethodSpec.parse("gnc-tls", gnc_schedule="gtsam"), opts),
         }
         for who, r in runs.items():
-            e = metrics.ate(g.dim, r.poses, ref)
-            d = metrics.detection(c.is_outlier, r.weights, mask=c.loop_mask) \
-                if r.weights is not None else None
-            rows.append({"dataset": name, "ratio": ratio, "who": who, "status": r.status.value,
-                         "time_s": r.solver_time_s, "iterations": r.iterations,
-                         "ate_m": e.trans_rmse_m, "ate_deg": e.rot_rmse_deg,
-                         "precision": d.precision if d else None,
-                         "recall": d.recall if d else None, "reference": ref_kind})
+            rows.append({"dataset": name, "ratio": ratio, "who": who, "status": r.status,
+                         "solver_time_s": r.solver_time_s, "iterations": r.iterations,
+                         "ate_trans_m": r.ate_trans_m, "ate_rot_deg": r.ate_rot_deg,
+                         "precision": r.precision, "recall": r.recall,
+                         "reference": r.reference})
             print("gnc", rows[-1], flush=True)
     return rows
 
@@ -120,15 +129,16 @@ def gnc(datasets, ratio, timeout_s):
 def ratio_sweep(datasets, ratios, timeout_s):
     rows = []
     for name in datasets:
-        g = registry.load_dataset(name)
         for R in ratios:
-            c = inject(g, OutlierSpec(ratio=R, seed=1)) if R > 0 else g
-            ours = NUMPY.solve(c, MethodSpec.parse("gnc-tls"), SolveOptions(timeout_s=timeout_s))
-            lm = solve_least_squares(c, SolveOptions(max_iterations=2, timeout_s=timeout_s))
+            inst = Instance(name, R)
+            ours = inst.run("numpy", MethodSpec.parse("gnc-tls"),
+                            SolveOptions(timeout_s=timeout_s))
+            lm = inst.run("gtsam", MethodSpec("l2"),
+                          SolveOptions(max_iterations=2, timeout_s=timeout_s))
             rows.append({"dataset": name, "ratio": R, "numpy_gnc_s_per_it":
                          ours.solver_time_s / max(1, ours.iterations),
                          "numpy_gnc_s": ours.solver_time_s, "numpy_gnc_it": ours.iterations,
-                         "numpy_gnc_status": ours.status.value,
+                         "numpy_gnc_status": ours.status,
                          "gtsam_lm_s_per_it": lm.solver_time_s / max(1, lm.iterations),
                          "gtsam_lm_it": lm.iterations})
             print("ratio", rows[-1], flush=True)
@@ -139,9 +149,10 @@ def scaling_one(gen: str, n: int) -> dict:
     """One size, in this process (called through a subprocess for a clean peak RSS)."""
     spec = (f"synthetic:manhattan2d?n={n}&seed=0" if gen == "manhattan2d" else
             f"synthetic:sphere3d?rings={int(round(np.sqrt(n)))}&per_ring={int(round(np.sqrt(n)))}&seed=0")
-    g = registry.load_dataset(spec)
+    inst = Instance(spec)
+    g = inst.graph
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    r = NUMPY.solve(g, MethodSpec("l2"), SolveOptions(max_iterations=3))
+    r = inst.run("numpy", MethodSpec("l2"), SolveOptions(max_iterations=3))
     per_it = r.solver_time_s / r.iterations
     floor = factor_floor(g)
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -223,10 +234,12 @@ def write_report(results, command, path):
                      "(random model, seed 1), same threshold (chi2 0.99), odometry known "
                      "inliers.  ATE against the ground truth (sphere2500, M3500's Olson ground "
                      "truth).\n")
-        lines.append(table(results["gnc"], ["dataset", "who", "status", "time_s", "iterations",
-                                            "ate_m", "ate_deg", "precision", "recall"],
-                           {"time_s": "{:.2f}", "ate_m": "{:.4f}", "ate_deg": "{:.3f}",
-                            "precision": "{:.3f}", "recall": "{:.3f}"}))
+        lines.append(table(results["gnc"], ["dataset", "who", "status", "solver_time_s",
+                                            "iterations", "ate_trans_m", "ate_rot_deg",
+                                            "precision", "recall"],
+                           {"solver_time_s": "{:.2f}", "ate_trans_m": "{:.4f}",
+                            "ate_rot_deg": "{:.3f}", "precision": "{:.3f}",
+                            "recall": "{:.3f}"}))
     if "ratio" in results:
         lines.append("\n## Time per iteration against the outlier ratio\n\nNumPy GNC-TLS "
                      "(whole solve / iterations; zero-weight edges leave the normal equations) "
@@ -269,6 +282,8 @@ def main():
     reps = 1 if a.quick else 3
     res_path = Path(a.json)
     results = json.loads(res_path.read_text()) if res_path.exists() else {}
+    results = {sec: [{RENAMED.get(k, k): v for k, v in row.items()} for row in rows]
+               for sec, rows in results.items()}
     t0 = time.time()
     if "clean" in only:
         results["clean"] = clean(["M3500", "sphere2500"], reps)
