@@ -1,0 +1,274 @@
+"""``rbench report``: from the result store to tables, figures and one HTML page.
+
+:func:`build` reads a sweep's runs (default: the latest sweep of the store) into a
+:class:`Report` (runs, per-cell statistics, per-dataset tables, a summary, an optional
+paired comparison); :func:`write` renders it as ``md``, ``csv``, ``latex`` or ``html`` into a
+folder, with the figures (PNG and SVG) of :mod:`.plots`.  Modules: :mod:`.stats` (pure
+statistics), :mod:`.tables` (pandas), :mod:`.plots` (matplotlib), :mod:`.render` and
+:mod:`.html` (text).
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Sequence
+
+import pandas as pd
+
+from ..errors import ConfigError
+from . import stats, tables
+from .stats import SuccessRule
+
+FORMATS = ("md", "csv", "html", "latex")
+
+
+@dataclasses.dataclass
+class Report:
+    title: str
+    store_path: Path
+    sweep: str | None
+    rule: SuccessRule
+    filters: dict[str, list[str]]
+    runs: pd.DataFrame            # one row per run, with ate_bound_m and success
+    cells: pd.DataFrame           # tables.cells
+    baselines: dict[str, float | None]
+    datasets: list[str]
+    tables: dict[str, list[tables.Table]]
+    summary: tables.Table
+    comparison: tables.Table | None = None
+    sign_test: stats.SignTest | None = None
+
+    def bound(self, dataset: str) -> float | None:
+        return self.rule.bound(self.baselines.get(dataset))
+
+
+def latest_sweep(store) -> str | None:
+    """The sweep of the most recently stored run (None when no run belongs to a sweep)."""
+    latest = None
+    for e in store.entries():
+        if e.sweeps and (latest is None or e.stored_at_utc >= latest[0]):
+            latest = (e.stored_at_utc, e.sweeps[-1])
+    return None if latest is None else latest[1]
+
+
+def build(store, sweep: str | None = None, filters: dict[str, list[str]] | None = None,
+          rule: SuccessRule = SuccessRule(), compare: Sequence[str] | None = None) -> Report:
+    """The report of ``sweep`` (default: :func:`latest_sweep`; every run when the store has
+    no sweep).  The success baseline is taken from the whole sweep, before ``filters``."""
+    filters = filters or {}
+    if sweep is None:
+        sweep = latest_sweep(store)
+    elif sweep not in store.sweeps():
+        known = ", ".join(store.sweeps()) or "none"
+        raise ConfigError(f"no sweep {sweep!r} in {store.path} (sweeps: {known})")
+    entries = store.entries(sweep=sweep) if sweep else store.entries()
+    if not entries:
+        raise ConfigError(f"no runs in {store.path}" + (f" for sweep {sweep}" if sweep else ""))
+    runs = tables.runs_frame(entries)
+    base = tables.baselines(runs)
+    runs = tables.add_success(tables.apply_filters(runs, filters), rule, base)
+    if runs.empty:
+        raise ConfigError(f"no runs match the filters {filters}")
+    cell_df = tables.cells(runs)
+    datasets = list(dict.fromkeys(runs["dataset"]))
+    tabs = {ds: tables.dataset_tables(cell_df, ds, rule, rule.bound(base.get(ds)),
+                                      base.get(ds)) for ds in datasets}
+    rep = Report(f"rbench report: {sweep or 'all runs'}", Path(store.path), sweep, rule,
+                 filters, runs, cell_df, base, datasets, tabs, tables.summary_table(cell_df))
+    if compare:
+        rep.comparison, rep.sign_test = tables.compare(runs, compare[0], compare[1])
+    return rep
+
+
+# ------------------------------------------------------------------------------ figures
+def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
+            store=None) -> dict[str, list[tuple[Path, str]]]:
+    """Write every figure; ``{dataset: [(png, caption)]}`` (PNG and SVG side by side)."""
+    from . import plots
+
+    colors = plots.method_colors(rep.cells["method"])
+    styles = plots.adapter_styles(rep.cells["adapter"])
+    out: dict[str, list[tuple[Path, str]]] = {}
+    for i, ds in enumerate(rep.datasets):
+        slug = f"{i:02d}-{tables._slug(ds)}"
+        figs = []
+
+        def add(paths, caption):
+            figs.append((paths[0], caption))
+
+        add(plots.metric_vs_ratio(rep.cells, ds, "ate_median_m", "median ATE (m)", out_dir,
+                                  f"{slug}-ate", colors, styles, log=True,
+                                  band=("ate_q25_m", "ate_q75_m")),
+            f"{ds}: median ATE vs outlier ratio (log scale; band: IQR over seeds; hollow "
+            "markers at the bottom: cells with failed runs, with their count)")
+        bound = rep.bound(ds)
+        if bound is not None:
+            add(plots.metric_vs_ratio(rep.cells, ds, "success_rate", "success rate", out_dir,
+                                      f"{slug}-success", colors, styles, ylim=(-0.05, 1.05)),
+                f"{ds}: success rate vs ratio (ATE <= {bound:.4g} m; {rep.rule.text()})")
+        add(plots.metric_vs_ratio(rep.cells, ds, "solver_time_s", "median solver time (s)",
+                                  out_dir, f"{slug}-time", colors, styles, log=True),
+            f"{ds}: median solver time vs ratio (log scale)")
+        for col, label in (("precision", "precision"), ("recall", "recall")):
+            add(plots.metric_vs_ratio(rep.cells, ds, col, f"median {label}", out_dir,
+                                      f"{slug}-{col}", colors, styles, ylim=(-0.05, 1.05)),
+                f"{ds}: outlier-detection {label} vs ratio (loop closures, weight < 0.5 = "
+                "rejected)")
+        if rep.cells[rep.cells["dataset"] == ds]["adapter"].nunique() > 1:
+            add(plots.crosslib_panel(rep.cells, ds, out_dir, f"{slug}-crosslib", colors,
+                                     styles),
+                f"{ds}: cross-library panel, each method through every adapter")
+        out[ds] = figs
+    keys = list(trajectories) or default_trajectory_keys(rep)
+    if keys and store is not None:
+        for key in keys:
+            made = trajectory_figure(store, key, out_dir)
+            if made is not None:
+                ds, png, caption = made
+                out.setdefault(ds, []).append((png, caption))
+    return out
+
+
+def default_trajectory_keys(rep: Report) -> list[str]:
+    """Per dataset, at its highest outlier ratio, the first seed's run of the summary's
+    winner and of L2 on the same adapter (what robustness buys)."""
+    keys = []
+    last = {}
+    for w in tables.winners(rep.cells):
+        if w["winner"] is not None:
+            last[w["dataset"]] = w
+    for ds, w in last.items():
+        method, adapter = [s.strip() for s in w["winner"].split("@")]
+        r = rep.runs
+        inst = r[(r["dataset"] == ds) & (r["ratio"] == w["ratio"]) & r["ok"].astype(bool)]
+        seeds = sorted(s for s in inst["seed"] if s is not None) or [None]
+        inst = inst[inst["seed"].map(lambda s: s == seeds[0])]
+        for m in dict.fromkeys([method, "l2"]):
+            hit = inst[(inst["method"] == m) & (inst["adapter"] == adapter)]
+            if len(hit):
+                keys.append(hit["key"].iloc[0])
+    return keys
+
+
+def trajectory_figure(store, key: str, out_dir: Path):
+    """``(dataset, png, caption)`` of one run's overlay, or None without its trajectory."""
+    import numpy as np
+
+    from ..io.trajectory import read_tum
+    from . import plots
+
+    entry = store.entry(key)
+    rec = entry.record
+    folder = store.artifact_dir(entry.key)
+    if "trajectory.tum" not in entry.artifact_names:
+        return None
+    stamps, poses = read_tum(folder / "trajectory.tum")
+    weights = None
+    if "weights.csv" in entry.artifact_names:
+        weights = pd.read_csv(folder / "weights.csv")
+    ref_xyz, ids = _reference_positions(rec)
+    order = np.argsort(stamps)
+    stamps, est = stamps[order].astype(int), poses[order, :3]
+    if ids is None or ref_xyz is None or not np.array_equal(np.asarray(ids, dtype=int), stamps):
+        ref_xyz = None     # the trajectory's vertices are not the rebuilt graph's
+    o = rec.spec.get("outliers") or {}
+    title = (f"{rec.dataset}: {rec.method} @ {rec.adapter}, outliers {o.get('ratio', 0)} "
+             f"seed {o.get('seed', '-')} ({rec.status}, ATE {tables.fmt(rec.ate_trans_m)} m) "
+             f"run {entry.key[:12]}")
+    paths = plots.trajectory_overlay(est, ref_xyz, stamps, weights, out_dir,
+                                     f"traj-{entry.key[:12]}", title, rec.dim)
+    caption = (title + ": reference (black) vs estimate (blue, aligned); loop closures "
+               "accepted grey, rejected red, accepted outliers (false accepts) thick purple"
+               + ("; 3D: x-y and x-z projections" if rec.dim == 3 else ""))
+    return rec.dataset, paths[0], caption
+
+
+def _reference_positions(rec):
+    """The reference's positions and the graph's vertex ids, rebuilt from the spec (the
+    sweep does not store the reference; L2 optima come from the reference cache)."""
+    from .. import api, lie
+    from .. import reference as reference_mod
+
+    try:
+        spec = api.RunSpec.from_dict(rec.spec)
+        inst = api.build_instance(spec)
+        ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean,
+                                    inst.source_dataset)
+    except Exception:   # a dataset no longer on this machine: draw the estimate alone
+        return None, None
+    if ref.poses is None:
+        return None, inst.graph.ids
+    return lie.translations(rec.dim, ref.poses), inst.graph.ids
+
+
+# ------------------------------------------------------------------------------ writing
+def _intro(rep: Report) -> list[str]:
+    n = len(rep.runs)
+    failed = int((~rep.runs["ok"].astype(bool) & (rep.runs["status"] != "unsupported")).sum())
+    unsup = int((rep.runs["status"] == "unsupported").sum())
+    lines = [f"Store {rep.store_path}, sweep {rep.sweep or '(all runs)'}: {n} runs "
+             f"({failed} failed, {unsup} unsupported) on {len(rep.datasets)} dataset(s).",
+             rep.rule.text() + "."]
+    if rep.filters:
+        lines.append("Filters: " + "; ".join(f"{k} in {v}" for k, v in rep.filters.items()))
+    return lines
+
+
+def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
+          trajectories: Sequence[str] = (), store=None) -> list[Path]:
+    """Render ``rep`` into ``out_dir``: ``report.md`` / ``report.tex`` / ``report.html``
+    (self-contained) or ``cells.csv`` + ``runs.csv``; figures under ``figures/``.
+    Returns the main files written."""
+    from . import render
+
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format {fmt}: one of {', '.join(FORMATS)}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if fmt == "csv":
+        cells_p, runs_p = out_dir / "cells.csv", out_dir / "runs.csv"
+        rep.cells.to_csv(cells_p, index=False)
+        rep.runs.to_csv(runs_p, index=False)
+        return [cells_p, runs_p]
+    figs = figures(rep, out_dir / "figures", trajectories, store) if plots else {}
+    extra = [rep.comparison] if rep.comparison is not None else []
+    if fmt == "html":
+        from . import html as html_mod
+
+        sections = [(ds, rep.tables[ds], figs.get(ds, [])) for ds in rep.datasets]
+        p = out_dir / "report.html"
+        p.write_text(html_mod.page(rep.title, _intro(rep), rep.summary, sections, extra),
+                     encoding="utf-8")
+        return [p]
+    if fmt == "md":
+        parts = [f"# {rep.title}", ""] + [line + "  " for line in _intro(rep)] + [""]
+        parts.append(render.markdown(rep.summary))
+        parts += [render.markdown(t) for t in extra]
+        for ds in rep.datasets:
+            parts.append(f"## {ds}\n")
+            parts += [f"![{cap}](figures/{png.name})\n" for png, cap in figs.get(ds, [])]
+            parts += [render.markdown(t) for t in rep.tables[ds]]
+        p = out_dir / "report.md"
+        p.write_text("\n".join(parts), encoding="utf-8")
+        return [p]
+    body = [r"% rbench report: \usepackage{booktabs,graphicx}", ""]
+    body.append(render.latex(rep.summary))
+    body += [render.latex(t) for t in extra]
+    for ds in rep.datasets:
+        for png, cap in figs.get(ds, []):
+            body.append("\\begin{figure}[htbp]\\centering\n\\includegraphics[width=.7\\linewidth]"
+                        f"{{figures/{png.name}}}\n"
+                        f"\\caption{{{render.latex_escape(cap)}}}\n\\end{{figure}}\n")
+        body += [render.latex(t) for t in rep.tables[ds]]
+    p = out_dir / "report.tex"
+    p.write_text("\n".join(body), encoding="utf-8")
+    return [p]
+
+
+def default_output(store_path: Path, sweep: str | None) -> Path:
+    """``<store dir>/report/<sweep or all>``."""
+    return Path(store_path).parent / "report" / (sweep or "all")
+
+
+__all__ = ["FORMATS", "Report", "SuccessRule", "build", "default_output", "figures",
+           "latest_sweep", "write"]

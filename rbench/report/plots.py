@@ -1,0 +1,206 @@
+"""Report figures (matplotlib, Agg backend), each written as PNG and SVG.
+
+Colours: Okabe & Ito's colour-blind-safe palette, one colour per *method* fixed for the
+whole report (:func:`method_colors`: sorted method names, so the same method has the same
+colour in every figure and every report of the same methods); adapters differ by line
+style and marker.  A cell with failed runs gets a hollow marker on the x axis with the
+failure count; a band is the inter-quartile range over seeds.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+OKABE_ITO = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442",
+             "#000000"]
+ADAPTER_STYLES = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1)), "v")]
+REJECTED = "#D55E00"      # vermillion: rejected loop closures
+FALSE_ACCEPT = "#CC79A7"  # reddish purple, thick: outliers the method accepted
+ACCEPTED = "#9a9a9a"      # grey: accepted loop closures
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def method_colors(methods: Sequence[str]) -> dict[str, str]:
+    return {m: OKABE_ITO[i % len(OKABE_ITO)] for i, m in enumerate(sorted(set(methods)))}
+
+
+def adapter_styles(adapters: Sequence[str]) -> dict[str, tuple]:
+    return {a: ADAPTER_STYLES[i % len(ADAPTER_STYLES)]
+            for i, a in enumerate(sorted(set(adapters)))}
+
+
+def save(fig, out_dir: Path, stem: str) -> list[Path]:
+    """``stem.png`` (120 dpi) and ``stem.svg`` in ``out_dir``; closes the figure."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "svg"):
+        p = out_dir / f"{stem}.{ext}"
+        fig.savefig(p, dpi=120, bbox_inches="tight", metadata={"Date": None} if ext == "svg"
+                    else None)
+        paths.append(p)
+    _plt().close(fig)
+    return paths
+
+
+def _x(ratios) -> list[float]:
+    return [100.0 * r for r in ratios]
+
+
+def _failure_markers(ax, xs, cells_, color, marker, y):
+    for x, c in zip(xs, cells_):
+        if c["failed"]:
+            ax.plot([x], [y], marker=marker, markerfacecolor="none", color=color,
+                    markersize=9, linestyle="none", clip_on=False)
+            ax.annotate(f"{c['failed']}✗", (x, y), textcoords="offset points", xytext=(4, 4),
+                        fontsize=7, color=color)
+
+
+def metric_vs_ratio(cell_df: pd.DataFrame, dataset: str, column: str, ylabel: str,
+                    out_dir: Path, stem: str, colors: dict, styles: dict, log: bool = False,
+                    band: tuple[str, str] | None = None, methods: Sequence[str] | None = None,
+                    title: str | None = None, ylim=None) -> list[Path]:
+    """One line per method x adapter of ``column`` against the outlier ratio."""
+    plt = _plt()
+    d = cell_df[cell_df["dataset"] == dataset]
+    if methods is not None:
+        d = d[d["method"].isin(methods)]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fail_y = None
+    if log:
+        vals = [v for v in d[column] if v is not None and v > 0]
+        fail_y = min(vals) / 2 if vals else 1e-3
+    elif ylim is not None:
+        fail_y = ylim[0]
+    for (m, a), g in d.groupby(["method", "adapter"], sort=True):
+        g = g.sort_values("ratio")
+        ls, mk = styles[a]
+        col = colors[m]
+        recs = g.to_dict("records")
+        xs = _x(g["ratio"])
+        ys = [np.nan if c[column] is None else float(c[column]) for c in recs]
+        if log:
+            ys = [y if y > 0 else np.nan for y in ys]
+        ax.plot(xs, ys, linestyle=ls, marker=mk, color=col, label=f"{m} @ {a}", markersize=5)
+        if band is not None:
+            lo = [np.nan if c[band[0]] is None else float(c[band[0]]) for c in recs]
+            hi = [np.nan if c[band[1]] is None else float(c[band[1]]) for c in recs]
+            ax.fill_between(xs, lo, hi, color=col, alpha=0.15, linewidth=0)
+        _failure_markers(ax, xs, recs, col, mk, fail_y if fail_y is not None else 0.0)
+    if log:
+        ax.set_yscale("log")
+    if ylim is not None:
+        ax.set_ylim(*ylim)
+    ax.set_xlabel("outlier ratio (% of loop closures)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title or f"{dataset}: {ylabel}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="best")
+    return save(fig, out_dir, stem)
+
+
+def crosslib_panel(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: str,
+                   colors: dict, styles: dict) -> list[Path]:
+    """Same method, every adapter: one panel per method (median ATE, log y)."""
+    plt = _plt()
+    d = cell_df[cell_df["dataset"] == dataset]
+    methods = sorted(set(d["method"]))
+    n = len(methods)
+    cols = min(n, 3)
+    rows_ = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows_, cols, figsize=(4.2 * cols, 3.2 * rows_), squeeze=False,
+                             sharex=True)
+    for ax, m in zip(axes.flat, methods):
+        g = d[d["method"] == m]
+        for a, ga in g.groupby("adapter", sort=True):
+            ga = ga.sort_values("ratio")
+            ls, mk = styles[a]
+            ys = [np.nan if v is None or v <= 0 else float(v) for v in ga["ate_median_m"]]
+            ax.plot(_x(ga["ratio"]), ys, linestyle=ls, marker=mk, color=colors[m], label=a)
+            if (ga["unsupported"] > 0).any() and ga["finished"].sum() == 0:
+                ax.text(0.5, 0.5, f"{a}: unsupported", transform=ax.transAxes, ha="center",
+                        fontsize=8)
+        ax.set_yscale("log")
+        ax.set_title(m, fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    fig.supxlabel("outlier ratio (%)")
+    fig.supylabel("median ATE (m)")
+    fig.suptitle(f"{dataset}: each method through every adapter")
+    return save(fig, out_dir, stem)
+
+
+# ------------------------------------------------------------------------------ trajectories
+def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """``src`` rigidly aligned onto ``dst`` (positions, no scale)."""
+    ms, md = src.mean(0), dst.mean(0)
+    S = (dst - md).T @ (src - ms)
+    U, _, Vt = np.linalg.svd(S)
+    D = np.eye(src.shape[1])
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[-1, -1] = -1.0
+    R = U @ D @ Vt
+    return (src - ms) @ R.T + md
+
+
+def trajectory_overlay(est_xyz: np.ndarray, ref_xyz: np.ndarray | None, ids: np.ndarray,
+                       weights: pd.DataFrame | None, out_dir: Path, stem: str,
+                       title: str, dim: int) -> list[Path]:
+    """Reference vs estimate (aligned onto the reference), loop closures drawn between the
+    estimate's poses: accepted grey, rejected red, accepted outliers (false accepts)
+    thick purple.  3D is shown as its x-y projection next to x-z."""
+    plt = _plt()
+    est = est_xyz[:, :dim]
+    if ref_xyz is not None:
+        est = _kabsch(est, ref_xyz[:, :dim])
+    views = [(0, 1)] if dim == 2 else [(0, 1), (0, 2)]
+    fig, axes = plt.subplots(1, len(views), figsize=(6.0 * len(views), 5.4), squeeze=False)
+    index = {int(v): i for i, v in enumerate(ids)}
+    counts = {"accepted": 0, "rejected": 0, "false accept": 0}
+    for ax, (i, j) in zip(axes.flat, views):
+        if weights is not None and len(weights):
+            lc = weights[weights["kind"].astype(str).str.startswith("loop")]
+            segs = {"accepted": [], "rejected": [], "false accept": []}
+            for r in lc.to_dict("records"):
+                a, b = index.get(int(r["from_id"])), index.get(int(r["to_id"]))
+                if a is None or b is None:
+                    continue
+                w = r["weight"]
+                accepted = w is None or (isinstance(w, float) and math.isnan(w)) or w >= 0.5
+                outlier = str(r["is_outlier"]).strip().lower() in ("1", "true")
+                cls = ("false accept" if outlier else "accepted") if accepted else "rejected"
+                segs[cls].append([(est[a, i], est[a, j]), (est[b, i], est[b, j])])
+            from matplotlib.collections import LineCollection
+
+            style = {"accepted": (ACCEPTED, 0.5, 0.5), "rejected": (REJECTED, 0.6, 0.45),
+                     "false accept": (FALSE_ACCEPT, 1.6, 0.9)}
+            for cls, s in segs.items():
+                if s:
+                    c, lw, al = style[cls]
+                    ax.add_collection(LineCollection(s, colors=c, linewidths=lw, alpha=al,
+                                                     zorder=1, label=f"{cls} ({len(s)})"))
+                counts[cls] = len(s)
+        if ref_xyz is not None:
+            ax.plot(ref_xyz[:, i], ref_xyz[:, j], color="#000000", lw=1.0, label="reference",
+                    zorder=2)
+        ax.plot(est[:, i], est[:, j], color="#0072B2", lw=1.0, label="estimate", zorder=3)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.autoscale_view()
+        ax.set_xlabel("xyz"[i] + " (m)")
+        ax.set_ylabel("xyz"[j] + " (m)")
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(title, fontsize=9)
+    return save(fig, out_dir, stem)

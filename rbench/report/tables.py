@@ -1,0 +1,371 @@
+"""From stored runs to report tables (pandas).
+
+:func:`runs_frame` flattens records into one row per run (dataset, method, adapter, outlier
+ratio, seed, status, ATE, detection, time, success); :func:`cells` aggregates them per
+dataset x method x adapter x ratio with :mod:`.stats`; :func:`dataset_tables` lays the cells
+out as :class:`Table` objects (rows method x adapter, columns ratio) that
+:mod:`.render` writes as Markdown, LaTeX or HTML.
+
+Rules: a run whose status is not ``converged``/``max-iterations`` is a failure -- counted in
+its cell ("1/4 failed: timeout"), never in a median; ``unsupported`` rows show as
+"unsupported"; an ATE that is null (no reference) is "n/a", never 0; a row with a run whose
+reference was flagged unsound (``reference_ok`` false) is marked with a dagger.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import Counter
+from typing import Any, Iterable, Sequence
+
+import pandas as pd
+
+from ..errors import ConfigError
+from . import stats
+
+OK_STATUSES = ("converged", "max-iterations")
+UNSUPPORTED = "unsupported"
+FILTER_KEYS = ("dataset", "method", "adapter", "status", "ratio", "seed", "model")
+UNSOUND_MARK = "†"
+UNSOUND_NOTE = (f"{UNSOUND_MARK} at least one run of the row has a reference flagged unsound "
+                "(reference_ok = false): its ATE may be measured against a wrong trajectory.")
+
+
+# ------------------------------------------------------------------------------ runs
+def _ratio(rec) -> float:
+    o = (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
+    if not o:
+        return 0.0
+    if o.get("ratio") is not None:
+        return float(o["ratio"])
+    if rec.outliers is not None and rec.loop_closures:
+        return round(rec.outliers / rec.loop_closures, 4)
+    return float("nan")
+
+
+def _outlier_field(rec, name):
+    o = (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
+    return None if not o else o.get(name)
+
+
+def runs_frame(entries: Iterable) -> pd.DataFrame:
+    """One row per stored run (``Store.entries`` items or ``(key, RunRecord)`` pairs)."""
+    rows = []
+    for e in entries:
+        key, rec = (e.key, e.record) if hasattr(e, "record") else e
+        rows.append({
+            "key": key, "dataset": rec.dataset, "method": rec.method, "adapter": rec.adapter,
+            "ratio": _ratio(rec), "seed": _outlier_field(rec, "seed"),
+            "model": _outlier_field(rec, "model") or "clean",
+            "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
+            "reference": rec.reference, "reference_ok": rec.reference_ok,
+            "precision": rec.precision, "recall": rec.recall, "f1": rec.f1,
+            "solver_time_s": rec.solver_time_s, "iterations": rec.iterations,
+            "dim": rec.dim,
+        })
+    cols = ["key", "dataset", "method", "adapter", "ratio", "seed", "model", "status", "ok",
+            "ate_m", "reference", "reference_ok", "precision", "recall", "f1",
+            "solver_time_s", "iterations", "dim"]
+    return pd.DataFrame(rows, columns=cols).astype(object)
+
+
+def parse_filters(items: Sequence[str]) -> dict[str, list[str]]:
+    """``["method=huber", "adapter=gtsam", "method=dcs"]`` -> ``{method: [huber, dcs],
+    adapter: [gtsam]}`` (same key: any of; different keys: all of)."""
+    out: dict[str, list[str]] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in FILTER_KEYS or not value.strip():
+            raise ConfigError(f"--filter {item!r}: expected KEY=VALUE with KEY one of "
+                              f"{', '.join(FILTER_KEYS)}")
+        out.setdefault(key, []).append(value.strip())
+    return out
+
+
+def apply_filters(runs: pd.DataFrame, filters: dict[str, list[str]]) -> pd.DataFrame:
+    mask = pd.Series(True, index=runs.index)
+    for key, values in filters.items():
+        if key == "ratio":
+            try:
+                wanted = [float(v) for v in values]
+            except ValueError as exc:
+                raise ConfigError(f"--filter ratio={values}: not a number") from exc
+            col = runs["ratio"].map(lambda r: any(math.isclose(r, w) for w in wanted))
+        else:
+            col = runs[key].map(lambda v: str(v) in values)
+        mask &= col.astype(bool)
+    return runs[mask]
+
+
+# ------------------------------------------------------------------------------ success
+def baselines(runs: pd.DataFrame) -> dict[str, float | None]:
+    """Per dataset, the median ATE of the finished clean-graph (ratio 0) L2 runs (every
+    adapter): the success rule's baseline.  None where the sweep has no such run."""
+    out = {}
+    for ds, g in runs.groupby("dataset", sort=False):
+        clean = g[(g["ratio"] == 0.0) & (g["method"] == "l2") & g["ok"].astype(bool)]
+        out[ds] = stats.median(clean["ate_m"])
+    return out
+
+
+def add_success(runs: pd.DataFrame, rule: stats.SuccessRule,
+                base: dict[str, float | None]) -> pd.DataFrame:
+    runs = runs.copy()
+    bounds = runs["dataset"].map(lambda d: rule.bound(base.get(d)))
+    runs["ate_bound_m"] = bounds
+    runs["success"] = [None if st == UNSUPPORTED else rule.succeeded(bool(ok), ate, b)
+                       for st, ok, ate, b in zip(runs["status"], runs["ok"], runs["ate_m"],
+                                                 bounds)]
+    return runs
+
+
+# ------------------------------------------------------------------------------ cells
+def _med(values):
+    return stats.median(values)
+
+
+def cells(runs: pd.DataFrame) -> pd.DataFrame:
+    """One row per dataset x method x adapter x ratio: run counts by outcome, ATE median /
+    quartiles / bootstrap 95 % CI over the finished runs, success count, detection and
+    time medians.  The tidy table of ``--format csv``."""
+    rows = []
+    for (ds, method, adapter, ratio), g in runs.groupby(
+            ["dataset", "method", "adapter", "ratio"], sort=True):
+        unsupported = int((g["status"] == UNSUPPORTED).sum())
+        g = g[g["status"] != UNSUPPORTED]
+        ok = g[g["ok"].astype(bool)]
+        failures = Counter(s for s in g["status"] if s not in OK_STATUSES)
+        ates = [a for a in ok["ate_m"] if a is not None and not _nan(a)]
+        q = stats.quartiles(ates)
+        ci = stats.bootstrap_median_ci(ates)
+        succ = [s for s in g["success"] if s is not None]
+        rows.append({
+            "dataset": ds, "method": method, "adapter": adapter, "ratio": ratio,
+            "runs": len(g), "finished": len(ok), "failed": sum(failures.values()),
+            "failures": ", ".join(f"{n} {s}" for s, n in sorted(failures.items())),
+            "unsupported": unsupported, "ate_null": len(ok) - len(ates),
+            "ate_median_m": stats.median(ates),
+            "ate_q25_m": None if q is None else q[0], "ate_q75_m": None if q is None else q[1],
+            "ate_iqr_m": stats.iqr(ates),
+            "ate_ci95_lo_m": None if ci is None else ci[0],
+            "ate_ci95_hi_m": None if ci is None else ci[1],
+            "successes": sum(bool(s) for s in succ), "success_of": len(succ),
+            "success_rate": (sum(bool(s) for s in succ) / len(succ)) if succ else None,
+            "precision": _med(ok["precision"]), "recall": _med(ok["recall"]),
+            "f1": _med(ok["f1"]), "solver_time_s": _med(ok["solver_time_s"]),
+            "iterations": _med(ok["iterations"]),
+            "reference": ",".join(sorted({str(r) for r in g["reference"]})),
+            "reference_unsound": bool((g["reference_ok"] == False).any()),  # noqa: E712
+        })
+    return pd.DataFrame(rows).astype(object)
+
+
+def _nan(v) -> bool:
+    return isinstance(v, float) and math.isnan(v)
+
+
+# ------------------------------------------------------------------------------ tables
+@dataclasses.dataclass
+class Table:
+    """A rendered-to-strings table: a title, a header, rows of cells, notes below."""
+
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+    notes: list[str] = dataclasses.field(default_factory=list)
+    anchor: str = ""
+
+
+def fmt(v, spec: str = "{:.3g}", none: str = "–") -> str:
+    if v is None or _nan(v):
+        return none
+    return spec.format(v)
+
+
+def ratio_label(r: float) -> str:
+    return "clean" if r == 0 else f"{100 * r:g} %"
+
+
+def _status_suffix(c) -> str:
+    if not c["failed"]:
+        return ""
+    return f"; {c['failed']}/{c['runs']} failed ({c['failures']})"
+
+
+def _ate_cell(c) -> str:
+    if c["ate_median_m"] is None:
+        if c["finished"] and c["ate_null"] == c["finished"]:
+            text = "n/a (no reference)"
+        else:
+            text = "–"
+    else:
+        text = (f"{fmt(c['ate_median_m'])} [IQR {fmt(c['ate_iqr_m'], '{:.2g}')}; CI "
+                f"{fmt(c['ate_ci95_lo_m'])}–{fmt(c['ate_ci95_hi_m'])}]")
+    return text + _status_suffix(c)
+
+
+def _success_cell(c) -> str:
+    if not c["success_of"]:
+        return "–" + _status_suffix(c)
+    return f"{c['successes']}/{c['success_of']}" + _status_suffix(c)
+
+
+def _detection_cell(c) -> str:
+    if c["precision"] is None and c["recall"] is None and c["f1"] is None:
+        return "–" + _status_suffix(c)
+    return (f"{fmt(c['precision'], '{:.2f}')} / {fmt(c['recall'], '{:.2f}')} / "
+            f"{fmt(c['f1'], '{:.2f}')}" + _status_suffix(c))
+
+
+def _time_cell(c) -> str:
+    return (f"{fmt(c['solver_time_s'], '{:.3g}')} s / {fmt(c['iterations'], '{:.0f}')} it"
+            + _status_suffix(c))
+
+
+METRICS = (
+    ("ate", "ATE (m): median [IQR; bootstrap 95 % CI of the median] over seeds", _ate_cell),
+    ("success", "Success (runs within the ATE bound / runs)", _success_cell),
+    ("detection", "Outlier detection: precision / recall / F1 (medians)", _detection_cell),
+    ("time", "Solver time (median, s) / iterations (median)", _time_cell),
+)
+
+
+def row_label(method: str, adapter: str) -> str:
+    return f"{method} @ {adapter}"
+
+
+def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
+                   bound_m: float | None, baseline_m: float | None) -> list[Table]:
+    """The four tables of one dataset (rows method x adapter, columns ratio), each with
+    the success rule and the dataset's bound under it."""
+    d = cell_df[cell_df["dataset"] == dataset]
+    ratios = sorted(set(d["ratio"]))
+    keys = sorted({(m, a) for m, a in zip(d["method"], d["adapter"])})
+    by = {(c["method"], c["adapter"], c["ratio"]): c for c in d.to_dict("records")}
+    bound_note = (f"{rule.text()}. For {dataset}: clean L2 ATE {fmt(baseline_m, '{:.4g}')} m, "
+                  f"bound {fmt(bound_m, '{:.4g}')} m." if bound_m is not None else
+                  f"{rule.text()}. For {dataset}: no finished clean-graph L2 run, so success "
+                  "is undefined (–).")
+    refs = sorted({r for r in d["reference"] for r in str(r).split(",") if r})
+    notes = [bound_note, "ATE is measured against: " + ", ".join(refs) + ". Failed runs "
+             "(status other than converged / max-iterations) are counted, never in a median."]
+    out = []
+    unsound = any(bool(c["reference_unsound"]) for c in by.values())
+    for name, title, cell in METRICS:
+        rows = []
+        for m, a in keys:
+            cs = [by.get((m, a, r)) for r in ratios]
+            mark = f" {UNSOUND_MARK}" if any(c is not None and c["reference_unsound"]
+                                             for c in cs) else ""
+            row = [row_label(m, a) + mark]
+            for c in cs:
+                if c is None:
+                    row.append("not run")
+                elif c["runs"] == 0 and c["unsupported"]:
+                    row.append(UNSUPPORTED)
+                else:
+                    row.append(cell(c))
+            rows.append(row)
+        out.append(Table(f"{dataset}: {title}", ["method @ adapter"] +
+                         [ratio_label(r) for r in ratios], rows,
+                         notes + ([UNSOUND_NOTE] if unsound else []),
+                         anchor=f"{_slug(dataset)}-{name}"))
+    return out
+
+
+def _slug(s: str) -> str:
+    return "".join(ch if ch.isalnum() else "-" for ch in s).strip("-").lower()
+
+
+# ------------------------------------------------------------------------------ summary
+def winners(cell_df: pd.DataFrame) -> list[dict[str, Any]]:
+    """Per dataset and ratio, the method @ adapter with the highest success rate, ties
+    broken by the lower median ATE (rows without a finished run cannot win)."""
+    out = []
+    for (ds, ratio), g in cell_df.groupby(["dataset", "ratio"], sort=True):
+        cands = [c for c in g.to_dict("records") if c["finished"]]
+        if not cands:
+            out.append({"dataset": ds, "ratio": ratio, "winner": None})
+            continue
+
+        def key(c):
+            sr = c["success_rate"] if c["success_rate"] is not None else -1.0
+            ate = c["ate_median_m"] if c["ate_median_m"] is not None else math.inf
+            return (-sr, ate)
+        best = min(cands, key=key)
+        out.append({"dataset": ds, "ratio": ratio,
+                    "winner": row_label(best["method"], best["adapter"]),
+                    "success": f"{best['successes']}/{best['success_of']}"
+                    if best["success_of"] else "–",
+                    "ate_median_m": best["ate_median_m"]})
+    return out
+
+
+def summary_table(cell_df: pd.DataFrame) -> Table:
+    ws = winners(cell_df)
+    ratios = sorted({w["ratio"] for w in ws})
+    datasets = list(dict.fromkeys(w["dataset"] for w in ws))
+    by = {(w["dataset"], w["ratio"]): w for w in ws}
+    rows = []
+    for ds in datasets:
+        row = [ds]
+        for r in ratios:
+            w = by.get((ds, r))
+            if w is None:
+                row.append("not run")
+            elif w["winner"] is None:
+                row.append("no finished run")
+            else:
+                row.append(f"{w['winner']} ({w['success']}, ATE {fmt(w['ate_median_m'])} m)")
+        rows.append(row)
+    return Table("Summary: best method @ adapter per dataset and outlier ratio",
+                 ["dataset"] + [ratio_label(r) for r in ratios], rows,
+                 ["Best = highest success rate, ties broken by the lower median ATE."],
+                 anchor="summary")
+
+
+# ------------------------------------------------------------------------------ compare
+def parse_side(text: str) -> tuple[str, str | None]:
+    """``huber`` (every adapter, paired within each) or ``huber@gtsam``."""
+    method, _, adapter = text.partition("@")
+    return method.strip(), (adapter.strip() or None)
+
+
+def compare(runs: pd.DataFrame, a: str, b: str) -> tuple[Table, stats.SignTest]:
+    """Paired comparison of A and B on the same instances (dataset, ratio, model, seed,
+    and adapter unless both sides name one): lower ATE wins, a failed run loses to a
+    finished one.  One row per dataset and ratio, a total row, a sign test."""
+    (ma, aa), (mb, ab) = parse_side(a), parse_side(b)
+    if (aa is None) != (ab is None):
+        raise ConfigError(f"--compare {a} {b}: give an adapter on both sides or on neither")
+    inst = ["dataset", "ratio", "model", "seed"] + ([] if aa else ["adapter"])
+
+    def side(m, ad):
+        s = runs[(runs["method"] == m) & (runs["status"] != UNSUPPORTED)]
+        if ad:
+            s = s[s["adapter"] == ad]
+        return {tuple(r[k] for k in inst): (r["ate_m"] if r["ok"] else None)
+                for r in s.to_dict("records")}
+    sa, sb = side(ma, aa), side(mb, ab)
+    common = sorted(set(sa) & set(sb), key=lambda k: tuple(str(x) for x in k))
+    if not common:
+        raise ConfigError(f"--compare {a} {b}: no instance has runs of both")
+    groups: dict[tuple, list] = {}
+    for k in common:
+        groups.setdefault((k[0], k[1]), []).append((sa[k], sb[k]))
+    rows = []
+    for (ds, ratio), pairs in groups.items():
+        t = stats.sign_test(pairs)
+        rows.append([ds, ratio_label(ratio), str(t.wins), str(t.losses), str(t.ties),
+                     fmt(t.p_value)])
+    total = stats.sign_test([(sa[k], sb[k]) for k in common])
+    rows.append(["all", "all", str(total.wins), str(total.losses), str(total.ties),
+                 fmt(total.p_value)])
+    return Table(f"Paired comparison: {a} vs {b}",
+                 ["dataset", "ratio", f"{a} wins", f"{b} wins", "ties", "sign test p"], rows,
+                 ["Same instances (dataset, ratio, outlier model and seed"
+                  + ("" if aa else ", adapter") + "); lower ATE wins, a failed run loses to a "
+                  "finished one; ties are left out of the two-sided sign test "
+                  "(scipy.stats.binomtest, p = 1/2).", total.text(a, b)],
+                 anchor="compare"), total
