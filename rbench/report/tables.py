@@ -66,7 +66,7 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
     cols = ["key", "dataset", "method", "adapter", "ratio", "seed", "model", "status", "ok",
             "ate_m", "reference", "reference_ok", "precision", "recall", "f1",
             "solver_time_s", "iterations", "dim"]
-    return pd.DataFrame(rows, columns=cols).astype(object)
+    return pd.DataFrame(rows, columns=cols, dtype=object)
 
 
 def parse_filters(items: Sequence[str]) -> dict[str, list[str]]:
@@ -158,7 +158,7 @@ def cells(runs: pd.DataFrame) -> pd.DataFrame:
             "reference": ",".join(sorted({str(r) for r in g["reference"]})),
             "reference_unsound": bool((g["reference_ok"] == False).any()),  # noqa: E712
         })
-    return pd.DataFrame(rows).astype(object)
+    return pd.DataFrame(rows, dtype=object)
 
 
 def _nan(v) -> bool:

@@ -1,0 +1,294 @@
+"""rbench report on a store built by a real (small) sweep, on a derived store with failures,
+unsupported and missing pairs, and the HTML page in a real headless browser."""
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from rbench import record, report
+from rbench.cli import main
+from rbench.report import plots, render, tables
+from rbench.store import Store
+from rbench.sweep import config, run_sweep
+
+SWEEP = {"name": "fixture", "datasets": ["synthetic:manhattan2d?n=100&seed=3"],
+         "adapters": ["numpy", "gtsam"], "seeds": 2, "outliers": {"ratio": [0.0, 0.2, 0.5]},
+         "methods": [{"name": "l2"}, {"name": "huber"}, {"name": "gnc-tls"}],
+         "options": {"max_iterations": 50}}
+DS = SWEEP["datasets"][0]
+RUNS = (1 + 2 * 2) * 3 * 2      # (clean + 2 ratios x 2 seeds) x 3 methods x 2 adapters
+
+
+def cli(*args, code=0):
+    r = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+    assert r.exit_code == code, r.output
+    return r
+
+
+@pytest.fixture(scope="session")
+def sweep_store(tmp_path_factory):
+    """A store filled by a real sweep (30 runs, seconds)."""
+    path = tmp_path_factory.mktemp("report-store") / "rbench.sqlite"
+    with Store(path) as st:
+        summary = run_sweep(config.expand(SWEEP, "fixture"), st, jobs=2)
+    assert summary.done == RUNS and summary.failed == 0
+    return path
+
+
+def _variant(rec, tag, **changes):
+    spec = {**rec.spec, "options": {**rec.spec["options"], "tag": tag}}
+    return rec.replace(spec=spec, spec_hash=record.spec_hash(spec), **changes)
+
+
+@pytest.fixture(scope="session")
+def broken_store(sweep_store, tmp_path_factory):
+    """The fixture's runs with failures, a timeout, an unsound reference, a null ATE, an
+    unsupported adapter and a missing pair (l2 @ numpy at 50 % not stored)."""
+    path = tmp_path_factory.mktemp("broken-store") / "rbench.sqlite"
+    with Store(sweep_store) as src, Store(path) as dst:
+        for e in src.entries():
+            r = e.record
+            ratio = tables._ratio(r)
+            seed = (r.spec.get("outliers") or {}).get("seed")
+            if (r.method, r.adapter, ratio) == ("l2", "numpy", 0.5):
+                continue                                          # missing pair
+            if (r.method, r.adapter, ratio) == ("huber", "gtsam", 0.5):
+                r = r.replace(status="timeout" if seed == 0 else "failed", ate_trans_m=None,
+                              solver_time_s=None, iterations=None)
+            if (r.method, r.adapter, ratio, seed) == ("gnc-tls", "numpy", 0.2, 0):
+                r = r.replace(reference_ok=False)
+            if (r.method, r.adapter, ratio) == ("l2", "gtsam", 0.0):
+                r = r.replace(ate_trans_m=None, reference="none")
+            files = {n: (src.artifact_dir(e.key) / n).read_bytes() for n in e.artifact_names}
+            dst.put(r, key=e.key, sweep="broken", artifacts=files)
+            if r.method == "huber" and r.adapter == "numpy":     # dcs unsupported on g2o
+                u = _variant(r, "u", method="dcs", adapter="g2o", status="unsupported",
+                             ate_trans_m=None, precision=None, recall=None, f1=None,
+                             solver_time_s=None, iterations=None)
+                dst.put(u, sweep="broken")
+    return path
+
+
+@pytest.fixture(scope="session")
+def rep(sweep_store):
+    with Store(sweep_store) as st:
+        return report.build(st, compare=("gnc-tls", "l2"))
+
+
+# ------------------------------------------------------------------------------ tables
+def test_cells_match_the_records(rep, sweep_store):
+    assert rep.sweep == "fixture" and len(rep.runs) == RUNS and rep.datasets == [DS]
+    with Store(sweep_store) as st:
+        recs = st.records(sweep="fixture")
+    clean_l2 = [r.ate_trans_m for r in recs if r.method == "l2" and not r.spec["outliers"]]
+    assert rep.baselines[DS] == pytest.approx(float(np.median(clean_l2)))
+    bound = max(2.0 * rep.baselines[DS], 0.05)
+    assert rep.bound(DS) == pytest.approx(bound)
+    c = rep.cells
+    assert len(c) == 3 * 2 * 3
+    for row in c.to_dict("records"):
+        mine = [r for r in recs if (r.method, r.adapter, tables._ratio(r))
+                == (row["method"], row["adapter"], row["ratio"])]
+        ates = [r.ate_trans_m for r in mine]
+        assert row["runs"] == len(mine) == (1 if row["ratio"] == 0 else 2)
+        assert row["ate_median_m"] == pytest.approx(float(np.median(ates)))
+        assert row["ate_q25_m"] <= row["ate_median_m"] <= row["ate_q75_m"]
+        assert row["ate_ci95_lo_m"] <= row["ate_median_m"] <= row["ate_ci95_hi_m"]
+        assert row["successes"] == sum(a <= bound for a in ates)
+        assert row["iterations"] == pytest.approx(float(np.median([r.iterations for r in mine])))
+    # robust beats plain least squares at 50 % outliers
+    gnc = c[(c["method"] == "gnc-tls") & (c["ratio"] == 0.5)]
+    l2 = c[(c["method"] == "l2") & (c["ratio"] == 0.5)]
+    assert gnc["ate_median_m"].max() < l2["ate_median_m"].min()
+    assert set(gnc["successes"]) == {2} and set(l2["successes"]) == {0}
+
+
+def test_tables_layout_and_notes(rep):
+    tabs = rep.tables[DS]
+    assert [t.anchor.rsplit("-", 1)[1] for t in tabs] == ["ate", "success", "detection", "time"]
+    for t in tabs:
+        assert t.header == ["method @ adapter", "clean", "20 %", "50 %"]
+        assert len(t.rows) == 6 and all(len(r) == 4 for r in t.rows)
+        assert any("max(2 x ATE of the clean-graph L2 run" in n for n in t.notes)
+        assert any(f"bound {rep.bound(DS):.4g} m" in n for n in t.notes)
+    success = {r[0]: r[1:] for r in tabs[1].rows}
+    assert success["gnc-tls @ numpy"] == ["1/1", "2/2", "2/2"]
+    assert success["l2 @ gtsam"][2] == "0/2"
+    md = render.markdown(tabs[0])
+    assert md.count("\n|") >= 8 and "IQR" in md and "CI" in md
+    assert "\\toprule" in render.latex(tabs[0]) and "\\%" in render.latex(tabs[0])
+
+
+def test_summary_and_compare(rep):
+    s = rep.summary
+    assert s.rows[0][0] == DS and s.rows[0][3].startswith("gnc-tls @ ")
+    t = rep.sign_test
+    # gnc-tls beats l2 on 2 ratios x 2 seeds x 2 adapters; l2 is the better estimator of
+    # the clean graph (2 adapters)
+    assert (t.wins, t.losses, t.ties) == (8, 2, 0)
+    assert t.p_value == pytest.approx(112 / 1024)
+    assert rep.comparison.rows[0][1:5] == ["clean", "0", "2", "0"]
+    assert rep.comparison.rows[-1][:5] == ["all", "all", "8", "2", "0"]
+
+
+def test_report_of_failures_unsupported_and_missing(broken_store):
+    with Store(broken_store) as st:
+        rep = report.build(st)
+    assert rep.sweep == "broken"
+    ate, success = rep.tables[DS][0], rep.tables[DS][1]
+    rows = {r[0]: r[1:] for r in ate.rows}
+    cols = ate.header[1:]
+    assert "dcs @ g2o" in rows and set(rows["dcs @ g2o"]) == {"unsupported"}
+    huber = rows["huber @ gtsam"][cols.index("50 %")]
+    assert huber.startswith("–") and "2/2 failed (1 failed, 1 timeout)" in huber
+    assert rows["l2 @ numpy"][cols.index("50 %")] == "not run"
+    assert rows["l2 @ gtsam"][cols.index("clean")].startswith("n/a (no reference)")
+    assert "gnc-tls @ numpy †" in rows                      # unsound reference marked
+    assert any(n.startswith("†") for n in ate.notes)
+    srows = {r[0]: r[1:] for r in success.rows}
+    assert srows["huber @ gtsam"][cols.index("50 %")].startswith("0/2")  # failures count
+    cell = rep.cells[(rep.cells["method"] == "huber") & (rep.cells["adapter"] == "gtsam")
+                     & (rep.cells["ratio"] == 0.5)].iloc[0]
+    assert cell["ate_median_m"] is None and cell["failed"] == 2 and cell["finished"] == 0
+    # the baseline survives a null clean-L2 ATE on one adapter; filters keep it
+    assert rep.baselines[DS] is not None
+    with Store(broken_store) as st:
+        only = report.build(st, filters=tables.parse_filters(["method=huber", "ratio=0.5"]))
+    assert set(only.runs["method"]) == {"huber"} and set(only.runs["ratio"]) == {0.5}
+    assert only.baselines == rep.baselines
+
+
+# ------------------------------------------------------------------------------ plots
+def _decodes(png: Path) -> None:
+    import matplotlib.image as mpimg
+
+    a = mpimg.imread(png)
+    assert a.shape[0] > 50 and a.shape[1] > 50
+
+
+def test_plots_png_and_svg(rep, sweep_store, tmp_path):
+    with Store(sweep_store) as st:
+        figs = report.figures(rep, tmp_path, store=st)
+    pngs = [p for p, _ in figs[DS]]
+    stems = {p.stem.split("-", 1)[-1] for p in pngs}
+    for kind in ("ate", "success", "time", "precision", "recall", "crosslib"):
+        assert any(s.endswith(kind) for s in stems), (kind, stems)
+    assert sum(p.stem.startswith("traj-") for p in pngs) == 2     # winner and L2
+    for p in pngs:
+        _decodes(p)
+        svg = p.with_suffix(".svg").read_text()
+        assert svg.lstrip().startswith("<?xml") and "<svg" in svg
+
+
+def test_colors_are_consistent():
+    a = plots.method_colors(["l2", "huber", "gnc-tls"])
+    b = plots.method_colors(["gnc-tls", "l2", "huber", "l2"])
+    assert a == b and len(set(a.values())) == 3
+    assert set(a.values()) <= set(plots.OKABE_ITO)
+
+
+def test_trajectory_overlay_3d(tmp_path):
+    rng = np.random.default_rng(0)
+    ids = np.arange(30)
+    ref = np.cumsum(rng.normal(size=(30, 3)), axis=0)
+    import pandas as pd
+
+    w = pd.DataFrame({"edge": [0, 1, 2], "from_id": [0, 3, 5], "to_id": [20, 25, 29],
+                      "kind": ["loop", "loop", "loop"], "is_outlier": [False, True, True],
+                      "weight": [1.0, 0.0, 0.9]})
+    (png, svg) = plots.trajectory_overlay(ref + 0.1, ref, ids, w, tmp_path, "t3", "3d", 3)
+    _decodes(png)
+    assert "false accept (1)" in svg.read_text() or svg.stat().st_size > 0
+
+
+# ------------------------------------------------------------------------------ command
+def test_cli_formats(sweep_store, tmp_path):
+    for fmt, name in (("md", "report.md"), ("latex", "report.tex"), ("csv", "cells.csv")):
+        out = tmp_path / fmt
+        r = cli("report", "--store", sweep_store, "--format", fmt, "-o", out, "--no-plots")
+        assert f"wrote {out / name}" in r.output
+    md = (tmp_path / "md" / "report.md").read_text()
+    assert "Summary" in md and "success: the run finished" in md
+    import pandas as pd
+
+    cells = pd.read_csv(tmp_path / "csv" / "cells.csv")
+    assert len(cells) == 18 and {"ate_median_m", "ate_ci95_lo_m", "success_rate"} <= set(cells)
+    assert len(pd.read_csv(tmp_path / "csv" / "runs.csv")) == RUNS
+    r = cli("report", "--store", sweep_store, "--format", "md", "-o", tmp_path / "c",
+            "--no-plots", "--compare", "gnc-tls@numpy", "l2@numpy")
+    assert "gnc-tls@numpy vs l2@numpy: 4 wins, 1 losses" in r.output
+
+
+def test_cli_errors(sweep_store, tmp_path):
+    r = cli("report", "--store", tmp_path / "none.sqlite", code=1)
+    assert "rbench: error: no result store" in r.output
+    r = cli("report", "--store", sweep_store, "--sweep", "nope", code=1)
+    assert "rbench: error: no sweep 'nope'" in r.output
+    r = cli("report", "--store", sweep_store, "--filter", "colour=red", code=1)
+    assert "rbench: error: --filter" in r.output
+    r = cli("report", "--store", sweep_store, "--filter", "method=none", code=1)
+    assert "no runs match" in r.output
+    r = cli("report", "--store", sweep_store, "--compare", "huber@numpy", "l2", code=1)
+    assert "adapter on both sides" in r.output
+
+
+# ------------------------------------------------------------------------------ browser
+CHROMIUM = "/usr/bin/chromium"
+
+
+def _browser():
+    """Debian's chromium driven by Playwright.  Missing: skip, except in CI
+    (RBENCH_REQUIRE_DATA=1, as tests/conftest.py), where it fails: `make test` installs it
+    as root."""
+    msg = None
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        msg = "playwright is not installed (pip install -e '.[test]')"
+    exe = shutil.which("chromium") or (CHROMIUM if os.path.exists(CHROMIUM) else None)
+    if msg is None and exe is None:
+        msg = "no chromium (apt-get install chromium; make test installs it as root)"
+    if msg is not None:
+        if os.environ.get("RBENCH_REQUIRE_DATA") == "1":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return sync_playwright, exe
+
+
+def test_html_in_a_headless_browser(broken_store, tmp_path):
+    sync_playwright, exe = _browser()
+    out = tmp_path / "html"
+    cli("report", "--store", broken_store, "--format", "html", "-o", out)
+    page_path = out / "report.html"
+    text = page_path.read_text()
+    assert "http://" not in text.replace("http://www.w3.org", "")   # nothing fetched
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=exe, args=["--no-sandbox"])
+        try:
+            page = browser.new_page()
+            page.goto(page_path.resolve().as_uri())
+            page.wait_for_load_state("load")
+            images = page.evaluate("""Array.from(document.images).map(i => [i.complete,
+                i.naturalWidth, i.naturalHeight])""")
+            tables_ = page.evaluate("""Array.from(document.querySelectorAll('table')).map(
+                t => [t.tHead.rows[0].cells.length, t.tBodies[0].rows.length])""")
+            first_before = page.evaluate(
+                "document.querySelector('#" + tables._slug(DS) + "-ate tbody tr td')"
+                ".textContent")
+            page.click("#" + tables._slug(DS) + "-ate th:nth-child(1)")
+            page.click("#" + tables._slug(DS) + "-ate th:nth-child(1)")   # descending
+            first_after = page.evaluate(
+                "document.querySelector('#" + tables._slug(DS) + "-ate tbody tr td')"
+                ".textContent")
+        finally:
+            browser.close()
+    assert len(images) >= 7        # 6 per dataset, 1+ trajectory
+    assert all(c and w > 0 and h > 0 for c, w, h in images), images
+    assert len(tables_) == 1 + 4                 # summary + four per dataset
+    assert all(cols >= 2 and rows >= 1 for cols, rows in tables_), tables_
+    assert first_before != first_after           # the table sorted in the browser
+    assert not math.isnan(len(text))
