@@ -17,7 +17,7 @@ CERES_BUILD := build/ceres
 RBENCH_DATA_PATH ?= $(abspath ../shared/datasets)
 export RBENCH_DATA_PATH
 
-.PHONY: setup demo test test-fast bench clean ceres sweep-quick sweep-paper sweep-crosslib
+.PHONY: setup demo test test-fast bench clean ceres sweep-quick sweep-paper sweep-crosslib report browser
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -52,6 +52,24 @@ sweep-paper: $(STAMP) ceres   ## the classic comparison (hours; needs the public
 sweep-crosslib: $(STAMP) ceres   ## one kernel through every adapter (needs the public datasets)
 	$(VENV)/bin/rbench sweep crosslib --jobs $(JOBS)
 
+# Reports (README "Reports"): the latest sweep of results/rbench.sqlite as one HTML page,
+# results/report/<sweep>/report.html (`make sweep-quick report`: the first look).
+report: $(STAMP)         ## render the latest sweep (tables, figures, one self-contained HTML page)
+	$(VENV)/bin/rbench report --format html
+
+# Debian's chromium for the HTML report's browser test (driven by Playwright, whose own
+# browser download is not used): installed when missing, as root only.  Without it and not
+# root the test skips (fails with RBENCH_REQUIRE_DATA=1, as in CI).
+browser:         ## install chromium for tests/test_report.py (as root, when missing)
+	@if ! dpkg -s chromium >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    export DEBIAN_FRONTEND=noninteractive; \
+	    apt-get update -q && apt-get install -y -q --no-install-recommends chromium; \
+	  else \
+	    echo "warning: the HTML report test needs chromium (not root, not installing): apt-get install chromium" >&2; \
+	  fi; \
+	fi
+
 # The Ceres helper: its build dependencies are installed when missing (as root only), then
 # CMake builds $(CERES_BUILD)/rbench_ceres.  Without the packages and not root it warns and
 # builds nothing; the Ceres tests then skip (fail with RBENCH_REQUIRE_CERES=1, as in CI).
@@ -68,7 +86,7 @@ ceres:           ## build the Ceres helper into build/ceres (installs libceres-d
 	cmake -S $(CERES_SRC) -B $(CERES_BUILD) -DCMAKE_BUILD_TYPE=Release >/dev/null && \
 	cmake --build $(CERES_BUILD) -j2
 
-test: $(STAMP) ceres  ## the whole test suite (public datasets via RBENCH_DATA_PATH)
+test: $(STAMP) ceres browser  ## the whole test suite (public datasets via RBENCH_DATA_PATH)
 	$(PY) -m pytest -q
 
 test-fast: $(STAMP)

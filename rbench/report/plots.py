@@ -98,10 +98,11 @@ def metric_vs_ratio(cell_df: pd.DataFrame, dataset: str, column: str, ylabel: st
             hi = [np.nan if c[band[1]] is None else float(c[band[1]]) for c in recs]
             ax.fill_between(xs, lo, hi, color=col, alpha=0.15, linewidth=0)
         _failure_markers(ax, xs, recs, col, mk, fail_y if fail_y is not None else 0.0)
-    if log:
-        ax.set_yscale("log")
     if ylim is not None:
         ax.set_ylim(*ylim)
+    if log:
+        ax.set_yscale("log")
+        _plain_log_ticks(ax)
     ax.set_xlabel("outlier ratio (% of loop closures)")
     ax.set_ylabel(ylabel)
     ax.set_title(title or f"{dataset}: {ylabel}")
@@ -135,12 +136,30 @@ def crosslib_panel(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: str
         ax.set_title(m, fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
+        _plain_log_ticks(ax)
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     fig.supxlabel("outlier ratio (%)")
     fig.supylabel("median ATE (m)")
     fig.suptitle(f"{dataset}: each method through every adapter")
     return save(fig, out_dir, stem)
+
+
+def _plain_log_ticks(ax) -> None:
+    """Readable labels on a log axis, whose range spans at least a factor 2.25 (lines that
+    agree to 1e-6 look flat, not far apart); within a decade (no major tick in range) the minor
+    ticks get plain ``%.3g`` labels, otherwise none (matplotlib's default mantissa x 10^e
+    labels pile up on near-constant lines)."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    lo, hi = ax.get_ylim()
+    if lo > 0 and hi / lo < 2.25:   # at least a factor 2.25: no magnified 1e-6 differences
+        mid = math.sqrt(lo * hi)
+        lo, hi = mid / 1.5, mid * 1.5
+        ax.set_ylim(lo, hi)
+    narrow = lo > 0 and hi / lo < 10
+    ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:.3g}") if narrow
+                                 else NullFormatter())
 
 
 # ------------------------------------------------------------------------------ trajectories
