@@ -292,3 +292,15 @@ def test_html_in_a_headless_browser(broken_store, tmp_path):
     assert all(cols >= 2 and rows >= 1 for cols, rows in tables_), tables_
     assert first_before != first_after           # the table sorted in the browser
     assert not math.isnan(len(text))
+
+
+def test_latest_sweep_is_the_last_one_added_to(sweep_store, tmp_path):
+    with Store(sweep_store) as src, Store(tmp_path / "rbench.sqlite") as st:
+        recs = src.records()[:2]
+        assert report.latest_sweep(st) is None
+        k1 = st.put(recs[0], sweep="b-first")
+        st.put(recs[1], sweep="a-second")
+        assert report.latest_sweep(st) == "a-second"
+        st.add_to_sweep(k1, "c-third")           # an old run tagged by a newer sweep
+        assert report.latest_sweep(st) == "c-third"
+        assert report.build(st).sweep == "c-third" and len(report.build(st).runs) == 1

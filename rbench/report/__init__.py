@@ -43,12 +43,11 @@ class Report:
 
 
 def latest_sweep(store) -> str | None:
-    """The sweep of the most recently stored run (None when no run belongs to a sweep)."""
-    latest = None
-    for e in store.entries():
-        if e.sweeps and (latest is None or e.stored_at_utc >= latest[0]):
-            latest = (e.stored_at_utc, e.sweeps[-1])
-    return None if latest is None else latest[1]
+    """The sweep a run was most recently added to (README "Result store", table
+    ``sweep_runs``); None when no run belongs to a sweep."""
+    row = store._conn.execute("SELECT sweep FROM sweep_runs ORDER BY added_at_utc DESC, "
+                              "rowid DESC LIMIT 1").fetchone()
+    return None if row is None else row[0]
 
 
 def build(store, sweep: str | None = None, filters: dict[str, list[str]] | None = None,

@@ -88,6 +88,9 @@ def metric_vs_ratio(cell_df: pd.DataFrame, dataset: str, column: str, ylabel: st
         ls, mk = styles[a]
         col = colors[m]
         recs = g.to_dict("records")
+        if all(c["runs"] == 0 for c in recs):     # the adapter does not support the method
+            ax.plot([], [], linestyle=ls, marker=mk, color=col, label=f"{m} @ {a}: unsupported")
+            continue
         xs = _x(g["ratio"])
         ys = [np.nan if c[column] is None else float(c[column]) for c in recs]
         if log:
