@@ -304,3 +304,13 @@ def test_latest_sweep_is_the_last_one_added_to(sweep_store, tmp_path):
         st.add_to_sweep(k1, "c-third")           # an old run tagged by a newer sweep
         assert report.latest_sweep(st) == "c-third"
         assert report.build(st).sweep == "c-third" and len(report.build(st).runs) == 1
+
+
+def test_method_variants_are_separate_rows(sweep_store):
+    with Store(sweep_store) as st:
+        recs = st.records(method="huber")[:2] + st.records(method="l2")[:1]
+    k = [r.replace(spec={**r.spec, "method": {**r.spec["method"], "threshold": t}})
+         for r, t in zip(recs[:2], (1.0, 2.5))]
+    assert tables.method_names(k + recs[2:]) == ["huber(threshold=1.0)",
+                                                 "huber(threshold=2.5)", "l2"]
+    assert tables.method_names(recs) == ["huber", "huber", "l2"]

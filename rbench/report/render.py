@@ -22,7 +22,7 @@ def markdown(t: Table) -> str:
 
 _LATEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
           "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-          "^": r"\textasciicircum{}", "†": r"$^\dagger$", "–": "--", "✗": "x"}
+          "^": r"\textasciicircum{}", "<": r"$<$", ">": r"$>$", "†": r"$^\dagger$", "–": "--", "✗": "x"}
 
 
 def latex_escape(s: str) -> str:

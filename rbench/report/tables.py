@@ -48,13 +48,42 @@ def _outlier_field(rec, name):
     return None if not o else o.get(name)
 
 
+def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in (d or {}).items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def method_names(recs: Sequence) -> list[str]:
+    """Each record's method label, with the method parameters that differ between runs
+    of the same label appended (``huber(threshold=1.345)``), so that variants of a
+    sweep's method list are separate rows, never pooled."""
+    specs = [_flat((r.spec or {}).get("method") or {}) for r in recs]
+    varying: dict[str, list[str]] = {}
+    for label in {r.method for r in recs}:
+        mine = [s for r, s in zip(recs, specs) if r.method == label]
+        keys = sorted({k for s in mine for k in s})
+        varying[label] = [k for k in keys if len({repr(s.get(k)) for s in mine}) > 1]
+    out = []
+    for r, s in zip(recs, specs):
+        keys = varying[r.method]
+        out.append(r.method if not keys else
+                   f"{r.method}({', '.join(f'{k}={s.get(k)}' for k in keys)})")
+    return out
+
+
 def runs_frame(entries: Iterable) -> pd.DataFrame:
     """One row per stored run (``Store.entries`` items or ``(key, RunRecord)`` pairs)."""
     rows = []
-    for e in entries:
-        key, rec = (e.key, e.record) if hasattr(e, "record") else e
+    pairs = [(e.key, e.record) if hasattr(e, "record") else tuple(e) for e in entries]
+    names = method_names([rec for _, rec in pairs])
+    for (key, rec), method in zip(pairs, names):
         rows.append({
-            "key": key, "dataset": rec.dataset, "method": rec.method, "adapter": rec.adapter,
+            "key": key, "dataset": rec.dataset, "method": method, "adapter": rec.adapter,
             "ratio": _ratio(rec), "seed": _outlier_field(rec, "seed"),
             "model": _outlier_field(rec, "model") or "clean",
             "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
@@ -104,7 +133,8 @@ def baselines(runs: pd.DataFrame) -> dict[str, float | None]:
     adapter): the success rule's baseline.  None where the sweep has no such run."""
     out = {}
     for ds, g in runs.groupby("dataset", sort=False):
-        clean = g[(g["ratio"] == 0.0) & (g["method"] == "l2") & g["ok"].astype(bool)]
+        clean = g[(g["ratio"] == 0.0) & g["method"].str.fullmatch(r"l2(\(.*\))?")
+                  & g["ok"].astype(bool)]
         out[ds] = stats.median(clean["ate_m"])
     return out
 
@@ -131,7 +161,7 @@ def cells(runs: pd.DataFrame) -> pd.DataFrame:
     time medians.  The tidy table of ``--format csv``."""
     rows = []
     for (ds, method, adapter, ratio), g in runs.groupby(
-            ["dataset", "method", "adapter", "ratio"], sort=True):
+            ["dataset", "method", "adapter", "ratio"], sort=True, dropna=False):
         unsupported = int((g["status"] == UNSUPPORTED).sum())
         g = g[g["status"] != UNSUPPORTED]
         ok = g[g["ok"].astype(bool)]
@@ -283,7 +313,7 @@ def winners(cell_df: pd.DataFrame) -> list[dict[str, Any]]:
     """Per dataset and ratio, the method @ adapter with the highest success rate, ties
     broken by the lower median ATE (rows without a finished run cannot win)."""
     out = []
-    for (ds, ratio), g in cell_df.groupby(["dataset", "ratio"], sort=True):
+    for (ds, ratio), g in cell_df.groupby(["dataset", "ratio"], sort=True, dropna=False):
         cands = [c for c in g.to_dict("records") if c["finished"]]
         if not cands:
             out.append({"dataset": ds, "ratio": ratio, "winner": None})
