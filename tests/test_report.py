@@ -221,6 +221,10 @@ def test_cli_formats(sweep_store, tmp_path):
     r = cli("report", "--store", sweep_store, "--format", "md", "-o", tmp_path / "c",
             "--no-plots", "--compare", "gnc-tls@numpy", "l2@numpy")
     assert "gnc-tls@numpy vs l2@numpy: 4 wins, 1 losses" in r.output
+    cli("report", "--store", sweep_store, "--format", "csv", "-o", tmp_path / "cc",
+        "--compare", "gnc-tls", "l2")
+    cmp = pd.read_csv(tmp_path / "cc" / "compare.csv")
+    assert list(cmp.iloc[-1])[:5] == ["all", "all", 8, 2, 0]
 
 
 def test_cli_errors(sweep_store, tmp_path):
@@ -314,3 +318,10 @@ def test_method_variants_are_separate_rows(sweep_store):
     assert tables.method_names(k + recs[2:]) == ["huber(threshold=1.0)",
                                                  "huber(threshold=2.5)", "l2"]
     assert tables.method_names(recs) == ["huber", "huber", "l2"]
+
+
+def test_baseline_without_a_clean_l2_run(rep):
+    runs = rep.runs[rep.runs["method"] != "l2"].copy()
+    assert tables.baselines(runs) == {DS: None}              # ground truth: no bound
+    runs["reference"] = "clean-l2-optimum"
+    assert tables.baselines(runs) == {DS: 0.0}               # the floor decides

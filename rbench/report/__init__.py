@@ -228,7 +228,12 @@ def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
         cells_p, runs_p = out_dir / "cells.csv", out_dir / "runs.csv"
         rep.cells.to_csv(cells_p, index=False)
         rep.runs.to_csv(runs_p, index=False)
-        return [cells_p, runs_p]
+        if rep.comparison is None:
+            return [cells_p, runs_p]
+        cmp_p = out_dir / "compare.csv"
+        pd.DataFrame(rep.comparison.rows, columns=rep.comparison.header).to_csv(cmp_p,
+                                                                                index=False)
+        return [cells_p, runs_p, cmp_p]
     figs = figures(rep, out_dir / "figures", trajectories, store) if plots else {}
     extra = [rep.comparison] if rep.comparison is not None else []
     if fmt == "html":

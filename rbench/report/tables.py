@@ -130,12 +130,17 @@ def apply_filters(runs: pd.DataFrame, filters: dict[str, list[str]]) -> pd.DataF
 # ------------------------------------------------------------------------------ success
 def baselines(runs: pd.DataFrame) -> dict[str, float | None]:
     """Per dataset, the median ATE of the finished clean-graph (ratio 0) L2 runs (every
-    adapter): the success rule's baseline.  None where the sweep has no such run."""
+    adapter): the success rule's baseline.  Without such a run: 0 when every run's ATE is
+    measured against the clean-graph L2 optimum (that run's ATE, by definition), else
+    None (no bound)."""
     out = {}
     for ds, g in runs.groupby("dataset", sort=False):
         clean = g[(g["ratio"] == 0.0) & g["method"].str.fullmatch(r"l2(\(.*\))?")
                   & g["ok"].astype(bool)]
-        out[ds] = stats.median(clean["ate_m"])
+        base = stats.median(clean["ate_m"])
+        if base is None and set(g["reference"]) == {"clean-l2-optimum"}:
+            base = 0.0
+        out[ds] = base
     return out
 
 
