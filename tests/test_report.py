@@ -245,9 +245,9 @@ CHROMIUM = "/usr/bin/chromium"
 
 
 def _browser():
-    """Debian's chromium driven by Playwright.  Missing: skip, except in CI
-    (RBENCH_REQUIRE_DATA=1, as tests/conftest.py), where it fails: `make test` installs it
-    as root."""
+    """Debian's chromium driven by Playwright.  `make test` installs chromium when missing
+    and root (`make browser`), so a missing one fails as root and in CI
+    (RBENCH_REQUIRE_DATA=1, as tests/conftest.py) and skips only otherwise."""
     msg = None
     try:
         from playwright.sync_api import sync_playwright
@@ -257,8 +257,8 @@ def _browser():
     if msg is None and exe is None:
         msg = "no chromium (apt-get install chromium; make test installs it as root)"
     if msg is not None:
-        if os.environ.get("RBENCH_REQUIRE_DATA") == "1":
-            pytest.fail(msg)
+        if os.environ.get("RBENCH_REQUIRE_DATA") == "1" or os.geteuid() == 0:
+            pytest.fail(msg + "; run `make browser` (or make test)")
         pytest.skip(msg)
     return sync_playwright, exe
 
