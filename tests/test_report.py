@@ -292,8 +292,9 @@ def test_html_in_a_headless_browser(broken_store, tmp_path):
             browser.close()
     assert len(images) >= 7        # 6 per dataset, 1+ trajectory
     assert all(c and w > 0 and h > 0 for c, w, h in images), images
-    assert len(tables_) == 1 + 4                 # summary + four per dataset
-    assert all(cols >= 2 and rows >= 1 for cols, rows in tables_), tables_
+    # the summary (one dataset) and four tables of 3 methods x 2 adapters + dcs @ g2o,
+    # each with the clean / 20 % / 50 % columns
+    assert tables_ == [[4, 1]] + [[4, 7]] * 4, tables_
     assert first_before != first_after           # the table sorted in the browser
     assert not math.isnan(len(text))
 
