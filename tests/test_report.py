@@ -1,6 +1,5 @@
 """rbench report on a store built by a real (small) sweep, on a derived store with failures,
 unsupported and missing pairs, and the HTML page in a real headless browser."""
-import math
 import os
 import shutil
 from pathlib import Path
@@ -202,7 +201,7 @@ def test_trajectory_overlay_3d(tmp_path):
                       "weight": [1.0, 0.0, 0.9]})
     (png, svg) = plots.trajectory_overlay(ref + 0.1, ref, ids, w, tmp_path, "t3", "3d", 3)
     _decodes(png)
-    assert "false accept (1)" in svg.read_text() or svg.stat().st_size > 0
+    assert "<svg" in svg.read_text()
 
 
 # ------------------------------------------------------------------------------ command
@@ -296,7 +295,6 @@ def test_html_in_a_headless_browser(broken_store, tmp_path):
     # each with the clean / 20 % / 50 % columns
     assert tables_ == [[4, 1]] + [[4, 7]] * 4, tables_
     assert first_before != first_after           # the table sorted in the browser
-    assert not math.isnan(len(text))
 
 
 def test_latest_sweep_is_the_last_one_added_to(sweep_store, tmp_path):

@@ -1,6 +1,4 @@
 """Golden values of rbench.report.stats (pure functions, no store)."""
-import math
-
 import pytest
 
 from rbench.report import stats
@@ -49,4 +47,4 @@ def test_success_rule():
     assert rule.succeeded(True, None, 0.4) is None       # no ATE: undefined, not a failure
     assert rule.succeeded(True, 0.1, None) is None
     assert "max(2 x ATE of the clean-graph L2 run" in rule.text()
-    assert not math.isnan(rule.bound(0.0))
+    assert rule.bound(0.0) == 0.05

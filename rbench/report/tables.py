@@ -156,10 +156,6 @@ def add_success(runs: pd.DataFrame, rule: stats.SuccessRule,
 
 
 # ------------------------------------------------------------------------------ cells
-def _med(values):
-    return stats.median(values)
-
-
 def cells(runs: pd.DataFrame) -> pd.DataFrame:
     """One row per dataset x method x adapter x ratio: run counts by outcome, ATE median /
     quartiles / bootstrap 95 % CI over the finished runs, success count, detection and
@@ -187,9 +183,9 @@ def cells(runs: pd.DataFrame) -> pd.DataFrame:
             "ate_ci95_hi_m": None if ci is None else ci[1],
             "successes": sum(bool(s) for s in succ), "success_of": len(succ),
             "success_rate": (sum(bool(s) for s in succ) / len(succ)) if succ else None,
-            "precision": _med(ok["precision"]), "recall": _med(ok["recall"]),
-            "f1": _med(ok["f1"]), "solver_time_s": _med(ok["solver_time_s"]),
-            "iterations": _med(ok["iterations"]),
+            "precision": stats.median(ok["precision"]), "recall": stats.median(ok["recall"]),
+            "f1": stats.median(ok["f1"]), "solver_time_s": stats.median(ok["solver_time_s"]),
+            "iterations": stats.median(ok["iterations"]),
             "reference": ",".join(sorted({str(r) for r in g["reference"]})),
             "reference_unsound": bool((g["reference_ok"] == False).any()),  # noqa: E712
         })
