@@ -186,7 +186,7 @@ def test_lm_converges_and_holds_the_gauge(name, drop, data_dir):
 
 
 def test_prior_gauge_reaches_the_equality_optimum(data_dir):
-    """The fallback gauge (PriorFactor, sigma 1e-8) lands on the exactly-fixed optimum."""
+    """The default gauge (PriorFactor, sigma 1e-8) lands on the exactly-fixed optimum."""
     g = registry.load_dataset("M3500")
     opts = SolveOptions(rel_cost_tol=1e-12)
     eq = solve_least_squares(g, opts, gauge="equality")

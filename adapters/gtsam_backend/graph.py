@@ -22,32 +22,32 @@ Gauge
 The vertices in ``graph.fixed`` are held fixed, or vertex 0 when ``fixed`` is empty and the
 graph has no prior edges (a graph with priors is already anchored; nothing is added).
 
-``gauge="equality"`` (default) adds ``NonlinearEqualityPose*(k, X_k)``: the pose is held
-exactly (its linearization is a hard constraint; LM/GN solve it -- presumably GTSAM's
-``EliminatePreferCholesky`` switches to QR for the clique holding a constrained factor).
-Chosen by measurement (GTSAM 4.3.0 LM on INTEL-sesync, M3500, sphere2500; numbers below with
-relative tolerance 1e-15 unless said otherwise):
+``gauge="prior"`` (default) adds ``PriorFactorPose*(k, X_k)`` with isotropic sigma
+``gauge_sigma`` (:data:`GAUGE_SIGMA` = 1e-8): what GTSAM's own examples
+(``Pose2SLAMExample_g2o.py``, ``Pose3SLAMExample_g2o.py``: a tight ``PriorFactor`` on the
+first pose) and its users do, so that the adapter times GTSAM as GTSAM is used.  Between
+factors are invariant under a global transformation, so the prior's residual is zero at the
+optimum whatever its sigma: same optimum, same cost as holding the pose exactly
+(``tests/test_gtsam_backend.py`` checks it against ``"equality"``; the poses differ only
+along the optima's flat directions), and an ordinary ``NoiseModelFactor`` that every GTSAM
+optimizer, GNC included (as a known inlier, :func:`solve.solve_gnc`), treats alike.
+``benchmarks/fairness.py`` times it against ``readG2o`` + the examples' prior (BENCHMARKS.md
+"Fairness").
 
-* ``"equality"``: pose 0 moves by exactly 0.0 under LM, GN and GNC (as a known inlier,
-  weight 1) -- it *is* the "first pose exactly fixed" problem.  Same iterations and time
-  per iteration as the prior gauge (M3500 6 it, sphere2500 6 it at rel tol 1e-6, times
-  within 1 %).
-* ``"prior"``: ``PriorFactorPose*(k, X_k)`` with isotropic sigma ``gauge_sigma``
-  (:data:`GAUGE_SIGMA` = 1e-8, information 1e16).  Reaches the same optimum to numerical
-  resolution: cost within 4e-12 relative of the equality solve (INTEL 3.9e-12, M3500
-  4.1e-12, sphere2500 1e-15), poses within 1e-6 / 5e-6 / 6e-13.  The 2D optima are flat to
-  that level: sigmas 1e-2 .. 1e-10 all land 1e-6 .. 8e-6 from the equality solution, and the
-  gradient at poses 1..n-1 is the same size for prior and equality solutions (2e-4 vs
-  1.3e-4 INTEL, 3.6e-4 vs 4.7e-4 M3500, 1e-5 both sphere2500; initially 1e2 .. 1e4).  Pose 0
-  is held to < 1e-20 with sigma 1e-8 (2e-9 with 1e-2, 2e-13 with 1e-4).  Kept as the
-  fallback for code that needs every factor to be a ``NoiseModelFactor``.
+Alternatives, kept for comparison:
+
+* ``"equality"``: ``NonlinearEqualityPose*(k, X_k)``: the pose is held exactly (its
+  linearization is a hard constraint, which GTSAM eliminates by QR instead of Cholesky in
+  the clique holding it).  Pose 0 moves by exactly 0.0 under LM, GN and GNC.  Not what
+  GTSAM users write, and reported to make eliminations under outliers far slower when the
+  constrained pose lands in a large clique (BENCHMARKS.md "Fairness" has this machine's
+  measurements).
 * ``"constrained"``: ``PriorFactor`` with ``noiseModel.Constrained.All``: identical to
   ``"equality"`` under LM/GN (same linearization), **but not under GNC**: GNC rebuilds each
-  noise model as ``Gaussian.Information(w * information)``, which loses the constraint --
-  pose 0 drifted by 0.47 m (manhattan2d, 200 poses) and 1.2e-2 (INTEL-carlone).
-  :func:`solve.solve_gnc` refuses it.
+  noise model as ``Gaussian.Information(w * information)``, which loses the constraint
+  (pose 0 drifts); :func:`solve.solve_gnc` refuses it.
 * ``"none"``: no gauge factor; LM's damping keeps the problem solvable, but pose 0 drifts
-  (8e-2 .. 23 m) and LM stops a little earlier (cost 2e-11 relative higher on INTEL).
+  and LM stops a little earlier.
 """
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ from rbench.model import EdgeKind, PoseGraph
 __all__ = ["GAUGES", "GAUGE_SIGMA", "POSE3_PERM", "build", "edge_errors", "gauge_vertices",
            "gtsam_information", "initial_values", "poses_from_values", "rbench_cost"]
 
-GAUGES = ("equality", "prior", "constrained", "none")
+GAUGES = ("prior", "equality", "constrained", "none")
 #: Isotropic sigma (metres and radians) of the ``"prior"`` gauge factor.
 GAUGE_SIGMA = 1e-8
 #: rbench tangent index of each GTSAM Pose3 tangent index: GTSAM ``(omega, rho)``.
@@ -160,7 +160,7 @@ def _robust_mask(graph: PoseGraph, robust) -> tuple[Any, np.ndarray]:
     return mest, mask
 
 
-def build(graph: PoseGraph, *, robust=None, gauge: str = "equality",
+def build(graph: PoseGraph, *, robust=None, gauge: str = "prior",
           poses: np.ndarray | None = None, gauge_sigma: float = GAUGE_SIGMA) -> tuple["gtsam.NonlinearFactorGraph",
                                                      "gtsam.Values", dict]:
     """The GTSAM factor graph, initial values and slot bookkeeping of ``graph``.
@@ -171,7 +171,7 @@ def build(graph: PoseGraph, *, robust=None, gauge: str = "equality",
     robust : None, mEstimator, or (mEstimator, mask)
         Wrap the noise of the masked edges (default: loop closures) in
         ``noiseModel.Robust.Create(mEstimator, gaussian)``.
-    gauge : {"equality", "prior", "constrained", "none"}
+    gauge : {"prior", "equality", "constrained", "none"}
         How the gauge vertices (:func:`gauge_vertices`) are held (module docstring).
     poses : array, optional
         Initial values (default ``graph.poses``); the gauge holds these values.

@@ -125,7 +125,7 @@ def _log(rec: _Recorder, m: int, robust: bool, lambda0: float) -> tuple[Iteratio
 
 
 def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, robust=None,
-                        *, gauge: str = "equality") -> SolveResult:
+                        *, gauge: str = "prior") -> SolveResult:
     """Least squares (or M-estimation with ``robust``) with GTSAM LM or GN.
 
     ``robust`` is passed to :func:`graph.build`: an mEstimator (applied to loop closures)
@@ -203,7 +203,7 @@ _LOSSES = {"TLS": "TLS", "GM": "GM"}
 def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str = "TLS",
               barc_sq: float | None = None, known_inliers="odometry", *,
               max_outer_iterations: int | None = None, lambda_step: float | None = None,
-              gauge: str = "equality") -> SolveResult:
+              gauge: str = "prior") -> SolveResult:
     """Graduated non-convexity with ``gtsam.GncLMOptimizer``.
 
     Parameters
@@ -234,7 +234,7 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
     fg, values, info = G.build(graph, gauge=gauge, poses=P0)
     if gauge == "constrained":
         raise ConfigError("gauge='constrained' does not hold under GNC (GNC rebuilds the noise "
-                          "model as a plain Gaussian); use 'equality' or 'prior'")
+                          "model as a plain Gaussian); use 'prior' or 'equality'")
     edge_slots = info["edge_slots"]
     inl_edges = _known_inlier_edges(graph, known_inliers)
     slots = np.union1d(edge_slots[inl_edges], info["gauge_slots"]).astype(int).tolist()
