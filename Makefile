@@ -63,12 +63,13 @@ test: $(STAMP) ceres  ## the whole test suite (public datasets via RBENCH_DATA_P
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
-bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries), writes BENCHMARKS.md (tens of minutes)
+bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapters vs native GTSAM/g2o), writes BENCHMARKS.md (tens of minutes)
 	$(PY) -m pip install --quiet 'matplotlib>=3.9,<4'
 	$(PY) benchmarks/run.py
 	$(PY) benchmarks/ceres_bench.py --sections clean --reps 3 > benchmarks/libraries_clean.md
 	$(PY) benchmarks/ceres_bench.py --sections gnc > benchmarks/libraries_gnc.md
-	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side')"
+	$(PY) benchmarks/fairness.py
+	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side'), benchmarks/fairness.md (BENCHMARKS.md 'Fairness')"
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info

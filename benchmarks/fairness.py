@@ -168,11 +168,26 @@ def g2o_native(path, dim: int, kernel, options: SolveOptions) -> NativeRun:
 NATIVE = {"gtsam": gtsam_native, "g2o": g2o_native}
 
 
+def gtsam_equality_gauge(graph, kernel, options: SolveOptions) -> float:
+    """Solver time of the GTSAM adapter's problem with its former gauge,
+    ``NonlinearEqualityPose*`` on the first pose (``graph.build(gauge="equality")``)."""
+    import gtsam
+
+    from adapters.gtsam_backend.solve import solve_least_squares
+
+    robust = None
+    if kernel is not None and kernel.name != "l2":
+        m = map_kernel(kernel, "gtsam")
+        robust = (getattr(gtsam.noiseModel.mEstimator, m.name)(*m.args), graph.loop_mask)
+    return solve_least_squares(graph, options, robust, gauge="equality").solver_time_s
+
+
 # ----------------------------------------------------------------------------- one row
 def compare(library: str, graph, kernel_name: str | None, options: SolveOptions, reps: int,
-            tmp: str) -> dict:
+            tmp: str, with_equality: bool = False) -> dict:
     """Adapter vs native ``library`` on ``graph`` (written to ``tmp``), ``reps`` alternating
-    runs each, fastest kept.  ``kernel_name`` None = L2."""
+    runs each, fastest kept.  ``kernel_name`` None = L2.  ``with_equality`` (GTSAM): also
+    time the adapter's former gauge, ``NonlinearEqualityPose*``."""
     plain = os.path.join(tmp, "graph.g2o")
     write_plain(graph, plain)
     native_path = plain
@@ -185,6 +200,7 @@ def compare(library: str, graph, kernel_name: str | None, options: SolveOptions,
     kernel = method.make_kernel(g.tangent_dim) if kernel_name is not None else None
     adapter = get_adapter(library)
     best_a = best_n = None
+    equality_s = None
     for _ in range(reps):
         a = adapter.solve(g, method, options)
         n = NATIVE[library](native_path, g.dim, kernel, options)
@@ -192,6 +208,9 @@ def compare(library: str, graph, kernel_name: str | None, options: SolveOptions,
             best_a = a
         if best_n is None or n.solver_time_s < best_n.solver_time_s:
             best_n = n
+        if with_equality and library == "gtsam":
+            t = gtsam_equality_gauge(g, kernel, options)
+            equality_s = t if equality_s is None else min(equality_s, t)
     dpose = float("nan")
     if best_n.poses is not None:
         P = np.array([best_n.poses[int(i)] for i in g.ids])
@@ -201,18 +220,20 @@ def compare(library: str, graph, kernel_name: str | None, options: SolveOptions,
             "adapter_it": best_a.iterations, "native_it": best_n.iterations,
             "adapter_cost": best_a.cost, "native_cost": best_n.cost,
             "cost_rel_diff": abs(best_a.cost - best_n.cost) / abs(best_n.cost),
-            "dpose_m": dpose, "status": best_a.status.value}
+            "dpose_m": dpose, "status": best_a.status.value, "equality_s": equality_s}
 
 
 def table(rows) -> str:
     head = ("| dataset | case | library | method | adapter s | native s | ratio | iterations "
-            "(adapter / native) | adapter cost | native cost | cost rel diff | dpose m |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "(adapter / native) | adapter cost | native cost | cost rel diff | dpose m "
+            "| equality-gauge s |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     return head + "".join(
         f"| {r['dataset']} | {r['case']} | {r['library']} | {r['method']} | "
         f"{r['adapter_s']:.3f} | {r['native_s']:.3f} | {r['ratio']:.2f} | "
         f"{r['adapter_it']} / {r['native_it']} | {r['adapter_cost']:.6f} | "
-        f"{r['native_cost']:.6f} | {r['cost_rel_diff']:.1e} | {r['dpose_m']:.1e} |\n"
+        f"{r['native_cost']:.6f} | {r['cost_rel_diff']:.1e} | {r['dpose_m']:.1e} | "
+        + ("" if r.get("equality_s") is None else f"{r['equality_s']:.3f}") + " |\n"
         for r in rows)
 
 
@@ -225,6 +246,8 @@ def main(argv=None):
     ap.add_argument("--outlier-reps", type=int, default=1, help="repetitions, outlier case")
     ap.add_argument("--outlier-iterations", type=int, default=10,
                     help="iteration cap of both runs under outliers (same cap for both)")
+    ap.add_argument("--no-equality", action="store_true",
+                    help="do not time the GTSAM adapter's former NonlinearEquality gauge")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "fairness.md"))
     args = ap.parse_args(argv)
     rows = []
@@ -238,7 +261,8 @@ def main(argv=None):
             for lib in args.libraries.split(","):
                 with tempfile.TemporaryDirectory(prefix="rbench-fair-") as tmp:
                     r = compare(lib, g, KERNELS[lib] if ratio else None, opts,
-                                args.outlier_reps if ratio else args.reps, tmp)
+                                args.outlier_reps if ratio else args.reps, tmp,
+                                with_equality=not args.no_equality)
                 r.update(dataset=name, case=case)
                 rows.append(r)
                 print(r, file=sys.stderr, flush=True)
@@ -252,8 +276,9 @@ def write_report(rows, args, argv) -> None:
         f"Produced by `{cmd.strip()}` on {time.strftime('%Y-%m-%d')}.\n\n" + table(rows) +
         "\nadapter s / native s: solver time (GTSAM `optimize()`, g2o `optimize()`), minimum "
         f"of {args.reps} alternating runs (outlier case: {args.outlier_reps}, iteration cap "
-        f"{args.outlier_iterations} for both).  Costs: ½ convention, gauge factors "
-        "included.\n")
+        f"{args.outlier_iterations} for all).  Costs: ½ convention, gauge factors "
+        "included.  equality-gauge s: the GTSAM adapter's problem with its former gauge "
+        "`NonlinearEqualityPose*` instead of the prior, same runs.\n")
 
 
 if __name__ == "__main__":
