@@ -34,7 +34,10 @@ Conventions in the helper (README "Ceres adapter"):
 * manifolds: right perturbations ``X Exp(δ)`` for SE(2) and SE(3) (written in the
   helper; Ceres 2.1's quaternion manifolds are left perturbations).
 * gauge: ``graph.fixed``, or the first vertex when the graph fixes none (as the NumPy
-  engine); linear solver ``SPARSE_NORMAL_CHOLESKY`` (SuiteSparse); trust region LM.
+  engine), held by ``Problem::SetParameterBlockConstant`` -- what Ceres' own
+  ``examples/slam/pose_graph_2d`` and ``pose_graph_3d`` do with the first pose (no prior
+  residual, the block leaves the linear system); linear solver ``SPARSE_NORMAL_CHOLESKY``
+  (SuiteSparse); trust region LM.
 * tolerances: ``rel_cost_tol`` -> ``function_tolerance`` (same meaning: |Δcost|/cost);
   ``step_tol`` -> ``parameter_tolerance`` (Ceres' is relative: |Δx| ≤ tol·(|x| + tol));
   ``max_iterations`` -> ``max_num_iterations`` (per Solve call; GNC: per final/gtsam

@@ -1,7 +1,11 @@
 """``--adapter g2o``: rbench's methods on g2o (``g2opy``), behind the adapter interface.
 
 * **Problem**: :mod:`.graph` (vertices, full information converted to g2o's residual
-  convention, gauge = ``graph.fixed`` or vertex 0, exact sparse Cholesky).
+  convention, gauge = ``graph.fixed`` or vertex 0, exact sparse Cholesky).  The gauge is
+  the g2o way: the vertex is ``set_fixed`` (left out of the optimization), as g2o's
+  examples (``tutorial_slam2d``: ``firstRobotPose->setFixed(true)``) and its command-line
+  tool (a vertex of ``findGauge()`` fixed) do; ``benchmarks/fairness.py`` times the
+  adapter against ``SparseOptimizer.load`` of the same file with its first vertex fixed.
 * **IRLS** (``strategy="irls"``): g2o's own robust kernel from
   ``map_kernel(kernel, "g2o")`` (the threshold-mapping layer, never re-derived here) on the
   robustified edges: loop closures, or every edge with ``robustify="all"``.  Kernels g2o

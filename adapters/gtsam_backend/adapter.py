@@ -13,6 +13,14 @@
   ``gnc_schedule: "gtsam"`` whatever was asked (compare with ``--adapter numpy
   --gnc-schedule gtsam`` for like-for-like runs).
 
+* Problem (:mod:`.graph`): ``BetweenFactorPose2/3`` with the full information, and the
+  gauge as GTSAM's examples (``Pose2SLAMExample_g2o.py``, ``Pose3SLAMExample_g2o.py``) and
+  users hold it: a tight ``PriorFactorPose*`` on the first pose (``graph.fixed``'s
+  vertices when the graph names them), not a hard ``NonlinearEquality`` constraint.  The
+  optimum is the same (between factors do not see a global transformation), and GTSAM runs
+  the factor graph its users run: ``benchmarks/fairness.py`` times the adapter against
+  ``gtsam.readG2o`` + that prior on the same file (BENCHMARKS.md "Fairness").
+
 The library is imported only in :meth:`GtsamAdapter.available` / :meth:`solve`, so that
 listing adapters never imports GTSAM.
 """
