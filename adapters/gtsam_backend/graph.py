@@ -37,11 +37,11 @@ optimizer, GNC included (as a known inlier, :func:`solve.solve_gnc`), treats ali
 Alternatives, kept for comparison:
 
 * ``"equality"``: ``NonlinearEqualityPose*(k, X_k)``: the pose is held exactly (its
-  linearization is a hard constraint, which GTSAM eliminates by QR instead of Cholesky in
-  the clique holding it).  Pose 0 moves by exactly 0.0 under LM, GN and GNC.  Not what
-  GTSAM users write, and reported to make eliminations under outliers far slower when the
-  constrained pose lands in a large clique (BENCHMARKS.md "Fairness" has this machine's
-  measurements).
+  linearization is a hard constraint; presumably the clique holding it is eliminated by QR
+  instead of Cholesky).  Pose 0 moves by exactly 0.0 under LM, GN and GNC.  The former
+  default; not what GTSAM users write.  It was reported to make eliminations under
+  outliers far slower; BENCHMARKS.md "Fairness" times it side by side (not reproduced
+  there).
 * ``"constrained"``: ``PriorFactor`` with ``noiseModel.Constrained.All``: identical to
   ``"equality"`` under LM/GN (same linearization), **but not under GNC**: GNC rebuilds each
   noise model as ``Gaussian.Information(w * information)``, which loses the constraint
