@@ -39,9 +39,8 @@ Alternatives, kept for comparison:
 * ``"equality"``: ``NonlinearEqualityPose*(k, X_k)``: the pose is held exactly (its
   linearization is a hard constraint; presumably the clique holding it is eliminated by QR
   instead of Cholesky).  Pose 0 moves by exactly 0.0 under LM, GN and GNC.  The former
-  default; not what GTSAM users write.  It was reported to make eliminations under
-  outliers far slower; BENCHMARKS.md "Fairness" times it side by side (not reproduced
-  there).
+  default; not what GTSAM users write, and under many outliers far slower to eliminate
+  (BENCHMARKS.md "Fairness" and "Time per iteration" have the measurements).
 * ``"constrained"``: ``PriorFactor`` with ``noiseModel.Constrained.All``: identical to
   ``"equality"`` under LM/GN (same linearization), **but not under GNC**: GNC rebuilds each
   noise model as ``Gaussian.Information(w * information)``, which loses the constraint
