@@ -98,6 +98,7 @@ bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapte
 	$(PY) benchmarks/ceres_bench.py --sections clean --reps 3 > benchmarks/libraries_clean.md
 	$(PY) benchmarks/ceres_bench.py --sections gnc > benchmarks/libraries_gnc.md
 	$(PY) benchmarks/fairness.py
+	$(PY) benchmarks/sweep_bench.py -o benchmarks/sweep.md
 	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side'), benchmarks/fairness.md (BENCHMARKS.md 'Fairness')"
 
 clean:

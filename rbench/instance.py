@@ -23,6 +23,7 @@ is traced back to its source the way the in-memory run knows it:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 from pathlib import Path
@@ -71,7 +72,7 @@ def build(dataset: str, outliers: OutlierSpec | None = None, labels: str | None 
         if labels is not None:
             raise ConfigError(f"--labels: {dataset} is a registry dataset (labels are known: "
                               "none, plus any injected outliers)")
-        clean = registry.load_dataset(dataset, **read)
+        clean = _load_named(dataset, tuple(sorted(read.items())))
         inst = Instance(clean, clean, "dataset", dataset)
     else:
         inst = _from_file(dataset, labels, read)
@@ -86,6 +87,13 @@ def build(dataset: str, outliers: OutlierSpec | None = None, labels: str | None 
     if not allow_disconnected:
         check_connected(inst.graph)
     return inst
+
+
+@functools.lru_cache(maxsize=4)
+def _load_named(name: str, read: tuple) -> PoseGraph:
+    """A registry dataset or generator, loaded once per process (graphs are immutable and
+    registry files are verified by sha256; a sweep builds many instances of one dataset)."""
+    return registry.load_dataset(name, **dict(read))
 
 
 # ------------------------------------------------------------------------------ files

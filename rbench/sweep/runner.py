@@ -101,7 +101,7 @@ def _context():
 
 
 def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, env: dict,
-           renv: dict) -> None:
+           renv: dict, threads: int) -> None:
     """Body of a run: execute, pickle ``(record dict, artifacts)`` to ``out_path``
     (written whole, then renamed)."""
     code = 0
@@ -115,11 +115,17 @@ def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, env: dict,
         os.environ.clear()
         os.environ.update(env)                        # the sweep's, not the fork server's
         use_environment(renv)                         # versions, commit, host: the sweep's
+        from threadpoolctl import threadpool_limits
+
+        limits = threadpool_limits(threads)          # BLAS / OpenMP threads of this run
         try:
             out = api.execute(spec, adapter, inst, ref)
-            msg = (out.record.to_dict(), api.artifacts(out, full=False))
+            rec = out.record.replace(extra={**out.record.extra, "blas_threads": threads})
+            msg = (rec.to_dict(), api.artifacts(dataclasses.replace(out, record=rec),
+                                                full=False))
         except BaseException as exc:  # noqa: BLE001 -- reported as a failed run
             msg = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}")
+        del limits
         with open(out_path + ".part", "wb") as fh:
             pickle.dump(msg, fh, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(out_path + ".part", out_path)
@@ -134,7 +140,7 @@ def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, env: dict,
 class _Running:
     """One run in its own process (:func:`_context`), in its own process group."""
 
-    def __init__(self, spec, key, inst, ref, limit):
+    def __init__(self, spec, key, inst, ref, limit, threads: int = 1):
         self.spec, self.key, self.inst, self.ref = spec, key, inst, ref
         self.limit = limit
         fd, self.out_path = tempfile.mkstemp(prefix="rbench-run-", suffix=".pkl")
@@ -143,7 +149,7 @@ class _Running:
         self.t0 = time.perf_counter()
         self.proc = _context().Process(
             target=_child, args=(self.out_path, spec, get_adapter(spec.adapter), inst, ref,
-                                 dict(os.environ), environment()))
+                                 dict(os.environ), environment(), threads))
         cfg = mp.current_process()._config        # Dask workers are daemonic processes;
         daemonic = cfg.pop("daemon", None)        # our runs are waited for, never orphaned
         try:
@@ -203,7 +209,8 @@ def _stub(spec, inst, ref, status, message, wall_s) -> RunRecord:
 
 
 def run_isolated(spec: api.RunSpec, inst, ref, limit: float | None):
-    """One run in a forked child, waited for: ``(record, artifacts)``."""
+    """One run in its own process (one BLAS thread: a Dask worker is one slot), waited
+    for: ``(record, artifacts)``."""
     r = _Running(spec, None, inst, ref, limit)
     while True:
         out = r.poll()
@@ -291,20 +298,28 @@ def _pending(sweep, store, versions, done, redo, summary, record, report):
 def _run_local(pending, jobs, timeout_s, record, report, summary) -> None:
     running: list[_Running] = []
     it = iter(pending)
-    exhausted = False
+    ahead: list = []           # the next run, its instance built while the others solve
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+
+    def fetch() -> bool:
+        if not ahead:
+            try:
+                ahead.append(next(it))
+            except StopIteration:
+                return False
+        return True
+
     try:
         while True:
-            while not exhausted and len(running) < jobs:
-                try:
-                    spec, key, inst, ref = next(it)
-                except StopIteration:
-                    exhausted = True
-                    break
-                running.append(_Running(spec, key, inst, ref, hard_timeout(spec, timeout_s)))
+            while len(running) < jobs and fetch():
+                spec, key, inst, ref = ahead.pop()
+                running.append(_Running(spec, key, inst, ref, hard_timeout(spec, timeout_s),
+                                        threads))
                 report(summary, f"started {spec.method.label} on {spec.adapter}, "
                                 f"{spec.dataset}")
             if not running:
                 break
+            fetch()
             time.sleep(0.005)
             for r in list(running):
                 out = r.poll()
