@@ -129,7 +129,8 @@ def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, env: dict,
         with open(out_path + ".part", "wb") as fh:
             pickle.dump(msg, fh, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(out_path + ".part", out_path)
-    except BaseException:  # noqa: BLE001
+    except BaseException:  # noqa: BLE001 -- the parent records a failed run; say why
+        traceback.print_exc()
         code = 70
     finally:
         sys.stdout.flush()
