@@ -109,11 +109,6 @@ def build_instance(spec: RunSpec) -> instance_mod.Instance:
                               spec.allow_disconnected)
 
 
-def prepare(spec: RunSpec):
-    """The (possibly corrupted) graph a spec solves."""
-    return build_instance(spec).graph
-
-
 def run(spec: RunSpec) -> RunOutcome:
     """Execute ``spec`` (module doc)."""
     t0, started = time.perf_counter(), _now()
