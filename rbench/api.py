@@ -8,6 +8,7 @@
 * :func:`crosscheck` -- the same instance through every back-end against the NumPy engine.
 * :func:`inject_to_file` -- a corrupted graph and its labels sidecar on disk.
 * :func:`methods_matrix` -- which method runs on which adapter, and why not.
+* :func:`check` -- a small fixed sweep against a committed baseline (:mod:`rbench.check`).
 """
 from __future__ import annotations
 
@@ -305,6 +306,18 @@ def methods_matrix() -> dict[str, dict[str, str]]:
                 cell = "yes" if ok is True else f"no: {ok}"
             table.setdefault(n, {})[a] = cell
     return table
+
+
+# ------------------------------------------------------------------------------ check
+def check(config: str = "ci", baseline="results/baseline.json", update: bool = False,
+          jobs: int | None = None, store=None, progress=None):
+    """``rbench check``: run the check config's sweep (repeats in fresh stores, or in
+    ``store``), compare with ``baseline`` (or rewrite it with ``update``); returns a
+    :class:`rbench.check.CheckResult` (its ``exit_status``, findings, renderers in
+    :mod:`rbench.check`).  A missing baseline without ``update`` is a ConfigError."""
+    from .check import run_check
+
+    return run_check(config, baseline, update, jobs, store, progress)
 
 
 # ------------------------------------------------------------------------------ crosscheck

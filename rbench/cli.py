@@ -613,6 +613,46 @@ def _progress(total: int):
 
 
 
+# ------------------------------------------------------------------------------ check
+@main.command(help="CI regression check: run a small fixed sweep (CONFIG's runs, each "
+                   "repeated) and compare status, ATE, precision/recall, the rejected loop "
+                   "closures and the solver time ratio with a committed baseline (README: CI "
+                   "regression check).  Exit 0: no regression; 4: a regression; 1: a user "
+                   "error (bad config, missing baseline).")
+@click.option("--config", default="ci", show_default=True,
+              help="Check config: a file or a shipped name (configs/NAME.toml).")
+@click.option("--baseline", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("results/baseline.json"), show_default=True,
+              help="The baseline JSON to compare with (or write, with --update).")
+@click.option("--update", is_flag=True, help="Rewrite the baseline from this run and print "
+              "what changed against the old one.")
+@click.option("--markdown", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the report as Markdown (a pull-request comment).")
+@click.option("--junit", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write JUnit XML: one testcase per run, a failure per regression.")
+@click.option("--jobs", type=int, default=None,
+              help="Runs in parallel (default: the config's check.jobs).")
+@click.option("--store", "store_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Keep the runs in this result store (every run redone per "
+              "repeat; default: a temporary store per repeat).")
+def check(config, baseline, update, markdown, junit, jobs, store_path):
+    from . import api
+    from . import check as check_mod
+
+    def progress(repeat, repeats, runs):
+        click.echo(f"check: repeat {repeat + 1} of {repeats}: {runs} runs", err=True)
+        return _progress(runs)
+
+    result = api.check(config, baseline, update, jobs, store_path, progress)
+    click.echo(check_mod.render_text(result, colour=sys.stdout.isatty()))
+    for path, text in ((markdown, check_mod.render_markdown), (junit, check_mod.render_junit)):
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text(result), encoding="utf-8")
+            click.echo(f"wrote {path}")
+    sys.exit(result.exit_status)
+
+
 # ------------------------------------------------------------------------------ results
 @main.group()
 def results():

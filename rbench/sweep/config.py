@@ -50,7 +50,8 @@ from ..outliers import OutlierSpec
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 TOP_KEYS = {"name", "description", "datasets", "adapters", "seeds", "outliers", "methods",
-            "options", "exclude", "include", "on_unsupported"}
+            "options", "exclude", "include", "on_unsupported",
+            "check"}        # a check config's [check] table: read by rbench.check only
 DATASET_KEYS = {"name", "labels", "reference", "allow_disconnected"}
 ON_UNSUPPORTED = ("error", "record", "skip")
 METHOD_PARAMS = ("alpha", "beta")
@@ -84,7 +85,8 @@ def find_config(name_or_path: str) -> Path:
                       f"({', '.join(names)})")
 
 
-def load(name_or_path: str, on_unsupported: str | None = None) -> SweepSpec:
+def read(name_or_path: str) -> tuple[Path, dict[str, Any]]:
+    """The config's path and its parsed TOML (a FormatError naming the line)."""
     path = find_config(name_or_path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -92,6 +94,11 @@ def load(name_or_path: str, on_unsupported: str | None = None) -> SweepSpec:
         m = re.search(r"\(at line (\d+), column \d+\)", str(exc))
         raise FormatError(str(path), int(m.group(1)) if m else None,
                           f"not valid TOML: {exc}") from None
+    return path, data
+
+
+def load(name_or_path: str, on_unsupported: str | None = None) -> SweepSpec:
+    path, data = read(name_or_path)
     return expand(data, str(path), on_unsupported)
 
 
