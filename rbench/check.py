@@ -654,7 +654,7 @@ def summary_line(result: CheckResult) -> str:
 
 def _header(result: CheckResult) -> list[str]:
     m = result.baseline_meta
-    lines = [f"config {result.config.sweep.path}; time: solver time / "
+    lines = [f"config {_shown_path(result.config.sweep.path)}; time: solver time / "
              f"{result.config.time_reference.label} (median of {result.config.repeats})"]
     if m:
         verb = "wrote" if result.updated else "against"
