@@ -93,6 +93,9 @@ class TimeReference:
 
 @dataclasses.dataclass(frozen=True)
 class CheckConfig:
+    """A loaded check config: the sweep to run, how often, how many runs at a time, the
+    time reference and the tolerance of each metric."""
+
     sweep: Any                       # rbench.sweep.SweepSpec
     repeats: int = 3
     jobs: int = 1
@@ -114,6 +117,7 @@ def load_config(name_or_path: str) -> CheckConfig:
                           "regression check)")
     cfg = _check_table(str(path), table, sweep_config.expand(data, str(path)))
     _require_available(str(path), cfg)
+    _require_datasets(str(path), cfg)
     _require_references(str(path), cfg)
     return cfg
 
@@ -164,6 +168,21 @@ def _require_available(path: str, cfg: CheckConfig) -> None:
             raise ConfigError(f"{path}: {exc}; a check runs every adapter it names (install "
                               "it, or remove it from the config and update the baseline)") \
                 from None
+
+
+def _require_datasets(path: str, cfg: CheckConfig) -> None:
+    """Registry datasets must be here: a run that cannot load its data would otherwise
+    be missing from the check, a regression instead of the user error it is."""
+    from . import registry
+
+    for name in sorted({s.dataset for s in cfg.sweep.runs}):
+        if name.startswith("synthetic:") or Path(name).is_file():
+            continue
+        where = registry.availability(registry.get_entry(name))
+        if where not in ("data-path", "gtsam", "cache", "generated"):
+            raise ConfigError(f"{path}: dataset {name} is {where} here: point "
+                              f"{registry.DATA_PATH_ENV} at the public datasets or run "
+                              f"`rbench datasets fetch {name}`")
 
 
 def reference_hash(spec, ref: TimeReference) -> str:
@@ -451,7 +470,7 @@ def read_baseline(path) -> Baseline:
 class Finding:
     """One metric of one run that moved (or a run missing or new): ``verdict`` is
     ``regression`` (fails the check), ``improvement``, ``within`` (moved within its
-    tolerance) or ``note``; values as printed."""
+    tolerance) or ``note``; values as printed; ``factor``: a time ratio's move."""
 
     run: str
     metric: str
@@ -460,6 +479,7 @@ class Finding:
     current: str
     change: str = ""
     tolerance: str = ""
+    factor: float | None = None
 
 
 def compare(baseline: dict, current: dict, tolerances: dict) -> list[Finding]:
@@ -566,7 +586,7 @@ def _time(b: Measurement, c: Measurement, tol: Tolerance) -> Finding | None:
     else:
         verdict = REGRESSION if factor > 1 else IMPROVEMENT
     return Finding(c.id, "time_ratio", verdict, f"{x:.3g}", f"{y:.3g}", f"x{factor:.2f}",
-                   tol.text("time_ratio"))
+                   tol.text("time_ratio"), factor)
 
 
 def environment_changes(old: dict, new: dict) -> list[str]:
@@ -646,10 +666,12 @@ def summary_line(result: CheckResult) -> str:
     n = {v: result.count(v) for v in (REGRESSION, IMPROVEMENT, WITHIN, NOTE)}
     what = "baseline updated" if result.updated else (
         "REGRESSION" if n[REGRESSION] else "no regression")
+    moves = [max(f.factor, 1 / f.factor) for f in result.findings if f.factor]
+    largest = f"; largest time-ratio move x{max(moves):.2f}" if moves else ""
     return (f"rbench check: {what}: {len(result.current)} runs x {result.config.repeats} "
             f"repeats in {result.wall_s:.0f} s; {n[REGRESSION]} regressions, "
             f"{n[IMPROVEMENT]} improvements, {n[NOTE]} notes, {n[WITHIN]} changes within "
-            f"tolerance; exit {result.exit_status}")
+            f"tolerance{largest}; exit {result.exit_status}")
 
 
 def _header(result: CheckResult) -> list[str]:

@@ -157,6 +157,16 @@ def test_config_errors(tmp_path):
         check.load_config(str(p))
 
 
+def test_a_missing_dataset_is_a_user_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("RBENCH_DATA_PATH", str(tmp_path))
+    monkeypatch.setenv("RBENCH_CACHE", str(tmp_path / "cache"))
+    p = tmp_path / "c.toml"
+    p.write_text('datasets = ["M3500"]\n[[methods]]\nname = "l2"\n[check]\n')
+    with pytest.raises(ConfigError, match="dataset M3500 is (fetchable|missing) here: point "
+                                          "RBENCH_DATA_PATH"):
+        check.load_config(str(p))
+
+
 def test_shipped_ci_config_loads():
     from rbench.adapter import discover
 
