@@ -700,10 +700,13 @@ def render_text(result: CheckResult, colour: bool = False) -> str:
             if colour and r is not HEAD:
                 cells[0] = _colour(r[0], cells[0])
             lines.append("  ".join(cells).rstrip())
-    elif result.findings == [] and result.baseline_meta and not result.updated:
-        lines.append("nothing moved")
+    elif result.baseline_meta and not result.updated:
+        lines.append(QUIET)
     lines.append(summary_line(result))
     return "\n".join(lines)
+
+
+QUIET = "no metric moved beyond its tolerance"
 
 
 def _colour(verdict: str, text: str) -> str:
@@ -720,6 +723,8 @@ def render_markdown(result: CheckResult) -> str:
         lines += ["| " + " | ".join(HEAD) + " |", "|" + "---|" * len(HEAD)]
         lines += ["| " + " | ".join(esc(v) for v in r) + " |" for r in rows]
         lines.append("")
+    elif result.baseline_meta and not result.updated:
+        lines += [QUIET + ".", ""]
     if result.count(REGRESSION) and not result.updated:
         lines.append("If the change is intended: `rbench check --update` and commit the "
                      "baseline.")

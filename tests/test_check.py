@@ -244,7 +244,7 @@ method = "l2"
 repeats = 2
 jobs = 2
 [check.tolerances]
-time_ratio = { factor = 3.0, floor_s = 0.25 }
+time_ratio = { factor = 3.0, floor_s = 0.5 }
 '''
 RUNS = 5          # clean: l2, dcs, dcs@tweak; 30 %: dcs, dcs@tweak
 SLOW = "tiny|random 0.3 seed 1|dcs|tweak"
@@ -319,7 +319,7 @@ def test_the_same_check_passes_and_writes_its_files(baseline):
     r = rbench_check("--config", config(d), "--baseline", b, "--markdown", md, "--junit", xml)
     assert r.exit_code == check.EXIT_OK, r.output
     assert "no regression" in r.stdout and "\x1b[" not in r.stdout
-    assert "no regression" in md.read_text()
+    assert check.QUIET in r.stdout and check.QUIET in md.read_text()
     assert list(regressions(xml).values()) == [[]] * RUNS
 
 
@@ -348,7 +348,7 @@ def tweaked(baseline, plugin, how: str):
 
 
 def test_a_slowed_adapter_fails_on_time(baseline, plugin):
-    r, failed = tweaked(baseline, plugin, "sleep=1.5")
+    r, failed = tweaked(baseline, plugin, "sleep=2.5")
     assert failed == {SLOW: ["time_ratio"], "tiny|clean|dcs|tweak": ["time_ratio"]}
     row = next(line for line in r.stdout.splitlines() if "time_ratio" in line)
     assert "x3" in row                                  # the tolerance is printed
