@@ -218,8 +218,10 @@ def artifacts(outcome: RunOutcome, full: bool = True) -> dict[str, str]:
     files["trajectory.tum"] = trajectory.dumps_tum(g.dim, res.poses, g.ids)
     if full and outcome.reference is not None:
         files["reference.tum"] = trajectory.dumps_tum(g.dim, outcome.reference, g.ids)
-    kinds = [EdgeKind(k).name.lower() for k in g.kind.tolist()]
-    weights = [""] * g.n_edges if res.weights is None else [repr(float(v)) for v in res.weights]
+    names = {k.value: k.name.lower() for k in EdgeKind}
+    kinds = [names[k] for k in g.kind.tolist()]
+    weights = [""] * g.n_edges if res.weights is None else \
+        list(map(repr, np.asarray(res.weights, float).tolist()))
     labels = g.is_outlier.astype(int).tolist() if outcome.record.outliers is not None \
         else [""] * g.n_edges
     buf = _io.StringIO(newline="")

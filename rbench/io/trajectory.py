@@ -32,8 +32,7 @@ def dumps_tum(dim: int, poses: np.ndarray, stamps: np.ndarray) -> str:
     """The TUM text of ``poses`` with timestamps ``stamps``."""
     T = to_se3(dim, poses)
     stamps = np.asarray(stamps)
-    lines = [" ".join([repr(float(s))] + [repr(float(v)) for v in row])
-             for s, row in zip(stamps.tolist(), T)]
+    lines = [" ".join(map(repr, [float(s), *row])) for s, row in zip(stamps.tolist(), T.tolist())]
     return "\n".join(lines) + ("\n" if lines else "")
 
 

@@ -3,12 +3,14 @@
 * **Once per instance.**  Runs are grouped by instance (dataset, outliers, labels,
   reference); each instance is built and its reference resolved once
   (:func:`rbench.api.build_instance`, :func:`rbench.reference.resolve`, cached on disk),
-  then every method and adapter on it runs in a child forked from the process that holds
-  the instance, so nothing is loaded, corrupted or pickled again per run.
+  then sent once to a holder process (:class:`_Holder`), which forks one child per method
+  and adapter on it, so nothing is loaded, corrupted or pickled again per run.  Finished
+  runs are stored while the next ones solve.
 * **Isolation.**  A child runs :func:`rbench.api.execute` in its own process group and dies
-  with its parent (``PR_SET_PDEATHSIG``); one that outlives its hard timeout is killed with
-  its whole group (the Ceres helper included) and stored as ``timeout``; one that dies
-  (a segfault in C++, ``os._exit``) is stored as ``failed`` with its signal or exit code.
+  with its holder, which dies with the sweep (``PR_SET_PDEATHSIG``); one that outlives its
+  hard timeout is killed with its whole group (the Ceres helper included) and stored as
+  ``timeout``; one that dies (a segfault in C++, ``os._exit``) is stored as ``failed``
+  with its signal or exit code.
 * **Resume.**  A run's store key is :func:`rbench.record.run_key` (spec, instance content,
   library versions).  Keys already stored are skipped (``rerun="failed"`` redoes runs whose
   status is not converged / max-iterations, ``rerun="all"`` everything).  Each record is
@@ -100,29 +102,28 @@ def _context():
     return _CONTEXT
 
 
-def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, env: dict,
-           renv: dict, threads: int) -> None:
-    """Body of a run: execute, pickle ``(record dict, artifacts)`` to ``out_path``
-    (written whole, then renamed)."""
+def _die_with_parent() -> None:
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)                 # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, threads: int,
+           pools) -> None:
+    """Body of a run (a fork of its instance's holder): execute, pickle ``(record dict,
+    solve result)`` to ``out_path`` (written whole, then renamed).  Never returns."""
     code = 0
     try:
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGKILL)             # PR_SET_PDEATHSIG: die with the parent
-        except (OSError, AttributeError):
-            pass
+        _die_with_parent()
         os.setpgid(0, 0)
-        os.environ.clear()
-        os.environ.update(env)                        # the sweep's, not the fork server's
-        use_environment(renv)                         # versions, commit, host: the sweep's
-        from threadpoolctl import threadpool_limits
-
-        limits = threadpool_limits(threads)          # BLAS / OpenMP threads of this run
+        limits = pools.limit(limits=threads)          # BLAS / OpenMP threads of this run
         try:
             out = api.execute(spec, adapter, inst, ref)
             rec = out.record.replace(extra={**out.record.extra, "blas_threads": threads})
-            msg = (rec.to_dict(), api.artifacts(dataclasses.replace(out, record=rec),
-                                                full=False))
+            res = out.result                          # arrays; the record kept its extras
+            msg = (rec.to_dict(), None if res is None else dataclasses.replace(res, extra={}))
         except BaseException as exc:  # noqa: BLE001 -- reported as a failed run
             msg = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}")
         del limits
@@ -138,67 +139,194 @@ def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, env: dict,
         os._exit(code)
 
 
-class _Running:
-    """One run in its own process (:func:`_context`), in its own process group."""
+def _hold(conn, inst, ref, env: dict, renv: dict) -> None:
+    """Body of an instance's holder: wait for ``("run", spec, adapter, out_path,
+    threads)`` and fork :func:`_child` for each (replying ``("started", pid)``); report
+    each child's end as ``("exit", pid, exit code)`` (negative: killed by that signal);
+    end on ``("stop",)`` or when the sweep's end of the pipe closes.  The holder itself
+    never solves anything, so its forks start clean (see :func:`_context`)."""
+    import gc
+    from multiprocessing.connection import wait
 
-    def __init__(self, spec, key, inst, ref, limit, threads: int = 1):
-        self.spec, self.key, self.inst, self.ref = spec, key, inst, ref
-        self.limit = limit
-        fd, self.out_path = tempfile.mkstemp(prefix="rbench-run-", suffix=".pkl")
-        os.close(fd)
-        os.unlink(self.out_path)
-        self.t0 = time.perf_counter()
-        self.proc = _context().Process(
-            target=_child, args=(self.out_path, spec, get_adapter(spec.adapter), inst, ref,
-                                 dict(os.environ), environment(), threads))
+    from threadpoolctl import ThreadpoolController
+
+    _die_with_parent()
+    os.environ.clear()
+    os.environ.update(env)                            # the sweep's, not the fork server's
+    use_environment(renv)                             # versions, commit, host: the sweep's
+    pools = ThreadpoolController()                    # finds the BLAS / OpenMP libraries once
+    gc.freeze()       # a child's collections skip what it inherits: no copy-on-write of it
+    children: dict[Any, int] = {}                     # pidfd (or pid) -> pid
+    pidfd = getattr(os, "pidfd_open", None)
+    while True:
+        ready = wait([conn, *(fd for fd in children if pidfd)], None if pidfd else 0.01)
+        for r in ready:
+            if r is not conn:
+                pid = children.pop(r)
+                os.close(r)
+                conn.send(("exit", pid, os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])))
+                continue
+            try:
+                msg = conn.recv()
+            except EOFError:
+                os._exit(0)
+            if msg[0] == "stop":
+                os._exit(0)
+            _, spec, adapter, out_path, threads = msg
+            pid = os.fork()
+            if pid == 0:
+                conn.close()
+                _child(out_path, spec, adapter, inst, ref, threads, pools)
+            try:
+                os.setpgid(pid, pid)
+            except OSError:
+                pass
+            children[pidfd(pid) if pidfd else pid] = pid
+            conn.send(("started", pid))
+        if not pidfd:                                  # no pidfd: poll the children
+            for key, pid in list(children.items()):
+                done, status = os.waitpid(pid, os.WNOHANG)
+                if done:
+                    del children[key]
+                    conn.send(("exit", pid, os.waitstatus_to_exitcode(status)))
+
+
+class _Holder:
+    """One process per instance (started by :func:`_context`, the instance sent once)
+    that forks a child per run: a run costs a fork, not a process start and a copy of its
+    instance.  Every run is still its own process, in its own process group."""
+
+    def __init__(self, inst, ref):
+        self.inst, self.ref = inst, ref
+        ctx = _context()
+        self.conn, theirs = ctx.Pipe()
+        self.proc = ctx.Process(target=_hold, args=(theirs, inst, ref, dict(os.environ),
+                                                    environment()))
         cfg = mp.current_process()._config        # Dask workers are daemonic processes;
-        daemonic = cfg.pop("daemon", None)        # our runs are waited for, never orphaned
+        daemonic = cfg.pop("daemon", None)        # our holders are waited for, never orphaned
         try:
             self.proc.start()
         finally:
             if daemonic is not None:
                 cfg["daemon"] = daemonic
-        self.pid = self.proc.pid
-        self.status = None
+        theirs.close()
+        self.runs: dict[int, _Run] = {}
+
+    def start(self, spec, key, adapter, limit, threads: int) -> "_Run":
+        fd, out_path = tempfile.mkstemp(prefix="rbench-run-", suffix=".pkl")
+        os.close(fd)
+        os.unlink(out_path)
+        t0 = time.perf_counter()
+        try:
+            self.conn.send(("run", spec, adapter, out_path, threads))
+            while (reply := self.conn.recv())[0] == "exit":     # another run's end
+                self._exited(reply)
+        except (EOFError, OSError) as exc:
+            reply = ("lost", f"{type(exc).__name__}: {exc}")
+        run = _Run(self, spec, key, out_path, limit, t0, reply)
+        if run.pid is not None:
+            self.runs[run.pid] = run
+        return run
+
+    def collect(self) -> None:
+        """Read the exits the holder has reported."""
+        try:
+            while self.conn.poll():
+                self._exited(self.conn.recv())
+        except (EOFError, OSError):               # the holder died: so did its runs
+            for run in self.runs.values():
+                run.code = -signal.SIGKILL
+            self.runs.clear()
+
+    def _exited(self, msg) -> None:
+        _, pid, code = msg
+        self.runs.pop(pid).code = code
+
+    def close(self) -> None:
+        for run in list(self.runs.values()):
+            run.kill()
+        try:
+            self.conn.send(("stop",))
+        except OSError:
+            pass
+        self.proc.join(10)
+        if self.proc.exitcode is None:
+            self.proc.kill()
+            self.proc.join()
+        self.conn.close()
+
+
+class _Run:
+    """One run, forked by its instance's :class:`_Holder`."""
+
+    def __init__(self, holder, spec, key, out_path, limit, t0, reply):
+        self.holder, self.spec, self.key, self.out_path = holder, spec, key, out_path
+        self.limit, self.t0 = limit, t0
+        self.pid = reply[1] if reply[0] == "started" else None
+        self.code = None if self.pid is not None else 70
+        self.lost = None if self.pid is not None else f"its holder process is gone ({reply[1]})"
+
+    @property
+    def deadline(self) -> float | None:
+        return None if self.limit is None else self.t0 + self.limit
+
+    def files(self, rec: RunRecord, result) -> dict[str, str]:
+        """The run's artifacts (:func:`rbench.api.artifacts`, the sweep's short set)."""
+        if result is None:
+            return {}
+        outcome = api.RunOutcome(rec, self.holder.inst.graph, result, self.holder.ref.poses)
+        return api.artifacts(outcome, full=False)
 
     def poll(self):
-        """None while running, else ``(record, artifacts)``."""
-        if self.status is None:
-            if self.proc.exitcode is None:
-                if self.limit is not None and time.perf_counter() - self.t0 > self.limit:
-                    self.kill()
-                    return _stub(self.spec, self.inst, self.ref, Status.TIMEOUT.value,
-                                 f"killed after {self.limit:g} s (hard limit of the sweep)",
-                                 time.perf_counter() - self.t0), {}
-                return None
-            self.status = self.proc.exitcode
+        """None while running, else ``(record, solve result or None)``; the artifacts are
+        made from both by :meth:`files` (in the sweep's process, while the next run
+        solves)."""
+        inst, ref = self.holder.inst, self.holder.ref
+        if self.code is None:
+            self.holder.collect()
+        if self.code is None:
+            if self.deadline is not None and time.perf_counter() > self.deadline:
+                self.kill()
+                return _stub(self.spec, inst, ref, Status.TIMEOUT.value,
+                             f"killed after {self.limit:g} s (hard limit of the sweep)",
+                             time.perf_counter() - self.t0), None
+            return None
         wall = time.perf_counter() - self.t0
+        self._reap_group()
         try:
             with open(self.out_path, "rb") as fh:
                 msg = pickle.load(fh)
             os.unlink(self.out_path)
         except (OSError, EOFError, pickle.UnpicklingError):
             msg = None
-        self._reap_group()
         if msg is None:
-            code = self.status
-            why = f"killed by signal {-code}" if code < 0 else f"exited with status {code}"
-            return _stub(self.spec, self.inst, self.ref, Status.FAILED.value,
-                         f"the run's process died ({why}) without a result", wall), {}
+            code = self.code
+            why = self.lost or (f"killed by signal {-code}" if code < 0
+                                else f"exited with status {code}")
+            return _stub(self.spec, inst, ref, Status.FAILED.value,
+                         f"the run's process died ({why}) without a result", wall), None
         if msg[0] == "error":
-            return _stub(self.spec, self.inst, self.ref, Status.FAILED.value, msg[1], wall), {}
+            return _stub(self.spec, inst, ref, Status.FAILED.value, msg[1], wall), None
         return RunRecord.from_dict(msg[0]), msg[1]
 
     def _reap_group(self):
+        if self.pid is None:
+            return
         try:                                  # helper processes the run left behind
             os.killpg(self.pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
 
     def kill(self):
+        """Kill the run's process group and wait for its holder to report its end."""
         self._reap_group()
-        self.proc.join(10)
-        self.status = self.proc.exitcode if self.proc.exitcode is not None else -9
+        deadline = time.perf_counter() + 10
+        while self.code is None and time.perf_counter() < deadline:
+            self.holder.conn.poll(0.05)
+            self.holder.collect()
+        if self.code is None:
+            self.code = -signal.SIGKILL
+            self.holder.runs.pop(self.pid, None)
         for p in (self.out_path, self.out_path + ".part"):
             if os.path.exists(p):
                 os.unlink(p)
@@ -212,12 +340,22 @@ def _stub(spec, inst, ref, status, message, wall_s) -> RunRecord:
 def run_isolated(spec: api.RunSpec, inst, ref, limit: float | None):
     """One run in its own process (one BLAS thread: a Dask worker is one slot), waited
     for: ``(record, artifacts)``."""
-    r = _Running(spec, None, inst, ref, limit)
-    while True:
-        out = r.poll()
-        if out is not None:
-            return out
-        time.sleep(0.01)
+    holder = _Holder(inst, ref)
+    try:
+        run = holder.start(spec, None, get_adapter(spec.adapter), limit, 1)
+        while (out := run.poll()) is None:
+            _wait([holder], run.deadline)
+        return out[0], run.files(*out)
+    finally:
+        holder.close()
+
+
+def _wait(holders, deadline: float | None) -> None:
+    """Block until a holder reports or ``deadline`` (perf_counter) passes."""
+    from multiprocessing.connection import wait
+
+    timeout = None if deadline is None else max(0.0, deadline - time.perf_counter())
+    wait([h.conn for h in holders], timeout)
 
 
 # ------------------------------------------------------------------------------ a sweep
@@ -297,9 +435,13 @@ def _pending(sweep, store, versions, done, redo, summary, record, report):
 
 
 def _run_local(pending, jobs, timeout_s, record, report, summary) -> None:
-    running: list[_Running] = []
+    """At most ``jobs`` runs at a time, each forked by its instance's holder; the next
+    run's instance is built, and finished runs are stored, while the others solve."""
+    running: list[_Run] = []
+    holders: dict[int, _Holder] = {}          # id(instance) -> its holder
+    adapters: dict[str, Any] = {}
     it = iter(pending)
-    ahead: list = []           # the next run, its instance built while the others solve
+    ahead: list = []
     threads = max(1, (os.cpu_count() or 1) // jobs)
 
     def fetch() -> bool:
@@ -310,26 +452,43 @@ def _run_local(pending, jobs, timeout_s, record, report, summary) -> None:
                 return False
         return True
 
+    def retire(keep=None) -> None:            # instances come grouped: close the others
+        for k in [k for k, h in holders.items() if k != keep and not h.runs]:
+            holders.pop(k).close()
+
+    def launch() -> None:
+        while len(running) < jobs and fetch():
+            spec, key, inst, ref = ahead.pop()
+            if id(inst) not in holders:
+                retire()
+                holders[id(inst)] = _Holder(inst, ref)
+            if spec.adapter not in adapters:
+                adapters[spec.adapter] = get_adapter(spec.adapter)
+            running.append(holders[id(inst)].start(
+                spec, key, adapters[spec.adapter], hard_timeout(spec, timeout_s), threads))
+            report(summary, f"started {spec.method.label} on {spec.adapter}, {spec.dataset}")
+
     try:
         while True:
-            while len(running) < jobs and fetch():
-                spec, key, inst, ref = ahead.pop()
-                running.append(_Running(spec, key, inst, ref, hard_timeout(spec, timeout_s),
-                                        threads))
-                report(summary, f"started {spec.method.label} on {spec.adapter}, "
-                                f"{spec.dataset}")
+            launch()
             if not running:
                 break
             fetch()
-            time.sleep(0.005)
-            for r in list(running):
-                out = r.poll()
-                if out is not None:
-                    running.remove(r)
-                    record(out[0], r.key, out[1])
+            deadlines = [r.deadline for r in running if r.deadline is not None]
+            _wait({id(r.holder): r.holder for r in running}.values(),
+                  min(deadlines) if deadlines else None)
+            finished = [(r, out) for r in running if (out := r.poll()) is not None]
+            for r, _ in finished:
+                running.remove(r)
+            launch()                   # the next runs solve while these are stored
+            for r, (rec, result) in finished:
+                record(rec, r.key, r.files(rec, result))
+            retire(keep=id(ahead[0][2]) if ahead else None)
     finally:
         for r in running:
             r.kill()
+        for h in holders.values():
+            h.close()
 
 
 # ------------------------------------------------------------------------------ Dask
