@@ -3,10 +3,11 @@
 * Overhead: a sweep of 100 small INTEL runs (5 methods x 20 seeds at 10 % outliers, NumPy
   engine) with ``--jobs 1``; the share of the sweep's wall time spent inside the solvers
   (sum of ``solver_time_s`` over the sweep's wall time).  Goal: >= 90 %.
-* Parallel efficiency of ``--jobs 2`` on the same runs: ``T(jobs 1) / (2 T(jobs 2))``.
-  Goal: >= 0.9 (needs an idle 2-core machine; the load average is printed with the
-  numbers).
-
+* Parallel efficiency of ``--jobs 2`` on the same runs, CPU-bound single-threaded runs:
+  ``T(jobs 1) / (2 T(jobs 2))`` with one BLAS / OpenMP thread per run in both (``--threads
+  1``).  Goal: >= 0.9 (needs an idle 2-core machine; the load average is printed with the
+  numbers).  Also printed: the speed-up of ``--jobs 2`` over the default ``--jobs 1``,
+  whose runs have both cores' threads (``--threads 2``).
 Usage: ``python benchmarks/sweep_bench.py [--runs-per-method 20] [-o benchmarks/sweep.md]``
 (``make bench`` runs it).  References are cached before the timed sweeps, as they would be
 after a sweep's first instance.
@@ -32,14 +33,14 @@ def definition(seeds: int) -> dict:
             "methods": [{"name": m} for m in METHODS]}
 
 
-def timed(spec, jobs: int, root: Path):
-    store = Store(root / f"jobs{jobs}.sqlite")
+def timed(spec, jobs: int, threads: int, root: Path):
+    store = Store(root / f"jobs{jobs}-threads{threads}.sqlite")
     t0 = time.perf_counter()
-    s = sweep.run_sweep(spec, store, jobs=jobs)
+    s = sweep.run_sweep(spec, store, jobs=jobs, threads=threads)
     wall = time.perf_counter() - t0
     recs = store.records()
     solver = sum(r.solver_time_s or 0.0 for r in recs)
-    return s, wall, solver, len(recs)
+    return dict(jobs=jobs, threads=threads, summary=s, wall=wall, solver=solver, n=len(recs))
 
 
 def main(argv=None) -> int:
@@ -52,23 +53,27 @@ def main(argv=None) -> int:
         root = Path(tmp)
         sweep.run_sweep(sweep.config.expand(definition(1), "warm-up"), Store(root / "w.sqlite"))
         load0 = os.getloadavg()[0]
-        s1, wall1, solver1, n1 = timed(spec, 1, root)
-        s2, wall2, solver2, n2 = timed(spec, 2, root)
+        rows = [timed(spec, j, t, root) for j, t in ((1, 2), (1, 1), (2, 1))]
         load1 = os.getloadavg()[0]
-    share = solver1 / wall1
-    eff = wall1 / (2.0 * wall2)
+    default, single, par = rows
+    eff = single["wall"] / (2.0 * par["wall"])
     cmd = "python benchmarks/sweep_bench.py " + " ".join(argv or sys.argv[1:])
-    text = "\n".join([
-        f"Command: `{cmd.strip()}`; {n1} runs (INTEL-sesync, 10 % random outliers, "
+    lines = [
+        f"Command: `{cmd.strip()}`; {par['n']} runs (INTEL-sesync, 10 % random outliers, "
         f"{', '.join(METHODS)} x {args.runs_per_method} seeds, NumPy); load average "
         f"{load0:.2f} before, {load1:.2f} after.",
         "",
-        "| jobs | runs | failed | sweep wall s | solver s (sum) | solver share | parallel efficiency |",
-        "|---|---|---|---|---|---|---|",
-        f"| 1 | {n1} | {s1.failed} | {wall1:.1f} | {solver1:.1f} | {share:.3f} | - |",
-        f"| 2 | {n2} | {s2.failed} | {wall2:.1f} | {solver2:.1f} | {solver2 / wall2 / 2:.3f} "
-        f"| {eff:.3f} |",
-        ""])
+        "| jobs | threads per run | runs | failed | sweep wall s | solver s (sum) | "
+        "solver share |",
+        "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['jobs']} | {r['threads']} | {r['n']} | {r['summary'].failed} | "
+                     f"{r['wall']:.1f} | {r['solver']:.1f} | "
+                     f"{r['solver'] / r['wall'] / r['jobs']:.3f} |")
+    lines += ["", f"Parallel efficiency of `--jobs 2` (one thread per run in both): "
+              f"{eff:.3f}; speed-up of `--jobs 2` over the default `--jobs 1` (two threads "
+              f"per run): {default['wall'] / par['wall']:.2f}x.", ""]
+    text = "\n".join(lines)
     print(text)
     if args.output:
         args.output.write_text(text)

@@ -565,15 +565,17 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
                    "anything runs (default), recorded as 'unsupported' rows, or skipped.")
 @click.option("--timing", is_flag=True, help="One run at a time, the machine's load "
               "average recorded with each run.")
+@click.option("--threads", type=int, default=None,
+              help="BLAS / OpenMP threads per run (default: cores // jobs).")
 def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_unsupported,
-          timing):
+          timing, threads):
     from . import sweep as sweep_mod
+    from .errors import ConfigError
 
     spec = sweep_mod.load(config, on_unsupported)
-    if jobs < 1:
-        from .errors import ConfigError
-
-        raise ConfigError(f"--jobs must be >= 1, got {jobs}")
+    for flag, value in (("--jobs", jobs), ("--threads", threads)):
+        if value is not None and value < 1:
+            raise ConfigError(f"{flag} must be >= 1, got {value}")
     from .store import DEFAULT_PATH, Store
 
     store = Store(store_path or DEFAULT_PATH)
@@ -584,7 +586,7 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
     click.echo(f"sweep {spec.name}: {n} runs ({spec.path}); store {store.path}")
     summary = sweep_mod.run_sweep(spec, store, jobs=jobs, timeout_s=timeout_s, rerun=rerun,
                                   scheduler=scheduler, timing=timing,
-                                  progress=_progress(n))
+                                  progress=_progress(n), threads=threads)
     click.echo(f"sweep {spec.name}: {summary.done} done, {summary.failed} failed, "
                f"{summary.unsupported} unsupported, {summary.skipped} skipped (already "
                f"stored) in {summary.wall_s:.1f} s; results in {store.path} "

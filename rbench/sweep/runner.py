@@ -361,11 +361,16 @@ def _wait(holders, deadline: float | None) -> None:
 # ------------------------------------------------------------------------------ a sweep
 def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = None,
               rerun: str | None = None, scheduler: str | None = None, timing: bool = False,
-              progress: Callable[[Summary, str], None] | None = None) -> Summary:
-    """Run every spec of ``sweep`` not yet in ``store`` (module doc)."""
+              progress: Callable[[Summary, str], None] | None = None,
+              threads: int | None = None) -> Summary:
+    """Run every spec of ``sweep`` not yet in ``store`` (module doc).  ``threads``: BLAS /
+    OpenMP threads per local run (default: the machine's cores // ``jobs``)."""
     if rerun not in (None, "failed", "all"):
         raise ValueError(f"rerun must be None, 'failed' or 'all', got {rerun!r}")
     jobs = 1 if timing else max(1, int(jobs))
+    threads = max(1, (os.cpu_count() or 1) // jobs) if threads is None else int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
     summary = Summary(total=len(sweep.runs) + len(sweep.unsupported))
     t0 = time.perf_counter()
     report = progress or (lambda s, current: None)
@@ -397,7 +402,7 @@ def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = 
     if scheduler is not None:
         _run_dask(pending, scheduler, timeout_s, record)
     else:
-        _run_local(pending, jobs, timeout_s, record, report, summary)
+        _run_local(pending, jobs, threads, timeout_s, record, report, summary)
     summary.wall_s = time.perf_counter() - t0
     return summary
 
@@ -434,7 +439,7 @@ def _pending(sweep, store, versions, done, redo, summary, record, report):
             yield s, key, inst, ref
 
 
-def _run_local(pending, jobs, timeout_s, record, report, summary) -> None:
+def _run_local(pending, jobs, threads, timeout_s, record, report, summary) -> None:
     """At most ``jobs`` runs at a time, each forked by its instance's holder; the next
     run's instance is built, and finished runs are stored, while the others solve."""
     running: list[_Run] = []
@@ -442,7 +447,6 @@ def _run_local(pending, jobs, timeout_s, record, report, summary) -> None:
     adapters: dict[str, Any] = {}
     it = iter(pending)
     ahead: list = []
-    threads = max(1, (os.cpu_count() or 1) // jobs)
 
     def fetch() -> bool:
         if not ahead:
