@@ -83,11 +83,20 @@ class Crash(Hang):
         os.abort()
 
 
+class KillHolder(Hang):
+    """Kills the process that forked it (its instance's holder), then hangs."""
+    name = "killholder"
+
+    def solve(self, graph, method, options):
+        os.kill(os.getppid(), signal.SIGKILL)
+        time.sleep(3600)
+
+
 @pytest.fixture
 def plugins(monkeypatch):
     real = metadata.entry_points
     extra = [metadata.EntryPoint(n, f"{__name__}:{c}", adapter_mod.ENTRY_POINT_GROUP)
-             for n, c in (("hang", "Hang"), ("crash", "Crash"))]
+             for n, c in (("hang", "Hang"), ("crash", "Crash"), ("killholder", "KillHolder"))]
 
     def eps(**kw):
         found = real(**kw)
@@ -114,6 +123,21 @@ def test_hang_is_killed_and_crash_is_one_failed_run(tmp_path, plugins):
     assert all("signal 6" in r.message for r in by["crash"])
     assert {r.status for r in by["numpy"]} == {"converged"}
     assert summary.failed == 4 and summary.done == 2
+
+
+def test_a_lost_holder_fails_its_run_and_the_next_runs_go_on(tmp_path, plugins):
+    text = SMALL.replace('adapters = ["numpy", "gtsam"]', 'adapters = ["killholder", "numpy"]')
+    text = text.replace("seeds = 2", "seeds = 1").replace("[0.0, 0.3]", "[0.3]")
+    store = Store(tmp_path / "r.sqlite")
+    summary = sweep.run_sweep(sweep.load(cfg(tmp_path, text)), store, jobs=1, timeout_s=60.0)
+    by = {}
+    for r in store.records():
+        by.setdefault(r.adapter, []).append(r)
+    assert {r.status for r in by["killholder"]} == {"failed"}
+    assert all("died" in r.message and "killed after" not in r.message
+               for r in by["killholder"])
+    assert {r.status for r in by["numpy"]} == {"converged"}
+    assert (summary.failed, summary.done) == (2, 2)
 
 
 BIG = SMALL.replace("seeds = 2", "seeds = 6").replace('"synthetic:manhattan2d?n=80&seed=3"',

@@ -211,6 +211,7 @@ class _Holder:
                 cfg["daemon"] = daemonic
         theirs.close()
         self.runs: dict[int, _Run] = {}
+        self.dead = False                         # its pipe closed: it and its runs are gone
 
     def start(self, spec, key, adapter, limit, threads: int) -> "_Run":
         fd, out_path = tempfile.mkstemp(prefix="rbench-run-", suffix=".pkl")
@@ -222,6 +223,7 @@ class _Holder:
             while (reply := self.conn.recv())[0] == "exit":     # another run's end
                 self._exited(reply)
         except (EOFError, OSError) as exc:
+            self.dead = True
             reply = ("lost", f"{type(exc).__name__}: {exc}")
         run = _Run(self, spec, key, out_path, limit, t0, reply)
         if run.pid is not None:
@@ -234,6 +236,7 @@ class _Holder:
             while self.conn.poll():
                 self._exited(self.conn.recv())
         except (EOFError, OSError):               # the holder died: so did its runs
+            self.dead = True
             for run in self.runs.values():
                 run.code = -signal.SIGKILL
             self.runs.clear()
@@ -321,8 +324,11 @@ class _Run:
         """Kill the run's process group and wait for its holder to report its end."""
         self._reap_group()
         deadline = time.perf_counter() + 10
-        while self.code is None and time.perf_counter() < deadline:
-            self.holder.conn.poll(0.05)
+        while self.code is None and not self.holder.dead and time.perf_counter() < deadline:
+            try:
+                self.holder.conn.poll(0.05)
+            except OSError:
+                break
             self.holder.collect()
         if self.code is None:
             self.code = -signal.SIGKILL
@@ -344,18 +350,21 @@ def run_isolated(spec: api.RunSpec, inst, ref, limit: float | None):
     try:
         run = holder.start(spec, None, get_adapter(spec.adapter), limit, 1)
         while (out := run.poll()) is None:
-            _wait([holder], run.deadline)
+            _wait([run], run.deadline)
         return out[0], run.files(*out)
     finally:
         holder.close()
 
 
-def _wait(holders, deadline: float | None) -> None:
-    """Block until a holder reports or ``deadline`` (perf_counter) passes."""
+def _wait(runs, deadline: float | None) -> None:
+    """Block until a holder of ``runs`` reports, or ``deadline`` (perf_counter) passes;
+    not at all if one of them has ended already."""
     from multiprocessing.connection import wait
 
+    if any(r.code is not None for r in runs):
+        return
     timeout = None if deadline is None else max(0.0, deadline - time.perf_counter())
-    wait([h.conn for h in holders], timeout)
+    wait(list({id(r.holder): r.holder.conn for r in runs}.values()), timeout)
 
 
 # ------------------------------------------------------------------------------ a sweep
@@ -463,7 +472,8 @@ def _run_local(pending, jobs, threads, timeout_s, record, report, summary) -> No
     def launch() -> None:
         while len(running) < jobs and fetch():
             spec, key, inst, ref = ahead.pop()
-            if id(inst) not in holders:
+            h = holders.get(id(inst))
+            if h is None or h.dead:                # a new instance, or its holder died
                 retire()
                 holders[id(inst)] = _Holder(inst, ref)
             if spec.adapter not in adapters:
@@ -479,8 +489,7 @@ def _run_local(pending, jobs, threads, timeout_s, record, report, summary) -> No
                 break
             fetch()
             deadlines = [r.deadline for r in running if r.deadline is not None]
-            _wait({id(r.holder): r.holder for r in running}.values(),
-                  min(deadlines) if deadlines else None)
+            _wait(running, min(deadlines) if deadlines else None)
             finished = [(r, out) for r in running if (out := r.poll()) is not None]
             for r, _ in finished:
                 running.remove(r)
