@@ -347,6 +347,23 @@ def identity(dim: int, n: int | None = None) -> np.ndarray:
     return e if n is None else np.tile(e, (n, 1))
 
 
+def adjoint(dim: int, p: np.ndarray) -> np.ndarray:
+    """Adjoint matrices ``Ad(X)`` ``(..., d, d)`` of poses, tangent order translation first:
+    ``X Exp(xi) X^-1 = Exp(Ad(X) xi)``, so a right perturbation of ``X`` is the left
+    perturbation ``Ad(X) xi``.  2D: ``[[R, (t_y, -t_x)^T], [0, 1]]``; 3D:
+    ``[[R, [t]x R], [0, R]]``."""
+    p = np.asarray(p, dtype=float)
+    R, t = rotation_matrices(dim, p), p[..., :dim]
+    out = np.zeros(p.shape[:-1] + (tangent_size(dim),) * 2)
+    out[..., :dim, :dim] = R
+    if dim == 2:
+        out[..., 0, 2], out[..., 1, 2], out[..., 2, 2] = t[..., 1], -t[..., 0], 1.0
+    else:
+        out[..., 3:, 3:] = R
+        out[..., :3, 3:] = hat3(t) @ R
+    return out
+
+
 def to_matrix(dim: int, p: np.ndarray) -> np.ndarray:
     """Homogeneous matrices ``(..., dim+1, dim+1)`` of poses."""
     p = np.asarray(p, dtype=float)

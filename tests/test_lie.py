@@ -129,3 +129,16 @@ def test_unnormalized_quaternions_are_accepted():
     scaled = p.copy()
     scaled[:, 3:] *= 3.7
     np.testing.assert_allclose(lie.to_matrix(3, scaled), lie.to_matrix(3, p), atol=1e-14)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_adjoint_conjugates_exp(dim):
+    """X Exp(xi) X^-1 == Exp(Ad(X) xi), and Ad is a homomorphism."""
+    X = random_se2(20) if dim == 2 else random_se3(20)
+    Y = random_se2(20) if dim == 2 else random_se3(20)
+    xi = RNG.normal(size=(20, lie.tangent_size(dim))) * 0.3
+    lhs = lie.compose(dim, lie.compose(dim, X, lie.exp(dim, xi)), lie.inverse(dim, X))
+    rhs = lie.exp(dim, np.einsum("kij,kj->ki", lie.adjoint(dim, X), xi))
+    np.testing.assert_allclose(lie.to_matrix(dim, lhs), lie.to_matrix(dim, rhs), atol=1e-12)
+    np.testing.assert_allclose(lie.adjoint(dim, lie.compose(dim, X, Y)),
+                               lie.adjoint(dim, X) @ lie.adjoint(dim, Y), atol=1e-12)
