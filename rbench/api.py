@@ -94,7 +94,7 @@ def validate(spec: RunSpec) -> Adapter:
     """Check what can be checked without the instance; return the adapter.  Raises
     ConfigError (unknown or unavailable adapter, a method it does not support)."""
     adapter = get_adapter(spec.adapter)
-    ok = adapter.supports(spec.method)
+    ok = adapter.supports(spec.method.inner)
     if ok is not True:
         raise ConfigError(f"{spec.method.label} is not supported by the {spec.adapter} "
                           f"adapter: {ok}")
@@ -128,7 +128,12 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     graph = inst.graph
     base = _base_fields(spec, inst, ref, started)
     try:
-        result = adapter.solve(graph, spec.method, spec.options)
+        solved, pre = _prefilter(graph, spec.method)
+        if pre is not None:
+            base.update(prefilter_time_s=pre.time_s, prefilter_rejected=pre.rejected)
+        result = adapter.solve(solved, spec.method.inner, spec.options)
+        if pre is not None:
+            result = _full_weights(result, pre)
     except RbenchError:
         raise                                   # the user's request, not the back-end
     except Exception as exc:  # a crashed back-end is a failed run, not a crashed sweep
@@ -144,6 +149,26 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
                        if isinstance(v, (int, float, str, bool, type(None)))}
     fields["total_time_s"] = time.perf_counter() - t0
     return RunOutcome(RunRecord(**fields), graph, result, ref.poses)
+
+
+def _prefilter(graph, method: MethodSpec):
+    """``(graph the adapter solves, PcmResult or None)``: PCM's kept edges for a
+    ``pcm+`` method (:mod:`rbench.pcm`), else the graph itself."""
+    if method.prefilter is None:
+        return graph, None
+    from . import pcm
+
+    pre = pcm.run(graph, method.pcm_params())
+    return pcm.drop_rejected(graph, pre.keep), pre
+
+
+def _full_weights(result: SolveResult, pre) -> SolveResult:
+    """Weights over the whole graph: 0 for the loop closures PCM rejected, the inner
+    method's (1 when it reports none, as plain least squares) for the rest; PCM's counts
+    and step times in ``extra``."""
+    w = np.zeros(pre.keep.size)
+    w[pre.keep] = 1.0 if result.weights is None else result.weights
+    return dataclasses.replace(result, weights=w, extra={**result.extra, **pre.summary()})
 
 
 def measure(graph, result: SolveResult, ref_poses, labelled: bool) -> dict[str, Any]:
@@ -297,13 +322,13 @@ def methods_matrix() -> dict[str, dict[str, str]]:
     table: dict[str, dict[str, str]] = {}
     for a, la in discover().items():
         av = la.obj.available() if la.obj is not None else None
-        for n, m in method_matrix().items():
+        for n, m in method_matrix(prefilters=True).items():
             if la.obj is None:
                 cell = f"no: {la.error}"
             elif not av.ok:
                 cell = f"no: {av.reason}"
             else:
-                ok = la.obj.supports(m)
+                ok = la.obj.supports(m.inner)
                 cell = "yes" if ok is True else f"no: {ok}"
             table.setdefault(n, {})[a] = cell
     return table

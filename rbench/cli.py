@@ -251,7 +251,8 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--method", "method_name", default="gnc-tls", show_default=True,
               help="l2, huber, cauchy, geman-mcclure, tukey, welsch, fair, pseudo-huber, "
                    "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), or "
-                   "gnc-tls / gnc-gm (graduated non-convexity).")
+                   "gnc-tls / gnc-gm (graduated non-convexity); any of them as "
+                   "pcm+<method>: PCM drops inconsistent loop closures first.")
 @click.option("--threshold", type=float, default=None,
               help="Kernel parameter in sigma units (DCS: Phi, squared units).  Default: the "
                    "kernel's (95 %-efficiency constants; TLS/GNC: chi2 0.99; tolerant has "
@@ -269,6 +270,13 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="GNC inner-solve schedule (README: GNC).")
 @click.option("--gnc-inner-iterations", type=int, default=3, show_default=True,
               help="LM iterations per GNC outer iteration (restart and warm schedules).")
+@click.option("--pcm-odom-prob", type=float, default=None,
+              help="pcm+ methods: chi2 probability of PCM's odometry check (default "
+                   "0.999999: 5.5 sigma in 2D, 6.2 in 3D).")
+@click.option("--pcm-prob", type=float, default=None,
+              help="pcm+ methods: chi2 probability of PCM's pairwise test (default 0.999999).")
+@click.option("--pcm-clique", type=click.Choice(["auto", "exact", "heuristic"]), default=None,
+              help="pcm+ methods: maximum-clique solver (default auto).")
 @click.option("--adapter", default="numpy", show_default=True, help="Back-end (rbench methods).")
 @click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)
 @click.option("--max-iterations", type=int, default=100, show_default=True)
@@ -292,17 +300,20 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
 def run(dataset, method_name, threshold, prob, alpha, beta, robustify, gnc_schedule,
-        gnc_inner_iterations, adapter, algorithm, max_iterations, timeout_s, initial, ratio,
-        count, seed, model, labels, reference, allow_disconnected, as_json, output_dir):
+        gnc_inner_iterations, pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
+        max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
+        allow_disconnected, as_json, output_dir):
     from . import api
     from .adapter import SolveOptions
     from .methods import MethodSpec
     from .outliers import OutlierSpec
 
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta)) if v is not None)
+    pcm = {k: v for k, v in (("pcm_odom_prob", pcm_odom_prob), ("pcm_prob", pcm_prob),
+                             ("pcm_clique", pcm_clique)) if v is not None}
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
                               robustify=robustify, gnc_schedule=gnc_schedule,
-                              gnc_inner_iterations=gnc_inner_iterations, params=params)
+                              gnc_inner_iterations=gnc_inner_iterations, params=params, **pcm)
     outl = None
     if ratio is not None or count is not None:
         outl = OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
@@ -338,6 +349,9 @@ def _print_record(rec) -> None:
     click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
                f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
                f" s)  cost {f(rec.cost)}")
+    if rec.prefilter_time_s is not None:
+        click.echo(f"pre-filter: {rec.prefilter_rejected} loop closures rejected in "
+                   f"{rec.prefilter_time_s:.3f} s")
     ref = rec.reference + (f" {rec.reference_source}" if rec.reference_source else "")
     if rec.reference_ok is False:
         ref += ", NOT SOUND"
@@ -463,7 +477,8 @@ def methods(as_json):
         click.echo(json.dumps(table, indent=1))
         return
     adapters = list(next(iter(table.values()), {}))
-    click.echo(f"{'method':<14} " + " ".join(f"{a:<7}" for a in adapters))
+    width = max([14] + [len(n) for n in names])
+    click.echo(f"{'method':<{width}} " + " ".join(f"{a:<7}" for a in adapters))
     reasons: dict[str, int] = {}
     for n in names:
         cells = []
@@ -474,7 +489,7 @@ def methods(as_json):
             else:
                 ref = reasons.setdefault(c[4:], len(reasons) + 1)
                 cells.append(f"{'no [' + str(ref) + ']':<7}")
-        click.echo(f"{n:<14} " + " ".join(cells))
+        click.echo(f"{n:<{width}} " + " ".join(cells))
     for why, ref in reasons.items():
         click.echo(f"[{ref}] {why}")
 

@@ -3,7 +3,8 @@
 The same :class:`MethodSpec` is given to every adapter; the mapping layer turns it into each
 library's constructor.  Names as users type them: ``l2``, ``huber``, ``cauchy``, ...
 (plain IRLS / Levenberg-Marquardt with that kernel), and ``gnc-tls``, ``gnc-gm``
-(graduated non-convexity, Yang et al. RA-L 2020).
+(graduated non-convexity, Yang et al. RA-L 2020).  ``pcm+<method>`` runs PCM
+(:mod:`rbench.pcm`) on the loop closures first and ``<method>`` on those it keeps.
 """
 from __future__ import annotations
 
@@ -11,11 +12,16 @@ import dataclasses
 from typing import Any
 
 from .errors import ConfigError, check_keys
+from .pcm import DEFAULT_ODOM_PROB, DEFAULT_PAIR_PROB, PcmParams
 
 STRATEGIES = ("irls", "gnc")
 ROBUSTIFY = ("loops", "all")
 GNC_SCHEDULES = ("restart", "gtsam", "warm")
 GNC_KERNELS = ("tls", "geman-mcclure")
+PREFILTERS = ("pcm",)
+#: MethodSpec fields of the PCM pre-filter, and their defaults
+PCM_FIELDS = {"pcm_odom_prob": DEFAULT_ODOM_PROB, "pcm_prob": DEFAULT_PAIR_PROB,
+              "pcm_clique": "auto"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +72,10 @@ class MethodSpec:
     gnc_schedule: str = "restart"
     gnc_max_outer: int = 100
     gnc_inner_iterations: int = 3
+    prefilter: str | None = None
+    pcm_odom_prob: float = DEFAULT_ODOM_PROB
+    pcm_prob: float = DEFAULT_PAIR_PROB
+    pcm_clique: str = "auto"
 
     def __post_init__(self):
         from .kernels import resolve_name
@@ -93,12 +103,36 @@ class MethodSpec:
                 raise ConfigError("gnc_max_outer and gnc_inner_iterations must be >= 1")
         object.__setattr__(self, "params", tuple(sorted((str(k), float(v))
                                                         for k, v in dict(self.params).items())))
+        if self.prefilter is not None and self.prefilter not in PREFILTERS:
+            raise ConfigError(f"prefilter must be one of {', '.join(PREFILTERS)}, "
+                              f"got {self.prefilter!r}")
+        if self.prefilter is None:
+            given = [f for f, v in PCM_FIELDS.items() if getattr(self, f) != v]
+            if given:
+                raise ConfigError(f"{', '.join(given)} apply to pcm+ methods only "
+                                  f"(e.g. pcm+{self.label})")
+        self.pcm_params()                                     # ConfigError if bad
+
+    def pcm_params(self) -> PcmParams:
+        return PcmParams(self.pcm_odom_prob, self.pcm_prob, self.pcm_clique)
+
+    @property
+    def inner(self) -> "MethodSpec":
+        """The method without its pre-filter: what the adapter solves."""
+        return dataclasses.replace(self, prefilter=None, **PCM_FIELDS)
 
     @classmethod
     def parse(cls, name: str, **kw) -> "MethodSpec":
-        """``"gnc-tls"`` / ``"gnc-gm"`` -> GNC; any other name -> IRLS with that kernel."""
+        """``"gnc-tls"`` / ``"gnc-gm"`` -> GNC; any other name -> IRLS with that kernel;
+        ``"pcm+<name>"`` -> the same with the PCM pre-filter."""
         from .kernels import KERNELS, resolve_name
 
+        if "+" in name:
+            pre, _, rest = name.partition("+")
+            if pre not in PREFILTERS or "prefilter" in kw:
+                raise ConfigError(f"unknown pre-filter {pre!r} in method {name!r}; known: "
+                                  f"{', '.join(p + '+<method>' for p in PREFILTERS)}")
+            return cls.parse(rest, prefilter=pre, **kw)
         aliases = {"gnc-gm": "geman-mcclure", "gm": "geman-mcclure", "gnc-tls": "tls"}
         gnc = name.startswith("gnc-")
         kernel = aliases.get(name, name[4:] if gnc else name)
@@ -111,13 +145,14 @@ class MethodSpec:
             close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
             raise ConfigError(f"unknown method {name!r}.{hint} Known methods: "
-                              f"{', '.join(known)}.") from None
+                              f"{', '.join(known)}, each also as pcm+<method>.") from None
         return cls(kernel=kernel, strategy="gnc" if gnc else "irls", **kw)
 
     @property
     def label(self) -> str:
         k = "gm" if self.kernel == "geman-mcclure" else self.kernel
-        return f"gnc-{k}" if self.strategy == "gnc" else self.kernel
+        label = f"gnc-{k}" if self.strategy == "gnc" else self.kernel
+        return label if self.prefilter is None else f"{self.prefilter}+{label}"
 
     def robust_mask(self, graph):
         """Edges of ``graph`` the kernel (or GNC) applies to: loop closures, or every edge
@@ -135,8 +170,13 @@ class MethodSpec:
                            **dict(self.params))
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain dict; without a pre-filter its fields are left out, so specs (and run
+        keys) of methods without one are what they were before pre-filters existed."""
         d = dataclasses.asdict(self)
         d["params"] = dict(self.params)
+        if self.prefilter is None:
+            for f in ("prefilter", *PCM_FIELDS):
+                del d[f]
         return d
 
     @classmethod
@@ -157,10 +197,14 @@ MATRIX_PLACEHOLDERS: dict[str, dict[str, Any]] = {
 }
 
 
-def method_matrix() -> dict[str, MethodSpec]:
+def method_matrix(prefilters: bool = False) -> dict[str, MethodSpec]:
     """Every method name of the methods matrix (each canonical kernel with IRLS, then
-    ``gnc-tls`` and ``gnc-gm``) with the spec it stands for."""
+    ``gnc-tls`` and ``gnc-gm``; with ``prefilters`` each of them as ``pcm+<method>`` too,
+    as ``rbench methods`` lists them) with the spec it stands for.  Adapters are asked
+    about the methods without pre-filter only: the pre-filter runs in rbench."""
     from .kernels import KERNELS
 
-    return {n: MethodSpec.parse(n, **MATRIX_PLACEHOLDERS.get(n, {}))
-            for n in list(KERNELS) + ["gnc-tls", "gnc-gm"]}
+    names = list(KERNELS) + ["gnc-tls", "gnc-gm"]
+    pre = ("", *(f + "+" for f in PREFILTERS)) if prefilters else ("",)
+    return {p + n: MethodSpec.parse(p + n, **MATRIX_PLACEHOLDERS.get(n, {}))
+            for p in pre for n in names}

@@ -13,7 +13,7 @@ Three steps, as in Kimera-RPGO's ``Pcm`` (``KimeraRPGO/outlier/Pcm.h``):
        E_ab = Z_a * T(j_a, j_b) * Z_b^-1 * T(i_b, i_a)
 
    is the identity for two correct measurements; they are consistent when
-   ``Log(E_ab)^T S_ab^-1 Log(E_ab) <= chi2.ppf(pair_prob, d)``.  ``S_ab`` is the first-order
+   ``Log(E_ab)^T S_ab^-1 Log(E_ab) <= chi2.ppf(prob, d)``.  ``S_ab`` is the first-order
    covariance of the right perturbation of ``E_ab``: with suffix products
    ``S1 = T(j_a, j_b) Z_b^-1 T(i_b, i_a)``, ``S3 = Z_b^-1 T(i_b, i_a)``,
    ``S2 = X_jb S3`` (dead-reckoned ``X``), ``A1 = Ad(S1^-1)``, ``A3 = -Ad(S3^-1)``,
@@ -61,28 +61,28 @@ CHUNK_ELEMENTS = 2 ** 21
 
 @dataclasses.dataclass(frozen=True)
 class PcmParams:
-    """``odom_prob``, ``pair_prob``: chi-square probabilities of the odometry check and of
+    """``odom_prob``, ``prob``: chi-square probabilities of the odometry check and of
     the pairwise test (sigma threshold ``sqrt(chi2.ppf(p, d))``); ``clique``: one of
     :data:`CLIQUE_MODES`."""
 
     odom_prob: float = DEFAULT_ODOM_PROB
-    pair_prob: float = DEFAULT_PAIR_PROB
+    prob: float = DEFAULT_PAIR_PROB
     clique: str = "auto"
 
     def __post_init__(self):
-        for name in ("odom_prob", "pair_prob"):
+        for name in ("odom_prob", "prob"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v < 1.0:
-                raise ConfigError(f"pcm {name} must be a probability in (0, 1), got {v!r}")
+                raise ConfigError(f"pcm_{name} must be a probability in (0, 1), got {v!r}")
         if self.clique not in CLIQUE_MODES:
-            raise ConfigError(f"pcm clique must be one of {', '.join(CLIQUE_MODES)}, "
+            raise ConfigError(f"pcm_clique must be one of {', '.join(CLIQUE_MODES)}, "
                               f"got {self.clique!r}")
 
     def thresholds(self, dof: int) -> tuple[float, float]:
         """The chi-square thresholds (squared sigma units) of the two tests."""
         from scipy import stats
 
-        return float(stats.chi2.ppf(self.odom_prob, dof)), float(stats.chi2.ppf(self.pair_prob, dof))
+        return float(stats.chi2.ppf(self.odom_prob, dof)), float(stats.chi2.ppf(self.prob, dof))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,18 +165,45 @@ def odometry_chain(graph: PoseGraph) -> Chain:
     return Chain(dim, X, C)
 
 
+def _sandwich(A, S):
+    return A @ S @ np.swapaxes(A, -1, -2)
+
+
+def _pack(M: np.ndarray) -> np.ndarray:
+    """Upper triangles ``(q, ...)`` (q = d(d+1)/2, entry first) of symmetric ``(..., d, d)``."""
+    k, l = np.triu_indices(M.shape[-1])
+    return np.moveaxis(M[..., k, l], -1, 0)
+
+
+def _sandwich_basis(A: np.ndarray) -> np.ndarray:
+    """``Q (q, q, n)`` with ``pack(A X A^T) = Q^T pack(X)`` for every symmetric X:
+    ``Q[kl, mn] = A[m,k] A[n,l] + [k != l] A[m,l] A[n,k]``."""
+    k, l = np.triu_indices(A.shape[-1])
+    m, n = k[None, :], l[None, :]
+    k, l = k[:, None], l[:, None]
+    Q = A[:, m, k] * A[:, n, l] + (k != l) * A[:, m, l] * A[:, n, k]
+    return np.ascontiguousarray(np.moveaxis(Q, 0, -1))
+
+
 @dataclasses.dataclass(frozen=True)
 class Loops:
     """Loop closures ``i -> j`` in the chain's first frame: ``D = X_i Z X_j^-1`` (the
-    identity when Z agrees with odometry), ``ad = Ad(D)``, ``W = Ad(X_j) S_z Ad(X_j)^T``
-    and ``U = Ad(D) W Ad(D)^T``."""
+    identity when Z agrees with odometry), ``Dinv``, ``ad = Ad(D)``, and packed upper
+    triangles (entry first, :func:`_pack`) of ``W = Ad(X_j) S_z Ad(X_j)^T``,
+    ``U = Ad(D) W Ad(D)^T``, ``Ci = C[i]``, ``Cj = C[j]``, ``H = Ad(D) C[j] Ad(D)^T``;
+    ``Q``: :func:`_sandwich_basis` of ``Ad(D)``."""
 
     i: np.ndarray
     j: np.ndarray
     D: np.ndarray
+    Dinv: np.ndarray
     ad: np.ndarray
     W: np.ndarray
     U: np.ndarray
+    Ci: np.ndarray
+    Cj: np.ndarray
+    H: np.ndarray
+    Q: np.ndarray
 
     @classmethod
     def make(cls, chain: Chain, i, j, Z, S_z) -> "Loops":
@@ -184,46 +211,51 @@ class Loops:
         D = lie.compose(dim, lie.compose(dim, chain.X[i], Z), lie.inverse(dim, chain.X[j]))
         ad = lie.adjoint(dim, D)
         W = _sandwich(lie.adjoint(dim, chain.X[j]), S_z)
-        return cls(i, j, D, ad, W, _sandwich(ad, W))
+        return cls(i, j, D, lie.inverse(dim, D), ad, _pack(W), _pack(_sandwich(ad, W)),
+                   _pack(chain.C[i]), _pack(chain.C[j]), _pack(_sandwich(ad, chain.C[j])),
+                   _sandwich_basis(ad))
 
     def take(self, k: np.ndarray) -> "Loops":
-        return Loops(*(getattr(self, f.name)[k] for f in dataclasses.fields(self)))
-
-
-def _sandwich(A, S):
-    return A @ S @ np.swapaxes(A, -1, -2)
+        """The loop closures ``k`` (per-loop arrays: first axis; packed ones: last)."""
+        first = ("i", "j", "D", "Dinv", "ad")
+        return Loops(*(getattr(self, f.name)[k] if f.name in first else getattr(self, f.name)[..., k]
+                       for f in dataclasses.fields(self)))
 
 
 def mahalanobis_sq(S: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """``r^T S^-1 r`` for stacks of SPD matrices ``(B, d, d)`` and vectors ``(B, d)``: a
-    Cholesky factorization unrolled over the d <= 6 columns and vectorized over B
-    (LAPACK's batched solve loops per matrix).  Not positive definite: inf."""
-    B, d = r.shape
-    L = np.zeros_like(S)
-    ok = np.ones(B, bool)
+    """``r^T S^-1 r`` for packed SPD matrices ``S (q, ...)`` (:func:`_pack`) and vectors
+    ``r (d, ...)``: a Cholesky factorization unrolled over the d <= 6 columns, each entry
+    an array over the pairs (LAPACK's batched solve loops per matrix).  Not positive
+    definite: inf."""
+    d = r.shape[0]
+    at = np.zeros((d, d), np.int64)
+    at[np.triu_indices(d)] = np.arange(S.shape[0])
+    at = np.maximum(at, at.T)
+    L: dict[tuple[int, int], np.ndarray] = {}
+    ok = np.ones(r.shape[1:], bool)
+    y = []
     for k in range(d):
-        piv = S[:, k, k] - np.einsum("bj,bj->b", L[:, k, :k], L[:, k, :k])
+        piv = S[at[k, k]] - sum(L[k, t] ** 2 for t in range(k))
         ok &= piv > 0
-        L[:, k, k] = np.sqrt(np.where(ok, piv, 1.0))
-        if k + 1 < d:
-            off = S[:, k + 1:, k] - np.einsum("bij,bj->bi", L[:, k + 1:, :k], L[:, k, :k])
-            L[:, k + 1:, k] = off / L[:, k, k][:, None]
-    y = np.zeros_like(r)
-    for k in range(d):
-        y[:, k] = (r[:, k] - np.einsum("bj,bj->b", L[:, k, :k], y[:, :k])) / L[:, k, k]
-    return np.where(ok, np.einsum("bi,bi->b", y, y), np.inf)
+        L[k, k] = np.sqrt(np.where(ok, piv, 1.0))
+        for m in range(k + 1, d):
+            L[m, k] = (S[at[m, k]] - sum(L[m, t] * L[k, t] for t in range(k))) / L[k, k]
+        y.append((r[k] - sum(L[k, t] * y[t] for t in range(k))) / L[k, k])
+    return np.where(ok, sum(v * v for v in y), np.inf)
 
 
 def odometry_chi2(chain: Chain, loops: Loops) -> np.ndarray:
     """Step 1's ``chi2``, computed in the first frame: conjugating ``E = Z^-1 T_ij`` by
     the (fixed) ``X_j`` gives ``D^-1``, whose perturbation has covariance
     ``|C_j - C_i| + U``; the chi-square value is unchanged."""
-    return mahalanobis_sq(chain.path(loops.i, loops.j) + loops.U, lie.log(chain.dim, loops.D))
+    S = _pack(chain.path(loops.i, loops.j)) + loops.U
+    return mahalanobis_sq(S, lie.log(chain.dim, loops.D).T)
 
 
 # ------------------------------------------------------------------------------ pairwise
-def pair_chi2(chain: Chain, loops: Loops, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Step 2's ``chi2`` of the pairs ``(a[k], b[k])`` (indices into ``loops``).
+def pair_chi2(chain: Chain, loops: Loops, rows, cols) -> np.ndarray:
+    """Step 2's ``chi2`` of every pair ``(a, b)``, a in ``rows``, b in ``cols`` (index
+    arrays or slices of ``loops``), as an ``(R, N)`` array.
 
     The module doc's formula conjugated by the fixed ``X_ia`` (which leaves the
     chi-square value unchanged): ``X_ia E_ab X_ia^-1 = D_a D_b^-1``, ``A4 -> I``,
@@ -231,47 +263,46 @@ def pair_chi2(chain: Chain, loops: Loops, a: np.ndarray, b: np.ndarray) -> np.nd
 
         S = Ad(D_b) (W_a + P2) Ad(D_b)^T + U_b + P4 + Ad(D_b) O + O Ad(D_b)^T
 
-    with ``P2 = |C_jb - C_ja|``, ``P4 = |C_ia - C_ib|`` (the two odometry paths) and ``O``
-    the signed cumulative covariance over the edges both paths cross."""
+    with ``P2 = |C_jb - C_ja| = s2 (C_jb - C_ja)``, ``P4 = s4 (C_ia - C_ib)`` (the two
+    odometry paths, s2, s4 their directions) and ``O = s2 s4 (C[hi] - C[lo])`` over
+    ``[lo, hi)``, the odometry edges both paths cross.  The first term is one matrix
+    product for all pairs: ``pack(Ad_b X Ad_b^T) = Q_b^T pack(X)``, X = ``W_a`` or
+    ``C_ja``."""
     dim, C = chain.dim, chain.C
-    ia, ja, ib, jb = loops.i[a], loops.j[a], loops.i[b], loops.j[b]
-    lo2, hi2, lo4, hi4 = np.minimum(ja, jb), np.maximum(ja, jb), np.minimum(ia, ib), np.maximum(ia, ib)
-    lo, hi = np.maximum(lo2, lo4), np.maximum(np.minimum(hi2, hi4), np.maximum(lo2, lo4))
-    sign = (np.sign(jb - ja) * np.sign(ia - ib)).astype(float)
-    Ad = loops.ad[b]
-    ADO = Ad @ (sign[:, None, None] * (C[hi] - C[lo]))
-    S = _sandwich(Ad, loops.W[a] + C[hi2] - C[lo2]) + loops.U[b] + C[hi4] - C[lo4]
-    S += ADO + np.swapaxes(ADO, -1, -2)
-    E = lie.compose(dim, loops.D[a], lie.inverse(dim, loops.D[b]))
-    return mahalanobis_sq(S, lie.log(dim, E))
+    ia, ja = loops.i[rows][:, None], loops.j[rows][:, None]
+    ib, jb = loops.i[cols][None], loops.j[cols][None]
+    q, R, N = loops.W.shape[0], ia.shape[0], ib.shape[1]
+    Q = loops.Q[..., cols].reshape(q, -1)
+    G = (np.concatenate([loops.W[:, rows], loops.Cj[:, rows]], axis=1).T @ Q).reshape(2, R, q, N)
+    s2, s4 = np.sign(jb - ja)[:, None], np.sign(ia - ib)[:, None]
+    S = G[0] + s2 * (loops.H[:, cols][None] - G[1]) + loops.U[:, cols][None]
+    S += s4 * (loops.Ci[:, rows].T[:, :, None] - loops.Ci[:, cols][None])
+    lo = np.maximum(np.minimum(ja, jb), np.minimum(ia, ib))
+    hi = np.minimum(np.maximum(ja, jb), np.maximum(ia, ib))
+    ra, cb = np.nonzero(hi > lo)
+    if ra.size:
+        O = (s2 * s4)[ra, 0, cb][:, None, None] * (C[hi[ra, cb]] - C[lo[ra, cb]])
+        T = loops.ad[cols][cb] @ O
+        S[ra, :, cb] += _pack(T + np.swapaxes(T, -1, -2)).T
+    E = lie.compose(dim, loops.D[rows][:, None], loops.Dinv[cols][None])
+    return mahalanobis_sq(np.moveaxis(S, 1, 0), np.moveaxis(lie.log(dim, E), -1, 0))
 
 
-def _pairs(n: int, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every pair ``(a, b)``, ``start <= a < stop``, ``a < b < n``."""
-    rows = np.arange(start, stop)
-    sizes = n - 1 - rows
-    a = np.repeat(rows, sizes)
-    first = np.cumsum(sizes) - sizes                  # where each row's run starts
-    b = a + 1 + np.arange(a.size) - np.repeat(first, sizes)
-    return a, b
-
-
-def consistency_graph(chain: Chain, loops: Loops, threshold: float) -> np.ndarray:
-    """Dense boolean adjacency of ``loops``: pairs whose cycle ``chi2 <= threshold``,
-    computed in chunks of pairs (:data:`CHUNK_ELEMENTS`)."""
-    n = loops.i.shape[0]
+def consistency_graph(chain: Chain, loops: Loops, threshold: float,
+                      rows_per_tile: int = 32) -> np.ndarray:
+    """Dense boolean adjacency of ``loops``: pairs ``a < b`` whose cycle ``chi2 <=
+    threshold``, computed in tiles of ``rows_per_tile`` rows by about
+    :data:`CHUNK_ELEMENTS` / (rows * q) columns."""
+    n, q = loops.i.shape[0], loops.W.shape[0]
     adj = np.zeros((n, n), bool)
-    per_chunk = max(1, CHUNK_ELEMENTS // loops.W.shape[-1] ** 2)
-    row = 0
-    while row < n - 1:
-        # rows row..stop-1 against every later column, about per_chunk pairs
-        counts = np.cumsum(np.arange(n - 1 - row, 0, -1))
-        stop = row + 1 + int(np.searchsorted(counts, per_chunk))
-        stop = min(stop, n - 1)
-        a, b = _pairs(n, row, stop)
-        ok = pair_chi2(chain, loops, a, b) <= threshold
-        adj[a[ok], b[ok]] = True
-        row = stop
+    width = max(rows_per_tile, CHUNK_ELEMENTS // (rows_per_tile * q))
+    for r0 in range(0, n, rows_per_tile):
+        r1 = min(n, r0 + rows_per_tile)
+        for c0 in range(r0 + 1, n, width):
+            c1 = min(n, c0 + width)
+            ok = pair_chi2(chain, loops, slice(r0, r1), slice(c0, c1)) <= threshold
+            ok &= np.arange(r0, r1)[:, None] < np.arange(c0, c1)[None]
+            adj[r0:r1, c0:c1] |= ok
     return adj | adj.T
 
 
@@ -371,6 +402,12 @@ def max_clique(adj: np.ndarray, mode: str = "auto") -> tuple[np.ndarray, str, bo
 
 
 # ------------------------------------------------------------------------------ PCM
+def drop_rejected(graph: PoseGraph, keep: np.ndarray) -> PoseGraph:
+    """``graph`` with only the edges ``keep`` (what the adapter behind PCM solves)."""
+    return graph.replace(**{f: getattr(graph, f)[keep] for f in (
+        "edge_i", "edge_j", "measurements", "information", "kind", "is_outlier")})
+
+
 def run(graph: PoseGraph, params: PcmParams | None = None) -> PcmResult:
     """PCM on ``graph`` (module doc): which loop closures to keep."""
     params = params or PcmParams()

@@ -97,6 +97,8 @@ class RunRecord:
     solver_time_s: float | None = None
     total_time_s: float | None = None   # instance, solve, reference and metrics
     cost: float | None = None
+    prefilter_time_s: float | None = None   # a pcm+ method's PCM (in total, not solver)
+    prefilter_rejected: int | None = None   # loop closures PCM dropped; None: no pre-filter
     # reference and accuracy
     reference: str = "none"
     reference_source: str | None = None

@@ -120,7 +120,12 @@ def _add_record_columns(conn: sqlite3.Connection) -> None:
         conn.execute(f'UPDATE runs SET "{name}" = {extract}')
 
 
-MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1]
+def migrate_to_2(conn: sqlite3.Connection) -> None:
+    """``prefilter_time_s`` and ``prefilter_rejected`` (PCM, ``pcm+`` methods)."""
+    _add_record_columns(conn)
+
+
+MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1, migrate_to_2]
 """``MIGRATIONS[i]`` takes a database from ``user_version`` i to i+1."""
 
 

@@ -109,7 +109,8 @@ def test_pairwise_metric_equals_brute_force(dim, reverse):
     chain, lc, idx = _loops(g)
     odo = _odometry(g)
     a, b = np.array([(p, q) for p in range(idx.size) for q in range(idx.size) if p != q]).T
-    fast = pcm.pair_chi2(chain, lc, a, b)
+    full = pcm.pair_chi2(chain, lc, np.arange(idx.size), np.arange(idx.size))
+    fast = full[a, b]
     for k in range(a.size):
         ea, eb = idx[a[k]], idx[b[k]]
         ia, ja, ib, jb = g.edge_i[ea], g.edge_j[ea], g.edge_i[eb], g.edge_j[eb]
@@ -118,6 +119,20 @@ def test_pairwise_metric_equals_brute_force(dim, reverse):
                    + [(g.measurements[eb], np.linalg.inv(g.information[eb]), "b", True)]
                    + _path(odo, ib, ia))
         assert fast[k] == pytest.approx(brute_chi2(dim, factors), rel=1e-9)
+
+
+def test_consistency_graph_tiles_agree_with_the_full_matrix(monkeypatch):
+    """Tiles of a few rows and columns (forced small) assemble the same adjacency as
+    thresholding every pair at once; pairs a < b decide."""
+    g = tiny_graph(3, np.random.default_rng(4), n=9,
+                   loops=[(i, j) for i in range(9) for j in range(9) if abs(i - j) > 1][:30])
+    chain, lc, idx = _loops(g)
+    full = pcm.pair_chi2(chain, lc, np.arange(idx.size), np.arange(idx.size))
+    thr = float(np.median(full))
+    want = np.triu(full <= thr, 1)
+    monkeypatch.setattr(pcm, "CHUNK_ELEMENTS", 3 * 21)
+    got = pcm.consistency_graph(chain, lc, thr, rows_per_tile=3)
+    np.testing.assert_array_equal(got, want | want.T)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -243,7 +258,180 @@ def test_empty_and_single_vertex_graphs():
 
 
 def test_bad_parameters_are_clear_errors():
-    with pytest.raises(ConfigError, match="pair_prob"):
-        pcm.PcmParams(pair_prob=1.5)
+    with pytest.raises(ConfigError, match="pcm_prob"):
+        pcm.PcmParams(prob=1.5)
     with pytest.raises(ConfigError, match="clique"):
         pcm.PcmParams(clique="fast")
+
+
+# ------------------------------------------------------------------------------ recovery
+SYNTH = {2: "synthetic:manhattan2d?n_poses=200&seed=3", 3: "synthetic:grid3d?nx=5&ny=5&nz=4&seed=1"}
+
+
+def _corrupted(dim, ratio, seed=1):
+    from rbench import registry
+    from rbench.outliers import OutlierSpec, inject
+
+    return inject(registry.load_dataset(SYNTH[dim]), OutlierSpec(ratio=ratio, seed=seed))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("ratio", [0.3, 0.7])
+def test_pcm_recovers_the_inlier_set(dim, ratio):
+    """Random outliers on small synthetic worlds (2D: 75 true loop closures, 3D: 136):
+    PCM keeps every true loop closure and no outlier; so does its pairwise step and
+    clique alone, without the odometry check."""
+    g = _corrupted(dim, ratio)
+    res = pcm.run(g)
+    loops = g.loop_mask
+    assert np.all(res.keep[loops & ~g.is_outlier]) and not np.any(res.keep[g.is_outlier])
+    assert res.rejected == g.n_outliers and res.clique_proven
+    chain, lc, idx = _loops(g)
+    adj = pcm.consistency_graph(chain, lc, pcm.PcmParams().thresholds(dim + 1 if dim == 2 else 6)[1])
+    for mode in pcm.CLIQUE_MODES:
+        members, _, _ = pcm.max_clique(adj, mode)
+        np.testing.assert_array_equal(idx[members], np.flatnonzero(loops & ~g.is_outlier))
+
+
+def _spec(method, adapter="numpy", ratio=0.3, dataset=SYNTH[2], **kw):
+    from rbench import api
+    from rbench.methods import MethodSpec
+    from rbench.outliers import OutlierSpec
+
+    return api.RunSpec(dataset=dataset, adapter=adapter, method=MethodSpec.parse(method, **kw),
+                       outliers=None if ratio is None else OutlierSpec(ratio=ratio, seed=1))
+
+
+@pytest.mark.parametrize("adapter", ["numpy", "gtsam"])
+def test_pcm_l2_reaches_the_clean_optimum_where_l2_does_not(adapter):
+    from rbench import api
+
+    clean = api.run(_spec("l2", adapter, ratio=None)).record
+    plain = api.run(_spec("l2", adapter)).record
+    pre = api.run(_spec("pcm+l2", adapter)).record
+    assert pre.ok and pre.method == "pcm+l2"
+    assert pre.ate_trans_m == pytest.approx(clean.ate_trans_m, rel=1e-3)
+    assert plain.ate_trans_m > 10 * clean.ate_trans_m
+    assert (pre.precision, pre.recall, pre.prefilter_rejected) == (1.0, 1.0, pre.outliers)
+
+
+def _available(name):
+    import os
+
+    from rbench.adapter import discover
+
+    la = discover().get(name)
+    av = la.obj.available() if la is not None and la.obj is not None else None
+    if av is None or not av.ok:
+        if name != "ceres" or os.environ.get("RBENCH_REQUIRE_CERES") == "1":
+            pytest.fail(f"{name} unavailable: {av.reason if av else 'not installed'}")
+        pytest.skip(f"{name} unavailable")
+
+
+@pytest.mark.parametrize("adapter", ["numpy", "gtsam", "g2o", "ceres"])
+def test_pcm_gnc_tls_runs_on_every_adapter(adapter):
+    """Record: PCM's time apart from the solver's (and inside the total), its rejections;
+    weights over the whole graph, 0 where PCM rejected."""
+    from rbench import api
+
+    _available(adapter)
+    out = api.run(_spec("pcm+gnc-tls", adapter, ratio=0.5, dataset=SYNTH[3]))
+    rec = out.record
+    assert rec.ok, rec.message
+    # PCM keeps every true loop closure and one outlier of 136, which GNC-TLS rejects
+    # (with one inlier: precision 136/137)
+    assert rec.method == "pcm+gnc-tls" and rec.prefilter_rejected == rec.outliers - 1
+    assert 0 < rec.prefilter_time_s < rec.total_time_s
+    assert rec.extra["pcm_clique_size"] == rec.loop_closures - rec.outliers + 1
+    assert rec.recall == 1.0 and rec.precision > 0.99
+    w = out.result.weights
+    assert w.shape == (out.graph.n_edges,) and np.all(w[out.graph.is_outlier] == 0)
+    plain = api.run(_spec("gnc-tls", adapter, ratio=0.5, dataset=SYNTH[3])).record
+    assert plain.prefilter_time_s is None and plain.prefilter_rejected is None
+
+
+def test_methods_specs_and_matrix():
+    from rbench import api
+    from rbench.methods import MethodSpec
+
+    m = MethodSpec.parse("pcm+gnc-tls", pcm_prob=0.999, pcm_clique="exact")
+    assert m.label == "pcm+gnc-tls" and m.inner == MethodSpec.parse("gnc-tls")
+    assert MethodSpec.from_dict(m.to_dict()) == m
+    assert "prefilter" not in MethodSpec.parse("gnc-tls").to_dict()    # old hashes kept
+    with pytest.raises(ConfigError, match="pcm_prob apply to pcm\\+ methods only"):
+        MethodSpec.parse("gnc-tls", pcm_prob=0.9)
+    with pytest.raises(ConfigError, match="unknown pre-filter 'xyz'"):
+        MethodSpec.parse("xyz+l2")
+    table = api.methods_matrix()
+    for name in ("pcm+l2", "pcm+huber", "pcm+dcs", "pcm+gnc-tls"):
+        assert table[name] == table[name[4:]]
+
+
+# ------------------------------------------------------------------------------ CLI, sweep, store
+def _cli(*args):
+    from click.testing import CliRunner
+
+    from rbench.cli import main
+
+    return CliRunner().invoke(main, list(args))
+
+
+def test_cli_run_pcm_dcs_and_bad_parameters():
+    import json
+
+    r = _cli("run", "--dataset", SYNTH[2], "--outliers", "0.3", "--method", "pcm+dcs",
+             "--pcm-prob", "0.9999", "--json")
+    assert r.exit_code == 0, r.output
+    rec = json.loads(r.output)
+    assert rec["method"] == "pcm+dcs" and rec["prefilter_rejected"] == rec["outliers"]
+    assert rec["spec"]["method"]["pcm_prob"] == 0.9999
+    for bad, msg in ((["--method", "pcm+dcs", "--pcm-prob", "1.5"], "pcm_prob must be"),
+                     (["--method", "dcs", "--pcm-prob", "0.9"], "pcm+ methods only"),
+                     (["--method", "pcm+dcss"], "unknown method 'dcss'")):
+        r = _cli("run", "--dataset", SYNTH[2], *bad)
+        assert r.exit_code == 1 and msg in r.output, r.output
+    r = _cli("methods")
+    assert r.exit_code == 0 and "pcm+gnc-tls" in r.output
+
+
+def test_sweep_methods_take_pcm_parameters(tmp_path):
+    from rbench import sweep
+
+    p = tmp_path / "s.toml"
+    p.write_text(f'datasets = ["{SYNTH[2]}"]\n[outliers]\nratio = 0.3\n'
+                 '[[methods]]\nname = "pcm+gnc-tls"\npcm_prob = [0.999, 0.99999]\n'
+                 'pcm_clique = "heuristic"\n')
+    runs = sweep.load(str(p)).runs
+    assert sorted(r.method.pcm_prob for r in runs) == [0.999, 0.99999]
+    assert {(r.method.label, r.method.pcm_clique) for r in runs} == {("pcm+gnc-tls", "heuristic")}
+    p.write_text(f'datasets = ["{SYNTH[2]}"]\n[[methods]]\nname = "pcm+l2"\npcm_odom_prob = 2\n')
+    with pytest.raises(ConfigError, match="pcm_odom_prob must be"):
+        sweep.load(str(p))
+
+
+def test_store_migrates_an_old_schema(tmp_path):
+    """A store written before the pre-filter fields (schema version 1) opens: the columns
+    are added, old rows read back with None."""
+    import sqlite3
+
+    from rbench import api, store
+
+    rec = api.run(_spec("pcm+l2")).record
+    old = rec.to_dict()
+    for f in ("prefilter_time_s", "prefilter_rejected"):
+        del old[f]
+    path = tmp_path / "rbench.sqlite"
+    with store.Store(path) as s:
+        key = s.put(rec)
+    with sqlite3.connect(path) as c:          # as rbench left it before the new fields
+        for f in ("prefilter_time_s", "prefilter_rejected"):
+            c.execute(f"ALTER TABLE runs DROP COLUMN {f}")
+        c.execute("UPDATE runs SET record_json = ?", (store.canonical_json(old),))
+        c.execute("PRAGMA user_version = 1")
+    with store.Store(path) as s:
+        assert s.user_version == 2 == store.schema_version()
+        got = s.get(key)
+        assert got.prefilter_time_s is None and got.prefilter_rejected is None
+        assert got.ate_trans_m == rec.ate_trans_m
+        s.put(rec, key="new")
+        assert s.dataframe().set_index("key").loc["new", "prefilter_rejected"] == rec.prefilter_rejected

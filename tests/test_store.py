@@ -61,10 +61,10 @@ def st(tmp_path):
 
 
 # ------------------------------------------------------------------------------ round trip
-def test_open_creates_wal_database_at_version_1(tmp_path):
+def test_open_creates_wal_database_at_the_current_version(tmp_path):
     path = tmp_path / "a" / "b" / "rbench.sqlite"
     with Store(path) as s:
-        assert path.is_file() and s.user_version == store.schema_version() == 1
+        assert path.is_file() and s.user_version == store.schema_version() == 2
         assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert s._conn.execute("PRAGMA busy_timeout").fetchone()[0] >= 5000
         cols = store._table_columns(s._conn, "runs")
@@ -238,13 +238,14 @@ def _older_store(path, rec, drop=("ate_trans_m", "warnings", "reference_ok")):
 def test_migration_adds_missing_columns_from_record_json(tmp_path, rec, monkeypatch):
     path = tmp_path / "rbench.sqlite"
     keys = _older_store(path, rec)
+    n = store.schema_version()
     with pytest.raises(StoreError, match="fields reference_ok, ate_trans_m, warnings have "
-                                         "no column at schema version 1: add a migration"):
+                                         f"no column at schema version {n}: add a migration"):
         Store(path)
-    # the step a new record field needs: a migrate_to_2 that adds its column
-    monkeypatch.setattr(store, "MIGRATIONS", [store.migrate_to_1, store._add_record_columns])
+    # the step a new record field needs: a migrate_to_N+1 that adds its column
+    monkeypatch.setattr(store, "MIGRATIONS", store.MIGRATIONS + [store._add_record_columns])
     with Store(path) as s:
-        assert s.user_version == 2
+        assert s.user_version == n + 1
         assert store._table_columns(s._conn, "runs")[-3:] == ["reference_ok", "ate_trans_m",
                                                             "warnings"]
         recs = odd_records(rec)
@@ -257,7 +258,7 @@ def test_migration_adds_missing_columns_from_record_json(tmp_path, rec, monkeypa
                               store._column_value("bool", d["reference_ok"]))
         assert s.records(status="timeout") == [recs[3]]
     with Store(path) as s:                     # migrated once
-        assert s.user_version == 2
+        assert s.user_version == n + 1
 
 
 def test_migrations_run_from_version_0_and_roll_back_on_failure(tmp_path, monkeypatch):
