@@ -99,6 +99,7 @@ bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapte
 	$(PY) benchmarks/ceres_bench.py --sections gnc > benchmarks/libraries_gnc.md
 	$(PY) benchmarks/fairness.py
 	$(PY) benchmarks/sweep_bench.py -o benchmarks/sweep.md
+	$(PY) benchmarks/pcm_bench.py -o benchmarks/pcm.md
 	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side'), benchmarks/fairness.md (BENCHMARKS.md 'Fairness')"
 
 clean:

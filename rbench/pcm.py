@@ -52,9 +52,11 @@ from .model import EdgeKind, PoseGraph
 CLIQUE_MODES = ("auto", "exact", "heuristic")
 DEFAULT_ODOM_PROB = 1 - 1e-6
 DEFAULT_PAIR_PROB = 1 - 1e-6
-AUTO_EXACT_MAX = 300
+AUTO_EXACT_MAX = 100
 """``auto`` runs the exact solver when the heuristic's clique is not proven maximum and
-at most this many vertices could belong to a larger one."""
+at most this many vertices could belong to a larger one: networkx's branch and bound is
+exponential, and PCM's graphs are nearly complete (BENCHMARKS.md "PCM": about 1 s for
+~100 candidates, tens of seconds for ~300)."""
 CHUNK_ELEMENTS = 2 ** 21
 """Pairs per chunk times d^2: bounds the pairwise step's temporaries (~16 MB each)."""
 
@@ -408,9 +410,22 @@ def drop_rejected(graph: PoseGraph, keep: np.ndarray) -> PoseGraph:
         "edge_i", "edge_j", "measurements", "information", "kind", "is_outlier")})
 
 
-def run(graph: PoseGraph, params: PcmParams | None = None) -> PcmResult:
-    """PCM on ``graph`` (module doc): which loop closures to keep."""
-    params = params or PcmParams()
+@dataclasses.dataclass(frozen=True)
+class Consistency:
+    """Steps 1 and 2: the graph's loop-closure edge indices ``loops``, their odometry
+    ``odom_chi2``, the ``candidates`` that pass (indices into ``loops``) and the
+    candidates' consistency graph ``adj``, with the two steps' times."""
+
+    loops: np.ndarray
+    odom_chi2: np.ndarray
+    candidates: np.ndarray
+    adj: np.ndarray
+    odom_time_s: float
+    pairwise_time_s: float
+
+
+def consistency(graph: PoseGraph, params: PcmParams) -> Consistency:
+    """PCM's odometry check and pairwise consistency graph of ``graph`` (module doc)."""
     t0 = time.perf_counter()
     chain = odometry_chain(graph)
     loops = np.flatnonzero(graph.loop_mask)
@@ -421,11 +436,19 @@ def run(graph: PoseGraph, params: PcmParams | None = None) -> PcmResult:
     cand = np.flatnonzero(chi2 <= t_odom)
     t1 = time.perf_counter()
     adj = consistency_graph(chain, lc.take(cand), t_pair)
-    t2 = time.perf_counter()
-    members, method, proven = max_clique(adj, params.clique)
-    t3 = time.perf_counter()
-    accepted = loops[cand[members]]
+    return Consistency(loops, chi2, cand, adj, t1 - t0, time.perf_counter() - t1)
+
+
+def run(graph: PoseGraph, params: PcmParams | None = None) -> PcmResult:
+    """PCM on ``graph`` (module doc): which loop closures to keep."""
+    params = params or PcmParams()
+    c = consistency(graph, params)
+    t0 = time.perf_counter()
+    members, method, proven = max_clique(c.adj, params.clique)
+    t_clique = time.perf_counter() - t0
+    accepted = c.loops[c.candidates[members]]
     keep = ~graph.loop_mask
     keep[accepted] = True
-    return PcmResult(keep, loops, chi2, accepted, int(loops.size - cand.size),
-                     int(np.count_nonzero(adj)) // 2, method, proven, t1 - t0, t2 - t1, t3 - t2)
+    return PcmResult(keep, c.loops, c.odom_chi2, accepted,
+                     int(c.loops.size - c.candidates.size), int(np.count_nonzero(c.adj)) // 2,
+                     method, proven, c.odom_time_s, c.pairwise_time_s, t_clique)
