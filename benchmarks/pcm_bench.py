@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     text = "\n".join([
         f"`{cmd}` ({time.perf_counter() - t0:.0f} s; 1-minute load average {load0:.1f} at the "
         f"start, {os.getloadavg()[0]:.1f} at the end, 2 cores; defaults p_odom = p = "
-        f"{pcm.DEFAULT_PAIR_PROB}, clique auto)", "",
+        f"{pcm.DEFAULT_PAIR_PROB}, clique auto).", "",
         "PCM's steps as the loop closures grow (M3500, random outliers):", "", *scale, "",
         "PCM + GNC-TLS against GNC-TLS and DCS (NumPy engine, seed 0):", "", *acc, ""])
     if args.output:
