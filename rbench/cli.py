@@ -120,7 +120,7 @@ def datasets_info(dataset, as_json, **read):
         click.echo(f"{k:14s} {info[k]}")
     m = g.meta
     for k in ("source", "format", "toro_dialect", "initial_guess", "skipped_tags",
-              "information_repaired", "information_defaulted", "equiv", "sha256",
+              "information_repaired", "information_defaulted", "equiv", "vertigo", "sha256",
               "generator"):
         if k in m:
             click.echo(f"{k:14s} {m[k]}")

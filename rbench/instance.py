@@ -125,7 +125,10 @@ def _from_file(path: str, labels: str | None, read: dict) -> Instance:
     notes.append(how)
     if kind == "none":            # the file is an unmodified registry dataset
         kind = "dataset"
-    solved = src.with_edges(*_outlier_edges(g), meta=dict(src.meta, file=str(path)))
+    # the file's edges are the source's plus the appended outliers, in the same order, so
+    # per-edge parameters the file adds (Vertigo's switch priors) still apply
+    keep = {k: g.meta[k] for k in ("vertigo",) if k in g.meta}
+    solved = src.with_edges(*_outlier_edges(g), meta=dict(src.meta, file=str(path), **keep))
     if sidecar is not None and sidecar.get("spec"):
         try:
             regen = inject(src, OutlierSpec.from_dict(sidecar["spec"]))
@@ -222,7 +225,9 @@ def read_labels(path: str, graph: PoseGraph) -> np.ndarray:
     * text, one outlier per line (``#`` comments): ``edge``, ``id_i id_j``, or
       ``n id_i id_j`` (the last two columns are the ids: Vertigo's ``.outliers.txt``).
 
-    An id pair must name exactly one edge of the graph (either direction)."""
+    An id pair must name exactly one edge of the graph (either direction); with ``n id_i
+    id_j`` on a Vertigo switchable / max-mixture file, n (the file line) picks among
+    edges sharing the pair."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -270,6 +275,8 @@ def read_labels(path: str, graph: PoseGraph) -> np.ndarray:
         else:
             a, b = ints[-2:]
             hits = pair_index.get((min(a, b), max(a, b)), [])
+            if len(hits) > 1 and len(ints) == 3:
+                hits = _at_line(graph, hits, ints[0])
             if len(hits) != 1:
                 raise FormatError(path, lineno, f"{where}: {len(hits)} edges join ids {a} and "
                                                 f"{b}; give edge indices instead" if hits else
@@ -277,6 +284,17 @@ def read_labels(path: str, graph: PoseGraph) -> np.ndarray:
             k = hits[0]
         mask[k] = True
     return mask
+
+
+def _at_line(g: PoseGraph, hits: list[int], line: int) -> list[int]:
+    """The edges of ``hits`` read from file line ``line`` (Vertigo's ``.outliers.txt``
+    gives the line of each outlier; its local outliers can repeat an id pair), when the
+    reader kept the lines of those edges (its switchable / max-mixture edges)."""
+    v = g.meta.get("vertigo")
+    if v is None:
+        return hits
+    at = {int(e): int(ln) for e, ln in zip(v.edges, v.lines)}
+    return [k for k in hits if at.get(k) == line] or hits
 
 
 def _pair_index(g: PoseGraph) -> dict[tuple[int, int], list[int]]:

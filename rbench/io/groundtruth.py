@@ -36,7 +36,7 @@ from ..errors import FormatError
 from ..initialization import DisconnectedGraph, chain_poses
 from ..model import PoseGraph, classify_edges
 from . import reader
-from .text import TagRows, read_text, split_lines, to_floats
+from .text import TagRows, first_duplicate, read_text, split_lines, to_floats
 
 KINDS = ("pose-table", "graph", "edge-table", "tum", "auto")
 
@@ -139,10 +139,9 @@ def _pose_table(name: str, rows: TagRows, graph: PoseGraph) -> np.ndarray:
         raise FormatError(name, rows.lines[int(np.flatnonzero(not_id)[0])],
                           "first column (id) is not an integer")
     ids = ids.astype(np.int64)
-    srt = np.argsort(ids, kind="stable")
-    dup = np.flatnonzero(ids[srt][1:] == ids[srt][:-1])
-    if dup.size:
-        a, b = sorted((srt[dup[0]], srt[dup[0] + 1]))
+    dup = first_duplicate(ids)
+    if dup is not None:
+        a, b = dup
         raise FormatError(name, rows.lines[b], f"duplicate vertex id {ids[b]} (first on line "
                                                f"{rows.lines[a]})")
     return _align(name, graph, ids, vals[:, 1:], graph.dim)

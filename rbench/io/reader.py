@@ -17,6 +17,10 @@ EDGE3              toro    i j x y z roll pitch yaw [+ 21 information (upper tri
 EQUIV              toro    id id   (see ``equiv``)
 =================  ======  ===========================================================
 
+Vertigo's switchable-constraint and max-mixture tags (``VERTEX_SWITCH``,
+``EDGE_SWITCH_PRIOR``, ``EDGE_SE2_SWITCHABLE``, ``EDGE_SE3_SWITCHABLE``, ``EDGE_SE2_MAXMIX``,
+``EDGE_SE3_MAXMIX``) are g2o tags too: see :mod:`rbench.io.vertigo`.
+
 TORO-family tags come in two dialects (see :mod:`rbench.io.parametrization`): ``toro``
 (information; 2D entries ``I11 I12 I22 I33 I13 I23``) and ``isam`` (upper-triangular
 square-root information in g2o's entry order, on iSAM's additive error).  The dialect is
@@ -38,6 +42,7 @@ from ..errors import FormatError
 from ..initialization import DisconnectedGraph, chain_poses
 from ..model import EdgeKind, PoseGraph, classify_edges, information_problems
 from . import parametrization as P
+from . import vertigo
 from .text import TagRows, check_field_counts, decode, read_text, to_floats, to_ints, tokenize
 from .text import upper_to_matrix
 
@@ -61,6 +66,9 @@ TAGS: dict[str, TagSpec] = {
     "VERTEX3": TagSpec("toro", 3, "vertex"),
     "EDGE3": TagSpec("toro", 3, "edge"),
     "EQUIV": TagSpec("toro", None, "equiv"),
+    vertigo.SWITCH_VERTEX: TagSpec("g2o", None, "switch"),
+    vertigo.SWITCH_PRIOR: TagSpec("g2o", None, "switch"),
+    **{t: TagSpec("g2o", dim, "robust-edge") for t, (_, _, dim) in vertigo.ROBUST_EDGES.items()},
 }
 
 TORO_DIALECTS = ("toro", "isam")
@@ -139,6 +147,7 @@ def parse(text: str, name: str, options: ReadOptions | None = None, **kw) -> Pos
         raise FormatError(name, None, "empty file: no vertex or edge lines")
     family, dim = _family_and_dim(name, rows)
     meta["format"] = family
+    robust_split = vertigo.split_rows(name, rows)    # Vertigo's tags -> plain edge rows
     vertices = [rows[t] for t in rows if TAGS[t].role == "vertex"]
     edges = [rows[t] for t in rows if TAGS[t].role == "edge"]
     if not edges and not vertices:
@@ -208,6 +217,9 @@ def parse(text: str, name: str, options: ReadOptions | None = None, **kw) -> Pos
         raise FormatError(name, erows.lines[k], f"{erows.tag} joins vertex {eid[k, 0]} to itself")
     is_outlier = np.array(erows.flagged, dtype=bool)
     kind[is_outlier] = EdgeKind.LOOP
+    if robust_split is not None:
+        meta["vertigo"] = vertigo.edge_parameters(name, robust_split, erows.lines, ids)
+        kind[meta["vertigo"].edges] = EdgeKind.LOOP     # Vertigo's robust edges close loops
 
     if poses is None:
         meta["initial_guess"] = "chained"

@@ -150,6 +150,17 @@ def to_floats(name: str, rows: TagRows, cols: slice, what: str) -> np.ndarray:
     return arr
 
 
+def first_duplicate(ids: np.ndarray) -> tuple[int, int] | None:
+    """Positions ``(a, b)``, ``a < b``, of two equal entries of ``ids`` (the first such pair
+    in sorted order), or None when all differ."""
+    order = np.argsort(ids, kind="stable")
+    dup = np.flatnonzero(ids[order][1:] == ids[order][:-1])
+    if not dup.size:
+        return None
+    a, b = sorted((int(order[dup[0]]), int(order[dup[0] + 1])))
+    return a, b
+
+
 def upper_to_matrix(vals: np.ndarray, d: int) -> np.ndarray:
     """Symmetric ``(m, d, d)`` matrices from row-major upper triangles ``(m, d(d+1)/2)``."""
     iu = np.triu_indices(d)
