@@ -250,8 +250,9 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Registry name, synthetic:GEN?k=v&..., or a file path.")
 @click.option("--method", "method_name", default="gnc-tls", show_default=True,
               help="l2, huber, cauchy, geman-mcclure, tukey, welsch, fair, pseudo-huber, "
-                   "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), or "
-                   "gnc-tls / gnc-gm (graduated non-convexity).")
+                   "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), "
+                   "gnc-tls / gnc-gm (graduated non-convexity), sc / sc-sigmoid (switchable "
+                   "constraints) or max-mixture.")
 @click.option("--threshold", type=float, default=None,
               help="Kernel parameter in sigma units (DCS: Phi, squared units).  Default: the "
                    "kernel's (95 %-efficiency constants; TLS/GNC: chi2 0.99; tolerant has "
@@ -262,6 +263,12 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Barron's shape parameter alpha (required for barron).")
 @click.option("--beta", type=float, default=None,
               help="Tolerant's beta, squared sigma units (required for tolerant).")
+@click.option("--xi", type=float, default=None,
+              help="sc / sc-sigmoid: the switch prior's variance Xi (paper units; --threshold "
+                   "k in sigma units is Xi = 1/k^2).  Default: the file's, else 1 (sigmoid 400).")
+@click.option("--w", "w_null", type=float, default=None,
+              help="max-mixture: the null hypothesis's information scale w in (0, 0.5).  "
+                   "Default: the file's, else 1e-11.")
 @click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
 @click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
@@ -291,7 +298,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
-def run(dataset, method_name, threshold, prob, alpha, beta, robustify, gnc_schedule,
+def run(dataset, method_name, threshold, prob, alpha, beta, xi, w_null, robustify, gnc_schedule,
         gnc_inner_iterations, adapter, algorithm, max_iterations, timeout_s, initial, ratio,
         count, seed, model, labels, reference, allow_disconnected, as_json, output_dir):
     from . import api
@@ -299,7 +306,8 @@ def run(dataset, method_name, threshold, prob, alpha, beta, robustify, gnc_sched
     from .methods import MethodSpec
     from .outliers import OutlierSpec
 
-    params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta)) if v is not None)
+    params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
+                                       ("w", w_null)) if v is not None)
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
                               robustify=robustify, gnc_schedule=gnc_schedule,
                               gnc_inner_iterations=gnc_inner_iterations, params=params)

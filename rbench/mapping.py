@@ -314,6 +314,10 @@ def library_support(method, library: str) -> bool | str:
         kernel = method.make_kernel(3)
     except ConfigError as exc:
         return str(exc)
+    from .switchable import STRATEGIES, library_support as model_support
+
+    if method.strategy in STRATEGIES:
+        return model_support(method.strategy, library)
     if method.strategy == "gnc":
         return True
     m = map_kernel(kernel, library)

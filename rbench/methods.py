@@ -3,7 +3,9 @@
 The same :class:`MethodSpec` is given to every adapter; the mapping layer turns it into each
 library's constructor.  Names as users type them: ``l2``, ``huber``, ``cauchy``, ...
 (plain IRLS / Levenberg-Marquardt with that kernel), and ``gnc-tls``, ``gnc-gm``
-(graduated non-convexity, Yang et al. RA-L 2020).
+(graduated non-convexity, Yang et al. RA-L 2020), ``sc`` / ``sc-sigmoid`` (switchable
+constraints, Sünderhauf & Protzel IROS 2012) and ``max-mixture`` (Olson & Agarwal RSS 2012),
+whose parameters :mod:`rbench.switchable` defines.
 """
 from __future__ import annotations
 
@@ -12,7 +14,9 @@ from typing import Any
 
 from .errors import ConfigError, check_keys
 
-STRATEGIES = ("irls", "gnc")
+STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture")
+#: strategies with their own model instead of a kernel (rbench.switchable)
+MODEL_STRATEGIES = STRATEGIES[2:]
 ROBUSTIFY = ("loops", "all")
 GNC_SCHEDULES = ("restart", "gtsam", "warm")
 GNC_KERNELS = ("tls", "geman-mcclure")
@@ -32,8 +36,10 @@ class MethodSpec:
     probability : float or None
         Alternatively a chi-square probability for the edge's dimension d: the threshold is
         ``sqrt(chi2.ppf(p, d))`` (sigma units) or ``chi2.ppf(p, d)`` (squared units).
-    strategy : {"irls", "gnc"}
-        Plain iteratively reweighted least squares inside GN/LM, or GNC around it.
+    strategy : {"irls", "gnc", "sc", "sc-sigmoid", "max-mixture"}
+        Plain iteratively reweighted least squares inside GN/LM, GNC around it, or a model
+        of its own (switchable constraints, max-mixture: :mod:`rbench.switchable`; their
+        ``kernel`` is ``l2``, their threshold in σ units, ``params`` ``xi`` / ``w``).
     robustify : {"loops", "all"}
         Edges the kernel applies to: loop closures only (odometry trusted, the default) or
         every edge.  For GNC the non-robustified edges are the known inliers.
@@ -81,6 +87,14 @@ class MethodSpec:
             raise ConfigError(f"probability must be in (0, 1), got {self.probability}")
         if self.threshold is not None and not self.threshold > 0:
             raise ConfigError(f"threshold must be positive, got {self.threshold}")
+        object.__setattr__(self, "params", tuple(sorted((str(k), float(v))
+                                                        for k, v in dict(self.params).items())))
+        if self.strategy in MODEL_STRATEGIES:
+            from . import switchable
+
+            if self.kernel != "l2":
+                raise ConfigError(f"{self.strategy} uses no kernel (kernel must be 'l2')")
+            switchable.check(self)
         if self.strategy == "gnc":
             if self.kernel not in GNC_KERNELS:
                 raise ConfigError(f"GNC is defined for {', '.join(GNC_KERNELS)}, not "
@@ -91,14 +105,15 @@ class MethodSpec:
                 raise ConfigError("gnc_step must be > 1")
             if self.gnc_max_outer < 1 or self.gnc_inner_iterations < 1:
                 raise ConfigError("gnc_max_outer and gnc_inner_iterations must be >= 1")
-        object.__setattr__(self, "params", tuple(sorted((str(k), float(v))
-                                                        for k, v in dict(self.params).items())))
 
     @classmethod
     def parse(cls, name: str, **kw) -> "MethodSpec":
-        """``"gnc-tls"`` / ``"gnc-gm"`` -> GNC; any other name -> IRLS with that kernel."""
+        """``"gnc-tls"`` / ``"gnc-gm"`` -> GNC; ``"sc"``, ``"sc-sigmoid"``,
+        ``"max-mixture"`` -> that model; any other name -> IRLS with that kernel."""
         from .kernels import KERNELS, resolve_name
 
+        if name in MODEL_STRATEGIES:
+            return cls(kernel="l2", strategy=name, **kw)
         aliases = {"gnc-gm": "geman-mcclure", "gm": "geman-mcclure", "gnc-tls": "tls"}
         gnc = name.startswith("gnc-")
         kernel = aliases.get(name, name[4:] if gnc else name)
@@ -107,7 +122,7 @@ class MethodSpec:
         except ConfigError:
             import difflib
 
-            known = list(KERNELS) + ["gnc-tls", "gnc-gm"]
+            known = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES]
             close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
             raise ConfigError(f"unknown method {name!r}.{hint} Known methods: "
@@ -116,6 +131,8 @@ class MethodSpec:
 
     @property
     def label(self) -> str:
+        if self.strategy in MODEL_STRATEGIES:
+            return self.strategy
         k = "gm" if self.kernel == "geman-mcclure" else self.kernel
         return f"gnc-{k}" if self.strategy == "gnc" else self.kernel
 
@@ -128,9 +145,12 @@ class MethodSpec:
             else np.ones(graph.n_edges, bool)
 
     def make_kernel(self, dof: int):
-        """The canonical :class:`rbench.kernels.Kernel` for edges of dimension ``dof``."""
+        """The canonical :class:`rbench.kernels.Kernel` for edges of dimension ``dof``
+        (``l2`` for SC and max-mixture, which have models instead)."""
         from .kernels import make_kernel
 
+        if self.strategy in MODEL_STRATEGIES:
+            return make_kernel("l2")
         return make_kernel(self.kernel, self.threshold, probability=self.probability, dof=dof,
                            **dict(self.params))
 
@@ -159,8 +179,9 @@ MATRIX_PLACEHOLDERS: dict[str, dict[str, Any]] = {
 
 def method_matrix() -> dict[str, MethodSpec]:
     """Every method name of the methods matrix (each canonical kernel with IRLS, then
-    ``gnc-tls`` and ``gnc-gm``) with the spec it stands for."""
+    ``gnc-tls``, ``gnc-gm``, ``sc``, ``sc-sigmoid`` and ``max-mixture``) with the spec it
+    stands for."""
     from .kernels import KERNELS
 
     return {n: MethodSpec.parse(n, **MATRIX_PLACEHOLDERS.get(n, {}))
-            for n in list(KERNELS) + ["gnc-tls", "gnc-gm"]}
+            for n in list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES]}

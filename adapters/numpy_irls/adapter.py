@@ -1,18 +1,20 @@
 """The NumPy back-end behind rbench's adapter interface: the reference implementation of
-every method (IRLS with any canonical kernel inside GN/LM, GNC-TLS and GNC-GM)."""
+every method (IRLS with any canonical kernel inside GN/LM, GNC-TLS and GNC-GM, switchable
+constraints and max-mixture)."""
 from __future__ import annotations
 
 import time
 
 import numpy as np
 
-from rbench import gnc
+from rbench import gnc, switchable
 from rbench.adapter import Availability, SolveOptions, SolveResult, start_poses
 from rbench.errors import ConfigError
 from rbench.methods import MethodSpec
 from rbench.model import EdgeKind, PoseGraph
 
 from .solver import LoopResult, Problem, least_squares
+from .switchable import Switches
 
 
 
@@ -57,6 +59,17 @@ class NumpyAdapter:
         kernel = method.make_kernel(graph.tangent_dim)
         if method.strategy == "gnc":
             res, extra = _gnc(prob, x0, robust, kernel, method, options, deadline, t0)
+        elif method.strategy in switchable.SC_STRATEGIES:
+            sw = Switches(switchable.switch_parameters(method, graph), graph.edge_i,
+                          graph.edge_j)
+            res = least_squares(prob, x0, None, options, deadline=deadline, t0=t0,
+                                switches=sw)
+            extra = {"switches": int(sw.params.edges.size)}
+        elif method.strategy == switchable.MM_STRATEGY:
+            w_null = switchable.mm_null_scale(method, graph)
+            res = least_squares(prob, x0, _max_mixture_weigh(w_null, robust, prob.d),
+                                options, deadline=deadline, t0=t0)
+            extra = {}
         else:
             res = least_squares(prob, x0, _irls_weigh(kernel, robust), options,
                                 deadline=deadline, t0=t0)
@@ -78,6 +91,21 @@ def _irls_weigh(kernel, robust: np.ndarray):
             rho = kernel.rho(x2[robust])
             terms[robust] = 0.5 * rho[0]
             w[robust] = rho[1]
+        return terms, w
+    return weigh
+
+
+def _max_mixture_weigh(w_null: np.ndarray, robust: np.ndarray, dof: int):
+    """Max-mixture (Olson & Agarwal 2012; :mod:`rbench.switchable`): on robust edges the
+    more likely of the inlier component and the null hypothesis, whose information scale
+    is the IRLS weight (1 or w) and whose ``-2 log`` likelihood is the cost."""
+    w_r = w_null[robust]
+
+    def weigh(x2):
+        terms = 0.5 * x2.copy()
+        w = np.ones_like(x2)
+        rho, w[robust] = switchable.mm_rho(x2[robust], w_r, dof)
+        terms[robust] = 0.5 * rho
         return terms, w
     return weigh
 

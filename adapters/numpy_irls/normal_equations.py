@@ -76,17 +76,21 @@ def build_pattern(var: np.ndarray, edge_i, edge_j, edges: np.ndarray, d: int) ->
                    diag_slots)
 
 
-def assemble(p: Pattern, r: np.ndarray, Ji: np.ndarray, Jj: np.ndarray, W: np.ndarray):
+def assemble(p: Pattern, r: np.ndarray | None, Ji: np.ndarray, Jj: np.ndarray, W: np.ndarray,
+             Wr: np.ndarray | None = None):
     """``H`` (CSC, full symmetric) and ``g`` for the pattern's edges.
 
-    ``r, Ji, Jj, W`` are already restricted to ``p.edges`` (same order)."""
+    ``r, Ji, Jj, W`` are already restricted to ``p.edges`` (same order).  ``Wr`` replaces
+    ``W r`` in ``g = J^T W r`` when given (the switchable-constraints reduction needs a
+    gradient that is not ``W r``)."""
     d = p.d
     WJi, WJj = W @ Ji, W @ Jj
     JiT, JjT = np.swapaxes(Ji, 1, 2), np.swapaxes(Jj, 1, 2)
     Hij = JiT @ WJj
     blocks = np.stack([JiT @ WJi, Hij, np.swapaxes(Hij, 1, 2), JjT @ WJj], axis=1)
     data = np.bincount(p.slots.ravel(), weights=blocks.ravel(), minlength=p.nnz + 1)[:p.nnz]
-    Wr = np.einsum("kab,kb->ka", W, r)
+    if Wr is None:
+        Wr = np.einsum("kab,kb->ka", W, r)
     gi = np.einsum("kba,kb->ka", Ji, Wr)
     gj = np.einsum("kba,kb->ka", Jj, Wr)
     N = p.n_free * d

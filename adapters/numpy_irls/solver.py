@@ -4,7 +4,9 @@ One loop serves plain least squares, IRLS with a robust kernel (weights recomput
 linearization from the current residuals) and the inner solves of GNC (weights held fixed).
 The caller supplies ``weigh(x2) -> (cost_terms, w)``: the per-edge cost in GTSAM's 1/2
 convention and the IRLS weight, both functions of the squared whitened residual
-``x2 = r^T Omega r``.
+``x2 = r^T Omega r``.  Switchable constraints add one variable per robustified edge
+(``switches``, :mod:`.switchable`), eliminated from every linear system by a Schur
+complement and back-substituted after it.
 
 Levenberg-Marquardt: Marquardt's scaled damping ``H + lambda diag(H)`` with Nielsen's
 update of lambda from the gain ratio (Madsen, Nielsen, Tingleff, "Methods for non-linear
@@ -29,6 +31,7 @@ from . import g2o_residual, linearize
 from .linearize import retract
 from .linsolve import NotPositiveDefinite, SPDSolver
 from .normal_equations import Pattern, assemble, build_pattern, free_index
+from .switchable import Switches
 
 LM_MIN_DECREASE = 0.1   # smallest factor applied to lambda after a good step (Nielsen: 1/3)
 LM_INITIAL_DAMPING = 1e-6   # relative to diag(H); chosen by measurement (BENCHMARKS.md)
@@ -108,19 +111,23 @@ class LoopResult:
     message: str
     log: list
     damping: float
+    switches: np.ndarray | None = None      # final switch values (switchable constraints)
 
 
 def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOptions, *,
                   max_iterations: int | None = None, deadline: float | None = None,
                   t0: float | None = None, damping: float | None = None,
-                  it_offset: int = 0) -> LoopResult:
-    """Minimize ``sum cost_terms`` from ``poses0`` (see module doc)."""
+                  it_offset: int = 0, switches: Switches | None = None) -> LoopResult:
+    """Minimize ``sum cost_terms`` from ``poses0`` (see module doc).  With ``switches``
+    the cost is theirs (``weigh`` is not used) and the switches are solved for too."""
     t0 = time.perf_counter() if t0 is None else t0
     max_it = opts.max_iterations if max_iterations is None else max_iterations
     lm = opts.algorithm == "lm"
     X = np.array(poses0, dtype=float)
+    S = None if switches is None else switches.initial
+    terms_of = (lambda x2, s: weigh(x2)) if switches is None else switches.weigh
     x2, T, r = prob.evaluate(X)
-    terms, w = weigh(x2)
+    terms, w = terms_of(x2, S)
     cost = float(terms.sum())
     lam, nu = ((LM_INITIAL_DAMPING if damping is None else damping) if lm else 0.0), 2.0
     log: list[IterationRecord] = []
@@ -140,12 +147,22 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
         h_diag[h_diag == 0.0] = 1.0
         H.data[p.diag_slots] = h_diag
         diag = np.maximum(h_diag, 1e-12 * float(h_diag.max(initial=1.0)))
+        if switches is not None:
+            lin = switches.linearize(p, r, x2, S, Ji, Jj, prob.information)
+            base = H.data.copy()
         accepted, step = False, 0.0
         while True:
-            if lm:
+            rhs = -g
+            if switches is not None:       # Schur complement of the (damped) switch block
+                scale = 1.0 / (1.0 + lam) if lm else 1.0
+                H.data[:] = base - scale * lin.data1
+                rhs = scale * lin.g1 - g
+                if lm:
+                    H.data[p.diag_slots] += lam * diag
+            elif lm:
                 H.data[p.diag_slots] = h_diag + lam * diag
             try:
-                dx = prob.linear.solve(H, -g)
+                dx = prob.linear.solve(H, rhs)
             except NotPositiveDefinite as exc:
                 if lm and lam < 1e12:
                     lam, nu = lam * nu, nu * 2.0
@@ -156,15 +173,23 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
             free = prob.var >= 0
             delta[free] = dx.reshape(-1, prob.d)
             X_new = retract(prob.dim, X, delta)
+            S_new = None
+            if switches is not None:
+                ds = switches.back_substitute(lin, delta, Ji, Jj, scale)
+                S_new = switches.clip(S + ds)
             x2_new, T_new, r_new = prob.evaluate(X_new)
-            terms_new, w_new = weigh(x2_new)
+            terms_new, w_new = terms_of(x2_new, S_new)
             cost_new = float(terms_new.sum())
             step = float(np.max(np.abs(dx))) if dx.size else 0.0
+            if switches is not None and ds.size:
+                step = max(step, float(np.max(np.abs(ds))))
             if not lm:
                 accepted = np.isfinite(cost_new)
                 break
             # elementwise, not a BLAS dot: numpy's threaded BLAS would spin beside CHOLMOD's
             pred = 0.5 * float(np.sum(dx * (lam * diag * dx - g)))
+            if switches is not None:
+                pred += 0.5 * float(np.sum(ds * (lam * lin.h * ds - lin.gs)))
             gain = (cost - cost_new) / pred if pred > 0 else -1.0
             if np.isfinite(cost_new) and cost_new < cost and gain > 0:
                 lam *= max(LM_MIN_DECREASE, 1.0 - (2.0 * gain - 1.0) ** 3)
@@ -189,7 +214,7 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
             else:
                 status, message = Status.DIVERGED, "Gauss-Newton step increased the cost"
         if accepted:
-            X, x2, T, r, w, cost = X_new, x2_new, T_new, r_new, w_new, cost_new
+            X, x2, T, r, w, cost, S = X_new, x2_new, T_new, r_new, w_new, cost_new, S_new
         log.append(IterationRecord(it_offset + it, cost, step if accepted else 0.0, lam,
                                    int(np.count_nonzero(w > 0)), float(w.min(initial=1.0)),
                                    float(w.mean()) if w.size else 1.0, now))
@@ -209,4 +234,6 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
         if deadline is not None and time.perf_counter() > deadline:
             status, message = Status.TIMEOUT, "time limit reached"
             break
+    if switches is not None:
+        return LoopResult(X, status, it, cost, switches.weights(S, w.size), message, log, lam, S)
     return LoopResult(X, status, it, cost, w, message, log, lam)
