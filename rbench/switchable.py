@@ -206,5 +206,8 @@ def mm_rho(x2: np.ndarray, w: np.ndarray, dof: int) -> tuple[np.ndarray, np.ndar
 
 
 def library_support(strategy: str, library: str) -> bool | str:
-    """Which libraries run SC / MM (the NumPy engine runs both; see the adapters)."""
-    return f"{library} has no {strategy} implementation in rbench yet"
+    """Which libraries run SC / MM: the NumPy engine (its adapter), Ceres (rbench's helper:
+    switch parameter blocks with priors, a max-mixture loss)."""
+    if library == "ceres":
+        return True
+    return f"{library} has no {strategy} implementation in rbench"

@@ -304,3 +304,55 @@ def test_max_mixture_gradient_matches_finite_differences(dim):
         dd[1 + c // d, c % d] = h
         num[c] = (cost(retract(dim, g.poses, dd)) - cost(retract(dim, g.poses, -dd))) / (2 * h)
     np.testing.assert_allclose(grad, num, rtol=1e-6, atol=1e-6)
+
+
+# ------------------------------------------------------------------------- Ceres helper
+from test_ceres_backend import _eval_loss, helper  # noqa: E402,F401  (fixture)
+
+
+def test_ceres_max_mixture_loss_is_mm_rho(helper):
+    for d, w in ((3, 1e-11), (6, 1e-3), (3, 0.3)):
+        c = float(switchable.mm_crossover(w, d))
+        s = np.array([0.0, 0.5 * c, c, np.nextafter(c, np.inf), 2 * c, 1e6])
+        rows = _eval_loss(helper, "max_mixture", [w, d], s)
+        rho, weight = switchable.mm_rho(s, np.full(s.size, w), d)
+        np.testing.assert_allclose(rows[0], rho, rtol=1e-15)
+        np.testing.assert_array_equal(rows[1], weight)
+        np.testing.assert_array_equal(rows[2], 0.0)
+
+
+CERES_CASES = [("ring_switchable_local_100", "sc"), ("manhattan_switchable_100", "sc"),
+               ("intel_maxmix_100", "max-mixture"), ("sphere3d", "sc"),
+               ("manhattan2d", "max-mixture")]
+
+
+@pytest.mark.parametrize("case", CERES_CASES, ids=["-".join(c) for c in CERES_CASES])
+def test_ceres_reaches_the_numpy_result(helper, data_dir, case):
+    """The Ceres helper (switch parameter blocks bounded to [0, 1] with prior residuals;
+    the max-mixture loss) and the NumPy engine (Schur-reduced switches; IRLS weights) reach
+    the same optimum from the same start: cost to 1e-9 relative, poses to 1e-5, weights
+    to 1e-4.  (SC is non-convex: on some instances -- sc-sigmoid on
+    manhattan_switchable_100, SC on the 2D grid world of these tests -- the two LMs' paths
+    reach different local minima, so those are not compared.)"""
+    from adapters.ceres_backend.adapter import CeresAdapter
+
+    f, name = case
+    if f == "sphere3d":
+        g = inject(generators.sphere_3d(n_rings=8, poses_per_ring=12, seed=5),
+                   OutlierSpec(ratio=0.3, seed=3))
+    elif f == "manhattan2d":
+        g = inject(generators.manhattan_2d(n_poses=300, seed=5), OutlierSpec(ratio=0.3, seed=3))
+    else:
+        path = data_dir / "vertigo" / f"{f}.g2o"
+        g = instance.build(str(path), labels=str(path.with_suffix(".outliers.txt"))).graph
+    m = MethodSpec.parse(name, probability=0.999) if f in ("sphere3d", "manhattan2d") and \
+        name == "sc" else MethodSpec.parse(name)
+    opts = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
+    a = NumpyAdapter().solve(g, m, opts)
+    b = CeresAdapter().solve(g, m, opts)
+    assert a.status is Status.CONVERGED and b.status is Status.CONVERGED, (a.message, b.message)
+    assert abs(b.cost - a.cost) <= 1e-9 * a.cost, (a.cost, b.cost)
+    assert np.abs(a.poses[:, :g.dim] - b.poses[:, :g.dim]).max() < 1e-5
+    assert np.abs(a.weights - b.weights).max() < 1e-4
+    if name == "sc":
+        assert b.extra["switches"] == g.n_loops

@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rbench import switchable
 from rbench.adapter import Availability, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError, RbenchError
 from rbench.mapping import library_support, map_gnc, map_kernel
@@ -217,6 +218,8 @@ class CeresAdapter:
         spec = {"residual": options.residual,
                 "robust": [int(e) for e in np.flatnonzero(robust)],
                 "fixed": [int(i) for i in graph.ids[fixed]], "solver": solver}
+        if method.strategy in switchable.STRATEGIES:
+            return self._model_spec(graph, method, spec)
         if method.strategy == "gnc":
             g = map_gnc(kernel, "ceres")
             spec.update(loss={"name": "trivial", "args": []}, strategy="gnc",
@@ -228,6 +231,30 @@ class CeresAdapter:
         m = map_kernel(kernel, "ceres")
         spec.update(loss={"name": m.name, "args": list(m.args)}, strategy="irls")
         return spec, m.call
+
+    @staticmethod
+    def _model_spec(graph: PoseGraph, method: MethodSpec, spec: dict):
+        """Switchable constraints: one bounded switch block and prior residual per robust
+        edge (the helper's strategy "sc"); max-mixture: the helper's loss
+        ``max_mixture(w, d)`` (one w for all edges)."""
+        if method.strategy == switchable.MM_STRATEGY:
+            w = switchable.mm_null_scale(method, graph)[np.asarray(spec["robust"], np.int64)]
+            if w.size and not np.all(w == w[0]):
+                raise ConfigError("ceres: max-mixture with per-edge null-hypothesis scales w "
+                                  "(the file's) is not supported; give one w")
+            args = [float(w[0]) if w.size else switchable.MM_DEFAULT_W,
+                    float(graph.tangent_dim)]
+            spec.update(loss={"name": "max_mixture", "args": args}, strategy="irls")
+            return spec, f"rbench_ceres MaxMixtureLoss(w={args[0]!r}, d={int(args[1])})"
+        p = switchable.switch_parameters(method, graph)
+        fn = p.function
+        spec.update(loss={"name": "trivial", "args": []}, strategy="sc",
+                    robust=[int(e) for e in p.edges],
+                    switches={"function": fn.name, "lower": fn.lower, "upper": fn.upper,
+                              "initial": p.initial.tolist(), "prior": p.prior.tolist(),
+                              "information": p.information.tolist()})
+        return spec, (f"rbench_ceres SwitchableEdgeCost ({fn.name} switch in "
+                      f"[{fn.lower!r}, {fn.upper!r}]) + SwitchPriorCost")
 
     @staticmethod
     def _result(graph: PoseGraph, out, call: str, total: float, stderr: str) -> SolveResult:
@@ -267,6 +294,8 @@ class CeresAdapter:
                  "helper_total_time_s": out.get("total_time_s"),
                  "termination": out.get("termination", ""), "solves": out.get("solves"),
                  "residual": out.get("residual"), "ceres_version": out.get("ceres")}
+        if "switches" in out:
+            extra["switches"] = len(out["switches"])
         gnc = out.get("gnc")
         if isinstance(gnc, dict):
             extra.update(gnc_outer_iterations=gnc.get("outer_iterations"),

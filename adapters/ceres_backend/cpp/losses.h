@@ -14,6 +14,11 @@
 //   (q = Phi for dcs): geman_mcclure(k), welsch(k), fair(k), dcs(Phi), tls(cbar),
 //   l2_deadzone(k).  The operations mirror rbench/kernels.py term by term.
 // * WeightLoss(w): rho = w s (GNC's fixed weights; w may be 0).
+// * max_mixture(w, d): max-mixture (Olson & Agarwal, RSS 2012) of the inlier component and
+//   a null hypothesis of information w Omega, equal mixture weights, as
+//   rbench/switchable.py's mm_rho: rho = min(s, w s - d ln w), the inlier branch up to the
+//   crossover s = -d ln w / (1 - w) inclusive; rho'' = 0, so Ceres applies the chosen
+//   component's information exactly.
 #pragma once
 
 #include <ceres/loss_function.h>
@@ -153,10 +158,26 @@ class WeightLoss final : public ceres::LossFunction {
   double w_;
 };
 
+class MaxMixtureLoss final : public ceres::LossFunction {
+ public:
+  MaxMixtureLoss(double w, double dof)
+      : w_(w), offset_(-dof * std::log(w)), crossover_(-dof * std::log(w) / (1.0 - w)) {}
+  void Evaluate(double s, double rho[3]) const override {
+    const bool null = s > crossover_;
+    rho[0] = null ? w_ * s + offset_ : s;
+    rho[1] = null ? w_ : 1.0;
+    rho[2] = 0.0;
+  }
+
+ private:
+  double w_, offset_, crossover_;
+};
+
 inline const std::vector<std::string>& LossNames() {
   static const std::vector<std::string> names = {
       "trivial", "huber",         "soft_l1", "cauchy", "arctan", "tukey", "tolerant",
-      "geman_mcclure", "welsch", "fair",    "dcs",    "tls",    "l2_deadzone"};
+      "geman_mcclure", "welsch", "fair",    "dcs",    "tls",    "l2_deadzone",
+      "max_mixture"};
   return names;
 }
 
@@ -177,7 +198,8 @@ inline std::unique_ptr<ceres::LossFunction> MakeLoss(const std::string& name,
     for (const auto& n : LossNames()) all += (all.empty() ? "" : ", ") + n;
     throw std::invalid_argument("unknown loss '" + name + "' (known: " + all + ")");
   }
-  const size_t want = name == "trivial" ? 0 : (name == "tolerant" ? 2 : 1);
+  const size_t want =
+      name == "trivial" ? 0 : (name == "tolerant" || name == "max_mixture" ? 2 : 1);
   if (args.size() != want) {
     throw std::invalid_argument("loss '" + name + "' takes " + std::to_string(want) +
                                 " argument(s), got " + std::to_string(args.size()));
@@ -189,6 +211,10 @@ inline std::unique_ptr<ceres::LossFunction> MakeLoss(const std::string& name,
     }
   }
   if (name == "trivial") return std::make_unique<ceres::TrivialLoss>();
+  if (name == "max_mixture") {
+    if (!(args[0] < 1.0)) throw std::invalid_argument("loss 'max_mixture': w must be < 1");
+    return std::make_unique<MaxMixtureLoss>(args[0], args[1]);
+  }
   const double a = args[0];
   if (name == "huber") return std::make_unique<ceres::HuberLoss>(a);
   if (name == "soft_l1") return std::make_unique<ceres::SoftLOneLoss>(a);

@@ -375,6 +375,36 @@ struct EdgeCost {
   }
 };
 
+// Switchable constraints (Suenderhauf & Protzel, IROS 2012): the whitened residual scaled
+// by the switch function, Psi(s) U r, for AutoDiffCostFunction<..., T, P, P, 1>; Psi is
+// linear (Psi(s) = s) or the sigmoid 1 / (1 + exp(-s)), as rbench/switchable.py.
+template <int Dim>
+struct SwitchableEdgeCost {
+  static constexpr int kTangent = Dim == 2 ? 3 : 6;
+  EdgeCost<Dim> edge;
+  bool sigmoid;
+
+  template <typename T>
+  bool operator()(const T* xi, const T* xj, const T* s, T* f) const {
+    using std::exp;
+    edge(xi, xj, f);
+    const T psi = sigmoid ? T(1.0) / (T(1.0) + exp(-s[0])) : s[0];
+    for (int a = 0; a < kTangent; ++a) f[a] *= psi;
+    return true;
+  }
+};
+
+// The switch prior sqrt(information) (prior - s), for AutoDiffCostFunction<..., 1, 1>.
+struct SwitchPriorCost {
+  double prior, sqrt_information;
+
+  template <typename T>
+  bool operator()(const T* s, T* f) const {
+    f[0] = sqrt_information * (T(prior) - s[0]);
+    return true;
+  }
+};
+
 // ------------------------------------------------------------------------- manifolds
 // SE(2), ambient [x, y, theta], tangent [rho_x, rho_y, phi]:
 // Plus = (t + R(theta) V(phi) rho, theta + phi); theta is kept unwrapped in the state (the

@@ -1,5 +1,6 @@
 // rbench_ceres: rbench's Ceres back-end helper.  One call runs one whole method (IRLS with
-// a robust loss, or GNC-TLS / GNC-GM as an outer loop) on one pose graph.
+// a robust loss, GNC-TLS / GNC-GM as an outer loop, or switchable constraints) on one pose
+// graph.
 //
 // Usage
 //   rbench_ceres GRAPH.g2o SPEC.json OUT.json   (SPEC "-" reads stdin, OUT "-" stdout)
@@ -11,7 +12,12 @@
 //   {"loss": {"name": "huber", "args": [1.345]},   names and units: losses.h
 //    "robust": [edge indices, 0-based in file order],   the others get no loss
 //    "residual": "g2o" | "log",                      default g2o (pose_graph.h)
-//    "strategy": "irls" | "gnc",
+//    "strategy": "irls" | "gnc" | "sc",
+//    "switches": {"function": "linear" | "sigmoid", "lower": 0, "upper": 1,
+//                 "initial": [...], "prior": [...], "information": [...]}
+//                 (strategy "sc": one switch per robust edge, in the order of "robust":
+//                 a 1-parameter block bounded to [lower, upper] with a prior residual
+//                 sqrt(information) (prior - s); Suenderhauf & Protzel, IROS 2012),
 //    "gnc": {"loss": "tls" | "gm", "cbar": c, "step": 1.4,
 //            "schedule": "restart" | "gtsam" | "warm", "max_outer": 100,
 //            "inner_iterations": 3},
@@ -25,6 +31,7 @@
 // "max_iterations" is Ceres' max_num_iterations per Solve call (rejected steps included).
 // OUT (JSON): ids, poses (rbench order), weights (per edge, file order; 1 off the robust
 // set; IRLS: the loss's rho'(s) at the final residual; GNC: the final GNC weights),
+// switches (strategy "sc": final switch values; weights are Psi(s)),
 // iterations (all Ceres steps of all Solve calls), successful_steps, solves, status (converged | max-iterations | timeout | failed), termination, message,
 // solver_time_s (wall time of the Solve calls), total_time_s (the helper's whole run),
 // cost (sum 1/2 rho(s) = Ceres' cost = GTSAM's 1/2 convention), initial_cost, gnc, ceres.
@@ -80,8 +87,15 @@ struct GncSpec {
   int inner_iterations = 3;
 };
 
+struct SwitchSpec {
+  bool sigmoid = false;
+  double lower = 0.0, upper = 1.0;
+  std::vector<double> initial, prior, information;
+};
+
 struct Spec {
   std::string loss_name = "trivial";
+  SwitchSpec switches;
   std::vector<double> loss_args;
   std::vector<long long> robust;
   bool log_residual = false;
@@ -157,7 +171,8 @@ Spec ParseSpec(const std::string& path) {
     SpecError(path, std::string("not valid JSON: ") + e.what());
   }
   Spec s;
-  CheckKeys(path, j, {"loss", "robust", "residual", "strategy", "gnc", "solver", "fixed"},
+  CheckKeys(path, j,
+            {"loss", "robust", "residual", "strategy", "gnc", "solver", "fixed", "switches"},
             "the spec");
   if (j.contains("loss")) {
     const json& l = j["loss"];
@@ -173,7 +188,33 @@ Spec ParseSpec(const std::string& path) {
   if (j.contains("residual")) {
     s.log_residual = String(path, j["residual"], "residual", {"g2o", "log"}) == "log";
   }
-  if (j.contains("strategy")) s.strategy = String(path, j["strategy"], "strategy", {"irls", "gnc"});
+  if (j.contains("strategy")) {
+    s.strategy = String(path, j["strategy"], "strategy", {"irls", "gnc", "sc"});
+  }
+  if (s.strategy == "sc") {
+    if (!j.contains("switches")) SpecError(path, "strategy 'sc' needs 'switches'");
+    const json& w = j["switches"];
+    CheckKeys(path, w, {"function", "lower", "upper", "initial", "prior", "information"},
+              "'switches'");
+    if (w.contains("function")) {
+      s.switches.sigmoid =
+          String(path, w["function"], "switches.function", {"linear", "sigmoid"}) == "sigmoid";
+    }
+    if (w.contains("lower")) s.switches.lower = Number(path, w["lower"], "switches.lower");
+    if (w.contains("upper")) s.switches.upper = Number(path, w["upper"], "switches.upper");
+    for (const char* key : {"initial", "prior", "information"}) {
+      std::vector<double>& v = key == std::string("initial") ? s.switches.initial
+                               : key == std::string("prior") ? s.switches.prior
+                                                             : s.switches.information;
+      if (!w.contains(key) || !w[key].is_array()) {
+        SpecError(path, std::string("'switches.") + key + "' must be a list of numbers");
+      }
+      for (const auto& a : w[key]) v.push_back(Number(path, a, std::string("switches.") + key));
+    }
+    for (double v : s.switches.information) {
+      if (!(v > 0.0)) SpecError(path, "'switches.information' must be positive");
+    }
+  }
   if (j.contains("gnc")) {
     const json& g = j["gnc"];
     CheckKeys(path, g, {"loss", "cbar", "step", "schedule", "max_outer", "inner_iterations"},
@@ -187,6 +228,13 @@ Spec ParseSpec(const std::string& path) {
     if (g.contains("max_outer")) s.gnc.max_outer = Count(path, g["max_outer"], "gnc.max_outer");
     if (g.contains("inner_iterations")) {
       s.gnc.inner_iterations = Count(path, g["inner_iterations"], "gnc.inner_iterations");
+    }
+  }
+  if (s.strategy == "sc") {
+    const size_t k = s.robust.size();
+    if (s.switches.initial.size() != k || s.switches.prior.size() != k ||
+        s.switches.information.size() != k) {
+      SpecError(path, "'switches' lists need one value per robust edge");
     }
   }
   if (s.strategy == "gnc") {
@@ -269,10 +317,40 @@ class GraphProblem {
     if (!gnc && spec.loss_name != "trivial") loss_ = MakeLoss(spec.loss_name, spec.loss_args);
     gnc_loss_.resize(m);
     U_.resize(m);
+    const bool sc = spec.strategy == "sc";
+    switch_of_.assign(m, -1);
+    if (sc) {
+      switches_ = spec.switches.initial;           // sized once: stable block addresses
+      for (size_t k = 0; k < spec.robust.size(); ++k) switch_of_[spec.robust[k]] = k;
+    }
     for (int e = 0; e < m; ++e) {
       const Edge& ed = g.edges[e];
       U_[e] = WhiteningFactor(ed, g.dim, spec.log_residual);
       ceres::CostFunction* cf;
+      if (switch_of_[e] >= 0) {
+        double* sw = &switches_[switch_of_[e]];
+        if (g.dim == 2) {
+          cf = new ceres::AutoDiffCostFunction<SwitchableEdgeCost<2>, 3, 3, 3, 1>(
+              new SwitchableEdgeCost<2>{{ed.z, U_[e], spec.log_residual},
+                                        spec.switches.sigmoid});
+        } else {
+          cf = new ceres::AutoDiffCostFunction<SwitchableEdgeCost<3>, 6, 7, 7, 1>(
+              new SwitchableEdgeCost<3>{{ed.z, U_[e], spec.log_residual},
+                                        spec.switches.sigmoid});
+        }
+        costs_.emplace_back(cf);
+        blocks_.push_back(problem_->AddResidualBlock(cf, nullptr, g.poses[ed.i].data(),
+                                                     g.poses[ed.j].data(), sw));
+        const int k = switch_of_[e];
+        ceres::CostFunction* pf = new ceres::AutoDiffCostFunction<SwitchPriorCost, 1, 1>(
+            new SwitchPriorCost{spec.switches.prior[k],
+                                std::sqrt(spec.switches.information[k])});
+        costs_.emplace_back(pf);
+        problem_->AddResidualBlock(pf, nullptr, sw);
+        problem_->SetParameterLowerBound(sw, 0, spec.switches.lower);
+        problem_->SetParameterUpperBound(sw, 0, spec.switches.upper);
+        continue;
+      }
       if (g.dim == 2) {
         cf = new ceres::AutoDiffCostFunction<EdgeCost<2>, 3, 3, 3>(
             new EdgeCost<2>{ed.z, U_[e], spec.log_residual});
@@ -375,6 +453,27 @@ class GraphProblem {
     *cost = c;
   }
 
+  // Switchable constraints: weights Psi(s) and the cost, priors included.
+  void SwitchRows(const std::vector<double>& s, std::vector<double>* w, double* cost) const {
+    w->assign(n_edges(), 1.0);
+    double c = 0.0;
+    for (int e = 0; e < n_edges(); ++e) {
+      const int k = switch_of_[e];
+      if (k < 0) {
+        c += 0.5 * s[e];
+        continue;
+      }
+      const double v = switches_[k];
+      const double psi = spec_.switches.sigmoid ? 1.0 / (1.0 + std::exp(-v)) : v;
+      const double d = spec_.switches.prior[k] - v;
+      (*w)[e] = psi;
+      c += 0.5 * psi * psi * s[e] + 0.5 * spec_.switches.information[k] * d * d;
+    }
+    *cost = c;
+  }
+
+  const std::vector<double>& switches() const { return switches_; }
+
   ceres::Problem& problem() { return *problem_; }
 
  private:
@@ -389,6 +488,8 @@ class GraphProblem {
   std::vector<Eigen::Matrix<double, 6, 6>> U_;
   std::vector<bool> robust_;
   std::vector<long long> fixed_;
+  std::vector<int> switch_of_;      // switch index of each edge, -1: none
+  std::vector<double> switches_;    // the switch parameter blocks
 };
 
 // ---------------------------------------------------------------------------- solving
@@ -556,12 +657,17 @@ struct Outcome {
   double mu = std::numeric_limits<double>::quiet_NaN();
 };
 
-Outcome RunIrls(GraphProblem& gp, Runner& run) {
+// One solve: IRLS with the spec's loss, or switchable constraints (`switchable`).
+Outcome RunIrls(GraphProblem& gp, Runner& run, bool switchable) {
   Outcome out;
   const SolveStats st = run.Solve(0);
   out.status = st.status;
   out.message = st.termination;
-  gp.IrlsRows(gp.SquaredResiduals(), &out.weights, &out.cost);
+  if (switchable) {
+    gp.SwitchRows(gp.SquaredResiduals(), &out.weights, &out.cost);
+  } else {
+    gp.IrlsRows(gp.SquaredResiduals(), &out.weights, &out.cost);
+  }
   return out;
 }
 
@@ -685,19 +791,21 @@ int RunSolve(const std::string& graph_path, const std::string& spec_path,
   const auto t0 = Clock::now();
   Spec spec = ParseSpec(spec_path);
   PoseGraph g = ReadG2o(graph_path);
-  const bool gnc = spec.strategy == "gnc";
+  const bool gnc = spec.strategy == "gnc", sc = spec.strategy == "sc";
   GraphProblem gp(g, spec, gnc);
   double initial_cost = 0.0;
   {
     std::vector<double> w;
     if (gnc) {
       for (double v : gp.SquaredResiduals()) initial_cost += 0.5 * v;
+    } else if (sc) {
+      gp.SwitchRows(gp.SquaredResiduals(), &w, &initial_cost);
     } else {
       gp.IrlsRows(gp.SquaredResiduals(), &w, &initial_cost);
     }
   }
   Runner run(gp, spec.solver);
-  const Outcome res = gnc ? RunGnc(gp, run, g, spec.gnc) : RunIrls(gp, run);
+  const Outcome res = gnc ? RunGnc(gp, run, g, spec.gnc) : RunIrls(gp, run, sc);
   json out;
   out["ids"] = g.ids;
   out["poses"] = PosesJson(g);
@@ -716,6 +824,7 @@ int RunSolve(const std::string& graph_path, const std::string& spec_path,
   out["residual"] = spec.log_residual ? "log" : "g2o";
   out["fixed"] = gp.fixed();
   out["ceres"] = CERES_VERSION_STRING;
+  if (sc) out["switches"] = gp.switches();
   if (gnc) {
     out["gnc"] = {{"outer_iterations", res.outer}, {"mu_final", Num(res.mu)},
                   {"schedule", spec.gnc.schedule}, {"loss", spec.gnc.loss},
