@@ -356,3 +356,18 @@ def test_ceres_reaches_the_numpy_result(helper, data_dir, case):
     assert np.abs(a.weights - b.weights).max() < 1e-4
     if name == "sc":
         assert b.extra["switches"] == g.n_loops
+
+
+def test_sweep_config_takes_xi_and_w():
+    from rbench.sweep import config
+
+    spec = config.expand({"name": "s", "datasets": ["manhattan2d-1k"], "adapters": ["numpy"],
+                          "methods": [{"name": "sc", "xi": [0.1, 1.0]},
+                                      {"name": "max-mixture", "w": 1e-6},
+                                      {"name": "sc", "probability": 0.99}]})
+    methods = [r.method for r in spec.runs]
+    assert [dict(m.params) for m in methods] == [{"xi": 0.1}, {"xi": 1.0}, {"w": 1e-6}, {}]
+    assert methods[-1].probability == 0.99 and {m.label for m in methods} == {"sc", "max-mixture"}
+    with pytest.raises(ConfigError, match="takes the parameter 'w'"):
+        config.expand({"name": "s", "datasets": ["manhattan2d-1k"], "adapters": ["numpy"],
+                       "methods": [{"name": "max-mixture", "xi": 1.0}]})
