@@ -120,7 +120,7 @@ def datasets_info(dataset, as_json, **read):
         click.echo(f"{k:14s} {info[k]}")
     m = g.meta
     for k in ("source", "format", "toro_dialect", "initial_guess", "skipped_tags",
-              "information_repaired", "information_defaulted", "equiv", "sha256",
+              "information_repaired", "information_defaulted", "equiv", "vertigo", "sha256",
               "generator"):
         if k in m:
             click.echo(f"{k:14s} {m[k]}")
@@ -250,9 +250,10 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Registry name, synthetic:GEN?k=v&..., or a file path.")
 @click.option("--method", "method_name", default="gnc-tls", show_default=True,
               help="l2, huber, cauchy, geman-mcclure, tukey, welsch, fair, pseudo-huber, "
-                   "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), or "
-                   "gnc-tls / gnc-gm (graduated non-convexity); any of them as "
-                   "pcm+<method>: PCM drops inconsistent loop closures first.")
+                   "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), "
+                   "gnc-tls / gnc-gm (graduated non-convexity), sc / sc-sigmoid (switchable "
+                   "constraints) or max-mixture; any of them as pcm+<method>: PCM drops "
+                   "inconsistent loop closures first.")
 @click.option("--threshold", type=float, default=None,
               help="Kernel parameter in sigma units (DCS: Phi, squared units).  Default: the "
                    "kernel's (95 %-efficiency constants; TLS/GNC: chi2 0.99; tolerant has "
@@ -263,6 +264,12 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Barron's shape parameter alpha (required for barron).")
 @click.option("--beta", type=float, default=None,
               help="Tolerant's beta, squared sigma units (required for tolerant).")
+@click.option("--xi", type=float, default=None,
+              help="sc / sc-sigmoid: the switch prior's variance Xi (paper units; --threshold "
+                   "k in sigma units is Xi = 1/k^2).  Default: the file's, else 1 (sigmoid 400).")
+@click.option("--w", "w_null", type=float, default=None,
+              help="max-mixture: the null hypothesis's information scale w in (0, 0.5).  "
+                   "Default: the file's, else 1e-11.")
 @click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
 @click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
@@ -299,7 +306,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
-def run(dataset, method_name, threshold, prob, alpha, beta, robustify, gnc_schedule,
+def run(dataset, method_name, threshold, prob, alpha, beta, xi, w_null, robustify, gnc_schedule,
         gnc_inner_iterations, pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
         allow_disconnected, as_json, output_dir):
@@ -308,7 +315,8 @@ def run(dataset, method_name, threshold, prob, alpha, beta, robustify, gnc_sched
     from .methods import MethodSpec
     from .outliers import OutlierSpec
 
-    params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta)) if v is not None)
+    params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
+                                       ("w", w_null)) if v is not None)
     pcm = {k: v for k, v in (("pcm_odom_prob", pcm_odom_prob), ("pcm_prob", pcm_prob),
                              ("pcm_clique", pcm_clique)) if v is not None}
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
