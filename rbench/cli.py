@@ -120,7 +120,7 @@ def datasets_info(dataset, as_json, **read):
         click.echo(f"{k:14s} {info[k]}")
     m = g.meta
     for k in ("source", "format", "toro_dialect", "initial_guess", "skipped_tags",
-              "information_repaired", "information_defaulted", "equiv", "sha256",
+              "information_repaired", "information_defaulted", "equiv", "vertigo", "sha256",
               "generator"):
         if k in m:
             click.echo(f"{k:14s} {m[k]}")
@@ -250,8 +250,10 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Registry name, synthetic:GEN?k=v&..., or a file path.")
 @click.option("--method", "method_name", default="gnc-tls", show_default=True,
               help="l2, huber, cauchy, geman-mcclure, tukey, welsch, fair, pseudo-huber, "
-                   "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), or "
-                   "gnc-tls / gnc-gm (graduated non-convexity).")
+                   "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), "
+                   "gnc-tls / gnc-gm (graduated non-convexity), sc / sc-sigmoid (switchable "
+                   "constraints) or max-mixture; any of them as pcm+<method>: PCM drops "
+                   "inconsistent loop closures first.")
 @click.option("--threshold", type=float, default=None,
               help="Kernel parameter in sigma units (DCS: Phi, squared units).  Default: the "
                    "kernel's (95 %-efficiency constants; TLS/GNC: chi2 0.99; tolerant has "
@@ -262,6 +264,12 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Barron's shape parameter alpha (required for barron).")
 @click.option("--beta", type=float, default=None,
               help="Tolerant's beta, squared sigma units (required for tolerant).")
+@click.option("--xi", type=float, default=None,
+              help="sc / sc-sigmoid: the switch prior's variance Xi (paper units; --threshold "
+                   "k in sigma units is Xi = 1/k^2).  Default: the file's, else 1 (sigmoid 400).")
+@click.option("--w", "w_null", type=float, default=None,
+              help="max-mixture: the null hypothesis's information scale w in (0, 0.5).  "
+                   "Default: the file's, else 1e-11.")
 @click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
 @click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
@@ -269,6 +277,13 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="GNC inner-solve schedule (README: GNC).")
 @click.option("--gnc-inner-iterations", type=int, default=3, show_default=True,
               help="LM iterations per GNC outer iteration (restart and warm schedules).")
+@click.option("--pcm-odom-prob", type=float, default=None,
+              help="pcm+ methods: chi2 probability of PCM's odometry check (default "
+                   "0.999999: 5.5 sigma in 2D, 6.2 in 3D).")
+@click.option("--pcm-prob", type=float, default=None,
+              help="pcm+ methods: chi2 probability of PCM's pairwise test (default 0.999999).")
+@click.option("--pcm-clique", type=click.Choice(["auto", "exact", "heuristic"]), default=None,
+              help="pcm+ methods: maximum-clique solver (default auto).")
 @click.option("--adapter", default="numpy", show_default=True, help="Back-end (rbench methods).")
 @click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)
 @click.option("--max-iterations", type=int, default=100, show_default=True)
@@ -291,18 +306,22 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
-def run(dataset, method_name, threshold, prob, alpha, beta, robustify, gnc_schedule,
-        gnc_inner_iterations, adapter, algorithm, max_iterations, timeout_s, initial, ratio,
-        count, seed, model, labels, reference, allow_disconnected, as_json, output_dir):
+def run(dataset, method_name, threshold, prob, alpha, beta, xi, w_null, robustify, gnc_schedule,
+        gnc_inner_iterations, pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
+        max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
+        allow_disconnected, as_json, output_dir):
     from . import api
     from .adapter import SolveOptions
     from .methods import MethodSpec
     from .outliers import OutlierSpec
 
-    params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta)) if v is not None)
+    params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
+                                       ("w", w_null)) if v is not None)
+    pcm = {k: v for k, v in (("pcm_odom_prob", pcm_odom_prob), ("pcm_prob", pcm_prob),
+                             ("pcm_clique", pcm_clique)) if v is not None}
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
                               robustify=robustify, gnc_schedule=gnc_schedule,
-                              gnc_inner_iterations=gnc_inner_iterations, params=params)
+                              gnc_inner_iterations=gnc_inner_iterations, params=params, **pcm)
     outl = None
     if ratio is not None or count is not None:
         outl = OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
@@ -338,6 +357,9 @@ def _print_record(rec) -> None:
     click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
                f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
                f" s)  cost {f(rec.cost)}")
+    if rec.prefilter_time_s is not None:
+        click.echo(f"pre-filter: {rec.prefilter_rejected} loop closures rejected in "
+                   f"{rec.prefilter_time_s:.3f} s")
     ref = rec.reference + (f" {rec.reference_source}" if rec.reference_source else "")
     if rec.reference_ok is False:
         ref += ", NOT SOUND"
@@ -463,7 +485,8 @@ def methods(as_json):
         click.echo(json.dumps(table, indent=1))
         return
     adapters = list(next(iter(table.values()), {}))
-    click.echo(f"{'method':<14} " + " ".join(f"{a:<7}" for a in adapters))
+    width = max([14] + [len(n) for n in names])
+    click.echo(f"{'method':<{width}} " + " ".join(f"{a:<7}" for a in adapters))
     reasons: dict[str, int] = {}
     for n in names:
         cells = []
@@ -474,7 +497,7 @@ def methods(as_json):
             else:
                 ref = reasons.setdefault(c[4:], len(reasons) + 1)
                 cells.append(f"{'no [' + str(ref) + ']':<7}")
-        click.echo(f"{n:<14} " + " ".join(cells))
+        click.echo(f"{n:<{width}} " + " ".join(cells))
     for why, ref in reasons.items():
         click.echo(f"[{ref}] {why}")
 
@@ -565,15 +588,17 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
                    "anything runs (default), recorded as 'unsupported' rows, or skipped.")
 @click.option("--timing", is_flag=True, help="One run at a time, the machine's load "
               "average recorded with each run.")
+@click.option("--threads", type=int, default=None,
+              help="BLAS / OpenMP threads per run (default: cores // jobs).")
 def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_unsupported,
-          timing):
+          timing, threads):
     from . import sweep as sweep_mod
+    from .errors import ConfigError
 
     spec = sweep_mod.load(config, on_unsupported)
-    if jobs < 1:
-        from .errors import ConfigError
-
-        raise ConfigError(f"--jobs must be >= 1, got {jobs}")
+    for flag, value in (("--jobs", jobs), ("--threads", threads)):
+        if value is not None and value < 1:
+            raise ConfigError(f"{flag} must be >= 1, got {value}")
     from .store import DEFAULT_PATH, Store
 
     store = Store(store_path or DEFAULT_PATH)
@@ -584,7 +609,7 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
     click.echo(f"sweep {spec.name}: {n} runs ({spec.path}); store {store.path}")
     summary = sweep_mod.run_sweep(spec, store, jobs=jobs, timeout_s=timeout_s, rerun=rerun,
                                   scheduler=scheduler, timing=timing,
-                                  progress=_progress(n))
+                                  progress=_progress(n), threads=threads)
     click.echo(f"sweep {spec.name}: {summary.done} done, {summary.failed} failed, "
                f"{summary.unsupported} unsupported, {summary.skipped} skipped (already "
                f"stored) in {summary.wall_s:.1f} s; results in {store.path} "

@@ -3,7 +3,10 @@
 The same :class:`MethodSpec` is given to every adapter; the mapping layer turns it into each
 library's constructor.  Names as users type them: ``l2``, ``huber``, ``cauchy``, ...
 (plain IRLS / Levenberg-Marquardt with that kernel), and ``gnc-tls``, ``gnc-gm``
-(graduated non-convexity, Yang et al. RA-L 2020).
+(graduated non-convexity, Yang et al. RA-L 2020), ``sc`` / ``sc-sigmoid`` (switchable
+constraints, Sünderhauf & Protzel IROS 2012) and ``max-mixture`` (Olson & Agarwal RSS 2012),
+whose parameters :mod:`rbench.switchable` defines.  ``pcm+<method>`` runs PCM
+(:mod:`rbench.pcm`) on the loop closures first and ``<method>`` on those it keeps.
 """
 from __future__ import annotations
 
@@ -11,11 +14,18 @@ import dataclasses
 from typing import Any
 
 from .errors import ConfigError, check_keys
+from .pcm import DEFAULT_ODOM_PROB, DEFAULT_PAIR_PROB, PcmParams
 
-STRATEGIES = ("irls", "gnc")
+STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture")
+#: strategies with their own model instead of a kernel (rbench.switchable)
+MODEL_STRATEGIES = STRATEGIES[2:]
 ROBUSTIFY = ("loops", "all")
 GNC_SCHEDULES = ("restart", "gtsam", "warm")
 GNC_KERNELS = ("tls", "geman-mcclure")
+PREFILTERS = ("pcm",)
+#: MethodSpec fields of the PCM pre-filter, and their defaults
+PCM_FIELDS = {"pcm_odom_prob": DEFAULT_ODOM_PROB, "pcm_prob": DEFAULT_PAIR_PROB,
+              "pcm_clique": "auto"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,8 +42,10 @@ class MethodSpec:
     probability : float or None
         Alternatively a chi-square probability for the edge's dimension d: the threshold is
         ``sqrt(chi2.ppf(p, d))`` (sigma units) or ``chi2.ppf(p, d)`` (squared units).
-    strategy : {"irls", "gnc"}
-        Plain iteratively reweighted least squares inside GN/LM, or GNC around it.
+    strategy : {"irls", "gnc", "sc", "sc-sigmoid", "max-mixture"}
+        Plain iteratively reweighted least squares inside GN/LM, GNC around it, or a model
+        of its own (switchable constraints, max-mixture: :mod:`rbench.switchable`; their
+        ``kernel`` is ``l2``, their threshold in σ units, ``params`` ``xi`` / ``w``).
     robustify : {"loops", "all"}
         Edges the kernel applies to: loop closures only (odometry trusted, the default) or
         every edge.  For GNC the non-robustified edges are the known inliers.
@@ -66,6 +78,10 @@ class MethodSpec:
     gnc_schedule: str = "restart"
     gnc_max_outer: int = 100
     gnc_inner_iterations: int = 3
+    prefilter: str | None = None
+    pcm_odom_prob: float = DEFAULT_ODOM_PROB
+    pcm_prob: float = DEFAULT_PAIR_PROB
+    pcm_clique: str = "auto"
 
     def __post_init__(self):
         from .kernels import resolve_name
@@ -81,6 +97,14 @@ class MethodSpec:
             raise ConfigError(f"probability must be in (0, 1), got {self.probability}")
         if self.threshold is not None and not self.threshold > 0:
             raise ConfigError(f"threshold must be positive, got {self.threshold}")
+        object.__setattr__(self, "params", tuple(sorted((str(k), float(v))
+                                                        for k, v in dict(self.params).items())))
+        if self.strategy in MODEL_STRATEGIES:
+            from . import switchable
+
+            if self.kernel != "l2":
+                raise ConfigError(f"{self.strategy} uses no kernel (kernel must be 'l2')")
+            switchable.check(self)
         if self.strategy == "gnc":
             if self.kernel not in GNC_KERNELS:
                 raise ConfigError(f"GNC is defined for {', '.join(GNC_KERNELS)}, not "
@@ -91,14 +115,39 @@ class MethodSpec:
                 raise ConfigError("gnc_step must be > 1")
             if self.gnc_max_outer < 1 or self.gnc_inner_iterations < 1:
                 raise ConfigError("gnc_max_outer and gnc_inner_iterations must be >= 1")
-        object.__setattr__(self, "params", tuple(sorted((str(k), float(v))
-                                                        for k, v in dict(self.params).items())))
+        if self.prefilter is not None and self.prefilter not in PREFILTERS:
+            raise ConfigError(f"prefilter must be one of {', '.join(PREFILTERS)}, "
+                              f"got {self.prefilter!r}")
+        if self.prefilter is None:
+            given = [f for f, v in PCM_FIELDS.items() if getattr(self, f) != v]
+            if given:
+                raise ConfigError(f"{', '.join(given)} apply to pcm+ methods only "
+                                  f"(e.g. pcm+{self.label})")
+        self.pcm_params()                                     # ConfigError if bad
+
+    def pcm_params(self) -> PcmParams:
+        return PcmParams(self.pcm_odom_prob, self.pcm_prob, self.pcm_clique)
+
+    @property
+    def inner(self) -> "MethodSpec":
+        """The method without its pre-filter: what the adapter solves."""
+        return dataclasses.replace(self, prefilter=None, **PCM_FIELDS)
 
     @classmethod
     def parse(cls, name: str, **kw) -> "MethodSpec":
-        """``"gnc-tls"`` / ``"gnc-gm"`` -> GNC; any other name -> IRLS with that kernel."""
+        """``"gnc-tls"`` / ``"gnc-gm"`` -> GNC; ``"sc"``, ``"sc-sigmoid"``,
+        ``"max-mixture"`` -> that model; any other name -> IRLS with that kernel;
+        ``"pcm+<name>"`` -> the same with the PCM pre-filter."""
         from .kernels import KERNELS, resolve_name
 
+        if "+" in name:
+            pre, _, rest = name.partition("+")
+            if pre not in PREFILTERS or "prefilter" in kw:
+                raise ConfigError(f"unknown pre-filter {pre!r} in method {name!r}; known: "
+                                  f"{', '.join(p + '+<method>' for p in PREFILTERS)}")
+            return cls.parse(rest, prefilter=pre, **kw)
+        if name in MODEL_STRATEGIES:
+            return cls(kernel="l2", strategy=name, **kw)
         aliases = {"gnc-gm": "geman-mcclure", "gm": "geman-mcclure", "gnc-tls": "tls"}
         gnc = name.startswith("gnc-")
         kernel = aliases.get(name, name[4:] if gnc else name)
@@ -107,17 +156,20 @@ class MethodSpec:
         except ConfigError:
             import difflib
 
-            known = list(KERNELS) + ["gnc-tls", "gnc-gm"]
+            known = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES]
             close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
             raise ConfigError(f"unknown method {name!r}.{hint} Known methods: "
-                              f"{', '.join(known)}.") from None
+                              f"{', '.join(known)}, each also as pcm+<method>.") from None
         return cls(kernel=kernel, strategy="gnc" if gnc else "irls", **kw)
 
     @property
     def label(self) -> str:
+        if self.strategy in MODEL_STRATEGIES:
+            return self.strategy
         k = "gm" if self.kernel == "geman-mcclure" else self.kernel
-        return f"gnc-{k}" if self.strategy == "gnc" else self.kernel
+        label = f"gnc-{k}" if self.strategy == "gnc" else self.kernel
+        return label if self.prefilter is None else f"{self.prefilter}+{label}"
 
     def robust_mask(self, graph):
         """Edges of ``graph`` the kernel (or GNC) applies to: loop closures, or every edge
@@ -128,15 +180,23 @@ class MethodSpec:
             else np.ones(graph.n_edges, bool)
 
     def make_kernel(self, dof: int):
-        """The canonical :class:`rbench.kernels.Kernel` for edges of dimension ``dof``."""
+        """The canonical :class:`rbench.kernels.Kernel` for edges of dimension ``dof``
+        (``l2`` for SC and max-mixture, which have models instead)."""
         from .kernels import make_kernel
 
+        if self.strategy in MODEL_STRATEGIES:
+            return make_kernel("l2")
         return make_kernel(self.kernel, self.threshold, probability=self.probability, dof=dof,
                            **dict(self.params))
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain dict; without a pre-filter its fields are left out, so specs (and run
+        keys) of methods without one are what they were before pre-filters existed."""
         d = dataclasses.asdict(self)
         d["params"] = dict(self.params)
+        if self.prefilter is None:
+            for f in ("prefilter", *PCM_FIELDS):
+                del d[f]
         return d
 
     @classmethod
@@ -157,10 +217,15 @@ MATRIX_PLACEHOLDERS: dict[str, dict[str, Any]] = {
 }
 
 
-def method_matrix() -> dict[str, MethodSpec]:
+def method_matrix(prefilters: bool = False) -> dict[str, MethodSpec]:
     """Every method name of the methods matrix (each canonical kernel with IRLS, then
-    ``gnc-tls`` and ``gnc-gm``) with the spec it stands for."""
+    ``gnc-tls``, ``gnc-gm``, ``sc``, ``sc-sigmoid`` and ``max-mixture``; with
+    ``prefilters`` each of them as ``pcm+<method>`` too, as ``rbench methods`` lists them)
+    with the spec it stands for.  Adapters are asked about the methods without pre-filter
+    only: the pre-filter runs in rbench."""
     from .kernels import KERNELS
 
-    return {n: MethodSpec.parse(n, **MATRIX_PLACEHOLDERS.get(n, {}))
-            for n in list(KERNELS) + ["gnc-tls", "gnc-gm"]}
+    names = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES]
+    pre = ("", *(f + "+" for f in PREFILTERS)) if prefilters else ("",)
+    return {p + n: MethodSpec.parse(p + n, **MATRIX_PLACEHOLDERS.get(n, {}))
+            for p in pre for n in names}
