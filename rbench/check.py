@@ -333,8 +333,10 @@ def measure(cfg: CheckConfig, jobs: int | None = None, store_path=None,
             progress: Callable[[int, int, int], Callable | None] | None = None) -> dict:
     """Run the check's sweep ``cfg.repeats`` times (module doc) and return
     ``{run id: Measurement}``.  Each repeat goes into a fresh temporary store (the store
-    skips stored keys), or into ``store_path`` with every run redone.  ``progress(repeat,
-    repeats, runs)`` gives the sweep runner's progress callback of each repeat."""
+    skips stored keys), or into ``store_path`` with every run redone.  One BLAS / OpenMP
+    thread per run whatever the machine's cores, so that its numbers do not depend on
+    them.  ``progress(repeat, repeats, runs)`` gives the sweep runner's progress callback
+    of each repeat."""
     from .store import Store
     from .sweep import run_sweep
 
@@ -343,7 +345,7 @@ def measure(cfg: CheckConfig, jobs: int | None = None, store_path=None,
         report = progress(i, cfg.repeats, len(cfg.sweep.runs)) if progress else None
         with tempfile.TemporaryDirectory(prefix="rbench-check-") as tmp:
             with Store(store_path or Path(tmp) / "check.sqlite") as store:
-                summary = run_sweep(cfg.sweep, store, jobs=jobs or cfg.jobs,
+                summary = run_sweep(cfg.sweep, store, jobs=jobs or cfg.jobs, threads=1,
                                     rerun="all" if store_path else None, progress=report)
                 repeats.append(collect(store, summary.keys))
     return summarize(cfg, repeats)
