@@ -70,9 +70,9 @@ class Tolerance:
 DEFAULT_TOLERANCES = {
     "ate_trans_m": Tolerance(abs=1e-6, rel=1e-6), "precision": Tolerance(abs=1e-9),
     "recall": Tolerance(abs=1e-9), "rejected": Tolerance(abs=0),
-    "time_ratio": Tolerance(factor=5.0, floor_s=0.05)}
+    "time_ratio": Tolerance(factor=6.0, floor_s=0.5)}
 """Accuracy: far above the zero noise measured between repeats and checks; time: above the
-x3.6 spread measured between checks on a loaded 2-core machine (configs/ci.toml)."""
+x4.2 spread measured between checks on a loaded 2-core machine (configs/ci.toml)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -239,11 +239,16 @@ class Measurement:
     outliers: tuple | None = dataclasses.field(default=None, compare=False)
 
     def to_json(self) -> dict[str, Any]:
+        """Times to 4 significant digits (they are compared as a factor; fewer digits
+        make a reviewable diff), accuracy in full."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
              if f.name not in ("id", "outliers", "rejected", "ratio_range")}
+        for k in ("solver_time_s", "reference_time_s", "time_ratio"):
+            d[k] = _digits(d[k])
         d["rejected"] = None if self.rejected is None else encode_ranges(self.rejected)
         d["rejected_count"] = None if self.rejected is None else len(self.rejected)
-        d["ratio_range"] = None if self.ratio_range is None else list(self.ratio_range)
+        d["ratio_range"] = None if self.ratio_range is None else [
+            _digits(v) for v in self.ratio_range]
         return d
 
     @classmethod
@@ -254,6 +259,10 @@ class Measurement:
         rr = d.pop("ratio_range", None)
         return cls(id=run, rejected=None if rej is None else decode_ranges(rej),
                    ratio_range=None if rr is None else tuple(rr), **d)
+
+
+def _digits(x: float | None, n: int = 4) -> float | None:
+    return None if x is None else float(f"{x:.{n}g}")
 
 
 def encode_ranges(edges: Iterable[int]) -> str:
