@@ -382,25 +382,31 @@ def _accuracy(s: Sample) -> tuple:
     return r.status, r.ate_trans_m, r.precision, r.recall, s.rejected
 
 
-def _median_time(samples: list[Sample], floor_s: float) -> float | None:
+def _median_time(samples: list[Sample]) -> float | None:
     times = [s.record.solver_time_s for s in samples]
     if not times or any(t is None for t in times):
         return None
-    return max(statistics.median(times), floor_s)
+    return statistics.median(times)
+
+
+def _ratio(t: float | None, t_ref: float | None, floor_s: float) -> float | None:
+    """``t / t_ref``, each raised to ``floor_s`` first; None without both times."""
+    if t is None or t_ref is None or max(t_ref, floor_s) <= 0:
+        return None
+    return max(t, floor_s) / max(t_ref, floor_s)
 
 
 def _measurement(rid: str, samples: list[Sample], ref: list[Sample],
                  floor_s: float) -> Measurement:
+    """Times are stored as measured (medians), the floor acts on the ratios only."""
     first = samples[0]
-    t, t_ref = _median_time(samples, floor_s), _median_time(ref, floor_s)
-    ratio = t / t_ref if t is not None and t_ref else None
-    per_repeat = [max(a.record.solver_time_s, floor_s) / max(b.record.solver_time_s, floor_s)
-                  for a, b in zip(samples, ref)
-                  if a.record.solver_time_s is not None and b.record.solver_time_s]
+    t, t_ref = _median_time(samples), _median_time(ref)
+    per_repeat = [r for r in (_ratio(a.record.solver_time_s, b.record.solver_time_s, floor_s)
+                              for a, b in zip(samples, ref)) if r is not None]
     status, ate, precision, recall, rejected = _accuracy(first)
     return Measurement(
-        rid, first.record.spec_hash, status, ate, precision, recall, rejected, t, t_ref, ratio,
-        (min(per_repeat), max(per_repeat)) if per_repeat else None,
+        rid, first.record.spec_hash, status, ate, precision, recall, rejected, t, t_ref,
+        _ratio(t, t_ref, floor_s), (min(per_repeat), max(per_repeat)) if per_repeat else None,
         all(_accuracy(s) == _accuracy(first) for s in samples), first.outliers)
 
 
