@@ -252,7 +252,9 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="l2, huber, cauchy, geman-mcclure, tukey, welsch, fair, pseudo-huber, "
                    "dcs, tls, l2-deadzone, arctan, tolerant, barron (IRLS in GN/LM), "
                    "gnc-tls / gnc-gm (graduated non-convexity), sc / sc-sigmoid (switchable "
-                   "constraints) or max-mixture; any of them as pcm+<method>: PCM drops "
+                   "constraints), max-mixture, adaptive-barron (alpha from the residuals, "
+                   "Chebrolu et al. 2021) or gnc-barron (alpha annealed from 2); any of them "
+                   "as pcm+<method>: PCM drops "
                    "inconsistent loop closures first.")
 @click.option("--threshold", type=float, default=None,
               help="Kernel parameter in sigma units (DCS: Phi, squared units).  Default: the "
@@ -261,7 +263,15 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--prob", type=float, default=None,
               help="Threshold as a chi2 probability for the edge dimension instead.")
 @click.option("--alpha", type=float, default=None,
-              help="Barron's shape parameter alpha (required for barron).")
+              help="Barron's shape parameter alpha (required for barron; gnc-barron: the "
+                   "target alpha, default -10).")
+@click.option("--alpha-min", type=float, default=None,
+              help="adaptive-barron: lower end of the alpha search, default -10 (up to 2).")
+@click.option("--tau", type=float, default=None,
+              help="adaptive-barron: truncation of the residual density, in units of c "
+                   "(default 10).")
+@click.option("--steps", type=int, default=None,
+              help="gnc-barron: alpha steps from 2 to the target (default 6).")
 @click.option("--beta", type=float, default=None,
               help="Tolerant's beta, squared sigma units (required for tolerant).")
 @click.option("--xi", type=float, default=None,
@@ -306,7 +316,8 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
-def run(dataset, method_name, threshold, prob, alpha, beta, xi, w_null, robustify, gnc_schedule,
+def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, beta, xi, w_null,
+        robustify, gnc_schedule,
         gnc_inner_iterations, pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
         allow_disconnected, as_json, output_dir):
@@ -316,7 +327,8 @@ def run(dataset, method_name, threshold, prob, alpha, beta, xi, w_null, robustif
     from .outliers import OutlierSpec
 
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
-                                       ("w", w_null)) if v is not None)
+                                       ("w", w_null), ("alpha_min", alpha_min), ("tau", tau),
+                                       ("steps", steps)) if v is not None)
     pcm = {k: v for k, v in (("pcm_odom_prob", pcm_odom_prob), ("pcm_prob", pcm_prob),
                              ("pcm_clique", pcm_clique)) if v is not None}
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,

@@ -314,14 +314,32 @@ def library_support(method, library: str) -> bool | str:
         kernel = method.make_kernel(3)
     except ConfigError as exc:
         return str(exc)
+    from .methods import ADAPTIVE_STRATEGIES
     from .switchable import STRATEGIES, library_support as model_support
 
     if method.strategy in STRATEGIES:
         return model_support(method.strategy, library)
+    if method.strategy in ADAPTIVE_STRATEGIES:
+        return adaptive_support(method.strategy, library)
     if method.strategy == "gnc":
         return True
     m = map_kernel(kernel, library)
     return True if m.supported else f"{library} cannot run {method.kernel}: {m.note}"
+
+
+def adaptive_support(strategy: str, library: str) -> bool | str:
+    """``adaptive-barron`` / ``gnc-barron`` (:mod:`rbench.adaptive`): no library has Barron's
+    loss, let alone its α chosen per iteration, so rbench's outer loop re-weights the
+    edges.  It needs a solve with fixed per-edge weights from Python: g2o's adapter has one
+    (GNC's); GTSAM's runs GNC natively (``GncLMOptimizer``) and Ceres' inside its C++
+    helper, neither takes weights per call."""
+    if library == "g2o":
+        return True
+    how = {"gtsam": "runs GNC natively (GncLMOptimizer)",
+           "ceres": "runs its outer loops inside the C++ helper"}.get(library, "has none")
+    return (f"{library} has no Barron loss, and {strategy} needs rbench's outer loop "
+            f"(rbench.adaptive) around a solve with fixed per-edge weights, which rbench's "
+            f"{library} adapter does not expose (it {how}); runs on numpy and g2o")
 
 
 def mapping_table(kernel: Kernel) -> list[LibraryKernel]:

@@ -5,7 +5,9 @@ library's constructor.  Names as users type them: ``l2``, ``huber``, ``cauchy``,
 (plain IRLS / Levenberg-Marquardt with that kernel), and ``gnc-tls``, ``gnc-gm``
 (graduated non-convexity, Yang et al. RA-L 2020), ``sc`` / ``sc-sigmoid`` (switchable
 constraints, Sünderhauf & Protzel IROS 2012) and ``max-mixture`` (Olson & Agarwal RSS 2012),
-whose parameters :mod:`rbench.switchable` defines.  ``pcm+<method>`` runs PCM
+whose parameters :mod:`rbench.switchable` defines, and ``adaptive-barron`` / ``gnc-barron``
+(Barron's loss with α chosen from the residuals, Chebrolu et al. RA-L 2021, or annealed
+from 2: :mod:`rbench.adaptive`).  ``pcm+<method>`` runs PCM
 (:mod:`rbench.pcm`) on the loop closures first and ``<method>`` on those it keeps.
 """
 from __future__ import annotations
@@ -16,9 +18,11 @@ from typing import Any
 from .errors import ConfigError, check_keys
 from .pcm import DEFAULT_ODOM_PROB, DEFAULT_PAIR_PROB, PcmParams
 
-STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture")
+#: Barron's loss with α from the residuals, or annealed (rbench.adaptive)
+ADAPTIVE_STRATEGIES = ("adaptive-barron", "gnc-barron")
+STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture", *ADAPTIVE_STRATEGIES)
 #: strategies with their own model instead of a kernel (rbench.switchable)
-MODEL_STRATEGIES = STRATEGIES[2:]
+MODEL_STRATEGIES = STRATEGIES[2:5]
 ROBUSTIFY = ("loops", "all")
 GNC_SCHEDULES = ("restart", "gtsam", "warm")
 GNC_KERNELS = ("tls", "geman-mcclure")
@@ -45,7 +49,10 @@ class MethodSpec:
     strategy : {"irls", "gnc", "sc", "sc-sigmoid", "max-mixture"}
         Plain iteratively reweighted least squares inside GN/LM, GNC around it, or a model
         of its own (switchable constraints, max-mixture: :mod:`rbench.switchable`; their
-        ``kernel`` is ``l2``, their threshold in σ units, ``params`` ``xi`` / ``w``).
+        ``kernel`` is ``l2``, their threshold in σ units, ``params`` ``xi`` / ``w``), or
+        ``adaptive-barron`` / ``gnc-barron`` (:mod:`rbench.adaptive`: ``kernel`` ``barron``,
+        threshold Barron's c in σ units, ``params`` ``alpha_min``, ``tau`` / ``alpha``,
+        ``steps``; ``gnc_max_outer`` and ``gnc_inner_iterations`` cap their outer loop).
     robustify : {"loops", "all"}
         Edges the kernel applies to: loop closures only (odometry trusted, the default) or
         every edge.  For GNC the non-robustified edges are the known inliers.
@@ -105,6 +112,15 @@ class MethodSpec:
             if self.kernel != "l2":
                 raise ConfigError(f"{self.strategy} uses no kernel (kernel must be 'l2')")
             switchable.check(self)
+        if self.strategy in ADAPTIVE_STRATEGIES:
+            from . import adaptive
+
+            if self.kernel != "barron":
+                raise ConfigError(f"{self.strategy} is Barron's loss (kernel must be 'barron')")
+            if self.probability is not None:
+                raise ConfigError(f"{self.strategy}: give Barron's scale c as a threshold "
+                                  "(sigma units), not a probability")
+            adaptive.check(self)
         if self.strategy == "gnc":
             if self.kernel not in GNC_KERNELS:
                 raise ConfigError(f"GNC is defined for {', '.join(GNC_KERNELS)}, not "
@@ -148,6 +164,8 @@ class MethodSpec:
             return cls.parse(rest, prefilter=pre, **kw)
         if name in MODEL_STRATEGIES:
             return cls(kernel="l2", strategy=name, **kw)
+        if name in ADAPTIVE_STRATEGIES:
+            return cls(kernel="barron", strategy=name, **kw)
         aliases = {"gnc-gm": "geman-mcclure", "gm": "geman-mcclure", "gnc-tls": "tls"}
         gnc = name.startswith("gnc-")
         kernel = aliases.get(name, name[4:] if gnc else name)
@@ -156,7 +174,8 @@ class MethodSpec:
         except ConfigError:
             import difflib
 
-            known = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES]
+            known = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES,
+                                     *ADAPTIVE_STRATEGIES]
             close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
             raise ConfigError(f"unknown method {name!r}.{hint} Known methods: "
@@ -165,8 +184,9 @@ class MethodSpec:
 
     @property
     def label(self) -> str:
-        if self.strategy in MODEL_STRATEGIES:
-            return self.strategy
+        if self.strategy in MODEL_STRATEGIES or self.strategy in ADAPTIVE_STRATEGIES:
+            label = self.strategy
+            return label if self.prefilter is None else f"{self.prefilter}+{label}"
         k = "gm" if self.kernel == "geman-mcclure" else self.kernel
         label = f"gnc-{k}" if self.strategy == "gnc" else self.kernel
         return label if self.prefilter is None else f"{self.prefilter}+{label}"
@@ -181,11 +201,17 @@ class MethodSpec:
 
     def make_kernel(self, dof: int):
         """The canonical :class:`rbench.kernels.Kernel` for edges of dimension ``dof``
-        (``l2`` for SC and max-mixture, which have models instead)."""
+        (``l2`` for SC and max-mixture, which have models instead; for the adaptive
+        strategies Barron's at α = 2, where both start, with the method's c)."""
         from .kernels import make_kernel
 
         if self.strategy in MODEL_STRATEGIES:
             return make_kernel("l2")
+        if self.strategy in ADAPTIVE_STRATEGIES:
+            from .adaptive import DEFAULT_C
+
+            return make_kernel("barron", DEFAULT_C if self.threshold is None else
+                               self.threshold, alpha=2.0)
         return make_kernel(self.kernel, self.threshold, probability=self.probability, dof=dof,
                            **dict(self.params))
 
@@ -219,13 +245,14 @@ MATRIX_PLACEHOLDERS: dict[str, dict[str, Any]] = {
 
 def method_matrix(prefilters: bool = False) -> dict[str, MethodSpec]:
     """Every method name of the methods matrix (each canonical kernel with IRLS, then
-    ``gnc-tls``, ``gnc-gm``, ``sc``, ``sc-sigmoid`` and ``max-mixture``; with
+    ``gnc-tls``, ``gnc-gm``, ``sc``, ``sc-sigmoid``, ``max-mixture``, ``adaptive-barron``
+    and ``gnc-barron``; with
     ``prefilters`` each of them as ``pcm+<method>`` too, as ``rbench methods`` lists them)
     with the spec it stands for.  Adapters are asked about the methods without pre-filter
     only: the pre-filter runs in rbench."""
     from .kernels import KERNELS
 
-    names = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES]
+    names = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES, *ADAPTIVE_STRATEGIES]
     pre = ("", *(f + "+" for f in PREFILTERS)) if prefilters else ("",)
     return {p + n: MethodSpec.parse(p + n, **MATRIX_PLACEHOLDERS.get(n, {}))
             for p in pre for n in names}

@@ -22,6 +22,8 @@
   manhattan2d-1k 19 of 912 loop closures classified differently from NumPy (precision
   0.948 vs 0.983), 10x10 sphere 47 (0.657 vs 1.0), M3500 47 (0.977 vs 0.999); with
   ``gnc_inner_iterations=10`` none, none and 5.
+* **adaptive-barron / gnc-barron**: rbench's outer loop :func:`rbench.adaptive.run` (α from
+  the residuals each outer iteration, or annealed), with the same inner solve as GNC.
 * **Weights** in the result: g2o does not expose the weights it used (P6:
   ``robustify()`` is a no-op from Python), so for IRLS they are the canonical kernel's
   ``w(x)`` at the final residuals, ``x² = chi2`` of the edge without kernel (1 on edges
@@ -47,7 +49,7 @@ from importlib import metadata
 
 import numpy as np
 
-from rbench import gnc
+from rbench import adaptive, gnc
 from rbench.adapter import Availability, SolveOptions, SolveResult, start_poses
 from rbench.errors import ConfigError
 from rbench.mapping import library_support, map_gnc, map_kernel
@@ -99,32 +101,37 @@ class G2oAdapter:
         kernel = method.make_kernel(graph.tangent_dim)
         extra = {"residual": "g2o", "linear_solver": G.LINEAR_SOLVER,
                  "optimizer": "levenberg" if options.algorithm == "lm" else "gauss-newton"}
-        if method.strategy == "gnc":
-            g = map_gnc(kernel, "g2o")
 
-            def inner(x_from, w, cap):
-                G.set_poses(gg, x_from)
-                G.set_weights(gg, w, prune=PRUNE)
-                run = G.optimize(gg, cap or options.max_iterations, options.rel_cost_tol,
-                                 deadline, t0, weights=w)
-                return gnc.Inner(G.get_poses(gg), run.status, run.iterations, run.message,
-                                 run.log)
+        def inner(x_from, w, cap):
+            """g2o's solve with fixed weights: what the shared outer loops drive."""
+            G.set_poses(gg, x_from)
+            G.set_weights(gg, w, prune=PRUNE)
+            run = G.optimize(gg, cap or options.max_iterations, options.rel_cost_tol,
+                             deadline, t0, weights=w)
+            return gnc.Inner(G.get_poses(gg), run.status, run.iterations, run.message,
+                             run.log)
 
-            out = gnc.run(g.loss, g.threshold ** 2, robust, x0, inner,
-                          lambda P: G.x2(graph, gg.information, P), method)
+        x2 = lambda P: G.x2(graph, gg.information, P)   # noqa: E731
+        if method.strategy in adaptive.STRATEGIES or method.strategy == "gnc":
+            if method.strategy == "gnc":
+                g = map_gnc(kernel, "g2o")
+                out = gnc.run(g.loss, g.threshold ** 2, robust, x0, inner, x2, method)
+                extra.update(gnc_outer_iterations=out.outer_iterations, gnc_mu_final=out.mu,
+                             g2o_call=g.call)
+            else:
+                out = adaptive.run(method, float(kernel.threshold), graph.tangent_dim,
+                                   robust, x0, inner, x2)
+                extra.update(out.extra())
             poses, status, iterations, cost, weights = (out.poses, out.status,
                                                         out.iterations, out.cost, out.weights)
             message, log = out.message, out.log
-            extra.update(gnc_outer_iterations=out.outer_iterations, gnc_mu_final=out.mu,
-                         g2o_call=g.call)
         else:
             lk = map_kernel(kernel, "g2o")
             G.set_kernel(gg, robust, lk.name, lk.args)
             run = G.optimize(gg, options.max_iterations, options.rel_cost_tol, deadline, t0)
             poses = G.get_poses(gg)
-            x2 = G.x2(graph, gg.information, poses)
             weights = np.ones(graph.n_edges)
-            weights[robust] = kernel.weight(np.sqrt(x2[robust]))
+            weights[robust] = kernel.weight(np.sqrt(x2(poses)[robust]))
             status, iterations, message, log = run.status, run.iterations, run.message, run.log
             cost = 0.5 * run.final_chi2
             extra.update(initial_cost=0.5 * run.initial_chi2, g2o_call=lk.call)

@@ -1,13 +1,13 @@
 """The NumPy back-end behind rbench's adapter interface: the reference implementation of
 every method (IRLS with any canonical kernel inside GN/LM, GNC-TLS and GNC-GM, switchable
-constraints and max-mixture)."""
+constraints, max-mixture, and adaptive / annealed Barron: :mod:`rbench.adaptive`)."""
 from __future__ import annotations
 
 import time
 
 import numpy as np
 
-from rbench import gnc, switchable
+from rbench import adaptive, gnc, switchable
 from rbench.adapter import Availability, SolveOptions, SolveResult, start_poses
 from rbench.errors import ConfigError
 from rbench.methods import MethodSpec
@@ -57,7 +57,10 @@ class NumpyAdapter:
         prob = Problem.from_graph(graph, options.linear_solver, options.residual)
         robust = method.robust_mask(graph)
         kernel = method.make_kernel(graph.tangent_dim)
-        if method.strategy == "gnc":
+        if method.strategy in adaptive.STRATEGIES:
+            res, extra = _adaptive(prob, x0, robust, kernel, method, options, deadline, t0,
+                                   graph.tangent_dim)
+        elif method.strategy == "gnc":
             res, extra = _gnc(prob, x0, robust, kernel, method, options, deadline, t0)
         elif method.strategy in switchable.SC_STRATEGIES:
             sw = Switches(switchable.switch_parameters(method, graph), graph.edge_i,
@@ -116,16 +119,34 @@ def _fixed_weigh(w_fixed: np.ndarray):
     return weigh
 
 
-def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
-         deadline, t0) -> tuple[LoopResult, dict]:
-    """GNC through the shared outer loop :func:`rbench.gnc.run` (schedules, stopping and
-    the measurements behind them are documented there); the inner solve is this engine's
-    GN/LM with the GNC weights held fixed, fresh damping every call."""
+def _fixed_solve(prob: Problem, opts: SolveOptions, deadline, t0):
+    """The inner solve the shared outer loops drive (:func:`rbench.gnc.run`,
+    :func:`rbench.adaptive.run`): this engine's GN/LM with the weights held fixed, fresh
+    damping every call."""
     def solve(x_from, w, cap):
         res = least_squares(prob, x_from, _fixed_weigh(w), opts, max_iterations=cap,
                             deadline=deadline, t0=t0)
         return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
+    return solve
 
+
+def _adaptive(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
+              deadline, t0, dof: int) -> tuple[LoopResult, dict]:
+    """``adaptive-barron`` / ``gnc-barron`` through the shared outer loop
+    :func:`rbench.adaptive.run` (Chebrolu et al. RA-L 2021; Barron CVPR 2019)."""
+    out = adaptive.run(method, float(kernel.threshold), dof, robust, x0,
+                       _fixed_solve(prob, opts, deadline, t0), prob.x2)
+    res = LoopResult(out.poses, out.status, out.iterations, out.cost, out.weights,
+                     out.message, out.log, 0.0)
+    return res, out.extra()
+
+
+def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
+         deadline, t0) -> tuple[LoopResult, dict]:
+    """GNC through the shared outer loop :func:`rbench.gnc.run` (schedules, stopping and
+    the measurements behind them are documented there); the inner solve is
+    :func:`_fixed_solve`."""
+    solve = _fixed_solve(prob, opts, deadline, t0)
     loss = "tls" if method.kernel == "tls" else "gm"
     out = gnc.run(loss, float(kernel.threshold) ** 2, robust, x0, solve, prob.x2, method)
     res = LoopResult(out.poses, out.status, out.iterations, out.cost, out.weights,

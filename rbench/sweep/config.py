@@ -53,7 +53,7 @@ TOP_KEYS = {"name", "description", "datasets", "adapters", "seeds", "outliers", 
             "options", "exclude", "include", "on_unsupported"}
 DATASET_KEYS = {"name", "labels", "reference", "allow_disconnected"}
 ON_UNSUPPORTED = ("error", "record", "skip")
-METHOD_PARAMS = ("alpha", "beta", "xi", "w")
+METHOD_PARAMS = ("alpha", "beta", "xi", "w", "alpha_min", "tau", "steps")
 MATCH_KEYS = {"dataset", "adapter", "method", "seed", "ratio", "count", "model",
               "threshold", "probability"}
 
