@@ -1,0 +1,74 @@
+"""Adaptive kernels (rbench.adaptive): adaptive-barron (α from the residuals, Chebrolu et al.
+RA-L 2021) and gnc-barron (α annealed from 2 to −10) against Barron's loss at fixed α (0 and
+−2, at the same scale c = 3σ), Huber, DCS and GNC-TLS, on INTEL-sesync and M3500 at 10 and
+50 % random outliers (seed 0), NumPy engine, default parameters otherwise: ATE, outlier
+precision / recall (weight < ½), solver time, final α.
+
+Usage: ``python benchmarks/adaptive_bench.py [-o benchmarks/adaptive.md] [--adapter numpy]``;
+the load average is printed with the numbers (timings on a busy machine are upper bounds).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from rbench import adaptive, api
+from rbench.methods import MethodSpec
+from rbench.outliers import OutlierSpec
+
+DATASETS = ("INTEL-sesync", "M3500")
+RATIOS = (0.1, 0.5)
+C = adaptive.DEFAULT_C
+METHODS = (("adaptive-barron", {}), ("gnc-barron", {}),
+           ("barron α=0", {"name": "barron", "threshold": C, "params": (("alpha", 0.0),)}),
+           ("barron α=−2", {"name": "barron", "threshold": C, "params": (("alpha", -2.0),)}),
+           ("huber", {}), ("dcs", {}), ("gnc-tls", {}))
+
+
+def table(adapter: str, timeout_s: float) -> list[str]:
+    rows = ["| dataset | outliers | method | status | ATE (m) | precision | recall | "
+            "solver time (s) | final α |", "|---|---|---|---|---|---|---|---|---|"]
+    f = lambda v, fmt="{:.3f}": "-" if v is None else fmt.format(v)  # noqa: E731
+    for ds in DATASETS:
+        for ratio in RATIOS:
+            for label, kw in METHODS:
+                kw = dict(kw)
+                name = kw.pop("name", label)
+                spec = api.RunSpec(dataset=ds, outliers=OutlierSpec(ratio=ratio, seed=0),
+                                   method=MethodSpec.parse(name, **kw), adapter=adapter,
+                                   options=api.SolveOptions(timeout_s=timeout_s))
+                r = api.run(spec).record
+                a = r.extra.get("alpha_final")
+                rows.append("| " + " | ".join([
+                    ds, f"{ratio:.0%}", label, r.status, f(r.ate_trans_m), f(r.precision),
+                    f(r.recall), f(r.solver_time_s, "{:.2f}"), f(a, "{:g}")]) + " |")
+                print(rows[-1], flush=True)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--output", type=Path, default=None)
+    ap.add_argument("--adapter", default="numpy")
+    ap.add_argument("--timeout", type=float, default=120.0)
+    args = ap.parse_args(argv)
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
+    rows = table(args.adapter, args.timeout)
+    cmd = "python benchmarks/adaptive_bench.py " + " ".join(
+        argv if argv is not None else sys.argv[1:])
+    text = "\n".join([
+        f"`{cmd}` ({time.perf_counter() - t0:.0f} s; 1-minute load average {load0:.1f} at the "
+        f"start, {os.getloadavg()[0]:.1f} at the end, 2 cores; adapter {args.adapter}; "
+        f"c = {C:g}σ for every Barron row; adaptive-barron α ∈ [−10, 2], τ = 10; gnc-barron "
+        f"2 → −10 in 6 steps; time limit {args.timeout:g} s per run)", "", *rows, ""])
+    if args.output:
+        args.output.write_text(text, encoding="utf-8")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
