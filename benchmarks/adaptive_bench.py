@@ -1,6 +1,7 @@
 """Adaptive kernels (rbench.adaptive): adaptive-barron (α from the residuals, Chebrolu et al.
-RA-L 2021) and gnc-barron (α annealed from 2 to −10) against Barron's loss at fixed α (0 and
-−2, at the same scale c = 3σ), Huber, DCS and GNC-TLS, on INTEL-sesync and M3500 at 10 and
+RA-L 2021; at the default c = 1σ and at c = 3σ) and gnc-barron (α annealed from 2 to −10)
+against Barron's loss at fixed α (0 and −2, at the same default c = 1σ), Huber, DCS and
+GNC-TLS, on INTEL-sesync and M3500 at 10 and
 50 % random outliers (seed 0), NumPy engine, default parameters otherwise: ATE, outlier
 precision / recall (weight < ½), solver time, final α.
 
@@ -22,7 +23,9 @@ from rbench.outliers import OutlierSpec
 DATASETS = ("INTEL-sesync", "M3500")
 RATIOS = (0.1, 0.5)
 C = adaptive.DEFAULT_C
-METHODS = (("adaptive-barron", {}), ("gnc-barron", {}),
+METHODS = (("adaptive-barron", {}),
+           ("adaptive-barron c=3σ", {"name": "adaptive-barron", "threshold": 3.0}),
+           ("gnc-barron", {}),
            ("barron α=0", {"name": "barron", "threshold": C, "params": (("alpha", 0.0),)}),
            ("barron α=−2", {"name": "barron", "threshold": C, "params": (("alpha", -2.0),)}),
            ("huber", {}), ("dcs", {}), ("gnc-tls", {}))
@@ -62,8 +65,8 @@ def main(argv=None) -> int:
     text = "\n".join([
         f"`{cmd}` ({time.perf_counter() - t0:.0f} s; 1-minute load average {load0:.1f} at the "
         f"start, {os.getloadavg()[0]:.1f} at the end, 2 cores; adapter {args.adapter}; "
-        f"c = {C:g}σ for every Barron row; adaptive-barron α ∈ [−10, 2], τ = 10; gnc-barron "
-        f"2 → −10 in 6 steps; time limit {args.timeout:g} s per run)", "", *rows, ""])
+        f"c = {C:g}σ for every Barron row unless stated; adaptive-barron α ∈ [−10, 2], τ = 10; gnc-barron "
+        f"2, 1, then −10 in 6 steps; time limit {args.timeout:g} s per run)", "", *rows, ""])
     if args.output:
         args.output.write_text(text, encoding="utf-8")
     print(text)

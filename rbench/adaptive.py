@@ -42,8 +42,8 @@ Adaptive α (Chebrolu et al. sec. III)
 
 GNC over α
     α_k = 2 + (α_target − 2)·k/steps, k = 0 … steps (k = 0 is least squares); at each α_k
-    the weights are recomputed from the warm-started estimate and the weighted solve re-run
-    until the weights settle (at most :data:`ROUNDS_PER_STEP` rounds, the last step until
+    the weights are recomputed from the warm-started estimate and the weighted solve run to
+    convergence, again until the weights settle (at most :data:`ROUNDS_PER_STEP` rounds, the last step until
     convergence).  An alternative to GNC's μ path (:mod:`rbench.gnc`): the convex start is
     the same (least squares), the end is Barron's loss at α_target (−10 by default, close
     to Welsch / Geman-McClure-like redescending behaviour).
@@ -67,14 +67,15 @@ ADAPTIVE, GNC_BARRON = STRATEGIES
 #: each strategy's parameters (``MethodSpec.params``) and their defaults
 DEFAULTS = {ADAPTIVE: {"alpha_min": -10.0, "tau": 10.0},
             GNC_BARRON: {"alpha": -10.0, "steps": 6.0}}
-#: Barron's scale c in σ units when the method gives no threshold (README "Adaptive
-#: kernels": c = 1σ, the unit Gaussian, lets inlier residuals of 2-3σ pull like outliers)
-DEFAULT_C = 3.0
+#: Barron's scale c in σ units when the method gives no threshold: 1σ, the scale at which
+#: α = 2 is the unit Gaussian whitened inliers follow (and rbench's ``barron`` default);
+#: README "Adaptive kernels" says when a larger c is the better choice
+DEFAULT_C = 1.0
 ALPHA_MAX = 2.0
 ALPHA_STEP = 0.05          # grid spacing of the α search
 ALPHA_FLOOR = -100.0       # most negative α_min / α_target accepted
-WEIGHT_TOL = 1e-3          # max |Δw| between rounds that counts as settled
-ROUNDS_PER_STEP = 5        # GNC over α: re-weightings per intermediate step
+WEIGHT_TOL = 1e-2          # max |Δw| between rounds that counts as settled
+ROUNDS_PER_STEP = 3        # GNC over α: re-weightings per intermediate step
 QUAD_NODES = 64            # Gauss-Legendre nodes per unit of u in Z_d
 
 
@@ -207,6 +208,15 @@ class Result(gnc.Result):
                 "alpha_path": " ".join(f"{a:g}" for a in self.alphas)}
 
 
+def gnc_path(target: float, steps: int) -> np.ndarray:
+    """gnc-barron's α path: least squares (α = 2), then α = 1 -- the most robust convex
+    member of the family (Charbonnier / pseudo-Huber), GNC's convex surrogate -- then
+    ``steps`` equal steps from 1 down to ``target`` (a target above 1: straight from 2)."""
+    if target >= 1.0:
+        return np.linspace(2.0, target, steps + 1)
+    return np.concatenate([[2.0], np.linspace(1.0, target, steps + 1)])
+
+
 class _Schedule:
     """Which α each outer iteration uses: ``adaptive-barron`` estimates it from the
     residuals every time (always final); ``gnc-barron`` walks its path, moving on once the
@@ -217,7 +227,7 @@ class _Schedule:
         self.adaptive = method.strategy == ADAPTIVE
         self.c, self.dof, self.p = c, dof, p
         steps = 0 if self.adaptive else int(p["steps"])
-        self.path = 2.0 + (p.get("alpha", 2.0) - 2.0) * np.arange(steps + 1) / max(steps, 1)
+        self.path = np.array([2.0]) if self.adaptive else gnc_path(p["alpha"], steps)
         self.k = self.rounds = 0
 
     def alpha(self, x: np.ndarray) -> tuple[float, bool]:
@@ -242,14 +252,18 @@ def run(method, c: float, dof: int, robust: np.ndarray, x0: np.ndarray, solve, x
     adapter's inner weighted solve (``solve`` and ``x2`` as for :func:`rbench.gnc.run`).
 
     Each outer iteration: α for the current residuals of the robustified edges, their
-    Barron weights at α (1 on the others), ``method.gnc_inner_iterations`` iterations of the
-    weighted solve warm-started from the current estimate.  Stops once α is final and
+    Barron weights at α (1 on the others), and the weighted solve warm-started from the
+    current estimate: ``method.gnc_inner_iterations`` iterations for ``adaptive-barron``
+    (the paper alternates α estimation and the weighted step), to convergence for
+    ``gnc-barron`` (a continuation step must reach its minimum before the next, more
+    non-convex one: least squares first of all, whose weights are trivially settled).  Stops once α is final and
     unchanged and the weights move by at most :data:`WEIGHT_TOL`, after
     ``method.gnc_max_outer`` outer iterations, or when an inner solve fails, diverges or
     times out (its status is returned)."""
     robust = np.asarray(robust, bool)
     X = np.asarray(x0, float)
     sched = _Schedule(method, c, dof)
+    cap = method.gnc_inner_iterations if sched.adaptive else None
     log: list = []
     alphas: list = []
     iterations = 0
@@ -274,7 +288,7 @@ def run(method, c: float, dof: int, robust: np.ndarray, x0: np.ndarray, solve, x
                 w_new[robust] = weights(x, alpha, c)
         w = w_new
         alphas.append(alpha)
-        res = solve(X, w, method.gnc_inner_iterations)
+        res = solve(X, w, cap)
         log += [AlphaIterationRecord(**{**dataclasses.asdict(r),
                                         "iteration": r.iteration + iterations}, alpha=alpha)
                 for r in res.log]

@@ -123,7 +123,12 @@ def test_weights_are_barrons_irls_weights(alpha):
 
 
 # ------------------------------------------------------------------------------ solving
+C_EXACT = 3.0   # Barron's scale for graphs with exact information (README "Adaptive kernels")
+
+
 def solve(name, adapter="numpy", ratio=0.3, **kw):
+    if name in ("adaptive-barron", "gnc-barron"):
+        kw.setdefault("threshold", C_EXACT)
     spec = api.RunSpec(dataset=GRAPH, outliers=OutlierSpec(ratio=ratio, seed=1),
                        method=MethodSpec.parse(name, **kw), adapter=adapter)
     return api.run(spec)
@@ -146,7 +151,7 @@ def test_recovers_the_inlier_set_at_30_percent(name, adapter, huber_ate):
     if name == "gnc-barron":
         assert r.extra["alpha_final"] == -10.0
         path = [float(a) for a in r.extra["alpha_path"].split()]
-        assert path[0] == 2.0 and path == sorted(path, reverse=True)
+        assert path[:2] == [2.0, 1.0] and path == sorted(path, reverse=True)
     # the α of every iteration is in the log and in iterations.csv
     log = out.result.log
     assert log and all(np.isfinite(rec.alpha) for rec in log)
@@ -157,14 +162,14 @@ def test_recovers_the_inlier_set_at_30_percent(name, adapter, huber_ate):
 def test_adaptive_is_as_good_as_fixed_barron():
     ad = solve("adaptive-barron").record
     for a in (0.0, -2.0):
-        fixed = solve("barron", threshold=adaptive.DEFAULT_C, params=(("alpha", a),)).record
+        fixed = solve("barron", threshold=C_EXACT, params=(("alpha", a),)).record
         assert ad.ate_trans_m <= fixed.ate_trans_m * 1.05
 
 
 def test_parameters_reach_the_loop():
     r = solve("gnc-barron", params=(("alpha", -4.0), ("steps", 2.0))).record
     assert r.extra["alpha_final"] == -4.0
-    assert set(map(float, r.extra["alpha_path"].split())) <= {2.0, -1.0, -4.0}
+    assert set(map(float, r.extra["alpha_path"].split())) <= {2.0, 1.0, -1.5, -4.0}
     r = solve("adaptive-barron", ratio=0.0, threshold=1.0).record
     assert r.extra["alpha_final"] >= 1.0          # no outliers: close to least squares
 
@@ -209,7 +214,7 @@ def cli(*args):
 
 def test_cli_runs_and_rejects():
     r = cli("run", "--dataset", GRAPH, "--outliers", "0.3", "--method", "gnc-barron",
-            "--alpha", "-6", "--steps", "4", "--json")
+            "--threshold", "3", "--alpha", "-6", "--steps", "4", "--json")
     assert r.exit_code == 0, r.output
     assert '"alpha_final": -6.0' in r.output
     for bad in (["--method", "adaptive-barron", "--tau", "0"],
