@@ -37,16 +37,17 @@ Adaptive α (Chebrolu et al. sec. III)
     on a grid (:data:`ALPHA_STEP`) as one NumPy broadcast, edges × grid, instead of the
     paper's Newton iteration; ``Z_d`` on the grid is computed once per (d, τ, α_min) by
     Gauss-Legendre quadrature.  Each outer iteration: estimate α from the residuals,
-    weights at that α, ``inner_iterations`` steps of the weighted solve (1 is the paper's
+    weights at that α, ``gnc_inner_iterations`` steps of the weighted solve (1 is the paper's
     alternation), until α and the weights stop changing.
 
 GNC over α
-    α_k = 2 + (α_target − 2)·k/steps, k = 0 … steps (k = 0 is least squares); at each α_k
-    the weights are recomputed from the warm-started estimate and the weighted solve run to
-    convergence, again until the weights settle (at most :data:`ROUNDS_PER_STEP` rounds, the last step until
-    convergence).  An alternative to GNC's μ path (:mod:`rbench.gnc`): the convex start is
-    the same (least squares), the end is Barron's loss at α_target (−10 by default, close
-    to Welsch / Geman-McClure-like redescending behaviour).
+    Least squares (α = 2), then α = 1 (Charbonnier / pseudo-Huber: the most robust convex
+    member, GNC's convex surrogate), then ``steps`` equal steps from 1 to α_target
+    (:func:`gnc_path`); at each α the weights are recomputed from the warm-started estimate
+    and the weighted solve run to convergence, again until the weights settle (at most
+    :data:`ROUNDS_PER_STEP` rounds, the last step until convergence).  An alternative to
+    GNC's μ path (:mod:`rbench.gnc`): the same convex start, the end Barron's loss at
+    α_target (−10 by default, Welsch-like redescending).
 """
 from __future__ import annotations
 
