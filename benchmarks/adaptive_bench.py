@@ -5,7 +5,8 @@ GNC-TLS, on INTEL-sesync and M3500 at 10 and
 50 % random outliers (seed 0), NumPy engine, default parameters otherwise: ATE, outlier
 precision / recall (weight < ½), solver time, final α.
 
-Usage: ``python benchmarks/adaptive_bench.py [-o benchmarks/adaptive.md] [--adapter numpy]``;
+Usage: ``python benchmarks/adaptive_bench.py [-o benchmarks/adaptive.md] [--adapter numpy]
+[--datasets ...] [--ratios ...]``;
 the load average is printed with the numbers (timings on a busy machine are upper bounds).
 """
 from __future__ import annotations
@@ -31,12 +32,12 @@ METHODS = (("adaptive-barron", {}),
            ("huber", {}), ("dcs", {}), ("gnc-tls", {}))
 
 
-def table(adapter: str, timeout_s: float) -> list[str]:
+def table(adapter: str, timeout_s: float, datasets=DATASETS, ratios=RATIOS) -> list[str]:
     rows = ["| dataset | outliers | method | status | ATE (m) | precision | recall | "
             "solver time (s) | final α |", "|---|---|---|---|---|---|---|---|---|"]
     f = lambda v, fmt="{:.3f}": "-" if v is None else fmt.format(v)  # noqa: E731
-    for ds in DATASETS:
-        for ratio in RATIOS:
+    for ds in datasets:
+        for ratio in ratios:
             for label, kw in METHODS:
                 kw = dict(kw)
                 name = kw.pop("name", label)
@@ -57,9 +58,11 @@ def main(argv=None) -> int:
     ap.add_argument("-o", "--output", type=Path, default=None)
     ap.add_argument("--adapter", default="numpy")
     ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--datasets", nargs="+", default=list(DATASETS))
+    ap.add_argument("--ratios", nargs="+", type=float, default=list(RATIOS))
     args = ap.parse_args(argv)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
-    rows = table(args.adapter, args.timeout)
+    rows = table(args.adapter, args.timeout, args.datasets, args.ratios)
     cmd = "python benchmarks/adaptive_bench.py " + " ".join(
         argv if argv is not None else sys.argv[1:])
     text = "\n".join([
