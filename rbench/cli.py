@@ -468,7 +468,9 @@ def thresholds(kernel, threshold, prob, dof, beta, alpha, origin, as_json):
     click.echo(f"{name}: {thr}{params}; {info.formula}")
     if origin != "all":
         click.echo(f"(only {origin} rows: --origin {origin})")
-    for title, rows in (("", rep["libraries"]), ("GNC (graduated non-convexity)", rep["gnc"])):
+    for title, rows in (("", rep["libraries"]), ("GNC (graduated non-convexity)", rep["gnc"]),
+                        ("adaptive-barron / gnc-barron (alpha per iteration; threshold = c)",
+                         rep["adaptive"])):
         if title and rows:
             click.echo(f"\n{title}")
         for r in rows:
@@ -481,7 +483,7 @@ def thresholds(kernel, threshold, prob, dof, beta, alpha, origin, as_json):
                 + ([f"# {r['note']}"] if r["note"] else []))
             for line in body:
                 click.echo(f"    {line}")
-    if not rep["libraries"] and not rep["gnc"]:
+    if not rep["libraries"] and not rep["gnc"] and not rep["adaptive"]:
         click.echo(f"no {origin} rows for {name}")
 
 

@@ -335,11 +335,51 @@ def adaptive_support(strategy: str, library: str) -> bool | str:
     helper, neither takes weights per call."""
     if library == "g2o":
         return True
-    how = {"gtsam": "runs GNC natively (GncLMOptimizer)",
+    how = {"gtsam": "runs GNC natively, GncLMOptimizer",
            "ceres": "runs its outer loops inside the C++ helper"}.get(library, "has none")
     return (f"{library} has no Barron loss, and {strategy} needs rbench's outer loop "
             f"(rbench.adaptive) around a solve with fixed per-edge weights, which rbench's "
             f"{library} adapter does not expose (it {how}); runs on numpy and g2o")
+
+
+@dataclasses.dataclass(frozen=True)
+class LibraryAdaptive(_Printed):
+    """Barron's kernel with α chosen per iteration (``adaptive-barron``) or annealed
+    (``gnc-barron``) for a library: rbench's outer loop (:mod:`rbench.adaptive`) around the
+    library's solve with fixed weights (``origin="rbench-written"``), or ``unsupported``
+    with the reason (:func:`adaptive_support`).  ``threshold`` is Barron's c, σ units."""
+
+    library: str
+    origin: str
+    threshold: float
+    note: str = ""
+
+    @property
+    def imports(self) -> str:
+        return "import rbench.methods" if self.origin != "unsupported" else ""
+
+    @property
+    def call(self) -> str | None:
+        """The :class:`rbench.methods.MethodSpec` rbench's adapter runs (None: unsupported)."""
+        if self.origin == "unsupported":
+            return None
+        return (f"rbench.methods.MethodSpec.parse('adaptive-barron', "
+                f"threshold={self.threshold!r})  # or 'gnc-barron'")
+
+    cpp = None
+
+
+def map_adaptive(kernel: Kernel, library: str) -> LibraryAdaptive:
+    """``adaptive-barron`` / ``gnc-barron`` at Barron's scale ``kernel.threshold`` for
+    ``library``."""
+    ok = adaptive_support("adaptive-barron", library)
+    c = float(kernel.threshold)
+    if ok is True:
+        return LibraryAdaptive(library, "rbench-written", c,
+                               f"{library} has no Barron loss: rbench re-weights the edges "
+                               f"every outer iteration (rbench.adaptive, Chebrolu et al. "
+                               f"2021); run it with rbench's {library} adapter")
+    return LibraryAdaptive(library, "unsupported", c, ok)
 
 
 def mapping_table(kernel: Kernel) -> list[LibraryKernel]:
@@ -360,18 +400,22 @@ def report(kernel: Kernel, origin: str = "all") -> dict:
     """What ``rbench thresholds`` prints (its ``--json`` and, rendered, its text): the
     kernel, its rows for every library and, for tls / geman-mcclure, GNC's -- only those of
     ``origin`` (``"all"``, ``"native"`` or ``"rbench-written"``).  Strict JSON: no NaN or
-    infinity (an infinite α is ``"inf"`` / ``"-inf"``; l2's threshold is None)."""
+    infinity (an infinite α is ``"inf"`` / ``"-inf"``; l2's threshold is None).  For barron
+    ``adaptive`` holds the rows of ``adaptive-barron`` / ``gnc-barron`` (:func:`map_adaptive`)."""
     if origin not in FILTERS:
         raise ConfigError(f"origin must be one of {', '.join(FILTERS)}, got {origin!r}")
     gnc = [map_gnc(kernel, lib) for lib in LIBRARIES] \
         if kernel.name in _GNC_KERNEL.values() else []
+    adaptive = [map_adaptive(kernel, lib) for lib in LIBRARIES] if kernel.name == "barron" \
+        else []
     keep = lambda rows: [r.to_dict() for r in rows if origin in ("all", r.origin)]  # noqa: E731
     info = kernel.info
     return {"kernel": kernel.name,
             "threshold": kernel.threshold if info.has_threshold else None,
             "symbol": info.symbol, "units": info.units, "formula": info.formula,
             "params": {n: _strict(v) for n, v in kernel.params}, "origin": origin,
-            "libraries": keep(mapping_table(kernel)), "gnc": keep(gnc)}
+            "libraries": keep(mapping_table(kernel)), "gnc": keep(gnc),
+            "adaptive": keep(adaptive)}
 
 
 assert set(_GTSAM) == set(_G2O) == set(_CERES) == set(KERNELS), "mapping tables incomplete"

@@ -235,3 +235,20 @@ def test_sweep_takes_the_parameters(tmp_path):
     got = sorted((r.method.label, r.method.params) for r in s.runs)
     assert got == [("adaptive-barron", (("tau", 10.0),)), ("adaptive-barron", (("tau", 20.0),)),
                    ("gnc-barron", (("alpha", -5.0), ("steps", 3.0)))]
+
+
+def test_thresholds_lists_the_adaptive_rows():
+    import json
+
+    r = cli("thresholds", "barron", "--alpha", "0", "--k", "3", "--json")
+    assert r.exit_code == 0, r.output
+    rows = {row["library"]: row for row in json.loads(r.output)["adaptive"]}
+    assert rows["g2o"]["origin"] == "rbench-written" and "threshold=3.0" in rows["g2o"]["call"]
+    for lib in ("gtsam", "ceres"):
+        assert rows[lib]["origin"] == "unsupported"
+        assert rows[lib]["note"] == mapping.library_support(MethodSpec.parse("adaptive-barron"),
+                                                            lib)
+    ns: dict = {}
+    exec(rows["g2o"]["imports"] + "\nspec = " + rows["g2o"]["call"], ns)
+    assert ns["spec"].label == "adaptive-barron" and ns["spec"].threshold == 3.0
+    assert json.loads(cli("thresholds", "huber", "--json").output)["adaptive"] == []
