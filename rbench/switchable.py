@@ -48,6 +48,21 @@ mapping", RSS 2012 / IJRR 2013)
     in σ units, the crossover: w solves k² = −d ln w / (1 − w).  The method's weights are
     the chosen component's information scale, 1 (inlier) or w (null hypothesis); w < ½ is
     required so that the detection rule (weight < ½) is exactly the component choice.
+
+    Stopping rule.  The relative-cost test (``rel_cost_tol``: stop when an accepted step
+    decreases the cost by less than ``rel_cost_tol`` times the cost) compares the decrease
+    with the cost *without the components' constants*, ``Σ ½ w_c x²`` (w_c = 1 or w, the
+    chosen component's scale; :func:`mm_tolerance_cost`), not with the full cost, which
+    adds ``½ d ln(1/w)`` (38 at w = 1e-11, d = 3) per rejected edge.  Why: at a fixed
+    component choice max-mixture *is* weighted least squares with that cost, and the test
+    should mean what it means for every other method; the constants are not a scale of
+    the residuals but a level that ``−2 log`` fixes only up to an additive constant (the
+    inlier component's own normalisation is already dropped, and Vertigo's choice differs),
+    and they dominate the total (98 % on Vertigo's manhattan_switchable_100), which made
+    the test stop about 50× too early.  The cost itself is continuous across a component
+    change (``min`` of two branches that meet at the crossover), so the decrease needs no
+    correction.  The NumPy engine and the Ceres helper (an iteration callback in place of
+    Ceres' own ``function_tolerance``) apply this rule.
 """
 from __future__ import annotations
 
@@ -203,6 +218,13 @@ def mm_rho(x2: np.ndarray, w: np.ndarray, dof: int) -> tuple[np.ndarray, np.ndar
     null = x2 > mm_crossover(w, dof)
     rho = np.where(null, w * x2 - dof * np.log(w), x2)
     return rho, np.where(null, w, 1.0)
+
+
+def mm_tolerance_cost(x2: np.ndarray, w: np.ndarray) -> float:
+    """Max-mixture's cost without the components' constants, ``Σ ½ w x²`` over all edges
+    (``w`` the per-edge information scale, 1 off the robust set): what the relative-cost
+    stopping test compares a decrease with (module doc, "Stopping rule")."""
+    return 0.5 * float(np.sum(w * x2))
 
 
 def library_support(strategy: str, library: str) -> bool | str:

@@ -371,3 +371,28 @@ def test_sweep_config_takes_xi_and_w():
     with pytest.raises(ConfigError, match="takes the parameter 'w'"):
         config.expand({"name": "s", "datasets": ["manhattan2d-1k"], "adapters": ["numpy"],
                        "methods": [{"name": "max-mixture", "xi": 1.0}]})
+
+
+def test_max_mixture_stopping_rule_ignores_the_component_constants(helper, data_dir):
+    """Max-mixture's relative-cost test compares the decrease with the cost without the
+    null components' ``½ d ln(1/w)`` (rbench.switchable, "Stopping rule"): at the default
+    ``rel_cost_tol`` NumPy and Ceres reach the optimum of manhattan_switchable_100 together
+    (with the constants in the reference both stopped after 5 iterations, 0.49 m apart)."""
+    from adapters.ceres_backend.adapter import CeresAdapter
+
+    path = data_dir / "vertigo" / "manhattan_switchable_100.g2o"
+    g = instance.build(str(path), labels=str(path.with_suffix(".outliers.txt"))).graph
+    m = MethodSpec.parse("max-mixture")
+    tight = NumpyAdapter().solve(g, m, SolveOptions(rel_cost_tol=1e-12, max_iterations=500))
+    for r in (NumpyAdapter().solve(g, m, SolveOptions()),
+              CeresAdapter().solve(g, m, SolveOptions())):
+        assert r.status is Status.CONVERGED, r.message
+        assert abs(r.cost - tight.cost) <= 1e-9 * tight.cost, (r.cost, tight.cost)
+        assert np.abs(r.poses[:, :2] - tight.poses[:, :2]).max() < 1e-3
+    # the reference: the cost without the rejected edges' constants ½ d ln(1/w)
+    x2 = Problem.from_graph(g).x2(tight.poses)
+    rejected = int(np.count_nonzero(tight.weights < 0.5))
+    assert rejected == 100
+    const = 0.5 * g.tangent_dim * math.log(1.0 / switchable.MM_DEFAULT_W) * rejected
+    assert switchable.mm_tolerance_cost(x2, tight.weights) == pytest.approx(
+        tight.cost - const, rel=1e-9)

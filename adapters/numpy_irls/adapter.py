@@ -68,7 +68,8 @@ class NumpyAdapter:
         elif method.strategy == switchable.MM_STRATEGY:
             w_null = switchable.mm_null_scale(method, graph)
             res = least_squares(prob, x0, _max_mixture_weigh(w_null, robust, prob.d),
-                                options, deadline=deadline, t0=t0)
+                                options, deadline=deadline, t0=t0,
+                                tolerance_cost=switchable.mm_tolerance_cost)
             extra = {}
         else:
             res = least_squares(prob, x0, _irls_weigh(kernel, robust), options,

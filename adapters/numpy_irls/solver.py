@@ -11,7 +11,8 @@ complement and back-substituted after it.
 Levenberg-Marquardt: Marquardt's scaled damping ``H + lambda diag(H)`` with Nielsen's
 update of lambda from the gain ratio (Madsen, Nielsen, Tingleff, "Methods for non-linear
 least squares problems", 2004, sec. 3.2).  Steps are accepted when the robust cost
-decreases.  Stopping: relative cost decrease of an accepted step below ``rel_cost_tol``,
+decreases.  Stopping: relative cost decrease of an accepted step below ``rel_cost_tol``
+(relative to ``tolerance_cost`` where the caller gives one: max-mixture),
 step infinity norm below ``step_tol``, the iteration cap, the deadline, or a non-finite
 cost.
 """
@@ -117,9 +118,14 @@ class LoopResult:
 def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOptions, *,
                   max_iterations: int | None = None, deadline: float | None = None,
                   t0: float | None = None, damping: float | None = None,
-                  it_offset: int = 0, switches: Switches | None = None) -> LoopResult:
+                  it_offset: int = 0, switches: Switches | None = None,
+                  tolerance_cost: Callable[[np.ndarray, np.ndarray], float] | None = None,
+                  ) -> LoopResult:
     """Minimize ``sum cost_terms`` from ``poses0`` (see module doc).  With ``switches``
-    the cost is theirs (``weigh`` is not used) and the switches are solved for too."""
+    the cost is theirs (``weigh`` is not used) and the switches are solved for too.
+    ``tolerance_cost(x2, w)``, if given, is the cost the relative-decrease test compares
+    the decrease with (default: the cost itself; max-mixture's is its cost without the
+    components' constants, :func:`rbench.switchable.mm_tolerance_cost`)."""
     t0 = time.perf_counter() if t0 is None else t0
     max_it = opts.max_iterations if max_iterations is None else max_iterations
     lm = opts.algorithm == "lm"
@@ -225,7 +231,8 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
             if lm:
                 status, message = Status.CONVERGED, "no step decreases the cost (LM damping maxed)"
             break
-        if cost == 0.0 or abs(decrease) <= opts.rel_cost_tol * cost:
+        ref = cost if tolerance_cost is None else tolerance_cost(x2, w)
+        if cost == 0.0 or abs(decrease) <= opts.rel_cost_tol * ref:
             status, message = Status.CONVERGED, "relative cost decrease below tolerance"
             break
         if step < opts.step_tol:

@@ -18,7 +18,8 @@
 //   a null hypothesis of information w Omega, equal mixture weights, as
 //   rbench/switchable.py's mm_rho: rho = min(s, w s - d ln w), the inlier branch up to the
 //   crossover s = -d ln w / (1 - w) inclusive; rho'' = 0, so Ceres applies the chosen
-//   component's information exactly.
+//   component's information exactly.  Constant(s) is the chosen component's -d ln w term,
+//   left out of the stopping test's reference cost.
 #pragma once
 
 #include <ceres/loss_function.h>
@@ -168,6 +169,10 @@ class MaxMixtureLoss final : public ceres::LossFunction {
     rho[1] = null ? w_ : 1.0;
     rho[2] = 0.0;
   }
+  // The chosen component's constant (-d ln w for the null hypothesis, 0 for the inlier):
+  // the stopping test compares decreases with the cost without it (rbench/switchable.py,
+  // "Stopping rule").
+  double Constant(double s) const { return s > crossover_ ? offset_ : 0.0; }
 
  private:
   double w_, offset_, crossover_;

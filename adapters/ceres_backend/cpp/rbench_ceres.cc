@@ -474,6 +474,20 @@ class GraphProblem {
 
   const std::vector<double>& switches() const { return switches_; }
 
+  // Max-mixture: 1/2 the sum of the chosen components' constants at the current poses
+  // (rbench/switchable.py, "Stopping rule"); false for every other loss.
+  bool MixtureConstant(double* constant) const {
+    const auto* mm = dynamic_cast<const MaxMixtureLoss*>(loss_.get());
+    if (mm == nullptr) return false;
+    const std::vector<double> s = SquaredResiduals();
+    double c = 0.0;
+    for (int e = 0; e < n_edges(); ++e) {
+      if (robust_[e]) c += 0.5 * mm->Constant(s[e]);
+    }
+    *constant = c;
+    return true;
+  }
+
   ceres::Problem& problem() { return *problem_; }
 
  private:
@@ -528,6 +542,31 @@ class SuccessfulStepCap final : public ceres::IterationCallback {
   int cap_, done_ = 0;
 };
 
+// Max-mixture's relative-cost test (rbench/switchable.py, "Stopping rule"): after an
+// accepted step, stop when the decrease is at most `tol` times the cost without the
+// components' constants.  Needs update_state_every_iteration (the constants are evaluated
+// at the poses); replaces Ceres' function_tolerance, which compares with the whole cost.
+class MixtureCostTolerance final : public ceres::IterationCallback {
+ public:
+  MixtureCostTolerance(const GraphProblem& gp, double tol) : gp_(gp), tol_(tol) {}
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary& it) override {
+    if (it.iteration == 0 || !it.step_is_successful) return ceres::SOLVER_CONTINUE;
+    double constant = 0.0;
+    gp_.MixtureConstant(&constant);
+    if (std::fabs(it.cost_change) <= tol_ * (it.cost - constant)) {
+      fired_ = true;
+      return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+    }
+    return ceres::SOLVER_CONTINUE;
+  }
+  bool fired() const { return fired_; }
+
+ private:
+  const GraphProblem& gp_;
+  double tol_;
+  bool fired_ = false;
+};
+
 class Runner {
  public:
   Runner(GraphProblem& gp, const SolverSpec& o) : gp_(gp), o_(o), t0_(Clock::now()) {}
@@ -546,6 +585,13 @@ class Runner {
     SuccessfulStepCap stop(successful_cap);
     if (successful_cap > 0) opt.callbacks.push_back(&stop);
     opt.function_tolerance = o_.function_tolerance;
+    double unused;
+    MixtureCostTolerance mixture(gp_, o_.function_tolerance);
+    if (gp_.MixtureConstant(&unused)) {  // max-mixture: its own relative-cost test
+      opt.function_tolerance = 0.0;
+      opt.update_state_every_iteration = true;
+      opt.callbacks.push_back(&mixture);
+    }
     opt.parameter_tolerance = o_.parameter_tolerance;
     opt.gradient_tolerance = o_.gradient_tolerance;
     opt.initial_trust_region_radius = o_.initial_trust_region_radius;
@@ -576,6 +622,10 @@ class Runner {
     ++solves_;
     st.termination = std::string(ceres::TerminationTypeToString(sum.termination_type)) + ": " +
                      sum.message;
+    if (mixture.fired()) {
+      st.termination = "CONVERGENCE: relative decrease of the cost without max-mixture's "
+                       "component constants below function_tolerance";
+    }
     switch (sum.termination_type) {
       case ceres::CONVERGENCE:
       case ceres::USER_SUCCESS:
