@@ -8,12 +8,23 @@ poses, solved (a) as the engine does, the switch block eliminated by its Schur c
 (same sparsity as the pose graph), and (b) by CHOLMOD on the larger system with the
 switches appended; both steps are checked to agree.  Part 2 (``vertigo``): every method on
 every Vertigo file with its labels, from the file's poses, NumPy engine (and Ceres for SC /
-MM): ATE against the dataset's reference, precision / recall, solver time.
+MM): ATE against the dataset's reference, precision / recall, solver time.  Part 3
+(``injected``, issue 13's benchmark): M3500, INTEL-sesync and sphere2500 with rbench's
+injected outliers (random at 10 / 50 / 90 %, groups of 10 at 50 %; seed 0), SC, MM,
+PCM + GNC-TLS, GNC-TLS, DCS and Huber on the NumPy engine, from the dataset's start, each
+with a per-run time limit (``--timeout``, default 120 s); a method that timed out at a
+ratio is not run at the higher ratios of that model, and PCM is not run where its
+pairwise step alone (O(loop closures²), BENCHMARKS.md "PCM") would exceed the limit.
+Part 4 (``gtsam``, not in the default parts): GTSAM's switchable constraints (a Python
+``CustomFactor`` per switchable edge) against its plain L2, time per LM iteration;
+part 5 (``callback``, not in the default parts either): the cost of one callback as the
+Values grow.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import time
 from pathlib import Path
@@ -24,6 +35,7 @@ import scipy.sparse as sp
 from rbench import api, instance, registry, switchable
 from rbench.adapter import SolveOptions
 from rbench.methods import MethodSpec
+from rbench.outliers import OutlierSpec
 
 FILES = ["manhattan_switchable_100", "manhattan_switchable_group10_500",
          "ring_switchable_local_100", "intel_maxmix_100", "sphere2500_switchable_100"]
@@ -134,6 +146,139 @@ def run_methods(path: Path, adapters) -> list[dict]:
     return rows
 
 
+INJECTED_DATASETS = ["M3500", "INTEL-sesync", "sphere2500"]
+#: (model, ratio): random outliers at three ratios, perceptual-aliasing groups of 10
+INJECTED_CASES = [("random", 0.1), ("random", 0.5), ("random", 0.9), ("group", 0.5)]
+#: method label -> (how it is built, the parameter it runs with, said in the table)
+INJECTED_METHODS = {
+    # SC's default Ξ = 1 (k = 1 σ) suits Vertigo's weak information, not these graphs'
+    "sc": (lambda: MethodSpec.parse("sc", probability=0.99), "Ξ = 1/χ²_d(0.99)"),
+    "max-mixture": (lambda: MethodSpec.parse("max-mixture"), "w = 1e-11"),
+    "pcm+gnc-tls": (lambda: MethodSpec.parse("pcm+gnc-tls"), "p = 1−1e-6; c̄² = χ²_d(0.99)"),
+    "gnc-tls": (lambda: MethodSpec.parse("gnc-tls"), "c̄² = χ²_d(0.99)"),
+    "dcs": (lambda: MethodSpec.parse("dcs"), "Φ = 1"),
+    "huber": (lambda: MethodSpec.parse("huber"), "k = 1.345"),
+}
+#: PCM's pairwise test per loop-closure pair (s), measured in BENCHMARKS.md "PCM" (2D: 70 s
+#: for 3.9e7 pairs); 3D taken as twice that
+PCM_PAIR_S = {2: 1.8e-6, 3: 3.6e-6}
+
+
+def _pcm_estimate(n_loops: int, dim: int) -> float:
+    return 0.5 * n_loops * n_loops * PCM_PAIR_S[dim]
+
+
+def injected(timeout: float, datasets=INJECTED_DATASETS) -> list[str]:
+    """Part 3's table rows (see the module doc)."""
+    rows = ["| dataset | outliers | method | parameter | status | iterations | ATE (m) | "
+            "precision | recall | solver time (s) | total (s) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for ds in datasets:
+        base = registry.load_dataset(ds)
+        timed_out: set[tuple[str, str]] = set()
+        for model, ratio in INJECTED_CASES:
+            n_out = int(math.floor(ratio * base.n_loops / (1 - ratio) + 0.5))
+            n_loops = base.n_loops + n_out
+            case = f"{ratio:.0%} {model}"
+            for label, (make, param) in INJECTED_METHODS.items():
+                head = f"| {ds} | {case} | {label} | {param} |"
+                if (model, label) in timed_out:
+                    rows.append(f"{head} skipped (timeout at a lower ratio) | – | – | – | – "
+                                "| – | – |")
+                    print(rows[-1], flush=True)
+                    continue
+                if label.startswith("pcm+") and _pcm_estimate(n_loops, base.dim) > timeout:
+                    rows.append(f"{head} skipped (PCM pairs ≈ "
+                                f"{_pcm_estimate(n_loops, base.dim):.0f} s) | – | – | – | – "
+                                "| – | – |")
+                    print(rows[-1], flush=True)
+                    continue
+                spec = api.RunSpec(dataset=ds, outliers=OutlierSpec(
+                    ratio=ratio, seed=0, model=model, group_size=10), method=make(),
+                    adapter="numpy", options=SolveOptions(max_iterations=200,
+                                                          timeout_s=timeout))
+                r = api.run(spec).record
+                if r.status == "timeout":
+                    timed_out.add((model, label))
+                rows.append(f"{head} {r.status} | {r.iterations} | {_fmt(r.ate_trans_m, '.3f')} | "
+                            f"{_fmt(r.precision, '.3f')} | {_fmt(r.recall, '.3f')} | "
+                            f"{_fmt(r.solver_time_s, '.2f')} | {_fmt(r.total_time_s, '.2f')} |")
+                print(rows[-1], flush=True)
+    return rows
+
+
+def gtsam_sc_cost() -> list[str]:
+    """Part 4 (``gtsam``): GTSAM's SC (one ``CustomFactor`` per switchable edge) against
+    the GTSAM adapter's plain L2 on the same file, time per LM iteration."""
+    from adapters.gtsam_backend.adapter import GtsamAdapter
+
+    rows = ["| file | switches | variables | L2: iterations, s / iteration | SC: iterations, "
+            "s / iteration | ratio |", "|---|---|---|---|---|---|"]
+    vdir = _vertigo_dir()
+    for f in ("manhattan_switchable_100", "sphere2500_switchable_100"):
+        g = registry.load_dataset(str(vdir / f"{f}.g2o"))
+        per = []
+        for name, cap in (("l2", 5), ("sc", 2)):
+            r = GtsamAdapter().solve(g, MethodSpec.parse(name), SolveOptions(max_iterations=cap))
+            per.append((r.iterations, r.solver_time_s / max(r.iterations, 1)))
+        rows.append(f"| {f} | {g.n_loops} | {g.n_poses + g.n_loops} | {per[0][0]}, "
+                    f"{per[0][1]:.3f} | {per[1][0]}, {per[1][1]:.2f} | "
+                    f"{per[1][1] / per[0][1]:.0f}× |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+def gtsam_callback_cost() -> list[str]:
+    """Part 5 (``callback``): what one Python ``CustomFactor`` callback costs when GTSAM's
+    optimizer calls it, as the Values grow: the graph of n prior-held Pose2 values with and
+    without 200 trivial CustomFactors, the difference divided by the callbacks made."""
+    import gtsam
+
+    rows = ["| n values | per callback from GaussNewtonOptimizer.iterate() (µs) | per callback "
+            "from Python's fg.error(values) (µs) |", "|---|---|---|"]
+    calls = [0]
+
+    def err(this, values, H):
+        calls[0] += 1
+        if H is not None:
+            H[0] = np.zeros((1, 3))
+        return np.zeros(1)
+
+    def timed(n: int, custom: int) -> tuple[float, float, int]:
+        values, fg = gtsam.Values(), gtsam.NonlinearFactorGraph()
+        for k in range(n):
+            values.insert(k, gtsam.Pose2(k, 0, 0))
+            fg.add(gtsam.PriorFactorPose2(k, gtsam.Pose2(k, 0, 0),
+                                          gtsam.noiseModel.Unit.Create(3)))
+        for _ in range(custom):
+            fg.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [0], err))
+        p = gtsam.GaussNewtonParams()
+        p.setMaxIterations(1)
+        opt = gtsam.GaussNewtonOptimizer(fg, values, p)
+        calls[0] = 0
+        t = time.perf_counter()
+        opt.iterate()
+        t_opt, n_opt = time.perf_counter() - t, calls[0]
+        calls[0] = 0
+        t = time.perf_counter()
+        fg.error(values)
+        return t_opt, time.perf_counter() - t, n_opt
+
+    for n in (10, 1000, 5000):
+        base_opt, base_py, _ = min(timed(n, 0) for _ in range(3))
+        with_opt, with_py, n_opt = min(timed(n, 200) for _ in range(3))
+        rows.append(f"| {n} | {1e6 * (with_opt - base_opt) / n_opt:.1f} | "
+                    f"{1e6 * (with_py - base_py) / 200:.1f} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+def _gtsam_version() -> str:
+    from importlib import metadata
+
+    return metadata.version("gtsam")
+
+
 def _fmt(v, spec):
     return "–" if v is None else format(v, spec)
 
@@ -141,8 +286,13 @@ def _fmt(v, spec):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("-o", "--output", default="benchmarks/robust_methods.md")
-    ap.add_argument("--parts", default="schur,vertigo")
+    ap.add_argument("--parts", default="schur,vertigo,injected")
+    ap.add_argument("--timeout", type=float, default=120.0,
+                    help="per-run solver time limit of part 3 (s, default 120)")
+    ap.add_argument("--datasets", default=",".join(INJECTED_DATASETS),
+                    help="part 3's datasets (default %(default)s)")
     args = ap.parse_args()
+    t_start, load0 = time.perf_counter(), os.getloadavg()[0]
     vdir = _vertigo_dir()
     out = ["# Switchable constraints and max-mixture", "",
            f"`nice -n 19 python benchmarks/robust_methods_bench.py -o {args.output}` "
@@ -180,6 +330,33 @@ def main():
                            f"{_fmt(row.get('time'), '.2f')} |")
                 print(out[-1], flush=True)
         out.append("")
+    if "injected" in args.parts:
+        t_part, load_part = time.perf_counter(), os.getloadavg()[0]
+        rows = injected(args.timeout, args.datasets.split(","))
+        out += ["## Injected outliers: M3500, INTEL-sesync, sphere2500 (NumPy engine)", "",
+                f"rbench's injector, seed 0 (random; groups of 10); from the dataset's start; "
+                f"max 200 iterations, time limit {args.timeout:.0f} s per run; ATE (m) against "
+                "the ground truth (INTEL-sesync: its clean L2 optimum); total = the whole run "
+                f"(PCM included).  This part: {time.perf_counter() - t_part:.0f} s, 1-minute "
+                f"load average {load_part:.1f} at its start, {os.getloadavg()[0]:.1f} at its "
+                "end.", "", *rows, ""]
+    if "gtsam" in args.parts:
+        t_part, load_part = time.perf_counter(), os.getloadavg()[0]
+        rows = gtsam_sc_cost()
+        out += ["## Switchable constraints in GTSAM: cost of the Python CustomFactor", "",
+                f"GTSAM {_gtsam_version()} LM from the file's poses (capped: L2 5, SC 2 "
+                f"iterations); solver time per iteration.  This part: "
+                f"{time.perf_counter() - t_part:.0f} s, 1-minute load average "
+                f"{load_part:.1f} at its start, {os.getloadavg()[0]:.1f} at its end.", "",
+                *rows, ""]
+    if "callback" in args.parts:
+        rows = gtsam_callback_cost()
+        out += ["## One Python CustomFactor callback against the size of the Values", "",
+                "200 trivial CustomFactors on one pose beside n prior-held Pose2 values; time "
+                "with them minus time without, per callback, best of 3.", "", *rows, ""]
+    out.insert(3, f"Whole run {time.perf_counter() - t_start:.0f} s; 1-minute load average "
+                  f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.")
+    out.insert(4, "")
     Path(args.output).write_text("\n".join(out) + "\n")
 
 

@@ -321,6 +321,15 @@ def test_ceres_max_mixture_loss_is_mm_rho(helper):
         np.testing.assert_array_equal(rows[2], 0.0)
 
 
+def _assert_same_optimum(g, a, b):
+    """Both converged to one optimum: cost to 1e-9 relative, poses to 1e-5, weights to
+    1e-4."""
+    assert a.status is Status.CONVERGED and b.status is Status.CONVERGED, (a.message, b.message)
+    assert abs(b.cost - a.cost) <= 1e-9 * a.cost, (a.cost, b.cost)
+    assert np.abs(a.poses[:, :g.dim] - b.poses[:, :g.dim]).max() < 1e-5
+    assert np.abs(a.weights - b.weights).max() < 1e-4
+
+
 CERES_CASES = [("ring_switchable_local_100", "sc"), ("manhattan_switchable_100", "sc"),
                ("intel_maxmix_100", "max-mixture"), ("sphere3d", "sc"),
                ("manhattan2d", "max-mixture")]
@@ -350,10 +359,7 @@ def test_ceres_reaches_the_numpy_result(helper, data_dir, case):
     opts = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
     a = NumpyAdapter().solve(g, m, opts)
     b = CeresAdapter().solve(g, m, opts)
-    assert a.status is Status.CONVERGED and b.status is Status.CONVERGED, (a.message, b.message)
-    assert abs(b.cost - a.cost) <= 1e-9 * a.cost, (a.cost, b.cost)
-    assert np.abs(a.poses[:, :g.dim] - b.poses[:, :g.dim]).max() < 1e-5
-    assert np.abs(a.weights - b.weights).max() < 1e-4
+    _assert_same_optimum(g, a, b)
     if name == "sc":
         assert b.extra["switches"] == g.n_loops
 
@@ -396,3 +402,79 @@ def test_max_mixture_stopping_rule_ignores_the_component_constants(helper, data_
     const = 0.5 * g.tangent_dim * math.log(1.0 / switchable.MM_DEFAULT_W) * rejected
     assert switchable.mm_tolerance_cost(x2, tight.weights) == pytest.approx(
         tight.cost - const, rel=1e-9)
+
+
+# ------------------------------------------------------------------------------ GTSAM
+GTSAM_CASES = ["manhattan2d", "sphere3d"]
+
+
+def _gtsam_case(name):
+    if name == "sphere3d":
+        return inject(generators.sphere_3d(n_rings=8, poses_per_ring=12, seed=5),
+                      OutlierSpec(ratio=0.3, seed=3))
+    return inject(generators.manhattan_2d(n_poses=300, seed=5), OutlierSpec(ratio=0.3, seed=3))
+
+
+@pytest.mark.parametrize("name", GTSAM_CASES)
+def test_gtsam_sc_reaches_the_numpy_result(name):
+    """GTSAM's SC (a CustomFactor per switchable edge, the switch clipped inside the
+    factor) and the NumPy engine (switches clipped after every step) reach the same optimum
+    from the same start: cost to 1e-9 relative, poses to 1e-5, weights to 1e-4."""
+    from adapters.gtsam_backend.adapter import GtsamAdapter
+
+    g = _gtsam_case(name)
+    m = MethodSpec.parse("sc", probability=0.999)
+    opts = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
+    a = NumpyAdapter().solve(g, m, opts)
+    b = GtsamAdapter().solve(g, m, opts)
+    _assert_same_optimum(g, a, b)
+    assert b.extra["switches"] == g.n_loops
+    assert np.all((b.weights >= 0) & (b.weights <= 1))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_gtsam_switchable_factor_jacobians_match_finite_differences(dim):
+    import gtsam
+
+    from adapters.gtsam_backend import graph as G
+    from adapters.gtsam_backend.switchable import switchable_factor
+
+    g = _graph(dim)
+    e = int(np.flatnonzero(g.loop_mask)[0])
+    fg, values, _ = G.build(g)
+    key = gtsam.symbol("s", 0)
+    values.insert(key, 0.6)
+    f = switchable_factor(fg.at(e), key, switchable.SWITCH_FUNCTIONS["sc"])
+    lin = f.linearize(values)
+    A, b = lin.jacobian()
+    # error(x ⊕ δ) by central differences in GTSAM's own tangent coordinates
+    d, h = g.tangent_dim, 1e-6
+    num = np.zeros_like(A)
+    keys = list(lin.keys())
+    for c in range(A.shape[1]):
+        k, off = (keys[0], c) if c < d else ((keys[1], c - d) if c < 2 * d else (key, 0))
+        out = []
+        for sgn in (1, -1):
+            dv = gtsam.VectorValues()
+            for kk in keys:
+                v = np.zeros(1 if kk == key else d)
+                if kk == k:
+                    v[off] = sgn * h
+                dv.insert(kk, v)
+            out.append(f.unwhitenedError(values.retract(dv)))
+        num[:, c] = (out[0] - out[1]) / (2 * h)
+    np.testing.assert_allclose(A, num, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(-b, f.unwhitenedError(values), rtol=1e-12)
+    # outside [0, 1] the factor uses the clipped switch, with zero derivative
+    values.update(key, 1.5)
+    A, _ = f.linearize(values).jacobian()
+    np.testing.assert_array_equal(A[:, -1], 0.0)
+
+
+def test_gtsam_supports_sc_not_sigmoid_nor_max_mixture():
+    from adapters.gtsam_backend.adapter import GtsamAdapter
+
+    ad = GtsamAdapter()
+    assert ad.supports(MethodSpec.parse("sc")) is True
+    assert "clipped" in ad.supports(MethodSpec.parse("sc-sigmoid"))
+    assert ad.supports(MethodSpec.parse("max-mixture")) is not True

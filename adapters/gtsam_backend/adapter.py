@@ -12,6 +12,10 @@
   the initial values); ``MethodSpec.gnc_schedule`` cannot change it, so the record says
   ``gnc_schedule: "gtsam"`` whatever was asked (compare with ``--adapter numpy
   --gnc-schedule gtsam`` for like-for-like runs).
+* Switchable constraints (``sc``, the linear switch): a ``CustomFactor`` per switchable
+  edge on its poses and a scalar switch, with a ``PriorFactorDouble`` per switch, solved by
+  LM / GN (:mod:`.switchable`, which says why not ``sc-sigmoid``); the weights are the
+  final switch values.  Max-mixture: unsupported.
 
 * Problem (:mod:`.graph`): ``BetweenFactorPose2/3`` with the full information, and the
   gauge as GTSAM's examples (``Pose2SLAMExample_g2o.py``, ``Pose3SLAMExample_g2o.py``) and
@@ -30,6 +34,7 @@ import dataclasses
 
 import numpy as np
 
+from rbench import switchable
 from rbench.adapter import Availability, SolveOptions, SolveResult
 from rbench.errors import ConfigError
 from rbench.mapping import library_support, map_gnc, map_kernel
@@ -62,6 +67,10 @@ class GtsamAdapter:
 
         from .solve import solve_gnc, solve_least_squares
 
+        if method.strategy == "sc":
+            from .switchable import solve_switchable
+
+            return solve_switchable(graph, switchable.switch_parameters(method, graph), options)
         kernel = method.make_kernel(graph.tangent_dim)
         robust = method.robust_mask(graph)
         if method.strategy == "gnc":

@@ -106,8 +106,10 @@ def initial_values(graph: PoseGraph, poses: np.ndarray | None = None) -> "gtsam.
 
 def poses_from_values(values: "gtsam.Values", dim: int, n: int) -> np.ndarray:
     """Poses ``0 .. n-1`` of ``values`` in rbench's vector form: ``(n, 3)`` ``[x, y, theta]``
-    or ``(n, 7)`` ``[x, y, z, qx, qy, qz, qw]`` (``qw >= 0``)."""
-    keys = np.asarray(values.keys(), dtype=np.int64)
+    or ``(n, 7)`` ``[x, y, z, qx, qy, qz, qw]`` (``qw >= 0``).  Keys with a symbol
+    character (``gtsam.symbol``: the switches of :mod:`.switchable`) are not poses."""
+    keys = np.asarray(values.keys(), dtype=np.uint64)
+    keys = keys[(keys >> np.uint64(56)) == 0].astype(np.int64)
     if keys.shape[0] != n or np.any(np.sort(keys) != np.arange(n)):
         raise ValueError(f"values must hold exactly the keys 0..{n - 1}")
     if dim == 2:

@@ -30,6 +30,7 @@ LM raises lambda to its bound without moving).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -42,7 +43,8 @@ from rbench.model import PoseGraph
 
 from . import graph as G
 
-__all__ = ["ABS_ERROR_TOL", "solve_least_squares", "solve_gnc", "initial_poses"]
+__all__ = ["ABS_ERROR_TOL", "Run", "solve_least_squares", "solve_gnc", "initial_poses",
+           "optimize"]
 
 #: GTSAM ``absoluteErrorTol`` (cost units, ½ convention): small so ``rel_cost_tol`` decides.
 ABS_ERROR_TOL = 1e-12
@@ -136,6 +138,53 @@ def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, r
     options = options or SolveOptions()
     P0 = initial_poses(graph, options)
     fg, values, info = G.build(graph, robust=robust, gauge=gauge, poses=P0)
+    run = optimize(fg, values, options)
+    cost = float(fg.error(run.result))
+    poses = G.poses_from_values(run.result, graph.dim, graph.n_poses)
+    status, msg = run.outcome(options, cost)
+    return SolveResult(
+        poses=poses, status=status, iterations=int(run.opt.iterations()),
+        solver_time_s=run.solver_time, cost=cost, weights=None, message=msg,
+        extra=run.extra(graph, fg, info, poses, cost),
+        log=_log(run.rec, graph.n_edges, robust is not None, run.lambda0))
+
+
+@dataclasses.dataclass
+class Run:
+    """One ``optimize()`` of :func:`optimize`: the result values, the optimizer and its
+    parameters, the iteration recorder, the wall time of ``optimize()`` and GTSAM's error
+    message if it raised."""
+
+    result: Any
+    opt: Any
+    params: Any
+    rec: _Recorder
+    lambda0: float
+    solver_time: float
+    error: str = ""
+
+    def outcome(self, options: SolveOptions, cost: float) -> tuple[Status, str]:
+        """Status and message (module doc, "Status")."""
+        if self.error:
+            return Status.FAILED, f"GTSAM raised: {self.error}"
+        return _status(self.rec, self.params, options, cost, self.opt)
+
+    def extra(self, graph: PoseGraph, fg, info: dict, poses: np.ndarray,
+              cost: float) -> dict[str, Any]:
+        return {
+            "rbench_cost": G.rbench_cost(graph, poses),
+            "initial_cost": float(self.rec.rows[0][1]) if self.rec.rows else cost,
+            "gauge": info["gauge"], "gauge_vertices": info["gauge_vertices"].tolist(),
+            "gauge_error": float(sum(fg.at(int(s)).error(self.result)
+                                     for s in info["gauge_slots"])),
+            "optimizer": type(self.opt).__name__,
+            "linear_solver": "MULTIFRONTAL_CHOLESKY/COLAMD",
+        }
+
+
+def optimize(fg, values, options: SolveOptions) -> Run:
+    """GTSAM's LM (or GN, ``options.algorithm``) on ``fg`` from ``values``, configured and
+    timed as the module doc says."""
     rec = _Recorder(options.timeout_s)
     if options.algorithm == "lm":
         params = gtsam.LevenbergMarquardtParams()
@@ -157,24 +206,7 @@ def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, r
         result = opt.values()
     except RuntimeError as exc:        # e.g. GN's IndeterminateSystemException
         result, error = opt.values(), " ".join(str(exc).split())[:300]
-    solver_time = time.perf_counter() - rec.t0
-    cost = float(fg.error(result))
-    poses = G.poses_from_values(result, graph.dim, graph.n_poses)
-    status, msg = _status(rec, params, options, cost, opt)
-    if error:
-        status, msg = Status.FAILED, f"GTSAM raised: {error}"
-    extra: dict[str, Any] = {
-        "rbench_cost": G.rbench_cost(graph, poses),
-        "initial_cost": float(rec.rows[0][1]) if rec.rows else cost,
-        "gauge": info["gauge"], "gauge_vertices": info["gauge_vertices"].tolist(),
-        "gauge_error": float(sum(fg.at(int(s)).error(result) for s in info["gauge_slots"])),
-        "optimizer": Optimizer.__name__,
-        "linear_solver": "MULTIFRONTAL_CHOLESKY/COLAMD",
-    }
-    return SolveResult(
-        poses=poses, status=status, iterations=int(opt.iterations()),
-        solver_time_s=solver_time, cost=cost, weights=None, message=msg,
-        log=_log(rec, graph.n_edges, robust is not None, lambda0), extra=extra)
+    return Run(result, opt, params, rec, lambda0, time.perf_counter() - rec.t0, error)
 
 
 # ----------------------------------------------------------------------------- GNC
