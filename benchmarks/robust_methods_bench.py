@@ -168,7 +168,7 @@ def _pcm_estimate(n_loops: int, dim: int) -> float:
     return 0.5 * n_loops * n_loops * PCM_PAIR_S[dim]
 
 
-def injected(timeout: float, datasets=INJECTED_DATASETS) -> list[str]:
+def injected(timeout: float, datasets=INJECTED_DATASETS, cases=INJECTED_CASES) -> list[str]:
     """Part 3's table rows (see the module doc)."""
     rows = ["| dataset | outliers | method | parameter | status | iterations | ATE (m) | "
             "precision | recall | solver time (s) | total (s) |",
@@ -176,7 +176,7 @@ def injected(timeout: float, datasets=INJECTED_DATASETS) -> list[str]:
     for ds in datasets:
         base = registry.load_dataset(ds)
         timed_out: set[tuple[str, str]] = set()
-        for model, ratio in INJECTED_CASES:
+        for model, ratio in cases:
             n_out = int(math.floor(ratio * base.n_loops / (1 - ratio) + 0.5))
             n_loops = base.n_loops + n_out
             case = f"{ratio:.0%} {model}"
@@ -291,6 +291,8 @@ def main():
                     help="per-run solver time limit of part 3 (s, default 120)")
     ap.add_argument("--datasets", default=",".join(INJECTED_DATASETS),
                     help="part 3's datasets (default %(default)s)")
+    ap.add_argument("--cases", default=",".join(f"{m}:{r}" for m, r in INJECTED_CASES),
+                    help="part 3's outlier cases, model:ratio (default %(default)s)")
     args = ap.parse_args()
     t_start, load0 = time.perf_counter(), os.getloadavg()[0]
     vdir = _vertigo_dir()
@@ -332,7 +334,8 @@ def main():
         out.append("")
     if "injected" in args.parts:
         t_part, load_part = time.perf_counter(), os.getloadavg()[0]
-        rows = injected(args.timeout, args.datasets.split(","))
+        cases = [(c.split(":")[0], float(c.split(":")[1])) for c in args.cases.split(",")]
+        rows = injected(args.timeout, args.datasets.split(","), cases)
         out += ["## Injected outliers: M3500, INTEL-sesync, sphere2500 (NumPy engine)", "",
                 f"rbench's injector, seed 0 (random; groups of 10); from the dataset's start; "
                 f"max 200 iterations, time limit {args.timeout:.0f} s per run; ATE (m) against "
