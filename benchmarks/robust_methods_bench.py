@@ -359,7 +359,6 @@ def main():
                 "with them minus time without, per callback, best of 3.", "", *rows, ""]
     out.insert(3, f"Whole run {time.perf_counter() - t_start:.0f} s; 1-minute load average "
                   f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.")
-    out.insert(4, "")
     Path(args.output).write_text("\n".join(out) + "\n")
 
 
