@@ -54,7 +54,7 @@ TOP_KEYS = {"name", "description", "datasets", "adapters", "seeds", "outliers", 
             "check"}        # a check config's [check] table: read by rbench.check only
 DATASET_KEYS = {"name", "labels", "reference", "allow_disconnected"}
 ON_UNSUPPORTED = ("error", "record", "skip")
-METHOD_PARAMS = ("alpha", "beta", "xi", "w")
+METHOD_PARAMS = ("alpha", "beta", "xi", "w", "alpha_min", "tau", "steps")
 MATCH_KEYS = {"dataset", "adapter", "method", "seed", "ratio", "count", "model",
               "threshold", "probability"}
 
