@@ -24,6 +24,7 @@ from typing import Any, Callable, Iterable
 from xml.etree import ElementTree as ET
 
 from .errors import ConfigError
+from .sweep.config import require_known
 
 EXIT_OK, EXIT_ERROR, EXIT_REGRESSION = 0, 1, 4
 """Exit statuses of ``rbench check``: no regression; a user error (bad config, missing
@@ -152,10 +153,7 @@ def _check_table(path: str, table: dict, sweep) -> CheckConfig:
 def _known(path: str, key: str, table, allowed: set) -> None:
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: {key} = {table!r}: a table")
-    bad = sorted(set(table) - allowed)
-    if bad:
-        raise ConfigError(f"{path}: {key}.{bad[0]} = {table[bad[0]]!r}: unknown key (known: "
-                          f"{', '.join(sorted(allowed))})")
+    require_known(path, key, table, allowed)
 
 
 def _require_available(path: str, cfg: CheckConfig) -> None:

@@ -106,6 +106,15 @@ def _err(path: str, key: str, value: Any, problem: str) -> ConfigError:
     return ConfigError(f"{path}: {key} = {value!r}: {problem}")
 
 
+def require_known(path: str, prefix: str, table: dict, allowed) -> None:
+    """ConfigError naming the first key of ``table`` (under ``prefix``) not in ``allowed``."""
+    bad = sorted(set(table) - set(allowed))
+    if bad:
+        key = f"{prefix}.{bad[0]}" if prefix else bad[0]
+        raise _err(path, key, table[bad[0]],
+                   f"unknown key (known: {', '.join(sorted(allowed))})")
+
+
 def _as_list(v) -> list:
     return list(v) if isinstance(v, list) else [v]
 
@@ -119,10 +128,7 @@ def _cross(table: dict[str, Any]) -> list[dict[str, Any]]:
 def expand(data: dict[str, Any], path: str = "<sweep>",
            on_unsupported: str | None = None) -> SweepSpec:
     """Validate a parsed sweep definition and expand it into run specs."""
-    unknown = sorted(set(data) - TOP_KEYS)
-    if unknown:
-        raise _err(path, unknown[0], data[unknown[0]], f"unknown key (known: "
-                   f"{', '.join(sorted(TOP_KEYS))})")
+    require_known(path, "", data, TOP_KEYS)
     name = data.get("name", Path(path).stem)
     policy = on_unsupported or data.get("on_unsupported", "error")
     if policy not in ON_UNSUPPORTED:
@@ -198,10 +204,7 @@ def _dataset(path: str, d) -> dict:
     entry = {"name": d} if isinstance(d, str) else d
     if not isinstance(entry, dict) or "name" not in entry:
         raise _err(path, "datasets", d, "a dataset name or a table with 'name'")
-    bad = sorted(set(entry) - DATASET_KEYS)
-    if bad:
-        raise _err(path, f"datasets.{bad[0]}", entry[bad[0]],
-                   f"unknown key (known: {', '.join(sorted(DATASET_KEYS))})")
+    require_known(path, "datasets", entry, DATASET_KEYS)
     name = entry["name"]
     base = Path(path).parent
     out = dict(entry)
@@ -238,10 +241,7 @@ def _outliers(path: str, table, seeds) -> list[OutlierSpec | None]:
     if "seed" in table:
         raise _err(path, "outliers.seed", table["seed"], "use the top-level 'seeds'")
     fields = {f.name for f in dataclasses.fields(OutlierSpec)} - {"seed"}
-    bad = sorted(set(table) - fields)
-    if bad:
-        raise _err(path, f"outliers.{bad[0]}", table[bad[0]],
-                   f"unknown key (known: {', '.join(sorted(fields))})")
+    require_known(path, "outliers", table, fields)
     out: list[OutlierSpec | None] = []
     for combo in _cross(table):
         clean = combo.get("ratio") == 0 or combo.get("count") == 0
@@ -262,10 +262,7 @@ def _methods(path: str, i: int, table) -> list[tuple[str, MethodSpec]]:
         raise _err(path, f"methods[{i}]", table, "a table with 'name'")
     fields = {f.name for f in dataclasses.fields(MethodSpec)} - {"kernel", "strategy", "params"}
     allowed = fields | set(METHOD_PARAMS) | {"name"}
-    bad = sorted(set(table) - allowed)
-    if bad:
-        raise _err(path, f"methods[{i}].{bad[0]}", table[bad[0]],
-                   f"unknown key (known: {', '.join(sorted(allowed))})")
+    require_known(path, f"methods[{i}]", table, allowed)
     out = []
     for combo in _cross({k: v for k, v in table.items()}):
         name = combo.pop("name")
@@ -283,10 +280,7 @@ def _options(path: str, table) -> SolveOptions:
     fields = {f.name for f in dataclasses.fields(SolveOptions)}
     if not isinstance(table, dict):
         raise _err(path, "options", table, "a table of SolveOptions fields")
-    bad = sorted(set(table) - fields)
-    if bad:
-        raise _err(path, f"options.{bad[0]}", table[bad[0]],
-                   f"unknown key (known: {', '.join(sorted(fields))})")
+    require_known(path, "options", table, fields)
     try:
         return SolveOptions(**table)
     except (RbenchError, TypeError) as exc:
@@ -296,10 +290,7 @@ def _options(path: str, table) -> SolveOptions:
 def _match(path: str, key: str, rule) -> dict:
     if not isinstance(rule, dict) or not rule:
         raise _err(path, key, rule, "a non-empty table of axis values")
-    bad = sorted(set(rule) - MATCH_KEYS)
-    if bad:
-        raise _err(path, f"{key}.{bad[0]}", rule[bad[0]],
-                   f"unknown key (known: {', '.join(sorted(MATCH_KEYS))})")
+    require_known(path, key, rule, MATCH_KEYS)
     return rule
 
 
