@@ -78,7 +78,6 @@ import functools
 import math
 import multiprocessing
 import re
-import time
 import traceback
 
 import numpy as np
@@ -309,16 +308,14 @@ class AdapterContract:
         if ready.supports(m) is not True:
             pytest.skip(f"{ready.name} does not run {name}")
         g = timeout_graph(m.strategy)
-        t0 = time.perf_counter()
         full = ready.solve(g, m, TIGHT)
-        t_full = time.perf_counter() - t0
         assert full.status is not Status.TIMEOUT, full.message
-        t0 = time.perf_counter()
         r = ready.solve(g, m, dataclasses.replace(TIGHT, timeout_s=1e-3))
-        t_short = time.perf_counter() - t0
         self.check_result(g, r)
         assert r.status is Status.TIMEOUT, (r.status, r.message)
-        assert t_short < 0.5 * t_full, (t_short, t_full)
+        # Stopped early, judged by work done rather than wall time: a subprocess back-end's
+        # fixed start-up cost (and a loaded machine) can dominate either wall time.
+        assert r.iterations <= full.iterations // 2, (r.iterations, full.iterations)
 
     def test_failure(self, ready):
         g = absurd_graph()
