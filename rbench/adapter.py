@@ -48,8 +48,11 @@ class SolveOptions:
         Stop when the step's infinity norm (tangent units: m, rad) is below this.
     timeout_s : float or None
         Wall-time limit of the solve, seconds; exceeded -> ``Status.TIMEOUT``.
-    initial : {"file", "ground-truth"}
-        Start from the graph's poses (default) or its ground truth.
+    initial : str
+        The initial guess, an :class:`rbench.initial_guess.InitSpec` text (``file``, the
+        default: the graph's poses; ``odometry``, ``chordal``, ``ground-truth``, ...),
+        stored in canonical form.  ``rbench.api`` computes it once per run and hands
+        the adapter a graph whose poses are the guess.
     residual : {"log", "g2o"}
         Residual convention: rbench's ``Log(Z^-1 Xi^-1 Xj)`` or g2o's (plain SE(2)
         coordinates; SE(3) translation + quaternion vector part).
@@ -67,7 +70,10 @@ class SolveOptions:
     linear_solver: str = "auto"
 
     def __post_init__(self):
-        choices = {"algorithm": ("lm", "gn"), "initial": ("file", "ground-truth"),
+        from .initial_guess import InitSpec
+
+        object.__setattr__(self, "initial", InitSpec.parse(self.initial).label)
+        choices = {"algorithm": ("lm", "gn"),
                    "residual": ("log", "g2o"), "linear_solver": ("auto", "cholmod", "scipy")}
         for field, allowed in choices.items():
             if getattr(self, field) not in allowed:
@@ -132,13 +138,14 @@ class Adapter(Protocol):
 
 
 def start_poses(graph: PoseGraph, options: SolveOptions) -> np.ndarray:
-    """The poses a solve starts from, per ``options.initial``: the graph's own, or its
-    ground truth (a clear error when it has none)."""
-    if options.initial == "ground-truth":
-        if graph.ground_truth is None:
-            raise ConfigError(f"{graph.name or 'graph'} has no ground truth to start from")
-        return np.asarray(graph.ground_truth, dtype=float)
-    return np.asarray(graph.poses, dtype=float)
+    """The poses a solve starts from, per ``options.initial``
+    (:func:`rbench.initial_guess.initial_poses`; ``file``: the graph's own).  Runs through
+    :mod:`rbench.api` arrive with the guess already in ``graph.poses`` and ``file``."""
+    if options.initial == "file":
+        return np.asarray(graph.poses, dtype=float)
+    from .initial_guess import initial_poses
+
+    return initial_poses(graph, options.initial).poses
 
 
 class AdapterUnavailable(RbenchError):

@@ -126,13 +126,15 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     """Solve a built instance and measure it (:func:`run` after validation)."""
     t0 = time.perf_counter() if t0 is None else t0
     started = started or _now()
-    graph = inst.graph
     base = _base_fields(spec, inst, ref, started)
+    graph, init_fields = start(inst, spec.options.initial, ref.poses)
+    base.update(init_fields)
     try:
         solved, pre = _prefilter(graph, spec.method)
         if pre is not None:
             base.update(prefilter_time_s=pre.time_s, prefilter_rejected=pre.rejected)
-        result = adapter.solve(solved, spec.method.inner, spec.options)
+        result = adapter.solve(solved, spec.method.inner,
+                               dataclasses.replace(spec.options, initial="file"))
         if pre is not None:
             result = _full_weights(result, pre)
     except RbenchError:
@@ -150,6 +152,40 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
                        if isinstance(v, (int, float, str, bool, type(None)))}
     fields["total_time_s"] = time.perf_counter() - t0
     return RunOutcome(RunRecord(**fields), graph, result, ref.poses)
+
+
+def start(inst: instance_mod.Instance, init: str, ref_poses) -> tuple[Any, dict[str, Any]]:
+    """The instance's graph with its poses set to the initial guess ``init``
+    (:mod:`rbench.initial_guess`, computed once for every adapter), and the record fields
+    that describe the start: the strategy's time, the initial ATE against the run's
+    reference (None without one) and the fractions of true loop closures and injected
+    outliers outside the χ²(0.99) gate there (None without labels)."""
+    from .initial_guess import gate_fractions, initial_poses
+
+    got = initial_poses(inst.graph, init, inst.labelled)
+    graph = inst.graph if got.spec.strategy == "file" else inst.graph.replace(poses=got.poses)
+    gates = gate_fractions(graph, got.poses, inst.labelled)
+    fields = {"init_time_s": got.time_s,
+              "init_true_loops_over_gate": gates["true_loops_over_gate"],
+              "init_outliers_over_gate": gates["outliers_over_gate"]}
+    if ref_poses is not None:
+        e = metrics.ate(graph.dim, got.poses, ref_poses)
+        fields.update(initial_ate_trans_m=e.trans_rmse_m, initial_ate_rot_deg=e.rot_rmse_deg)
+    return graph, fields
+
+
+def difficulty(dataset: str, init: str = "file", outliers: OutlierSpec | None = None,
+               reference: str = "auto", read: dict | None = None) -> dict[str, Any]:
+    """How hard ``dataset`` (+ ``outliers``) is from the initial guess ``init``: the
+    :func:`start` fields (initial ATE, gate fractions, the guess's time) plus ``init``
+    (canonical label) and the reference kind the ATE used (``rbench datasets info``)."""
+    from .initial_guess import InitSpec
+
+    inst = instance_mod.build(dataset, outliers, None, True, read)
+    ref = reference_mod.resolve(reference, inst.graph, inst.clean, inst.source_dataset)
+    label = InitSpec.parse(init).label
+    _, fields = start(inst, label, ref.poses)
+    return {"init": label, "reference": ref.quality.kind, "gate_prob": 0.99, **fields}
 
 
 def _prefilter(graph, method: MethodSpec):

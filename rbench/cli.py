@@ -48,6 +48,12 @@ class _Group(click.Group):
             sys.exit(1)
 
 
+INIT_HELP = ("Initial guess, the same for every adapter: file (the dataset's vertices), "
+             "odometry, spanning-tree[?edges=odometry], chordal, robust-chordal, lago (2D), "
+             "ground-truth, ground-truth+noise?rot_deg=D&trans_m=M&seed=S; add "
+             "?outliers=exclude to keep the labelled outliers out of it (README 'Initial "
+             "guess').")
+
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rbench")
 def main():
@@ -98,15 +104,24 @@ def datasets_list(as_json):
 @datasets.command("info")
 @click.argument("dataset")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
+@click.option("--init", "init", default="file", show_default=True, help=INIT_HELP)
+@click.option("--outliers", "ratio", type=float, default=None,
+              help="Difficulty with this ratio of random outliers injected (seed --seed).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Outlier seed.")
 @_read_options
-def datasets_info(dataset, as_json, **read):
+def datasets_info(dataset, as_json, init, ratio, seed, **read):
     """Load DATASET (a registry name, synthetic:GEN?k=v&..., or a file path) and print
-    its counts, format, reader decisions and provenance."""
-    from . import registry
+    its counts, format, reader decisions, provenance and difficulty from --init: the
+    initial ATE and the fractions of true loop closures (and injected outliers) outside
+    the chi2(0.99) gate there."""
+    from . import api, registry
+    from .outliers import OutlierSpec
 
     g = registry.load_dataset(dataset, **_read_kw(**read))
     info = g.summary()
     info["meta"] = g.meta
+    outl = None if ratio is None else OutlierSpec(ratio=ratio, seed=seed)
+    info["difficulty"] = api.difficulty(dataset, init, outl, read=_read_kw(**read))
     try:
         e = registry.get_entry(dataset)
         info.update(origin=e.origin, notes=e.notes)
@@ -129,6 +144,13 @@ def datasets_info(dataset, as_json, **read):
     for k in ("origin", "notes"):
         if info.get(k):
             click.echo(f"{k:14s} {info[k]}")
+    d = info["difficulty"]
+    ate = "-" if d.get("initial_ate_trans_m") is None else \
+        f"{d['initial_ate_trans_m']:.4g} m (vs {d['reference']})"
+    click.echo(f"{'start':14s} {d['init']} ({d['init_time_s']:.3f} s): ATE {ate}")
+    click.echo(f"{'over gate':14s} {_percent(d['init_true_loops_over_gate'])} of true loop "
+               f"closures, {_percent(d['init_outliers_over_gate'])} of outliers "
+               f"(r^T Omega r > chi2({d['gate_prob']}, dof))")
 
 
 @datasets.command("fetch")
@@ -299,8 +321,8 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--max-iterations", type=int, default=100, show_default=True)
 @click.option("--timeout", "timeout_s", type=float, default=None,
               help="Solver time limit in seconds, > 0 (default: none).")
-@click.option("--initial", type=click.Choice(["file", "ground-truth"]), default="file",
-              show_default=True, help="Initial guess: the file's poses or the ground truth.")
+@click.option("--init", "--initial", "initial", default="file", show_default=True,
+              help=INIT_HELP)
 @click.option("--outliers", "ratio", type=float, default=None, help="Outlier ratio R.")
 @click.option("--count", type=int, default=None, help="Absolute number of outliers.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Outlier seed.")
@@ -359,6 +381,10 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
         sys.exit(EXIT_BACKEND)
 
 
+def _percent(v) -> str:
+    return "-" if v is None else f"{100 * v:.1f} %"
+
+
 def _print_record(rec) -> None:
     def f(v, fmt="{:.4g}"):
         return "-" if v is None else fmt.format(v)
@@ -369,6 +395,10 @@ def _print_record(rec) -> None:
     click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
                f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
                f" s)  cost {f(rec.cost)}")
+    click.echo(f"start {rec.initial_guess} ({f(rec.init_time_s, '{:.3f}')} s): ATE "
+               f"{f(rec.initial_ate_trans_m)} m; outside the chi2(0.99) gate: "
+               f"{_percent(rec.init_true_loops_over_gate)} of true loop closures, "
+               f"{_percent(rec.init_outliers_over_gate)} of outliers")
     if rec.prefilter_time_s is not None:
         click.echo(f"pre-filter: {rec.prefilter_rejected} loop closures rejected in "
                    f"{rec.prefilter_time_s:.3f} s")

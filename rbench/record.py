@@ -67,6 +67,12 @@ class ReferenceQuality:
     note: str = ""
 
 
+#: the record fields that are wall-clock measurements (they differ between repeats of the
+#: same run; everything else is a function of the spec and the library versions)
+TIMING_FIELDS = ("solver_time_s", "total_time_s", "prefilter_time_s", "init_time_s",
+                 "started_at_utc")
+
+
 @dataclasses.dataclass(frozen=True)
 class RunRecord:
     """One finished (or failed) run.  See the module doc for the rules; README "Run
@@ -87,7 +93,7 @@ class RunRecord:
     loop_closures: int               # loop-closure edges in the solved graph (outliers incl.)
     outliers: int | None             # labelled outliers; None without labels
     labels: str                      # injected | file-markers | sidecar | user-file | dataset | none
-    initial_guess: str               # file | ground-truth
+    initial_guess: str               # rbench.initial_guess.InitSpec label: file, odometry, ...
     # what ran
     method: str
     adapter: str
@@ -99,6 +105,12 @@ class RunRecord:
     cost: float | None = None
     prefilter_time_s: float | None = None   # a pcm+ method's PCM (in total, not solver)
     prefilter_rejected: int | None = None   # loop closures PCM dropped; None: no pre-filter
+    # the start (rbench.initial_guess): the same poses for every adapter of the run
+    init_time_s: float | None = None        # the initial guess's own time (in total)
+    initial_ate_trans_m: float | None = None  # the initial guess against the reference
+    initial_ate_rot_deg: float | None = None
+    init_true_loops_over_gate: float | None = None  # r^T Omega r > chi2(0.99, dof) there
+    init_outliers_over_gate: float | None = None    # None: no labels (or no outliers)
     # reference and accuracy
     reference: str = "none"
     reference_source: str | None = None

@@ -125,7 +125,13 @@ def migrate_to_2(conn: sqlite3.Connection) -> None:
     _add_record_columns(conn)
 
 
-MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1, migrate_to_2]
+def migrate_to_3(conn: sqlite3.Connection) -> None:
+    """The start's fields: ``init_time_s``, ``initial_ate_*``, ``init_*_over_gate``."""
+    _add_record_columns(conn)
+
+
+MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1, migrate_to_2,
+                                                          migrate_to_3]
 """``MIGRATIONS[i]`` takes a database from ``user_version`` i to i+1."""
 
 

@@ -81,7 +81,7 @@ def test_same_record_from_api_and_cli(rec):
                                     "--max-iterations", "50", "--json"])
     assert out.exit_code == 0, out.output
     cli = json.loads(out.output)
-    volatile = {"solver_time_s", "total_time_s", "started_at_utc", "extra"}
+    volatile = {*record.TIMING_FIELDS, "extra"}
     for k, v in rec.to_dict().items():
         if k not in volatile:
             assert cli[k] == v, k

@@ -64,7 +64,7 @@ def st(tmp_path):
 def test_open_creates_wal_database_at_the_current_version(tmp_path):
     path = tmp_path / "a" / "b" / "rbench.sqlite"
     with Store(path) as s:
-        assert path.is_file() and s.user_version == store.schema_version() == 2
+        assert path.is_file() and s.user_version == store.schema_version() == 3
         assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert s._conn.execute("PRAGMA busy_timeout").fetchone()[0] >= 5000
         cols = store._table_columns(s._conn, "runs")
@@ -259,6 +259,24 @@ def test_migration_adds_missing_columns_from_record_json(tmp_path, rec, monkeypa
         assert s.records(status="timeout") == [recs[3]]
     with Store(path) as s:                     # migrated once
         assert s.user_version == n + 1
+
+
+def test_a_schema_2_store_gains_the_start_columns(tmp_path, rec):
+    """rbench before --init (schema 2) had no init_* / initial_ate_* columns: opening its
+    store adds them, filled from each record's JSON (null where the record lacks them)."""
+    path = tmp_path / "rbench.sqlite"
+    cols = ("init_time_s", "initial_ate_trans_m", "initial_ate_rot_deg",
+            "init_true_loops_over_gate", "init_outliers_over_gate")
+    keys = _older_store(path, rec, drop=cols)
+    with sqlite3.connect(path) as c:
+        c.execute("PRAGMA user_version = 2")
+    with Store(path) as s:
+        assert s.user_version == 3 and set(cols) <= set(store._table_columns(s._conn, "runs"))
+        assert [s.get(k) for k in keys] == odd_records(rec)
+        got = s._conn.execute(f"SELECT {', '.join(cols)} FROM runs WHERE key = ?",
+                              (keys[0],)).fetchone()
+        want = odd_records(rec)[0]
+        assert list(got) == [getattr(want, c) for c in cols]
 
 
 def test_migrations_run_from_version_0_and_roll_back_on_failure(tmp_path, monkeypatch):

@@ -25,7 +25,7 @@ from . import stats
 
 OK_STATUSES = ("converged", "max-iterations")
 UNSUPPORTED = "unsupported"
-FILTER_KEYS = ("dataset", "method", "adapter", "status", "ratio", "seed", "model")
+FILTER_KEYS = ("dataset", "method", "adapter", "status", "ratio", "seed", "model", "init")
 UNSOUND_MARK = "†"
 UNSOUND_NOTE = (f"{UNSOUND_MARK} at least one run of the row has a reference flagged unsound "
                 "(reference_ok = false): its ATE may be measured against a wrong trajectory.")
@@ -59,10 +59,12 @@ def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
 
 
 def method_names(recs: Sequence) -> list[str]:
-    """Each record's method label, with the method parameters that differ between runs
-    of the same label appended (``huber(threshold=1.345)``), so that variants of a
-    sweep's method list are separate rows, never pooled."""
-    specs = [_flat((r.spec or {}).get("method") or {}) for r in recs]
+    """Each record's method label, with the method parameters (and the initial guess)
+    that differ between runs of the same label appended (``huber(threshold=1.345)``,
+    ``gnc-tls(init=chordal)``), so that variants of a sweep's method list, and runs from
+    different starts, are separate rows, never pooled."""
+    specs = [{**_flat((r.spec or {}).get("method") or {}), "init": r.initial_guess}
+             for r in recs]
     varying: dict[str, list[str]] = {}
     for label in {r.method for r in recs}:
         mine = [s for r, s in zip(recs, specs) if r.method == label]
@@ -85,15 +87,15 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
         rows.append({
             "key": key, "dataset": rec.dataset, "method": method, "adapter": rec.adapter,
             "ratio": _ratio(rec), "seed": _outlier_field(rec, "seed"),
-            "model": _outlier_field(rec, "model") or "clean",
+            "model": _outlier_field(rec, "model") or "clean", "init": rec.initial_guess,
             "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
             "reference": rec.reference, "reference_ok": rec.reference_ok,
             "precision": rec.precision, "recall": rec.recall, "f1": rec.f1,
             "solver_time_s": rec.solver_time_s, "iterations": rec.iterations,
             "dim": rec.dim,
         })
-    cols = ["key", "dataset", "method", "adapter", "ratio", "seed", "model", "status", "ok",
-            "ate_m", "reference", "reference_ok", "precision", "recall", "f1",
+    cols = ["key", "dataset", "method", "adapter", "ratio", "seed", "model", "init", "status",
+            "ok", "ate_m", "reference", "reference_ok", "precision", "recall", "f1",
             "solver_time_s", "iterations", "dim"]
     return pd.DataFrame(rows, columns=cols, dtype=object)
 

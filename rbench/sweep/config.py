@@ -18,6 +18,8 @@ Format (README "Sweeps" has the full key list)::
     name = "huber"                     # MethodSpec fields (threshold, probability,
     threshold = [1.0, 1.345]           # robustify, gnc_schedule, ...) and alpha / beta
 
+    init = ["odometry", "chordal"]     # initial guesses (rbench.initial_guess); default file
+
     [options]                          # rbench.adapter.SolveOptions fields
     max_iterations = 100
 
@@ -50,13 +52,13 @@ from ..outliers import OutlierSpec
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 TOP_KEYS = {"name", "description", "datasets", "adapters", "seeds", "outliers", "methods",
-            "options", "exclude", "include", "on_unsupported",
+            "init", "options", "exclude", "include", "on_unsupported",
             "check"}        # a check config's [check] table: read by rbench.check only
 DATASET_KEYS = {"name", "labels", "reference", "allow_disconnected"}
 ON_UNSUPPORTED = ("error", "record", "skip")
 METHOD_PARAMS = ("alpha", "beta", "xi", "w", "alpha_min", "tau", "steps")
 MATCH_KEYS = {"dataset", "adapter", "method", "seed", "ratio", "count", "model",
-              "threshold", "probability"}
+              "threshold", "probability", "init"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,6 +147,7 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
     methods = [m for i, t in enumerate(_required(path, data, "methods"))
                for m in _methods(path, i, t)]
     options = _options(path, data.get("options", {}))
+    inits = _inits(path, data, options)
     excludes = [_match(path, f"exclude[{i}]", e) for i, e in enumerate(data.get("exclude", []))]
 
     found = discover()
@@ -158,7 +161,8 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
                 "ratio": None if outl is None else outl.ratio,
                 "count": None if outl is None else outl.count,
                 "model": None if outl is None else outl.model,
-                "threshold": method.threshold, "probability": method.probability}
+                "threshold": method.threshold, "probability": method.probability,
+                "init": opts.initial}
         if any(_matches(e, axes) for e in excludes):
             return
         spec = RunSpec(dataset=ds["name"], outliers=outl, method=method, adapter=adapter,
@@ -179,12 +183,13 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
         elif policy == "record":
             unsupported.append((spec, str(ok)))
 
-    for ds, outl, (mname, method), adapter in itertools.product(datasets, outliers, methods,
-                                                                 adapters):
-        add(ds, outl, mname, method, adapter, options)
+    for ds, outl, init, (mname, method), adapter in itertools.product(
+            datasets, outliers, inits, methods, adapters):
+        add(ds, outl, mname, method, adapter, dataclasses.replace(options, initial=init))
     for i, inc in enumerate(data.get("include", [])):
-        ds, outl, mname, method, adapter = _include(path, i, inc, seeds, data)
-        add(ds, outl, mname, method, adapter, options)
+        ds, outl, mname, method, adapter, init = _include(path, i, inc, seeds, data)
+        add(ds, outl, mname, method, adapter,
+            dataclasses.replace(options, initial=init or inits[0]))
     if not runs and not unsupported:
         raise ConfigError(f"{path}: the sweep expands to no runs")
     return SweepSpec(name, path, data.get("description", ""), tuple(runs), tuple(unsupported),
@@ -287,10 +292,33 @@ def _options(path: str, table) -> SolveOptions:
         raise _err(path, "options", table, str(exc)) from None
 
 
+def _inits(path: str, data, options: SolveOptions) -> list[str]:
+    """The initial-guess axis (top-level ``init``, canonical labels); one value,
+    ``[options] initial`` (default ``file``), without it."""
+    if "init" not in data:
+        return [options.initial]
+    if "initial" in data.get("options", {}):
+        raise _err(path, "options.initial", data["options"]["initial"],
+                   "give the initial guess once, as the top-level 'init'")
+    return [_init_label(path, "init", v) for v in _required(path, data, "init")]
+
+
+def _init_label(path: str, key: str, value) -> str:
+    from ..initial_guess import InitSpec
+
+    try:
+        return InitSpec.parse(value).label
+    except RbenchError as exc:
+        raise _err(path, key, value, str(exc)) from None
+
+
 def _match(path: str, key: str, rule) -> dict:
     if not isinstance(rule, dict) or not rule:
         raise _err(path, key, rule, "a non-empty table of axis values")
     require_known(path, key, rule, MATCH_KEYS)
+    if "init" in rule:
+        rule = dict(rule, init=[_init_label(path, f"{key}.init", v)
+                                for v in _as_list(rule["init"])])
     return rule
 
 
@@ -302,7 +330,8 @@ def _include(path, i, inc, seeds, data):
     key = f"include[{i}]"
     if not isinstance(inc, dict) or not {"dataset", "method"} <= set(inc):
         raise _err(path, key, inc, "a table with at least 'dataset' and 'method'")
-    rest = {k: v for k, v in inc.items() if k not in ("dataset", "method", "adapter", "seed")}
+    rest = {k: v for k, v in inc.items()
+            if k not in ("dataset", "method", "adapter", "seed", "init")}
     outl_keys = {f.name for f in dataclasses.fields(OutlierSpec)} - {"seed"}
     outl_table = {k: v for k, v in rest.items() if k in outl_keys}
     meth = {k: v for k, v in rest.items() if k not in outl_keys}
@@ -312,4 +341,5 @@ def _include(path, i, inc, seeds, data):
     if len(methods) != 1:
         raise _err(path, key, inc, "an include names one run (no lists)")
     adapter = _adapters(path, [inc.get("adapter", "numpy")])[0]
-    return ds, outl, methods[0][0], methods[0][1], adapter
+    init = _init_label(path, f"{key}.init", inc["init"]) if "init" in inc else None
+    return ds, outl, methods[0][0], methods[0][1], adapter, init

@@ -1,0 +1,163 @@
+"""The initial guess as a run axis: computed once by rbench.api and handed to the
+adapter, recorded (strategy, time, initial ATE, gate fractions) through every door (API,
+CLI, sweep config, report), and shown by ``rbench datasets info``."""
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from rbench import api, sweep
+from rbench.adapter import Availability, SolveOptions, SolveResult, Status
+from rbench.cli import main
+from rbench.errors import ConfigError
+from rbench.initial_guess import InitSpec, initial_poses
+from rbench.methods import MethodSpec
+from rbench.outliers import OutlierSpec
+from rbench.report import tables
+
+DATASET = "synthetic:manhattan2d?n=150&seed=2"
+SPEC = api.RunSpec(dataset=DATASET, outliers=OutlierSpec(ratio=0.3, seed=5),
+                   method=MethodSpec.parse("cauchy"), options=SolveOptions(max_iterations=50))
+
+
+class Probe:
+    """An adapter that returns the poses and options it was handed (0 iterations)."""
+
+    name = "probe"
+
+    def available(self):
+        return Availability(True)
+
+    def supports(self, method):
+        return True
+
+    def solve(self, graph, method, options):
+        self.got = (np.array(graph.poses), options)
+        return SolveResult(np.array(graph.poses), Status.CONVERGED, 0, 0.0, 0.0)
+
+
+def _execute(spec):
+    inst = api.build_instance(spec)
+    from rbench import reference
+
+    ref = reference.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
+    probe = Probe()
+    return inst, probe, api.execute(spec, probe, inst, ref).record
+
+
+@pytest.mark.parametrize("init", ["file", "odometry", "spanning-tree",
+                                  "ground-truth+noise?rot_deg=1&trans_m=0.05&seed=2"])
+def test_the_adapter_starts_from_the_guess_and_the_record_says_so(init):
+    spec = dataclasses.replace(SPEC, options=dataclasses.replace(SPEC.options, initial=init))
+    inst, probe, rec = _execute(spec)
+    want = initial_poses(inst.graph, init, True).poses
+    poses, options = probe.got
+    np.testing.assert_array_equal(poses, want)
+    assert options.initial == "file"              # the adapter must not start again
+    assert rec.initial_guess == InitSpec.parse(init).label
+    assert rec.init_time_s >= 0 and rec.initial_ate_trans_m >= 0
+    # the probe returns the start: the initial ATE is the run's ATE
+    assert rec.initial_ate_trans_m == pytest.approx(rec.ate_trans_m, rel=1e-12)
+    assert 0 <= rec.init_true_loops_over_gate <= 1 and 0 <= rec.init_outliers_over_gate <= 1
+
+
+def test_the_guess_changes_the_result_and_is_part_of_the_identity():
+    # (the generator's own vertices are chained odometry: a spanning tree over all edges
+    # differs from them)
+    tree = dataclasses.replace(SPEC, options=dataclasses.replace(SPEC.options,
+                                                                 initial="spanning-tree"))
+    a, b = api.run(SPEC).record, api.run(tree).record
+    assert a.spec_hash != b.spec_hash
+    assert (a.initial_guess, b.initial_guess) == ("file", "spanning-tree")
+    assert a.initial_ate_trans_m != b.initial_ate_trans_m
+    assert a.spec_hash == api.run(SPEC).record.spec_hash
+
+
+def test_unlabelled_runs_have_null_gate_fractions(tmp_path):
+    from rbench import io, registry
+
+    path = tmp_path / "g.g2o"
+    io.write(registry.load_dataset(DATASET), path)
+    rec = api.run(api.RunSpec(dataset=str(path), reference="none",
+                              options=SolveOptions(initial="odometry"))).record
+    assert rec.initial_guess == "odometry" and rec.init_time_s >= 0
+    assert rec.init_true_loops_over_gate is None and rec.init_outliers_over_gate is None
+    assert rec.initial_ate_trans_m is None                 # no reference: null, not 0
+
+
+def test_bad_guesses_are_config_errors():
+    with pytest.raises(ConfigError, match="unknown initial guess 'nope'"):
+        SolveOptions(initial="nope")
+    with pytest.raises(ConfigError, match="unknown parameter 'edges'"):
+        SolveOptions(initial="odometry?edges=all")
+    with pytest.raises(ConfigError, match="no outlier labels"):
+        from rbench import registry
+
+        initial_poses(registry.load_dataset(DATASET), "odometry?outliers=exclude", False)
+
+
+def test_cli_init_and_its_old_name():
+    r = CliRunner().invoke(main, ["run", "--dataset", DATASET, "--outliers", "0.3", "--seed",
+                                  "5", "--init", "spanning-tree?edges=odometry", "--json"])
+    assert r.exit_code == 0, r.output
+    rec = json.loads(r.output)
+    assert rec["initial_guess"] == "spanning-tree?edges=odometry"
+    r = CliRunner().invoke(main, ["run", "--dataset", DATASET, "--initial", "ground-truth"])
+    assert r.exit_code == 0 and "start ground-truth" in r.output, r.output
+    r = CliRunner().invoke(main, ["run", "--dataset", DATASET, "--init", "chordl"])
+    assert r.exit_code == 1 and "unknown initial guess 'chordl'" in r.output
+
+
+def test_datasets_info_reports_the_difficulty():
+    r = CliRunner().invoke(main, ["datasets", "info", DATASET, "--init", "odometry",
+                                  "--outliers", "0.3", "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)["difficulty"]
+    want = api.difficulty(DATASET, "odometry", OutlierSpec(ratio=0.3, seed=0))
+    assert d["init"] == "odometry" and d["reference"] == "ground-truth"
+    for k in ("initial_ate_trans_m", "init_true_loops_over_gate", "init_outliers_over_gate"):
+        assert d[k] == want[k], k
+    text = CliRunner().invoke(main, ["datasets", "info", DATASET]).output
+    assert "start          file" in text and "of true loop closures" in text
+
+
+SWEEP = '''
+datasets = ["synthetic:manhattan2d?n=100&seed=1"]
+init = ["file", "odometry", "spanning-tree?edges=odometry"]
+[outliers]
+ratio = [0.2]
+[[methods]]
+name = "cauchy"
+[[exclude]]
+init = "spanning-tree?edges=odometry"
+method = "cauchy"
+[[include]]
+dataset = "synthetic:manhattan2d?n=100&seed=1"
+method = "huber"
+init = "ground-truth"
+'''
+
+
+def test_sweep_axis_exclude_and_include(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP)
+    s = sweep.load(str(p))
+    got = sorted((r.method.label, r.options.initial) for r in s.runs)
+    assert got == [("cauchy", "file"), ("cauchy", "odometry"), ("huber", "ground-truth")]
+    p.write_text(SWEEP.replace('"odometry"', '"odometri"'))
+    with pytest.raises(ConfigError, match="init = 'odometri'"):
+        sweep.load(str(p))
+    p.write_text(SWEEP + '[options]\ninitial = "file"\n')
+    with pytest.raises(ConfigError, match="options.initial"):
+        sweep.load(str(p))
+
+
+def test_report_keeps_runs_from_different_starts_apart():
+    recs = [api.run(dataclasses.replace(SPEC, options=dataclasses.replace(
+        SPEC.options, initial=i))).record for i in ("file", "odometry")]
+    assert tables.method_names(recs) == ["cauchy(init=file)", "cauchy(init=odometry)"]
+    assert tables.method_names(recs[:1]) == ["cauchy"]
+    frame = tables.runs_frame([(str(k), r) for k, r in enumerate(recs)])
+    assert list(frame["init"]) == ["file", "odometry"]
