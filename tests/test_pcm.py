@@ -429,7 +429,7 @@ def test_store_migrates_an_old_schema(tmp_path):
         c.execute("UPDATE runs SET record_json = ?", (store.canonical_json(old),))
         c.execute("PRAGMA user_version = 1")
     with store.Store(path) as s:
-        assert s.user_version == 2 == store.schema_version()
+        assert s.user_version == store.schema_version() >= 2
         got = s.get(key)
         assert got.prefilter_time_s is None and got.prefilter_rejected is None
         assert got.ate_trans_m == rec.ate_trans_m
