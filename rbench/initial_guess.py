@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from . import lie
+from . import chordal, lie
 from .errors import ConfigError
 from .initialization import DisconnectedGraph, chain_poses
 from .model import EdgeKind, PoseGraph
@@ -55,7 +55,9 @@ from .model import EdgeKind, PoseGraph
 STRATEGIES = ("file", "odometry", "spanning-tree", "chordal", "robust-chordal", "lago",
               "ground-truth", "ground-truth+noise")
 #: the keys each strategy takes, beyond ``outliers`` (which all graph-based ones take)
-_KEYS = {"spanning-tree": ("edges",), "ground-truth+noise": ("rot_deg", "trans_m", "seed")}
+_KEYS = {"spanning-tree": ("edges",), "robust-chordal": ("prob", "step"),
+         "ground-truth+noise": ("rot_deg", "trans_m", "seed")}
+_FLOAT_KEYS = ("rot_deg", "trans_m", "prob", "step")
 _USES_EDGES = ("odometry", "spanning-tree", "chordal", "robust-chordal", "lago")
 
 
@@ -69,6 +71,8 @@ class InitSpec:
     rot_deg: float = 0.0        # ground-truth+noise: rotation noise std, degrees
     trans_m: float = 0.0        # ground-truth+noise: translation noise std, metres
     seed: int = 0               # ground-truth+noise
+    prob: float = 0.99          # robust-chordal: chi-square probability of the TLS gates
+    step: float = 1.4           # robust-chordal: GNC's factor on mu per outer iteration
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -80,6 +84,10 @@ class InitSpec:
             raise ConfigError(f"init edges={self.edges!r}: use all or odometry")
         if self.rot_deg < 0 or self.trans_m < 0:
             raise ConfigError("init noise standard deviations must be >= 0")
+        if not 0.0 < self.prob < 1.0:
+            raise ConfigError(f"init prob={self.prob:g}: a probability in (0, 1)")
+        if not self.step > 1.0:
+            raise ConfigError(f"init step={self.step:g}: GNC's step must be > 1")
 
     @classmethod
     def parse(cls, text: "str | InitSpec | None") -> "InitSpec":
@@ -98,7 +106,7 @@ class InitSpec:
                                      else f" ({name} takes none)"))
             try:
                 kw[key] = (int(value) if key == "seed"
-                           else float(value) if key in ("rot_deg", "trans_m") else value)
+                           else float(value) if key in _FLOAT_KEYS else value)
             except ValueError:
                 raise ConfigError(f"initial guess {text!r}: {key}={value!r} is not a "
                                   "number") from None
@@ -169,6 +177,24 @@ def _ground_truth(graph: PoseGraph, spec: InitSpec) -> np.ndarray:
     return lie.compose(graph.dim, gt, lie.exp(graph.dim, xi))
 
 
+def _lago(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
+    """GTSAM's LAGO (``gtsam.lago.initialize(graph, useOdometricPath=True)``) on the
+    edges ``use``, through the GTSAM adapter's graph builder (its prior gauge holds pose
+    0 at its value)."""
+    if graph.dim != 2:
+        raise ConfigError("init lago is 2D; use chordal")
+    try:
+        import gtsam
+        from adapters.gtsam_backend.graph import build, poses_from_values
+    except ImportError as exc:
+        raise ConfigError(f"init lago needs GTSAM ({exc})") from None
+    from .pcm import drop_rejected
+
+    chordal.check_connected(graph, use, "lago")
+    fg, _, _ = build(drop_rejected(graph, use))
+    return poses_from_values(gtsam.lago.initialize(fg, True), 2, graph.n_poses)
+
+
 def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
                   labelled: bool = False) -> InitResult:
     """The poses a run starts from under ``spec`` (module docstring), timed.
@@ -188,8 +214,14 @@ def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
     elif s == "spanning-tree":
         poses = _tree_init(graph, _edges_for(graph, spec, labelled),
                            odometry_only=spec.edges == "odometry", prefer_odometry=False)
+    elif s == "chordal":
+        poses = chordal.chordal(graph, _edges_for(graph, spec, labelled))
+    elif s == "robust-chordal":
+        poses, info = chordal.robust_chordal(graph, _edges_for(graph, spec, labelled),
+                                             chordal.RobustParams(spec.prob, spec.step))
+        info.pop("weights")
     else:
-        raise ConfigError(f"init {s} is not implemented yet")
+        poses = _lago(graph, _edges_for(graph, spec, labelled))
     return InitResult(poses, time.perf_counter() - t0, spec, info)
 
 

@@ -1,0 +1,265 @@
+"""Chordal initialization of a pose graph, plain and robust (GNC-TLS), as sparse linear
+least squares.
+
+Chordal (Carlone, Tron, Daniilidis, Dellaert, "Initialization techniques for 3D SLAM: a
+survey on rotation estimation and its use in pose graph optimization", ICRA 2015):
+
+1. **Rotations** by the chordal relaxation: minimise ``sum_e w_e ||R_j - R_i Z_e||_F^2``
+   over unconstrained ``d x d`` matrices (``Z_e`` the measured relative rotation), the
+   anchor's rotation held at its value, then project every block onto SO(d) by SVD
+   (``U diag(1, .., det(U V^T)) V^T``).  Row ``r`` of ``R_j - R_i Z`` is
+   ``u_j - Z^T u_i`` with ``u`` row ``r`` of R transposed, so the ``d^2 n`` unknowns split
+   into ``d`` systems sharing one matrix: one factorization, ``d`` right-hand sides.
+   Weight: ``w_e = tr(Omega_rr) / (2 d_r)``, half the mean diagonal of the edge's rotation
+   information block (``d_r`` = 1 or 3 rotation dof).  With it ``w_e ||R_j - R_i Z||_F^2``
+   is, to second order in the angle, ``r_rot^T Omega_rr r_rot`` for isotropic rotation
+   information (``||R(theta) - I||_F^2 ~= 2 theta^2``): the chordal cost is in the same
+   squared-sigma units as rbench's ``x^2``.  (GTSAM's ``InitializePose3`` uses
+   ``sqrt(Omega_00)`` of its noise model instead; the two agree up to a common factor
+   whenever all edges share one rotation precision, as in sphere2500.)
+2. **Translations** with the rotations fixed: minimise
+   ``sum_e e_e^T Q Omega_tt Q^T e_e`` with ``e_e = t_j - t_i - R_i t_e`` and
+   ``Q = R_i Z_R`` (the translation residual's frame, so ``Omega_tt`` -- the translation
+   block of the edge's information -- weighs it as the residual ``r_e`` does to first
+   order).
+
+Priors (``i == j``, measurement the absolute pose) enter as ``R_i = Z_R`` and
+``t_i = Z_t``.  The gauge is the NumPy engine's: ``graph.fixed`` if any, else pose 0,
+held at their poses in ``graph.poses``.
+
+Robust chordal (:func:`robust_chordal`): graduated non-convexity with the truncated
+least-squares loss (Yang, Antonante, Tzoumas, Carlone, RA-L 2020; :mod:`rbench.gnc`)
+around each of the two stages, every inner solve one sparse linear least-squares problem.
+The loop closures are robustified (odometry and priors are known inliers, as in rbench's
+GNC); the rotation stage uses the chordal ``x^2`` above against ``chi2.ppf(prob, d_r)``,
+the translation stage -- on the loop closures the rotation stage kept -- the
+translation ``x^2`` against ``chi2.ppf(prob, d)``.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse as sp
+from scipy import stats
+from scipy.sparse import csgraph
+
+from . import gnc, lie
+from .errors import ConfigError
+from .model import EdgeKind, PoseGraph
+
+
+def anchors(graph: PoseGraph) -> np.ndarray:
+    """The poses held at their values: ``graph.fixed``, else pose 0 (the NumPy engine's
+    gauge)."""
+    return np.unique(graph.fixed) if graph.fixed.size else np.zeros(1, np.int64)
+
+
+def check_connected(graph: PoseGraph, use: np.ndarray, what: str) -> None:
+    """ConfigError unless the edges ``use`` tie every pose to an anchor or a prior."""
+    between = use & (graph.edge_i != graph.edge_j)
+    n = graph.n_poses
+    A = sp.coo_matrix((np.ones(int(between.sum())), (graph.edge_i[between],
+                                                       graph.edge_j[between])), shape=(n, n))
+    ncomp, label = csgraph.connected_components(A, directed=False)
+    held = np.zeros(ncomp, bool)
+    held[label[anchors(graph)]] = True
+    held[label[graph.edge_i[use & ~between]]] = True
+    if not held.all():
+        free = int(np.count_nonzero(~held[label]))
+        raise ConfigError(f"init {what}: the edges of {graph.name or 'the graph'} leave "
+                          f"{free} poses unconnected to the first pose ({ncomp} parts)")
+
+
+class LinearLSQ:
+    """``min sum_e (A_e x_i + B_e x_j - c_e)^T W_e (A_e x_i + B_e x_j - c_e)`` over
+    per-pose unknowns ``x_v`` of size k (``r`` right-hand-side columns), the anchors'
+    ``x`` given.  The normal equations are assembled block-sparse, vectorized over edges;
+    one :class:`~adapters.numpy_irls.linsolve.SPDSolver` is kept so that repeated solves
+    on one pattern (GNC) reuse the symbolic analysis."""
+
+    def __init__(self, n: int, k: int, edge_i: np.ndarray, edge_j: np.ndarray,
+                 fixed: np.ndarray):
+        from adapters.numpy_irls.linsolve import SPDSolver
+
+        self.n, self.k = n, k
+        self.ei, self.ej = edge_i, edge_j
+        free = np.ones(n, bool)
+        free[fixed] = False
+        dof = lambda v: (v[:, None] * k + np.arange(k)).ravel()  # noqa: E731
+        self.free, self.fixed = dof(np.flatnonzero(free)), dof(np.asarray(fixed))
+        b = np.arange(k)
+        ends = [(edge_i, edge_i), (edge_j, edge_j), (edge_i, edge_j), (edge_j, edge_i)]
+        self.rows = np.concatenate([(p[:, None, None] * k + b[:, None] + 0 * b).ravel()
+                                    for p, _ in ends])
+        self.cols = np.concatenate([(q[:, None, None] * k + 0 * b[:, None] + b).ravel()
+                                    for _, q in ends])
+        self.solver = SPDSolver("auto")
+
+    def solve(self, A: np.ndarray, B: np.ndarray, W: np.ndarray, c: np.ndarray,
+              x_fixed: np.ndarray) -> np.ndarray:
+        """``x (n, k, r)`` given ``A, B, W (m, k, k)``, ``c (m, k, r)`` and the anchors'
+        values ``x_fixed (n_fixed, k, r)``."""
+        At, Bt = np.swapaxes(A, 1, 2) @ W, np.swapaxes(B, 1, 2) @ W
+        blocks = np.concatenate([(At @ A).ravel(), (Bt @ B).ravel(), (At @ B).ravel(),
+                                 (Bt @ A).ravel()])
+        N = self.n * self.k
+        H = sp.csc_matrix((blocks, (self.rows, self.cols)), shape=(N, N))
+        r = c.shape[2]
+        g = np.zeros((self.n, self.k, r))
+        np.add.at(g, self.ei, At @ c)
+        np.add.at(g, self.ej, Bt @ c)
+        g = g.reshape(N, r)
+        x = np.zeros((N, r))
+        x[self.fixed] = x_fixed.reshape(-1, r)
+        rhs = g[self.free] - H[self.free][:, self.fixed] @ x[self.fixed]
+        Hff = H[self.free][:, self.free].tocsc()
+        Hff.sort_indices()
+        x[self.free] = self.solver.solve(Hff, rhs).reshape(-1, r)
+        return x.reshape(self.n, self.k, r)
+
+
+def project_rotations(M: np.ndarray) -> np.ndarray:
+    """The nearest rotations (Frobenius) of ``(n, d, d)`` matrices, by batched SVD."""
+    U, _, Vt = np.linalg.svd(M)
+    s = np.sign(np.linalg.det(U @ Vt))
+    U[..., -1] *= s[:, None]
+    return U @ Vt
+
+
+@dataclasses.dataclass
+class Chordal:
+    """The two stages of one graph (edges ``use``), reusable across GNC's weighted
+    solves: :meth:`rotations` and :meth:`translations` take per-edge weights."""
+
+    graph: PoseGraph
+    use: np.ndarray
+
+    def __post_init__(self):
+        g, e = self.graph, np.flatnonzero(self.use)
+        self.e, self.d = e, g.dim
+        self.prior = g.kind[e] == EdgeKind.PRIOR
+        self.ei, self.ej = g.edge_i[e], g.edge_j[e]
+        t = g.dim
+        info = g.information[e]
+        self.w_rot = np.trace(info[:, t:, t:], axis1=1, axis2=2) / (2 * (info.shape[1] - t))
+        self.info_tt = info[:, :t, :t]
+        self.Z_R = lie.rotation_matrices(t, g.measurements[e])
+        self.Z_t = lie.translations(t, g.measurements[e])
+        self.fix = anchors(g)
+        X0 = np.asarray(g.poses, float)[self.fix]
+        self.R_fix, self.t_fix = lie.rotation_matrices(t, X0), lie.translations(t, X0)
+        self.lsq = LinearLSQ(g.n_poses, t, self.ei, self.ej, self.fix)
+        eye = np.broadcast_to(np.eye(t), self.Z_R.shape)
+        # rotation rows: u_j - Z^T u_i = 0; prior: u_i = Z_R^T (row r of Z_R)
+        self.A_rot = np.where(self.prior[:, None, None], eye, -np.swapaxes(self.Z_R, 1, 2))
+        self.B_rot = np.where(self.prior[:, None, None], 0.0, eye)
+        self.c_rot = np.where(self.prior[:, None, None], np.swapaxes(self.Z_R, 1, 2), 0.0)
+        self.A_tr = np.where(self.prior[:, None, None], eye, -eye)
+        self.B_tr = self.B_rot
+
+    def rotations(self, weights: np.ndarray | None = None) -> np.ndarray:
+        """Rotation matrices ``(n, d, d)``: the chordal relaxation, projected."""
+        w = self.w_rot if weights is None else self.w_rot * weights
+        W = w[:, None, None] * np.eye(self.d)
+        U = self.lsq.solve(self.A_rot, self.B_rot, W, self.c_rot,
+                           np.swapaxes(self.R_fix, 1, 2))
+        return project_rotations(np.swapaxes(U, 1, 2))
+
+    def rotation_x2(self, R: np.ndarray) -> np.ndarray:
+        """``w_e ||R_j - R_i Z_e||_F^2`` (priors: ``||R_i - Z_e||``) per used edge."""
+        Ri = R[self.ei]
+        diff = np.where(self.prior[:, None, None], Ri, R[self.ej] - Ri @ self.Z_R)
+        diff[self.prior] -= self.Z_R[self.prior]
+        return self.w_rot * np.einsum("eab,eab->e", diff, diff)
+
+    def _frame(self, R: np.ndarray) -> np.ndarray:
+        return np.where(self.prior[:, None, None], self.Z_R, R[self.ei] @ self.Z_R)
+
+    def _target(self, R: np.ndarray) -> np.ndarray:
+        rel = np.einsum("eab,eb->ea", R[self.ei], self.Z_t)
+        return np.where(self.prior[:, None], self.Z_t, rel)
+
+    def translations(self, R: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """Translations ``(n, d)`` with the rotations ``R`` fixed."""
+        Q = self._frame(R)
+        W = Q @ self.info_tt @ np.swapaxes(Q, 1, 2)
+        if weights is not None:
+            W = weights[:, None, None] * W
+        x = self.lsq.solve(self.A_tr, self.B_tr, W, self._target(R)[:, :, None],
+                           self.t_fix[:, :, None])
+        return x[:, :, 0]
+
+    def translation_x2(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``e^T Q Omega_tt Q^T e`` per used edge (``e = t_j - t_i - R_i t_e``)."""
+        e = np.where(self.prior[:, None], t[self.ei], t[self.ej] - t[self.ei]) - self._target(R)
+        y = np.einsum("eba,eb->ea", self._frame(R), e)
+        return np.einsum("ea,eab,eb->e", y, self.info_tt, y)
+
+    def poses(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        T = np.zeros((R.shape[0], self.d + 1, self.d + 1))
+        T[:, :self.d, :self.d], T[:, :self.d, self.d], T[:, self.d, self.d] = R, t, 1.0
+        return lie.from_matrix(self.d, T)
+
+
+def chordal(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
+    """Chordal initialization (module doc) from the edges ``use``: poses ``(n, p)``."""
+    check_connected(graph, use, "chordal")
+    c = Chordal(graph, use)
+    R = c.rotations()
+    return c.poses(R, c.translations(R))
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustParams:
+    """``prob``: chi-square probability of both stages' TLS thresholds; ``step``: GNC's
+    factor on mu per outer iteration; ``max_outer``: outer iterations per stage."""
+
+    prob: float = 0.99
+    step: float = 1.4
+    max_outer: int = 100
+
+
+def _gnc_stage(solve, x2, robust: np.ndarray, cbar2: float, params: RobustParams,
+               weights: np.ndarray):
+    """GNC-TLS (Yang et al. 2020, Algorithm 1) around a linear stage: ``solve(w)`` returns
+    the estimate under edge weights ``w``, ``x2(est)`` the residuals.  ``weights`` start
+    at 1 on the robust edges and 0 on edges already rejected.  Returns
+    ``(estimate, weights, outer iterations)``."""
+    w = weights.copy()
+    est = solve(w)
+    mu = gnc.initial_mu("tls", x2(est)[robust], cbar2)
+    outer = 0
+    while mu is not None and outer < params.max_outer:
+        outer += 1
+        w[robust] = gnc.weights("tls", x2(est)[robust], mu, cbar2)
+        est = solve(w)
+        if gnc.converged("tls", w[robust], mu):
+            break
+        mu = gnc.update_mu("tls", mu, params.step)
+    return est, w, outer
+
+
+def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
+    """GNC-TLS chordal initialization (module doc) from the edges ``use``.  Returns the
+    poses and an info dict: per stage its outer iterations and the loop closures it
+    rejected (weight < 0.5), and ``weights`` over every graph edge (0 for unused ones)."""
+    check_connected(graph, use & ~graph.loop_mask, "robust-chordal")
+    c = Chordal(graph, use)
+    robust = graph.kind[c.e] == EdgeKind.LOOP
+    d_rot = lie.tangent_size(graph.dim) - graph.dim
+    ones = np.ones(c.e.size)
+    R, w_rot, n_rot = _gnc_stage(c.rotations, c.rotation_x2, robust,
+                                 float(stats.chi2.ppf(params.prob, d_rot)), params, ones)
+    keep = (w_rot >= 0.5).astype(float)
+    rob_t = robust & (keep > 0)
+    t, w_t, n_t = _gnc_stage(lambda w: c.translations(R, w),
+                             lambda t: c.translation_x2(R, t), rob_t,
+                             float(stats.chi2.ppf(params.prob, graph.dim)), params, keep)
+    weights = np.zeros(graph.n_edges)
+    weights[c.e] = w_t
+    info = {"rotation_outer": n_rot, "translation_outer": n_t,
+            "rotation_rejected": int(np.count_nonzero(robust & (keep == 0))),
+            "translation_rejected": int(np.count_nonzero(rob_t & (w_t < 0.5))),
+            "weights": weights}
+    return c.poses(R, t), info
