@@ -28,12 +28,16 @@ Priors (``i == j``, measurement the absolute pose) enter as ``R_i = Z_R`` and
 held at their poses in ``graph.poses``.
 
 Robust chordal (:func:`robust_chordal`): graduated non-convexity with the truncated
-least-squares loss (Yang, Antonante, Tzoumas, Carlone, RA-L 2020; :mod:`rbench.gnc`)
-around each of the two stages, every inner solve one sparse linear least-squares problem.
-The loop closures are robustified (odometry and priors are known inliers, as in rbench's
-GNC); the rotation stage uses the chordal ``x^2`` above against ``chi2.ppf(prob, d_r)``,
-the translation stage -- on the loop closures the rotation stage kept -- the
-translation ``x^2`` against ``chi2.ppf(prob, d)``.
+least-squares loss (Yang, Antonante, Tzoumas, Carlone, RA-L 2020; :mod:`rbench.gnc`) with
+the chordal initialization as its non-minimal inner solver: each outer iteration weighs
+the loop closures by GNC-TLS on their full ``x^2 = r^T Omega r`` at the current chordal
+poses against ``chi2.ppf(prob, d)``, and solves both weighted linear stages again
+(odometry and priors are known inliers, weight 1, as in rbench's GNC).  Why the full
+``x^2`` and not GNC on the rotation stage alone: on M3500 with 10 % random outliers the
+rotation-only TLS problem has a better minimum than the truth (the rotation information
+is weak: a random outlier's rotation passes the 99 % gate with probability ~0.12), and
+rotation-only GNC ends with 79 outliers accepted and 15 true loop closures rejected,
+whereas the full residual separates all of them (BENCHMARKS.md "Initial guess").
 """
 from __future__ import annotations
 
@@ -72,11 +76,12 @@ def check_connected(graph: PoseGraph, use: np.ndarray, what: str) -> None:
 
 
 class LinearLSQ:
-    """``min sum_e (A_e x_i + B_e x_j - c_e)^T W_e (A_e x_i + B_e x_j - c_e)`` over
+    """``min sum_e w_e (A_e x_i + B_e x_j - c_e)^T W_e (A_e x_i + B_e x_j - c_e)`` over
     per-pose unknowns ``x_v`` of size k (``r`` right-hand-side columns), the anchors'
-    ``x`` given.  The normal equations are assembled block-sparse, vectorized over edges;
-    one :class:`~adapters.numpy_irls.linsolve.SPDSolver` is kept so that repeated solves
-    on one pattern (GNC) reuse the symbolic analysis."""
+    ``x`` given.  The normal equations are assembled block-sparse, vectorized over edges,
+    from the edges of non-zero weight only (random outlier loop closures cause most of
+    the factor's fill); one :class:`~adapters.numpy_irls.linsolve.SPDSolver` is kept so
+    that solves on an unchanged pattern reuse the symbolic analysis."""
 
     def __init__(self, n: int, k: int, edge_i: np.ndarray, edge_j: np.ndarray,
                  fixed: np.ndarray):
@@ -90,30 +95,35 @@ class LinearLSQ:
         self.free, self.fixed = dof(np.flatnonzero(free)), dof(np.asarray(fixed))
         b = np.arange(k)
         ends = [(edge_i, edge_i), (edge_j, edge_j), (edge_i, edge_j), (edge_j, edge_i)]
-        self.rows = np.concatenate([(p[:, None, None] * k + b[:, None] + 0 * b).ravel()
-                                    for p, _ in ends])
-        self.cols = np.concatenate([(q[:, None, None] * k + 0 * b[:, None] + b).ravel()
-                                    for _, q in ends])
+        self.rows = np.stack([p[:, None, None] * k + b[:, None] + 0 * b for p, _ in ends])
+        self.cols = np.stack([q[:, None, None] * k + 0 * b[:, None] + b for _, q in ends])
         self.solver = SPDSolver("auto")
 
     def solve(self, A: np.ndarray, B: np.ndarray, W: np.ndarray, c: np.ndarray,
-              x_fixed: np.ndarray) -> np.ndarray:
-        """``x (n, k, r)`` given ``A, B, W (m, k, k)``, ``c (m, k, r)`` and the anchors'
-        values ``x_fixed (n_fixed, k, r)``."""
+              x_fixed: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """``x (n, k, r)`` given ``A, B, W (m, k, k)``, ``c (m, k, r)``, the anchors'
+        values ``x_fixed (n_fixed, k, r)`` and per-edge ``weights`` (default 1)."""
+        on = np.ones(A.shape[0], bool) if weights is None else weights > 0
+        if weights is not None:
+            W = weights[on, None, None] * W[on]
+        else:
+            W = W[on]
+        A, B, c = A[on], B[on], c[on]
         At, Bt = np.swapaxes(A, 1, 2) @ W, np.swapaxes(B, 1, 2) @ W
-        blocks = np.concatenate([(At @ A).ravel(), (Bt @ B).ravel(), (At @ B).ravel(),
-                                 (Bt @ A).ravel()])
+        blocks = np.stack([At @ A, Bt @ B, At @ B, Bt @ A])
         N = self.n * self.k
-        H = sp.csc_matrix((blocks, (self.rows, self.cols)), shape=(N, N))
+        H = sp.csc_matrix((blocks.ravel(), (self.rows[:, on].ravel(),
+                                            self.cols[:, on].ravel())), shape=(N, N))
         r = c.shape[2]
         g = np.zeros((self.n, self.k, r))
-        np.add.at(g, self.ei, At @ c)
-        np.add.at(g, self.ej, Bt @ c)
+        np.add.at(g, self.ei[on], At @ c)
+        np.add.at(g, self.ej[on], Bt @ c)
         g = g.reshape(N, r)
         x = np.zeros((N, r))
         x[self.fixed] = x_fixed.reshape(-1, r)
-        rhs = g[self.free] - H[self.free][:, self.fixed] @ x[self.fixed]
-        Hff = H[self.free][:, self.free].tocsc()
+        Hf = H[self.free]
+        rhs = g[self.free] - Hf[:, self.fixed] @ x[self.fixed]
+        Hff = Hf[:, self.free].tocsc()
         Hff.sort_indices()
         x[self.free] = self.solver.solve(Hff, rhs).reshape(-1, r)
         return x.reshape(self.n, self.k, r)
@@ -160,18 +170,10 @@ class Chordal:
 
     def rotations(self, weights: np.ndarray | None = None) -> np.ndarray:
         """Rotation matrices ``(n, d, d)``: the chordal relaxation, projected."""
-        w = self.w_rot if weights is None else self.w_rot * weights
-        W = w[:, None, None] * np.eye(self.d)
+        W = self.w_rot[:, None, None] * np.eye(self.d)
         U = self.lsq.solve(self.A_rot, self.B_rot, W, self.c_rot,
-                           np.swapaxes(self.R_fix, 1, 2))
+                           np.swapaxes(self.R_fix, 1, 2), weights)
         return project_rotations(np.swapaxes(U, 1, 2))
-
-    def rotation_x2(self, R: np.ndarray) -> np.ndarray:
-        """``w_e ||R_j - R_i Z_e||_F^2`` (priors: ``||R_i - Z_e||``) per used edge."""
-        Ri = R[self.ei]
-        diff = np.where(self.prior[:, None, None], Ri, R[self.ej] - Ri @ self.Z_R)
-        diff[self.prior] -= self.Z_R[self.prior]
-        return self.w_rot * np.einsum("eab,eab->e", diff, diff)
 
     def _frame(self, R: np.ndarray) -> np.ndarray:
         return np.where(self.prior[:, None, None], self.Z_R, R[self.ei] @ self.Z_R)
@@ -184,17 +186,9 @@ class Chordal:
         """Translations ``(n, d)`` with the rotations ``R`` fixed."""
         Q = self._frame(R)
         W = Q @ self.info_tt @ np.swapaxes(Q, 1, 2)
-        if weights is not None:
-            W = weights[:, None, None] * W
         x = self.lsq.solve(self.A_tr, self.B_tr, W, self._target(R)[:, :, None],
-                           self.t_fix[:, :, None])
+                           self.t_fix[:, :, None], weights)
         return x[:, :, 0]
-
-    def translation_x2(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """``e^T Q Omega_tt Q^T e`` per used edge (``e = t_j - t_i - R_i t_e``)."""
-        e = np.where(self.prior[:, None], t[self.ei], t[self.ej] - t[self.ei]) - self._target(R)
-        y = np.einsum("eba,eb->ea", self._frame(R), e)
-        return np.einsum("ea,eab,eb->e", y, self.info_tt, y)
 
     def poses(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
         T = np.zeros((R.shape[0], self.d + 1, self.d + 1))
@@ -212,54 +206,42 @@ def chordal(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class RobustParams:
-    """``prob``: chi-square probability of both stages' TLS thresholds; ``step``: GNC's
-    factor on mu per outer iteration; ``max_outer``: outer iterations per stage."""
+    """``prob``: chi-square probability of the TLS threshold ``cbar2 = chi2.ppf(prob, d)``
+    on the edge's full ``x^2``; ``step``: GNC's factor on mu per outer iteration;
+    ``max_outer``: cap on the outer iterations."""
 
     prob: float = 0.99
     step: float = 1.4
     max_outer: int = 100
 
 
-def _gnc_stage(solve, x2, robust: np.ndarray, cbar2: float, params: RobustParams,
-               weights: np.ndarray):
-    """GNC-TLS (Yang et al. 2020, Algorithm 1) around a linear stage: ``solve(w)`` returns
-    the estimate under edge weights ``w``, ``x2(est)`` the residuals.  ``weights`` start
-    at 1 on the robust edges and 0 on edges already rejected.  Returns
-    ``(estimate, weights, outer iterations)``."""
-    w = weights.copy()
-    est = solve(w)
-    mu = gnc.initial_mu("tls", x2(est)[robust], cbar2)
-    outer = 0
-    while mu is not None and outer < params.max_outer:
-        outer += 1
-        w[robust] = gnc.weights("tls", x2(est)[robust], mu, cbar2)
-        est = solve(w)
-        if gnc.converged("tls", w[robust], mu):
-            break
-        mu = gnc.update_mu("tls", mu, params.step)
-    return est, w, outer
-
-
 def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
-    """GNC-TLS chordal initialization (module doc) from the edges ``use``.  Returns the
-    poses and an info dict: per stage its outer iterations and the loop closures it
-    rejected (weight < 0.5), and ``weights`` over every graph edge (0 for unused ones)."""
+    """GNC-TLS with the chordal initialization as its inner solver (module doc) from the
+    edges ``use``.  Returns the poses and an info dict: ``gnc_outer`` iterations,
+    ``rejected`` loop closures (final weight < 0.5) and ``weights`` over every graph edge
+    (0 for unused ones)."""
     check_connected(graph, use & ~graph.loop_mask, "robust-chordal")
     c = Chordal(graph, use)
     robust = graph.kind[c.e] == EdgeKind.LOOP
-    d_rot = lie.tangent_size(graph.dim) - graph.dim
-    ones = np.ones(c.e.size)
-    R, w_rot, n_rot = _gnc_stage(c.rotations, c.rotation_x2, robust,
-                                 float(stats.chi2.ppf(params.prob, d_rot)), params, ones)
-    keep = (w_rot >= 0.5).astype(float)
-    rob_t = robust & (keep > 0)
-    t, w_t, n_t = _gnc_stage(lambda w: c.translations(R, w),
-                             lambda t: c.translation_x2(R, t), rob_t,
-                             float(stats.chi2.ppf(params.prob, graph.dim)), params, keep)
+    cbar2 = float(stats.chi2.ppf(params.prob, graph.tangent_dim))
+
+    def solve(w):
+        R = c.rotations(w)
+        X = c.poses(R, c.translations(R, w))
+        return X, graph.mahalanobis_sq(X)[c.e]
+
+    w = np.ones(c.e.size)
+    X, x2 = solve(w)
+    mu = gnc.initial_mu("tls", x2[robust], cbar2)
+    outer = 0
+    while mu is not None and outer < params.max_outer:
+        outer += 1
+        w[robust] = gnc.weights("tls", x2[robust], mu, cbar2)
+        X, x2 = solve(w)
+        if gnc.converged("tls", w[robust], mu):
+            break
+        mu = gnc.update_mu("tls", mu, params.step)
     weights = np.zeros(graph.n_edges)
-    weights[c.e] = w_t
-    info = {"rotation_outer": n_rot, "translation_outer": n_t,
-            "rotation_rejected": int(np.count_nonzero(robust & (keep == 0))),
-            "translation_rejected": int(np.count_nonzero(rob_t & (w_t < 0.5))),
-            "weights": weights}
-    return c.poses(R, t), info
+    weights[c.e] = w
+    return X, {"gnc_outer": outer, "rejected": int(np.count_nonzero(robust & (w < 0.5))),
+               "weights": weights}
