@@ -59,8 +59,9 @@ def anchors(graph: PoseGraph) -> np.ndarray:
     return np.unique(graph.fixed) if graph.fixed.size else np.zeros(1, np.int64)
 
 
-def check_connected(graph: PoseGraph, use: np.ndarray, what: str) -> None:
-    """ConfigError unless the edges ``use`` tie every pose to an anchor or a prior."""
+def check_connected(graph: PoseGraph, use: np.ndarray, what: str, edges: str = "edges") -> None:
+    """ConfigError unless the edges ``use`` tie every pose to an anchor or a prior
+    (``edges`` names them in the message)."""
     between = use & (graph.edge_i != graph.edge_j)
     n = graph.n_poses
     A = sp.coo_matrix((np.ones(int(between.sum())), (graph.edge_i[between],
@@ -71,7 +72,7 @@ def check_connected(graph: PoseGraph, use: np.ndarray, what: str) -> None:
     held[label[graph.edge_i[use & ~between]]] = True
     if not held.all():
         free = int(np.count_nonzero(~held[label]))
-        raise ConfigError(f"init {what}: the edges of {graph.name or 'the graph'} leave "
+        raise ConfigError(f"init {what}: the {edges} of {graph.name or 'the graph'} leave "
                           f"{free} poses unconnected to the first pose ({ncomp} parts)")
 
 
@@ -219,8 +220,17 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
     """GNC-TLS with the chordal initialization as its inner solver (module doc) from the
     edges ``use``.  Returns the poses and an info dict: ``gnc_outer`` iterations,
     ``rejected`` loop closures (final weight < 0.5) and ``weights`` over every graph edge
-    (0 for unused ones)."""
-    check_connected(graph, use & ~graph.loop_mask, "robust-chordal")
+    (0 for unused ones).
+
+    Two departures from :func:`rbench.gnc.run`, both for the first, all-edges chordal
+    solve, whose loop-closure residuals can reach ``x^2 ~ 1e7`` under gross outliers in 3D:
+    ``mu0`` is not clamped at :data:`rbench.gnc.MU_MIN` (at the clamp every such edge,
+    true loop closures included, would start at weight 0 and never recover), and the
+    weights count as converged only when exactly binary (every ``x^2`` outside GNC's
+    band; at ``mu ~ 1e-6`` all loop closures have weights below the usual 1e-4
+    tolerance without being decided)."""
+    check_connected(graph, use & ~graph.loop_mask, "robust-chordal",
+                    "odometry edges and priors (the loop closures may all be rejected)")
     c = Chordal(graph, use)
     robust = graph.kind[c.e] == EdgeKind.LOOP
     cbar2 = float(stats.chi2.ppf(params.prob, graph.tangent_dim))
@@ -232,13 +242,13 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
 
     w = np.ones(c.e.size)
     X, x2 = solve(w)
-    mu = gnc.initial_mu("tls", x2[robust], cbar2)
+    mu = gnc.initial_mu("tls", x2[robust], cbar2, mu_min=0.0)
     outer = 0
     while mu is not None and outer < params.max_outer:
         outer += 1
         w[robust] = gnc.weights("tls", x2[robust], mu, cbar2)
         X, x2 = solve(w)
-        if gnc.converged("tls", w[robust], mu):
+        if gnc.converged("tls", w[robust], mu, weights_tol=0.0):
             break
         mu = gnc.update_mu("tls", mu, params.step)
     weights = np.zeros(graph.n_edges)

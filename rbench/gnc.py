@@ -30,9 +30,11 @@ from .adapter import Status
 MU_MIN = 1e-6  # GTSAM's clamp of the initial TLS parameter
 
 
-def initial_mu(loss: str, x2: np.ndarray, cbar2: float) -> float | None:
+def initial_mu(loss: str, x2: np.ndarray, cbar2: float, mu_min: float = MU_MIN) -> float | None:
     """``mu0`` from the residuals of the robustified edges; None when TLS has nothing to
-    do (every residual already below the threshold: the least-squares solution stands)."""
+    do (every residual already below the threshold: the least-squares solution stands).
+    TLS clamps ``mu0`` at ``mu_min`` (GTSAM's :data:`MU_MIN`); at the clamp every edge with
+    ``x2 > (1 + 1/mu_min) cbar2`` starts at weight 0."""
     x2 = np.asarray(x2, float)
     if x2.size == 0:
         return None
@@ -40,7 +42,7 @@ def initial_mu(loss: str, x2: np.ndarray, cbar2: float) -> float | None:
         big = x2[x2 > 0.5 * cbar2]
         if big.size == 0:
             return None
-        return max(MU_MIN, float(np.min(cbar2 / (2.0 * big - cbar2))))
+        return max(mu_min, float(np.min(cbar2 / (2.0 * big - cbar2))))
     return max(1.0, float(2.0 * np.max(x2) / cbar2))
 
 

@@ -178,9 +178,12 @@ def _ground_truth(graph: PoseGraph, spec: InitSpec) -> np.ndarray:
 
 
 def _lago(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
-    """GTSAM's LAGO (``gtsam.lago.initialize(graph, useOdometricPath=True)``) on the
-    edges ``use``, through the GTSAM adapter's graph builder (its prior gauge holds pose
-    0 at its value)."""
+    """GTSAM's LAGO (``gtsam.lago.initialize``) on the edges ``use``, through the GTSAM
+    adapter's graph builder: without prior edges its prior gauge holds pose 0 at its
+    value and LAGO regularizes the angles along the odometric path
+    (``useOdometricPath=True``, GTSAM's default, which keeps loop closures -- outliers
+    among them -- out of that tree); with prior edges those anchor the graph, and LAGO
+    uses its spanning tree (GTSAM 4.3.0's odometric path fails on them: ``map::at``)."""
     if graph.dim != 2:
         raise ConfigError("init lago is 2D; use chordal")
     try:
@@ -191,8 +194,10 @@ def _lago(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
     from .pcm import drop_rejected
 
     chordal.check_connected(graph, use, "lago")
-    fg, _, _ = build(drop_rejected(graph, use))
-    return poses_from_values(gtsam.lago.initialize(fg, True), 2, graph.n_poses)
+    sub = drop_rejected(graph, use)
+    odometric = not np.any(sub.kind == EdgeKind.PRIOR)
+    fg, _, _ = build(sub)
+    return poses_from_values(gtsam.lago.initialize(fg, odometric), 2, graph.n_poses)
 
 
 def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,

@@ -1,0 +1,303 @@
+"""Initial-guess strategies (rbench.initial_guess, rbench.chordal): exact recovery on
+noise-free graphs, chordal against a dense reference and against GTSAM, robust chordal
+under gross outliers, the text form, gate fractions by hand."""
+import numpy as np
+import pytest
+from scipy import stats
+
+from rbench import chordal, generators, lie, registry
+from rbench.errors import ConfigError
+from rbench.initial_guess import STRATEGIES, InitSpec, gate_fractions, initial_poses
+from rbench.model import EdgeKind, PoseGraph
+from rbench.outliers import OutlierSpec, inject
+
+GRAPH_STRATEGIES = ("odometry", "spanning-tree", "chordal", "robust-chordal", "lago")
+NOISE_FREE = {"manhattan2d": dict(n_poses=200), "sphere3d": dict(n_rings=6, poses_per_ring=12),
+              "grid3d": dict(nx=4, ny=3, nz=3)}
+
+
+def _max_error(dim, a, b) -> float:
+    return float(np.abs(lie.log(dim, lie.between(dim, a, b))).max())
+
+
+def _noise_free(name) -> PoseGraph:
+    return generators.generate(name, add_noise=False, **NOISE_FREE[name])
+
+
+@pytest.mark.parametrize("name", sorted(NOISE_FREE))
+@pytest.mark.parametrize("strategy", GRAPH_STRATEGIES)
+def test_noise_free_graph_recovers_the_exact_poses(name, strategy):
+    g = _noise_free(name)
+    if strategy == "lago":
+        if g.dim == 3:
+            with pytest.raises(ConfigError, match="lago is 2D; use chordal"):
+                initial_poses(g, strategy)
+            return
+        pytest.importorskip("gtsam")
+    # start the graph somewhere else so that nothing is copied from its vertices but pose 0
+    g = g.replace(poses=np.tile(g.ground_truth[:1], (g.n_poses, 1)))
+    r = initial_poses(g, strategy)
+    assert _max_error(g.dim, r.poses, g.ground_truth) < (1e-4 if strategy == "lago" else 1e-9)
+    # lago holds pose 0 through GTSAM's prior gauge only to ~1e-5: shape exact, relative
+    rel = lambda P: lie.between(g.dim, np.broadcast_to(P[0], P.shape), P)  # noqa: E731
+    assert _max_error(g.dim, rel(r.poses), rel(g.ground_truth)) < 1e-9
+    assert r.time_s >= 0 and r.spec.strategy == strategy
+
+
+def _noisy_small(dim: int, seed: int = 3) -> PoseGraph:
+    """A small noisy graph with per-edge information scaled at random (weights matter) and
+    one prior edge (priors enter the linear systems)."""
+    g = (generators.generate("manhattan2d", n_poses=40, seed=seed) if dim == 2 else
+         generators.generate("sphere3d", n_rings=4, poses_per_ring=8, seed=seed))
+    rng = np.random.default_rng(seed)
+    info = g.information * rng.uniform(0.2, 5.0, g.n_edges)[:, None, None]
+    prior = lie.compose(dim, g.ground_truth[5:6], lie.exp(dim, 0.05 * rng.normal(
+        size=(1, lie.tangent_size(dim)))))
+    g = g.replace(information=info)
+    return g.with_edges([5], [5], prior, g.information[:1], [EdgeKind.PRIOR], [False])
+
+
+def _dense_rotations(g: PoseGraph) -> np.ndarray:
+    """The chordal relaxation written out densely over vec(R) (row-major) of every pose,
+    pose 0 eliminated, solved by numpy lstsq, then projected."""
+    d, n = g.dim, g.n_poses
+    q = d * d
+    Z = lie.rotation_matrices(d, g.measurements)
+    rot = g.information[:, d:, d:]
+    w = np.trace(rot, axis1=1, axis2=2) / (2 * rot.shape[1])
+    rows, rhs = [], []
+    for e in range(g.n_edges):
+        i, j = int(g.edge_i[e]), int(g.edge_j[e])
+        A = np.zeros((q, n * q))
+        b = np.zeros(q)
+        if i == j:                                  # prior: R_i = Z
+            A[:, i * q:(i + 1) * q] = np.eye(q)
+            b = Z[e].ravel()
+        else:                                       # R_j - R_i Z = 0
+            A[:, j * q:(j + 1) * q] = np.eye(q)
+            A[:, i * q:(i + 1) * q] -= np.kron(np.eye(d), Z[e].T)
+        rows.append(np.sqrt(w[e]) * A)
+        rhs.append(np.sqrt(w[e]) * b)
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    R0 = lie.rotation_matrices(d, g.poses[:1])[0].ravel()
+    b = b - A[:, :q] @ R0
+    x = np.linalg.lstsq(A[:, q:], b, rcond=None)[0]
+    M = np.concatenate([R0, x]).reshape(n, d, d)
+    out = []
+    for m in M:
+        U, _, Vt = np.linalg.svd(m)
+        D = np.eye(d)
+        D[-1, -1] = np.sign(np.linalg.det(U @ Vt))
+        out.append(U @ D @ Vt)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_chordal_rotations_match_a_dense_reference(dim):
+    g = _noisy_small(dim)
+    R = chordal.Chordal(g, np.ones(g.n_edges, bool)).rotations()
+    ref = _dense_rotations(g)
+    assert np.abs(R - ref).max() < 1e-9
+    # the noise makes it a real least-squares problem: no exact fit
+    assert np.abs(R - lie.rotation_matrices(dim, g.ground_truth)).max() > 1e-3
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_chordal_translations_are_the_weighted_least_squares_solution(dim):
+    """At the chordal translations the gradient of the translation cost vanishes."""
+    g = _noisy_small(dim)
+    c = chordal.Chordal(g, np.ones(g.n_edges, bool))
+    R = c.rotations()
+    t = c.translations(R)
+    Q = np.where(c.prior[:, None, None], c.Z_R, R[c.ei] @ c.Z_R)
+    W = Q @ c.info_tt @ np.swapaxes(Q, 1, 2)
+    rel = np.einsum("eab,eb->ea", R[c.ei], c.Z_t)
+    e = np.where(c.prior[:, None], t[c.ei] - c.Z_t, t[c.ej] - t[c.ei] - rel)
+    We = np.einsum("eab,eb->ea", W, e)
+    grad = np.zeros_like(t)
+    np.add.at(grad, c.ej[~c.prior], We[~c.prior])
+    np.add.at(grad, c.ei[~c.prior], -We[~c.prior])
+    np.add.at(grad, c.ei[c.prior], We[c.prior])
+    scale = np.abs(We).max()
+    assert np.abs(grad[1:]).max() < 1e-9 * scale
+    assert np.abs(t[0] - g.poses[0, :dim]).max() == 0.0      # the anchor stays
+
+
+@pytest.mark.parametrize("name,ratio", [("manhattan2d", 0.5), ("sphere3d", 0.3)])
+def test_robust_chordal_recovers_exact_poses_among_gross_outliers(name, ratio):
+    g = inject(_noise_free(name), OutlierSpec(ratio=ratio, seed=2))
+    assert g.n_outliers > 10
+    poses, info = chordal.robust_chordal(g, np.ones(g.n_edges, bool), chordal.RobustParams())
+    assert _max_error(g.dim, poses, g.ground_truth) < 1e-8
+    assert np.array_equal(info["weights"][g.loop_mask] < 0.5, g.is_outlier[g.loop_mask])
+    assert info["rejected"] == g.n_outliers
+    # the plain chordal initialization is pulled away by the same outliers
+    assert _max_error(g.dim, initial_poses(g, "chordal").poses, g.ground_truth) > 1e-2
+    # and the oracle that drops the labelled outliers is exact again
+    r = initial_poses(g, "chordal?outliers=exclude", labelled=True)
+    assert _max_error(g.dim, r.poses, g.ground_truth) < 1e-9
+
+
+def _gtsam_chordal(g: PoseGraph, scale: float = 1.0) -> np.ndarray:
+    """``gtsam.InitializePose3.computeOrientationsChordal`` of ``g`` (information times
+    ``scale``), through the GTSAM adapter's graph (between factors + a prior on pose 0)."""
+    gtsam = pytest.importorskip("gtsam")
+    from adapters.gtsam_backend.graph import build
+
+    fg, _, _ = build(g.replace(information=g.information * scale))
+    values = gtsam.InitializePose3.computeOrientationsChordal(
+        gtsam.InitializePose3.buildPose3graph(fg))
+    return np.array([values.atRot3(k).matrix() for k in range(g.n_poses)])
+
+
+def _deg(A, B):
+    return np.degrees(np.linalg.norm(lie.so3_log(np.swapaxes(A, 1, 2) @ B), axis=1))
+
+
+def _compare_with_gtsam(g: PoseGraph):
+    """GTSAM's relaxed problem differs from the paper's in two ways: its weight is
+    ``sqrt(Omega_00)`` (GTSAM's first rotation axis), and its anchor is soft -- an extra
+    key with a unit-precision prior, to which pose 0 is tied by the prior factor -- so its
+    relaxed matrices can shrink against the edges' much larger precisions.  With GTSAM's
+    weights and the information scaled by 1e-10 (the unit prior then dominates: a hard
+    anchor) the two are the same linear problem."""
+    c = chordal.Chordal(g, np.ones(g.n_edges, bool))
+    ours = c.rotations()
+    as_is = _deg(ours, _gtsam_chordal(g)).max()
+    c.w_rot = np.sqrt(g.information[:, 3, 3])
+    same = _deg(c.rotations(), _gtsam_chordal(g, 1e-10)).max()
+    return ours, as_is, same
+
+
+def test_chordal_rotations_agree_with_gtsam_initialize_pose3_on_sphere2500(data_dir):
+    g = registry.load_dataset("sphere2500")
+    ours, as_is, same = _compare_with_gtsam(g)
+    assert as_is < 0.5           # measured 0.25 degrees
+    assert same < 1e-3
+
+
+def test_chordal_rotations_agree_with_gtsam_with_uneven_information():
+    g = _without_last_edge(_noisy_small(3))
+    ours, as_is, same = _compare_with_gtsam(g)
+    # information scaled per edge by 0.2..5: the estimates differ by up to about the size
+    # of either's error against the truth (1-degree noise)
+    assert as_is < 1.5 * _deg(ours, lie.rotation_matrices(3, g.ground_truth)).max()
+    assert same < 1e-3
+
+
+def _without_last_edge(g: PoseGraph) -> PoseGraph:
+    return g.replace(**{f: getattr(g, f)[:-1] for f in ("edge_i", "edge_j", "measurements",
+                                                        "information", "kind", "is_outlier")})
+
+
+def test_lago_close_to_chordal_in_2d():
+    pytest.importorskip("gtsam")
+    g = _noisy_small(2)
+    plain = _without_last_edge(g)             # no prior: both hold pose 0
+    a, b = (initial_poses(plain, s).poses for s in ("lago", "chordal"))
+    assert np.degrees(np.abs(lie.wrap_angle(a[:, 2] - b[:, 2])).max()) < 2.0
+    assert np.abs(a[:, :2] - b[:, :2]).max() < 0.5
+    # with a prior edge LAGO anchors on it (its spanning-tree variant)
+    r = initial_poses(g, "lago")
+    assert np.degrees(np.abs(lie.wrap_angle(r.poses[5, 2] - g.measurements[-1, 2]))) < 2.0
+
+
+# ------------------------------------------------------------------------------ text form
+@pytest.mark.parametrize("text", [
+    "file", "odometry", "odometry?outliers=exclude", "spanning-tree",
+    "spanning-tree?edges=odometry", "chordal", "chordal?outliers=exclude",
+    "robust-chordal", "robust-chordal?prob=0.9", "robust-chordal?outliers=exclude&step=2",
+    "lago", "lago?outliers=exclude", "ground-truth",
+    "ground-truth+noise?rot_deg=2&trans_m=0.1&seed=3"])
+def test_parse_label_round_trip(text):
+    spec = InitSpec.parse(text)
+    assert spec.label == text
+    assert InitSpec.parse(spec.label) == spec
+
+
+def test_every_strategy_round_trips_with_defaults():
+    for s in STRATEGIES:
+        assert InitSpec.parse(InitSpec(s).label) == InitSpec(s)
+
+
+def test_defaults_are_omitted_from_the_label():
+    assert InitSpec.parse("robust-chordal?prob=0.99&step=1.4").label == "robust-chordal"
+
+
+@pytest.mark.parametrize("text,match", [
+    ("dijkstra", "unknown initial guess"),
+    ("chordal?prob=0.9", "unknown parameter 'prob'"),
+    ("file?outliers=exclude", "file takes none"),
+    ("robust-chordal?prob=high", "not a number"),
+    ("robust-chordal?prob=1.5", "probability in"),
+    ("robust-chordal?step=1", "step must be > 1"),
+    ("odometry?outliers=maybe", "use include or exclude"),
+    ("spanning-tree?edges=loops", "use all or odometry"),
+    ("ground-truth+noise?rot_deg=-1", ">= 0"),
+    ("robust-chordal?prob", "unknown parameter"),
+])
+def test_bad_text_is_a_config_error(text, match):
+    with pytest.raises(ConfigError, match=match):
+        InitSpec.parse(text)
+
+
+# ------------------------------------------------------------------------------ gate fractions
+def _tiny() -> PoseGraph:
+    """Four poses on a line 1 m apart; odometry exact; loop closures 1->3 exact and 0->3
+    measured 2.9 m (x error 0.1 m) with information 2000 I: x2 = 2000 * 0.1^2 = 20; an
+    outlier 0->2 measured (0, 5, 0): Z^-1 X_0^-1 X_2 = (2, -5, 0), x2 = 100 * 29 = 2900."""
+    poses = np.array([[k, 0.0, 0.0] for k in range(4)])
+    ei, ej = [0, 1, 2, 1, 0, 0], [1, 2, 3, 3, 3, 2]
+    Z = np.array([[1, 0, 0], [1, 0, 0], [1, 0, 0], [2, 0, 0], [2.9, 0, 0], [0, 5, 0]], float)
+    info = np.stack([100 * np.eye(3)] * 4 + [2000 * np.eye(3), 100 * np.eye(3)])
+    return PoseGraph.build(2, np.arange(4), poses, ei, ej, Z, info,
+                           is_outlier=[False] * 5 + [True], ground_truth=poses)
+
+
+def test_gate_fractions_by_hand():
+    g = _tiny()
+    assert np.allclose(g.mahalanobis_sq(g.poses), [0, 0, 0, 0, 20, 2900])
+    assert stats.chi2.ppf(0.99, 3) < 20 < stats.chi2.ppf(0.9999, 3)
+    f = gate_fractions(g, g.poses, labelled=True)
+    assert f == {"gate_prob": 0.99, "true_loops_over_gate": 0.5, "outliers_over_gate": 1.0}
+    f = gate_fractions(g, g.poses, labelled=True, prob=0.9999)
+    assert f["true_loops_over_gate"] == 0.0 and f["outliers_over_gate"] == 1.0
+    f = gate_fractions(g, g.poses, labelled=False)
+    assert f["true_loops_over_gate"] is None and f["outliers_over_gate"] is None
+    clean = g.replace(is_outlier=np.zeros(g.n_edges, bool))
+    assert gate_fractions(clean, g.poses, labelled=True)["outliers_over_gate"] is None
+
+
+# ------------------------------------------------------------------------------ others
+def test_ground_truth_noise_is_byte_identical_for_a_seed():
+    g = _noise_free("sphere3d")
+    a = initial_poses(g, "ground-truth+noise?rot_deg=2&trans_m=0.1&seed=3").poses
+    b = initial_poses(g, "ground-truth+noise?rot_deg=2&trans_m=0.1&seed=3").poses
+    c = initial_poses(g, "ground-truth+noise?rot_deg=2&trans_m=0.1&seed=4").poses
+    assert a.tobytes() == b.tobytes()
+    assert a.tobytes() != c.tobytes()
+    assert _max_error(3, a, g.ground_truth) > 1e-3
+
+
+def test_disconnected_odometry_is_a_config_error():
+    g = _noise_free("manhattan2d")
+    gap = int(np.flatnonzero((g.edge_i == 50) & (g.edge_j == 51))[0])
+    keep = np.arange(g.n_edges) != gap
+    g = g.replace(**{f: getattr(g, f)[keep] for f in ("edge_i", "edge_j", "measurements",
+                                                      "information", "kind", "is_outlier")})
+    with pytest.raises(ConfigError, match="odometry edges .* unreachable"):
+        initial_poses(g, "odometry")
+    for s in ("spanning-tree", "chordal"):      # loop closures bridge the gap
+        assert _max_error(2, initial_poses(g, s).poses, g.ground_truth) < 1e-9
+    with pytest.raises(ConfigError, match="robust-chordal: the odometry edges and priors"):
+        initial_poses(g, "robust-chordal")          # it may reject every bridge
+
+
+def test_chordal_on_a_disconnected_graph_is_a_config_error():
+    g = _noise_free("manhattan2d")
+    cut = (g.edge_i < 100) != (g.edge_j < 100)
+    g = g.replace(**{f: getattr(g, f)[~cut] for f in ("edge_i", "edge_j", "measurements",
+                                                      "information", "kind", "is_outlier")})
+    for s in ("chordal", "robust-chordal"):
+        with pytest.raises(ConfigError, match="unconnected to the first pose"):
+            initial_poses(g, s)
