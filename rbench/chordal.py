@@ -14,9 +14,14 @@ survey on rotation estimation and its use in pose graph optimization", ICRA 2015
    information block (``d_r`` = 1 or 3 rotation dof).  With it ``w_e ||R_j - R_i Z||_F^2``
    is, to second order in the angle, ``r_rot^T Omega_rr r_rot`` for isotropic rotation
    information (``||R(theta) - I||_F^2 ~= 2 theta^2``): the chordal cost is in the same
-   squared-sigma units as rbench's ``x^2``.  (GTSAM's ``InitializePose3`` uses
-   ``sqrt(Omega_00)`` of its noise model instead; the two agree up to a common factor
-   whenever all edges share one rotation precision, as in sphere2500.)
+   squared-sigma units as rbench's ``x^2``.  GTSAM's ``InitializePose3`` differs in two
+   ways: its weight is ``sqrt(Omega_00)`` (its noise model's whitened first rotation
+   axis), and its anchor is soft -- an extra key with a unit-precision prior in the
+   relaxed problem, tied to pose 0 by the converted prior factor -- so its relaxed
+   matrices shrink against the edges' larger precisions; on sphere2500 the projected
+   rotations differ by up to 0.25 degrees, and with GTSAM's weights and the information
+   scaled by 1e-10 (a hard anchor) by less than 1e-3 degrees
+   (``tests/test_initial_guess.py``).
 2. **Translations** with the rotations fixed: minimise
    ``sum_e e_e^T Q Omega_tt Q^T e_e`` with ``e_e = t_j - t_i - R_i t_e`` and
    ``Q = R_i Z_R`` (the translation residual's frame, so ``Omega_tt`` -- the translation
@@ -37,7 +42,10 @@ poses against ``chi2.ppf(prob, d)``, and solves both weighted linear stages agai
 rotation-only TLS problem has a better minimum than the truth (the rotation information
 is weak: a random outlier's rotation passes the 99 % gate with probability ~0.12), and
 rotation-only GNC ends with 79 outliers accepted and 15 true loop closures rejected,
-whereas the full residual separates all of them (BENCHMARKS.md "Initial guess").
+whereas the full residual separates all of them (BENCHMARKS.md "Initial guess").  Nor
+PCM (:mod:`rbench.pcm`) in front of plain chordal: on M3500 it keeps 95 of 217 outliers
+at 10 % and 352 of 1954 at 50 % (its odometry-propagated covariances are wide), which
+leave the chordal poses ~30 m off, and it costs 9-18 s there against 1-5 s.
 """
 from __future__ import annotations
 
@@ -211,7 +219,7 @@ class RobustParams:
     on the edge's full ``x^2``; ``step``: GNC's factor on mu per outer iteration;
     ``max_outer``: cap on the outer iterations."""
 
-    prob: float = 0.99
+    prob: float = 0.9999
     step: float = 1.4
     max_outer: int = 100
 

@@ -16,13 +16,33 @@ Strategies (``InitSpec.strategy``):
     (``edges=all``, loop closures included, so an outlier in the tree bends it) or over
     odometry only (``edges=odometry``).
 ``chordal``
-    rotations by chordal relaxation, then translations by linear least squares (Carlone,
-    Tron, Daniilidis, Dellaert, "Initialization techniques for 3D SLAM: a survey on
-    rotation estimation and its use in pose graph optimization", ICRA 2015).
+    rotations by the chordal relaxation -- linear least squares on the rotation-matrix
+    entries, ``R_j - R_i Z_ij = 0`` weighted by ``tr(Omega_rr) / (2 d_r)`` per edge, the
+    anchor's rotation held -- each block then projected onto SO(d) by SVD; translations by
+    linear least squares with those rotations fixed, ``t_j - t_i = R_i t_ij`` weighted by
+    the translation information block in the residual's frame (Carlone, Tron, Daniilidis,
+    Dellaert, "Initialization techniques for 3D SLAM: a survey on rotation estimation and
+    its use in pose graph optimization", ICRA 2015).  Sparse, 2D and 3D, priors included;
+    the anchor is the NumPy engine's gauge (``graph.fixed``, else pose 0, at its pose in
+    the file).  :mod:`rbench.chordal` has the details and how it relates to GTSAM's
+    ``InitializePose3``.
 ``robust-chordal``
-    chordal initialization that keeps its accuracy with outlier loop closures present.
+    graduated non-convexity with truncated least squares (Yang, Antonante, Tzoumas,
+    Carlone, "Graduated Non-Convexity for Robust Spatial Perception", RA-L 2020) with the
+    chordal initialization as its inner solver: every outer iteration re-weighs the loop
+    closures by their full ``x^2`` at the current chordal poses against
+    ``chi2.ppf(prob, d)`` and solves both linear stages again; odometry and priors are
+    known inliers.  Keys ``prob`` (default 0.9999: chordal is not the ML estimate, its
+    true loop closures' residuals run above the solver's; at 0.99 sphere2500 loses 138
+    true loop closures, at 1 - 1e-6 M3500 keeps one outlier) and ``step`` (GNC's factor
+    on mu, default 1.4).  Needs the odometry edges and priors alone to connect the graph
+    (it may reject every loop closure).  Why not GNC on the rotations alone, or PCM:
+    :mod:`rbench.chordal` and BENCHMARKS.md "Initial guess".
 ``lago``
-    GTSAM's 2D LAGO (``gtsam.lago.initialize``), as a library reference.
+    GTSAM's 2D LAGO (Carlone, Aragues, Castellanos, Bona, "A fast and accurate
+    approximation for planar pose graph optimization", IJRR 2014) through
+    ``gtsam.lago.initialize``, as a library reference; 3D graphs are a ConfigError
+    ("lago is 2D; use chordal"), GTSAM missing too.
 ``ground-truth``
     the dataset's ground truth.
 ``ground-truth+noise``
@@ -34,7 +54,7 @@ default and what a real system does; ``outliers=exclude`` drops the injected one
 for controlled studies, and needs labels).
 
 Text form (CLI, sweep configs, records): ``STRATEGY[?key=value&...]``, e.g. ``odometry``,
-``spanning-tree?edges=odometry``, ``chordal?outliers=exclude``,
+``spanning-tree?edges=odometry``, ``chordal?outliers=exclude``, ``robust-chordal?prob=0.99``,
 ``ground-truth+noise?rot_deg=2&trans_m=0.1&seed=3``.  :attr:`InitSpec.label` writes the
 canonical form (defaults omitted) and :meth:`InitSpec.parse` reads it back.
 """
@@ -71,7 +91,7 @@ class InitSpec:
     rot_deg: float = 0.0        # ground-truth+noise: rotation noise std, degrees
     trans_m: float = 0.0        # ground-truth+noise: translation noise std, metres
     seed: int = 0               # ground-truth+noise
-    prob: float = 0.99          # robust-chordal: chi-square probability of the TLS gates
+    prob: float = 0.9999        # robust-chordal: chi-square probability of the TLS gate
     step: float = 1.4           # robust-chordal: GNC's factor on mu per outer iteration
 
     def __post_init__(self):

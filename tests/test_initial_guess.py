@@ -221,7 +221,7 @@ def test_every_strategy_round_trips_with_defaults():
 
 
 def test_defaults_are_omitted_from_the_label():
-    assert InitSpec.parse("robust-chordal?prob=0.99&step=1.4").label == "robust-chordal"
+    assert InitSpec.parse("robust-chordal?prob=0.9999&step=1.4").label == "robust-chordal"
 
 
 @pytest.mark.parametrize("text,match", [
