@@ -33,6 +33,7 @@ import numpy as np
 
 from rbench import initial_guess, instance, lie, metrics, reference
 from rbench.adapter import SolveOptions, get_adapter
+from rbench.errors import ConfigError
 from rbench.methods import MethodSpec
 from rbench.outliers import OutlierSpec
 
@@ -68,7 +69,12 @@ def rows_for(ds: str, ratio: float, timeout: float) -> list[str]:
     for name in INITS:
         if name == "lago" and g.dim != 2:
             continue
-        init = initial_guess.initial_poses(g, name, labelled=True)
+        try:
+            init = initial_guess.initial_poses(g, name, labelled=True)
+        except ConfigError as exc:              # lago on non-diagonal information
+            out.append(f"| {ds} | {ratio:.0%} | {name} | n/a: {exc} | | | | | | | |")
+            print(out[-1], flush=True)
+            continue
         gate = initial_guess.gate_fractions(g, init.poses, labelled=True)
         a0 = metrics.ate(g.dim, init.poses, ref).trans_rmse_m
         cells = []

@@ -42,7 +42,8 @@ Strategies (``InitSpec.strategy``):
     GTSAM's 2D LAGO (Carlone, Aragues, Castellanos, Bona, "A fast and accurate
     approximation for planar pose graph optimization", IJRR 2014) through
     ``gtsam.lago.initialize``, as a library reference; 3D graphs are a ConfigError
-    ("lago is 2D; use chordal"), GTSAM missing too.
+    ("lago is 2D; use chordal"), and so are GTSAM missing and information with cross
+    terms (GTSAM's LAGO assumes diagonal noise models: INTEL-sesync).
 ``ground-truth``
     the dataset's ground truth.
 ``ground-truth+noise``
@@ -215,6 +216,11 @@ def _lago(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
 
     chordal.check_connected(graph, use, "lago")
     sub = drop_rejected(graph, use)
+    off = sub.information * (1.0 - np.eye(3))
+    if np.any(off != 0):
+        raise ConfigError(f"init lago: {graph.name or 'the graph'} has information with "
+                          "cross terms, and GTSAM's LAGO assumes diagonal noise models; "
+                          "use chordal")
     odometric = not np.any(sub.kind == EdgeKind.PRIOR)
     fg, _, _ = build(sub)
     return poses_from_values(gtsam.lago.initialize(fg, odometric), 2, graph.n_poses)

@@ -197,6 +197,11 @@ def test_lago_close_to_chordal_in_2d():
     a, b = (initial_poses(plain, s).poses for s in ("lago", "chordal"))
     assert np.degrees(np.abs(lie.wrap_angle(a[:, 2] - b[:, 2])).max()) < 2.0
     assert np.abs(a[:, :2] - b[:, :2]).max() < 0.5
+    # GTSAM's LAGO takes diagonal noise models only
+    cross = plain.information.copy()
+    cross[:, 0, 1] = cross[:, 1, 0] = 1.0
+    with pytest.raises(ConfigError, match="cross terms"):
+        initial_poses(plain.replace(information=cross), "lago")
     # with a prior edge LAGO anchors on it (its spanning-tree variant)
     r = initial_poses(g, "lago")
     assert np.degrees(np.abs(lie.wrap_angle(r.poses[5, 2] - g.measurements[-1, 2]))) < 2.0
