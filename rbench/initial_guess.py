@@ -138,10 +138,18 @@ class InitSpec:
         default = InitSpec()
         keys = ("outliers",) if self.strategy in _USES_EDGES else ()
         keys += _KEYS.get(self.strategy, ())
-        parts = [f"{k}={getattr(self, k):g}" if isinstance(getattr(self, k), float)
-                 else f"{k}={getattr(self, k)}"
-                 for k in keys if getattr(self, k) != getattr(default, k)]
+        parts = [f"{k}={_number(getattr(self, k))}" for k in keys
+                 if getattr(self, k) != getattr(default, k)]
         return self.strategy + ("?" + "&".join(parts) if parts else "")
+
+
+def _number(v) -> str:
+    """``v`` as the label writes it: floats by their shortest exact repr, ``2.0`` as
+    ``2`` (``%g`` would round 0.99999999 to 1)."""
+    if not isinstance(v, float):
+        return str(v)
+    text = repr(v)
+    return text[:-2] if text.endswith(".0") else text
 
 
 @dataclasses.dataclass(frozen=True)

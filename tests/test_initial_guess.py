@@ -212,6 +212,7 @@ def test_lago_close_to_chordal_in_2d():
     "file", "odometry", "odometry?outliers=exclude", "spanning-tree",
     "spanning-tree?edges=odometry", "chordal", "chordal?outliers=exclude",
     "robust-chordal", "robust-chordal?prob=0.9", "robust-chordal?outliers=exclude&step=2",
+    "robust-chordal?prob=0.99999999", "ground-truth+noise?rot_deg=0.1&seed=1",
     "lago", "lago?outliers=exclude", "ground-truth",
     "ground-truth+noise?rot_deg=2&trans_m=0.1&seed=3"])
 def test_parse_label_round_trip(text):
