@@ -18,10 +18,9 @@ survey on rotation estimation and its use in pose graph optimization", ICRA 2015
    ways: its weight is ``sqrt(Omega_00)`` (its noise model's whitened first rotation
    axis), and its anchor is soft -- an extra key with a unit-precision prior in the
    relaxed problem, tied to pose 0 by the converted prior factor -- so its relaxed
-   matrices shrink against the edges' larger precisions; on sphere2500 the projected
-   rotations differ by up to 0.25 degrees, and with GTSAM's weights and the information
-   scaled by 1e-10 (a hard anchor) by less than 1e-3 degrees
-   (``tests/test_initial_guess.py``).
+   matrices shrink against the edges' larger precisions.  With GTSAM's weights and the
+   information scaled down until its anchor is effectively hard, the two solve the same
+   linear problem (``tests/test_initial_guess.py`` checks both cases on sphere2500).
 2. **Translations** with the rotations fixed: minimise
    ``sum_e e_e^T Q Omega_tt Q^T e_e`` with ``e_e = t_j - t_i - R_i t_e`` and
    ``Q = R_i Z_R`` (the translation residual's frame, so ``Omega_tt`` -- the translation
@@ -38,14 +37,14 @@ the chordal initialization as its non-minimal inner solver: each outer iteration
 the loop closures by GNC-TLS on their full ``x^2 = r^T Omega r`` at the current chordal
 poses against ``chi2.ppf(prob, d)``, and solves both weighted linear stages again
 (odometry and priors are known inliers, weight 1, as in rbench's GNC).  Why the full
-``x^2`` and not GNC on the rotation stage alone: on M3500 with 10 % random outliers the
-rotation-only TLS problem has a better minimum than the truth (the rotation information
-is weak: a random outlier's rotation passes the 99 % gate with probability ~0.12), and
-rotation-only GNC ends with 79 outliers accepted and 15 true loop closures rejected,
-whereas the full residual separates all of them (BENCHMARKS.md "Initial guess").  Nor
-PCM (:mod:`rbench.pcm`) in front of plain chordal: on M3500 it keeps 95 of 217 outliers
-at 10 % and 352 of 1954 at 50 % (its odometry-propagated covariances are wide), which
-leave the chordal poses ~30 m off, and it costs 9-18 s there against 1-5 s.
+``x^2`` and not GNC on the rotation stage alone: where the rotation information is weak
+(M3500) random outlier rotations often pass the rotation gate, the rotation-only TLS
+problem has a better minimum than the truth and GNC finds it (outliers accepted, true
+loop closures rejected), whereas the full residual, translations included, separates
+them.  Nor PCM (:mod:`rbench.pcm`) in front of plain chordal: its odometry-propagated
+covariances are wide on the same graphs, it keeps many outliers, which pull the chordal
+poses far off, and it costs more than this.  The measurements behind both choices and
+behind the default ``prob``: BENCHMARKS.md "Initial guess".
 """
 from __future__ import annotations
 
@@ -231,12 +230,12 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
     (0 for unused ones).
 
     Two departures from :func:`rbench.gnc.run`, both for the first, all-edges chordal
-    solve, whose loop-closure residuals can reach ``x^2 ~ 1e7`` under gross outliers in 3D:
-    ``mu0`` is not clamped at :data:`rbench.gnc.MU_MIN` (at the clamp every such edge,
-    true loop closures included, would start at weight 0 and never recover), and the
-    weights count as converged only when exactly binary (every ``x^2`` outside GNC's
-    band; at ``mu ~ 1e-6`` all loop closures have weights below the usual 1e-4
-    tolerance without being decided)."""
+    solve, whose loop-closure residuals are huge under gross outliers (true loop closures'
+    too, the estimate being pulled off): ``mu0`` is not clamped at
+    :data:`rbench.gnc.MU_MIN` (at the clamp all those edges would start at weight 0 and
+    never recover), and the weights count as converged only when exactly binary (every
+    ``x^2`` outside GNC's band; at such a small ``mu`` every loop closure's weight is
+    below the usual 1e-4 tolerance without being decided)."""
     check_connected(graph, use & ~graph.loop_mask, "robust-chordal",
                     "odometry edges and priors (the loop closures may all be rejected)")
     c = Chordal(graph, use)

@@ -32,10 +32,10 @@ Strategies (``InitSpec.strategy``):
     chordal initialization as its inner solver: every outer iteration re-weighs the loop
     closures by their full ``x^2`` at the current chordal poses against
     ``chi2.ppf(prob, d)`` and solves both linear stages again; odometry and priors are
-    known inliers.  Keys ``prob`` (default 0.9999: chordal is not the ML estimate, its
-    true loop closures' residuals run above the solver's; at 0.99 sphere2500 loses 138
-    true loop closures, at 1 - 1e-6 M3500 keeps one outlier) and ``step`` (GNC's factor
-    on mu, default 1.4).  Needs the odometry edges and priors alone to connect the graph
+    known inliers.  Keys ``prob`` (default 0.9999, looser than the solvers' 0.99: chordal
+    is not the ML estimate and its true loop closures' residuals run higher; too loose a
+    gate admits outliers that happen to fit -- BENCHMARKS.md "Initial guess" has the
+    measurements) and ``step`` (GNC's factor on mu, default 1.4).  Needs the odometry edges and priors alone to connect the graph
     (it may reject every loop closure).  Why not GNC on the rotations alone, or PCM:
     :mod:`rbench.chordal` and BENCHMARKS.md "Initial guess".
 ``lago``
