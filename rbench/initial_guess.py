@@ -16,13 +16,34 @@ Strategies (``InitSpec.strategy``):
     (``edges=all``, loop closures included, so an outlier in the tree bends it) or over
     odometry only (``edges=odometry``).
 ``chordal``
-    rotations by chordal relaxation, then translations by linear least squares (Carlone,
-    Tron, Daniilidis, Dellaert, "Initialization techniques for 3D SLAM: a survey on
-    rotation estimation and its use in pose graph optimization", ICRA 2015).
+    rotations by the chordal relaxation -- linear least squares on the rotation-matrix
+    entries, ``R_j - R_i Z_ij = 0`` weighted by ``tr(Omega_rr) / (2 d_r)`` per edge, the
+    anchor's rotation held -- each block then projected onto SO(d) by SVD; translations by
+    linear least squares with those rotations fixed, ``t_j - t_i = R_i t_ij`` weighted by
+    the translation information block in the residual's frame (Carlone, Tron, Daniilidis,
+    Dellaert, "Initialization techniques for 3D SLAM: a survey on rotation estimation and
+    its use in pose graph optimization", ICRA 2015).  Sparse, 2D and 3D, priors included;
+    the anchor is the NumPy engine's gauge (``graph.fixed``, else pose 0, at its pose in
+    the file).  :mod:`rbench.chordal` has the details and how it relates to GTSAM's
+    ``InitializePose3``.
 ``robust-chordal``
-    chordal initialization that keeps its accuracy with outlier loop closures present.
+    graduated non-convexity with truncated least squares (Yang, Antonante, Tzoumas,
+    Carlone, "Graduated Non-Convexity for Robust Spatial Perception", RA-L 2020) with the
+    chordal initialization as its inner solver: every outer iteration re-weighs the loop
+    closures by their full ``x^2`` at the current chordal poses against
+    ``chi2.ppf(prob, d)`` and solves both linear stages again; odometry and priors are
+    known inliers.  Keys ``prob`` (default 0.9999, looser than the solvers' 0.99: chordal
+    is not the ML estimate and its true loop closures' residuals run higher; too loose a
+    gate admits outliers that happen to fit -- BENCHMARKS.md "Initial guess" has the
+    measurements) and ``step`` (GNC's factor on mu, default 1.4).  Needs the odometry edges and priors alone to connect the graph
+    (it may reject every loop closure).  Why not GNC on the rotations alone, or PCM:
+    :mod:`rbench.chordal` and BENCHMARKS.md "Initial guess".
 ``lago``
-    GTSAM's 2D LAGO (``gtsam.lago.initialize``), as a library reference.
+    GTSAM's 2D LAGO (Carlone, Aragues, Castellanos, Bona, "A fast and accurate
+    approximation for planar pose graph optimization", IJRR 2014) through
+    ``gtsam.lago.initialize``, as a library reference; 3D graphs are a ConfigError
+    ("lago is 2D; use chordal"), and so are GTSAM missing and information with cross
+    terms (GTSAM's LAGO assumes diagonal noise models: INTEL-sesync).
 ``ground-truth``
     the dataset's ground truth.
 ``ground-truth+noise``
@@ -34,7 +55,7 @@ default and what a real system does; ``outliers=exclude`` drops the injected one
 for controlled studies, and needs labels).
 
 Text form (CLI, sweep configs, records): ``STRATEGY[?key=value&...]``, e.g. ``odometry``,
-``spanning-tree?edges=odometry``, ``chordal?outliers=exclude``,
+``spanning-tree?edges=odometry``, ``chordal?outliers=exclude``, ``robust-chordal?prob=0.99``,
 ``ground-truth+noise?rot_deg=2&trans_m=0.1&seed=3``.  :attr:`InitSpec.label` writes the
 canonical form (defaults omitted) and :meth:`InitSpec.parse` reads it back.
 """
@@ -47,7 +68,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from . import lie
+from . import chordal, lie
 from .errors import ConfigError
 from .initialization import DisconnectedGraph, chain_poses
 from .model import EdgeKind, PoseGraph
@@ -55,7 +76,9 @@ from .model import EdgeKind, PoseGraph
 STRATEGIES = ("file", "odometry", "spanning-tree", "chordal", "robust-chordal", "lago",
               "ground-truth", "ground-truth+noise")
 #: the keys each strategy takes, beyond ``outliers`` (which all graph-based ones take)
-_KEYS = {"spanning-tree": ("edges",), "ground-truth+noise": ("rot_deg", "trans_m", "seed")}
+_KEYS = {"spanning-tree": ("edges",), "robust-chordal": ("prob", "step"),
+         "ground-truth+noise": ("rot_deg", "trans_m", "seed")}
+_FLOAT_KEYS = ("rot_deg", "trans_m", "prob", "step")
 _USES_EDGES = ("odometry", "spanning-tree", "chordal", "robust-chordal", "lago")
 
 
@@ -69,6 +92,8 @@ class InitSpec:
     rot_deg: float = 0.0        # ground-truth+noise: rotation noise std, degrees
     trans_m: float = 0.0        # ground-truth+noise: translation noise std, metres
     seed: int = 0               # ground-truth+noise
+    prob: float = 0.9999        # robust-chordal: chi-square probability of the TLS gate
+    step: float = 1.4           # robust-chordal: GNC's factor on mu per outer iteration
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -80,6 +105,10 @@ class InitSpec:
             raise ConfigError(f"init edges={self.edges!r}: use all or odometry")
         if self.rot_deg < 0 or self.trans_m < 0:
             raise ConfigError("init noise standard deviations must be >= 0")
+        if not 0.0 < self.prob < 1.0:
+            raise ConfigError(f"init prob={self.prob:g}: a probability in (0, 1)")
+        if not self.step > 1.0:
+            raise ConfigError(f"init step={self.step:g}: GNC's step must be > 1")
 
     @classmethod
     def parse(cls, text: "str | InitSpec | None") -> "InitSpec":
@@ -98,7 +127,7 @@ class InitSpec:
                                      else f" ({name} takes none)"))
             try:
                 kw[key] = (int(value) if key == "seed"
-                           else float(value) if key in ("rot_deg", "trans_m") else value)
+                           else float(value) if key in _FLOAT_KEYS else value)
             except ValueError:
                 raise ConfigError(f"initial guess {text!r}: {key}={value!r} is not a "
                                   "number") from None
@@ -109,10 +138,18 @@ class InitSpec:
         default = InitSpec()
         keys = ("outliers",) if self.strategy in _USES_EDGES else ()
         keys += _KEYS.get(self.strategy, ())
-        parts = [f"{k}={getattr(self, k):g}" if isinstance(getattr(self, k), float)
-                 else f"{k}={getattr(self, k)}"
-                 for k in keys if getattr(self, k) != getattr(default, k)]
+        parts = [f"{k}={_number(getattr(self, k))}" for k in keys
+                 if getattr(self, k) != getattr(default, k)]
         return self.strategy + ("?" + "&".join(parts) if parts else "")
+
+
+def _number(v) -> str:
+    """``v`` as the label writes it: floats by their shortest exact repr, ``2.0`` as
+    ``2`` (``%g`` would round 0.99999999 to 1)."""
+    if not isinstance(v, float):
+        return str(v)
+    text = repr(v)
+    return text[:-2] if text.endswith(".0") else text
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,6 +206,34 @@ def _ground_truth(graph: PoseGraph, spec: InitSpec) -> np.ndarray:
     return lie.compose(graph.dim, gt, lie.exp(graph.dim, xi))
 
 
+def _lago(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
+    """GTSAM's LAGO (``gtsam.lago.initialize``) on the edges ``use``, through the GTSAM
+    adapter's graph builder: without prior edges its prior gauge holds pose 0 at its
+    value and LAGO regularizes the angles along the odometric path
+    (``useOdometricPath=True``, GTSAM's default, which keeps loop closures -- outliers
+    among them -- out of that tree); with prior edges those anchor the graph, and LAGO
+    uses its spanning tree (GTSAM 4.3.0's odometric path fails on them: ``map::at``)."""
+    if graph.dim != 2:
+        raise ConfigError("init lago is 2D; use chordal")
+    try:
+        import gtsam
+        from adapters.gtsam_backend.graph import build, poses_from_values
+    except ImportError as exc:
+        raise ConfigError(f"init lago needs GTSAM ({exc})") from None
+    from .pcm import drop_rejected
+
+    chordal.check_connected(graph, use, "lago")
+    sub = drop_rejected(graph, use)
+    off = sub.information * (1.0 - np.eye(3))
+    if np.any(off != 0):
+        raise ConfigError(f"init lago: {graph.name or 'the graph'} has information with "
+                          "cross terms, and GTSAM's LAGO assumes diagonal noise models; "
+                          "use chordal")
+    odometric = not np.any(sub.kind == EdgeKind.PRIOR)
+    fg, _, _ = build(sub)
+    return poses_from_values(gtsam.lago.initialize(fg, odometric), 2, graph.n_poses)
+
+
 def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
                   labelled: bool = False) -> InitResult:
     """The poses a run starts from under ``spec`` (module docstring), timed.
@@ -188,8 +253,14 @@ def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
     elif s == "spanning-tree":
         poses = _tree_init(graph, _edges_for(graph, spec, labelled),
                            odometry_only=spec.edges == "odometry", prefer_odometry=False)
+    elif s == "chordal":
+        poses = chordal.chordal(graph, _edges_for(graph, spec, labelled))
+    elif s == "robust-chordal":
+        poses, info = chordal.robust_chordal(graph, _edges_for(graph, spec, labelled),
+                                             chordal.RobustParams(spec.prob, spec.step))
+        info.pop("weights")
     else:
-        raise ConfigError(f"init {s} is not implemented yet")
+        poses = _lago(graph, _edges_for(graph, spec, labelled))
     return InitResult(poses, time.perf_counter() - t0, spec, info)
 
 
