@@ -28,6 +28,7 @@ import numpy as np
 from .adapter import Status
 
 MU_MIN = 1e-6  # GTSAM's clamp of the initial TLS parameter
+GNC_WEIGHTS_TOL = 1e-4  # GTSAM weightsTol: a weight this close to 0 or 1 counts as binary
 
 
 def initial_mu(loss: str, x2: np.ndarray, cbar2: float) -> float | None:
@@ -64,7 +65,8 @@ def update_mu(loss: str, mu: float, step: float) -> float:
     return mu * step if loss == "tls" else max(1.0, mu / step)
 
 
-def converged(loss: str, w: np.ndarray, mu_used: float, weights_tol: float = 1e-4) -> bool:
+def converged(loss: str, w: np.ndarray, mu_used: float,
+              weights_tol: float = GNC_WEIGHTS_TOL) -> bool:
     """TLS: all weights binary; GM: the final parameter mu = 1 has been applied."""
     if loss == "tls":
         return bool(np.all((w <= weights_tol) | (w >= 1.0 - weights_tol)))
@@ -136,42 +138,33 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
         initial values under the new weights; once the weights have converged, one full
         solve from the last estimate polishes it.
     ``gtsam``
-        GTSAM's schedule: a least-squares solve first, every inner solve run to
-        convergence from the initial values (the results of ``GncLMOptimizer``).
+        ``GncLMOptimizer``'s loop, line for line (:func:`run_gtsam`); the adapter should
+        give it GTSAM's LM as the inner solve (the NumPy engine does).
     ``warm``
         the inner iterations continue from the previous estimate instead (GNC-GM then
         follows the outlier-ruined early estimates into a minimum 10-100x worse in ATE).
 
-    Stops when the weights have converged (:func:`converged`), the weighted cost changes
-    by less than :data:`COST_TOL` relative, ``method.gnc_max_outer`` is reached, or an
-    inner solve fails, diverges or times out (its status is returned).  The adapter's
-    inner solver should start each inner solve with fresh LM damping (measured with the
-    NumPy engine: a carried-over lambda, or plain GN, lets the estimate lag the weights
-    and loses inliers).
+    ``restart`` and ``warm`` stop when the weights have converged (:func:`converged`), the
+    weighted cost changes by less than :data:`COST_TOL` relative, ``method.gnc_max_outer``
+    is reached, or an inner solve fails, diverges or times out (its status is returned).
+    The adapter's inner solver should start each inner solve with fresh LM damping
+    (measured with the NumPy engine: a carried-over lambda, or plain GN, lets the estimate
+    lag the weights and loses inliers).
     """
+    if method.gnc_schedule == "gtsam":
+        return run_gtsam(loss, cbar2, robust, x0, solve, x2, method)
     robust = np.asarray(robust, bool)
     start = np.asarray(x0, float)
     ones = np.ones(robust.shape[0])
     schedule = method.gnc_schedule
-    log: list = []
-    iterations = 0
-
-    def inner(x_from, w, cap):
-        nonlocal iterations, log
-        res = solve(x_from, w, cap)
-        log += _renumber(res.log, iterations)
-        iterations += res.iterations
-        return res
-
+    inner = _Counter(solve)
     mu = initial_mu(loss, x2(start)[robust], cbar2)
-    if schedule == "gtsam" or mu is None:
+    if mu is None:                     # every residual already inside the threshold
         base = inner(start, ones, None)
-        if mu is None:                     # every residual already inside the threshold
-            return Result(base.poses, base.status, iterations,
-                          float(0.5 * np.sum(x2(base.poses))), ones, base.message, log, 0, None)
-        X = base.poses
-    else:
-        X = start
+        return Result(base.poses, base.status, inner.iterations,
+                      float(0.5 * np.sum(x2(base.poses))), ones, base.message, inner.log,
+                      0, None)
+    X = start
     w = ones.copy()
     prev_cost = np.inf
     outer = 0
@@ -179,10 +172,9 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
     for outer in range(1, method.gnc_max_outer + 1):
         w = ones.copy()
         w[robust] = weights(loss, x2(X)[robust], mu, cbar2)
-        res = inner(X if schedule == "warm" else start, w,
-                    None if schedule == "gtsam" else method.gnc_inner_iterations)
+        res = inner(X if schedule == "warm" else start, w, method.gnc_inner_iterations)
         X = res.poses
-        if res.status in (Status.FAILED, Status.DIVERGED, Status.TIMEOUT):
+        if res.status in _STOPS:
             status, message = res.status, f"GNC inner solve: {res.message}"
             break
         cost = float(np.sum(w * x2(X)))
@@ -194,10 +186,90 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
             break
         prev_cost = cost
         mu = update_mu(loss, mu, method.gnc_step)
-    if status is Status.CONVERGED and schedule != "gtsam":
+    if status is Status.CONVERGED:
         res = inner(X, w, None)
         X = res.poses
         if res.status is Status.TIMEOUT:
             status, message = res.status, "time limit reached in the final solve"
-    return Result(X, status, iterations, float(0.5 * np.sum(w * x2(X))), w, message, log,
-                  outer, mu)
+    return Result(X, status, inner.iterations, float(0.5 * np.sum(w * x2(X))), w, message,
+                  inner.log, outer, mu)
+
+
+def gtsam_initial_mu(loss: str, x2: np.ndarray, cbar2: float) -> float:
+    """``GncOptimizer::initializeMu`` over *every* edge (known inliers too, as GTSAM loops
+    over all factors): TLS ``min cbar2 / (2 x2 - cbar2)`` over ``x2 > cbar2/2``, clamped
+    up to :data:`MU_MIN`, and -1 when no edge qualifies; GM ``max 2 x2 / cbar2``, not
+    clamped (GTSAM does not clamp it to 1)."""
+    x2 = np.asarray(x2, float)
+    if loss == "tls":
+        big = x2[2.0 * x2 - cbar2 > 0]
+        return max(MU_MIN, float(np.min(cbar2 / (2.0 * big - cbar2)))) if big.size else -1.0
+    return float(np.max(2.0 * x2 / cbar2, initial=0.0))
+
+
+def run_gtsam(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solve,
+              x2: X2, method) -> Result:
+    """``GncOptimizer::optimize`` (GTSAM 4.3.0, linear scheduler) with ``solve`` as its
+    base optimizer; costs in GTSAM's 1/2 convention, ``mu`` is GTSAM's lambda.
+
+    A least-squares solve from ``x0``; ``mu0`` = :func:`gtsam_initial_mu` of the
+    residuals at ``x0``; ``prev_cost`` = the least-squares cost.  Nothing more when
+    ``mu0 <= 0`` or no edge is robustified.  Then per outer iteration: the weights from
+    the last result, a full inner solve from ``x0``, ``cost = 1/2 sum w x2`` at its
+    result, and the stop test in GTSAM's order: relative cost change
+    ``|cost - prev_cost| / max(prev_cost, 1e-7) < COST_TOL``, then all weights within
+    ``GNC_WEIGHTS_TOL`` of 0 or 1 (TLS), then ``|mu - 1| < 1e-9`` (GM); otherwise ``mu`` is
+    updated and ``prev_cost = cost``.  An inner solve that fails, diverges or times out
+    ends the loop with its status (GTSAM would carry on; rbench reports it)."""
+    robust = np.asarray(robust, bool)
+    start = np.asarray(x0, float)
+    w = np.ones(robust.shape[0])
+    inner = _Counter(solve)
+    base = inner(start, w, None)
+    X = base.poses
+    mu = gtsam_initial_mu(loss, x2(start), cbar2)
+    prev_cost = float(0.5 * np.sum(x2(X)))
+    if base.status in _STOPS or mu <= 0 or not robust.any():
+        return Result(X, base.status, inner.iterations, prev_cost, w, base.message,
+                      inner.log, 0, None)
+    status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
+    outer = 0
+    for outer in range(1, method.gnc_max_outer + 1):
+        w = np.ones(robust.shape[0])
+        w[robust] = weights(loss, x2(X)[robust], mu, cbar2)
+        res = inner(start, w, None)
+        X = res.poses
+        if res.status in _STOPS:
+            status, message = res.status, f"GNC inner solve: {res.message}"
+            break
+        cost = float(0.5 * np.sum(w * x2(X)))
+        if abs(cost - prev_cost) / max(prev_cost, 1e-7) < COST_TOL:
+            status, message = Status.CONVERGED, "GNC weighted cost converged"
+            break
+        if loss == "tls" and converged(loss, w, mu):
+            status, message = Status.CONVERGED, "GNC weights converged"
+            break
+        if loss != "tls" and abs(mu - 1.0) < 1e-9:
+            status, message = Status.CONVERGED, "GNC control parameter reached 1"
+            break
+        mu = update_mu(loss, mu, method.gnc_step)
+        prev_cost = cost
+    return Result(X, status, inner.iterations, float(0.5 * np.sum(w * x2(X))), w, message,
+                  inner.log, outer, mu)
+
+
+_STOPS = (Status.FAILED, Status.DIVERGED, Status.TIMEOUT)
+
+
+class _Counter:
+    """Calls the adapter's inner solve and keeps the running iteration count and the log
+    (renumbered to run on across the inner solves)."""
+
+    def __init__(self, solve: Solve):
+        self.solve, self.iterations, self.log = solve, 0, []
+
+    def __call__(self, x_from, w, cap) -> Inner:
+        res = self.solve(x_from, w, cap)
+        self.log += _renumber(res.log, self.iterations)
+        self.iterations += res.iterations
+        return res

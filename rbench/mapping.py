@@ -285,6 +285,27 @@ class LibraryGnc(_Printed):
     cpp = None
 
 
+@dataclasses.dataclass(frozen=True)
+class GtsamLM:
+    """The ``LevenbergMarquardtParams`` the GTSAM adapter runs (GTSAM 4.3.0's defaults,
+    except the stopping tolerances: ``maxIterations`` and ``relativeErrorTol`` come from
+    :class:`rbench.adapter.SolveOptions`, ``absoluteErrorTol`` is tiny so that the relative
+    test decides, ``errorTol`` is 0).  The NumPy engine's GTSAM-exact LM
+    (``adapters/numpy_irls/gtsam_lm.py``) reads the same numbers, so the two cannot drift;
+    ``tests/test_gnc_exact.py`` checks them against a fresh ``LevenbergMarquardtParams``."""
+
+    lambda_initial: float = 1e-5
+    lambda_factor: float = 10.0
+    lambda_upper_bound: float = 1e5
+    lambda_lower_bound: float = 0.0
+    min_model_fidelity: float = 1e-3
+    absolute_error_tol: float = 1e-12
+    error_tol: float = 0.0
+
+
+GTSAM_LM = GtsamLM()
+
+
 def map_gnc(kernel: Kernel, library: str) -> LibraryGnc:
     """GNC with canonical ``kernel`` (tls or geman-mcclure) for ``library``."""
     if kernel.name not in _GNC_KERNEL.values():

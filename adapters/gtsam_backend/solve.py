@@ -39,6 +39,7 @@ import numpy as np
 
 from rbench.adapter import IterationRecord, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError
+from rbench.mapping import GTSAM_LM
 from rbench.model import PoseGraph
 
 from . import graph as G
@@ -47,7 +48,7 @@ __all__ = ["ABS_ERROR_TOL", "Run", "solve_least_squares", "solve_gnc", "initial_
            "optimize"]
 
 #: GTSAM ``absoluteErrorTol`` (cost units, ½ convention): small so ``rel_cost_tol`` decides.
-ABS_ERROR_TOL = 1e-12
+ABS_ERROR_TOL = GTSAM_LM.absolute_error_tol
 
 
 class _Timeout(Exception):
@@ -66,7 +67,7 @@ def _configure(params, options: SolveOptions) -> None:
     params.setMaxIterations(int(options.max_iterations))
     params.setRelativeErrorTol(float(options.rel_cost_tol))
     params.setAbsoluteErrorTol(ABS_ERROR_TOL)
-    params.setErrorTol(0.0)
+    params.setErrorTol(GTSAM_LM.error_tol)
 
 
 class _Recorder:

@@ -13,6 +13,7 @@ from rbench.errors import ConfigError
 from rbench.methods import MethodSpec
 from rbench.model import EdgeKind, PoseGraph
 
+from . import gtsam_lm
 from .solver import LoopResult, Problem, least_squares
 from .switchable import Switches
 
@@ -120,13 +121,14 @@ def _fixed_weigh(w_fixed: np.ndarray):
     return weigh
 
 
-def _fixed_solve(prob: Problem, opts: SolveOptions, deadline, t0):
+def _fixed_solve(prob: Problem, opts: SolveOptions, deadline, t0, lm=least_squares):
     """The inner solve the shared outer loops drive (:func:`rbench.gnc.run`,
-    :func:`rbench.adaptive.run`): this engine's GN/LM with the weights held fixed, fresh
-    damping every call."""
+    :func:`rbench.adaptive.run`): ``lm`` (this engine's GN/LM, or GTSAM's LM
+    :func:`.gtsam_lm.least_squares`) with the weights held fixed, fresh damping every
+    call."""
     def solve(x_from, w, cap):
-        res = least_squares(prob, x_from, _fixed_weigh(w), opts, max_iterations=cap,
-                            deadline=deadline, t0=t0)
+        res = lm(prob, x_from, _fixed_weigh(w), opts, max_iterations=cap,
+                 deadline=deadline, t0=t0)
         return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
     return solve
 
@@ -146,8 +148,10 @@ def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptio
          deadline, t0) -> tuple[LoopResult, dict]:
     """GNC through the shared outer loop :func:`rbench.gnc.run` (schedules, stopping and
     the measurements behind them are documented there); the inner solve is
-    :func:`_fixed_solve`."""
-    solve = _fixed_solve(prob, opts, deadline, t0)
+    :func:`_fixed_solve`: for the ``gtsam`` schedule GTSAM's LM (:mod:`.gtsam_lm`, whatever
+    ``opts.algorithm`` says, as ``GncLMOptimizer`` always runs LM), else this engine's."""
+    lm = gtsam_lm.least_squares if method.gnc_schedule == "gtsam" else least_squares
+    solve = _fixed_solve(prob, opts, deadline, t0, lm)
     loss = "tls" if method.kernel == "tls" else "gm"
     out = gnc.run(loss, float(kernel.threshold) ** 2, robust, x0, solve, prob.x2, method)
     res = LoopResult(out.poses, out.status, out.iterations, out.cost, out.weights,
