@@ -62,13 +62,12 @@ class MethodSpec:
         GNC control-parameter factor per outer iteration (paper and GTSAM: 1.4).
     gnc_schedule : {"restart", "gtsam", "warm"}
         "restart" (default): ``gnc_inner_iterations`` LM iterations from the initial
-        values per outer iteration, then one full solve.  "gtsam": GTSAM's schedule --
-        least squares first, every inner solve run to convergence from the initial values
-        (identical to ``GncLMOptimizer``'s result; exact but slow).  "warm": the inner
-        iterations continue from the previous estimate.  Measured at 50 % outliers (README
-        "GNC", BENCHMARKS.md): restart is the only one that finishes sphere2500 within
-        300 s (ATE 0.19 m); on M3500 it reaches 1.6 m in 17 s where gtsam reaches the clean
-        optimum's 0.72 m in 135 s; warm lands in 23 m there.
+        values per outer iteration, then one full solve.  "gtsam": ``GncLMOptimizer``'s
+        loop line for line (:func:`rbench.gnc.run_gtsam`), every inner solve run to
+        convergence from the initial values -- in the NumPy engine by GTSAM's own LM
+        (``adapters/numpy_irls/gtsam_lm.py``), so it reproduces GTSAM's result; exact but
+        slow.  "warm": the inner iterations continue from the previous estimate.  The
+        measurements behind the default: README "GNC", BENCHMARKS.md.
     gnc_max_outer : int
         Cap on GNC outer iterations.
     gnc_inner_iterations : int

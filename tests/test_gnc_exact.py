@@ -10,7 +10,8 @@ Cholesky, a fixed vertex against a prior of sigma 1e-8), so the last accepted st
 at that level; measured at most 2.2e-6 (m or rad) over these instances, asserted 1e-5.
 For the same reason an inner solve's last trial step, at a relative cost change of ~1e-10
 (far below ``relativeErrorTol``), can be accepted by one and rejected by the other, so the
-total inner iteration counts may differ by a few; the outer iterations and weights do not.
+total inner iteration counts may differ by a few (measured: 4 on one instance of 14); the
+outer iterations and weights do not.
 
 The 3D instances stay at 10-20 % outliers: on this 50-pose sphere from 25 % on both
 GTSAM and the engine reject every loop closure in the first outer iteration (the
@@ -83,6 +84,9 @@ def test_gnc_tls_gtsam_schedule_is_gnclmoptimizer(dim, seed, ratio):
     ref = get_adapter("gtsam").solve(g, m, SolveOptions())
     assert ours.status is ref.status is Status.CONVERGED
     assert ours.extra["gnc_outer_iterations"] == ref.iterations
+    # measured: equal but on one instance (4 apart); the engine's own LM (Marquardt
+    # damping) is 6-99 apart on three of the four 3D instances
+    assert abs(ours.iterations - ref.extra["inner_iterations"]) <= 5
     np.testing.assert_array_equal(ours.weights > 0.5, ref.weights > 0.5)
     np.testing.assert_allclose(ours.weights, ref.weights, atol=1e-6)
     assert np.max(np.abs(ours.poses - ref.poses)) < POSE_TOL

@@ -12,9 +12,10 @@
   lacks or gets wrong (dcs, l2-deadzone, arctan, tolerant, barron) are refused:
   ``supports()`` returns the mapping's note and ``solve()`` raises :class:`ConfigError`.
 * **GNC** (TLS, GM): rbench's outer loop :func:`rbench.gnc.run` (the NumPy engine's, same
-  schedules), each inner solve a g2o ``optimize()`` (fresh LM damping each time) with the
-  information matrices scaled by the GNC weights and the zero-weight edges taken out of
-  the optimization (:data:`PRUNE`).  With ``algorithm="gn"`` the inlier sets equal
+  schedules; ``gtsam`` is GncOptimizer's loop around g2o's LM, not GTSAM's LM), each inner
+  solve a g2o ``optimize()`` (fresh LM damping each time) with the information matrices
+  scaled by the GNC weights and the zero-weight edges taken out of the optimization
+  (:data:`PRUNE`).  With ``algorithm="gn"`` the inlier sets equal
   NumPy's (manhattan2d-1k and a 10x10 sphere at 50 %: identical).  With g2o's LM the
   default 3 inner iterations of the "restart" schedule lag the weights: g2o starts LM at
   ``1e-5 * max diag(H)`` (absolute damping, not exposed by g2opy) where NumPy starts at

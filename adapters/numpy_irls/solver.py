@@ -14,7 +14,8 @@ least squares problems", 2004, sec. 3.2).  Steps are accepted when the robust co
 decreases.  Stopping: relative cost decrease of an accepted step below ``rel_cost_tol``
 (relative to ``tolerance_cost`` where the caller gives one: max-mixture),
 step infinity norm below ``step_tol``, the iteration cap, the deadline, or a non-finite
-cost.
+cost.  (GTSAM's LM, step for step, is :mod:`.gtsam_lm`: the inner solve of the ``gtsam``
+GNC schedule.)
 """
 from __future__ import annotations
 
