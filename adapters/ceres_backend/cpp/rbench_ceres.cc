@@ -43,6 +43,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <fstream>
@@ -721,8 +722,91 @@ Outcome RunIrls(GraphProblem& gp, Runner& run, bool switchable) {
   return out;
 }
 
+// rbench.gnc.run_gtsam: GncOptimizer::optimize (GTSAM 4.3.0) around Ceres' LM.  mu0 from
+// every edge's residual at the initial values (TLS: -1 when none exceeds cbar2/2; GM not
+// clamped to 1), the least-squares cost as the first prev_cost, cost 1/2 sum w x2, the
+// stop tests in GTSAM's order: relative cost change, binary weights, GM's mu = 1.
+Outcome RunGncGtsam(GraphProblem& gp, Runner& run, PoseGraph& g, const GncSpec& spec) {
+  Outcome out;
+  const int m = gp.n_edges();
+  const double cbar2 = spec.cbar * spec.cbar;
+  const std::vector<bool>& robust = gp.robust();
+  const std::vector<std::vector<double>> start = g.poses;
+  auto weighted_half = [&](const std::vector<double>& w) {
+    const std::vector<double> s = gp.SquaredResiduals();
+    double c = 0.0;
+    for (int e = 0; e < m; ++e) c += w[e] * s[e];
+    return 0.5 * c;
+  };
+  double mu = spec.loss == "tls" ? std::numeric_limits<double>::infinity() : 0.0;
+  for (double v : gp.SquaredResiduals()) {
+    if (spec.loss != "tls") mu = std::max(mu, 2.0 * v / cbar2);
+    else if (2.0 * v - cbar2 > 0.0) mu = std::min(mu, cbar2 / (2.0 * v - cbar2));
+  }
+  if (spec.loss == "tls") mu = std::isinf(mu) ? -1.0 : std::max(kMuMin, mu);
+  std::vector<double> w(m, 1.0);
+  gp.SetWeights(w);
+  const SolveStats base = run.Solve(0);
+  double prev_cost = weighted_half(w);
+  out.weights = w;
+  out.cost = prev_cost;
+  out.status = base.status;
+  out.message = "GNC least-squares start: " + base.termination;
+  const bool any_robust = std::find(robust.begin(), robust.end(), true) != robust.end();
+  if (base.status == Status::kFailed || base.status == Status::kTimeout || mu <= 0.0 ||
+      !any_robust) {
+    return out;
+  }
+  out.status = Status::kMaxIterations;
+  out.message = "reached " + std::to_string(spec.max_outer) + " GNC iterations";
+  int outer = 0;
+  for (outer = 1; outer <= spec.max_outer; ++outer) {
+    const std::vector<double> s = gp.SquaredResiduals();
+    w.assign(m, 1.0);
+    for (int e = 0; e < m; ++e) {
+      if (robust[e]) w[e] = GncWeight(spec.loss, s[e], mu, cbar2);
+    }
+    gp.SetWeights(w);
+    for (size_t v = 0; v < g.poses.size(); ++v) g.poses[v] = start[v];  // same addresses
+    const SolveStats st = run.Solve(0);
+    if (st.status == Status::kFailed || st.status == Status::kTimeout) {
+      out.status = st.status;
+      out.message = "GNC inner solve: " + st.termination;
+      break;
+    }
+    const double cost = weighted_half(w);
+    bool binary = true;
+    for (int e = 0; e < m; ++e) {
+      if (!(w[e] <= kWeightsTol || w[e] >= 1.0 - kWeightsTol)) binary = false;
+    }
+    if (std::abs(cost - prev_cost) / std::max(prev_cost, 1e-7) < kCostTol) {
+      out.status = Status::kConverged;
+      out.message = "GNC weighted cost converged";
+      break;
+    }
+    if (spec.loss == "tls" && binary) {
+      out.status = Status::kConverged;
+      out.message = "GNC weights converged";
+      break;
+    }
+    if (spec.loss != "tls" && std::abs(mu - 1.0) < 1e-9) {
+      out.status = Status::kConverged;
+      out.message = "GNC control parameter reached 1";
+      break;
+    }
+    mu = spec.loss == "tls" ? mu * spec.step : std::max(1.0, mu / spec.step);
+    prev_cost = cost;
+  }
+  out.outer = std::min(outer, spec.max_outer);
+  out.weights = w;
+  out.mu = mu;
+  out.cost = weighted_half(w);
+  return out;
+}
+
 Outcome RunGnc(GraphProblem& gp, Runner& run, PoseGraph& g, const GncSpec& spec) {
   Outcome out;
+  if (spec.schedule == "gtsam") return RunGncGtsam(gp, run, g, spec);
   const int m = gp.n_edges();
   const double cbar2 = spec.cbar * spec.cbar;
   const std::vector<bool>& robust = gp.robust();
@@ -744,27 +828,17 @@ Outcome RunGnc(GraphProblem& gp, Runner& run, PoseGraph& g, const GncSpec& spec)
   std::vector<double> w(m, 1.0);
   double mu = 0.0;
   const bool have_mu = InitialMu(spec.loss, robust_x2(gp.SquaredResiduals()), cbar2, &mu);
-  if (spec.schedule == "gtsam" || !have_mu) {
+  if (!have_mu) {
     gp.SetWeights(w);
     const SolveStats base = run.Solve(0);
-    if (!have_mu) {  // every residual already inside the threshold
-      out.status = base.status;
-      out.message = "GNC: no residual above the threshold; least squares: " + base.termination;
-      out.weights = w;
-      out.cost = 0.5 * weighted(w);
-      out.outer = 0;
-      return out;
-    }
-    if (base.status == Status::kFailed || base.status == Status::kTimeout) {
-      out.status = base.status;
-      out.message = "GNC least-squares start: " + base.termination;
-      out.weights = w;
-      out.cost = 0.5 * weighted(w);
-      return out;
-    }
+    // every residual already inside the threshold
+    out.status = base.status;
+    out.message = "GNC: no residual above the threshold; least squares: " + base.termination;
+    out.weights = w;
+    out.cost = 0.5 * weighted(w);
+    out.outer = 0;
+    return out;
   }
-  const std::vector<std::vector<double>> from = g.poses;  // X: initial or LS estimate
-  restore(from);
   double prev_cost = std::numeric_limits<double>::infinity();
   out.status = Status::kMaxIterations;
   out.message = "reached " + std::to_string(spec.max_outer) + " GNC iterations";
@@ -777,8 +851,7 @@ Outcome RunGnc(GraphProblem& gp, Runner& run, PoseGraph& g, const GncSpec& spec)
     }
     gp.SetWeights(w);
     if (spec.schedule != "warm") restore(start);
-    const int cap = spec.schedule == "gtsam" ? 0 : spec.inner_iterations;
-    const SolveStats st = run.Solve(cap);
+    const SolveStats st = run.Solve(spec.inner_iterations);
     if (st.status == Status::kFailed || st.status == Status::kTimeout) {
       out.status = st.status;
       out.message = "GNC inner solve: " + st.termination;
@@ -804,7 +877,7 @@ Outcome RunGnc(GraphProblem& gp, Runner& run, PoseGraph& g, const GncSpec& spec)
     mu = spec.loss == "tls" ? mu * spec.step : std::max(1.0, mu / spec.step);
   }
   out.outer = std::min(outer, spec.max_outer);
-  if (out.status == Status::kConverged && spec.schedule != "gtsam") {
+  if (out.status == Status::kConverged) {
     const SolveStats fin = run.Solve(0);  // from the last estimate, final weights
     if (fin.status == Status::kTimeout || fin.status == Status::kFailed) {
       out.status = fin.status;
