@@ -1,14 +1,14 @@
-"""GNC: exact GTSAM schedule -- the NumPy engine's ``--gnc-schedule gtsam`` (rbench.gnc.run_gtsam
-around GTSAM's LM, adapters/numpy_irls/gtsam_lm.py) against GTSAM's own ``GncLMOptimizer``
-on the same corrupted instances (random outliers, seed 1), GNC-TLS with default parameters:
-ATE against the clean L2 optimum, outliers accepted (weight > 1/2), inliers rejected, whether
+"""GNC: exact GTSAM schedule -- the NumPy engine's ``--gnc-schedule gtsam``
+(rbench.gnc.run_gtsam around GTSAM's LM, adapters/numpy_irls/gtsam_lm.py) against GTSAM's
+own ``GncLMOptimizer`` on the same corrupted instances (random outliers, seed 1), GNC-TLS
+with default parameters: ATE against the clean L2 optimum, outliers accepted (weight > 1/2), inliers rejected, whether
 the two final inlier sets are equal, the largest pose-coordinate difference between the two
 solutions, GNC outer / total inner LM iterations, solver time.
 
 Usage: ``python benchmarks/gnc_exact_bench.py [-o benchmarks/gnc_exact.md] [--cases
 INTEL-sesync:0.5 M3500:0.1 ...] [--timeout S]``; runs that hit the time limit are reported as
-such.  The load average is printed with the numbers (timings on a busy machine are upper
-bounds).
+such (without an ATE: GTSAM's adapter then returns the initial poses).  The load average
+is printed with the numbers (timings on a busy machine are upper bounds).
 """
 from __future__ import annotations
 
@@ -46,15 +46,17 @@ def run_case(dataset: str, ratio: float, timeout_s: float) -> list[str]:
         dpose = f"{np.max(np.abs(res['numpy'].poses - res['gtsam'].poses)):.1e}"
     rows = []
     for adapter, label in ADAPTERS:
-        r, rec = res[adapter], outs[adapter].record
+        rec = outs[adapter].record
         if adapter == "numpy":
             outer = rec.extra.get("gnc_outer_iterations")
             inner = rec.iterations
         else:
             outer, inner = rec.iterations, rec.extra.get("inner_iterations")
         f = lambda v, fmt="{:.3f}": "-" if v is None else fmt.format(v)  # noqa: E731
+        # a GTSAM run stopped by the time limit returns the initial poses: no ATE to show
+        ate = None if rec.status == "timeout" else rec.ate_trans_m
         rows.append("| " + " | ".join([
-            dataset, f"{ratio:.0%}", label, rec.status, f(rec.ate_trans_m),
+            dataset, f"{ratio:.0%}", label, rec.status, f(ate),
             f(rec.fn, "{:d}"), f(rec.fp, "{:d}"), same, dpose, f(outer, "{}"),
             f(inner, "{}"), f(rec.solver_time_s, "{:.1f}")]) + " |")
         print(rows[-1], flush=True)
