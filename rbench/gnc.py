@@ -15,8 +15,9 @@ parameter.  GTSAM (GncOptimizer, 4.3.0) calls it lambda and states thresholds as
 * GNC-GM (paper eq. 12): ``w = (mu cbar2 / (x2 + mu cbar2))^2``; ``mu0 = 2 max x2 / cbar2``;
   ``mu <- max(1, mu / step)``; converged once ``mu == 1`` has been used.
 
-:func:`run` is the outer loop itself (schedules restart / gtsam / warm); an adapter supplies
-only its inner weighted least-squares solve and the residuals.
+:func:`run` is the outer loop itself (schedules restart / gtsam / warm; ``gtsam`` is
+:func:`run_gtsam`, GTSAM's ``GncOptimizer::optimize`` with its own ``mu0`` and stop tests);
+an adapter supplies only its inner weighted least-squares solve and the residuals.
 """
 from __future__ import annotations
 
