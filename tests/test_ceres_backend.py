@@ -18,6 +18,7 @@ from adapters.ceres_backend.adapter import HELPER_ENV, NOT_BUILT, CeresAdapter, 
 from rbench import lie, registry
 from rbench.adapter import AdapterUnavailable, SolveOptions, Status, get_adapter
 from rbench.errors import ConfigError, RbenchError
+from rbench.generators import generate
 from rbench.io import parametrization, writer
 from rbench.kernels import KERNELS, make_kernel
 from rbench.mapping import map_kernel
@@ -277,6 +278,23 @@ def test_gnc_gm_and_schedules_run(ceres, numpy_adapter, g2d):
         # measured: 0 disagreements for both
         assert np.count_nonzero(_inliers(rc.weights, g.loop_mask) !=
                                 _inliers(rn.weights, g.loop_mask)) <= 2
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_gnc_gtsam_schedule_is_numpys(ceres, numpy_adapter, dim):
+    """The helper's gtsam schedule is rbench.gnc.run_gtsam's loop (RunGncGtsam) around
+    Ceres' LM: the same outer iterations and inlier set as the NumPy engine's (measured on
+    10 instances: equal, poses within 6e-4 -- Ceres' LM stops elsewhere on the flat
+    optimum)."""
+    g = (generate("manhattan2d", n_poses=100, seed=3) if dim == 2
+         else generate("sphere3d", n_rings=5, poses_per_ring=10, seed=1))
+    g = inject(g, OutlierSpec(ratio=0.2, seed=3))
+    m = MethodSpec.parse("gnc-tls", gnc_schedule="gtsam")
+    rc = ceres.solve(g, m, SolveOptions())
+    rn = numpy_adapter.solve(g, m, SolveOptions())
+    assert rc.status is Status.CONVERGED and rc.extra["gnc_schedule"] == "gtsam"
+    assert rc.extra["gnc_outer_iterations"] == rn.extra["gnc_outer_iterations"]
+    np.testing.assert_array_equal(rc.weights > 0.5, rn.weights > 0.5)
 
 
 def test_gnc_without_outliers_is_least_squares(ceres, g2d):
