@@ -68,7 +68,8 @@ def main(argv=None) -> int:
     ap.add_argument("-o", "--output", type=Path, default=None)
     ap.add_argument("--cases", nargs="+", default=list(CASES),
                     help="DATASET:RATIO, e.g. M3500:0.1")
-    ap.add_argument("--timeout", type=float, default=600.0)
+    # GncLMOptimizer on M3500 at 50 % needs far more than 600 s (BENCHMARKS.md)
+    ap.add_argument("--timeout", type=float, default=2400.0)
     args = ap.parse_args(argv)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     rows = ["| dataset | outliers | solver | status | ATE vs clean optimum (m) | "
