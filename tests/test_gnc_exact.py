@@ -7,7 +7,7 @@ and poses equal within the inner LM's stopping tolerance.  That tolerance: the i
 stop at ``relativeErrorTol`` = 1e-6 of the cost, where the optimum is flat, and the two
 engines' linear algebra differs in rounding (CHOLMOD / SciPy against GTSAM's multifrontal
 Cholesky, a fixed vertex against a prior of sigma 1e-8), so the last accepted steps differ
-at that level; measured at most 2.2e-6 (m or rad) over these instances, asserted 1e-5.
+at that level; measured at most 2.2e-6 (m or rad) on 40 such instances, asserted 1e-5.
 For the same reason an inner solve's last trial step, at a relative cost change of ~1e-10
 (far below ``relativeErrorTol``), can be accepted by one and rejected by the other, so the
 total inner iteration counts may differ by a few (measured: 4 on one instance of 14); the
