@@ -699,6 +699,19 @@ double GncWeight(const std::string& loss, double x2, double mu, double cbar2) {
   return t * t;
 }
 
+// GNC weights at the current poses (1 on the edges not robustified), set on the problem.
+std::vector<double> SetGncWeights(GraphProblem& gp, const std::string& loss, double mu,
+                                  double cbar2) {
+  const std::vector<double> s = gp.SquaredResiduals();
+  const std::vector<bool>& robust = gp.robust();
+  std::vector<double> w(s.size(), 1.0);
+  for (size_t e = 0; e < s.size(); ++e) {
+    if (robust[e]) w[e] = GncWeight(loss, s[e], mu, cbar2);
+  }
+  gp.SetWeights(w);
+  return w;
+}
+
 struct Outcome {
   Status status = Status::kFailed;
   std::string message;
@@ -761,12 +774,7 @@ Outcome RunGncGtsam(GraphProblem& gp, Runner& run, PoseGraph& g, const GncSpec& 
   out.message = "reached " + std::to_string(spec.max_outer) + " GNC iterations";
   int outer = 0;
   for (outer = 1; outer <= spec.max_outer; ++outer) {
-    const std::vector<double> s = gp.SquaredResiduals();
-    w.assign(m, 1.0);
-    for (int e = 0; e < m; ++e) {
-      if (robust[e]) w[e] = GncWeight(spec.loss, s[e], mu, cbar2);
-    }
-    gp.SetWeights(w);
+    w = SetGncWeights(gp, spec.loss, mu, cbar2);
     for (size_t v = 0; v < g.poses.size(); ++v) g.poses[v] = start[v];  // same addresses
     const SolveStats st = run.Solve(0);
     if (st.status == Status::kFailed || st.status == Status::kTimeout) {
@@ -844,12 +852,7 @@ Outcome RunGnc(GraphProblem& gp, Runner& run, PoseGraph& g, const GncSpec& spec)
   out.message = "reached " + std::to_string(spec.max_outer) + " GNC iterations";
   int outer = 0;
   for (outer = 1; outer <= spec.max_outer; ++outer) {
-    const std::vector<double> s = gp.SquaredResiduals();
-    w.assign(m, 1.0);
-    for (int e = 0; e < m; ++e) {
-      if (robust[e]) w[e] = GncWeight(spec.loss, s[e], mu, cbar2);
-    }
-    gp.SetWeights(w);
+    w = SetGncWeights(gp, spec.loss, mu, cbar2);
     if (spec.schedule != "warm") restore(start);
     const SolveStats st = run.Solve(spec.inner_iterations);
     if (st.status == Status::kFailed || st.status == Status::kTimeout) {
