@@ -250,9 +250,9 @@ _GNC_KERNEL = {"tls": "tls", "gm": "geman-mcclure"}
 @dataclasses.dataclass(frozen=True)
 class LibraryGnc(_Printed):
     """GNC expressed for a library.  Only GTSAM has its own GNC (``GncLMOptimizer``,
-    ``origin="native"``); for g2o and Ceres rbench runs the outer loop (:mod:`rbench.gnc`,
-    the helper's copy for Ceres; ``origin="rbench-written"``) around the library and passes
-    the canonical threshold c̄ (σ units)."""
+    ``origin="native"``); for g2o and Ceres rbench runs the outer loop (:mod:`rbench.gnc`;
+    ``origin="rbench-written"``) around the library and passes the canonical threshold c̄
+    (σ units)."""
 
     library: str
     loss: str                # "tls" or "gm"
@@ -263,24 +263,20 @@ class LibraryGnc(_Printed):
 
     @property
     def imports(self) -> str:
-        return {"g2o": "import rbench.methods"}.get(self.library, IMPORTS[self.library])
+        return IMPORTS["gtsam"] if self.library == "gtsam" else "import rbench.methods"
 
     @property
     def call(self) -> str:
         """Exact code: GTSAM statements building ``optimizer`` from the user's ``graph``
-        (``NonlinearFactorGraph``) and ``initial`` (``Values``); for g2o the
-        :class:`rbench.methods.MethodSpec` rbench's g2o adapter runs; for Ceres the JSON spec
-        rbench's helper reads."""
+        (``NonlinearFactorGraph``) and ``initial`` (``Values``); for g2o and Ceres the
+        :class:`rbench.methods.MethodSpec` rbench's adapter runs (its outer loop)."""
         if self.library == "gtsam":
             return (f"params = gtsam.GncLMParams()\n"
                     f"params.setLossType(gtsam.GncLossType.{self.loss.upper()})\n"
                     f"optimizer = gtsam.GncLMOptimizer(graph, initial, params)\n"
                     f"optimizer.setInlierCostThresholds({self.library_threshold!r})")
-        if self.library == "g2o":
-            return (f"rbench.methods.MethodSpec(kernel={_GNC_KERNEL[self.loss]!r}, "
-                    f"threshold={self.threshold!r}, strategy='gnc')")
-        return _json({"loss": {"name": "trivial", "args": []}, "strategy": "gnc",
-                      "gnc": {"loss": self.loss, "cbar": self.library_threshold}})
+        return (f"rbench.methods.MethodSpec(kernel={_GNC_KERNEL[self.loss]!r}, "
+                f"threshold={self.threshold!r}, strategy='gnc')")
 
     cpp = None
 
@@ -298,11 +294,10 @@ def map_gnc(kernel: Kernel, library: str) -> LibraryGnc:
                           "barcSq is a cost ½x², c̄ = √(2·barcSq) (P15); graph and initial "
                           "are yours" + ("; GNC-GM's final kernel is canonical GM with "
                                          "k = c̄" if loss == "gm" else ""))
-    where = {"g2o": "run it with rbench's g2o adapter (--adapter g2o)",
-             "ceres": "the loop runs inside rbench's Ceres helper"}[library]
     return LibraryGnc(library, loss, "rbench-written", c, c,
                       f"{library} has no GNC: rbench re-weights the edges per outer "
-                      f"iteration (rbench.gnc, Yang et al. 2020); {where}")
+                      f"iteration (rbench.gnc, Yang et al. 2020); run it with rbench's "
+                      f"{library} adapter (--adapter {library})")
 
 
 def library_support(method, library: str) -> bool | str:
@@ -330,16 +325,15 @@ def library_support(method, library: str) -> bool | str:
 def adaptive_support(strategy: str, library: str) -> bool | str:
     """``adaptive-barron`` / ``gnc-barron`` (:mod:`rbench.adaptive`): no library has Barron's
     loss, let alone its α chosen per iteration, so rbench's outer loop re-weights the
-    edges.  It needs a solve with fixed per-edge weights from Python: g2o's adapter has one
-    (GNC's); GTSAM's runs GNC natively (``GncLMOptimizer``) and Ceres' inside its C++
-    helper, neither takes weights per call."""
-    if library == "g2o":
+    edges.  It needs a solve with fixed per-edge weights from Python: g2o's adapter and
+    Ceres' (its persistent helper, ``rbench_ceres --serve``) have one (GNC's); GTSAM's runs
+    GNC natively (``GncLMOptimizer``) and takes no weights per call."""
+    if library in ("g2o", "ceres"):
         return True
-    how = {"gtsam": "runs GNC natively, GncLMOptimizer",
-           "ceres": "runs its outer loops inside the C++ helper"}.get(library, "has none")
+    how = {"gtsam": "runs GNC natively, GncLMOptimizer"}.get(library, "has none")
     return (f"{library} has no Barron loss, and {strategy} needs rbench's outer loop "
             f"(rbench.adaptive) around a solve with fixed per-edge weights, which rbench's "
-            f"{library} adapter does not expose (it {how}); runs on numpy and g2o")
+            f"{library} adapter does not expose (it {how}); runs on numpy, g2o and ceres")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -51,7 +51,6 @@ import hashlib
 import json
 import math
 import os
-import signal
 import subprocess
 import tempfile
 import time
@@ -59,12 +58,15 @@ from pathlib import Path
 
 import numpy as np
 
-from rbench import switchable
+from rbench import adaptive, gnc, switchable
 from rbench.adapter import Availability, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError, RbenchError
-from rbench.mapping import library_support, map_gnc, map_kernel
+from rbench.io import writer
+from rbench.mapping import library_support, map_adaptive, map_gnc, map_kernel
 from rbench.methods import MethodSpec
 from rbench.model import EdgeKind, PoseGraph
+
+from .serve import EVALUATE, SOLVE, Overrun, Server, failure, kill_group
 
 HELPER_ENV = "RBENCH_CERES_HELPER"
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -95,17 +97,11 @@ def _run(cmd: list[str], timeout: float | None) -> subprocess.CompletedProcess |
         try:
             out, err = p.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+            kill_group(p)
             p.communicate()
             return None
         except BaseException:               # KeyboardInterrupt: do not leave it running
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+            kill_group(p)
             raise
     return subprocess.CompletedProcess(cmd, p.returncode, out, err)
 
@@ -173,9 +169,9 @@ class CeresAdapter:
         exe = self.helper
         if not exe.is_file():
             raise RbenchError(NOT_BUILT + f" (looked for {exe})")
+        if method.strategy == "gnc" or method.strategy in adaptive.STRATEGIES:
+            return self._outer(graph, start, exe, method, options, t_start)
         spec, call = self._spec(graph, method, options)
-
-        from rbench.io import writer
 
         with tempfile.TemporaryDirectory(prefix="rbench-ceres-") as tmp:
             gpath, spath, opath = (Path(tmp) / n for n in ("graph.g2o", "spec.json", "out.json"))
@@ -186,18 +182,9 @@ class CeresAdapter:
             proc = _run([str(exe), str(gpath), str(spath), str(opath)], limit)
             if proc is None:
                 elapsed = time.perf_counter() - t_run
-                return SolveResult(
-                    poses=np.array(start.poses), status=Status.TIMEOUT, iterations=0,
-                    solver_time_s=elapsed, cost=math.nan, weights=None,
-                    message=f"rbench_ceres killed after {elapsed:.3g} s (timeout_s "
-                            f"{options.timeout_s} + grace {self.grace_s} s)",
-                    extra={"total_time_s": time.perf_counter() - t_start,
-                           "library_call": call})
+                return self._killed(start, options, call, elapsed, t_start)
             if proc.returncode != 0:
-                how = f"was killed by signal {-proc.returncode}" if proc.returncode < 0 \
-                    else f"exited with status {proc.returncode}"
-                err = proc.stderr.strip() or "(no message on stderr)"
-                raise RbenchError(f"rbench_ceres {how}: {err}")
+                raise failure(proc.returncode, proc.stderr)
             try:
                 out = json.loads(opath.read_text(encoding="utf-8"))
             except (OSError, ValueError) as exc:
@@ -205,29 +192,116 @@ class CeresAdapter:
                                   f"stderr: {proc.stderr.strip()}") from None
         return self._result(graph, out, call, time.perf_counter() - t_start, proc.stderr)
 
-    # ------------------------------------------------------------------ helpers
-    def _spec(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions):
+    # ------------------------------------------------------------------ outer loops
+    def _outer(self, graph: PoseGraph, start: PoseGraph, exe: Path, method: MethodSpec,
+               options: SolveOptions, t_start: float) -> SolveResult:
+        """GNC / adaptive Barron: rbench's outer loop (:func:`rbench.gnc.run`,
+        :func:`rbench.adaptive.run`) around solves of one ``rbench_ceres --serve``."""
         kernel = method.make_kernel(graph.tangent_dim)
         robust = method.robust_mask(graph)
+        if method.strategy == "gnc":
+            mapped = map_gnc(kernel, "ceres")
+            call = mapped.call
+        else:
+            call = map_adaptive(kernel, "ceres").call
+        deadline = None if options.timeout_s is None else t_start + options.timeout_s
+        x0 = np.array(start.poses)
+        spec = self._base_spec(graph, robust, options)
+        with tempfile.TemporaryDirectory(prefix="rbench-ceres-") as tmp:
+            gpath, spath = Path(tmp) / "graph.g2o", Path(tmp) / "spec.json"
+            writer.write(start, gpath, "g2o")
+            spath.write_text(json.dumps(spec), encoding="utf-8")
+            limit = None if deadline is None else deadline + self.grace_s
+            try:
+                server = Server(exe, gpath, spath, graph.ids, graph.n_edges, x0.shape[1],
+                                limit, Path(tmp))
+            except Overrun:
+                return self._killed(start, options, call, time.perf_counter() - t_start,
+                                    t_start)
+            known: dict = {}                       # id(poses) -> (poses, x2) from the helper
+            solver_s = [0.0]
+
+            def remember(poses, x2):
+                known.clear()
+                known[id(x0)] = x0, first
+                known[id(poses)] = poses, x2
+
+            def x2(poses):
+                hit = known.get(id(poses))
+                if hit is not None and hit[0] is poses:
+                    return hit[1]
+                return server.request(EVALUATE, poses).x2
+
+            def inner(x_from, w, cap):
+                """One weighted Ceres solve in the helper: what the outer loops drive."""
+                left = None if deadline is None else deadline - time.perf_counter()
+                if left is not None and left <= 0.0:
+                    return gnc.Inner(x_from, Status.TIMEOUT, 0, "time limit reached")
+                r = server.request(SOLVE, x_from, w, cap, left)
+                solver_s[0] += r.solver_s
+                status = r.status
+                if not math.isfinite(r.cost) and status in (Status.CONVERGED,
+                                                            Status.MAX_ITERATIONS):
+                    status = Status.DIVERGED
+                remember(r.poses, r.x2)
+                return gnc.Inner(r.poses, status, r.iterations, r.message)
+
+            try:
+                first = server.request(EVALUATE, x0).x2
+                remember(x0, first)
+                if method.strategy == "gnc":
+                    out = gnc.run(mapped.loss, mapped.threshold ** 2, robust, x0, inner, x2,
+                                  method)
+                    extra = {"gnc_outer_iterations": out.outer_iterations,
+                             "gnc_mu_final": out.mu, "gnc_schedule": method.gnc_schedule}
+                else:
+                    out = adaptive.run(method, float(kernel.threshold), graph.tangent_dim,
+                                       robust, x0, inner, x2)
+                    extra = out.extra()
+            except Overrun:
+                return self._killed(start, options, call, time.perf_counter() - t_start,
+                                    t_start)
+            finally:
+                server.close()
+        status, message = out.status, out.message
+        if not math.isfinite(out.cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
+            status, message = Status.DIVERGED, f"the cost is not finite ({message})"
+        extra.update(total_time_s=time.perf_counter() - t_start, library_call=call,
+                     residual=options.residual, solves=server.solves,
+                     helper_load_s=server.load_s)
+        return SolveResult(poses=out.poses, status=status, iterations=out.iterations,
+                           solver_time_s=solver_s[0], cost=out.cost, weights=out.weights,
+                           message=message, log=tuple(out.log), extra=extra)
+
+    def _killed(self, start: PoseGraph, options: SolveOptions, call: str, elapsed: float,
+                t_start: float) -> SolveResult:
+        """The result of a helper killed for overrunning ``timeout_s + grace_s``."""
+        return SolveResult(
+            poses=np.array(start.poses), status=Status.TIMEOUT, iterations=0,
+            solver_time_s=elapsed, cost=math.nan, weights=None,
+            message=f"rbench_ceres killed after {elapsed:.3g} s (timeout_s "
+                    f"{options.timeout_s} + grace {self.grace_s} s)",
+            extra={"total_time_s": time.perf_counter() - t_start, "library_call": call})
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _base_spec(graph: PoseGraph, robust: np.ndarray, options: SolveOptions) -> dict:
+        """The spec keys every mode reads: residual, robust edges, gauge, solver."""
         fixed = graph.fixed if graph.fixed.size else np.array([0])
         solver = {"algorithm": "lm", "max_iterations": int(options.max_iterations),
                   "function_tolerance": float(options.rel_cost_tol),
                   "parameter_tolerance": float(options.step_tol),
                   "max_time_s": None if options.timeout_s is None else float(options.timeout_s),
                   "initial_trust_region_radius": INITIAL_TRUST_REGION_RADIUS}
-        spec = {"residual": options.residual,
+        return {"residual": options.residual,
                 "robust": [int(e) for e in np.flatnonzero(robust)],
                 "fixed": [int(i) for i in graph.ids[fixed]], "solver": solver}
+
+    def _spec(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions):
+        kernel = method.make_kernel(graph.tangent_dim)
+        spec = self._base_spec(graph, method.robust_mask(graph), options)
         if method.strategy in switchable.STRATEGIES:
             return self._model_spec(graph, method, spec)
-        if method.strategy == "gnc":
-            g = map_gnc(kernel, "ceres")
-            spec.update(loss={"name": "trivial", "args": []}, strategy="gnc",
-                        gnc={"loss": g.loss, "cbar": g.library_threshold,
-                             "step": float(method.gnc_step), "schedule": method.gnc_schedule,
-                             "max_outer": int(method.gnc_max_outer),
-                             "inner_iterations": int(method.gnc_inner_iterations)})
-            return spec, g.call
         m = map_kernel(kernel, "ceres")
         spec.update(loss={"name": m.name, "args": list(m.args)}, strategy="irls")
         return spec, m.call
@@ -296,10 +370,6 @@ class CeresAdapter:
                  "residual": out.get("residual"), "ceres_version": out.get("ceres")}
         if "switches" in out:
             extra["switches"] = len(out["switches"])
-        gnc = out.get("gnc")
-        if isinstance(gnc, dict):
-            extra.update(gnc_outer_iterations=gnc.get("outer_iterations"),
-                         gnc_mu_final=gnc.get("mu_final"), gnc_schedule=gnc.get("schedule"))
         message = str(out.get("message", ""))
         if not math.isfinite(cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             # Ceres' tolerance tests pass on NaN (e.g. "Gradient max norm: nan <= 1e-10")

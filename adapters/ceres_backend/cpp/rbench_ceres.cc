@@ -1,9 +1,12 @@
-// rbench_ceres: rbench's Ceres back-end helper.  One call runs one whole method (IRLS with
-// a robust loss, GNC-TLS / GNC-GM as an outer loop, or switchable constraints) on one pose
-// graph.
+// rbench_ceres: rbench's Ceres back-end helper.  A one-shot call runs one whole IRLS method
+// (a robust loss, or switchable constraints) on one pose graph; "--serve" keeps the graph
+// loaded as a Ceres problem and runs weighted least-squares solves on request, so that
+// rbench's Python outer loops (rbench.gnc.run, rbench.adaptive.run: GNC, adaptive Barron)
+// drive Ceres with the one implementation every back-end shares.
 //
 // Usage
 //   rbench_ceres GRAPH.g2o SPEC.json OUT.json   (SPEC "-" reads stdin, OUT "-" stdout)
+//   rbench_ceres --serve GRAPH.g2o SPEC.json    binary requests on stdin, replies on stdout
 //   rbench_ceres --eval-loss NAME [ARGS...] -- S1 [S2 ...]
 //       prints "rho rho' rho''" (%.17g) per s, from the same loss objects a solve uses
 //   rbench_ceres --version
@@ -12,31 +15,45 @@
 //   {"loss": {"name": "huber", "args": [1.345]},   names and units: losses.h
 //    "robust": [edge indices, 0-based in file order],   the others get no loss
 //    "residual": "g2o" | "log",                      default g2o (pose_graph.h)
-//    "strategy": "irls" | "gnc" | "sc",
+//    "strategy": "irls" | "sc",
 //    "switches": {"function": "linear" | "sigmoid", "lower": 0, "upper": 1,
 //                 "initial": [...], "prior": [...], "information": [...]}
 //                 (strategy "sc": one switch per robust edge, in the order of "robust":
 //                 a 1-parameter block bounded to [lower, upper] with a prior residual
 //                 sqrt(information) (prior - s); Suenderhauf & Protzel, IROS 2012),
-//    "gnc": {"loss": "tls" | "gm", "cbar": c, "step": 1.4,
-//            "schedule": "restart" | "gtsam" | "warm", "max_outer": 100,
-//            "inner_iterations": 3},
 //    "solver": {"algorithm": "lm" | "dogleg", "max_iterations": 100,
 //               "function_tolerance": 1e-6, "parameter_tolerance": 1e-8,
 //               "gradient_tolerance": 1e-10, "max_time_s": null,
 //               "initial_trust_region_radius": 1e4, "threads": 1},
 //    "fixed": [vertex ids]}       the gauge; absent: the file's FIX lines, else the
 //                                  first vertex
-// GNC's "inner_iterations" count accepted LM steps (as the NumPy engine's iterations do);
 // "max_iterations" is Ceres' max_num_iterations per Solve call (rejected steps included).
 // OUT (JSON): ids, poses (rbench order), weights (per edge, file order; 1 off the robust
-// set; IRLS: the loss's rho'(s) at the final residual; GNC: the final GNC weights),
-// switches (strategy "sc": final switch values; weights are Psi(s)),
-// iterations (all Ceres steps of all Solve calls), successful_steps, solves, status (converged | max-iterations | timeout | failed), termination, message,
-// solver_time_s (wall time of the Solve calls), total_time_s (the helper's whole run),
-// cost (sum 1/2 rho(s) = Ceres' cost = GTSAM's 1/2 convention), initial_cost, gnc, ceres.
+// set; IRLS: the loss's rho'(s) at the final residual; switchable: Psi(s)), switches
+// (strategy "sc": final switch values), iterations (Ceres steps), successful_steps, solves,
+// status (converged | max-iterations | timeout | failed), termination, message,
+// solver_time_s (wall time of the Solve call), total_time_s (the helper's whole run),
+// cost (sum 1/2 rho(s) = Ceres' cost = GTSAM's 1/2 convention), initial_cost, ceres.
 // Exit status: 0 when OUT was written (whatever the solve's status), 2 for bad input
 // (one line on stderr: "rbench_ceres: path:line: message"), 1 for anything else.
+//
+// Serve mode (--serve; "loss", "robust", "strategy" and "solver.max_time_s" of SPEC are
+// ignored: every edge carries a WeightLoss).  All numbers little-endian; u32/i32 4 bytes,
+// f64 8 bytes; n poses of p = 3 | 7 doubles, m edges, both in file order.
+//   ready   "RBCS" u32 version(1) u32 n u32 p u32 m, i64 ids[n]
+//   request u32 kind (0 quit, 1 solve, 2 evaluate) i32 cap f64 budget_s,
+//           f64 poses[n*p] f64 weights[m]
+//           solve: from these poses with residual e scaled by sqrt(weights[e]) (edges of
+//           weight 0 leave the problem), a fresh Ceres Solve (fresh LM damping); cap > 0:
+//           stop after cap accepted steps, cap <= 0: to convergence (max_iterations);
+//           budget_s > 0: max_solver_time_in_seconds, <= 0: no limit.
+//           evaluate: the poses' x2 only (weights, cap, budget ignored).
+//   reply   "RBCR" u32 status (0 converged, 1 max-iterations, 2 timeout, 3 failed)
+//           i32 iterations i32 successful_steps f64 solver_s f64 cost u32 message_bytes,
+//           f64 poses[n*p] (angles wrapped, quaternions unit with qw >= 0),
+//           f64 x2[m] (unweighted squared whitened residuals at those poses), message
+// End of stdin or kind 0 ends the helper with status 0; a malformed request is bad input
+// (status 2, one line on stderr).
 #include <ceres/ceres.h>
 #include <ceres/version.h>
 #include <glog/logging.h>
@@ -78,15 +95,6 @@ struct SolverSpec {
   int threads = 1;
 };
 
-struct GncSpec {
-  std::string loss = "tls";
-  double cbar = 0.0;
-  double step = 1.4;
-  std::string schedule = "restart";
-  int max_outer = 100;
-  int inner_iterations = 3;
-};
-
 struct SwitchSpec {
   bool sigmoid = false;
   double lower = 0.0, upper = 1.0;
@@ -100,7 +108,6 @@ struct Spec {
   std::vector<long long> robust;
   bool log_residual = false;
   std::string strategy = "irls";
-  GncSpec gnc;
   SolverSpec solver;
   bool has_fixed = false;
   std::vector<long long> fixed;
@@ -172,7 +179,7 @@ Spec ParseSpec(const std::string& path) {
   }
   Spec s;
   CheckKeys(path, j,
-            {"loss", "robust", "residual", "strategy", "gnc", "solver", "fixed", "switches"},
+            {"loss", "robust", "residual", "strategy", "solver", "fixed", "switches"},
             "the spec");
   if (j.contains("loss")) {
     const json& l = j["loss"];
@@ -189,7 +196,7 @@ Spec ParseSpec(const std::string& path) {
     s.log_residual = String(path, j["residual"], "residual", {"g2o", "log"}) == "log";
   }
   if (j.contains("strategy")) {
-    s.strategy = String(path, j["strategy"], "strategy", {"irls", "gnc", "sc"});
+    s.strategy = String(path, j["strategy"], "strategy", {"irls", "sc"});
   }
   if (s.strategy == "sc") {
     if (!j.contains("switches")) SpecError(path, "strategy 'sc' needs 'switches'");
@@ -215,31 +222,12 @@ Spec ParseSpec(const std::string& path) {
       if (!(v > 0.0)) SpecError(path, "'switches.information' must be positive");
     }
   }
-  if (j.contains("gnc")) {
-    const json& g = j["gnc"];
-    CheckKeys(path, g, {"loss", "cbar", "step", "schedule", "max_outer", "inner_iterations"},
-              "'gnc'");
-    if (g.contains("loss")) s.gnc.loss = String(path, g["loss"], "gnc.loss", {"tls", "gm"});
-    if (g.contains("cbar")) s.gnc.cbar = Positive(path, g["cbar"], "gnc.cbar");
-    if (g.contains("step")) s.gnc.step = Positive(path, g["step"], "gnc.step");
-    if (g.contains("schedule")) {
-      s.gnc.schedule = String(path, g["schedule"], "gnc.schedule", {"restart", "gtsam", "warm"});
-    }
-    if (g.contains("max_outer")) s.gnc.max_outer = Count(path, g["max_outer"], "gnc.max_outer");
-    if (g.contains("inner_iterations")) {
-      s.gnc.inner_iterations = Count(path, g["inner_iterations"], "gnc.inner_iterations");
-    }
-  }
   if (s.strategy == "sc") {
     const size_t k = s.robust.size();
     if (s.switches.initial.size() != k || s.switches.prior.size() != k ||
         s.switches.information.size() != k) {
       SpecError(path, "'switches' lists need one value per robust edge");
     }
-  }
-  if (s.strategy == "gnc") {
-    if (!(s.gnc.cbar > 0.0)) SpecError(path, "GNC needs 'gnc.cbar' (sigma units)");
-    if (!(s.gnc.step > 1.0)) SpecError(path, "'gnc.step' must be > 1");
   }
   if (j.contains("solver")) {
     const json& o = j["solver"];
@@ -285,15 +273,17 @@ Spec ParseSpec(const std::string& path) {
 }
 
 // --------------------------------------------------------------------------- problem
-// The pose graph as a ceres::Problem.  Robust edges get either the spec's loss (IRLS) or a
-// WeightLoss whose weight the GNC loop sets; the others get no loss.  A GNC edge of weight
-// exactly 0 is removed from the problem (and added back when its weight turns positive):
-// it contributes nothing, but left in place it stays in the sparsity structure, and at
-// 50 % random outliers the fill-in of the Cholesky factor then makes every iteration ~10x
-// slower (the NumPy engine likewise drops inactive edges from its pattern).
+// The pose graph as a ceres::Problem.  One-shot: robust edges get the spec's loss (or a
+// switch, strategy "sc"), the others none.  Weighted (serve mode): every edge gets a
+// WeightLoss whose weight each request sets, so one problem serves every inner solve of an
+// outer loop.  An edge of weight exactly 0 is removed from the problem (and added back
+// when its weight turns positive): it contributes nothing, but left in place it stays in
+// the sparsity structure, and at 50 % random outliers the fill-in of the Cholesky factor
+// then makes every iteration ~10x slower (the NumPy engine likewise drops inactive edges
+// from its pattern).
 class GraphProblem {
  public:
-  GraphProblem(PoseGraph& g, const Spec& spec, bool gnc) : g_(g), spec_(spec) {
+  GraphProblem(PoseGraph& g, const Spec& spec, bool weighted) : g_(g), spec_(spec) {
     ceres::Problem::Options po;
     po.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
     po.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
@@ -314,8 +304,8 @@ class GraphProblem {
       }
       robust_[k] = true;
     }
-    if (!gnc && spec.loss_name != "trivial") loss_ = MakeLoss(spec.loss_name, spec.loss_args);
-    gnc_loss_.resize(m);
+    if (!weighted && spec.loss_name != "trivial") loss_ = MakeLoss(spec.loss_name, spec.loss_args);
+    weight_loss_.resize(m);
     U_.resize(m);
     const bool sc = spec.strategy == "sc";
     switch_of_.assign(m, -1);
@@ -360,13 +350,11 @@ class GraphProblem {
       }
       costs_.emplace_back(cf);
       ceres::LossFunction* loss = nullptr;
-      if (robust_[e]) {
-        if (gnc) {
-          gnc_loss_[e] = std::make_unique<WeightLoss>(1.0);
-          loss = gnc_loss_[e].get();
-        } else {
-          loss = loss_.get();
-        }
+      if (weighted) {
+        weight_loss_[e] = std::make_unique<WeightLoss>(1.0);
+        loss = weight_loss_[e].get();
+      } else if (robust_[e]) {
+        loss = loss_.get();
       }
       blocks_.push_back(
           problem_->AddResidualBlock(cf, loss, g.poses[ed.i].data(), g.poses[ed.j].data()));
@@ -396,20 +384,20 @@ class GraphProblem {
 
   void SetWeights(const std::vector<double>& w) {
     for (int e = 0; e < n_edges(); ++e) {
-      if (!gnc_loss_[e]) continue;
-      gnc_loss_[e]->set_weight(w[e]);
+      if (!weight_loss_[e]) continue;
+      weight_loss_[e]->set_weight(w[e]);
       if (w[e] == 0.0 && blocks_[e] != nullptr) {
         problem_->RemoveResidualBlock(blocks_[e]);
         blocks_[e] = nullptr;
       } else if (w[e] != 0.0 && blocks_[e] == nullptr) {
         const Edge& ed = g_.edges[e];
-        blocks_[e] = problem_->AddResidualBlock(costs_[e].get(), gnc_loss_[e].get(),
+        blocks_[e] = problem_->AddResidualBlock(costs_[e].get(), weight_loss_[e].get(),
                                                 g_.poses[ed.i].data(), g_.poses[ed.j].data());
       }
     }
   }
 
-  // Edges currently in the problem (GNC drops weight-0 edges).
+  // Edges currently in the problem (weight-0 edges are dropped).
   int active_edges() const {
     int n = 0;
     for (auto* b : blocks_) n += b != nullptr;
@@ -496,9 +484,9 @@ class GraphProblem {
   std::unique_ptr<ceres::Problem> problem_;
   std::unique_ptr<ceres::Manifold> manifold_;
   std::unique_ptr<ceres::LossFunction> loss_;
-  std::vector<std::unique_ptr<WeightLoss>> gnc_loss_;
+  std::vector<std::unique_ptr<WeightLoss>> weight_loss_;
   std::vector<std::unique_ptr<ceres::CostFunction>> costs_;
-  std::vector<ceres::ResidualBlockId> blocks_;  // nullptr: removed (GNC weight 0)
+  std::vector<ceres::ResidualBlockId> blocks_;  // nullptr: removed (weight 0)
   std::vector<Eigen::Matrix<double, 6, 6>> U_;
   std::vector<bool> robust_;
   std::vector<long long> fixed_;
@@ -520,13 +508,15 @@ const char* StatusName(Status s) {
 
 struct SolveStats {
   int iterations = 0;
+  int successful = 0;  // accepted steps
   double time_s = 0.0;
+  double cost = std::numeric_limits<double>::quiet_NaN();  // Ceres' final cost
   Status status = Status::kFailed;
   std::string termination;
 };
 
-// Stops a solve after `cap` successful steps.  GNC's capped inner solves count accepted
-// LM steps, as the NumPy engine does (its iterations retry a rejected step inside the
+// Stops a solve after `cap` successful steps.  The outer loops' capped inner solves count
+// accepted LM steps, as the NumPy engine does (its iterations retry a rejected step inside the
 // iteration); Ceres' max_num_iterations counts rejected steps too.
 class SuccessfulStepCap final : public ceres::IterationCallback {
  public:
@@ -569,12 +559,13 @@ class MixtureCostTolerance final : public ceres::IterationCallback {
 
 class Runner {
  public:
-  Runner(GraphProblem& gp, const SolverSpec& o) : gp_(gp), o_(o), t0_(Clock::now()) {}
+  Runner(GraphProblem& gp, const SolverSpec& o) : gp_(gp), o_(o) {}
 
-  // One ceres::Solve from the current poses within the time left of the spec's budget:
+  // One ceres::Solve from the current poses, with fresh LM damping
+  // (initial_trust_region_radius) and at most `max_time_s` seconds (<= 0: no limit):
   // `successful_cap` <= 0: up to the spec's max_iterations (Ceres counts rejected steps);
   // otherwise until `successful_cap` accepted steps, max_iterations bounding all steps.
-  SolveStats Solve(int successful_cap) {
+  SolveStats Solve(int successful_cap, double max_time_s) {
     SolveStats st;
     ceres::Solver::Options opt;
     opt.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
@@ -598,15 +589,7 @@ class Runner {
     opt.num_threads = o_.threads;
     opt.logging_type = ceres::SILENT;
     opt.minimizer_progress_to_stdout = false;
-    if (o_.max_time_s > 0.0) {
-      const double left = o_.max_time_s - Seconds(t0_, Clock::now());
-      if (left <= 0.0) {
-        st.status = Status::kTimeout;
-        st.termination = "NO_CONVERGENCE: time budget used up before this solve";
-        return st;
-      }
-      opt.max_solver_time_in_seconds = left;
-    }
+    if (max_time_s > 0.0) opt.max_solver_time_in_seconds = max_time_s;
     ceres::Solver::Summary sum;
     const auto a = Clock::now();
     ceres::Solve(opt, &gp_.problem(), &sum);
@@ -619,6 +602,8 @@ class Runner {
     st.iterations = std::max(0, static_cast<int>(sum.iterations.size()) - 1);
     iterations_ += st.iterations;
     successful_ += successful;
+    st.successful = successful;
+    st.cost = sum.final_cost;
     ++solves_;
     st.termination = std::string(ceres::TerminationTypeToString(sum.termination_type)) + ": " +
                      sum.message;
@@ -652,65 +637,22 @@ class Runner {
  private:
   GraphProblem& gp_;
   const SolverSpec& o_;
-  Clock::time_point t0_;
   int iterations_ = 0, solves_ = 0, successful_ = 0;
   double time_s_ = 0.0;
   SolveStats last_;
 };
-
-// GNC (Yang et al. RA-L 2020), the formulas of rbench/gnc.py.
-constexpr double kMuMin = 1e-6;
-constexpr double kWeightsTol = 1e-4;
-constexpr double kCostTol = 1e-5;
-
-bool InitialMu(const std::string& loss, const std::vector<double>& x2, double cbar2,
-               double* mu) {
-  if (x2.empty()) return false;
-  if (loss == "tls") {
-    bool any = false;
-    double best = std::numeric_limits<double>::infinity();
-    for (double v : x2) {
-      if (v > 0.5 * cbar2) {
-        any = true;
-        best = std::min(best, cbar2 / (2.0 * v - cbar2));
-      }
-    }
-    if (!any) return false;
-    *mu = std::max(kMuMin, best);
-    return true;
-  }
-  double mx = 0.0;
-  for (double v : x2) mx = std::max(mx, v);
-  *mu = std::max(1.0, 2.0 * mx / cbar2);
-  return true;
-}
-
-double GncWeight(const std::string& loss, double x2, double mu, double cbar2) {
-  if (loss == "tls") {
-    const double lo = mu / (mu + 1.0) * cbar2, hi = (mu + 1.0) / mu * cbar2;
-    if (x2 <= lo) return 1.0;
-    if (x2 >= hi) return 0.0;
-    const double w = std::sqrt(cbar2 * mu * (mu + 1.0) / x2) - mu;
-    return std::min(1.0, std::max(0.0, w));
-  }
-  const double a = mu * cbar2;
-  const double t = a / (x2 + a);
-  return t * t;
-}
 
 struct Outcome {
   Status status = Status::kFailed;
   std::string message;
   std::vector<double> weights;
   double cost = 0.0;
-  int outer = 0;
-  double mu = std::numeric_limits<double>::quiet_NaN();
 };
 
 // One solve: IRLS with the spec's loss, or switchable constraints (`switchable`).
-Outcome RunIrls(GraphProblem& gp, Runner& run, bool switchable) {
+Outcome RunIrls(GraphProblem& gp, Runner& run, bool switchable, double max_time_s) {
   Outcome out;
-  const SolveStats st = run.Solve(0);
+  const SolveStats st = run.Solve(0, max_time_s);
   out.status = st.status;
   out.message = st.termination;
   if (switchable) {
@@ -721,105 +663,10 @@ Outcome RunIrls(GraphProblem& gp, Runner& run, bool switchable) {
   return out;
 }
 
-Outcome RunGnc(GraphProblem& gp, Runner& run, PoseGraph& g, const GncSpec& spec) {
-  Outcome out;
-  const int m = gp.n_edges();
-  const double cbar2 = spec.cbar * spec.cbar;
-  const std::vector<bool>& robust = gp.robust();
-  const std::vector<std::vector<double>> start = g.poses;
-  auto restore = [&](const std::vector<std::vector<double>>& src) {
-    for (size_t v = 0; v < g.poses.size(); ++v) g.poses[v] = src[v];  // same addresses
-  };
-  auto robust_x2 = [&](const std::vector<double>& s) {
-    std::vector<double> r;
-    for (int e = 0; e < m; ++e) if (robust[e]) r.push_back(s[e]);
-    return r;
-  };
-  auto weighted = [&](const std::vector<double>& w) {
-    const std::vector<double> s = gp.SquaredResiduals();
-    double c = 0.0;
-    for (int e = 0; e < m; ++e) c += w[e] * s[e];
-    return c;
-  };
-  std::vector<double> w(m, 1.0);
-  double mu = 0.0;
-  const bool have_mu = InitialMu(spec.loss, robust_x2(gp.SquaredResiduals()), cbar2, &mu);
-  if (spec.schedule == "gtsam" || !have_mu) {
-    gp.SetWeights(w);
-    const SolveStats base = run.Solve(0);
-    if (!have_mu) {  // every residual already inside the threshold
-      out.status = base.status;
-      out.message = "GNC: no residual above the threshold; least squares: " + base.termination;
-      out.weights = w;
-      out.cost = 0.5 * weighted(w);
-      out.outer = 0;
-      return out;
-    }
-    if (base.status == Status::kFailed || base.status == Status::kTimeout) {
-      out.status = base.status;
-      out.message = "GNC least-squares start: " + base.termination;
-      out.weights = w;
-      out.cost = 0.5 * weighted(w);
-      return out;
-    }
-  }
-  const std::vector<std::vector<double>> from = g.poses;  // X: initial or LS estimate
-  restore(from);
-  double prev_cost = std::numeric_limits<double>::infinity();
-  out.status = Status::kMaxIterations;
-  out.message = "reached " + std::to_string(spec.max_outer) + " GNC iterations";
-  int outer = 0;
-  for (outer = 1; outer <= spec.max_outer; ++outer) {
-    const std::vector<double> s = gp.SquaredResiduals();
-    w.assign(m, 1.0);
-    for (int e = 0; e < m; ++e) {
-      if (robust[e]) w[e] = GncWeight(spec.loss, s[e], mu, cbar2);
-    }
-    gp.SetWeights(w);
-    if (spec.schedule != "warm") restore(start);
-    const int cap = spec.schedule == "gtsam" ? 0 : spec.inner_iterations;
-    const SolveStats st = run.Solve(cap);
-    if (st.status == Status::kFailed || st.status == Status::kTimeout) {
-      out.status = st.status;
-      out.message = "GNC inner solve: " + st.termination;
-      break;
-    }
-    const double cost = weighted(w);
-    bool binary = true;
-    for (int e = 0; e < m; ++e) {
-      if (robust[e] && !(w[e] <= kWeightsTol || w[e] >= 1.0 - kWeightsTol)) binary = false;
-    }
-    if (spec.loss == "tls" ? binary : mu <= 1.0) {
-      out.status = Status::kConverged;
-      out.message = "GNC weights converged";
-      break;
-    }
-    if (std::isfinite(prev_cost) &&
-        std::abs(prev_cost - cost) <= kCostTol * std::max(cost, 1e-300)) {
-      out.status = Status::kConverged;
-      out.message = "GNC weighted cost converged";
-      break;
-    }
-    prev_cost = cost;
-    mu = spec.loss == "tls" ? mu * spec.step : std::max(1.0, mu / spec.step);
-  }
-  out.outer = std::min(outer, spec.max_outer);
-  if (out.status == Status::kConverged && spec.schedule != "gtsam") {
-    const SolveStats fin = run.Solve(0);  // from the last estimate, final weights
-    if (fin.status == Status::kTimeout || fin.status == Status::kFailed) {
-      out.status = fin.status;
-      out.message = "GNC final solve: " + fin.termination;
-    }
-  }
-  out.weights = w;
-  out.mu = mu;
-  out.cost = 0.5 * weighted(w);
-  return out;
-}
-
 // ----------------------------------------------------------------------------- output
-json PosesJson(const PoseGraph& g) {
-  json poses = json::array();
+// The poses as rbench reads them: angles wrapped, quaternions unit with qw >= 0.
+std::vector<std::vector<double>> OutputPoses(const PoseGraph& g) {
+  std::vector<std::vector<double>> poses;
   for (const auto& p : g.poses) {
     std::vector<double> x = p;
     if (g.dim == 2) {
@@ -841,24 +688,22 @@ int RunSolve(const std::string& graph_path, const std::string& spec_path,
   const auto t0 = Clock::now();
   Spec spec = ParseSpec(spec_path);
   PoseGraph g = ReadG2o(graph_path);
-  const bool gnc = spec.strategy == "gnc", sc = spec.strategy == "sc";
-  GraphProblem gp(g, spec, gnc);
+  const bool sc = spec.strategy == "sc";
+  GraphProblem gp(g, spec, false);
   double initial_cost = 0.0;
   {
     std::vector<double> w;
-    if (gnc) {
-      for (double v : gp.SquaredResiduals()) initial_cost += 0.5 * v;
-    } else if (sc) {
+    if (sc) {
       gp.SwitchRows(gp.SquaredResiduals(), &w, &initial_cost);
     } else {
       gp.IrlsRows(gp.SquaredResiduals(), &w, &initial_cost);
     }
   }
   Runner run(gp, spec.solver);
-  const Outcome res = gnc ? RunGnc(gp, run, g, spec.gnc) : RunIrls(gp, run, sc);
+  const Outcome res = RunIrls(gp, run, sc, spec.solver.max_time_s);
   json out;
   out["ids"] = g.ids;
-  out["poses"] = PosesJson(g);
+  out["poses"] = OutputPoses(g);
   json weights = json::array();
   for (double v : res.weights) weights.push_back(Num(v));
   out["weights"] = weights;
@@ -875,11 +720,6 @@ int RunSolve(const std::string& graph_path, const std::string& spec_path,
   out["fixed"] = gp.fixed();
   out["ceres"] = CERES_VERSION_STRING;
   if (sc) out["switches"] = gp.switches();
-  if (gnc) {
-    out["gnc"] = {{"outer_iterations", res.outer}, {"mu_final", Num(res.mu)},
-                  {"schedule", spec.gnc.schedule}, {"loss", spec.gnc.loss},
-                  {"active_edges", gp.active_edges()}};
-  }
   out["total_time_s"] = Seconds(t0, Clock::now());
   const std::string text = out.dump() + "\n";
   if (out_path == "-") {
@@ -889,6 +729,83 @@ int RunSolve(const std::string& graph_path, const std::string& spec_path,
     if (!(f << text) || !f.flush()) throw std::runtime_error(out_path + ": cannot be written");
   }
   return 0;
+}
+
+// ------------------------------------------------------------------------ serve mode
+// The framing of the header comment ("Serve mode").  Binary, host order: the adapter runs
+// the helper on the same machine, and every supported target is little-endian.
+static_assert(sizeof(double) == 8, "f64 framing");
+
+bool ReadAll(void* buf, size_t n) {  // false: end of input before the first byte
+  size_t got = std::fread(buf, 1, n, stdin);
+  if (got == 0 && n > 0 && std::feof(stdin)) return false;
+  if (got != n) throw InputError("serve: request truncated (" + std::to_string(got) + " of " +
+                                 std::to_string(n) + " bytes)");
+  return true;
+}
+
+void WriteAll(const void* buf, size_t n) {
+  if (std::fwrite(buf, 1, n, stdout) != n) throw std::runtime_error("serve: cannot write reply");
+}
+
+template <typename T>
+void Put(T v) { WriteAll(&v, sizeof v); }
+
+int Serve(const std::string& graph_path, const std::string& spec_path) {
+  Spec spec = ParseSpec(spec_path);
+  PoseGraph g = ReadG2o(graph_path);
+  GraphProblem gp(g, spec, true);
+  Runner run(gp, spec.solver);
+  const uint32_t n = g.poses.size(), p = g.pose_size(), m = g.edges.size();
+  WriteAll("RBCS", 4);
+  for (uint32_t v : {1u, n, p, m}) Put(v);
+  for (long long id : g.ids) Put<int64_t>(id);
+  std::fflush(stdout);
+  std::vector<double> x(static_cast<size_t>(n) * p), w(m);
+  for (;;) {
+    uint32_t kind;
+    int32_t cap;
+    double budget;
+    if (!ReadAll(&kind, sizeof kind) || kind == 0) return 0;
+    ReadAll(&cap, sizeof cap);
+    ReadAll(&budget, sizeof budget);
+    ReadAll(x.data(), x.size() * sizeof(double));
+    ReadAll(w.data(), w.size() * sizeof(double));
+    if (kind != 1 && kind != 2) throw InputError("serve: unknown request kind " + std::to_string(kind));
+    for (double v : x) {
+      if (!std::isfinite(v)) throw InputError("serve: a start pose is not finite");
+    }
+    for (uint32_t v = 0; v < n; ++v) std::copy_n(&x[v * p], p, g.poses[v].data());
+    SolveStats st;
+    st.status = Status::kConverged;
+    st.termination = "evaluated";
+    if (kind == 1) {
+      for (double v : w) {
+        if (!(std::isfinite(v) && v >= 0.0)) {
+          throw InputError("serve: weights must be finite and >= 0");
+        }
+      }
+      gp.SetWeights(w);
+      st = run.Solve(cap, budget);
+    }
+    const std::vector<double> s = gp.SquaredResiduals();
+    if (kind == 2) {
+      st.cost = 0.0;
+      for (double v : s) st.cost += 0.5 * v;
+    }
+    const uint32_t status = static_cast<uint32_t>(st.status);
+    WriteAll("RBCR", 4);
+    Put(status);
+    Put<int32_t>(st.iterations);
+    Put<int32_t>(st.successful);
+    Put(st.time_s);
+    Put(st.cost);
+    Put<uint32_t>(st.termination.size());
+    for (const auto& pose : OutputPoses(g)) WriteAll(pose.data(), p * sizeof(double));
+    WriteAll(s.data(), s.size() * sizeof(double));
+    WriteAll(st.termination.data(), st.termination.size());
+    std::fflush(stdout);
+  }
 }
 
 int EvalLoss(int argc, char** argv) {
@@ -933,10 +850,11 @@ int main(int argc, char** argv) {
       return 0;
     }
     if (argc >= 2 && std::string(argv[1]) == "--eval-loss") return rbench::EvalLoss(argc, argv);
+    if (argc == 4 && std::string(argv[1]) == "--serve") return rbench::Serve(argv[2], argv[3]);
     if (argc != 4) {
       std::fprintf(stderr,
-                   "usage: rbench_ceres GRAPH.g2o SPEC.json OUT.json | --eval-loss NAME "
-                   "[ARGS...] -- S1 [S2 ...] | --version\n");
+                   "usage: rbench_ceres GRAPH.g2o SPEC.json OUT.json | --serve GRAPH.g2o "
+                   "SPEC.json | --eval-loss NAME [ARGS...] -- S1 [S2 ...] | --version\n");
       return 2;
     }
     return rbench::RunSolve(argv[1], argv[2], argv[3]);
