@@ -187,9 +187,9 @@ def test_parse_labels_and_round_trip():
 def test_support_per_library():
     m = MethodSpec.parse("adaptive-barron")
     assert mapping.library_support(m, "g2o") is True
-    for lib in ("gtsam", "ceres"):
-        why = mapping.library_support(m, lib)
-        assert isinstance(why, str) and "outer loop" in why and "numpy and g2o" in why
+    assert mapping.library_support(m, "ceres") is True
+    why = mapping.library_support(m, "gtsam")
+    assert isinstance(why, str) and "outer loop" in why and "numpy, g2o and ceres" in why
 
 
 @pytest.mark.parametrize("name,kw,match", [
@@ -243,11 +243,11 @@ def test_thresholds_lists_the_adaptive_rows():
     r = cli("thresholds", "barron", "--alpha", "0", "--k", "3", "--json")
     assert r.exit_code == 0, r.output
     rows = {row["library"]: row for row in json.loads(r.output)["adaptive"]}
-    assert rows["g2o"]["origin"] == "rbench-written" and "threshold=3.0" in rows["g2o"]["call"]
-    for lib in ("gtsam", "ceres"):
-        assert rows[lib]["origin"] == "unsupported"
-        assert rows[lib]["note"] == mapping.library_support(MethodSpec.parse("adaptive-barron"),
-                                                            lib)
+    for lib in ("g2o", "ceres"):
+        assert rows[lib]["origin"] == "rbench-written" and "threshold=3.0" in rows[lib]["call"]
+    assert rows["gtsam"]["origin"] == "unsupported"
+    assert rows["gtsam"]["note"] == mapping.library_support(
+        MethodSpec.parse("adaptive-barron"), "gtsam")
     ns: dict = {}
     exec(rows["g2o"]["imports"] + "\nspec = " + rows["g2o"]["call"], ns)
     assert ns["spec"].label == "adaptive-barron" and ns["spec"].threshold == 3.0

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from adapters.ceres_backend.adapter import HELPER_ENV, NOT_BUILT, CeresAdapter, helper_path
-from rbench import lie, registry
+from rbench import lie, metrics, registry
 from rbench.adapter import AdapterUnavailable, SolveOptions, Status, get_adapter
 from rbench.errors import ConfigError, RbenchError
 from rbench.io import parametrization, writer
@@ -268,13 +268,15 @@ def test_robust_matches_numpy_inlier_set(ceres, numpy_adapter, g2d, meth, ratio)
 
 
 def test_gnc_gm_and_schedules_run(ceres, numpy_adapter, g2d):
+    """rbench.gnc.run drives both back-ends, so every schedule is the same algorithm."""
     g = inject(g2d, OutlierSpec(ratio=0.5, seed=1))
-    for meth, sched in [("gnc-gm", "restart"), ("gnc-tls", "warm")]:
+    for meth, sched in [("gnc-gm", "restart"), ("gnc-tls", "warm"), ("gnc-tls", "gtsam")]:
         m = MethodSpec.parse(meth, gnc_schedule=sched)
         rc = ceres.solve(g, m, SolveOptions())
         rn = numpy_adapter.solve(g, m, SolveOptions())
         assert rc.status is Status.CONVERGED and rc.extra["gnc_schedule"] == sched
-        # measured: 0 disagreements for both
+        # measured: 0 disagreements for all three
+        assert rc.extra["solves"] > rc.extra["gnc_outer_iterations"] > 0
         assert np.count_nonzero(_inliers(rc.weights, g.loop_mask) !=
                                 _inliers(rn.weights, g.loop_mask)) <= 2
 
@@ -284,6 +286,93 @@ def test_gnc_without_outliers_is_least_squares(ceres, g2d):
     r = ceres.solve(g2d, MethodSpec.parse("gnc-tls", threshold=1e3), SolveOptions())
     assert r.extra["gnc_outer_iterations"] == 0
     np.testing.assert_array_equal(r.weights, np.ones(g2d.n_edges))
+
+
+@pytest.mark.parametrize("meth", ["adaptive-barron", "gnc-barron"])
+def test_adaptive_matches_numpy_and_rejects_the_outliers(ceres, numpy_adapter, g2d, meth):
+    """rbench.adaptive.run around the persistent helper: NumPy's final α and weights
+    (weight > ½ the same), the injected loop closures rejected."""
+    g = inject(g2d, OutlierSpec(ratio=0.5, seed=1))
+    m = MethodSpec.parse(meth)
+    rc = ceres.solve(g, m, SolveOptions())
+    rn = numpy_adapter.solve(g, m, SolveOptions())
+    assert rc.status is Status.CONVERGED, rc.message
+    assert rc.extra["alpha_final"] == rn.extra["alpha_final"]
+    inl = _inliers(rc.weights, g.loop_mask)
+    # measured: 0 disagreements with NumPy for both
+    assert np.count_nonzero(inl != _inliers(rn.weights, g.loop_mask)) <= 2
+    outlier = g.is_outlier[g.loop_mask]
+    assert np.count_nonzero(inl & outlier) <= 0.02 * np.count_nonzero(outlier)
+    # inliers of 1-2σ get weights below ½ at α ≈ −8 on both back-ends, and the capped
+    # inner solves stop short of the optimum (poses 0.18 m apart): compare the errors
+    # (measured: ATE 3.818 vs 3.805 m adaptive-barron, 2.196 vs 2.190 m gnc-barron)
+    ate_c, ate_n = (metrics.ate(2, r.poses, g.ground_truth).trans_rmse_m for r in (rc, rn))
+    assert abs(ate_c - ate_n) <= 0.05 * ate_n
+
+
+@pytest.mark.parametrize("residual", ["log", "g2o"])
+def test_serve_evaluates_the_residual_it_minimises(helper, tmp_path, g3d, residual):
+    """``--serve``: x² at the poses sent, in ``options.residual``'s convention; a zero
+    weight takes an edge out of the solve (its x² is still reported)."""
+    from adapters.ceres_backend import serve
+
+    g = g3d
+    spec = CeresAdapter._base_spec(g, g.loop_mask, SolveOptions(residual=residual))
+    writer.write(g, tmp_path / "g.g2o", "g2o")
+    (tmp_path / "s.json").write_text(json.dumps(spec))
+    srv = serve.Server(helper_path(), tmp_path / "g.g2o", tmp_path / "s.json", g.ids,
+                       g.n_edges, 7, None, tmp_path)
+    try:
+        x2 = srv.request(serve.EVALUATE, g.poses).x2
+        if residual == "log":
+            np.testing.assert_allclose(x2, g.mahalanobis_sq(), rtol=1e-9, atol=1e-12)
+        else:
+            from adapters.g2o_backend.graph import x2 as g2o_x2
+
+            info = parametrization.from_tangent(g.information, 3, "g2o")
+            np.testing.assert_allclose(x2, g2o_x2(g, info, g.poses), rtol=1e-9, atol=1e-12)
+        w = np.ones(g.n_edges)
+        w[g.loop_mask] = 0.0                        # odometry only: a chain, cost 0
+        r = srv.request(serve.SOLVE, g.poses, w)
+        assert r.status is Status.CONVERGED and r.cost < 1e-12 * x2.sum()
+        assert np.all(r.x2[g.loop_mask] > 0) and srv.solves == 1
+    finally:
+        srv.close()
+
+
+def _dying_helper(tmp_path, helper: str, n_bytes: int) -> str:
+    """The real helper, whose stdin ends after ``n_bytes``: it dies mid-conversation."""
+    return _fake_helper(tmp_path, f'dd bs=4096 iflag=count_bytes count={n_bytes} status=none'
+                        f' | exec {helper} "$@"')
+
+
+def test_helper_dying_mid_conversation_raises_with_stderr(helper, tmp_path, g2d):
+    g = inject(g2d, OutlierSpec(ratio=0.5, seed=1))
+    request = 16 + 8 * (g.poses.size + g.n_edges)
+    exe = _dying_helper(tmp_path, helper, int(2.5 * request))   # 2 requests, then half one
+    with pytest.raises(RbenchError, match="exited with status 2: .*request truncated"):
+        CeresAdapter(helper=exe, grace_s=5.0).solve(g, MethodSpec.parse("gnc-tls"),
+                                                     SolveOptions(timeout_s=300))
+
+
+def test_timeout_holds_across_the_inner_solves(ceres, g2d):
+    """The deadline spans the whole outer loop: GNC stops early with TIMEOUT (judged by the
+    inner solves done, never by wall time)."""
+    g = inject(g2d, OutlierSpec(ratio=0.5, seed=1))
+    m = MethodSpec.parse("gnc-gm")
+    full = ceres.solve(g, m, SolveOptions())
+    short = ceres.solve(g, m, SolveOptions(timeout_s=0.25 * full.extra["total_time_s"]))
+    assert full.status is Status.CONVERGED
+    assert short.status is Status.TIMEOUT, short.message
+    assert short.extra["solves"] < full.extra["solves"]
+
+
+def test_hanging_serve_helper_is_killed(tmp_path, g2d):
+    exe = _fake_helper(tmp_path, "sleep 300 & sleep 300")
+    r = CeresAdapter(helper=exe, grace_s=0.5).solve(g2d, MethodSpec.parse("gnc-tls"),
+                                                     SolveOptions(timeout_s=0.2))
+    assert r.status is Status.TIMEOUT and "killed" in r.message
+    np.testing.assert_array_equal(r.poses, g2d.poses)
 
 
 # ---------------------------------------------------------------------- (d) failure handling
@@ -325,7 +414,7 @@ def test_malformed_graph_names_file_and_line(helper, tmp_path, text, line, words
     ({"loss": {"name": "trivial"}, "robust": [5]}, "robust edge index 5"),
     ({"loss": {"name": "trivial"}, "fixed": [9]}, "fixed vertex id 9"),
     ({"loss": {"name": "trivial"}, "solvr": {}}, "unknown key 'solvr'"),
-    ({"loss": {"name": "trivial"}, "strategy": "gnc"}, "gnc.cbar"),
+    ({"loss": {"name": "trivial"}, "strategy": "gnc"}, "'strategy' must be one of irls, sc"),
     ({"loss": {"name": "trivial"}, "solver": {"algorithm": "gn"}}, "solver.algorithm"),
 ])
 def test_malformed_spec_is_a_clear_error(helper, tmp_path, spec, words):

@@ -221,18 +221,14 @@ def test_printed_gnc_code_runs(name, flags):
     barc = np.asarray(ns["optimizer"].getInlierCostThresholds()).ravel()
     assert barc[0] == map_gnc(kernel, "gtsam").library_threshold == 0.5 * c * c
     assert ns["optimizer"].optimize().atPose2(1).x() == pytest.approx(1.0, abs=1e-6)
-    # g2o: the MethodSpec rbench's g2o adapter runs, at exactly c̄
-    ns = {}
-    exec(rows["g2o"]["imports"], ns)
-    method = eval(rows["g2o"]["call"], ns)
-    assert method == _method(kernel, "gnc")
-    assert discover()["g2o"].obj.supports(method) is True
-    assert map_gnc(method.make_kernel(3), "g2o").threshold == c
-    # Ceres: what the adapter sends (the helper runs it: below)
-    spec = strict(rows["ceres"]["call"])
-    sent, _ = CeresAdapter()._spec(_graph(), _method(kernel, "gnc"), SolveOptions())
-    assert spec == {"loss": sent["loss"], "strategy": sent["strategy"],
-                    "gnc": {k: sent["gnc"][k] for k in ("loss", "cbar")}}
+    # g2o and Ceres: the MethodSpec rbench's adapter runs (rbench.gnc's loop), at exactly c̄
+    for lib in ("g2o", "ceres"):
+        ns = {}
+        exec(rows[lib]["imports"], ns)
+        method = eval(rows[lib]["call"], ns)
+        assert method == _method(kernel, "gnc")
+        assert discover()[lib].obj.supports(method) is True
+        assert map_gnc(method.make_kernel(3), lib).threshold == c
 
 
 def _helper_accepts(helper, tmp_path, spec: dict) -> None:
@@ -250,8 +246,6 @@ def test_printed_ceres_spec_solves_in_the_helper(name, helper, tmp_path):
     d = printed(name, _flags(name)[-1])
     assert d["libraries"][2]["library"] == "ceres"
     _helper_accepts(helper, tmp_path, strict(d["libraries"][2]["call"]))
-    for g in d["gnc"][2:]:
-        _helper_accepts(helper, tmp_path, strict(g["call"]))
 
 
 def test_printed_ceres_cpp_compiles_and_evaluates_canonically(tmp_path):

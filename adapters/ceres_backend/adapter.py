@@ -218,6 +218,7 @@ class CeresAdapter:
             except Overrun:
                 return self._killed(start, options, call, time.perf_counter() - t_start,
                                     t_start)
+            setup_s = time.perf_counter() - t_start
             known: dict = {}                       # id(poses) -> (poses, x2) from the helper
             solver_s = [0.0]
 
@@ -267,8 +268,7 @@ class CeresAdapter:
         if not math.isfinite(out.cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             status, message = Status.DIVERGED, f"the cost is not finite ({message})"
         extra.update(total_time_s=time.perf_counter() - t_start, library_call=call,
-                     residual=options.residual, solves=server.solves,
-                     helper_load_s=server.load_s)
+                     residual=options.residual, solves=server.solves, setup_s=setup_s)
         return SolveResult(poses=out.poses, status=status, iterations=out.iterations,
                            solver_time_s=solver_s[0], cost=out.cost, weights=out.weights,
                            message=message, log=tuple(out.log), extra=extra)

@@ -86,7 +86,6 @@ class Server:
         self.deadline = deadline
         self.solves = 0
         self._err_path = workdir / "stderr.txt"
-        t0 = time.perf_counter()
         with open(self._err_path, "wb") as err:   # a file: a full stderr pipe cannot block it
             self._proc = subprocess.Popen([str(exe), "--serve", str(graph), str(spec)],
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -107,7 +106,6 @@ class Server:
         order = {int(v): k for k, v in enumerate(theirs)}
         self._to_helper = np.array([order[int(v)] for v in ids]) \
             if not np.array_equal(theirs, ids) else None   # helper row of each of our poses
-        self.load_s = time.perf_counter() - t0  # start-up: reading, building the problem
 
     # -------------------------------------------------------------------- requests
     def request(self, kind: int, poses: np.ndarray, weights: np.ndarray | None = None,
