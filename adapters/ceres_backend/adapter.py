@@ -268,7 +268,8 @@ class CeresAdapter:
         if not math.isfinite(out.cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             status, message = Status.DIVERGED, f"the cost is not finite ({message})"
         extra.update(total_time_s=time.perf_counter() - t_start, library_call=call,
-                     residual=options.residual, solves=server.solves, setup_s=setup_s)
+                     residual=options.residual, solves=server.solves, setup_s=setup_s,
+                     requests=server.requests, round_trip_s=server.round_trip_s)
         return SolveResult(poses=out.poses, status=status, iterations=out.iterations,
                            solver_time_s=solver_s[0], cost=out.cost, weights=out.weights,
                            message=message, log=tuple(out.log), extra=extra)

@@ -84,7 +84,8 @@ class Server:
     def __init__(self, exe: Path, graph: Path, spec: Path, ids: np.ndarray, n_edges: int,
                  pose_size: int, deadline: float | None, workdir: Path):
         self.deadline = deadline
-        self.solves = 0
+        self.solves = self.requests = 0
+        self.round_trip_s = 0.0    # Σ over requests of (time to the reply − helper's solve)
         self._err_path = workdir / "stderr.txt"
         with open(self._err_path, "wb") as err:   # a file: a full stderr pipe cannot block it
             self._proc = subprocess.Popen([str(exe), "--serve", str(graph), str(spec)],
@@ -112,6 +113,7 @@ class Server:
                 cap: int | None = None, budget_s: float | None = None) -> Reply:
         """One solve (``weights``, accepted-step ``cap`` or None: to convergence, Ceres
         time limit ``budget_s`` or None) or evaluation (``x²`` at ``poses``)."""
+        t0 = time.perf_counter()
         x = np.ascontiguousarray(poses, "<f8")
         if self._to_helper is not None:
             x = x[np.argsort(self._to_helper)]
@@ -129,6 +131,8 @@ class Server:
             out = out[self._to_helper]
         x2 = np.frombuffer(body[k:k + 8 * self.m], "<f8")
         self.solves += kind == SOLVE
+        self.requests += 1
+        self.round_trip_s += time.perf_counter() - t0 - solver_s
         return Reply(STATUSES[status], its, ok, solver_s, cost, out.copy(), x2.copy(),
                      body[k + 8 * self.m:].decode("utf-8", "replace"))
 

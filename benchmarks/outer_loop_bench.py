@@ -1,0 +1,112 @@
+"""What one Python outer loop costs Ceres: GNC-TLS (``restart`` schedule) through
+``rbench_ceres --serve``, per instance: the adapter's wall time, its set-up (mapping,
+writing the graph, starting the helper, reading it and building the problem), the sum of
+the helper's ``ceres::Solve`` times, and the rest -- the round trips (per request: the time
+to its reply minus the helper's solve; framing, pipes, the helper's x² and weight updates,
+waiting to be scheduled) and the Python loop (weights, tests) -- as a share of the wall
+time (target < 5 %).
+
+    RBENCH_DATA_PATH=/work/shared/datasets .venv/bin/python benchmarks/outer_loop_bench.py \\
+        [--old-helper /work/main/build/ceres/rbench_ceres] [-o benchmarks/outer_loop.md]
+
+``--old-helper`` names a helper built before the C++ GNC loop was deleted (rbench commit
+bba461d or older): the same instance then also runs through its one-shot ``strategy:
+"gnc"`` spec, for its wall time (subprocess included), solver time and how many loop
+closures the two loops classify differently.  Instances: M3500 at 10 and 50 % and
+sphere2500 at 10 % random outliers (seed 1); per instance the run of least wall time of
+``--reps`` (the load average is printed: on a busy machine the round trips grow most, as
+every request waits for the helper to be scheduled).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from adapters.ceres_backend.adapter import CeresAdapter  # noqa: E402
+from rbench import registry  # noqa: E402
+from rbench.adapter import SolveOptions  # noqa: E402
+from rbench.io import writer  # noqa: E402
+from rbench.mapping import map_gnc  # noqa: E402
+from rbench.methods import MethodSpec  # noqa: E402
+from rbench.outliers import OutlierSpec, inject  # noqa: E402
+
+INSTANCES = (("M3500", 0.1), ("M3500", 0.5), ("sphere2500", 0.1))
+METHOD = MethodSpec.parse("gnc-tls")
+
+
+def old_loop(exe: str, graph, method: MethodSpec, options: SolveOptions) -> dict:
+    """The deleted C++ loop: one ``rbench_ceres GRAPH SPEC OUT`` with the spec the adapter
+    used to send for GNC (``strategy: "gnc"``)."""
+    spec = CeresAdapter._base_spec(graph, method.robust_mask(graph), options)
+    g = map_gnc(method.make_kernel(graph.tangent_dim), "ceres")
+    spec.update(loss={"name": "trivial", "args": []}, strategy="gnc",
+                gnc={"loss": g.loss, "cbar": g.library_threshold, "step": method.gnc_step,
+                     "schedule": method.gnc_schedule, "max_outer": method.gnc_max_outer,
+                     "inner_iterations": method.gnc_inner_iterations})
+    with tempfile.TemporaryDirectory() as tmp:
+        gp, sp, op = (Path(tmp) / n for n in ("g.g2o", "s.json", "o.json"))
+        t0 = time.perf_counter()
+        writer.write(graph, gp, "g2o")
+        sp.write_text(json.dumps(spec))
+        subprocess.run([exe, str(gp), str(sp), str(op)], check=True, capture_output=True)
+        out = json.loads(op.read_text())
+        out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--old-helper", help="a helper with the C++ GNC loop, to compare")
+    ap.add_argument("--reps", type=int, default=1)
+    ap.add_argument("-o", "--output", help="write the table here (default: stdout)")
+    args = ap.parse_args(argv)
+    ceres = CeresAdapter()
+    if not ceres.available().ok:
+        print(f"ceres unavailable: {ceres.available().reason}", file=sys.stderr)
+        return 1
+    opts = SolveOptions()
+    head = ["dataset", "outliers", "outer it.", "requests", "wall (s)", "set-up (s)",
+            "solver (s)", "round trips (s)", "Python loop (s)", "share"]
+    if args.old_helper:
+        head += ["old C++ loop wall (s)", "old solver (s)", "loop closures classified "
+                 "differently"]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, ratio in INSTANCES:
+        g = inject(registry.load_dataset(name), OutlierSpec(ratio=ratio, seed=1))
+        r = min((ceres.solve(g, METHOD, opts) for _ in range(args.reps)),
+                key=lambda r: r.extra["total_time_s"])
+        wall, setup, solver = r.extra["total_time_s"], r.extra["setup_s"], r.solver_time_s
+        trips = r.extra["round_trip_s"]
+        rest = wall - setup - solver
+        cells = [name, f"{ratio:.0%}", str(r.extra["gnc_outer_iterations"]),
+                 str(r.extra["requests"]), f"{wall:.2f}", f"{setup:.3f}", f"{solver:.2f}",
+                 f"{trips:.3f}", f"{rest - trips:.3f}", f"{rest / wall:.1%}"]
+        if args.old_helper:
+            o = old_loop(args.old_helper, g, METHOD, opts)
+            differ = np.count_nonzero((np.asarray(o["weights"])[g.loop_mask] > 0.5)
+                                      != (r.weights[g.loop_mask] > 0.5))
+            cells += [f"{o['wall_s']:.2f}", f"{o['solver_time_s']:.2f}", str(differ)]
+        rows.append("| " + " | ".join(cells) + " |")
+        print(rows[-1], file=sys.stderr)
+    text = "\n".join(rows) + f"\n\nload average {os.getloadavg()[0]:.2f} on " \
+                             f"{os.cpu_count()} cores; fastest of {args.reps} run(s) per instance\n"
+    if args.output:
+        Path(args.output).write_text(text, encoding="utf-8")
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
