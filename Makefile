@@ -102,6 +102,7 @@ bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapte
 	$(PY) benchmarks/pcm_bench.py -o benchmarks/pcm.md
 	$(PY) benchmarks/robust_methods_bench.py -o benchmarks/robust_methods.md
 	$(PY) benchmarks/adaptive_bench.py -o benchmarks/adaptive.md
+	$(PY) benchmarks/outer_loop_bench.py -o benchmarks/outer_loop.md
 	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side'), benchmarks/fairness.md (BENCHMARKS.md 'Fairness')"
 
 clean:
