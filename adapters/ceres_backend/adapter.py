@@ -3,26 +3,33 @@
 Ceres has no Python pose-graph factors, so rbench ships a small C++ program,
 ``rbench_ceres`` (``adapters/ceres_backend/cpp``, linked against Debian's ``libceres-dev``
 2.1; ``make ceres`` builds it into ``build/ceres/``), and this adapter runs it as a
-subprocess: one call per solve runs the whole method (IRLS, or GNC's outer loop inside the
-helper).  ``RBENCH_CERES_HELPER`` overrides the helper's path.
+subprocess.  ``RBENCH_CERES_HELPER`` overrides the helper's path.  Its only I/O is a
+private temporary directory: the graph written with :func:`rbench.io.writer.write` (g2o:
+``EDGE_SE2`` / ``EDGE_SE3:QUAT``, information in g2o's convention, edges in rbench's edge
+order) and a JSON spec.  Two ways to run, one per kind of method:
 
-What one :meth:`CeresAdapter.solve` does -- its only I/O is a private temporary directory:
+* **IRLS** (a loss from ``rbench.mapping.map_kernel(kernel, "ceres")``, switchable
+  constraints, max-mixture): one ``rbench_ceres GRAPH SPEC OUT`` runs the whole method,
+  with an argument list (never a shell) and a timeout of ``options.timeout_s + grace_s``.
+  OUT becomes the :class:`~rbench.adapter.SolveResult`: poses in ``graph.ids`` order,
+  weights in edge order, iterations, the helper's status, ``solver_time_s`` = the
+  helper's wall time of its ``ceres::Solve`` call.
+* **Outer loops** (GNC-TLS / GM with every schedule, adaptive-barron, gnc-barron): rbench's
+  one implementation, :func:`rbench.gnc.run` / :func:`rbench.adaptive.run` -- the loops
+  that also drive the NumPy engine and g2o -- around ``rbench_ceres --serve GRAPH SPEC``,
+  started once per solve and kept running (:mod:`.serve`): every inner solve is one
+  request (start poses, weights, accepted-step cap, time left) answered by a fresh
+  ``ceres::Solve`` on the problem the helper built once, and the outer loop's residuals
+  ``x²`` are the helper's, in the convention Ceres minimises.  ``timeout_s`` is one
+  deadline over the whole loop; ``solver_time_s`` sums the helper's solves;
+  ``extra``: ``setup_s`` (everything before the first request), ``requests``,
+  ``round_trip_s`` (what the requests cost beyond their solves), ``solves``.
 
-1. map the method: ``rbench.mapping.map_kernel(kernel, "ceres")`` (IRLS) or
-   ``map_gnc(kernel, "ceres")`` (GNC, canonical c̄ in σ units); unsupported -> ConfigError;
-2. write the graph with :func:`rbench.io.writer.write` (g2o: ``EDGE_SE2`` /
-   ``EDGE_SE3:QUAT``, information in g2o's convention, edges in rbench's edge order) and a
-   JSON spec into a :class:`tempfile.TemporaryDirectory`;
-3. run ``rbench_ceres GRAPH SPEC OUT`` with an argument list (never a shell) and a
-   timeout of ``options.timeout_s + grace_s``; a helper that overruns is killed (its
-   process group) and the result is ``Status.TIMEOUT`` (initial poses); a crash, a
-   non-zero exit or malformed output raises :class:`rbench.errors.RbenchError` carrying
-   the helper's stderr (which ``rbench.api.run`` records as a failed run);
-4. read OUT into a :class:`~rbench.adapter.SolveResult`: poses in ``graph.ids`` order,
-   weights in edge order, total inner iterations, the helper's status,
-   ``solver_time_s`` = the helper's own wall time of its ``ceres::Solve`` calls, and
-   ``extra["total_time_s"]`` = this call's wall time including the file I/O and the
-   subprocess.
+Either way a helper that overruns ``timeout_s + grace_s`` is killed (its process group)
+and the result is ``Status.TIMEOUT`` (initial poses); a crash, a non-zero exit or a
+malformed answer raises :class:`rbench.errors.RbenchError` carrying the helper's stderr
+(which ``rbench.api.run`` records as a failed run); ``extra["total_time_s"]`` is the
+call's wall time including the file I/O and the subprocess.
 
 Conventions in the helper (README "Ceres adapter"):
 
@@ -40,9 +47,9 @@ Conventions in the helper (README "Ceres adapter"):
   (SuiteSparse); trust region LM.
 * tolerances: ``rel_cost_tol`` -> ``function_tolerance`` (same meaning: |Δcost|/cost);
   ``step_tol`` -> ``parameter_tolerance`` (Ceres' is relative: |Δx| ≤ tol·(|x| + tol));
-  ``max_iterations`` -> ``max_num_iterations`` (per Solve call; GNC: per final/gtsam
-  solve, ``gnc_inner_iterations`` for the capped ones); ``timeout_s`` ->
-  ``max_solver_time_in_seconds`` over all Solve calls of the method.
+  ``max_iterations`` -> ``max_num_iterations`` (per Solve call; the outer loops' capped
+  solves stop after ``gnc_inner_iterations`` accepted steps); ``timeout_s`` ->
+  ``max_solver_time_in_seconds`` (outer loops: the time left at each request).
 * Ceres has no Gauss-Newton: ``algorithm="gn"`` is refused.
 """
 from __future__ import annotations
