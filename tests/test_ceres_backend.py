@@ -432,7 +432,7 @@ def _fake_helper(tmp_path, body: str) -> str:
 
 
 def test_hanging_helper_is_killed(tmp_path, g2d):
-    exe = _fake_helper(tmp_path, 'case "$1" in --version) echo "rbench_ceres 1 ceres 2.1.0";;'
+    exe = _fake_helper(tmp_path, 'case "$1" in --version) echo "rbench_ceres 2 ceres 2.1.0";;'
                                  ' *) sleep 300;; esac')
     a = CeresAdapter(helper=exe, grace_s=0.5)
     assert a.available().ok
@@ -473,6 +473,13 @@ def test_missing_helper_is_unavailable(tmp_path, monkeypatch):
     assert not av.ok and av.reason.startswith(NOT_BUILT) and HELPER_ENV in av.reason
     with pytest.raises(AdapterUnavailable, match="make ceres"):
         get_adapter("ceres")
+
+
+def test_helper_of_another_interface_is_unavailable(tmp_path):
+    """A stale build (interface 1: no --serve) says to rebuild, before any solve."""
+    exe = _fake_helper(tmp_path, 'echo "rbench_ceres 1 ceres 2.1.0"')
+    av = CeresAdapter(helper=exe).available()
+    assert not av.ok and "interface 1" in av.reason and "make ceres" in av.reason
 
 
 def test_refusals(ceres, g2d):

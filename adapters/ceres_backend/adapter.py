@@ -79,6 +79,9 @@ HELPER_ENV = "RBENCH_CERES_HELPER"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_HELPER = REPO_ROOT / "build" / "ceres" / "rbench_ceres"
 NOT_BUILT = "rbench_ceres helper not built: run `make ceres` (needs libceres-dev)"
+#: the helper interface this adapter speaks (``rbench_ceres --version``'s second word);
+#: 2: ``--serve`` and no C++ GNC loop
+HELPER_VERSION = 2
 
 # Ceres' LM starts at damping 1/initial_trust_region_radius relative to diag(JᵀJ) (its
 # default radius 1e4 means 1e-4).  The NumPy engine starts at 1e-6
@@ -153,6 +156,10 @@ class CeresAdapter:
             return Availability(False, f"rbench_ceres helper at {exe} does not run "
                                        f"(exit {p.returncode}): {msg[-1] if msg else ''}; "
                                        "rebuild with `make ceres`")
+        if words[1] != str(HELPER_VERSION):
+            return Availability(False, f"rbench_ceres helper at {exe} speaks interface "
+                                       f"{words[1]}, this adapter {HELPER_VERSION}: rebuild "
+                                       "it with `make ceres`")
         sha = hashlib.sha256(exe.read_bytes()).hexdigest()[:16]
         return Availability(True, "", {"ceres": words[3], "helper": str(exe),
                                        "helper_sha256": sha})
@@ -266,11 +273,14 @@ class CeresAdapter:
                     out = adaptive.run(method, float(kernel.threshold), graph.tangent_dim,
                                        robust, x0, inner, x2)
                     extra = out.extra()
-            except Overrun:
+            except Overrun:                     # killed already
+                server.close(kill=True)
                 return self._killed(start, options, call, time.perf_counter() - t_start,
                                     t_start)
-            finally:
-                server.close()
+            except BaseException:               # a crash, KeyboardInterrupt: no lingering
+                server.close(kill=True)
+                raise
+            server.close()
         status, message = out.status, out.message
         if not math.isfinite(out.cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             status, message = Status.DIVERGED, f"the cost is not finite ({message})"

@@ -9,7 +9,7 @@
 //   rbench_ceres --serve GRAPH.g2o SPEC.json    binary requests on stdin, replies on stdout
 //   rbench_ceres --eval-loss NAME [ARGS...] -- S1 [S2 ...]
 //       prints "rho rho' rho''" (%.17g) per s, from the same loss objects a solve uses
-//   rbench_ceres --version
+//   rbench_ceres --version                     "rbench_ceres 2 ceres X.Y.Z" (2: interface)
 //
 // SPEC (JSON; every key but "loss" optional):
 //   {"loss": {"name": "huber", "args": [1.345]},   names and units: losses.h
@@ -846,7 +846,7 @@ int main(int argc, char** argv) {
   FLAGS_minloglevel = google::GLOG_WARNING;
   try {
     if (argc >= 2 && std::string(argv[1]) == "--version") {
-      std::printf("rbench_ceres 1 ceres %s\n", CERES_VERSION_STRING);
+      std::printf("rbench_ceres 2 ceres %s\n", CERES_VERSION_STRING);
       return 0;
     }
     if (argc >= 2 && std::string(argv[1]) == "--eval-loss") return rbench::EvalLoss(argc, argv);
