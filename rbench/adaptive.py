@@ -6,7 +6,7 @@ annealing α from 2 towards the robust end is the GNC path Barron describes).
 
 Both are outer loops around an adapter's inner weighted least-squares solve -- the same
 ``solve(x_from, weights, cap)`` / ``x2(poses)`` interface as :func:`rbench.gnc.run`, so one
-implementation drives the NumPy engine and g2o.
+implementation drives the NumPy engine, g2o and Ceres.
 
 Notation: ``x`` the whitened residual norm of an edge (σ units), ``c`` Barron's scale in σ
 units (the method's threshold; default 1σ, at which α = 2 is exactly the unit Gaussian the

@@ -1,6 +1,6 @@
 """Graduated non-convexity (Yang, Antonante, Tzoumas, Carlone, "Graduated Non-Convexity for
 Robust Spatial Perception", RA-L 2020): the control-parameter schedule and weights, as pure
-functions shared by every adapter that runs GNC as an outer loop (NumPy, g2o).
+functions shared by every adapter that runs GNC as an outer loop (NumPy, g2o, Ceres).
 
 Notation: ``x2`` is the squared whitened residual ``x^2 = r^T Omega r`` of each edge,
 ``cbar`` the TLS / GM threshold in sigma units (``cbar2 = cbar**2``), ``mu`` the control
@@ -72,7 +72,7 @@ def converged(loss: str, w: np.ndarray, mu_used: float, weights_tol: float = 1e-
 
 
 # ---------------------------------------------------------------------------------------
-# The outer loop, shared by every adapter that runs GNC itself (NumPy, g2o)
+# The outer loop, shared by every adapter that runs GNC itself (NumPy, g2o, Ceres)
 # ---------------------------------------------------------------------------------------
 @dataclasses.dataclass
 class Inner:
