@@ -355,6 +355,14 @@ def test_helper_dying_mid_conversation_raises_with_stderr(helper, tmp_path, g2d)
                                                      SolveOptions(timeout_s=300))
 
 
+def test_serve_helper_answering_garbage_raises(tmp_path, g2d):
+    exe = _fake_helper(tmp_path, 'echo "rbench_ceres: warming up" >&2; '
+                                 'echo "this is no start-up announcement"; sleep 300')
+    with pytest.raises(RbenchError, match="malformed start-up announcement b'this'.*warming"):
+        CeresAdapter(helper=exe, grace_s=5.0).solve(g2d, MethodSpec.parse("gnc-tls"),
+                                                     SolveOptions(timeout_s=300))
+
+
 def test_timeout_holds_across_the_inner_solves(ceres, g2d):
     """The deadline spans the whole outer loop: GNC stops early with TIMEOUT (judged by the
     inner solves done, never by wall time)."""

@@ -95,9 +95,9 @@ class Server:
         try:
             magic, version, n, p, m = _READY.unpack(self._read(_READY.size))
             if magic != b"RBCS" or version != VERSION:
-                raise self._garbage(f"announced {magic!r} version {version}")
+                raise self._garbage(f"start-up announcement {magic!r} version {version}")
             if (n, p, m) != (len(ids), pose_size, n_edges):
-                raise self._garbage(f"loaded {n} poses of {p} and {m} edges, expected "
+                raise self._garbage(f"graph: {n} poses of {p} and {m} edges, expected "
                                     f"{len(ids)} of {pose_size} and {n_edges}")
             theirs = np.frombuffer(self._read(8 * n), "<i8")
         except BaseException:
@@ -123,7 +123,7 @@ class Server:
         self._write(head + x.tobytes() + np.ascontiguousarray(w, "<f8").tobytes())
         magic, status, its, ok, solver_s, cost, nmsg = _REPLY.unpack(self._read(_REPLY.size))
         if magic != b"RBCR" or status >= len(STATUSES):
-            raise self._garbage(f"a reply starting {magic!r} with status {status}")
+            raise self._garbage(f"reply {magic!r} with status {status}")
         body = self._read(8 * (self.n * self.p + self.m) + nmsg)
         k = 8 * self.n * self.p
         out = np.frombuffer(body[:k], "<f8").reshape(self.n, self.p)
@@ -202,5 +202,5 @@ class Server:
     def _garbage(self, what: str) -> RbenchError:
         kill_group(self._proc)
         err = self._stderr().strip()
-        return RbenchError(f"rbench_ceres --serve sent {what}"
+        return RbenchError(f"rbench_ceres --serve answered a malformed {what}"
                            + (f"; stderr: {err}" if err else ""))
