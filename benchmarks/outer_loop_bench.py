@@ -9,6 +9,9 @@ time (target < 5 %).
     RBENCH_DATA_PATH=/work/shared/datasets .venv/bin/python benchmarks/outer_loop_bench.py \\
         [--old-helper /work/main/build/ceres/rbench_ceres] [-o benchmarks/outer_loop.md]
 
+``--per-request`` adds what one request costs on M3500 at 10 %: 40 evaluations and 40
+one-step solves from its least-squares optimum, median time beyond ``ceres::Solve``.
+
 ``--old-helper`` names a helper built before the C++ GNC loop was deleted (rbench commit
 bba461d or older): the same instance then also runs through its one-shot ``strategy:
 "gnc"`` spec, for its wall time (subprocess included), solver time and how many loop
@@ -65,10 +68,39 @@ def old_loop(exe: str, graph, method: MethodSpec, options: SolveOptions) -> dict
     return out
 
 
+def per_request(reps: int = 40) -> str:
+    """Median cost of one evaluation and of one 1-step solve beyond its ``ceres::Solve``."""
+    from adapters.ceres_backend import serve
+
+    g = inject(registry.load_dataset("M3500"), OutlierSpec(ratio=0.1, seed=1))
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        writer.write(g, tmp / "g.g2o", "g2o")
+        spec = CeresAdapter._base_spec(g, g.loop_mask, SolveOptions())
+        (tmp / "s.json").write_text(json.dumps(spec))
+        srv = serve.Server(CeresAdapter().helper, tmp / "g.g2o", tmp / "s.json", g.ids,
+                           g.n_edges, 3, None, tmp)
+        try:
+            x = srv.request(serve.SOLVE, g.poses, np.ones(g.n_edges)).poses
+            cost = {}
+            for label, kind in (("evaluation", serve.EVALUATE), ("1-step solve", serve.SOLVE)):
+                t = []
+                for _ in range(reps):
+                    t0 = time.perf_counter()
+                    r = srv.request(kind, x, np.ones(g.n_edges), 1)
+                    t.append(time.perf_counter() - t0 - r.solver_s)
+                cost[label] = 1e3 * float(np.median(t))
+        finally:
+            srv.close()
+    return "per request on M3500 (median of %d, beyond ceres::Solve): " % reps + ", ".join(
+        f"{k} {v:.2f} ms" for k, v in cost.items())
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old-helper", help="a helper with the C++ GNC loop, to compare")
     ap.add_argument("--reps", type=int, default=1)
+    ap.add_argument("--per-request", action="store_true", help="also time single requests")
     ap.add_argument("-o", "--output", help="write the table here (default: stdout)")
     args = ap.parse_args(argv)
     ceres = CeresAdapter()
@@ -99,6 +131,8 @@ def main(argv=None) -> int:
             cells += [f"{o['wall_s']:.2f}", f"{o['solver_time_s']:.2f}", str(differ)]
         rows.append("| " + " | ".join(cells) + " |")
         print(rows[-1], file=sys.stderr)
+    if args.per_request:
+        rows += ["", per_request()]
     text = "\n".join(rows) + f"\n\nload average {os.getloadavg()[0]:.2f} on " \
                              f"{os.cpu_count()} cores; fastest of {args.reps} run(s) per instance\n"
     if args.output:

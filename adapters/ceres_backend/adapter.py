@@ -233,12 +233,14 @@ class CeresAdapter:
                 return self._killed(start, options, call, time.perf_counter() - t_start,
                                     t_start)
             setup_s = time.perf_counter() - t_start
-            known: dict = {}                       # id(poses) -> (poses, x2) from the helper
+            # x² comes from the helper, in the residual Ceres minimises.  The start's and the
+            # last reply's are kept (all the loops ask for); other poses are evaluated.
+            known: dict = {}                       # id(poses) -> (poses, x2)
             solver_s = [0.0]
 
             def remember(poses, x2):
-                known.clear()
-                known[id(x0)] = x0, first
+                for k in [k for k in known if k != id(x0)]:
+                    del known[k]
                 known[id(poses)] = poses, x2
 
             def x2(poses):
@@ -262,8 +264,7 @@ class CeresAdapter:
                 return gnc.Inner(r.poses, status, r.iterations, r.message)
 
             try:
-                first = server.request(EVALUATE, x0).x2
-                remember(x0, first)
+                remember(x0, server.request(EVALUATE, x0).x2)
                 if method.strategy == "gnc":
                     out = gnc.run(mapped.loss, mapped.threshold ** 2, robust, x0, inner, x2,
                                   method)
