@@ -378,7 +378,6 @@ class GraphProblem {
     }
   }
 
-  const std::vector<bool>& robust() const { return robust_; }
   const std::vector<long long>& fixed() const { return fixed_; }
   int n_edges() const { return static_cast<int>(g_.edges.size()); }
 
@@ -395,13 +394,6 @@ class GraphProblem {
                                                 g_.poses[ed.i].data(), g_.poses[ed.j].data());
       }
     }
-  }
-
-  // Edges currently in the problem (weight-0 edges are dropped).
-  int active_edges() const {
-    int n = 0;
-    for (auto* b : blocks_) n += b != nullptr;
-    return n;
   }
 
   // Squared whitened residuals s_e = |f_e|^2 at the current poses.
