@@ -3,26 +3,33 @@
 Ceres has no Python pose-graph factors, so rbench ships a small C++ program,
 ``rbench_ceres`` (``adapters/ceres_backend/cpp``, linked against Debian's ``libceres-dev``
 2.1; ``make ceres`` builds it into ``build/ceres/``), and this adapter runs it as a
-subprocess: one call per solve runs the whole method (IRLS, or GNC's outer loop inside the
-helper).  ``RBENCH_CERES_HELPER`` overrides the helper's path.
+subprocess.  ``RBENCH_CERES_HELPER`` overrides the helper's path.  Its only I/O is a
+private temporary directory: the graph written with :func:`rbench.io.writer.write` (g2o:
+``EDGE_SE2`` / ``EDGE_SE3:QUAT``, information in g2o's convention, edges in rbench's edge
+order) and a JSON spec.  Two ways to run, one per kind of method:
 
-What one :meth:`CeresAdapter.solve` does -- its only I/O is a private temporary directory:
+* **IRLS** (a loss from ``rbench.mapping.map_kernel(kernel, "ceres")``, switchable
+  constraints, max-mixture): one ``rbench_ceres GRAPH SPEC OUT`` runs the whole method,
+  with an argument list (never a shell) and a timeout of ``options.timeout_s + grace_s``.
+  OUT becomes the :class:`~rbench.adapter.SolveResult`: poses in ``graph.ids`` order,
+  weights in edge order, iterations, the helper's status, ``solver_time_s`` = the
+  helper's wall time of its ``ceres::Solve`` call.
+* **Outer loops** (GNC-TLS / GM with every schedule, adaptive-barron, gnc-barron): rbench's
+  one implementation, :func:`rbench.gnc.run` / :func:`rbench.adaptive.run` -- the loops
+  that also drive the NumPy engine and g2o -- around ``rbench_ceres --serve GRAPH SPEC``,
+  started once per solve and kept running (:mod:`.serve`): every inner solve is one
+  request (start poses, weights, accepted-step cap, time left) answered by a fresh
+  ``ceres::Solve`` on the problem the helper built once, and the outer loop's residuals
+  ``x²`` are the helper's, in the convention Ceres minimises.  ``timeout_s`` is one
+  deadline over the whole loop; ``solver_time_s`` sums the helper's solves;
+  ``extra``: ``setup_s`` (everything before the first request), ``requests``,
+  ``round_trip_s`` (what the requests cost beyond their solves), ``solves``.
 
-1. map the method: ``rbench.mapping.map_kernel(kernel, "ceres")`` (IRLS) or
-   ``map_gnc(kernel, "ceres")`` (GNC, canonical c̄ in σ units); unsupported -> ConfigError;
-2. write the graph with :func:`rbench.io.writer.write` (g2o: ``EDGE_SE2`` /
-   ``EDGE_SE3:QUAT``, information in g2o's convention, edges in rbench's edge order) and a
-   JSON spec into a :class:`tempfile.TemporaryDirectory`;
-3. run ``rbench_ceres GRAPH SPEC OUT`` with an argument list (never a shell) and a
-   timeout of ``options.timeout_s + grace_s``; a helper that overruns is killed (its
-   process group) and the result is ``Status.TIMEOUT`` (initial poses); a crash, a
-   non-zero exit or malformed output raises :class:`rbench.errors.RbenchError` carrying
-   the helper's stderr (which ``rbench.api.run`` records as a failed run);
-4. read OUT into a :class:`~rbench.adapter.SolveResult`: poses in ``graph.ids`` order,
-   weights in edge order, total inner iterations, the helper's status,
-   ``solver_time_s`` = the helper's own wall time of its ``ceres::Solve`` calls, and
-   ``extra["total_time_s"]`` = this call's wall time including the file I/O and the
-   subprocess.
+Either way a helper that overruns ``timeout_s + grace_s`` is killed (its process group)
+and the result is ``Status.TIMEOUT`` (initial poses); a crash, a non-zero exit or a
+malformed answer raises :class:`rbench.errors.RbenchError` carrying the helper's stderr
+(which ``rbench.api.run`` records as a failed run); ``extra["total_time_s"]`` is the
+call's wall time including the file I/O and the subprocess.
 
 Conventions in the helper (README "Ceres adapter"):
 
@@ -40,9 +47,9 @@ Conventions in the helper (README "Ceres adapter"):
   (SuiteSparse); trust region LM.
 * tolerances: ``rel_cost_tol`` -> ``function_tolerance`` (same meaning: |Δcost|/cost);
   ``step_tol`` -> ``parameter_tolerance`` (Ceres' is relative: |Δx| ≤ tol·(|x| + tol));
-  ``max_iterations`` -> ``max_num_iterations`` (per Solve call; GNC: per final/gtsam
-  solve, ``gnc_inner_iterations`` for the capped ones); ``timeout_s`` ->
-  ``max_solver_time_in_seconds`` over all Solve calls of the method.
+  ``max_iterations`` -> ``max_num_iterations`` (per Solve call; the outer loops' capped
+  solves stop after ``gnc_inner_iterations`` accepted steps); ``timeout_s`` ->
+  ``max_solver_time_in_seconds`` (outer loops: the time left at each request).
 * Ceres has no Gauss-Newton: ``algorithm="gn"`` is refused.
 """
 from __future__ import annotations
@@ -51,7 +58,6 @@ import hashlib
 import json
 import math
 import os
-import signal
 import subprocess
 import tempfile
 import time
@@ -59,17 +65,23 @@ from pathlib import Path
 
 import numpy as np
 
-from rbench import switchable
+from rbench import adaptive, gnc, switchable
 from rbench.adapter import Availability, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError, RbenchError
-from rbench.mapping import library_support, map_gnc, map_kernel
+from rbench.io import writer
+from rbench.mapping import library_support, map_adaptive, map_gnc, map_kernel
 from rbench.methods import MethodSpec
 from rbench.model import EdgeKind, PoseGraph
+
+from .serve import EVALUATE, SOLVE, Overrun, Server, failure, kill_group
 
 HELPER_ENV = "RBENCH_CERES_HELPER"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_HELPER = REPO_ROOT / "build" / "ceres" / "rbench_ceres"
 NOT_BUILT = "rbench_ceres helper not built: run `make ceres` (needs libceres-dev)"
+#: the helper interface this adapter speaks (``rbench_ceres --version``'s second word);
+#: 2: ``--serve`` and no C++ GNC loop
+HELPER_VERSION = 2
 
 # Ceres' LM starts at damping 1/initial_trust_region_radius relative to diag(JᵀJ) (its
 # default radius 1e4 means 1e-4).  The NumPy engine starts at 1e-6
@@ -95,17 +107,11 @@ def _run(cmd: list[str], timeout: float | None) -> subprocess.CompletedProcess |
         try:
             out, err = p.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+            kill_group(p)
             p.communicate()
             return None
         except BaseException:               # KeyboardInterrupt: do not leave it running
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+            kill_group(p)
             raise
     return subprocess.CompletedProcess(cmd, p.returncode, out, err)
 
@@ -150,6 +156,10 @@ class CeresAdapter:
             return Availability(False, f"rbench_ceres helper at {exe} does not run "
                                        f"(exit {p.returncode}): {msg[-1] if msg else ''}; "
                                        "rebuild with `make ceres`")
+        if words[1] != str(HELPER_VERSION):
+            return Availability(False, f"rbench_ceres helper at {exe} speaks interface "
+                                       f"{words[1]}, this adapter {HELPER_VERSION}: rebuild "
+                                       "it with `make ceres`")
         sha = hashlib.sha256(exe.read_bytes()).hexdigest()[:16]
         return Availability(True, "", {"ceres": words[3], "helper": str(exe),
                                        "helper_sha256": sha})
@@ -173,9 +183,9 @@ class CeresAdapter:
         exe = self.helper
         if not exe.is_file():
             raise RbenchError(NOT_BUILT + f" (looked for {exe})")
+        if method.strategy == "gnc" or method.strategy in adaptive.STRATEGIES:
+            return self._outer(graph, start, exe, method, options, t_start)
         spec, call = self._spec(graph, method, options)
-
-        from rbench.io import writer
 
         with tempfile.TemporaryDirectory(prefix="rbench-ceres-") as tmp:
             gpath, spath, opath = (Path(tmp) / n for n in ("graph.g2o", "spec.json", "out.json"))
@@ -186,18 +196,9 @@ class CeresAdapter:
             proc = _run([str(exe), str(gpath), str(spath), str(opath)], limit)
             if proc is None:
                 elapsed = time.perf_counter() - t_run
-                return SolveResult(
-                    poses=np.array(start.poses), status=Status.TIMEOUT, iterations=0,
-                    solver_time_s=elapsed, cost=math.nan, weights=None,
-                    message=f"rbench_ceres killed after {elapsed:.3g} s (timeout_s "
-                            f"{options.timeout_s} + grace {self.grace_s} s)",
-                    extra={"total_time_s": time.perf_counter() - t_start,
-                           "library_call": call})
+                return self._killed(start, options, call, elapsed, t_start)
             if proc.returncode != 0:
-                how = f"was killed by signal {-proc.returncode}" if proc.returncode < 0 \
-                    else f"exited with status {proc.returncode}"
-                err = proc.stderr.strip() or "(no message on stderr)"
-                raise RbenchError(f"rbench_ceres {how}: {err}")
+                raise failure(proc.returncode, proc.stderr)
             try:
                 out = json.loads(opath.read_text(encoding="utf-8"))
             except (OSError, ValueError) as exc:
@@ -205,29 +206,121 @@ class CeresAdapter:
                                   f"stderr: {proc.stderr.strip()}") from None
         return self._result(graph, out, call, time.perf_counter() - t_start, proc.stderr)
 
-    # ------------------------------------------------------------------ helpers
-    def _spec(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions):
+    # ------------------------------------------------------------------ outer loops
+    def _outer(self, graph: PoseGraph, start: PoseGraph, exe: Path, method: MethodSpec,
+               options: SolveOptions, t_start: float) -> SolveResult:
+        """GNC / adaptive Barron: rbench's outer loop (:func:`rbench.gnc.run`,
+        :func:`rbench.adaptive.run`) around solves of one ``rbench_ceres --serve``."""
         kernel = method.make_kernel(graph.tangent_dim)
         robust = method.robust_mask(graph)
+        if method.strategy == "gnc":
+            mapped = map_gnc(kernel, "ceres")
+            call = mapped.call
+        else:
+            call = map_adaptive(kernel, "ceres").call
+        deadline = None if options.timeout_s is None else t_start + options.timeout_s
+        x0 = np.array(start.poses)
+        spec = self._base_spec(graph, robust, options)
+        with tempfile.TemporaryDirectory(prefix="rbench-ceres-") as tmp:
+            gpath, spath = Path(tmp) / "graph.g2o", Path(tmp) / "spec.json"
+            writer.write(start, gpath, "g2o")
+            spath.write_text(json.dumps(spec), encoding="utf-8")
+            limit = None if deadline is None else deadline + self.grace_s
+            try:
+                server = Server(exe, gpath, spath, graph.ids, graph.n_edges, x0.shape[1],
+                                limit, Path(tmp))
+            except Overrun:
+                return self._killed(start, options, call, time.perf_counter() - t_start,
+                                    t_start)
+            setup_s = time.perf_counter() - t_start
+            # x² comes from the helper, in the residual Ceres minimises.  The start's and the
+            # last reply's are kept (all the loops ask for); other poses are evaluated.
+            known: dict = {}                       # id(poses) -> (poses, x2)
+            solver_s = [0.0]
+
+            def remember(poses, x2):
+                for k in [k for k in known if k != id(x0)]:
+                    del known[k]
+                known[id(poses)] = poses, x2
+
+            def x2(poses):
+                hit = known.get(id(poses))
+                if hit is not None and hit[0] is poses:
+                    return hit[1]
+                return server.request(EVALUATE, poses).x2
+
+            def inner(x_from, w, cap):
+                """One weighted Ceres solve in the helper: what the outer loops drive."""
+                left = None if deadline is None else deadline - time.perf_counter()
+                if left is not None and left <= 0.0:
+                    return gnc.Inner(x_from, Status.TIMEOUT, 0, "time limit reached")
+                r = server.request(SOLVE, x_from, w, cap, left)
+                solver_s[0] += r.solver_s
+                status = r.status
+                if not math.isfinite(r.cost) and status in (Status.CONVERGED,
+                                                            Status.MAX_ITERATIONS):
+                    status = Status.DIVERGED
+                remember(r.poses, r.x2)
+                return gnc.Inner(r.poses, status, r.iterations, r.message)
+
+            try:
+                remember(x0, server.request(EVALUATE, x0).x2)
+                if method.strategy == "gnc":
+                    out = gnc.run(mapped.loss, mapped.threshold ** 2, robust, x0, inner, x2,
+                                  method)
+                    extra = {"gnc_outer_iterations": out.outer_iterations,
+                             "gnc_mu_final": out.mu, "gnc_schedule": method.gnc_schedule}
+                else:
+                    out = adaptive.run(method, float(kernel.threshold), graph.tangent_dim,
+                                       robust, x0, inner, x2)
+                    extra = out.extra()
+            except Overrun:                     # killed already
+                server.close(kill=True)
+                return self._killed(start, options, call, time.perf_counter() - t_start,
+                                    t_start)
+            except BaseException:               # a crash, KeyboardInterrupt: no lingering
+                server.close(kill=True)
+                raise
+            server.close()
+        status, message = out.status, out.message
+        if not math.isfinite(out.cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
+            status, message = Status.DIVERGED, f"the cost is not finite ({message})"
+        extra.update(total_time_s=time.perf_counter() - t_start, library_call=call,
+                     residual=options.residual, solves=server.solves, setup_s=setup_s,
+                     requests=server.requests, round_trip_s=server.round_trip_s)
+        return SolveResult(poses=out.poses, status=status, iterations=out.iterations,
+                           solver_time_s=solver_s[0], cost=out.cost, weights=out.weights,
+                           message=message, log=tuple(out.log), extra=extra)
+
+    def _killed(self, start: PoseGraph, options: SolveOptions, call: str, elapsed: float,
+                t_start: float) -> SolveResult:
+        """The result of a helper killed for overrunning ``timeout_s + grace_s``."""
+        return SolveResult(
+            poses=np.array(start.poses), status=Status.TIMEOUT, iterations=0,
+            solver_time_s=elapsed, cost=math.nan, weights=None,
+            message=f"rbench_ceres killed after {elapsed:.3g} s (timeout_s "
+                    f"{options.timeout_s} + grace {self.grace_s} s)",
+            extra={"total_time_s": time.perf_counter() - t_start, "library_call": call})
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _base_spec(graph: PoseGraph, robust: np.ndarray, options: SolveOptions) -> dict:
+        """The spec keys every mode reads: residual, robust edges, gauge, solver."""
         fixed = graph.fixed if graph.fixed.size else np.array([0])
         solver = {"algorithm": "lm", "max_iterations": int(options.max_iterations),
                   "function_tolerance": float(options.rel_cost_tol),
                   "parameter_tolerance": float(options.step_tol),
                   "max_time_s": None if options.timeout_s is None else float(options.timeout_s),
                   "initial_trust_region_radius": INITIAL_TRUST_REGION_RADIUS}
-        spec = {"residual": options.residual,
+        return {"residual": options.residual,
                 "robust": [int(e) for e in np.flatnonzero(robust)],
                 "fixed": [int(i) for i in graph.ids[fixed]], "solver": solver}
+
+    def _spec(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions):
+        kernel = method.make_kernel(graph.tangent_dim)
+        spec = self._base_spec(graph, method.robust_mask(graph), options)
         if method.strategy in switchable.STRATEGIES:
             return self._model_spec(graph, method, spec)
-        if method.strategy == "gnc":
-            g = map_gnc(kernel, "ceres")
-            spec.update(loss={"name": "trivial", "args": []}, strategy="gnc",
-                        gnc={"loss": g.loss, "cbar": g.library_threshold,
-                             "step": float(method.gnc_step), "schedule": method.gnc_schedule,
-                             "max_outer": int(method.gnc_max_outer),
-                             "inner_iterations": int(method.gnc_inner_iterations)})
-            return spec, g.call
         m = map_kernel(kernel, "ceres")
         spec.update(loss={"name": m.name, "args": list(m.args)}, strategy="irls")
         return spec, m.call
@@ -296,10 +389,6 @@ class CeresAdapter:
                  "residual": out.get("residual"), "ceres_version": out.get("ceres")}
         if "switches" in out:
             extra["switches"] = len(out["switches"])
-        gnc = out.get("gnc")
-        if isinstance(gnc, dict):
-            extra.update(gnc_outer_iterations=gnc.get("outer_iterations"),
-                         gnc_mu_final=gnc.get("mu_final"), gnc_schedule=gnc.get("schedule"))
         message = str(out.get("message", ""))
         if not math.isfinite(cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
             # Ceres' tolerance tests pass on NaN (e.g. "Gradient max norm: nan <= 1e-10")
