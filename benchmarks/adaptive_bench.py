@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+from emit import finish
 from rbench import adaptive, api
 from rbench.methods import MethodSpec
 from rbench.outliers import OutlierSpec
@@ -63,17 +64,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     rows = table(args.adapter, args.timeout, args.datasets, args.ratios)
-    cmd = "python benchmarks/adaptive_bench.py " + " ".join(
-        argv if argv is not None else sys.argv[1:])
-    text = "\n".join([
-        f"`{cmd}` ({time.perf_counter() - t0:.0f} s; 1-minute load average {load0:.1f} at the "
-        f"start, {os.getloadavg()[0]:.1f} at the end, 2 cores; adapter {args.adapter}; "
-        f"c = {C:g}σ for every Barron row unless stated; adaptive-barron α ∈ [−10, 2], τ = 10; gnc-barron "
-        f"2, 1, then −10 in 6 steps; time limit {args.timeout:g} s per run)", "", *rows, ""])
-    if args.output:
-        args.output.write_text(text, encoding="utf-8")
-    print(text)
-    return 0
+    return finish("adaptive_bench.py", argv, t0, load0,
+                  f"adapter {args.adapter}; c = {C:g}σ for every Barron row unless stated; "
+                  f"adaptive-barron α ∈ [−10, 2], τ = 10; gnc-barron 2, 1, then −10 in 6 "
+                  f"steps; time limit {args.timeout:g} s per run", rows, args.output)
 
 
 if __name__ == "__main__":

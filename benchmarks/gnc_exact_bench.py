@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from emit import finish
 from rbench import api
 from rbench.methods import MethodSpec
 from rbench.outliers import OutlierSpec
@@ -79,16 +80,9 @@ def main(argv=None) -> int:
     for case in args.cases:
         ds, ratio = case.rsplit(":", 1)
         rows += run_case(ds, float(ratio), args.timeout)
-    cmd = "python benchmarks/gnc_exact_bench.py " + " ".join(
-        argv if argv is not None else sys.argv[1:])
-    text = "\n".join([
-        f"`{cmd}` ({time.perf_counter() - t0:.0f} s; 1-minute load average {load0:.1f} at the "
-        f"start, {os.getloadavg()[0]:.1f} at the end, 2 cores; GNC-TLS, c̄² = χ²(0.99, d), "
-        f"random outliers seed 1; time limit {args.timeout:g} s per run)", "", *rows, ""])
-    if args.output:
-        args.output.write_text(text, encoding="utf-8")
-    print(text)
-    return 0
+    return finish("gnc_exact_bench.py", argv, t0, load0,
+                  f"GNC-TLS, c̄² = χ²(0.99, d), random outliers seed 1; time limit "
+                  f"{args.timeout:g} s per run", rows, args.output)
 
 
 if __name__ == "__main__":

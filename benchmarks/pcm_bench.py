@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from emit import finish
 from rbench import api, pcm, registry
 from rbench.methods import MethodSpec
 from rbench.outliers import OutlierSpec, inject
@@ -116,17 +117,11 @@ def main(argv=None) -> int:
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     scale = scaling(args.exact_cap)
     acc = accuracy(cases)
-    cmd = "python benchmarks/pcm_bench.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    text = "\n".join([
-        f"`{cmd}` ({time.perf_counter() - t0:.0f} s; 1-minute load average {load0:.1f} at the "
-        f"start, {os.getloadavg()[0]:.1f} at the end, 2 cores; defaults p_odom = p = "
-        f"{pcm.DEFAULT_PAIR_PROB}, clique auto).", "",
-        "PCM's steps as the loop closures grow (M3500, random outliers):", "", *scale, "",
-        "PCM + GNC-TLS against GNC-TLS and DCS (NumPy engine, seed 0):", "", *acc, ""])
-    if args.output:
-        args.output.write_text(text)
-    print(text)
-    return 0
+    return finish("pcm_bench.py", argv, t0, load0,
+                  f"defaults p_odom = p = {pcm.DEFAULT_PAIR_PROB}, clique auto",
+                  ["PCM's steps as the loop closures grow (M3500, random outliers):", "",
+                   *scale, "", "PCM + GNC-TLS against GNC-TLS and DCS (NumPy engine, seed 0):",
+                   "", *acc], args.output)
 
 
 if __name__ == "__main__":
