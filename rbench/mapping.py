@@ -347,14 +347,13 @@ def adaptive_support(strategy: str, library: str) -> bool | str:
     """``adaptive-barron`` / ``gnc-barron`` (:mod:`rbench.adaptive`): no library has Barron's
     loss, let alone its α chosen per iteration, so rbench's outer loop re-weights the
     edges.  It needs a solve with fixed per-edge weights from Python: g2o's adapter and
-    Ceres' (its persistent helper, ``rbench_ceres --serve``) have one (GNC's); GTSAM's runs
-    GNC natively (``GncLMOptimizer``) and takes no weights per call."""
-    if library in ("g2o", "ceres"):
+    Ceres' (its persistent helper, ``rbench_ceres --serve``) have one (GNC's); GTSAM's
+    builds a least-squares problem with information ``w Ω`` per inner solve."""
+    if library in ("g2o", "ceres", "gtsam"):
         return True
-    how = {"gtsam": "runs GNC natively, GncLMOptimizer"}.get(library, "has none")
     return (f"{library} has no Barron loss, and {strategy} needs rbench's outer loop "
             f"(rbench.adaptive) around a solve with fixed per-edge weights, which rbench's "
-            f"{library} adapter does not expose (it {how}); runs on numpy, g2o and ceres")
+            f"{library} adapter does not expose; runs on numpy, gtsam, g2o and ceres")
 
 
 @dataclasses.dataclass(frozen=True)

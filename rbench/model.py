@@ -155,6 +155,12 @@ class PoseGraph:
         """A copy with some fields replaced (re-validated)."""
         return dataclasses.replace(self, **changes)
 
+    def edge_subset(self, keep, **changes) -> "PoseGraph":
+        """A copy with only the edges ``keep`` (a mask or indices), in their order."""
+        return self.replace(**{f: getattr(self, f)[keep] for f in (
+            "edge_i", "edge_j", "measurements", "information", "kind", "is_outlier")},
+            **changes)
+
     def with_edges(self, edge_i, edge_j, measurements, information, kind, is_outlier,
                    **changes) -> "PoseGraph":
         """A copy with the given edges appended after the existing ones."""

@@ -406,8 +406,7 @@ def max_clique(adj: np.ndarray, mode: str = "auto") -> tuple[np.ndarray, str, bo
 # ------------------------------------------------------------------------------ PCM
 def drop_rejected(graph: PoseGraph, keep: np.ndarray) -> PoseGraph:
     """``graph`` with only the edges ``keep`` (what the adapter behind PCM solves)."""
-    return graph.replace(**{f: getattr(graph, f)[keep] for f in (
-        "edge_i", "edge_j", "measurements", "information", "kind", "is_outlier")})
+    return graph.edge_subset(keep)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -139,7 +139,7 @@ def huber_ate():
     return solve("huber").record.ate_trans_m
 
 
-@pytest.mark.parametrize("adapter", ["numpy", "g2o"])
+@pytest.mark.parametrize("adapter", ["numpy", "g2o", "gtsam"])
 @pytest.mark.parametrize("name", ["adaptive-barron", "gnc-barron"])
 def test_recovers_the_inlier_set_at_30_percent(name, adapter, huber_ate):
     out = solve(name, adapter)
@@ -186,10 +186,9 @@ def test_parse_labels_and_round_trip():
 
 def test_support_per_library():
     m = MethodSpec.parse("adaptive-barron")
-    assert mapping.library_support(m, "g2o") is True
-    assert mapping.library_support(m, "ceres") is True
-    why = mapping.library_support(m, "gtsam")
-    assert isinstance(why, str) and "outer loop" in why and "numpy, g2o and ceres" in why
+    for lib in ("g2o", "ceres", "gtsam"):
+        assert mapping.library_support(m, lib) is True
+    assert "runs on numpy, gtsam, g2o and ceres" in mapping.adaptive_support(m.strategy, "x")
 
 
 @pytest.mark.parametrize("name,kw,match", [
@@ -218,8 +217,7 @@ def test_cli_runs_and_rejects():
     assert r.exit_code == 0, r.output
     assert '"alpha_final": -6.0' in r.output
     for bad in (["--method", "adaptive-barron", "--tau", "0"],
-                ["--method", "gnc-barron", "--steps", "0"],
-                ["--method", "adaptive-barron", "--adapter", "gtsam"]):
+                ["--method", "gnc-barron", "--steps", "0"]):
         r = cli("run", "--dataset", GRAPH, *bad)
         assert r.exit_code == 1 and "rbench: error:" in r.output, r.output
 
@@ -243,11 +241,8 @@ def test_thresholds_lists_the_adaptive_rows():
     r = cli("thresholds", "barron", "--alpha", "0", "--k", "3", "--json")
     assert r.exit_code == 0, r.output
     rows = {row["library"]: row for row in json.loads(r.output)["adaptive"]}
-    for lib in ("g2o", "ceres"):
+    for lib in ("g2o", "ceres", "gtsam"):
         assert rows[lib]["origin"] == "rbench-written" and "threshold=3.0" in rows[lib]["call"]
-    assert rows["gtsam"]["origin"] == "unsupported"
-    assert rows["gtsam"]["note"] == mapping.library_support(
-        MethodSpec.parse("adaptive-barron"), "gtsam")
     ns: dict = {}
     exec(rows["g2o"]["imports"] + "\nspec = " + rows["g2o"]["call"], ns)
     assert ns["spec"].label == "adaptive-barron" and ns["spec"].threshold == 3.0

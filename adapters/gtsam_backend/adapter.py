@@ -31,11 +31,12 @@ listing adapters never imports GTSAM.
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
-from rbench import switchable
-from rbench.adapter import Availability, SolveOptions, SolveResult
+from rbench import adaptive, gnc, switchable
+from rbench.adapter import Availability, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError
 from rbench.mapping import library_support, map_gnc, map_kernel
 from rbench.methods import MethodSpec
@@ -73,6 +74,8 @@ class GtsamAdapter:
             return solve_switchable(graph, switchable.switch_parameters(method, graph), options)
         kernel = method.make_kernel(graph.tangent_dim)
         robust = method.robust_mask(graph)
+        if method.strategy in adaptive.STRATEGIES:
+            return self._adaptive(graph, method, options, float(kernel.threshold), robust)
         if method.strategy == "gnc":
             g = map_gnc(kernel, "gtsam")
             res = solve_gnc(graph, options, loss=g.loss.upper(), barc_sq=g.library_threshold,
@@ -92,3 +95,41 @@ class GtsamAdapter:
         w[robust] = [mest.weight(float(v)) for v in x[robust]]
         res.extra["library_call"] = m.call
         return dataclasses.replace(res, weights=w)
+
+    def _adaptive(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions, c: float,
+                  robust: np.ndarray) -> SolveResult:
+        """``adaptive-barron`` / ``gnc-barron``: rbench's outer loop (:func:`rbench.adaptive.run`)
+        around GTSAM's LM with fixed per-edge weights -- each inner solve is a plain GTSAM
+        least-squares problem whose edges carry the information ``w Ω`` (edges of weight 0
+        left out, as the g2o and Ceres adapters do), started from the loop's estimate, under
+        one deadline for the whole method."""
+        from .solve import solve_least_squares
+
+        t0 = time.perf_counter()
+        solver_time = 0.0
+        x0 = start_poses(graph, options)
+
+        def inner(x_from, w, cap):
+            nonlocal solver_time
+            left = None if options.timeout_s is None else \
+                options.timeout_s - (time.perf_counter() - t0)
+            if left is not None and left <= 0:
+                return gnc.Inner(np.asarray(x_from, float), Status.TIMEOUT, 0,
+                                 "time limit reached")
+            w = np.asarray(w, float)
+            keep = w > 0
+            sub = graph.edge_subset(keep, poses=np.asarray(x_from, float))
+            sub = sub.replace(information=sub.information * w[keep, None, None])
+            res = solve_least_squares(sub, dataclasses.replace(
+                options, initial="file", timeout_s=left,
+                max_iterations=cap or options.max_iterations))
+            solver_time += res.solver_time_s
+            return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
+
+        out = adaptive.run(method, c, graph.tangent_dim, robust, x0, inner,
+                           graph.mahalanobis_sq)
+        extra = {**out.extra(), "library_call": "gtsam.LevenbergMarquardtOptimizer per inner "
+                 "solve, information w*Omega (rbench.adaptive outer loop)"}
+        return SolveResult(poses=out.poses, status=out.status, iterations=out.iterations,
+                           solver_time_s=solver_time, cost=out.cost, weights=out.weights,
+                           message=out.message, log=tuple(out.log), extra=extra)
