@@ -6,7 +6,7 @@ GNC-TLS, on INTEL-sesync and M3500 at 10 and
 precision / recall (weight < ½), solver time, final α.
 
 Usage: ``python benchmarks/adaptive_bench.py [-o benchmarks/adaptive.md] [--adapter numpy]
-[--datasets ...] [--ratios ...]``;
+[--datasets ...] [--ratios ...] [--methods ...]``;
 the load average is printed with the numbers (timings on a busy machine are upper bounds).
 """
 from __future__ import annotations
@@ -33,13 +33,16 @@ METHODS = (("adaptive-barron", {}),
            ("huber", {}), ("dcs", {}), ("gnc-tls", {}))
 
 
-def table(adapter: str, timeout_s: float, datasets=DATASETS, ratios=RATIOS) -> list[str]:
+def table(adapter: str, timeout_s: float, datasets=DATASETS, ratios=RATIOS,
+          methods=None) -> list[str]:
     rows = ["| dataset | outliers | method | status | ATE (m) | precision | recall | "
             "solver time (s) | final α |", "|---|---|---|---|---|---|---|---|---|"]
     f = lambda v, fmt="{:.3f}": "-" if v is None else fmt.format(v)  # noqa: E731
     for ds in datasets:
         for ratio in ratios:
             for label, kw in METHODS:
+                if methods and label not in methods:
+                    continue
                 kw = dict(kw)
                 name = kw.pop("name", label)
                 spec = api.RunSpec(dataset=ds, outliers=OutlierSpec(ratio=ratio, seed=0),
@@ -61,9 +64,11 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--datasets", nargs="+", default=list(DATASETS))
     ap.add_argument("--ratios", nargs="+", type=float, default=list(RATIOS))
+    ap.add_argument("--methods", nargs="+", default=None,
+                    help="only these rows (labels of METHODS), e.g. adaptive-barron gnc-barron")
     args = ap.parse_args(argv)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
-    rows = table(args.adapter, args.timeout, args.datasets, args.ratios)
+    rows = table(args.adapter, args.timeout, args.datasets, args.ratios, args.methods)
     return finish("adaptive_bench.py", argv, t0, load0,
                   f"adapter {args.adapter}; c = {C:g}σ for every Barron row unless stated; "
                   f"adaptive-barron α ∈ [−10, 2], τ = 10; gnc-barron 2, 1, then −10 in 6 "
