@@ -156,6 +156,8 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
     """
     if method.gnc_schedule == "gtsam":
         return run_gtsam(loss, cbar2, robust, x0, solve, x2, method)
+    if method.gnc_schedule == "fast":
+        return run_fast(loss, cbar2, robust, x0, solve, x2, method)
     robust = np.asarray(robust, bool)
     start = np.asarray(x0, float)
     ones = np.ones(robust.shape[0])
@@ -259,6 +261,85 @@ def run_gtsam(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve
         prev_cost = cost
     return Result(X, status, inner.iterations, float(0.5 * np.sum(w * x2(X))), w, message,
                   inner.log, outer, mu)
+
+
+def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solve,
+             x2: X2, method) -> Result:
+    """The ``fast`` schedule: GNC's continuation with safeguarded warm starts and an
+    adaptive inner-iteration count.
+
+    ``mu0`` comes from the residuals at ``x0``, the first weights (as GTSAM's) from a
+    loosely converged least-squares estimate (the same inner steps as below, weights 1):
+    weights from ``x0`` itself can all be binary at once when ``x0`` is poor, which ends
+    GNC before it starts.  Each outer iteration starts from whichever of the
+    previous estimate and ``x0`` has the lower weighted cost under the new weights (the
+    previous estimate is the continuation start; ``x0`` guards against an estimate that
+    outliers have bent) and takes one-iteration inner solves until one lowers the
+    weighted cost by less than ``method.gnc_inner_tol`` relative (at most
+    :data:`FAST_MAX_INNER`): one step where the weights barely moved, more where they
+    did, instead of a fixed count.  TLS stops only when every weight is binary (a
+    weighted cost that stops changing while weights are still fractional does not end
+    it: that stop accepted an outlier at weight > 1/2 under ``restart``), GM once
+    ``mu = 1`` has been used; then one full solve from the last estimate polishes it.
+    ``method.gnc_max_outer`` caps the loop."""
+    robust = np.asarray(robust, bool)
+    start = np.asarray(x0, float)
+    ones = np.ones(robust.shape[0])
+    inner = _Counter(solve)
+    mu = initial_mu(loss, x2(start)[robust], cbar2)
+    if mu is None:
+        base = inner(start, ones, None)
+        return Result(base.poses, base.status, inner.iterations,
+                      float(0.5 * np.sum(x2(base.poses))), ones, base.message, inner.log,
+                      0, None)
+    base = _solve_until(inner, start, ones, x2, method.gnc_inner_tol, FAST_MAX_INNER)
+    if base.status in _STOPS:
+        return Result(base.poses, base.status, inner.iterations,
+                      float(0.5 * np.sum(x2(base.poses))), ones,
+                      f"GNC inner solve: {base.message}", inner.log, 0, mu)
+    X, w, outer = base.poses, ones, 0
+    status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
+    for outer in range(1, method.gnc_max_outer + 1):
+        w = ones.copy()
+        w[robust] = weights(loss, x2(X)[robust], mu, cbar2)
+        done = converged(loss, w[robust], mu)
+        x_from = X if np.sum(w * x2(X)) <= np.sum(w * x2(start)) else start
+        res = _solve_until(inner, x_from, w, x2, method.gnc_inner_tol, FAST_MAX_INNER)
+        X = res.poses
+        if res.status in _STOPS:
+            status, message = res.status, f"GNC inner solve: {res.message}"
+            break
+        if done:
+            status, message = Status.CONVERGED, "GNC weights converged"
+            break
+        mu = update_mu(loss, mu, method.gnc_step)
+    if status is Status.CONVERGED:
+        res = inner(X, w, None)
+        X = res.poses
+        if res.status is Status.TIMEOUT:
+            status, message = res.status, "time limit reached in the final solve"
+    return Result(X, status, inner.iterations, float(0.5 * np.sum(w * x2(X))), w, message,
+                  inner.log, outer, mu)
+
+
+FAST_MAX_INNER = 20  # cap on the one-iteration inner steps per outer iteration (fast)
+
+
+def _solve_until(inner, x_from, w, x2, rel_tol, cap):
+    """One-iteration inner solves from ``x_from`` until the weighted cost decreases by
+    less than ``rel_tol`` relative in one of them, or ``cap`` of them."""
+    cost = float(np.sum(w * x2(x_from)))
+    res = None
+    for _ in range(cap):
+        res = inner(x_from, w, 1)
+        if res.status in _STOPS:
+            return res
+        x_from = res.poses
+        new = float(np.sum(w * x2(x_from)))
+        if cost - new <= rel_tol * max(cost, 1e-300):
+            break
+        cost = new
+    return res
 
 
 _STOPS = (Status.FAILED, Status.DIVERGED, Status.TIMEOUT)

@@ -24,7 +24,7 @@ STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture", *ADAPTIVE_STRATE
 #: strategies with their own model instead of a kernel (rbench.switchable)
 MODEL_STRATEGIES = STRATEGIES[2:5]
 ROBUSTIFY = ("loops", "all")
-GNC_SCHEDULES = ("restart", "gtsam", "warm")
+GNC_SCHEDULES = ("restart", "gtsam", "warm", "fast")
 GNC_KERNELS = ("tls", "geman-mcclure")
 PREFILTERS = ("pcm",)
 #: MethodSpec fields of the PCM pre-filter, and their defaults
@@ -60,18 +60,23 @@ class MethodSpec:
         Extra kernel parameters (Barron's alpha, Tolerant's beta).
     gnc_step : float
         GNC control-parameter factor per outer iteration (paper and GTSAM: 1.4).
-    gnc_schedule : {"restart", "gtsam", "warm"}
+    gnc_schedule : {"restart", "gtsam", "warm", "fast"}
         "restart" (default): ``gnc_inner_iterations`` LM iterations from the initial
         values per outer iteration, then one full solve.  "gtsam": ``GncLMOptimizer``'s
         loop line for line (:func:`rbench.gnc.run_gtsam`), every inner solve run to
         convergence from the initial values -- in the NumPy engine by GTSAM's own LM
         (``adapters/numpy_irls/gtsam_lm.py``), so it reproduces GTSAM's result; exact but
-        slow.  "warm": the inner iterations continue from the previous estimate.  The
-        measurements behind the default: README "GNC", BENCHMARKS.md.
+        slow.  "warm": the inner iterations continue from the previous estimate.  "fast":
+        safeguarded warm starts, inner steps until the cost decrease falls below
+        ``gnc_inner_tol``, stop on binary weights only (:func:`rbench.gnc.run_fast`).
+        The measurements behind the default: README "GNC", BENCHMARKS.md.
     gnc_max_outer : int
         Cap on GNC outer iterations.
     gnc_inner_iterations : int
         LM iterations per outer iteration ("restart" and "warm").
+    gnc_inner_tol : float
+        "fast" only: an outer iteration's inner steps stop once one lowers the weighted
+        cost by less than this fraction; in (0, 1).
     """
 
     kernel: str = "l2"
@@ -84,6 +89,7 @@ class MethodSpec:
     gnc_schedule: str = "restart"
     gnc_max_outer: int = 100
     gnc_inner_iterations: int = 3
+    gnc_inner_tol: float = 1e-3
     prefilter: str | None = None
     pcm_odom_prob: float = DEFAULT_ODOM_PROB
     pcm_prob: float = DEFAULT_PAIR_PROB
@@ -130,6 +136,8 @@ class MethodSpec:
                 raise ConfigError("gnc_step must be > 1")
             if self.gnc_max_outer < 1 or self.gnc_inner_iterations < 1:
                 raise ConfigError("gnc_max_outer and gnc_inner_iterations must be >= 1")
+            if not 0.0 < self.gnc_inner_tol < 1.0:
+                raise ConfigError(f"gnc_inner_tol must be in (0, 1), got {self.gnc_inner_tol}")
         if self.prefilter is not None and self.prefilter not in PREFILTERS:
             raise ConfigError(f"prefilter must be one of {', '.join(PREFILTERS)}, "
                               f"got {self.prefilter!r}")
@@ -222,6 +230,8 @@ class MethodSpec:
         if self.prefilter is None:
             for f in ("prefilter", *PCM_FIELDS):
                 del d[f]
+        if self.gnc_schedule != "fast":     # run keys of the other schedules unchanged
+            del d["gnc_inner_tol"]
         return d
 
     @classmethod
