@@ -268,10 +268,10 @@ def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve:
     """The ``fast`` schedule: GNC's continuation with safeguarded warm starts and an
     adaptive inner-iteration count.
 
-    ``mu0`` comes from the residuals at ``x0``, the first weights (as GTSAM's) from a
-    loosely converged least-squares estimate (the same inner steps as below, weights 1):
-    weights from ``x0`` itself can all be binary at once when ``x0`` is poor, which ends
-    GNC before it starts.  Each outer iteration starts from whichever of the
+    ``mu0`` and the first weights come from the residuals at ``x0`` (no least-squares
+    solve first, as ``restart``); the weights of the first outer iteration never end GNC
+    (from a poor ``x0`` they can all be binary at once, measured on a small 3D sphere).
+    Each outer iteration starts from whichever of the
     previous estimate and ``x0`` has the lower weighted cost under the new weights (the
     previous estimate is the continuation start; ``x0`` guards against an estimate that
     outliers have bent) and takes one-iteration inner solves until one lowers the
@@ -292,17 +292,12 @@ def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve:
         return Result(base.poses, base.status, inner.iterations,
                       float(0.5 * np.sum(x2(base.poses))), ones, base.message, inner.log,
                       0, None)
-    base = _solve_until(inner, start, ones, x2, method.gnc_inner_tol, FAST_MAX_INNER)
-    if base.status in _STOPS:
-        return Result(base.poses, base.status, inner.iterations,
-                      float(0.5 * np.sum(x2(base.poses))), ones,
-                      f"GNC inner solve: {base.message}", inner.log, 0, mu)
-    X, w, outer = base.poses, ones, 0
+    X, w, outer = start, ones, 0
     status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
     for outer in range(1, method.gnc_max_outer + 1):
         w = ones.copy()
         w[robust] = weights(loss, x2(X)[robust], mu, cbar2)
-        done = converged(loss, w[robust], mu)
+        done = outer > 1 and converged(loss, w[robust], mu)
         x_from = X if np.sum(w * x2(X)) <= np.sum(w * x2(start)) else start
         res = _solve_until(inner, x_from, w, x2, method.gnc_inner_tol, FAST_MAX_INNER)
         X = res.poses
