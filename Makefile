@@ -104,6 +104,7 @@ bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapte
 	$(PY) benchmarks/adaptive_bench.py -o benchmarks/adaptive.md
 	$(PY) benchmarks/init_bench.py -o benchmarks/init.md
 	$(PY) benchmarks/gnc_exact_bench.py -o benchmarks/gnc_exact.md
+	$(PY) benchmarks/gnc_fast_bench.py -o benchmarks/gnc_fast.md
 	$(PY) benchmarks/outer_loop_bench.py -o benchmarks/outer_loop.md
 	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side'), benchmarks/fairness.md (BENCHMARKS.md 'Fairness')"
 

@@ -10,6 +10,7 @@ import click
 
 from . import __version__
 from .errors import RbenchError
+from .methods import GNC_SCHEDULES
 
 RATIO_HELP = ("R = fraction of loop closures in the corrupted graph that are outliers: "
               "n_out = round(R*L/(1-R)) with L the original loop closures, 0 <= R < 1.")
@@ -304,11 +305,14 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
                    "Default: the file's, else 1e-11.")
 @click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
-@click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
+@click.option("--gnc-schedule", type=click.Choice(GNC_SCHEDULES),
               default="restart", show_default=True,
               help="GNC inner-solve schedule (README: GNC).")
 @click.option("--gnc-inner-iterations", type=int, default=3, show_default=True,
               help="LM iterations per GNC outer iteration (restart and warm schedules).")
+@click.option("--gnc-inner-tol", type=float, default=1e-3, show_default=True,
+              help="fast schedule: inner steps stop once one lowers the weighted cost by "
+                   "less than this fraction, in (0, 1).")
 @click.option("--pcm-odom-prob", type=float, default=None,
               help="pcm+ methods: chi2 probability of PCM's odometry check (default "
                    "0.999999: 5.5 sigma in 2D, 6.2 in 3D).")
@@ -340,7 +344,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
 def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, beta, xi, w_null,
         robustify, gnc_schedule,
-        gnc_inner_iterations, pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
+        gnc_inner_iterations, gnc_inner_tol, pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
         allow_disconnected, as_json, output_dir):
     from . import api
@@ -355,7 +359,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                              ("pcm_clique", pcm_clique)) if v is not None}
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
                               robustify=robustify, gnc_schedule=gnc_schedule,
-                              gnc_inner_iterations=gnc_inner_iterations, params=params, **pcm)
+                              gnc_inner_iterations=gnc_inner_iterations,
+                              gnc_inner_tol=gnc_inner_tol, params=params, **pcm)
     outl = None
     if ratio is not None or count is not None:
         outl = OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
@@ -562,7 +567,7 @@ def methods(as_json):
               show_default=True, help="Comma-separated method names.")
 @click.option("--adapters", "adapter_names", default=None,
               help="Comma-separated adapters (default: every available one).")
-@click.option("--gnc-schedule", type=click.Choice(["restart", "gtsam", "warm"]),
+@click.option("--gnc-schedule", type=click.Choice(GNC_SCHEDULES),
               default="gtsam", show_default=True,
               help="GNC schedule for the back-ends that run rbench's outer loop (GTSAM has "
                    "only its own, 'gtsam').")

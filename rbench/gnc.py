@@ -280,7 +280,8 @@ def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve:
     did, instead of a fixed count.  TLS stops only when every weight is binary (a
     weighted cost that stops changing while weights are still fractional does not end
     it: that stop accepted an outlier at weight > 1/2 under ``restart``), GM once
-    ``mu = 1`` has been used; then one full solve from the last estimate polishes it.
+    ``mu = 1`` has been used; the final weights get one full solve (from the estimate
+    the guard picks) instead of the stepped one.
     ``method.gnc_max_outer`` caps the loop."""
     robust = np.asarray(robust, bool)
     start = np.asarray(x0, float)
@@ -293,22 +294,24 @@ def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve:
                       float(0.5 * np.sum(x2(base.poses))), ones, base.message, inner.log,
                       0, None)
     X, w, outer = start, ones, 0
+    x2_start = x2(start)
     status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
     for outer in range(1, method.gnc_max_outer + 1):
+        x2_X = x2(X)
         w = ones.copy()
-        w[robust] = weights(loss, x2(X)[robust], mu, cbar2)
-        done = outer > 1 and converged(loss, w[robust], mu)
-        x_from = X if np.sum(w * x2(X)) <= np.sum(w * x2(start)) else start
-        res = _solve_until(inner, x_from, w, x2, method.gnc_inner_tol, FAST_MAX_INNER)
+        w[robust] = weights(loss, x2_X[robust], mu, cbar2)
+        cost_X, cost_start = float(np.sum(w * x2_X)), float(np.sum(w * x2_start))
+        X, cost = (X, cost_X) if cost_X <= cost_start else (start, cost_start)
+        if outer > 1 and converged(loss, w[robust], mu):
+            status, message = Status.CONVERGED, "GNC weights converged"
+            break
+        res = _solve_until(inner, X, cost, w, x2, method.gnc_inner_tol, FAST_MAX_INNER)
         X = res.poses
         if res.status in _STOPS:
             status, message = res.status, f"GNC inner solve: {res.message}"
             break
-        if done:
-            status, message = Status.CONVERGED, "GNC weights converged"
-            break
         mu = update_mu(loss, mu, method.gnc_step)
-    if status is Status.CONVERGED:
+    if status is Status.CONVERGED:              # the final weights: a full solve
         res = inner(X, w, None)
         X = res.poses
         if res.status is Status.TIMEOUT:
@@ -320,10 +323,10 @@ def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve:
 FAST_MAX_INNER = 20  # cap on the one-iteration inner steps per outer iteration (fast)
 
 
-def _solve_until(inner, x_from, w, x2, rel_tol, cap):
-    """One-iteration inner solves from ``x_from`` until the weighted cost decreases by
-    less than ``rel_tol`` relative in one of them, or ``cap`` of them."""
-    cost = float(np.sum(w * x2(x_from)))
+def _solve_until(inner, x_from, cost, w, x2, rel_tol, cap):
+    """One-iteration inner solves from ``x_from`` (weighted cost ``cost = sum w x2``
+    there) until one lowers the weighted cost by less than ``rel_tol`` relative, or
+    ``cap`` of them."""
     res = None
     for _ in range(cap):
         res = inner(x_from, w, 1)
