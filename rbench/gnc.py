@@ -15,8 +15,9 @@ parameter.  GTSAM (GncOptimizer, 4.3.0) calls it lambda and states thresholds as
 * GNC-GM (paper eq. 12): ``w = (mu cbar2 / (x2 + mu cbar2))^2``; ``mu0 = 2 max x2 / cbar2``;
   ``mu <- max(1, mu / step)``; converged once ``mu == 1`` has been used.
 
-:func:`run` is the outer loop itself (schedules restart / gtsam / warm; ``gtsam`` is
-:func:`run_gtsam`, GTSAM's ``GncOptimizer::optimize`` with its own ``mu0`` and stop tests);
+:func:`run` is the outer loop itself (schedules restart / gtsam / warm / fast; ``gtsam`` is
+:func:`run_gtsam`, GTSAM's ``GncOptimizer::optimize`` with its own ``mu0`` and stop tests,
+``fast`` is :func:`run_fast`);
 an adapter supplies only its inner weighted least-squares solve and the residuals.
 """
 from __future__ import annotations
@@ -146,6 +147,8 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
     ``warm``
         the inner iterations continue from the previous estimate instead (GNC-GM then
         follows the outlier-ruined early estimates into a minimum 10-100x worse in ATE).
+    ``fast``
+        safeguarded warm starts and an adaptive inner-iteration count (:func:`run_fast`).
 
     ``restart`` and ``warm`` stop when the weights have converged (:func:`converged`), the
     weighted cost changes by less than :data:`COST_TOL` relative, ``method.gnc_max_outer``
