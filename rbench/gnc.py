@@ -15,8 +15,9 @@ parameter.  GTSAM (GncOptimizer, 4.3.0) calls it lambda and states thresholds as
 * GNC-GM (paper eq. 12): ``w = (mu cbar2 / (x2 + mu cbar2))^2``; ``mu0 = 2 max x2 / cbar2``;
   ``mu <- max(1, mu / step)``; converged once ``mu == 1`` has been used.
 
-:func:`run` is the outer loop itself (schedules restart / gtsam / warm; ``gtsam`` is
-:func:`run_gtsam`, GTSAM's ``GncOptimizer::optimize`` with its own ``mu0`` and stop tests);
+:func:`run` is the outer loop itself (schedules restart / gtsam / warm / fast; ``gtsam`` is
+:func:`run_gtsam`, GTSAM's ``GncOptimizer::optimize`` with its own ``mu0`` and stop tests,
+``fast`` is :func:`run_fast`);
 an adapter supplies only its inner weighted least-squares solve and the residuals.
 """
 from __future__ import annotations
@@ -146,6 +147,8 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
     ``warm``
         the inner iterations continue from the previous estimate instead (GNC-GM then
         follows the outlier-ruined early estimates into a minimum 10-100x worse in ATE).
+    ``fast``
+        safeguarded warm starts and an adaptive inner-iteration count (:func:`run_fast`).
 
     ``restart`` and ``warm`` stop when the weights have converged (:func:`converged`), the
     weighted cost changes by less than :data:`COST_TOL` relative, ``method.gnc_max_outer``
@@ -156,6 +159,8 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
     """
     if method.gnc_schedule == "gtsam":
         return run_gtsam(loss, cbar2, robust, x0, solve, x2, method)
+    if method.gnc_schedule == "fast":
+        return run_fast(loss, cbar2, robust, x0, solve, x2, method)
     robust = np.asarray(robust, bool)
     start = np.asarray(x0, float)
     ones = np.ones(robust.shape[0])
@@ -259,6 +264,83 @@ def run_gtsam(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve
         prev_cost = cost
     return Result(X, status, inner.iterations, float(0.5 * np.sum(w * x2(X))), w, message,
                   inner.log, outer, mu)
+
+
+def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solve,
+             x2: X2, method) -> Result:
+    """The ``fast`` schedule: GNC's continuation with safeguarded warm starts and an
+    adaptive inner-iteration count.
+
+    ``mu0`` and the first weights come from the residuals at ``x0`` (no least-squares
+    solve first, as ``restart``); the weights of the first outer iteration never end GNC
+    (from a poor ``x0`` they can all be binary at once, measured on a small 3D sphere).
+    Each outer iteration starts from whichever of the
+    previous estimate and ``x0`` has the lower weighted cost under the new weights (the
+    previous estimate is the continuation start; ``x0`` guards against an estimate that
+    outliers have bent) and takes one-iteration inner solves until one lowers the
+    weighted cost by less than ``method.gnc_inner_tol`` relative (at most
+    :data:`FAST_MAX_INNER`): one step where the weights barely moved, more where they
+    did, instead of a fixed count.  TLS stops only when every weight is binary (a
+    weighted cost that stops changing while weights are still fractional does not end
+    it: that stop accepted an outlier at weight > 1/2 under ``restart``), GM once
+    ``mu = 1`` has been used; the final weights get one full solve (from the estimate
+    the guard picks) instead of the stepped one.
+    ``method.gnc_max_outer`` caps the loop."""
+    robust = np.asarray(robust, bool)
+    start = np.asarray(x0, float)
+    ones = np.ones(robust.shape[0])
+    inner = _Counter(solve)
+    mu = initial_mu(loss, x2(start)[robust], cbar2)
+    if mu is None:
+        base = inner(start, ones, None)
+        return Result(base.poses, base.status, inner.iterations,
+                      float(0.5 * np.sum(x2(base.poses))), ones, base.message, inner.log,
+                      0, None)
+    X, w, outer = start, ones, 0
+    x2_start = x2(start)
+    status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
+    for outer in range(1, method.gnc_max_outer + 1):
+        x2_X = x2(X)
+        w = ones.copy()
+        w[robust] = weights(loss, x2_X[robust], mu, cbar2)
+        cost_X, cost_start = float(np.sum(w * x2_X)), float(np.sum(w * x2_start))
+        X, cost = (X, cost_X) if cost_X <= cost_start else (start, cost_start)
+        if outer > 1 and converged(loss, w[robust], mu):
+            status, message = Status.CONVERGED, "GNC weights converged"
+            break
+        res = _solve_until(inner, X, cost, w, x2, method.gnc_inner_tol, FAST_MAX_INNER)
+        X = res.poses
+        if res.status in _STOPS:
+            status, message = res.status, f"GNC inner solve: {res.message}"
+            break
+        mu = update_mu(loss, mu, method.gnc_step)
+    if status is Status.CONVERGED:              # the final weights: a full solve
+        res = inner(X, w, None)
+        X = res.poses
+        if res.status is Status.TIMEOUT:
+            status, message = res.status, "time limit reached in the final solve"
+    return Result(X, status, inner.iterations, float(0.5 * np.sum(w * x2(X))), w, message,
+                  inner.log, outer, mu)
+
+
+FAST_MAX_INNER = 20  # cap on the one-iteration inner steps per outer iteration (fast)
+
+
+def _solve_until(inner, x_from, cost, w, x2, rel_tol, cap):
+    """One-iteration inner solves from ``x_from`` (weighted cost ``cost = sum w x2``
+    there) until one lowers the weighted cost by less than ``rel_tol`` relative, or
+    ``cap`` of them."""
+    res = None
+    for _ in range(cap):
+        res = inner(x_from, w, 1)
+        if res.status in _STOPS:
+            return res
+        x_from = res.poses
+        new = float(np.sum(w * x2(x_from)))
+        if cost - new <= rel_tol * max(cost, 1e-300):
+            break
+        cost = new
+    return res
 
 
 _STOPS = (Status.FAILED, Status.DIVERGED, Status.TIMEOUT)
