@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from emit import finish
 from rbench import api
 from rbench.methods import MethodSpec
 from rbench.outliers import OutlierSpec
@@ -111,17 +112,10 @@ def main(argv=None) -> int:
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for case in args.cases:
         rows += run_case(case, args.candidates, args.timeout, cache)
-    cmd = "python benchmarks/gnc_fast_bench.py " + " ".join(
-        argv if argv is not None else sys.argv[1:])
-    text = "\n".join([
-        f"`{cmd}` ({time.perf_counter() - t0:.0f} s; 1-minute load average {load0:.1f} at the "
-        f"start, {os.getloadavg()[0]:.1f} at the end, 2 cores; NumPy engine, GNC-TLS, "
-        f"c̄² = χ²(0.99, d), odometry known inliers, from the dataset's initial poses; "
-        f"reference times from the cache where present)", "", *rows, ""])
-    if args.output:
-        args.output.write_text(text, encoding="utf-8")
-    print(text)
-    return 0
+    return finish("gnc_fast_bench.py", argv, t0, load0,
+                  "NumPy engine, GNC-TLS, c̄² = χ²(0.99, d), odometry known inliers, from the "
+                  "dataset's initial poses; reference times from the cache where present",
+                  rows, args.output)
 
 
 if __name__ == "__main__":

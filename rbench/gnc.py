@@ -194,6 +194,12 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
             break
         prev_cost = cost
         mu = update_mu(loss, mu, method.gnc_step)
+    return _polished(inner, x2, X, w, status, message, outer, mu)
+
+
+def _polished(inner, x2: X2, X, w, status: Status, message: str, outer: int, mu) -> Result:
+    """The end of the ``restart`` / ``warm`` / ``fast`` loops: once the weights have
+    converged, one full solve under the final weights from the last estimate."""
     if status is Status.CONVERGED:
         res = inner(X, w, None)
         X = res.poses
@@ -314,13 +320,7 @@ def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve:
             status, message = res.status, f"GNC inner solve: {res.message}"
             break
         mu = update_mu(loss, mu, method.gnc_step)
-    if status is Status.CONVERGED:              # the final weights: a full solve
-        res = inner(X, w, None)
-        X = res.poses
-        if res.status is Status.TIMEOUT:
-            status, message = res.status, "time limit reached in the final solve"
-    return Result(X, status, inner.iterations, float(0.5 * np.sum(w * x2(X))), w, message,
-                  inner.log, outer, mu)
+    return _polished(inner, x2, X, w, status, message, outer, mu)
 
 
 FAST_MAX_INNER = 20  # cap on the one-iteration inner steps per outer iteration (fast)
