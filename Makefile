@@ -105,6 +105,7 @@ bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapte
 	$(PY) benchmarks/init_bench.py -o benchmarks/init.md
 	$(PY) benchmarks/gnc_exact_bench.py -o benchmarks/gnc_exact.md
 	$(PY) benchmarks/outer_loop_bench.py -o benchmarks/outer_loop.md
+	$(PY) benchmarks/high_ratio_bench.py -o benchmarks/high_ratio.md
 	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side'), benchmarks/fairness.md (BENCHMARKS.md 'Fairness')"
 
 clean:
