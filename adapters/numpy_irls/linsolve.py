@@ -13,33 +13,17 @@ Back-ends
     (``make setup`` installs both).  ``analyze`` once, ``Factor.cholesky_inplace`` per
     iteration.  Default ``mode="auto"`` is CHOLMOD's own rule (supernodal when
     flops / nnz(L) >= 40, else simplicial), which on the measured pose graphs picks the
-    faster of the two: simplicial for M3500-like 2D systems, supernodal for sphere2500-like 3D
-    ones.  Default ``ordering="default"`` is CHOLMOD's (AMD, plus METIS when AMD's fill is
+    faster of the two (simplicial for M3500-like 2D systems, supernodal for
+    sphere2500-like 3D ones).  Default ``ordering="default"`` is CHOLMOD's (AMD, plus METIS when AMD's fill is
     high, keeping the better).
 ``"scipy"``
     Pure SciPy (SuperLU ``splu`` in symmetric mode, no pivoting, minimum-degree on
     ``A + A^T``).  The first call on a pattern computes the ordering; later calls with the
     same pattern factor the pre-permuted matrix with the ``NATURAL`` ordering, which skips
-    the ordering step (same fill, ~30 % faster on M3500).
+    the ordering step (same fill, faster).
 
-Measured (2 cores, one of them busy with other work; ms, min of 5-9; numeric refactor
-after ``analyze``; random values on the real block patterns, see tests/test_linsolve.py):
-
-=========================================  ===========================  ==============================
-                                           M3500 (10 500, nnz 130 k)    sphere2500 (15 000, nnz 446 k)
-=========================================  ===========================  ==============================
-CHOLMOD simplicial, default/amd/metis/nd   6.7 / 6.6 / 8.4 / 7.3        579 / 639 / 356 / 552
-CHOLMOD supernodal (OpenBLAS), same        11.4 / 11.4 / 12.9 / 11.6    68 / 68 / 73 / 71
-CHOLMOD mode="auto" (default ordering)     6.8 (-> simplicial)          68 (-> supernodal)
-CHOLMOD analyze, default / metis / nd      5.0 / 17.5 / 17           9 - 13 / 18 - 23 / 23 - 27
-sksparse-minimal (analyze+factor, ref BLAS) 13.8                        163
-SciPy splu MMD_AT_PLUS_A symmetric         27.6 (re-used order: 18.7)   143 (re-used order: 136)
-SciPy splu COLAMD / MMD_ATA                30.8 / 42.0                  656 / 384
-=========================================  ===========================  ==============================
-
-On a 200 000-pose 2D graph CHOLMOD "auto" goes supernodal (1.35 s vs 6.3 s simplicial) and
-METIS/nesdis orderings refactor ~12 % faster than AMD but cost 2-3 s more to analyse; on a
-40 000-pose 3D graph the default ordering switches to METIS by itself (2.7 s vs 4.8 s AMD).
+The measured choice between these (orderings, simplicial vs supernodal, SciPy) is in
+BENCHMARKS.md "Linear solvers of the NumPy engine".
 """
 from __future__ import annotations
 
