@@ -168,10 +168,7 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
     inner = _Counter(solve)
     mu = initial_mu(loss, x2(start)[robust], cbar2)
     if mu is None:                     # every residual already inside the threshold
-        base = inner(start, ones, None)
-        return Result(base.poses, base.status, inner.iterations,
-                      float(0.5 * np.sum(x2(base.poses))), ones, base.message, inner.log,
-                      0, None)
+        return _least_squares(inner, x2, start, ones)
     X = start
     w = ones.copy()
     prev_cost = np.inf
@@ -195,6 +192,14 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
         prev_cost = cost
         mu = update_mu(loss, mu, method.gnc_step)
     return _polished(inner, x2, X, w, status, message, outer, mu)
+
+
+def _least_squares(inner, x2: X2, start, ones) -> Result:
+    """GNC with nothing to do (every residual already inside the threshold): the
+    least-squares solution stands, weights 1, no outer iteration."""
+    base = inner(start, ones, None)
+    return Result(base.poses, base.status, inner.iterations, float(0.5 * np.sum(x2(base.poses))),
+                  ones, base.message, inner.log, 0, None)
 
 
 def _polished(inner, x2: X2, X, w, status: Status, message: str, outer: int, mu) -> Result:
@@ -297,11 +302,8 @@ def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve:
     ones = np.ones(robust.shape[0])
     inner = _Counter(solve)
     mu = initial_mu(loss, x2(start)[robust], cbar2)
-    if mu is None:
-        base = inner(start, ones, None)
-        return Result(base.poses, base.status, inner.iterations,
-                      float(0.5 * np.sum(x2(base.poses))), ones, base.message, inner.log,
-                      0, None)
+    if mu is None:                     # every residual already inside the threshold
+        return _least_squares(inner, x2, start, ones)
     X, w, outer = start, ones, 0
     x2_start = x2(start)
     status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
