@@ -2,6 +2,8 @@
 GNC-TLS, DCS and Huber (NumPy engine) end from it.
 
     nice -n 19 python benchmarks/init_bench.py -o benchmarks/init.md
+        [--datasets M3500,... --ratios 0.1,0.5 --inits odometry,robust-chordal
+         --methods gnc-tls,gnc-tls-gate --timeout 60]
 
 For M3500, INTEL-sesync and sphere2500 with rbench's random outliers at 10 and 50 %
 (``OutlierSpec(ratio, seed=1)``), every graph-based strategy (odometry, spanning-tree,
@@ -15,7 +17,8 @@ chordal, robust-chordal at its defaults, and lago in 2D) is timed and judged:
 * gate fractions at the initial poses (:func:`rbench.initial_guess.gate_fractions`,
   χ²_d(0.99)): true loop closures over the gate (they start out looking like outliers)
   and injected outliers over it;
-* per method (default parameters, at most 200 iterations, ``--timeout`` per solve): the
+* per method (default parameters; ``gnc-tls-gate`` is GNC-TLS with ``gnc_mu0 = "gate"``,
+  its first control parameter from the edges inside the threshold at the initial poses, at most 200 iterations, ``--timeout`` per solve): the
   final ATE, loop-closure precision / recall (outliers positive, weight < 0.5) and
   success: the clean inlier set (precision = recall = 1) and an ATE against the clean
   optimum of at most :data:`SUCCESS_FRACTION` of the clean optimum's RMS radius (root
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -40,7 +44,12 @@ from rbench.outliers import OutlierSpec
 DATASETS = ("M3500", "INTEL-sesync", "sphere2500")
 RATIOS = (0.1, 0.5)
 INITS = ("odometry", "spanning-tree", "chordal", "robust-chordal", "lago")
-METHODS = ("gnc-tls", "dcs", "huber")
+METHODS = {            # column key -> (column title, method name, MethodSpec fields)
+    "gnc-tls": ("GNC-TLS", "gnc-tls", {}),
+    "gnc-tls-gate": ("GNC-TLS, gnc_mu0 = gate", "gnc-tls", {"gnc_mu0": "gate"}),
+    "dcs": ("DCS", "dcs", {}),
+    "huber": ("Huber", "huber", {}),
+}
 SUCCESS_FRACTION = 0.01
 """Success: ATE against the clean optimum <= this fraction of its RMS radius."""
 
@@ -59,29 +68,30 @@ def one_l2_iteration(graph) -> float:
     return r.solver_time_s
 
 
-def rows_for(ds: str, ratio: float, timeout: float) -> list[str]:
+def rows_for(ds: str, ratio: float, timeout: float, inits, methods) -> list[str]:
     inst = instance.build(ds, OutlierSpec(ratio=ratio, seed=1))
     g = inst.graph
     ref = reference.l2_optimum(inst.clean).poses
     radius = rms_radius(g.dim, ref)
     l2_it = one_l2_iteration(g)
     out = []
-    for name in INITS:
+    for name in inits:
         if name == "lago" and g.dim != 2:
             continue
         try:
             init = initial_guess.initial_poses(g, name, labelled=True)
         except ConfigError as exc:              # lago on non-diagonal information
-            out.append(f"| {ds} | {ratio:.0%} | {name} | n/a: {exc} | | | | | | | |")
+            out.append(f"| {ds} | {ratio:.0%} | {name} | n/a: {exc} |" + " |" * (5 + len(methods)))
             print(out[-1], flush=True)
             continue
         gate = initial_guess.gate_fractions(g, init.poses, labelled=True)
         a0 = metrics.ate(g.dim, init.poses, ref).trans_rmse_m
         cells = []
         start = g.replace(poses=init.poses)
-        for m in METHODS:
-            r = get_adapter("numpy").solve(start, MethodSpec.parse(m), SolveOptions(
-                max_iterations=200, timeout_s=timeout))
+        for m in methods:
+            _, label, fields = METHODS[m]
+            r = get_adapter("numpy").solve(start, MethodSpec.parse(label, **fields),
+                                           SolveOptions(max_iterations=200, timeout_s=timeout))
             ate = metrics.ate(g.dim, r.poses, ref).trans_rmse_m
             d = metrics.detection(g.is_outlier, r.weights, mask=g.loop_mask)
             ok = ("yes" if d.precision == 1 and d.recall == 1
@@ -95,7 +105,7 @@ def rows_for(ds: str, ratio: float, timeout: float) -> list[str]:
         print(out[-1], flush=True)
     out.append(f"| {ds} | {ratio:.0%} | *(one L2 iteration {l2_it:.3f} s; clean optimum's "
                f"RMS radius {radius:.1f} m: success ≤ {SUCCESS_FRACTION * radius:.2f} m)* "
-               "| | | | | | | | |")
+               "|" + " |" * (5 + len(methods)))
     return out
 
 
@@ -104,20 +114,27 @@ def main():
     ap.add_argument("-o", "--output", default="benchmarks/init.md")
     ap.add_argument("--datasets", default=",".join(DATASETS))
     ap.add_argument("--ratios", default=",".join(str(r) for r in RATIOS))
+    ap.add_argument("--inits", default=",".join(INITS))
+    ap.add_argument("--methods", default=",".join(METHODS),
+                    help=f"columns, of {', '.join(METHODS)}")
     ap.add_argument("--timeout", type=float, default=60.0,
                     help="solver time limit per method run (s, default 60)")
     args = ap.parse_args()
     t0, load0 = time.perf_counter(), os.getloadavg()
+    methods, inits = args.methods.split(","), args.inits.split(",")
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown:
+        ap.error(f"unknown --methods {', '.join(unknown)}; known: {', '.join(METHODS)}")
     rows = ["| dataset | outliers | init | init (s) | × L2 it. | ATE₀ (m) | true loops over "
-            "gate | outliers over gate | GNC-TLS: ATE / P / R / success | DCS: ATE / P / R / "
-            "success | Huber: ATE / P / R / success |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "gate | outliers over gate | "
+            + " | ".join(f"{METHODS[m][0]}: ATE / P / R / success" for m in methods) + " |",
+            "|---|---|---|---|---|---|---|---|" + "---|" * len(methods)]
     for ds in args.datasets.split(","):
         for ratio in (float(r) for r in args.ratios.split(",")):
-            rows += rows_for(ds, ratio, args.timeout)
+            rows += rows_for(ds, ratio, args.timeout, inits, methods)
     load1 = os.getloadavg()
     head = ["# Initial guess", "",
-            f"`nice -n 19 python benchmarks/init_bench.py -o {args.output}` "
+            f"`python benchmarks/init_bench.py {' '.join(sys.argv[1:])}` "
             f"({os.cpu_count()} cores, {time.strftime('%Y-%m-%d')}); whole run "
             f"{time.perf_counter() - t0:.0f} s; load average (1, 5, 15 min) "
             f"{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} at the start, "

@@ -122,12 +122,14 @@ def run(spec: RunSpec) -> RunOutcome:
 
 def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
             ref: reference_mod.Reference, t0: float | None = None,
-            started: str | None = None) -> RunOutcome:
-    """Solve a built instance and measure it (:func:`run` after validation)."""
+            started: str | None = None, init=None) -> RunOutcome:
+    """Solve a built instance and measure it (:func:`run` after validation).  ``init``:
+    the run's initial guess when the caller has computed it already
+    (:func:`initial_guess_for`; a sweep does, once per instance and strategy)."""
     t0 = time.perf_counter() if t0 is None else t0
     started = started or _now()
     base = _base_fields(spec, inst, ref, started)
-    graph, init_fields = start(inst, spec.options.initial, ref.poses)
+    graph, init_fields = start(inst, spec.options.initial, ref.poses, init)
     base.update(init_fields)
     try:
         solved, pre = _prefilter(graph, spec.method)
@@ -154,15 +156,28 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     return RunOutcome(RunRecord(**fields), graph, result, ref.poses)
 
 
-def start(inst: instance_mod.Instance, init: str, ref_poses) -> tuple[Any, dict[str, Any]]:
-    """The instance's graph with its poses set to the initial guess ``init``
-    (:mod:`rbench.initial_guess`, computed once for every adapter), and the record fields
-    that describe the start: the strategy's time, the initial ATE against the run's
-    reference (None without one) and the fractions of true loop closures and injected
-    outliers outside the χ²(0.99) gate there (None without labels)."""
-    from .initial_guess import gate_fractions, initial_poses
+def initial_guess_for(inst: instance_mod.Instance, init: str):
+    """The initial guess ``init`` (:mod:`rbench.initial_guess`) of an instance's graph, an
+    :class:`~rbench.initial_guess.InitResult`: what :func:`execute` starts from."""
+    from .initial_guess import initial_poses
 
-    got = initial_poses(inst.graph, init, inst.labelled)
+    return initial_poses(inst.graph, init, inst.labelled)
+
+
+def start(inst: instance_mod.Instance, init: str, ref_poses,
+          got=None) -> tuple[Any, dict[str, Any]]:
+    """The instance's graph with its poses set to the initial guess ``init``
+    (:func:`initial_guess_for`, computed once for every adapter, or given as ``got``), and
+    the record fields that describe the start: the strategy's time, the initial ATE
+    against the run's reference (None without one) and the fractions of true loop
+    closures and injected outliers outside the χ²(0.99) gate there (None without
+    labels)."""
+    from .initial_guess import InitSpec, gate_fractions
+
+    if got is None:
+        got = initial_guess_for(inst, init)
+    elif got.spec.label != InitSpec.parse(init).label:
+        raise ValueError(f"initial guess {got.spec.label!r} given for a run from {init!r}")
     graph = inst.graph if got.spec.strategy == "file" else inst.graph.replace(poses=got.poses)
     gates = gate_fractions(graph, got.poses, inst.labelled)
     fields = {"init_time_s": got.time_s,

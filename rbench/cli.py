@@ -10,7 +10,7 @@ import click
 
 from . import __version__
 from .errors import RbenchError
-from .methods import GNC_SCHEDULES
+from .methods import GNC_MU0, GNC_SCHEDULES
 
 RATIO_HELP = ("R = fraction of loop closures in the corrupted graph that are outliers: "
               "n_out = round(R*L/(1-R)) with L the original loop closures, 0 <= R < 1.")
@@ -313,6 +313,10 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--gnc-inner-tol", type=float, default=1e-3, show_default=True,
               help="fast schedule: inner steps stop once one lowers the weighted cost by "
                    "less than this fraction, in (0, 1).")
+@click.option("--gnc-mu0", type=click.Choice(GNC_MU0), default="all", show_default=True,
+              help="GNC's first control parameter from every robustified edge at the "
+                   "initial guess (all), or from those inside the threshold (gate: trusts "
+                   "a good guess such as --init robust-chordal; README: GNC).")
 @click.option("--pcm-odom-prob", type=float, default=None,
               help="pcm+ methods: chi2 probability of PCM's odometry check (default "
                    "0.999999: 5.5 sigma in 2D, 6.2 in 3D).")
@@ -343,8 +347,8 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
 def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, beta, xi, w_null,
-        robustify, gnc_schedule,
-        gnc_inner_iterations, gnc_inner_tol, pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
+        robustify, gnc_schedule, gnc_inner_iterations, gnc_inner_tol, gnc_mu0,
+        pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
         allow_disconnected, as_json, output_dir):
     from . import api
@@ -360,7 +364,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
     method = MethodSpec.parse(method_name, threshold=threshold, probability=prob,
                               robustify=robustify, gnc_schedule=gnc_schedule,
                               gnc_inner_iterations=gnc_inner_iterations,
-                              gnc_inner_tol=gnc_inner_tol, params=params, **pcm)
+                              gnc_inner_tol=gnc_inner_tol, gnc_mu0=gnc_mu0, params=params,
+                              **pcm)
     outl = None
     if ratio is not None or count is not None:
         outl = OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)

@@ -49,6 +49,27 @@ def initial_mu(loss: str, x2: np.ndarray, cbar2: float, mu_min: float = MU_MIN) 
     return max(1.0, float(2.0 * np.max(x2) / cbar2))
 
 
+def start_mu(loss: str, x2: np.ndarray, cbar2: float, mode: str = "all") -> float | None:
+    """The first control parameter of the ``restart`` / ``warm`` / ``fast`` loops from the
+    robustified edges' residuals ``x2`` at the initial guess (``MethodSpec.gnc_mu0``).
+
+    ``"all"``: :func:`initial_mu` over every edge (Yang et al.): the first surrogate is
+    convex on all of them, so the first solves are close to least squares and an initial
+    guess's knowledge of which edges fit is not used.  ``"gate"``: the same rule over the
+    edges with ``x2 <= cbar2`` at the guess, the ones the guess accepts.  TLS then starts
+    at ``mu0 >= 1``: accepted edges at or near weight 1, edges beyond ``(1 + 1/mu0) cbar2``
+    at 0, the band between graduated as usual.  With no accepted edge above ``cbar2 / 2``
+    the rule has no bound and TLS starts at ``1 / MU_MIN`` (the limit, a hard gate); GM
+    starts at ``mu0 <= 2``.  None: nothing is robustified, least squares stands."""
+    x2 = np.asarray(x2, float)
+    if mode == "all" or x2.size == 0:
+        return initial_mu(loss, x2, cbar2)
+    mu = initial_mu(loss, x2[x2 <= cbar2], cbar2)
+    if mu is None:
+        return 1.0 / MU_MIN if loss == "tls" else 1.0
+    return mu
+
+
 def weights(loss: str, x2: np.ndarray, mu: float, cbar2: float) -> np.ndarray:
     """GNC weights of the robustified edges at control parameter ``mu``."""
     x2 = np.asarray(x2, float)
@@ -132,7 +153,9 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
         method) -> Result:
     """GNC outer loop (Yang et al. 2020, Algorithm 1) around an adapter's inner solver.
 
-    ``mu0`` comes from the residuals at the initial values, as GTSAM computes it; the
+    ``mu0`` comes from the residuals at the initial values, as GTSAM computes it
+    (:func:`start_mu`: over every robustified edge, or over those inside the threshold with
+    ``method.gnc_mu0 = "gate"``); the
     non-robustified edges (``~robust``) are the known inliers, weight 1.  Schedules
     (``method.gnc_schedule``, measurements behind the default in
     :class:`rbench.methods.MethodSpec`):
@@ -166,7 +189,7 @@ def run(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solv
     ones = np.ones(robust.shape[0])
     schedule = method.gnc_schedule
     inner = _Counter(solve)
-    mu = initial_mu(loss, x2(start)[robust], cbar2)
+    mu = start_mu(loss, x2(start)[robust], cbar2, method.gnc_mu0)
     if mu is None:                     # every residual already inside the threshold
         return _least_squares(inner, x2, start, ones)
     X = start
@@ -301,7 +324,7 @@ def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve:
     start = np.asarray(x0, float)
     ones = np.ones(robust.shape[0])
     inner = _Counter(solve)
-    mu = initial_mu(loss, x2(start)[robust], cbar2)
+    mu = start_mu(loss, x2(start)[robust], cbar2, method.gnc_mu0)
     if mu is None:                     # every residual already inside the threshold
         return _least_squares(inner, x2, start, ones)
     X, w, outer = start, ones, 0

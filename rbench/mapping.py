@@ -324,7 +324,7 @@ def map_gnc(kernel: Kernel, library: str) -> LibraryGnc:
 def library_support(method, library: str) -> bool | str:
     """``True`` when ``library`` can run ``method`` (a :class:`rbench.methods.MethodSpec`),
     else the reason: what every library adapter's ``supports`` answers.  GNC runs
-    everywhere (GTSAM's own, or rbench's outer loop); IRLS needs an exact kernel mapping,
+    everywhere (GTSAM's own, or rbench's outer loop; GTSAM's own has no ``gnc_mu0``); IRLS needs an exact kernel mapping,
     which does not depend on the edge dimension."""
     try:
         kernel = method.make_kernel(3)
@@ -338,6 +338,10 @@ def library_support(method, library: str) -> bool | str:
     if method.strategy in ADAPTIVE_STRATEGIES:
         return adaptive_support(method.strategy, library)
     if method.strategy == "gnc":
+        if library == "gtsam" and method.gnc_mu0 != "all":
+            return ("gtsam runs GNC as GncLMOptimizer, which computes its first control "
+                    "parameter itself (initializeMu, over every factor); gnc_mu0 = "
+                    f"{method.gnc_mu0!r} runs on numpy, g2o and ceres")
         return True
     m = map_kernel(kernel, library)
     return True if m.supported else f"{library} cannot run {method.kernel}: {m.note}"

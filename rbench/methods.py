@@ -25,6 +25,7 @@ STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture", *ADAPTIVE_STRATE
 MODEL_STRATEGIES = STRATEGIES[2:5]
 ROBUSTIFY = ("loops", "all")
 GNC_SCHEDULES = ("restart", "gtsam", "warm", "fast")
+GNC_MU0 = ("all", "gate")
 GNC_KERNELS = ("tls", "geman-mcclure")
 PREFILTERS = ("pcm",)
 #: MethodSpec fields of the PCM pre-filter, and their defaults
@@ -77,6 +78,15 @@ class MethodSpec:
     gnc_inner_tol : float
         "fast" only: an outer iteration's inner steps stop once one lowers the weighted
         cost by less than this fraction; in (0, 1).
+    gnc_mu0 : {"all", "gate"}
+        Where GNC's first control parameter comes from (:func:`rbench.gnc.start_mu`).
+        "all" (default): the paper's rule over every robustified edge at the initial
+        guess, so the first surrogate is convex for all of them and the first solves are
+        close to least squares, whatever the guess.  "gate": the same rule over only the
+        edges inside the threshold at the initial guess, so edges far outside it start
+        near weight 0: it trusts the guess, and is meant for a robust initialization
+        (``--init robust-chordal``); from a poor guess it drops true loop closures.  Not
+        with the "gtsam" schedule (``GncOptimizer`` computes its own).
     """
 
     kernel: str = "l2"
@@ -90,6 +100,7 @@ class MethodSpec:
     gnc_max_outer: int = 100
     gnc_inner_iterations: int = 3
     gnc_inner_tol: float = 1e-3
+    gnc_mu0: str = "all"
     prefilter: str | None = None
     pcm_odom_prob: float = DEFAULT_ODOM_PROB
     pcm_prob: float = DEFAULT_PAIR_PROB
@@ -138,6 +149,12 @@ class MethodSpec:
                 raise ConfigError("gnc_max_outer and gnc_inner_iterations must be >= 1")
             if not 0.0 < self.gnc_inner_tol < 1.0:
                 raise ConfigError(f"gnc_inner_tol must be in (0, 1), got {self.gnc_inner_tol}")
+            if self.gnc_mu0 not in GNC_MU0:
+                raise ConfigError(f"gnc_mu0 must be one of {', '.join(GNC_MU0)}, "
+                                  f"got {self.gnc_mu0!r}")
+            if self.gnc_mu0 != "all" and self.gnc_schedule == "gtsam":
+                raise ConfigError("gnc_mu0 = 'gate' does not apply to the 'gtsam' schedule "
+                                  "(GncOptimizer computes its own first parameter)")
         if self.prefilter is not None and self.prefilter not in PREFILTERS:
             raise ConfigError(f"prefilter must be one of {', '.join(PREFILTERS)}, "
                               f"got {self.prefilter!r}")
@@ -232,6 +249,8 @@ class MethodSpec:
                 del d[f]
         if self.gnc_schedule != "fast":     # run keys of the other schedules unchanged
             del d["gnc_inner_tol"]
+        if self.gnc_mu0 == "all":
+            del d["gnc_mu0"]
         return d
 
     @classmethod

@@ -284,8 +284,8 @@ def test_gnc_gm_and_schedules_run(ceres, numpy_adapter, g2d):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_gnc_gtsam_schedule_is_numpys(ceres, numpy_adapter, dim):
-    """The helper's gtsam schedule is rbench.gnc.run_gtsam's loop (RunGncGtsam) around
-    Ceres' LM: the same outer iterations and inlier set as the NumPy engine's (measured on
+    """The gtsam schedule on Ceres is rbench.gnc.run_gtsam's loop around Ceres' LM (the
+    persistent helper's inner solves): the same outer iterations and inlier set as the NumPy engine's (measured on
     10 instances: equal, poses within 6e-4 -- Ceres' LM stops elsewhere on the flat
     optimum)."""
     g = (generate("manhattan2d", n_poses=100, seed=3) if dim == 2

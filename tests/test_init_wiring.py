@@ -161,3 +161,50 @@ def test_report_keeps_runs_from_different_starts_apart():
     assert tables.method_names(recs[:1]) == ["cauchy"]
     frame = tables.runs_frame([(str(k), r) for k, r in enumerate(recs)])
     assert list(frame["init"]) == ["file", "odometry"]
+
+
+SWEEP_INITS = '''
+name = "inits"
+datasets = ["synthetic:manhattan2d?n=150&seed=2", "synthetic:sphere3d?n_rings=4&poses_per_ring=8&seed=1"]
+adapters = ["numpy", "g2o"]
+init = ["robust-chordal", "lago", "file"]
+seeds = [5]
+[outliers]
+ratio = [0.3]
+[[methods]]
+name = "cauchy"
+[[methods]]
+name = "gnc-tls"
+'''
+
+
+def test_a_sweep_computes_each_guess_once_and_matches_the_api(tmp_path):
+    """Every run of one instance and start gets the very same guess (one computation: the
+    same recorded time), its numbers equal a direct api.run's, and a start that cannot be
+    computed (LAGO is 2D only) is a failed run that does not stop the sweep."""
+    from rbench.store import Store
+
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP_INITS)
+    s = sweep.load(str(p))
+    store = Store(tmp_path / "r.sqlite")
+    summary = sweep.run_sweep(s, store, jobs=2)
+    recs = store.records(sweep="inits")
+    assert len(recs) == len(s.runs) == 2 * 2 * 3 * 2
+    lago3d = [r for r in recs if r.dim == 3 and r.initial_guess == "lago"]
+    assert summary.failed == len(lago3d) == 4
+    assert all(r.status == "failed" and "initial guess lago" in r.message for r in lago3d)
+    ran = [r for r in recs if r not in lago3d]
+    assert all(r.ok for r in ran)
+    for dim in (2, 3):
+        times = {r.init_time_s for r in ran
+                 if r.dim == dim and r.initial_guess == "robust-chordal"}
+        assert len(times) == 1 and times.pop() > 0
+    spec = next(x for x in s.runs if x.options.initial == "robust-chordal"
+                and x.method.label == "gnc-tls" and x.adapter == "numpy"
+                and x.dataset.startswith("synthetic:sphere3d"))
+    direct = api.run(spec).record
+    stored = next(r for r in ran if r.spec_hash == direct.spec_hash)
+    assert stored.initial_ate_trans_m == direct.initial_ate_trans_m
+    assert stored.init_outliers_over_gate == direct.init_outliers_over_gate
+    assert (stored.cost, stored.ate_trans_m) == (direct.cost, direct.ate_trans_m)

@@ -4,8 +4,10 @@
   reference); each instance is built and its reference resolved once
   (:func:`rbench.api.build_instance`, :func:`rbench.reference.resolve`, cached on disk),
   then sent once to a holder process (:class:`_Holder`), which forks one child per method
-  and adapter on it, so nothing is loaded, corrupted or pickled again per run.  Finished
-  runs are stored while the next ones solve.
+  and adapter on it, so nothing is loaded, corrupted or pickled again per run.  Each
+  initial guess (``init``) of an instance is computed once too, by the sweep's process
+  (:class:`_Inits`), and sent with its runs.  Finished runs are stored while the next ones
+  solve.
 * **Isolation.**  A child runs :func:`rbench.api.execute` in its own process group and dies
   with its holder, which dies with the sweep (``PR_SET_PDEATHSIG``); one that outlives its
   hard timeout is killed with its whole group (the Ceres helper included) and stored as
@@ -17,7 +19,8 @@
   committed in its own transaction by the parent, so killing a sweep loses at most the runs
   in flight and duplicates nothing.
 * **Dask.**  With ``scheduler=ADDRESS`` the runs are tasks on a ``distributed`` cluster;
-  each worker builds (and keeps) the instances it needs and forks the same isolated child;
+  each worker builds (and keeps) the instances and initial guesses it needs and forks the
+  same isolated child;
   the records come back to this process, which writes the store.
 """
 from __future__ import annotations
@@ -111,8 +114,9 @@ def _die_with_parent() -> None:
 
 
 def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, threads: int,
-           pools) -> None:
-    """Body of a run (a fork of its instance's holder): execute, pickle ``(record dict,
+           pools, init=None) -> None:
+    """Body of a run (a fork of its instance's holder): execute from the initial guess
+    ``init`` (computed by the sweep; None: the file's poses), pickle ``(record dict,
     solve result)`` to ``out_path`` (written whole, then renamed).  Never returns."""
     code = 0
     try:
@@ -120,7 +124,7 @@ def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, threads: int,
         os.setpgid(0, 0)
         limits = pools.limit(limits=threads)          # BLAS / OpenMP threads of this run
         try:
-            out = api.execute(spec, adapter, inst, ref)
+            out = api.execute(spec, adapter, inst, ref, init=init)
             rec = out.record.replace(extra={**out.record.extra, "blas_threads": threads})
             res = out.result                          # arrays; the record kept its extras
             msg = (rec.to_dict(), None if res is None else dataclasses.replace(res, extra={}))
@@ -141,7 +145,7 @@ def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, threads: int,
 
 def _hold(conn, inst, ref, env: dict, renv: dict) -> None:
     """Body of an instance's holder: wait for ``("run", spec, adapter, out_path,
-    threads)`` and fork :func:`_child` for each (replying ``("started", pid)``); report
+    threads, init)`` and fork :func:`_child` for each (replying ``("started", pid)``); report
     each child's end as ``("exit", pid, exit code)`` (negative: killed by that signal);
     end on ``("stop",)`` or when the sweep's end of the pipe closes.  The holder itself
     never solves anything, so its forks start clean (see :func:`_context`)."""
@@ -172,11 +176,11 @@ def _hold(conn, inst, ref, env: dict, renv: dict) -> None:
                 os._exit(0)
             if msg[0] == "stop":
                 os._exit(0)
-            _, spec, adapter, out_path, threads = msg
+            _, spec, adapter, out_path, threads, init = msg
             pid = os.fork()
             if pid == 0:
                 conn.close()
-                _child(out_path, spec, adapter, inst, ref, threads, pools)
+                _child(out_path, spec, adapter, inst, ref, threads, pools, init)
             try:
                 os.setpgid(pid, pid)
             except OSError:
@@ -213,13 +217,13 @@ class _Holder:
         self.runs: dict[int, _Run] = {}
         self.dead = False                         # its pipe closed: it and its runs are gone
 
-    def start(self, spec, key, adapter, limit, threads: int) -> "_Run":
+    def start(self, spec, key, adapter, limit, threads: int, init=None) -> "_Run":
         fd, out_path = tempfile.mkstemp(prefix="rbench-run-", suffix=".pkl")
         os.close(fd)
         os.unlink(out_path)
         t0 = time.perf_counter()
         try:
-            self.conn.send(("run", spec, adapter, out_path, threads))
+            self.conn.send(("run", spec, adapter, out_path, threads, init))
             while (reply := self.conn.recv())[0] == "exit":     # another run's end
                 self._exited(reply)
         except (EOFError, OSError) as exc:
@@ -343,12 +347,12 @@ def _stub(spec, inst, ref, status, message, wall_s) -> RunRecord:
     return rec.replace(total_time_s=wall_s)
 
 
-def run_isolated(spec: api.RunSpec, inst, ref, limit: float | None):
+def run_isolated(spec: api.RunSpec, inst, ref, limit: float | None, init=None):
     """One run in its own process (one BLAS thread: a Dask worker is one slot), waited
     for: ``(record, artifacts)``."""
     holder = _Holder(inst, ref)
     try:
-        run = holder.start(spec, None, get_adapter(spec.adapter), limit, 1)
+        run = holder.start(spec, None, get_adapter(spec.adapter), limit, 1, init)
         while (out := run.poll()) is None:
             _wait([run], run.deadline)
         return out[0], run.files(*out)
@@ -448,12 +452,37 @@ def _pending(sweep, store, versions, done, redo, summary, record, report):
             yield s, key, inst, ref
 
 
+class _Inits:
+    """The initial guesses of the instance being run, each computed once in the sweep's
+    process (not per run, and not in a holder, whose forks must start with BLAS untouched)
+    and sent with each run: a robust initialization costs seconds, a run on the same
+    instance and start as many times as there are methods and adapters."""
+
+    def __init__(self):
+        self.inst, self.by_label = None, {}
+
+    def get(self, inst, label: str):
+        """The :class:`~rbench.initial_guess.InitResult` of ``label`` on ``inst`` (None for
+        ``file``: the run's own poses), or the failure's message."""
+        if label == "file":
+            return None
+        if inst is not self.inst:               # instances come grouped: keep one's guesses
+            self.inst, self.by_label = inst, {}
+        if label not in self.by_label:
+            try:
+                self.by_label[label] = api.initial_guess_for(inst, label)
+            except Exception as exc:  # noqa: BLE001 -- the runs from it are failed runs
+                self.by_label[label] = f"initial guess {label}: {type(exc).__name__}: {exc}"
+        return self.by_label[label]
+
+
 def _run_local(pending, jobs, threads, timeout_s, record, report, summary) -> None:
     """At most ``jobs`` runs at a time, each forked by its instance's holder; the next
     run's instance is built, and finished runs are stored, while the others solve."""
     running: list[_Run] = []
     holders: dict[int, _Holder] = {}          # id(instance) -> its holder
     adapters: dict[str, Any] = {}
+    inits = _Inits()
     it = iter(pending)
     ahead: list = []
 
@@ -472,6 +501,10 @@ def _run_local(pending, jobs, threads, timeout_s, record, report, summary) -> No
     def launch() -> None:
         while len(running) < jobs and fetch():
             spec, key, inst, ref = ahead.pop()
+            init = inits.get(inst, spec.options.initial)
+            if isinstance(init, str):              # the initial guess failed: so did the run
+                record(_stub(spec, inst, ref, Status.FAILED.value, init, 0.0), key, {})
+                continue
             h = holders.get(id(inst))
             if h is None or h.dead:                # a new instance, or its holder died
                 retire()
@@ -479,7 +512,8 @@ def _run_local(pending, jobs, threads, timeout_s, record, report, summary) -> No
             if spec.adapter not in adapters:
                 adapters[spec.adapter] = get_adapter(spec.adapter)
             running.append(holders[id(inst)].start(
-                spec, key, adapters[spec.adapter], hard_timeout(spec, timeout_s), threads))
+                spec, key, adapters[spec.adapter], hard_timeout(spec, timeout_s), threads,
+                init))
             report(summary, f"started {spec.method.label} on {spec.adapter}, {spec.dataset}")
 
     try:
@@ -515,14 +549,24 @@ def _worker_instance(spec_json: str):
     return inst, ref
 
 
+@functools.lru_cache(maxsize=8)
+def _worker_init(spec_json: str, label: str):
+    if label == "file":
+        return None
+    return api.initial_guess_for(_worker_instance(spec_json)[0], label)
+
+
 def dask_task(spec_dict: dict[str, Any], limit: float | None):
-    """What a Dask worker runs: the instance (cached per worker), one isolated run."""
+    """What a Dask worker runs: the instance and initial guess (cached per worker), one
+    isolated run."""
     import json
 
     spec = api.RunSpec.from_dict(spec_dict)
-    inst_spec = dataclasses.replace(spec, method=api.MethodSpec(), adapter="numpy")
-    inst, ref = _worker_instance(json.dumps(inst_spec.to_dict(), sort_keys=True))
-    rec, files = run_isolated(spec, inst, ref, limit)
+    inst_spec = dataclasses.replace(spec, method=api.MethodSpec(), adapter="numpy",
+                                    options=api.SolveOptions())
+    key = json.dumps(inst_spec.to_dict(), sort_keys=True)
+    inst, ref = _worker_instance(key)
+    rec, files = run_isolated(spec, inst, ref, limit, _worker_init(key, spec.options.initial))
     return rec.to_dict(), files
 
 
