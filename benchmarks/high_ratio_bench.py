@@ -11,8 +11,13 @@ Two tables:
   installed scikit-sparse exposes, supernodal: analysis seconds, numeric factorization
   seconds (minimum of ``--reps``), non-zeros in L.
 
+``--variant gate`` runs the per-iteration table with GNC-TLS ``fast`` schedule,
+``gnc_mu0 = "gate"``, from ``robust-chordal`` initial poses (computed first, not in the
+solver time), ratios to the clean instance under the same variant, plus the loop-closure
+outlier precision / recall.
+
 Usage: ``python benchmarks/high_ratio_bench.py [-o benchmarks/high_ratio.md] [--cases
-M3500:0,M3500:0.5,M3500:0.8,...] [--orderings-only] [--reps N]``.  The load average is
+M3500:0,M3500:0.5,M3500:0.8,...] [--orderings-only] [--reps N] [--variant default|gate]``.  The load average is
 printed with the numbers (timings on a busy machine are upper bounds; ratios from one run
 are more stable than absolute times).
 """
@@ -32,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 from adapters.numpy_irls.adapter import NumpyAdapter  # noqa: E402
 from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
-from rbench import registry  # noqa: E402
+from rbench import initial_guess, metrics, registry  # noqa: E402
 from rbench.adapter import SolveOptions  # noqa: E402
 from rbench.methods import MethodSpec  # noqa: E402
 from rbench.outliers import OutlierSpec, inject  # noqa: E402
@@ -75,9 +80,20 @@ def orderings(H, reps: int) -> list[tuple[str, float, float, int]]:
     return rows
 
 
-def per_iteration(graph) -> tuple[str, int, float]:
-    r = NumpyAdapter().solve(graph, MethodSpec.parse("gnc-tls"), SolveOptions())
-    return r.status.value, r.iterations, r.solver_time_s
+VARIANTS = {
+    "default": ("file", MethodSpec.parse("gnc-tls")),
+    "gate": ("robust-chordal", MethodSpec.parse("gnc-tls", gnc_schedule="fast",
+                                                gnc_mu0="gate")),
+}
+
+
+def per_iteration(graph, variant: str = "default") -> tuple[str, int, float, str]:
+    init, method = VARIANTS[variant]
+    start = graph.replace(poses=initial_guess.initial_poses(graph, init, True).poses)
+    r = NumpyAdapter().solve(start, method, SolveOptions())
+    d = metrics.detection(graph.is_outlier, r.weights, mask=graph.loop_mask)
+    pr = "-" if d.precision is None else f"{d.precision:.3f} / {d.recall:.3f}"
+    return r.status.value, r.iterations, r.solver_time_s, pr
 
 
 def main(argv=None) -> None:
@@ -86,20 +102,24 @@ def main(argv=None) -> None:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--orderings-only", action="store_true")
+    ap.add_argument("--variant", choices=sorted(VARIANTS), default="default")
     a = ap.parse_args(argv)
     cases = [(c.split(":")[0], float(c.split(":")[1])) for c in a.cases.split(",")]
     out = [f"Load average before: {os.getloadavg()[0]:.1f} (2 cores).", ""]
     if not a.orderings_only:
-        out += ["| dataset | outliers | status | iterations | solver s | s per iteration "
-                "| ratio to clean |", "|---|---|---|---|---|---|---|"]
+        out += [f"Variant {a.variant}: init {VARIANTS[a.variant][0]}, "
+                f"{VARIANTS[a.variant][1].to_dict()}.", "",
+                "| dataset | outliers | status | iterations | solver s | s per iteration "
+                "| ratio to clean | outlier P / R |", "|---|---|---|---|---|---|---|---|"]
         clean: dict[str, float] = {}
         for ds, ratio in cases:
-            status, its, s = per_iteration(instance(ds, ratio))
+            status, its, s, pr = per_iteration(instance(ds, ratio), a.variant)
             per = s / max(1, its)
             if ratio == 0:
                 clean[ds] = per
             rel = f"{per / clean[ds]:.1f}" if ds in clean else "-"
-            out.append(f"| {ds} | {ratio:.0%} | {status} | {its} | {s:.2f} | {per:.4f} | {rel} |")
+            out.append(f"| {ds} | {ratio:.0%} | {status} | {its} | {s:.2f} | {per:.4f} | {rel} "
+                       f"| {pr} |")
             print(out[-1], flush=True)
         out.append("")
     out += ["| dataset | outliers | ordering | analyze s | factor s | nnz(L) |",

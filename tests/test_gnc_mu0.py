@@ -107,3 +107,36 @@ def test_m3500_from_robust_chordal_reaches_the_clean_inlier_set(data_dir, ratio)
     assert rec.status == "converged"
     assert (rec.precision, rec.recall) == (1.0, 1.0)
     assert rec.init_true_loops_over_gate == 0.0
+
+
+def test_sweep_axis_and_report_labels(tmp_path):
+    from rbench import sweep
+    from rbench.report import tables
+
+    p = tmp_path / "s.toml"
+    p.write_text('datasets = ["synthetic:manhattan2d?n=60&seed=1"]\ninit = ["ground-truth"]\n'
+                 '[outliers]\nratio = [0.3]\n'
+                 '[[methods]]\nname = "gnc-tls"\ngnc_mu0 = ["all", "gate"]\n')
+    runs = sweep.load(str(p)).runs
+    assert sorted(r.method.gnc_mu0 for r in runs) == ["all", "gate"]
+    recs = [api.run(r).record for r in runs]
+    names = tables.method_names(recs)
+    assert len(set(names)) == 2 and any("gnc_mu0=gate" in n for n in names)
+
+
+@pytest.mark.parametrize("lib", ["g2o", "ceres"])
+def test_other_libraries_take_the_gated_start_too(lib):
+    """g2o and Ceres run rbench.gnc.run, so gnc_mu0 reaches them: the same inlier set as
+    the NumPy engine's from the same start."""
+    from rbench.adapter import discover
+
+    found = discover()
+    if lib not in found or found[lib].obj is None or not found[lib].obj.available().ok:
+        pytest.fail(f"{lib} not available")
+    g = inject(manhattan_2d(n_poses=100, seed=1), OutlierSpec(ratio=0.5, seed=1))
+    g = g.replace(poses=reference.l2_optimum(g.edge_subset(~g.is_outlier)).poses)
+    m = MethodSpec.parse("gnc-tls", gnc_mu0="gate")
+    ours, theirs = (get_adapter(a).solve(g, m, SolveOptions()) for a in ("numpy", lib))
+    assert theirs.status.value == "converged", theirs.message
+    np.testing.assert_array_equal(theirs.weights > 0.5, ours.weights > 0.5)
+    np.testing.assert_array_equal(ours.weights > 0.5, ~g.is_outlier)
