@@ -107,6 +107,7 @@ bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapte
 	$(PY) benchmarks/gnc_fast_bench.py -o benchmarks/gnc_fast.md
 	$(PY) benchmarks/outer_loop_bench.py -o benchmarks/outer_loop.md
 	$(PY) benchmarks/high_ratio_bench.py -o benchmarks/high_ratio.md
+	$(PY) benchmarks/high_ratio_bench.py --variant gate --no-orderings -o benchmarks/high_ratio_gate.md
 	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side'), benchmarks/fairness.md (BENCHMARKS.md 'Fairness')"
 
 clean:

@@ -17,7 +17,8 @@ solver time), ratios to the clean instance under the same variant, plus the loop
 outlier precision / recall.
 
 Usage: ``python benchmarks/high_ratio_bench.py [-o benchmarks/high_ratio.md] [--cases
-M3500:0,M3500:0.5,M3500:0.8,...] [--orderings-only] [--reps N] [--variant default|gate]``.  The load average is
+M3500:0,M3500:0.5,M3500:0.8,...] [--orderings-only | --no-orderings] [--reps N]
+[--variant default|gate]``.  The load average is
 printed with the numbers (timings on a busy machine are upper bounds; ratios from one run
 are more stable than absolute times).
 """
@@ -92,7 +93,7 @@ def per_iteration(graph, variant: str = "default") -> tuple[str, int, float, str
     start = graph.replace(poses=initial_guess.initial_poses(graph, init, True).poses)
     r = NumpyAdapter().solve(start, method, SolveOptions())
     d = metrics.detection(graph.is_outlier, r.weights, mask=graph.loop_mask)
-    pr = "-" if d.precision is None else f"{d.precision:.3f} / {d.recall:.3f}"
+    pr = " / ".join("-" if v is None else f"{v:.3f}" for v in (d.precision, d.recall))
     return r.status.value, r.iterations, r.solver_time_s, pr
 
 
@@ -102,6 +103,7 @@ def main(argv=None) -> None:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--orderings-only", action="store_true")
+    ap.add_argument("--no-orderings", action="store_true")
     ap.add_argument("--variant", choices=sorted(VARIANTS), default="default")
     a = ap.parse_args(argv)
     cases = [(c.split(":")[0], float(c.split(":")[1])) for c in a.cases.split(",")]
@@ -122,9 +124,10 @@ def main(argv=None) -> None:
                        f"| {pr} |")
             print(out[-1], flush=True)
         out.append("")
-    out += ["| dataset | outliers | ordering | analyze s | factor s | nnz(L) |",
-            "|---|---|---|---|---|---|"]
-    for ds, ratio in cases:
+    if not a.no_orderings:
+        out += ["| dataset | outliers | ordering | analyze s | factor s | nnz(L) |",
+                "|---|---|---|---|---|---|"]
+    for ds, ratio in ([] if a.no_orderings else cases):
         H = first_system(instance(ds, ratio))
         for o, ta, tf, nnz in orderings(H, a.reps):
             out.append(f"| {ds} | {ratio:.0%} | {o} | {ta:.3f} | {tf:.3f} | {nnz / 1e6:.2f} M |")
