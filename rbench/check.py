@@ -184,11 +184,15 @@ def _require_datasets(path: str, cfg: CheckConfig) -> None:
 
 
 def reference_hash(spec, ref: TimeReference) -> str:
-    """The spec hash of ``spec``'s time reference run."""
+    """The spec hash of ``spec``'s time reference run.  The reference is a yardstick of the
+    machine's speed on the dataset, so it starts from the file's poses whatever ``spec``
+    starts from (a run from ``--init robust-chordal`` shares the plain L2 run)."""
     from .methods import MethodSpec
 
+    options = dataclasses.replace(spec.options, initial="file")
     return dataclasses.replace(spec, method=MethodSpec.parse(ref.method), adapter=ref.adapter,
-                               outliers=None if ref.graph == "clean" else spec.outliers).hash
+                               outliers=None if ref.graph == "clean" else spec.outliers,
+                               options=options).hash
 
 
 def _require_references(path: str, cfg: CheckConfig) -> None:
@@ -199,8 +203,8 @@ def _require_references(path: str, cfg: CheckConfig) -> None:
             graph = "its clean graph" if ref.graph == "clean" else "the same instance"
             raise ConfigError(
                 f"{path}: {s.method.label} on {s.adapter}, {s.dataset} has no time reference: "
-                f"the sweep needs {ref.method} on {ref.adapter} on {graph} ([check] "
-                "time_reference)")
+                f"the sweep needs {ref.method} on {ref.adapter} on {graph}, from the file's "
+                "poses ([check] time_reference)")
 
 
 # ------------------------------------------------------------------------------ measuring

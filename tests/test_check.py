@@ -157,6 +157,19 @@ def test_config_errors(tmp_path):
         check.load_config(str(p))
 
 
+def test_runs_from_another_start_share_the_file_start_time_reference(tmp_path):
+    p = tmp_path / "c.toml"
+    base = ('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "l2"\n'
+            '[[include]]\ndataset = "manhattan2d-1k"\nmethod = "dcs"\ninit = "odometry"\n')
+    p.write_text(base + "[check]\n")
+    cfg = check.load_config(str(p))
+    by_label = {s.method.label: s for s in cfg.sweep.runs}
+    assert check.reference_hash(by_label["dcs"], cfg.time_reference) == by_label["l2"].hash
+    p.write_text(base.replace('name = "l2"', 'name = "huber"') + "[check]\n")
+    with pytest.raises(ConfigError, match="from the file's poses"):
+        check.load_config(str(p))
+
+
 def test_a_missing_dataset_is_a_user_error(tmp_path, monkeypatch):
     monkeypatch.setenv("RBENCH_DATA_PATH", str(tmp_path))
     monkeypatch.setenv("RBENCH_CACHE", str(tmp_path / "cache"))

@@ -122,6 +122,7 @@ def test_sweep_axis_and_report_labels(tmp_path):
     recs = [api.run(r).record for r in runs]
     names = tables.method_names(recs)
     assert len(set(names)) == 2 and any("gnc_mu0=gate" in n for n in names)
+    assert sorted(names) == ["gnc-tls(gnc_mu0=all)", "gnc-tls(gnc_mu0=gate)"]  # no "=None"
 
 
 @pytest.mark.parametrize("lib", ["g2o", "ceres"])

@@ -58,24 +58,42 @@ def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def _label_defaults(label: str) -> dict[str, Any]:
+    """Every field of the method ``label`` names at its defaults, flat (empty for a label
+    this version cannot parse)."""
+    from ..methods import MethodSpec
+
+    try:
+        spec = MethodSpec.parse(label)
+    except Exception:  # noqa: BLE001 -- a record from another version: no defaults known
+        return {}
+    return _flat({**dataclasses.asdict(spec), "params": dict(spec.params)})
+
+
+def _method_fields(rec, defaults: dict[str, Any]) -> dict[str, Any]:
+    """A record's method fields (flat; the ones its spec leaves out at their defaults) and
+    its initial guess as ``init``."""
+    return {**defaults, **_flat((rec.spec or {}).get("method") or {}),
+            "init": rec.initial_guess}
+
+
+def _named(label: str, fields: dict[str, Any], keys) -> str:
+    return label if not keys else f"{label}({', '.join(f'{k}={fields.get(k)}' for k in keys)})"
+
+
 def method_names(recs: Sequence) -> list[str]:
     """Each record's method label, with the method parameters (and the initial guess)
     that differ between runs of the same label appended (``huber(threshold=1.345)``,
     ``gnc-tls(init=chordal)``), so that variants of a sweep's method list, and runs from
     different starts, are separate rows, never pooled."""
-    specs = [{**_flat((r.spec or {}).get("method") or {}), "init": r.initial_guess}
-             for r in recs]
+    defaults = {label: _label_defaults(label) for label in {r.method for r in recs}}
+    specs = [_method_fields(r, defaults[r.method]) for r in recs]
     varying: dict[str, list[str]] = {}
-    for label in {r.method for r in recs}:
+    for label in defaults:
         mine = [s for r, s in zip(recs, specs) if r.method == label]
         keys = sorted({k for s in mine for k in s})
         varying[label] = [k for k in keys if len({repr(s.get(k)) for s in mine}) > 1]
-    out = []
-    for r, s in zip(recs, specs):
-        keys = varying[r.method]
-        out.append(r.method if not keys else
-                   f"{r.method}({', '.join(f'{k}={s.get(k)}' for k in keys)})")
-    return out
+    return [_named(r.method, s, varying[r.method]) for r, s in zip(recs, specs)]
 
 
 def runs_frame(entries: Iterable) -> pd.DataFrame:
