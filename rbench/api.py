@@ -110,14 +110,21 @@ def build_instance(spec: RunSpec) -> instance_mod.Instance:
                               spec.allow_disconnected)
 
 
-def run(spec: RunSpec) -> RunOutcome:
-    """Execute ``spec`` (module doc)."""
+def run(spec: RunSpec, threads: int = 1) -> RunOutcome:
+    """Execute ``spec`` (module doc) with ``threads`` BLAS / OpenMP threads (default 1,
+    as every sweep run: a run's numbers then do not depend on the machine's cores, and
+    the same instance gives the same numbers through every door)."""
+    from threadpoolctl import threadpool_limits
+
     t0, started = time.perf_counter(), _now()
     adapter = validate(spec)
     inst = build_instance(spec)
     spec.method.make_kernel(inst.graph.tangent_dim)        # kernel parameters complete?
     ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
-    return execute(spec, adapter, inst, ref, t0, started)
+    with threadpool_limits(limits=threads):
+        out = execute(spec, adapter, inst, ref, t0, started)
+    rec = out.record.replace(extra={**out.record.extra, "blas_threads": threads})
+    return dataclasses.replace(out, record=rec)
 
 
 def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,

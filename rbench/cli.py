@@ -643,7 +643,8 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
 @click.option("--timing", is_flag=True, help="One run at a time, the machine's load "
               "average recorded with each run.")
 @click.option("--threads", type=int, default=None,
-              help="BLAS / OpenMP threads per run (default: cores // jobs).")
+              help="BLAS / OpenMP threads per run (default 1, so that results and times do "
+              "not depend on --jobs).")
 def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_unsupported,
           timing, threads):
     from . import sweep as sweep_mod
@@ -694,10 +695,12 @@ def _progress(total: int):
 
 # ------------------------------------------------------------------------------ check
 @main.command(help="CI regression check: run a small fixed sweep (CONFIG's runs, each "
-                   "repeated) and compare status, ATE, precision/recall, the rejected loop "
-                   "closures and the solver time ratio with a committed baseline (README: CI "
-                   "regression check).  Exit 0: no regression; 4: a regression; 1: a user "
-                   "error (bad config, missing baseline).")
+                   "repeated) and compare status, iterations, cost, ATE, precision/recall, "
+                   "the rejected loop closures and the solver time (in yardsticks, per run "
+                   "and per adapter) with a committed baseline, both ways: any move beyond "
+                   "its tolerance fails, better or worse (README: CI regression check).  "
+                   "Exit 0: no change; 4: a change the baseline does not know (accept it "
+                   "with --update); 1: a user error (bad config, missing baseline).")
 @click.option("--config", default="ci", show_default=True,
               help="Check config: a file or a shipped name (configs/NAME.toml).")
 @click.option("--baseline", type=click.Path(dir_okay=False, path_type=Path),

@@ -22,7 +22,8 @@ from click.testing import CliRunner
 from adapters.numpy_irls.adapter import NumpyAdapter
 from rbench import adapter as adapter_mod
 from rbench import check
-from rbench.check import IMPROVEMENT, NOTE, REGRESSION, WITHIN, Measurement, Tolerance
+from rbench.check import (BETTER, CHANGED, FASTER, MISSING, NEW, SLOWER, UNREPRODUCIBLE,
+                          WITHIN, WORSE, Measurement, Tolerance)
 from rbench.cli import main
 from rbench.errors import ConfigError
 
@@ -31,8 +32,8 @@ TOL = dict(check.DEFAULT_TOLERANCES)
 
 def m(**kw) -> Measurement:
     base = dict(id="d|clean|dcs|numpy", spec_hash="h" * 64, status="converged",
-                ate_trans_m=1.0, precision=1.0, recall=0.5, rejected=(10, 11, 12),
-                solver_time_s=1.0, reference_time_s=0.5, time_ratio=2.0,
+                iterations=7, cost=12.5, ate_trans_m=1.0, ate_rot_deg=0.5, precision=1.0,
+                recall=0.5, rejected=(10, 11, 12), solver_time_s=1.0, time_ratio=20.0,
                 outliers=(10, 11, 12, 13))
     return Measurement(**{**base, **kw})
 
@@ -44,64 +45,106 @@ def verdicts(b, c, tol=TOL) -> dict:
 # ------------------------------------------------------------------ comparison rules
 def test_equal_runs_have_no_findings():
     assert check.compare_run(m(), m(), TOL) == []
+    assert check.compare({"a": m(id="a")}, {"a": m(id="a")}, TOL) == [
+        f for f in check.compare({"a": m(id="a")}, {"a": m(id="a")}, TOL)
+        if f.metric == "adapter_time" and f.verdict == WITHIN]
 
 
-def test_number_tolerance_is_abs_plus_rel():
+def test_any_move_beyond_tolerance_fails_whichever_way():
     tol = {**TOL, "ate_trans_m": Tolerance(abs=0.01, rel=0.1)}      # allowed: 0.01 + 0.1
     assert verdicts(m(), m(ate_trans_m=1.109), tol) == {"ate_trans_m": WITHIN}
-    assert verdicts(m(), m(ate_trans_m=1.111), tol) == {"ate_trans_m": REGRESSION}
-    assert verdicts(m(), m(ate_trans_m=0.889), tol) == {"ate_trans_m": IMPROVEMENT}
-    assert verdicts(m(ate_trans_m=0.0), m(ate_trans_m=0.011), tol) == {"ate_trans_m": REGRESSION}
+    assert verdicts(m(), m(ate_trans_m=1.111), tol) == {"ate_trans_m": WORSE}
+    assert verdicts(m(), m(ate_trans_m=0.889), tol) == {"ate_trans_m": BETTER}
+    assert verdicts(m(ate_trans_m=0.0), m(ate_trans_m=0.011), tol) == {"ate_trans_m": WORSE}
+    for v in (WORSE, BETTER, CHANGED, SLOWER, FASTER, MISSING, NEW, UNREPRODUCIBLE):
+        assert check.Finding("r", "x", v, "", "").fails
+    assert not check.Finding("r", "x", WITHIN, "", "").fails
+
+
+def test_default_tolerances_see_a_five_percent_change():
+    for field in ("cost", "ate_trans_m", "ate_rot_deg"):
+        x = getattr(m(), field)
+        assert verdicts(m(), m(**{field: x * 1.05}))[field] != WITHIN
+        assert verdicts(m(), m(**{field: x * (1 + 1e-4)}))[field] != WITHIN
+        assert verdicts(m(), m(**{field: x * (1 + 1e-9)}))[field] == WITHIN
+
+
+def test_cost_iterations_and_spec_change_without_direction():
+    assert verdicts(m(), m(cost=12.0)) == {"cost": CHANGED}
+    assert verdicts(m(), m(iterations=6)) == {"iterations": CHANGED}
+    assert verdicts(m(), m(spec_hash="g" * 64)) == {"spec_hash": CHANGED}
 
 
 def test_precision_and_recall_are_better_higher():
-    assert verdicts(m(), m(precision=0.9))["precision"] == REGRESSION
-    assert verdicts(m(), m(recall=0.6))["recall"] == IMPROVEMENT
+    assert verdicts(m(), m(precision=0.9))["precision"] == WORSE
+    assert verdicts(m(), m(recall=0.6))["recall"] == BETTER
 
 
-def test_null_stays_null_and_null_against_a_number_is_a_regression():
+def test_null_stays_null_and_null_against_a_number_is_a_change():
     assert "precision" not in verdicts(m(precision=None), m(precision=None))
     (f,) = [f for f in check.compare_run(m(precision=None), m(precision=0.5), TOL)
             if f.metric == "precision"]
-    assert (f.verdict, f.baseline, f.current) == (REGRESSION, "null", "0.5")
-    assert verdicts(m(), m(ate_trans_m=None))["ate_trans_m"] == REGRESSION
+    assert (f.verdict, f.baseline, f.current) == (CHANGED, "null", "0.5")
+    assert verdicts(m(), m(ate_trans_m=None))["ate_trans_m"] == CHANGED
 
 
 def test_status_rank():
-    assert verdicts(m(), m(status="failed"))["status"] == REGRESSION
-    assert verdicts(m(), m(status="max-iterations"))["status"] == REGRESSION
-    assert verdicts(m(status="timeout"), m())["status"] == IMPROVEMENT
+    assert verdicts(m(), m(status="failed"))["status"] == WORSE
+    assert verdicts(m(), m(status="max-iterations"))["status"] == WORSE
+    assert verdicts(m(status="timeout"), m())["status"] == BETTER
 
 
 def test_rejected_set():
     accept_outlier = m(rejected=(10, 11))
-    assert verdicts(m(), accept_outlier)["rejected"] == REGRESSION
+    assert verdicts(m(), accept_outlier)["rejected"] == WORSE
     reject_inlier = m(rejected=(5, 10, 11, 12))
-    assert verdicts(m(), reject_inlier)["rejected"] == REGRESSION
-    # every flipped edge on its right side (labels): an improvement
-    assert verdicts(m(), m(rejected=(10, 11, 12, 13)))["rejected"] == IMPROVEMENT
-    assert verdicts(m(rejected=(5, 10)), m(rejected=(10, 11)))["rejected"] == IMPROVEMENT
-    # without labels any change is a regression
-    assert verdicts(m(), m(rejected=(10, 11, 12, 13), outliers=None))["rejected"] == REGRESSION
+    assert verdicts(m(), reject_inlier)["rejected"] == WORSE
+    # every flipped edge on its right side (labels): better, and still a failure
+    assert verdicts(m(), m(rejected=(10, 11, 12, 13)))["rejected"] == BETTER
+    assert verdicts(m(rejected=(5, 10)), m(rejected=(10, 11)))["rejected"] == BETTER
+    assert verdicts(m(), m(rejected=(5, 10, 11, 12, 13)))["rejected"] == CHANGED   # mixed
+    # without labels a change has no direction
+    assert verdicts(m(), m(rejected=(10, 11, 12, 13), outliers=None))["rejected"] == CHANGED
     tol = {**TOL, "rejected": Tolerance(abs=2)}
     assert verdicts(m(), reject_inlier, tol)["rejected"] == WITHIN
-    assert verdicts(m(), m(rejected=None))["rejected"] == REGRESSION
+    assert verdicts(m(), m(rejected=None))["rejected"] == CHANGED
     (f,) = [f for f in check.compare_run(m(), reject_inlier, TOL) if f.metric == "rejected"]
     assert f.change == "+1 rejected (5)" and f.baseline == "3 rejected"
 
 
-def test_time_ratio_is_a_factor_either_way():
-    tol = {**TOL, "time_ratio": Tolerance(factor=3.0)}
-    assert verdicts(m(), m(time_ratio=5.9), tol) == {"time_ratio": WITHIN}    # x2.95 < x3
-    assert verdicts(m(), m(time_ratio=6.1), tol) == {"time_ratio": REGRESSION}
-    assert verdicts(m(), m(time_ratio=0.6), tol) == {"time_ratio": IMPROVEMENT}
+def test_time_ratio_is_a_factor_either_way_above_its_floor():
+    tol = {**TOL, "time_ratio": Tolerance(factor=3.0, floor=5.0)}
+    assert verdicts(m(), m(time_ratio=59), tol) == {"time_ratio": WITHIN}    # x2.95 < x3
+    assert verdicts(m(), m(time_ratio=61), tol) == {"time_ratio": SLOWER}
+    assert verdicts(m(), m(time_ratio=6), tol) == {"time_ratio": FASTER}
     assert verdicts(m(), m(time_ratio=None), tol) == {}
+    # below the floor (5 yardsticks) a run's time is noise: 0.5 -> 4 is x1
+    assert verdicts(m(time_ratio=0.5), m(time_ratio=4), tol) == {"time_ratio": WITHIN}
 
 
-def test_missing_runs_fail_and_new_runs_are_notes():
+def test_an_adapters_summed_time_is_checked():
+    b = {f"r{i}": m(id=f"d|clean|m{i}|numpy", time_ratio=1.0) for i in range(4)}
+    b["g"] = m(id="d|clean|dcs|gtsam", time_ratio=10.0)
+    slow = {k: dataclasses.replace(v, time_ratio=v.time_ratio * (2.5 if "numpy" in v.id
+                                                                  else 1.0))
+            for k, v in b.items()}
+    found = {f.run: f.verdict for f in check.compare(b, slow, TOL)
+             if f.metric == "adapter_time"}
+    assert found == {"adapter numpy (4 runs)": SLOWER, "adapter gtsam (1 runs)": WITHIN}
+
+
+def test_repeats_that_disagree_fail():
+    spread = {"cost": 0.0, "ate_trans_m": 1e-3, "iterations": 0, "status": 0, "rejected": 0}
+    assert verdicts(m(spread=spread), m(spread=spread))["repeats"] == UNREPRODUCIBLE
+    ok = {**spread, "ate_trans_m": 1e-12}
+    assert "repeats" not in verdicts(m(spread=ok), m(spread=ok))
+
+
+def test_missing_and_new_runs_both_fail():
     a, b, c = m(id="a"), m(id="b"), m(id="c")
-    found = check.compare({"a": a, "b": b}, {"b": b, "c": c}, TOL)
-    assert [(f.run, f.verdict) for f in found] == [("a", REGRESSION), ("c", NOTE)]
+    found = [f for f in check.compare({"a": a, "b": b}, {"b": b, "c": c}, TOL)
+             if f.metric == "run"]
+    assert [(f.run, f.verdict) for f in found] == [("a", MISSING), ("c", NEW)]
     assert found[0].current == "not run"
 
 
@@ -113,7 +156,7 @@ def test_rejected_ranges_round_trip():
 
 
 def test_measurement_json_round_trip():
-    x = m(ratio_range=(1.5, 2.5))
+    x = m(ratio_range=(1.5, 2.5), spread={"cost": 0.0, "status": 0})
     back = Measurement.from_json(x.id, json.loads(json.dumps(x.to_json())))
     assert back == x and back.outliers is None      # labels are not stored
     assert x.to_json()["rejected"] == "10-12" and x.to_json()["rejected_count"] == 3
@@ -124,18 +167,21 @@ def test_renderers():
     c = {"b": m(id="b", ate_trans_m=2.0, time_ratio=0.5)}
     cfg = check.CheckConfig(sweep=type("S", (), {"path": "x.toml"})())
     res = check.CheckResult(cfg, c, check.compare(b, c, TOL), "base.json",
-                            {"created_at_utc": "today", "host": "h"})
-    assert res.exit_status == check.EXIT_REGRESSION
+                            {"created_at_utc": "today", "host": "h"},
+                            check.Yardstick((0.08, 0.09, 0.1)))
+    assert res.exit_status == check.EXIT_CHANGED
     text = check.render_text(res)
     assert "\x1b[" not in text and "\x1b[" in check.render_text(res, colour=True)
+    assert "yardstick 90.0 ms" in text
     row = next(line for line in text.splitlines() if "ate_trans_m" in line)
-    assert row.split()[:6] == ["regression", "b", "ate_trans_m", "1", "2", "+1"]
-    assert "not run" in text and "improvement" in text
+    assert row.split()[:7] == ["changed", "(worse)", "b", "ate_trans_m", "1", "2", "+1"]
+    assert "not run" in text and "missing" in text
     md = check.render_markdown(res)
-    assert "| regression | b | ate_trans_m | 1 | 2 |" in md and "rbench check --update" in md
+    assert "| changed (worse) | b | ate_trans_m | 1 | 2 |" in md
+    assert "rbench check --update" in md
     root = ET.fromstring(check.render_junit(res))
     suite = root.find("testsuite")
-    assert suite.get("tests") == "2" and suite.get("failures") == "2"
+    assert suite.get("failures") == "2"
     assert {c.get("name") for c in suite.iter("testcase")} == {"a", "b"}
 
 
@@ -148,26 +194,35 @@ def test_config_errors(tmp_path):
     p.write_text(p.read_text() + "[check]\nrepeat = 2\n")
     with pytest.raises(ConfigError, match="check.repeat = 2: unknown key"):
         check.load_config(str(p))
-    p.write_text('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "dcs"\n[check]\n')
-    with pytest.raises(ConfigError, match="dcs on numpy, manhattan2d-1k has no time reference"):
+    base = 'datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "l2"\n[check]\n'
+    p.write_text(base + 'time_reference = { method = "l2" }\n')
+    with pytest.raises(ConfigError, match="time_reference is gone"):
         check.load_config(str(p))
-    p.write_text('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "l2"\n[check]\n'
-                 '[check.tolerances]\ntime_ratio = {factor = 0.5}\n')
+    p.write_text(base + '[check.tolerances]\ntime_ratio = {factor = 0.5}\n')
     with pytest.raises(ConfigError, match="a factor >= 1"):
         check.load_config(str(p))
-
-
-def test_runs_from_another_start_share_the_file_start_time_reference(tmp_path):
-    p = tmp_path / "c.toml"
-    base = ('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "l2"\n'
-            '[[include]]\ndataset = "manhattan2d-1k"\nmethod = "dcs"\ninit = "odometry"\n')
-    p.write_text(base + "[check]\n")
-    cfg = check.load_config(str(p))
-    by_label = {s.method.label: s for s in cfg.sweep.runs}
-    assert check.reference_hash(by_label["dcs"], cfg.time_reference) == by_label["l2"].hash
-    p.write_text(base.replace('name = "l2"', 'name = "huber"') + "[check]\n")
-    with pytest.raises(ConfigError, match="from the file's poses"):
+    p.write_text(base + '[check.tolerances]\ntime_ratio = {factor = 2, floor_s = 0.5}\n')
+    with pytest.raises(ConfigError, match="floor_s is gone"):
         check.load_config(str(p))
+    p.write_text(base + 'yardstick_repeats = 0\n')
+    with pytest.raises(ConfigError, match="yardstick_repeats = 0: an integer >= 1"):
+        check.load_config(str(p))
+
+
+def test_the_yardstick_times_a_fixed_factorization():
+    from rbench.check import yardstick
+
+    ts = yardstick.timings(2)
+    assert len(ts) == 2 and min(ts) > 0
+    y = check.Yardstick((0.1, 0.3, 0.2))
+    assert y.seconds == 0.2 and y.spread == pytest.approx(3.0)
+    assert {k: y.to_json()[k] for k in ("timings", "fastest", "slowest")} == {
+        "timings": 3, "fastest": 0.1, "slowest": 0.3}
+    with yardstick.Sampler(every_s=0.01) as s:          # samples while the sweeps run
+        deadline = time.monotonic() + 60
+        while not s.timings and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert s.timings and min(s.timings) > 0
 
 
 def test_a_missing_dataset_is_a_user_error(tmp_path, monkeypatch):
@@ -257,7 +312,7 @@ method = "l2"
 repeats = 2
 jobs = 2
 [check.tolerances]
-time_ratio = { factor = 3.0, floor_s = 0.5 }
+time_ratio = { factor = 3.0, floor = 1.0 }
 '''
 RUNS = 5          # clean: l2, dcs, dcs@tweak; 30 %: dcs, dcs@tweak
 SLOW = "tiny|random 0.3 seed 1|dcs|tweak"
@@ -321,9 +376,8 @@ def test_baseline_file(baseline):
     assert text == json.dumps(doc, indent=1, sort_keys=True) + "\n"
     run = next(v for k, v in doc["runs"].items() if k.endswith("0.3 seed 1|dcs|numpy"))
     assert run["rejected_count"] > 0 and run["precision"] is not None
-    assert all(v["repeats_agree"] for v in doc["runs"].values())     # bit-identical repeats
-    ref = next(v for k, v in doc["runs"].items() if k.endswith("clean|l2|numpy"))
-    assert ref["time_ratio"] == 1.0
+    assert all(not any(v["spread"].values()) for v in doc["runs"].values())  # identical repeats
+    assert doc["yardstick"]["seconds"] > 0 and doc["yardstick"]["timings"] >= 10
 
 
 def test_the_same_check_passes_and_writes_its_files(baseline):
@@ -331,19 +385,19 @@ def test_the_same_check_passes_and_writes_its_files(baseline):
     md, xml = d / "out" / "check.md", d / "out" / "check.xml"
     r = rbench_check("--config", config(d), "--baseline", b, "--markdown", md, "--junit", xml)
     assert r.exit_code == check.EXIT_OK, r.output
-    assert "no regression" in r.stdout and "\x1b[" not in r.stdout
+    assert "no change" in r.stdout and "\x1b[" not in r.stdout
     assert check.QUIET in r.stdout and check.QUIET in md.read_text()
-    assert list(regressions(xml).values()) == [[]] * RUNS
+    assert list(regressions(xml).values()) == [[]] * (RUNS + 2)     # + 2 adapter totals
 
 
 def test_a_worse_method_fails_on_ate_detection_and_inlier_set(baseline):
     d, b, _ = baseline
     xml = d / "worse.xml"
     r = rbench_check("--config", config(d, phi=1e6), "--baseline", b, "--junit", xml)
-    assert r.exit_code == check.EXIT_REGRESSION, r.output
+    assert r.exit_code == check.EXIT_CHANGED, r.output
     failed = regressions(xml)["tiny|random 0.3 seed 1|dcs|numpy"]
     assert {"ate_trans_m", "recall", "rejected"} <= set(failed)
-    assert "REGRESSION" in r.stdout and "ate_trans_m" in r.stdout
+    assert "CHANGED" in r.stdout and "ate_trans_m" in r.stdout
 
 
 def tweaked(baseline, plugin, how: str):
@@ -356,13 +410,14 @@ def tweaked(baseline, plugin, how: str):
         r = rbench_check("--config", config(d), "--baseline", b, "--junit", xml)
     finally:
         plugin.delenv("RBENCH_TEST_TWEAK")
-    assert r.exit_code == check.EXIT_REGRESSION, r.output
+    assert r.exit_code == check.EXIT_CHANGED, r.output
     return r, {k: v for k, v in regressions(xml).items() if v}
 
 
 def test_a_slowed_adapter_fails_on_time(baseline, plugin):
     r, failed = tweaked(baseline, plugin, "sleep=2.5")
-    assert failed == {SLOW: ["time_ratio"], "tiny|clean|dcs|tweak": ["time_ratio"]}
+    assert failed == {SLOW: ["time_ratio"], "tiny|clean|dcs|tweak": ["time_ratio"],
+                      "adapter tweak (2 runs)": ["adapter_time"]}
     row = next(line for line in r.stdout.splitlines() if "time_ratio" in line)
     assert "x3" in row                                  # the tolerance is printed
 
@@ -379,10 +434,10 @@ def test_missing_and_new_runs(baseline):
     text = CONFIG.replace('adapters = ["numpy", "tweak"]', 'adapters = ["numpy"]')
     text = text.replace('name = "l2"', 'name = "l2"\n[[methods]]\nname = "cauchy"')
     r = rbench_check("--config", config(d, text=text), "--baseline", b)
-    assert r.exit_code == check.EXIT_REGRESSION, r.output
+    assert r.exit_code == check.EXIT_CHANGED, r.output
     lines = r.stdout.splitlines()
-    assert sum("not run" in line and "regression" in line for line in lines) == 2
-    assert sum("new run" in line and "note" in line for line in lines) == 2
+    assert sum("not run" in line and "missing" in line for line in lines) == 2
+    assert sum("not in the baseline" in line and "new" in line for line in lines) == 2
 
 
 def test_update_rewrites_and_prints_the_diff(baseline, tmp_path):

@@ -209,7 +209,7 @@ def test_cli_dry_run_then_run(tmp_path):
     assert r.exit_code == 1 and "--jobs must be >= 1" in r.output
     r = CliRunner().invoke(main, ["sweep", path, "--store", db, "--threads", "0"])
     assert r.exit_code == 1 and "--threads must be >= 1" in r.output
-    # --threads sets each run's BLAS / OpenMP limit (default: cores // jobs)
+    # --threads sets each run's BLAS / OpenMP limit (default 1)
     r = CliRunner().invoke(main, ["sweep", path, "--store", db, "--rerun", "all", "--jobs",
                                   "2", "--threads", "1"])
     assert r.exit_code == 0, r.output

@@ -377,11 +377,12 @@ def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = 
               progress: Callable[[Summary, str], None] | None = None,
               threads: int | None = None) -> Summary:
     """Run every spec of ``sweep`` not yet in ``store`` (module doc).  ``threads``: BLAS /
-    OpenMP threads per local run (default: the machine's cores // ``jobs``)."""
+    OpenMP threads per local run (default 1, whatever ``jobs``: a run's numbers and times
+    then do not depend on how many run beside it; recorded as ``extra.blas_threads``)."""
     if rerun not in (None, "failed", "all"):
         raise ValueError(f"rerun must be None, 'failed' or 'all', got {rerun!r}")
     jobs = 1 if timing else max(1, int(jobs))
-    threads = max(1, (os.cpu_count() or 1) // jobs) if threads is None else int(threads)
+    threads = 1 if threads is None else int(threads)
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
     summary = Summary(total=len(sweep.runs) + len(sweep.unsupported))
