@@ -754,9 +754,10 @@ def _store_option(f):
 
 
 def _open_store(store_path):
+    """The store a reading command reads, opened read-only: never created or changed."""
     from .store import DEFAULT_PATH, Store
 
-    return Store(store_path or DEFAULT_PATH, create=False)
+    return Store(store_path or DEFAULT_PATH, readonly=True)
 
 
 def _filters(sweep, dataset, method, adapter, status) -> dict:

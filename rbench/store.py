@@ -4,13 +4,30 @@
   one column per :class:`~rbench.record.RunRecord` field (built from
   ``dataclasses.fields``: ints and bools INTEGER, floats REAL, strings TEXT, dicts and
   tuples canonical JSON TEXT), ``record_json`` (the full record, what is read back),
-  ``artifact_names`` (JSON list of the run's files) and ``stored_at_utc``.  ``sweep_runs``
-  (sweep, key) holds sweep membership: one run can belong to several sweeps.
+  ``artifact_names`` (JSON list of the run's files), ``stored_at_utc`` and
+  ``artifact_folder``.  ``sweep_runs`` (sweep, key) holds sweep membership: one run can
+  belong to several sweeps.
 * WAL journal, a busy timeout and ``BEGIN IMMEDIATE`` per write: many processes can write
-  at once without "database is locked"; each :meth:`Store.put` is one transaction, so a
-  killed sweep leaves only whole rows and resumes by skipping :meth:`Store.has` keys.
-* Artifacts (trajectory, weights, iteration log) go to ``<store dir>/artifacts/<key>/``,
-  written into a temporary folder and renamed into place before the row is committed.
+  at once without "database is locked"; each :meth:`Store.put` commits its row in one
+  transaction, so a killed sweep leaves only whole rows and resumes by skipping
+  :meth:`Store.has` keys.
+* **Record and files are one unit.**  Artifacts (trajectory, weights, iteration log) go to
+  a fresh folder per put, ``<store dir>/artifacts/<key>.<id>/`` (runs stored before schema
+  4 keep ``artifacts/<key>/``), registered in ``loose_folders`` with its writer before
+  anything is written; the row names its folder, so the row's commit switches record and
+  files at once.  Killed at any step, a put leaves the old row with its old files or the
+  new row with its new files; the folder no row names is in ``loose_folders`` (its writer
+  dead, or replaced) and :meth:`Store.collect_garbage` (run by every writable open)
+  deletes it.  Only folders listed there are ever deleted.
+* **Read-only opens** (``readonly=True``: ``rbench results``, ``rbench report``) use
+  SQLite's ``mode=ro``: they never create, migrate or write the file (SQLite may add its
+  ``-wal``/``-shm`` files next to a WAL store), read stores of older schema versions as
+  they are, and refuse a file that is not a result store (:class:`StoreError`).
+* **Claims.**  A sweep claims a run (:meth:`Store.claim`, table ``claims``) before it
+  starts it; another sweep skips a run claimed by a live process and takes over the
+  claims of dead ones (a process on this host that is gone: pid and start time; one on
+  another host after :data:`FOREIGN_TTL_S`).  :meth:`Store.put` releases the putter's
+  claim on the key in the row's transaction.
 * The schema is versioned by ``PRAGMA user_version``; :data:`MIGRATIONS` lists
   ``migrate_to_N`` in order.  A new record field needs only a new step
   (``_add_record_columns``), not a second column list.
@@ -23,6 +40,7 @@ import datetime
 import json
 import os
 import shutil
+import socket
 import sqlite3
 import types
 import typing
@@ -38,6 +56,9 @@ TIMEOUT_S = 30.0
 """How long a writer waits for another's transaction before giving up (busy timeout)."""
 FILTERS = ("sweep", "dataset", "method", "adapter", "status")
 EXTRA_COLUMNS = ("key", "record_json", "artifact_names", "stored_at_utc")
+FOREIGN_TTL_S = 24 * 3600.0
+"""How long a claim or a loose folder of a process on another host counts as live (its
+liveness cannot be checked from here; a store lives on one host, SQLite's WAL needs it)."""
 
 
 class StoreError(RbenchError):
@@ -83,7 +104,8 @@ def _python_value(kind: str, value):
 
 
 # ------------------------------------------------------------------------------ migrations
-def _now() -> str:
+def utc_now() -> str:
+    """Now in UTC, ISO 8601 to the microsecond: the store's timestamps."""
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="microseconds")
 
 
@@ -106,6 +128,12 @@ def migrate_to_1(conn: sqlite3.Connection) -> None:
         conn.execute(f"CREATE INDEX runs_{c} ON runs ({c})")
 
 
+def _extract(name: str, kind: str) -> str:
+    """SQL for a record field's column value taken from ``record_json``."""
+    extract = f"json_extract(record_json, '$.{name}')"
+    return f"json({extract})" if kind == "json" else extract  # keep JSON text as text
+
+
 def _add_record_columns(conn: sqlite3.Connection) -> None:
     """Add a column for every RunRecord field the table lacks, filled from
     ``record_json`` (the step a new record field needs: append it to MIGRATIONS)."""
@@ -114,10 +142,7 @@ def _add_record_columns(conn: sqlite3.Connection) -> None:
         if name in have:
             continue
         conn.execute(f'ALTER TABLE runs ADD COLUMN "{name}" {_sql_type(kind)}')
-        extract = f"json_extract(record_json, '$.{name}')"
-        if kind == "json":     # json_extract gives SQL values; keep JSON text
-            extract = f"json(json_extract(record_json, '$.{name}'))"
-        conn.execute(f'UPDATE runs SET "{name}" = {extract}')
+        conn.execute(f'UPDATE runs SET "{name}" = {_extract(name, kind)}')
 
 
 def migrate_to_2(conn: sqlite3.Connection) -> None:
@@ -130,13 +155,127 @@ def migrate_to_3(conn: sqlite3.Connection) -> None:
     _add_record_columns(conn)
 
 
+OWNER_COLUMNS = "host TEXT, pid INTEGER, start TEXT, since_utc TEXT NOT NULL"
+"""A writer's identity (:func:`_me`; all null: no owner) and when it took the row."""
+
+
+def migrate_to_4(conn: sqlite3.Connection) -> None:
+    """A fresh artifact folder per put, named by ``runs.artifact_folder`` (existing runs
+    keep ``<key>``), ``loose_folders`` (folders no row names) and ``claims`` (runs a sweep
+    is doing); what an older rbench killed mid-put left in ``.old-*``/``.tmp-*`` folders
+    is put back or removed (:func:`_repair_v3_leftovers`).  Stop older rbench processes
+    writing the store first: they cannot open it after this step."""
+    if "artifact_folder" not in _table_columns(conn, "runs"):
+        conn.execute("ALTER TABLE runs ADD COLUMN artifact_folder TEXT")
+    conn.execute("UPDATE runs SET artifact_folder = key "
+                 "WHERE artifact_folder IS NULL AND artifact_names != '[]'")
+    conn.execute(f"CREATE TABLE IF NOT EXISTS loose_folders (folder TEXT PRIMARY KEY NOT NULL, "
+                 f"{OWNER_COLUMNS}) STRICT")
+    conn.execute(f"CREATE TABLE IF NOT EXISTS claims (key TEXT PRIMARY KEY NOT NULL, "
+                 f"sweep TEXT NOT NULL, {OWNER_COLUMNS}) STRICT")
+    _repair_v3_leftovers(conn)
+
+
+def _repair_v3_leftovers(conn: sqlite3.Connection) -> None:
+    """Schema 3 re-put ``artifacts/<key>`` by renaming it to ``.old-<key>-<hex>``, the new
+    files into place, then committing: killed in between, the row's files sit in the
+    ``.old`` folder.  Put them back where that is certain (the row's folder is missing, or
+    only the ``.old`` folder's ``record.json`` is the row's); delete ``.old`` folders that
+    are not the row's and ``.tmp-*`` staging folders; leave the rest to
+    :meth:`Store.verify`."""
+    root = Path(conn.execute("PRAGMA database_list").fetchone()[2]).parent / "artifacts"
+    for old in sorted(root.glob(".old-*")) + sorted(root.glob(".tmp-*")):
+        key = old.name[5:].rpartition("-")[0]
+        row = conn.execute("SELECT record_json, artifact_names FROM runs WHERE key = ?",
+                           (key,)).fetchone()
+        if old.name.startswith(".tmp-") or row is None or row[1] == "[]":
+            shutil.rmtree(old, ignore_errors=True)
+            continue
+        final = root / key
+        mine = {d: _record_file(d) == json.loads(row[0]) for d in (final, old)}
+        if not final.exists() or (mine[old] and not mine[final]):
+            shutil.rmtree(final, ignore_errors=True)
+            old.rename(final)
+        elif mine[final]:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def _record_file(folder: Path):
+    """The record a folder's ``record.json`` holds (None without one)."""
+    try:
+        return json.loads((folder / "record.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
 MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1, migrate_to_2,
-                                                          migrate_to_3]
+                                                          migrate_to_3, migrate_to_4]
 """``MIGRATIONS[i]`` takes a database from ``user_version`` i to i+1."""
 
 
 def schema_version() -> int:
     return len(MIGRATIONS)
+
+
+# ------------------------------------------------------------------------------ owners
+_PROC = Path("/proc")
+
+
+def _process_start(pid: int) -> str | None:
+    """When process ``pid`` started, as ``<boot id>:<start time in clock ticks>`` (Linux
+    ``/proc``; ``""`` without ``/proc``, where only the pid's existence is known); None
+    when there is no such process (or only its zombie)."""
+    if not (_PROC / "self" / "stat").is_file():
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None
+        except PermissionError:
+            pass
+        return ""
+    try:
+        fields = (_PROC / str(pid) / "stat").read_text().rpartition(")")[2].split()
+        boot = (_PROC / "sys/kernel/random/boot_id").read_text().strip()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return None if fields[0] == "Z" else f"{boot}:{fields[19]}"
+
+
+def _host() -> str:
+    """This host, with its pid namespace (a container's pids are not the host's)."""
+    try:
+        return f"{socket.gethostname()}/{os.readlink('/proc/self/ns/pid')}"
+    except OSError:
+        return socket.gethostname()
+
+
+_ME: dict[int, tuple] = {}
+
+
+def _me() -> tuple[str, int, str]:
+    """This process as an owner of claims and loose folders: ``(host, pid, start)``."""
+    pid = os.getpid()
+    if pid not in _ME:
+        _ME[pid] = (_host(), pid, _process_start(pid))
+    return _ME[pid]
+
+
+def _alive(host: str | None, pid: int | None, start: str | None, since_utc: str) -> bool:
+    """Whether an owner may still be working: same process (pid and start) on this host;
+    on another host, for :data:`FOREIGN_TTL_S` after ``since_utc``; never without one."""
+    if pid is None:
+        return False
+    if host != _host():
+        age = datetime.datetime.now(datetime.timezone.utc) - \
+            datetime.datetime.fromisoformat(since_utc)
+        return age.total_seconds() < FOREIGN_TTL_S
+    return _process_start(pid) == start
+
+
+def _step(name: str) -> None:
+    """A named point of :meth:`Store.put` ("reserved", "writing", "written", "inserted",
+    "committed", "discarded"): does nothing.  The test seam of the kill tests, which
+    replace it with one that SIGKILLs the process at one of them."""
 
 
 # ------------------------------------------------------------------------------ store
@@ -153,22 +292,40 @@ def check_key(key: str) -> str:
     return key
 
 
+def _check_names(artifacts: dict) -> None:
+    """Artifact names must be plain, visible file names."""
+    for name in artifacts:
+        if not name or name.startswith(".") or os.sep in name or "/" in name:
+            raise StoreError(f"invalid artifact name {name!r}")
+
+
 class Store:
     """A result store at ``path`` (see the module doc).  ``create=False``: a missing file
-    is a :class:`StoreError` ("no result store at PATH").  One Store per process or
-    thread; a Store carried into a forked child reopens its connection there."""
+    is a :class:`StoreError` ("no result store at PATH").  ``readonly=True``: opened with
+    SQLite's ``mode=ro`` (implies ``create=False``): nothing is created, migrated or
+    written, and a file that is not a result store is a :class:`StoreError` naming it.
+    One Store per process or thread; a Store carried into a forked child reopens its
+    connection there."""
 
-    def __init__(self, path=DEFAULT_PATH, create: bool = True, timeout_s: float = TIMEOUT_S):
+    def __init__(self, path=DEFAULT_PATH, create: bool = True, timeout_s: float = TIMEOUT_S,
+                 readonly: bool = False):
         self.path = Path(path)
         self.timeout_s = timeout_s
+        self.readonly = readonly
         if not self.path.is_file():
-            if not create:
+            if not create or readonly:
                 raise StoreError(f"no result store at {self.path}")
             self.path.parent.mkdir(parents=True, exist_ok=True)
         self._conn_obj: sqlite3.Connection | None = None
         self._pid = -1
         try:
-            self._migrate()
+            if readonly:
+                self._check_readable()
+            else:
+                self._migrate()
+            self._columns = set(_table_columns(self._conn, "runs"))
+            if not readonly:
+                self.collect_garbage()
         except sqlite3.DatabaseError as exc:
             self.close()
             raise StoreError(f"{self.path}: not a result store ({exc})") from exc
@@ -182,13 +339,22 @@ class Store:
         if self._conn_obj is None or self._pid != os.getpid():
             if self._conn_obj is not None:    # forked: the parent's, never used nor closed
                 _INHERITED.append(self._conn_obj)
+            self._conn_obj, self._pid = self._connect(), os.getpid()
+        return self._conn_obj
+
+    def _connect(self) -> sqlite3.Connection:
+        if self.readonly:
+            conn = sqlite3.connect(self.path.absolute().as_uri() + "?mode=ro", uri=True,
+                                   timeout=self.timeout_s, isolation_level=None)
+            conn.execute("PRAGMA query_only = 1")
+        else:
             conn = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
-            conn.execute(f"PRAGMA busy_timeout = {int(self.timeout_s * 1000)}")
+        conn.execute(f"PRAGMA busy_timeout = {int(self.timeout_s * 1000)}")
+        if not self.readonly:
             if conn.execute("PRAGMA journal_mode = WAL").fetchone()[0].lower() != "wal":
                 raise StoreError(f"{self.path}: cannot switch to WAL mode")
             conn.execute("PRAGMA synchronous = NORMAL")
-            self._conn_obj, self._pid = conn, os.getpid()
-        return self._conn_obj
+        return conn
 
     def close(self) -> None:
         if self._conn_obj is not None:
@@ -207,14 +373,14 @@ class Store:
     def _write(self):
         """A write transaction (BEGIN IMMEDIATE: takes the write lock up front, so two
         writers never deadlock upgrading a read lock)."""
+        if self.readonly:
+            raise StoreError(f"{self.path}: opened read-only")
         return _Transaction(self._conn)
 
     def _migrate(self) -> None:
         conn = self._conn
         version = conn.execute("PRAGMA user_version").fetchone()[0]
-        if version > schema_version():
-            raise StoreError(f"{self.path}: schema version {version} is newer than this "
-                             f"rbench knows ({schema_version()}); upgrade rbench")
+        self._check_version(version)
         while version < schema_version():
             with self._write():     # one step, its user_version bump, atomically
                 version = conn.execute("PRAGMA user_version").fetchone()[0]
@@ -231,83 +397,162 @@ class Store:
             raise StoreError(f"{self.path}: RunRecord fields {', '.join(missing)} have no "
                              f"column at schema version {version}: add a migration step")
 
+    def _check_version(self, version: int) -> None:
+        if version > schema_version():
+            raise StoreError(f"{self.path}: schema version {version} is newer than this "
+                             f"rbench knows ({schema_version()}); upgrade rbench")
+
+    def _check_readable(self) -> None:
+        """What a read-only open checks instead of migrating: a result store of this or
+        an older schema version (read as it is: :meth:`_column`)."""
+        if self.path.stat().st_size == 0:
+            raise StoreError(f"{self.path}: not a result store (empty file)")
+        version = self.user_version
+        self._check_version(version)
+        if version == 0 or "key" not in _table_columns(self._conn, "runs"):
+            raise StoreError(f"{self.path}: not a result store (no rbench schema)")
+
     @property
     def user_version(self) -> int:
         return self._conn.execute("PRAGMA user_version").fetchone()[0]
 
+    def _column(self, name: str) -> str:
+        """SQL for a ``runs`` column, computed where a read-only store of an older
+        schema lacks it (record fields from ``record_json``; ``artifact_folder``: the key,
+        the folder before schema 4)."""
+        if name in self._columns:
+            return f'"{name}"'
+        if name == "artifact_folder":
+            return "CASE artifact_names WHEN '[]' THEN NULL ELSE key END"
+        return f'{_extract(name, record_columns()[name])} AS "{name}"'
+
     # writing ---------------------------------------------------------------------
+    @property
+    def _root(self) -> Path:
+        return self.path.parent / "artifacts"
+
     def artifact_dir(self, key: str) -> Path:
-        """``<store dir>/artifacts/<key>`` (whether or not it exists)."""
-        return self.path.parent / "artifacts" / check_key(key)
+        """The folder of the stored run ``key``'s files (``artifacts/<key>.<id>``;
+        ``artifacts/<key>``, which does not exist, for a run stored without files or not
+        stored)."""
+        row = self._conn.execute(f"SELECT {self._column('artifact_folder')} FROM runs "
+                                 "WHERE key = ?", (check_key(key),)).fetchone()
+        return self._root / (row[0] if row and row[0] else key)
 
     def put(self, record: RunRecord, key: str | None = None, sweep: str | None = None,
             artifacts: dict[str, str | bytes] | None = None) -> str:
-        """Store ``record`` under ``key`` (default :func:`record_key`) in one transaction,
-        replacing a row with the same key (its sweep memberships stay); add it to
-        ``sweep``.  ``artifacts`` (``{file name: text or bytes}``) replace the run's
-        folder, renamed into place before the row commits; a re-put without artifacts
-        removes the old folder.  Returns the key."""
+        """Store ``record`` under ``key`` (default :func:`record_key`), replacing a row with
+        the same key (its sweep memberships stay); add it to ``sweep``; release this
+        process's claim on the key.  ``artifacts`` (``{file name: text or bytes}``) go to
+        a fresh folder the row names; the replaced row's folder is deleted after the
+        commit.  Record and files change together whenever the process dies (module
+        doc).  Returns the key."""
         key = check_key(key or record_key(record))
+        _check_names(artifacts or {})
         d = record.to_dict()
-        cols = record_columns()
-        names = sorted(artifacts or {})
-        row = {"key": key, **{n: _column_value(k, d[n]) for n, k in cols.items()}}
-        row.update(record_json=canonical_json(d),
-                   artifact_names=json.dumps(names), stored_at_utc=_now())
-        staged = self._stage(key, artifacts) if artifacts else None
-        final, old, moved = self.artifact_dir(key), None, False
+        row = {"key": key, **{n: _column_value(k, d[n]) for n, k in record_columns().items()},
+               "record_json": canonical_json(d), "artifact_names": json.dumps(sorted(
+                   artifacts or {})), "stored_at_utc": utc_now(), "artifact_folder": None}
+        if artifacts:
+            row["artifact_folder"] = self._reserve(key)
         try:
-            with self._write() as conn:
-                if final.exists():
-                    old = final.with_name(f".old-{key}-{uuid.uuid4().hex}")
-                    final.rename(old)
-                if staged is not None:
-                    staged.rename(final)
-                    moved = True
-                    _fsync_dir(final.parent)
-                quoted = [f'"{c}"' for c in row]
-                conn.execute(
-                    f"INSERT INTO runs ({', '.join(quoted)}) VALUES ({', '.join('?' * len(row))}) "
-                    "ON CONFLICT (key) DO UPDATE SET "
-                    + ", ".join(f"{c} = excluded.{c}" for c in quoted[1:]),
-                    list(row.values()))
-                if sweep is not None:
-                    self._add_sweep(key, sweep)
+            if artifacts:
+                self._write_files(self._root / row["artifact_folder"], artifacts)
+            old = self._switch(row, sweep)
         except BaseException:
-            if moved:                      # the row did not commit: put the old files back
-                final.rename(staged)
-            if old is not None:
-                old.rename(final)
-                old = None
+            if artifacts:
+                self._discard(row["artifact_folder"])
             raise
-        finally:
-            for leftover in (staged, old):
-                if leftover is not None and leftover.exists():
-                    shutil.rmtree(leftover, ignore_errors=True)
+        if old is not None:
+            self._discard(old)
         return key
 
-    def _stage(self, key: str, artifacts: dict[str, str | bytes]) -> Path:
-        """Write the files into a fresh hidden folder next to their final place."""
-        tmp = self.path.parent / "artifacts" / f".tmp-{key}-{uuid.uuid4().hex}"
-        tmp.mkdir(parents=True)
+    def _reserve(self, key: str) -> str:
+        """A new folder name for ``key``'s files, registered as this process's loose
+        folder (committed before the folder exists: a kill leaves it listed)."""
+        folder = f"{key}.{uuid.uuid4().hex[:16]}"
+        with self._write() as conn:
+            conn.execute("INSERT INTO loose_folders (folder, host, pid, start, since_utc) "
+                         "VALUES (?, ?, ?, ?, ?)", (folder, *_me(), utc_now()))
+        _step("reserved")
+        return folder
+
+    def _write_files(self, folder: Path, artifacts: dict[str, str | bytes]) -> None:
+        """Write and fsync the files, the folder and its entry in ``artifacts/``."""
+        folder.mkdir(parents=True)
+        for name, content in artifacts.items():
+            data = content.encode() if isinstance(content, str) else bytes(content)
+            with open(folder / name, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            _step("writing")
+        _fsync_dir(folder)
+        _fsync_dir(folder.parent)
+        _step("written")
+
+    def _switch(self, row: dict, sweep: str | None) -> str | None:
+        """Write the row in one transaction: its folder leaves ``loose_folders``, the
+        replaced row's folder (returned) joins it without an owner, this process's claim
+        on the key goes."""
+        key, folder = row["key"], row["artifact_folder"]
+        with self._write() as conn:
+            old = conn.execute("SELECT artifact_folder FROM runs WHERE key = ?",
+                               (key,)).fetchone()
+            old = old[0] if old and old[0] != folder else None
+            quoted = [f'"{c}"' for c in row]
+            conn.execute(
+                f"INSERT INTO runs ({', '.join(quoted)}) VALUES ({', '.join('?' * len(row))}) "
+                "ON CONFLICT (key) DO UPDATE SET "
+                + ", ".join(f"{c} = excluded.{c}" for c in quoted[1:]),
+                list(row.values()))
+            conn.execute("DELETE FROM loose_folders WHERE folder = ?", (folder,))
+            if old is not None:
+                conn.execute("INSERT OR IGNORE INTO loose_folders (folder, since_utc) "
+                             "VALUES (?, ?)", (old, utc_now()))
+            if sweep is not None:
+                self._add_sweep(key, sweep)
+            conn.execute("DELETE FROM claims WHERE key = ? AND host = ? AND pid = ? AND "
+                         "start IS ?", (key, *_me()))
+            _step("inserted")
+        _step("committed")
+        return old
+
+    def _discard(self, folder: str) -> None:
+        """Delete a loose folder (its row last: killed midway, it stays listed); not one
+        a row names.  Database errors are left to the next :meth:`collect_garbage`."""
         try:
-            for name, content in artifacts.items():
-                if not name or name.startswith(".") or os.sep in name or "/" in name:
-                    raise StoreError(f"invalid artifact name {name!r}")
-                data = content.encode() if isinstance(content, str) else bytes(content)
-                with open(tmp / name, "wb") as fh:
-                    fh.write(data)
-                    fh.flush()
-                    os.fsync(fh.fileno())
-            _fsync_dir(tmp)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        return tmp
+            if self._conn.execute("SELECT 1 FROM loose_folders WHERE folder = ?",
+                                  (folder,)).fetchone():
+                shutil.rmtree(self._root / folder, ignore_errors=True)
+                _step("discarded")
+                with self._write() as conn:
+                    conn.execute("DELETE FROM loose_folders WHERE folder = ?", (folder,))
+        except sqlite3.Error:
+            pass
+
+    def collect_garbage(self) -> int:
+        """Delete the loose folders whose writer is dead or that a re-put replaced, and
+        the claims of dead owners; returns the number of folders deleted (none before
+        schema 4, whose step makes the tables)."""
+        if not _table_columns(self._conn, "claims"):
+            return 0
+        rows = self._conn.execute("SELECT folder, host, pid, start, since_utc "
+                                  "FROM loose_folders").fetchall()
+        dead = [r[0] for r in rows if not _alive(*r[1:])]
+        for folder in dead:
+            self._discard(folder)
+        claims = self._conn.execute("SELECT key, host, pid, start, since_utc FROM claims")
+        gone = [c for c in claims.fetchall() if not _alive(*c[1:])]
+        if gone:                 # the owner too: a claim taken over meanwhile stays
+            with self._write() as conn:
+                conn.executemany("DELETE FROM claims WHERE key = ? AND host IS ? AND pid IS ? "
+                                 "AND start IS ? AND since_utc = ?", gone)
+        return len(dead)
 
     def _add_sweep(self, key: str, sweep: str) -> None:
         self._conn.execute("INSERT OR IGNORE INTO sweep_runs (sweep, key, added_at_utc) "
-                           "VALUES (?, ?, ?)", (sweep, key, _now()))
+                           "VALUES (?, ?, ?)", (sweep, key, utc_now()))
 
     def add_to_sweep(self, key: str, sweep: str) -> None:
         """Record that the stored run ``key`` belongs to ``sweep`` too (a sweep that skips
@@ -316,6 +561,32 @@ class Store:
             if not self.has(key):
                 raise StoreError(f"no run {key} in {self.path}")
             self._add_sweep(key, sweep)
+
+    # claims ----------------------------------------------------------------------
+    def claim(self, key: str, sweep: str, redo_before: str | None = None) -> str:
+        """Claim the run ``key`` for this process (one transaction).  ``"stored"``: it is
+        stored (with ``redo_before``, a :func:`utc_now` time: stored since then), so there
+        is nothing to do; ``"held"``: a live other process claimed it; ``"claimed"``: it is
+        this process's, taken over from a dead owner if need be, until :meth:`put` of the
+        key or :meth:`release_claims`."""
+        with self._write() as conn:
+            row = conn.execute("SELECT stored_at_utc FROM runs WHERE key = ?",
+                               (key,)).fetchone()
+            if row is not None and (redo_before is None or row[0] >= redo_before):
+                return "stored"
+            held = conn.execute("SELECT host, pid, start, since_utc FROM claims WHERE "
+                                "key = ?", (key,)).fetchone()
+            if held is not None and tuple(held[:3]) != _me() and _alive(*held):
+                return "held"
+            conn.execute("INSERT OR REPLACE INTO claims (key, sweep, host, pid, start, "
+                         "since_utc) VALUES (?, ?, ?, ?, ?, ?)", (key, sweep, *_me(), utc_now()))
+            return "claimed"
+
+    def release_claims(self) -> None:
+        """Release every claim this process holds (a sweep's end, stopped or not)."""
+        with self._write() as conn:
+            conn.execute("DELETE FROM claims WHERE host = ? AND pid = ? AND start IS ?",
+                         _me())
 
     # reading ---------------------------------------------------------------------
     def has(self, key: str) -> bool:
@@ -401,7 +672,7 @@ class Store:
 
         cols = record_columns()
         names = ["key", *cols, "artifact_names", "stored_at_utc"]
-        rows = self._select(", ".join(f'"{n}"' for n in names),
+        rows = self._select(", ".join(self._column(n) for n in names),
                             dict(sweep=sweep, dataset=dataset, method=method,
                                  adapter=adapter, status=status))
         data = {}
@@ -422,15 +693,27 @@ class Store:
         return self._conn.execute("SELECT count(*) FROM runs").fetchone()[0]
 
     def verify(self) -> list[str]:
-        """Problems found: SQLite's integrity check, rows whose artifact files are
-        missing.  Empty when the store is consistent."""
+        """Problems found: SQLite's integrity check, rows whose folder lacks one of their
+        files or holds others, ``.old-*`` folders an older rbench left that could not be
+        resolved (:func:`_repair_v3_leftovers`).  Empty when the store is consistent;
+        loose folders are garbage, not problems."""
         problems = [r[0] for r in self._conn.execute("PRAGMA integrity_check")
                     if r[0] != "ok"]
-        for key, names in self._conn.execute("SELECT key, artifact_names FROM runs"):
-            missing = [n for n in json.loads(names)
-                       if not (self.artifact_dir(key) / n).is_file()]
-            if missing:
-                problems.append(f"run {key}: missing artifacts {', '.join(missing)}")
+        for key, names, folder in self._conn.execute(
+                f"SELECT key, artifact_names, {self._column('artifact_folder')} FROM runs"):
+            names = set(json.loads(names))
+            path = self._root / (folder or key)
+            have = {p.name for p in path.iterdir()} if names and path.is_dir() else set()
+            if names - have:
+                problems.append(f"run {key}: missing artifacts "
+                                f"{', '.join(sorted(names - have))}")
+            if have - names:
+                problems.append(f"run {key}: {path} holds files not in its row: "
+                                f"{', '.join(sorted(have - names))}")
+        problems += [f"{old}: an older rbench was killed re-putting run "
+                     f"{old.name[5:].rpartition('-')[0]}: which of this folder and its "
+                     "artifacts folder holds the row's files is unknown"
+                     for old in sorted(self._root.glob(".old-*"))]
         return problems
 
 
@@ -460,10 +743,12 @@ class _Transaction:
         return self.conn
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.conn.execute("COMMIT")
-        elif self.conn.in_transaction:
-            self.conn.execute("ROLLBACK")
+        try:
+            if exc_type is None:
+                self.conn.execute("COMMIT")
+        finally:                        # an exception, or a COMMIT that failed
+            if self.conn.in_transaction:
+                self.conn.execute("ROLLBACK")
 
 
 def _fsync_dir(path: Path) -> None:

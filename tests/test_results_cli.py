@@ -123,3 +123,41 @@ def test_export_format_must_be_known(filled, tmp_path):
     path, _, _ = filled
     r = run("results", "export", "--store", path, "-o", tmp_path / "runs.xlsx", ok=False)
     assert r.exit_code == 1 and "give --format csv or --format parquet" in r.output
+
+
+
+def readers(key, out):
+    """Every command that reads a store, with its arguments."""
+    return (["results", "list"], ["results", "list", "--json"], ["results", "show", key],
+            ["results", "export", "-o", out / "x.csv"], ["report", "--no-plots", "-o",
+                                                         out / "report"])
+
+
+def _not_stores(folder):
+    """A zero-byte file, a text file and another program's SQLite database."""
+    import sqlite3
+
+    (folder / "empty.sqlite").write_bytes(b"")
+    (folder / "text.sqlite").write_text("not a database\n" * 100)
+    with sqlite3.connect(folder / "other.sqlite") as c:
+        c.execute("CREATE TABLE t (x)")
+    return {p: p.read_bytes() for p in folder.iterdir()}
+
+
+def test_reading_commands_never_change_a_file_that_is_not_a_store(tmp_path):
+    before = _not_stores(tmp_path)
+    for path in before:
+        for cmd in readers("abc", tmp_path):
+            r = run(*cmd, "--store", path, ok=False)
+            assert r.exit_code == 1
+            assert r.output.count("\n") == 1 and r.output.startswith(
+                f"rbench: error: {path}: not a result store ("), (cmd, r.output)
+    assert {p: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_reading_commands_leave_the_store_file_as_it_was(filled, tmp_path):
+    path, _, keys = filled
+    before = path.read_bytes()
+    for cmd in readers(keys[0][:8], tmp_path):
+        run(*cmd, "--store", path)
+    assert path.read_bytes() == before

@@ -3,6 +3,7 @@ and writers killed mid-write."""
 import json
 import multiprocessing
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -64,12 +65,12 @@ def st(tmp_path):
 def test_open_creates_wal_database_at_the_current_version(tmp_path):
     path = tmp_path / "a" / "b" / "rbench.sqlite"
     with Store(path) as s:
-        assert path.is_file() and s.user_version == store.schema_version() == 3
+        assert path.is_file() and s.user_version == store.schema_version() == 4
         assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert s._conn.execute("PRAGMA busy_timeout").fetchone()[0] >= 5000
         cols = store._table_columns(s._conn, "runs")
     assert cols == ["key", *record.field_names(), "record_json", "artifact_names",
-                    "stored_at_utc"]
+                    "stored_at_utc", "artifact_folder"]
     assert store.DEFAULT_PATH == Path("results/rbench.sqlite")
     with pytest.raises(StoreError, match=f"no result store at {tmp_path / 'nope.sqlite'}"):
         Store(tmp_path / "nope.sqlite", create=False)
@@ -176,17 +177,20 @@ def test_artifacts_written_atomically_and_replaced(st, outcome):
     assert log[0].startswith("iteration,cost,") and len(log) == len(outcome.result.log) + 1
     k = st.put(outcome.record, artifacts=files)
     d = st.artifact_dir(k)
-    assert d == st.path.parent / "artifacts" / k
+    assert d.parent == st.path.parent / "artifacts" and d.name.startswith(f"{k}.")
     assert {p.name: p.read_bytes() for p in d.iterdir()} == files
     assert st.entry(k).artifact_names == tuple(sorted(files))
-    # a re-put replaces the folder, text artifacts are UTF-8
+    # a re-put replaces the folder (a new one), text artifacts are UTF-8
     st.put(outcome.record, artifacts={"note.txt": "ré-run\n", "raw.bin": b"\0\1"})
-    assert sorted(p.name for p in d.iterdir()) == ["note.txt", "raw.bin"]
-    assert (d / "note.txt").read_text(encoding="utf-8") == "ré-run\n"
+    d2 = st.artifact_dir(k)
+    assert not d.exists() and sorted(p.name for p in d2.iterdir()) == ["note.txt", "raw.bin"]
+    assert (d2 / "note.txt").read_text(encoding="utf-8") == "ré-run\n"
     # a re-put without artifacts removes them; nothing temporary is left behind
     st.put(outcome.record)
-    assert not d.exists() and st.entry(k).artifact_names == ()
+    assert not d2.exists() and st.entry(k).artifact_names == ()
+    assert not st.artifact_dir(k).exists()
     assert list((st.path.parent / "artifacts").iterdir()) == []
+    assert st._conn.execute("SELECT count(*) FROM loose_folders").fetchone()[0] == 0
     assert st.verify() == []
 
 
@@ -196,7 +200,8 @@ def test_failed_put_keeps_old_row_and_files(st, rec):
     with pytest.raises(sqlite3.IntegrityError):
         st.put(bad, key=k, artifacts={"a.txt": "new"})
     assert st.get(k) == rec and (st.artifact_dir(k) / "a.txt").read_text() == "old"
-    assert sorted(p.name for p in (st.path.parent / "artifacts").iterdir()) == [k]
+    assert [p.name for p in (st.path.parent / "artifacts").iterdir()] == \
+        [st.artifact_dir(k).name]
     for name in ("../x", ".hidden", "a/b", ""):
         with pytest.raises(StoreError, match="invalid artifact name"):
             st.put(rec, artifacts={name: "x"})
@@ -271,7 +276,8 @@ def test_a_schema_2_store_gains_the_start_columns(tmp_path, rec):
     with sqlite3.connect(path) as c:
         c.execute("PRAGMA user_version = 2")
     with Store(path) as s:
-        assert s.user_version == 3 and set(cols) <= set(store._table_columns(s._conn, "runs"))
+        assert s.user_version == store.schema_version()
+        assert set(cols) <= set(store._table_columns(s._conn, "runs"))
         assert [s.get(k) for k in keys] == odd_records(rec)
         got = s._conn.execute(f"SELECT {', '.join(cols)} FROM runs WHERE key = ?",
                               (keys[0],)).fetchone()
@@ -413,3 +419,213 @@ def test_writer_killed_while_writing(tmp_path, rec):
                 ["trajectory.tum", "weights.csv"]
         s.put(rec)
         assert len(s) == n + 1
+
+
+# ------------------------------------------------------------------------------ killed puts
+_PUT_SCRIPT = """
+import json, os, signal, sys
+from rbench import record, store
+path, rec_json, step, action, files = sys.argv[1:6]
+rec = record.RunRecord.from_dict(json.load(open(rec_json)))
+
+def hook(name):                       # the test seam: SIGKILL (or pause) at one step
+    if name != step:
+        return
+    if action == "kill":
+        os.kill(os.getpid(), signal.SIGKILL)
+    print("paused", flush=True)
+    sys.stdin.readline()
+
+store._step = hook
+s = store.Store(path)
+s.put(rec.replace(message="new"), artifacts=json.loads(files) or None)
+print("done", flush=True)
+"""
+OLD_FILES = {"a.txt": "old", "only-old.txt": "o"}
+NEW_FILES = {"a.txt": "new", "b.txt": "n"}
+BEFORE_COMMIT = ("reserved", "writing", "written", "inserted")
+
+
+def _put_in_child(tmp_path, rec, step, action, files, **popen):
+    (tmp_path / "rec.json").write_text(json.dumps(rec.to_dict()))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get(
+        "PYTHONPATH", "")]))
+    return subprocess.Popen([sys.executable, "-c", _PUT_SCRIPT, str(tmp_path / "rbench.sqlite"),
+                             str(tmp_path / "rec.json"), step, action, json.dumps(files)],
+                            env=env, text=True, **popen)
+
+
+def _pair(s, key):
+    """``(message, {file: text})`` of the stored run: which put's record and files."""
+    e = s.entry(key)
+    d = s.artifact_dir(key)
+    files = {p.name: p.read_text() for p in d.iterdir()} if d.exists() else {}
+    return e.record.message, files
+
+
+@pytest.mark.parametrize("step,files", [(s, NEW_FILES) for s in (
+    *BEFORE_COMMIT, "committed", "discarded")] + [("inserted", {}), ("committed", {}),
+                                                    ("discarded", {})])
+def test_reput_killed_at_each_step_keeps_record_and_files_paired(tmp_path, rec, step, files):
+    """SIGKILL at every step of a re-put (``--rerun``): the reopened store holds the old
+    record with the old files (killed before the commit) or the new with the new (after),
+    never a mix, and nothing but the row's folder is left."""
+    path = tmp_path / "rbench.sqlite"
+    with Store(path) as s:
+        k = s.put(rec.replace(message="old"), artifacts=OLD_FILES)
+    proc = _put_in_child(tmp_path, rec, step, "kill", files)
+    assert proc.wait(timeout=120) == -signal.SIGKILL        # it reached the step
+    with Store(path) as s:
+        assert s.verify() == []
+        want = ("old", OLD_FILES) if step in BEFORE_COMMIT else ("new", files)
+        assert _pair(s, k) == want
+        left = sorted(p.name for p in (tmp_path / "artifacts").iterdir())
+        assert left == ([s.artifact_dir(k).name] if want[1] else [])
+        assert s._conn.execute("SELECT count(*) FROM loose_folders").fetchone()[0] == 0
+
+
+def test_first_put_killed_before_its_commit_leaves_nothing(tmp_path, rec):
+    Store(tmp_path / "rbench.sqlite").close()
+    proc = _put_in_child(tmp_path, rec, "inserted", "kill", NEW_FILES)
+    assert proc.wait(timeout=120) == -signal.SIGKILL
+    with Store(tmp_path / "rbench.sqlite") as s:
+        assert len(s) == 0 and s.verify() == []
+        assert list((tmp_path / "artifacts").iterdir()) == []
+
+
+def test_garbage_collection_spares_a_live_writers_folder(tmp_path, rec):
+    """Another process's open collects garbage while a put has written its files but not
+    committed: its folder stays, and the put then commits the new pair."""
+    path = tmp_path / "rbench.sqlite"
+    with Store(path) as s:
+        k = s.put(rec.replace(message="old"), artifacts=OLD_FILES)
+    proc = _put_in_child(tmp_path, rec, "written", "pause", NEW_FILES,
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    assert proc.stdout.readline() == "paused\n"
+    with Store(path) as s:                               # collects garbage: none yet
+        assert s.collect_garbage() == 0 and len(list((tmp_path / "artifacts").iterdir())) == 2
+        assert _pair(s, k) == ("old", OLD_FILES)
+        proc.stdin.write("\n")
+        proc.stdin.flush()
+        assert proc.stdout.readline() == "done\n" and proc.wait(timeout=60) == 0
+        assert _pair(s, k) == ("new", NEW_FILES) and s.verify() == []
+        assert len(list((tmp_path / "artifacts").iterdir())) == 1
+
+
+def _schema_3_store(path, rec, n):
+    """A store as schema 3 left it: runs with files in ``artifacts/<key>/`` (each with
+    its ``record.json``), no artifact_folder column, no loose_folders nor claims."""
+    recs = [variant(rec, i, message=f"run {i}") for i in range(n)]
+    with Store(path) as s:
+        keys = [s.put(r, artifacts={"record.json": json.dumps(r.to_dict()), "x.txt": str(i)})
+                for i, r in enumerate(recs)]
+        for k in keys:
+            s.artifact_dir(k).rename(path.parent / "artifacts" / k)
+    with sqlite3.connect(path) as c:
+        c.execute("ALTER TABLE runs DROP COLUMN artifact_folder")
+        c.execute("DROP TABLE loose_folders")
+        c.execute("DROP TABLE claims")
+        c.execute("PRAGMA user_version = 3")
+    return recs, keys
+
+
+def test_read_only_open_reads_a_schema_3_store_as_it_is(tmp_path, rec):
+    path = tmp_path / "rbench.sqlite"
+    recs, keys = _schema_3_store(path, rec, 2)
+    before = path.read_bytes()
+    with Store(path, readonly=True) as s:
+        assert s.user_version == 3 and s.records() == recs
+        assert s.artifact_dir(keys[0]) == tmp_path / "artifacts" / keys[0]
+        assert s.verify() == [] and len(s.dataframe()) == 2
+        with pytest.raises(StoreError, match="opened read-only"):
+            s.put(rec)
+    assert path.read_bytes() == before
+
+
+def test_a_schema_3_store_gains_per_put_folders_and_its_killed_reputs_are_repaired(
+        tmp_path, rec):
+    """Schema 3's re-put left, when killed, the row's files in ``.old-<key>-<hex>``: with
+    the row's folder missing (a), or beside the new files of a put that never committed
+    (b; told by ``record.json``); or an ``.old`` folder that is garbage (c); or one nobody
+    can tell (d: no record.json, reported by verify)."""
+    path = tmp_path / "rbench.sqlite"
+    recs, keys = _schema_3_store(path, rec, 5)
+    art = tmp_path / "artifacts"
+    hexname = "0" * 32
+    (art / keys[1]).rename(art / f".old-{keys[1]}-{hexname}")                         # a
+    (art / keys[2]).rename(art / f".old-{keys[2]}-{hexname}")                         # b
+    (art / keys[2]).mkdir()
+    (art / keys[2] / "record.json").write_text(json.dumps(rec.to_dict()))
+    (art / keys[2] / "x.txt").write_text("uncommitted")
+    shutil.copytree(art / keys[3], art / f".old-{keys[3]}-{hexname}")                 # c
+    (art / f".old-{keys[3]}-{hexname}" / "record.json").write_text("{}")
+    for d in (art / keys[4], art / f".old-{keys[4]}-{hexname}"):                      # d
+        d.mkdir(exist_ok=True)
+        (d / "record.json").unlink(missing_ok=True)
+    (art / f".tmp-{keys[0]}-{hexname}").mkdir()
+    with Store(path) as s:
+        assert s.user_version == store.schema_version()
+        for i, k in enumerate(keys[:4]):
+            assert s.artifact_dir(k) == art / k
+            assert (art / k / "x.txt").read_text() == str(i)
+            assert json.loads((art / k / "record.json").read_text()) == recs[i].to_dict()
+        problems = s.verify()
+        assert len(problems) == 2 and f".old-{keys[4]}-" in problems[1]
+        assert problems[0] == f"run {keys[4]}: missing artifacts record.json"
+        assert sorted(p.name for p in art.iterdir()) == sorted(
+            keys + [f".old-{keys[4]}-{hexname}"])
+        s.put(recs[0], artifacts={"y.txt": "new"})      # a re-put moves to its own folder
+        assert not (art / keys[0]).exists() and s.artifact_dir(keys[0]).name != keys[0]
+        assert [p.name for p in s.artifact_dir(keys[0]).iterdir()] == ["y.txt"]
+
+
+# ------------------------------------------------------------------------------ claims
+_CLAIM_SCRIPT = """
+import sys, time
+from rbench import store
+s = store.Store(sys.argv[1])
+print(s.claim(sys.argv[2], "other"), flush=True)
+time.sleep(600)
+"""
+
+
+def test_claims_skip_live_owners_and_take_over_dead_ones(st, rec):
+    k = record.record_key(rec)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get(
+        "PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-c", _CLAIM_SCRIPT, str(st.path), k],
+                            stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stdout.readline() == "claimed\n"
+        assert st.claim(k, "mine") == "held"              # a live other process has it
+        st.collect_garbage()
+        assert st.claim(k, "mine") == "held"
+    finally:
+        _kill_after(proc, 0)
+    assert st.claim(k, "mine") == "claimed"               # its owner died: taken over
+    assert st.claim(k, "mine") == "claimed"               # claiming again is harmless
+    st.put(rec, sweep="mine")                             # the put releases it
+    assert st._conn.execute("SELECT count(*) FROM claims").fetchone()[0] == 0
+    assert st.claim(k, "mine") == "stored"
+    since = store.utc_now()
+    assert st.claim(k, "mine", redo_before=since) == "claimed"   # a rerun redoes it
+    st.put(rec)
+    assert st.claim(k, "mine", redo_before=since) == "stored"    # redone since: done
+    st.release_claims()
+
+
+def test_claims_of_impostors_and_other_hosts(st):
+    """Our pid with another start time is a dead process (pid reuse); another host's
+    claim counts as live for FOREIGN_TTL_S."""
+    host, pid, start = store._me()
+    old = "2000-01-01T00:00:00+00:00"
+    with st._write() as c:
+        c.executemany("INSERT INTO claims (key, sweep, host, pid, start, since_utc) VALUES "
+                      "(?, 'x', ?, ?, ?, ?)", [("reused", host, pid, "0:1", store.utc_now()),
+                                               ("remote", "elsewhere", 1, "0:1", store.utc_now()),
+                                               ("expired", "elsewhere", 1, "0:1", old)])
+    assert st.claim("reused", "mine") == "claimed"
+    assert st.claim("remote", "mine") == "held"
+    assert st.claim("expired", "mine") == "claimed"
+    st.release_claims()
+    assert [k for (k,) in st._conn.execute("SELECT key FROM claims")] == ["remote"]
