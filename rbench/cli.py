@@ -664,9 +664,10 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
     summary = sweep_mod.run_sweep(spec, store, jobs=jobs, timeout_s=timeout_s, rerun=rerun,
                                   scheduler=scheduler, timing=timing,
                                   progress=_progress(n), threads=threads)
+    others = f"; {summary.by_other} by a concurrent sweep" if summary.by_other else ""
     click.echo(f"sweep {spec.name}: {summary.done} done, {summary.failed} failed, "
                f"{summary.unsupported} unsupported, {summary.skipped} skipped (already "
-               f"stored) in {summary.wall_s:.1f} s; results in {store.path} "
+               f"stored{others}) in {summary.wall_s:.1f} s; results in {store.path} "
                f"(rbench results list --sweep {spec.name})")
 
 

@@ -170,6 +170,76 @@ def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
     assert len(after) == total and all(after[k] == v for k, v in before.items())
 
 
+def _count_row_writes(db):
+    """A trigger that logs every write of a ``runs`` row (a put: insert or replace)."""
+    import sqlite3
+
+    Store(db).close()
+    with sqlite3.connect(db) as c:
+        c.execute("CREATE TABLE writes (key TEXT)")
+        for op in ("INSERT", "UPDATE"):
+            c.execute(f"CREATE TRIGGER log_{op.lower()} AFTER {op} ON runs "
+                      "BEGIN INSERT INTO writes VALUES (new.key); END")
+
+
+def test_two_sweeps_of_one_config_on_one_store_solve_each_run_once(tmp_path):
+    """Two sweep processes started together on one store: each run is solved (and
+    stored) exactly once, by one of them; both end with every run in their sweep."""
+    import re
+    import sqlite3
+
+    path, db = cfg(tmp_path, BIG), tmp_path / "r.sqlite"
+    total = len(sweep.load(path).runs)
+    _count_row_writes(db)
+    procs = [subprocess.Popen([sys.executable, "-m", "rbench.cli", "sweep", path, "--store",
+                               str(db), "--jobs", "1"], stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=900)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    counts = [tuple(int(n) for n in re.search(
+        r"(\d+) done, (\d+) failed, 0 unsupported, (\d+) skipped", o).groups()) for o in outs]
+    assert all(d + f + sk == total for d, f, sk in counts)
+    assert sum(d + f for d, f, _ in counts) == total and all(d > 0 for d, _, _ in counts)
+    with sqlite3.connect(db) as c:
+        writes = [k for (k,) in c.execute("SELECT key FROM writes")]
+        assert c.execute("SELECT count(*) FROM claims").fetchone()[0] == 0
+    assert len(writes) == len(set(writes)) == total          # each run stored once
+    with Store(db) as st:
+        assert st.keys() == st.keys(sweep="small") == set(writes) and st.verify() == []
+
+
+def test_a_run_claimed_by_a_sweep_that_dies_is_taken_over(tmp_path):
+    """A run another live process claimed is left to it; when that process dies while
+    this sweep waits for it, this sweep does the run itself."""
+    from rbench import api
+    from rbench.record import environment, run_key
+
+    s = sweep.load(cfg(tmp_path))
+    spec = s.runs[0]
+    key = run_key(spec.hash, api.build_instance(spec).graph.content_hash(), spec.adapter,
+                  environment()["versions"])
+    db = tmp_path / "r.sqlite"
+    Store(db).close()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from rbench import "
+                               "store; print(store.Store(sys.argv[1]).claim(sys.argv[2], 'x'),"
+                               " flush=True); time.sleep(600)", str(db), key],
+                              stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline() == "claimed\n"
+    done_when_waiting = []
+
+    def progress(summary, current):
+        if current.startswith("waiting for 1 runs") and holder.poll() is None:
+            done_when_waiting.append(summary.done)       # its own runs are done first
+            holder.kill()
+            holder.wait()
+
+    summary = sweep.run_sweep(s, Store(db), jobs=2, progress=progress)
+    assert holder.returncode == -signal.SIGKILL
+    assert (summary.done, summary.skipped, summary.by_other) == (N_SMALL, 0, 0)
+    assert Store(db).keys(sweep="small") == set(summary.keys) and key in summary.keys
+    assert done_when_waiting == [N_SMALL - 1]
+
+
 @pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_results(tmp_path):
     from distributed import LocalCluster

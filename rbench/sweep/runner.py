@@ -18,6 +18,12 @@
   status is not converged / max-iterations, ``rerun="all"`` everything).  Each record is
   committed in its own transaction by the parent, so killing a sweep loses at most the runs
   in flight and duplicates nothing.
+* **Concurrent sweeps.**  Each run is claimed in the store (:meth:`rbench.store.Store.claim`)
+  just before it is started: a run another live sweep claimed is left to it, and once this
+  sweep's own runs are done it waits for those (polling every :data:`POLL_S`), adds them to
+  its membership and counts them as skipped (``Summary.by_other``); a claim whose sweep died
+  is taken over and the run done here.  So two sweeps of one config on one store solve
+  each run once, and both end with every run.
 * **Dask.**  With ``scheduler=ADDRESS`` the runs are tasks on a ``distributed`` cluster;
   each worker builds (and keeps) the instances and initial guesses it needs and forks the
   same isolated child;
@@ -42,10 +48,13 @@ from .. import api
 from .. import reference as reference_mod
 from ..adapter import Status, get_adapter
 from ..record import RunRecord, environment, run_key, use_environment
+from ..store import utc_now
 from .config import SweepSpec
 
 GRACE_S = 30.0
 """Hard limit of a run beyond its solver timeout (instance set-up, metrics, slack)."""
+POLL_S = 1.0
+"""How often a sweep looks at the runs another sweep claimed, once its own are done."""
 
 
 @dataclasses.dataclass
@@ -55,6 +64,7 @@ class Summary:
     done: int = 0
     failed: int = 0
     unsupported: int = 0
+    by_other: int = 0           # of the skipped: runs a concurrent sweep did meanwhile
     wall_s: float = 0.0
     solver_s: float = 0.0
     keys: list = dataclasses.field(default_factory=list, repr=False)
@@ -388,6 +398,7 @@ def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = 
     t0 = time.perf_counter()
     report = progress or (lambda s, current: None)
     versions = environment()["versions"]
+    since = utc_now()                         # runs (re)done after this: by another sweep
     done = store.keys(status=None)
     redo = set()
     if rerun == "failed":
@@ -411,27 +422,32 @@ def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = 
         summary.wall_s = time.perf_counter() - t0
         report(summary, f"{rec.method} on {rec.adapter}, {rec.dataset}: {rec.status}")
 
-    pending = _pending(sweep, store, versions, done, redo, summary, record, report)
-    if scheduler is not None:
-        _run_dask(pending, scheduler, timeout_s, record)
-    else:
-        _run_local(pending, jobs, threads, timeout_s, record, report, summary)
+    claims = _Claims(store, sweep.name, summary, report,
+                     lambda key: since if key in redo else None)
+    try:
+        pending = _pending(sweep, store, versions, done, redo, summary, record, report, claims)
+        while pending is not None:
+            if scheduler is not None:
+                _run_dask(pending, scheduler, timeout_s, record)
+            else:
+                _run_local(pending, jobs, threads, timeout_s, record, report, summary)
+            pending = claims.taken_over()
+    finally:
+        store.release_claims()
     summary.wall_s = time.perf_counter() - t0
     return summary
 
 
-def _pending(sweep, store, versions, done, redo, summary, record, report):
-    """Yield ``(spec, key, instance, reference)`` of each run to do, building each
-    instance once; records unsupported rows; counts skips."""
+def _pending(sweep, store, versions, done, redo, summary, record, report, claims):
+    """Yield ``(spec, key, instance, reference)`` of each run to do and claimed, building
+    each instance once; records unsupported rows; counts skips."""
     unsupported = {s.hash: why for s, why in sweep.unsupported}
     groups = plan(sweep)
     for s, _ in sweep.unsupported:
         groups.setdefault(instance_key(s), []).append(s)
     for specs in groups.values():
         try:
-            inst = api.build_instance(specs[0])
-            ref = reference_mod.resolve(specs[0].reference, inst.graph, inst.clean,
-                                        inst.source_dataset)
+            inst, ref = _instance(specs[0])
         except Exception as exc:  # an instance that cannot be built fails its runs
             for s in specs:
                 summary.failed += 1
@@ -449,7 +465,72 @@ def _pending(sweep, store, versions, done, redo, summary, record, report):
                 record(api._stub_record(s, inst, ref, api.UNSUPPORTED, unsupported[s.hash]),
                        key, {})
                 continue
-            yield s, key, inst, ref
+            if claims.take(s, key):
+                yield s, key, inst, ref
+
+
+def _instance(spec: api.RunSpec):
+    """``(instance, reference)`` of a run."""
+    inst = api.build_instance(spec)
+    return inst, reference_mod.resolve(spec.reference, inst.graph, inst.clean,
+                                       inst.source_dataset)
+
+
+class _Claims:
+    """A sweep's claims (module doc, *Concurrent sweeps*): :meth:`take` claims a run, or
+    settles one another sweep did or is doing; :meth:`taken_over` gives the deferred runs
+    that became this sweep's."""
+
+    def __init__(self, store, name, summary, report, redo_before):
+        self.store, self.name, self.summary, self.report = store, name, summary, report
+        self.redo_before = redo_before
+        self.deferred: list[tuple[api.RunSpec, str]] = []
+
+    def take(self, spec, key) -> bool:
+        """True: the run is this sweep's to do.  A run stored meanwhile joins the sweep
+        as skipped; one a live sweep holds is deferred."""
+        state = self.store.claim(key, self.name, self.redo_before(key))
+        if state == "stored":
+            self.store.add_to_sweep(key, self.name)
+            self.summary.skipped += 1
+            self.summary.by_other += 1
+            self.report(self.summary, f"skipped {spec.method.label} on {spec.adapter} "
+                                      "(done by another sweep)")
+        elif state == "held":
+            self.deferred.append((spec, key))
+        return state == "claimed"
+
+    def taken_over(self):
+        """The deferred runs that became this sweep's (their claims' sweeps died), polled
+        every :data:`POLL_S` until there are some or none is deferred (then None).  This
+        sweep holds no claim while it waits, so two waiting sweeps never wait for each
+        other."""
+        while self.deferred:
+            waiting, self.deferred = self.deferred, []
+            mine = [(s, k) for s, k in waiting if self.take(s, k)]
+            if mine:
+                return self._built(mine)
+            if self.deferred:
+                self.report(self.summary, f"waiting for {len(self.deferred)} runs another "
+                                          "sweep is doing")
+                time.sleep(POLL_S)
+        return None
+
+    def _built(self, runs):
+        """``(spec, key, instance, reference)`` of each run, an instance built once per
+        group (a failure fails its runs, as in :func:`_pending`)."""
+        built: dict[tuple, Any] = {}
+        for s, key in runs:
+            if instance_key(s) not in built:
+                try:
+                    built = {instance_key(s): _instance(s)}
+                except Exception as exc:  # noqa: BLE001 -- counted as a failed run
+                    built = {instance_key(s): f"{s.dataset}: {type(exc).__name__}: {exc}"}
+            if isinstance(built[instance_key(s)], str):
+                self.summary.failed += 1
+                self.report(self.summary, built[instance_key(s)])
+                continue
+            yield (s, key, *built[instance_key(s)])
 
 
 class _Inits:
