@@ -665,9 +665,10 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
     summary = sweep_mod.run_sweep(spec, store, jobs=jobs, timeout_s=timeout_s, rerun=rerun,
                                   scheduler=scheduler, timing=timing,
                                   progress=_progress(n), threads=threads)
+    others = f"; {summary.by_other} by a concurrent sweep" if summary.by_other else ""
     click.echo(f"sweep {spec.name}: {summary.done} done, {summary.failed} failed, "
                f"{summary.unsupported} unsupported, {summary.skipped} skipped (already "
-               f"stored) in {summary.wall_s:.1f} s; results in {store.path} "
+               f"stored{others}) in {summary.wall_s:.1f} s; results in {store.path} "
                f"(rbench results list --sweep {spec.name})")
 
 
@@ -757,9 +758,10 @@ def _store_option(f):
 
 
 def _open_store(store_path):
+    """The store a reading command reads, opened read-only: never created or changed."""
     from .store import DEFAULT_PATH, Store
 
-    return Store(store_path or DEFAULT_PATH, create=False)
+    return Store(store_path or DEFAULT_PATH, readonly=True)
 
 
 def _filters(sweep, dataset, method, adapter, status) -> dict:
