@@ -123,7 +123,7 @@ def run(spec: RunSpec, threads: int = 1) -> RunOutcome:
     ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
     with threadpool_limits(limits=threads):
         out = execute(spec, adapter, inst, ref, t0, started)
-    rec = out.record.replace(extra={**out.record.extra, "blas_threads": threads})
+    rec = out.record.replace(blas_threads=threads)
     return dataclasses.replace(out, record=rec)
 
 

@@ -139,6 +139,7 @@ class RunRecord:
     host: str = ""
     cpu_model: str = ""
     machine: str = ""
+    blas_threads: int | None = None   # BLAS / OpenMP threads the run was limited to
     started_at_utc: str = ""
     warnings: tuple[str, ...] = ()
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)

@@ -208,8 +208,17 @@ def _record_file(folder: Path):
         return None
 
 
+def migrate_to_5(conn: sqlite3.Connection) -> None:
+    """``blas_threads``: the BLAS / OpenMP threads a run was limited to (before: in
+    ``extra.blas_threads`` of sweep runs, null for others)."""
+    _add_record_columns(conn)
+    conn.execute("UPDATE runs SET blas_threads = json_extract(record_json, '$.extra.blas_threads')"
+                 " WHERE blas_threads IS NULL")
+
+
 MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1, migrate_to_2,
-                                                          migrate_to_3, migrate_to_4]
+                                                          migrate_to_3, migrate_to_4,
+                                                          migrate_to_5]
 """``MIGRATIONS[i]`` takes a database from ``user_version`` i to i+1."""
 
 

@@ -65,7 +65,7 @@ def st(tmp_path):
 def test_open_creates_wal_database_at_the_current_version(tmp_path):
     path = tmp_path / "a" / "b" / "rbench.sqlite"
     with Store(path) as s:
-        assert path.is_file() and s.user_version == store.schema_version() == 4
+        assert path.is_file() and s.user_version == store.schema_version() == 5
         assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert s._conn.execute("PRAGMA busy_timeout").fetchone()[0] >= 5000
         cols = store._table_columns(s._conn, "runs")
@@ -283,6 +283,23 @@ def test_a_schema_2_store_gains_the_start_columns(tmp_path, rec):
                               (keys[0],)).fetchone()
         want = odd_records(rec)[0]
         assert list(got) == [getattr(want, c) for c in cols]
+
+
+def test_a_schema_4_store_gains_blas_threads_from_extra(tmp_path, rec):
+    """Before schema 5 a sweep run's BLAS threads sat in ``extra.blas_threads``: the
+    migration moves them into the new column (null where a record had none)."""
+    path = tmp_path / "rbench.sqlite"
+    with Store(path) as s:
+        k1 = s.put(rec.replace(extra={"blas_threads": 2}), key="a" * 64)
+        k2 = s.put(rec, key="b" * 64)
+    with sqlite3.connect(path) as c:
+        c.execute("ALTER TABLE runs DROP COLUMN blas_threads")
+        c.execute("UPDATE runs SET record_json = json_remove(record_json, '$.blas_threads')")
+        c.execute("PRAGMA user_version = 4")
+    with Store(path) as s:
+        assert s.user_version == store.schema_version() == 5
+        got = dict(s._conn.execute("SELECT key, blas_threads FROM runs"))
+        assert got == {k1: 2, k2: None}
 
 
 def test_migrations_run_from_version_0_and_roll_back_on_failure(tmp_path, monkeypatch):

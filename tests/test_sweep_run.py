@@ -285,4 +285,4 @@ def test_cli_dry_run_then_run(tmp_path):
     assert r.exit_code == 0, r.output
     from rbench.store import Store
 
-    assert {rec.extra["blas_threads"] for rec in Store(db).records()} == {1}
+    assert {rec.blas_threads for rec in Store(db).records()} == {1}

@@ -135,7 +135,7 @@ def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, threads: int,
         limits = pools.limit(limits=threads)          # BLAS / OpenMP threads of this run
         try:
             out = api.execute(spec, adapter, inst, ref, init=init)
-            rec = out.record.replace(extra={**out.record.extra, "blas_threads": threads})
+            rec = out.record.replace(blas_threads=threads)
             res = out.result                          # arrays; the record kept its extras
             msg = (rec.to_dict(), None if res is None else dataclasses.replace(res, extra={}))
         except BaseException as exc:  # noqa: BLE001 -- reported as a failed run
@@ -388,7 +388,7 @@ def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = 
               threads: int | None = None) -> Summary:
     """Run every spec of ``sweep`` not yet in ``store`` (module doc).  ``threads``: BLAS /
     OpenMP threads per local run (default 1, whatever ``jobs``: a run's numbers and times
-    then do not depend on how many run beside it; recorded as ``extra.blas_threads``)."""
+    then do not depend on how many run beside it; recorded as the record's ``blas_threads``)."""
     if rerun not in (None, "failed", "all"):
         raise ValueError(f"rerun must be None, 'failed' or 'all', got {rerun!r}")
     jobs = 1 if timing else max(1, int(jobs))
