@@ -24,7 +24,7 @@ from typing import Any, Callable, Iterable
 from xml.etree import ElementTree as ET
 
 from .errors import ConfigError
-from .sweep.config import require_known
+from .sweep.config import check_types, field_types, require_known
 
 EXIT_OK, EXIT_ERROR, EXIT_REGRESSION = 0, 1, 4
 """Exit statuses of ``rbench check``: no regression; a user error (bad config, missing
@@ -131,6 +131,7 @@ def _check_table(path: str, table: dict, sweep) -> CheckConfig:
             raise ConfigError(f"{path}: check.{key} = {v!r}: an integer >= 1")
     ref = table.get("time_reference", {})
     _known(path, "check.time_reference", ref, REFERENCE_KEYS)
+    check_types(path, "check.time_reference", ref, field_types(TimeReference), lists=False)
     ref = TimeReference(**ref)
     if ref.graph not in ("clean", "same"):
         raise ConfigError(f"{path}: check.time_reference.graph = {ref.graph!r}: 'clean' or "

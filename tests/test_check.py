@@ -155,6 +155,10 @@ def test_config_errors(tmp_path):
                  '[check.tolerances]\ntime_ratio = {factor = 0.5}\n')
     with pytest.raises(ConfigError, match="a factor >= 1"):
         check.load_config(str(p))
+    p.write_text('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "l2"\n[check]\n'
+                 '[check.time_reference]\nmethod = 1\n')
+    with pytest.raises(ConfigError, match=r"check\.time_reference\.method = 1: must be a string$"):
+        check.load_config(str(p))
 
 
 def test_runs_from_another_start_share_the_file_start_time_reference(tmp_path):

@@ -114,3 +114,56 @@ def test_shipped_configs_expand(name, data_dir):
 def test_unknown_config_lists_the_shipped_ones():
     with pytest.raises(ConfigError, match="quick"):
         sweep.load("nope")
+
+
+D = 'datasets = ["manhattan2d-1k"]\n'
+M = '[[methods]]\nname = "l2"\n'
+
+
+@pytest.mark.parametrize("text, match", [
+    (D + '[outliers]\nratio = [0.1, "a"]\n' + M, r"outliers\.ratio = 'a': must be a number"),
+    (D + '[options]\nmax_iterations = "a"\n' + M,
+     r"options\.max_iterations = 'a': must be an integer$"),
+    (D + '[options]\nmax_iterations = [10, 20]\n' + M,
+     r"options\.max_iterations = \[10, 20\]: must be an integer$"),
+    (D + '[options]\ntimeout_s = "a"\n' + M, r"options\.timeout_s = 'a': must be a number"),
+    (D + '[options]\nrel_cost_tol = true\n' + M, r"options\.rel_cost_tol = True: must be a number"),
+    (D + '[[methods]]\nname = "huber"\nthreshold = [1.0, "a"]\n',
+     r"methods\[0\]\.threshold = 'a': must be a number"),
+    (D + '[[methods]]\nname = "huber"\nprobability = "a"\n',
+     r"methods\[0\]\.probability = 'a': must be a number"),
+    (D + '[[methods]]\nname = "gnc-tls"\ngnc_inner_iterations = "a"\n',
+     r"methods\[0\]\.gnc_inner_iterations = 'a': must be an integer"),
+    (D + '[[methods]]\nname = "barron"\nalpha = "a"\n', r"methods\[0\]\.alpha = 'a': must be a number"),
+    (D + 'name = 1\n' + M, r"name = 1: must be a string$"),
+    ('datasets = [{name = "manhattan2d-1k", allow_disconnected = "yes"}]\n' + M,
+     r"datasets\.allow_disconnected = 'yes': must be true or false$"),
+])
+def test_a_value_of_the_wrong_type_names_its_key(text, match, tmp_path):
+    """A string where a number belongs is refused naming the key, not with Python's
+    "'<' not supported between instances of 'str' and 'int'"."""
+    with pytest.raises(ConfigError, match=match) as e:
+        sweep.load(write(tmp_path, text))
+    assert "not supported between" not in str(e.value)
+
+
+def test_seeds_count_and_list(tmp_path):
+    """seeds = N is the N seeds 0 .. N-1 (N >= 1); a list may hold seed 0."""
+    with pytest.raises(ConfigError, match=r"seeds = 0: a count of seeds must be >= 1 .*seeds = \[0\]"):
+        sweep.load(write(tmp_path, D + "seeds = 0\n[outliers]\nratio = 0.1\n" + M))
+    with pytest.raises(ConfigError, match=r"seeds = \[0, -1\]: -1 is not a seed: seeds are "
+                                          r"integers >= 0"):
+        sweep.load(write(tmp_path, D + "seeds = [0, -1]\n[outliers]\nratio = 0.1\n" + M))
+    with pytest.raises(ConfigError, match=r"seeds = \[\]: a count N >= 1"):
+        sweep.load(write(tmp_path, D + "seeds = []\n" + M))
+    s = sweep.load(write(tmp_path, D + "seeds = [0]\n[outliers]\nratio = 0.1\n" + M))
+    assert [r.outliers.seed for r in s.runs] == [0]
+    s = sweep.load(write(tmp_path, D + "seeds = 2\n[outliers]\nratio = 0.1\n" + M))
+    assert [r.outliers.seed for r in s.runs] == [0, 1]
+
+
+def test_a_file_that_is_not_utf8_names_its_line(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_bytes(b'datasets = ["manhattan2d-1k"]\nname = "\xff"\n')
+    with pytest.raises(FormatError, match=r"s\.toml:2: not UTF-8 text \(byte 0xff"):
+        sweep.load(str(p))

@@ -42,6 +42,8 @@ import dataclasses
 import itertools
 import re
 import tomllib
+import types
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +61,9 @@ ON_UNSUPPORTED = ("error", "record", "skip")
 METHOD_PARAMS = ("alpha", "beta", "xi", "w", "alpha_min", "tau", "steps")
 MATCH_KEYS = {"dataset", "adapter", "method", "seed", "ratio", "count", "model",
               "threshold", "probability", "init"}
+TYPE_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
+TOP_TYPES = {"name": str, "description": str, "on_unsupported": str}
+DATASET_TYPES = {"name": str, "labels": str, "reference": str, "allow_disconnected": bool}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,6 +97,12 @@ def read(name_or_path: str) -> tuple[Path, dict[str, Any]]:
     path = find_config(name_or_path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        line = path.read_bytes()[:exc.start].count(b"\n") + 1
+        raise FormatError(str(path), line, f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x}"
+                          f" at offset {exc.start}): TOML files are UTF-8") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the sweep file ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         m = re.search(r"\(at line (\d+), column \d+\)", str(exc))
         raise FormatError(str(path), int(m.group(1)) if m else None,
@@ -121,6 +132,46 @@ def _as_list(v) -> list:
     return list(v) if isinstance(v, list) else [v]
 
 
+def _scalar_type(hint):
+    """``int``, ``float``, ``str`` or ``bool`` for a field's type hint (``X | None`` is
+    ``X``: TOML has no null); None for any other hint (not checked here)."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        hint = args[0] if len(args) == 1 else None
+    return hint if hint in TYPE_NAMES else None
+
+
+def field_types(cls) -> dict[str, type]:
+    """``{field: scalar type}`` of a dataclass's fields that have one (:func:`_scalar_type`)."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: t for f in dataclasses.fields(cls)
+            if (t := _scalar_type(hints[f.name])) is not None}
+
+
+def _fits(value, want: type) -> bool:
+    if isinstance(value, bool):
+        return want is bool
+    return isinstance(value, (int, float)) if want is float else isinstance(value, want)
+
+
+def check_types(path: str, prefix: str, table: dict, types_: dict[str, type],
+                lists: bool = True) -> None:
+    """ConfigError naming the first key of ``table`` whose value (or, with ``lists``, a
+    value of its list: a sweep axis) is not of the type ``types_`` gives it: a string where
+    a number belongs would otherwise fail later, in Python's words about comparing a str
+    with an int."""
+    for key, value in table.items():
+        want = types_.get(key)
+        if want is None:
+            continue
+        values = _as_list(value) if lists else [value]
+        bad = [v for v in values if not _fits(v, want)]
+        if bad:
+            where = f"{prefix}.{key}" if prefix else key
+            raise _err(path, where, bad[0], f"must be {TYPE_NAMES[want]}"
+                       + (" (or a list of them)" if lists else ""))
+
+
 def _cross(table: dict[str, Any]) -> list[dict[str, Any]]:
     keys = list(table)
     return [dict(zip(keys, combo)) for combo in itertools.product(
@@ -131,18 +182,14 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
            on_unsupported: str | None = None) -> SweepSpec:
     """Validate a parsed sweep definition and expand it into run specs."""
     require_known(path, "", data, TOP_KEYS)
+    check_types(path, "", data, TOP_TYPES, lists=False)
     name = data.get("name", Path(path).stem)
     policy = on_unsupported or data.get("on_unsupported", "error")
     if policy not in ON_UNSUPPORTED:
         raise _err(path, "on_unsupported", policy, f"must be one of {', '.join(ON_UNSUPPORTED)}")
     datasets = [_dataset(path, d) for d in _required(path, data, "datasets")]
     adapters = _adapters(path, _as_list(data.get("adapters", ["numpy"])))
-    seeds = data.get("seeds", [0])
-    seeds = list(range(seeds)) if isinstance(seeds, int) and not isinstance(seeds, bool) \
-        else _as_list(seeds)
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
-                            for s in seeds):
-        raise _err(path, "seeds", data.get("seeds"), "a count or a list of integers >= 0")
+    seeds = _seeds(path, data.get("seeds", [0]))
     outliers = _outliers(path, data.get("outliers"), seeds)
     methods = [m for i, t in enumerate(_required(path, data, "methods"))
                for m in _methods(path, i, t)]
@@ -196,6 +243,26 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
                      policy)
 
 
+def _seeds(path: str, value) -> list[int]:
+    """``seeds = N``: the N seeds 0 .. N-1 (N >= 1); ``seeds = [a, b, ...]``: those seeds,
+    integers >= 0 (0 included)."""
+    def is_int(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    if is_int(value):
+        if value < 1:
+            raise _err(path, "seeds", value, "a count of seeds must be >= 1 (seeds = N runs "
+                       "the seeds 0 .. N-1; for seed 0 alone write seeds = [0])")
+        return list(range(value))
+    if not isinstance(value, list) or not value:
+        raise _err(path, "seeds", value, "a count N >= 1 (the seeds 0 .. N-1) or a non-empty "
+                   "list of seeds")
+    bad = [v for v in value if not (is_int(v) and v >= 0)]
+    if bad:
+        raise _err(path, "seeds", value, f"{bad[0]!r} is not a seed: seeds are integers >= 0")
+    return value
+
+
 def _required(path, data, key) -> list:
     if key not in data or not _as_list(data[key]):
         raise ConfigError(f"{path}: {key} is required (a non-empty list)")
@@ -210,6 +277,7 @@ def _dataset(path: str, d) -> dict:
     if not isinstance(entry, dict) or "name" not in entry:
         raise _err(path, "datasets", d, "a dataset name or a table with 'name'")
     require_known(path, "datasets", entry, DATASET_KEYS)
+    check_types(path, "datasets", entry, DATASET_TYPES, lists=False)
     name = entry["name"]
     base = Path(path).parent
     out = dict(entry)
@@ -247,6 +315,7 @@ def _outliers(path: str, table, seeds) -> list[OutlierSpec | None]:
         raise _err(path, "outliers.seed", table["seed"], "use the top-level 'seeds'")
     fields = {f.name for f in dataclasses.fields(OutlierSpec)} - {"seed"}
     require_known(path, "outliers", table, fields)
+    check_types(path, "outliers", table, field_types(OutlierSpec))
     out: list[OutlierSpec | None] = []
     for combo in _cross(table):
         clean = combo.get("ratio") == 0 or combo.get("count") == 0
@@ -268,6 +337,8 @@ def _methods(path: str, i: int, table) -> list[tuple[str, MethodSpec]]:
     fields = {f.name for f in dataclasses.fields(MethodSpec)} - {"kernel", "strategy", "params"}
     allowed = fields | set(METHOD_PARAMS) | {"name"}
     require_known(path, f"methods[{i}]", table, allowed)
+    check_types(path, f"methods[{i}]", table,
+                {**field_types(MethodSpec), "name": str, **dict.fromkeys(METHOD_PARAMS, float)})
     out = []
     for combo in _cross({k: v for k, v in table.items()}):
         name = combo.pop("name")
@@ -286,6 +357,7 @@ def _options(path: str, table) -> SolveOptions:
     if not isinstance(table, dict):
         raise _err(path, "options", table, "a table of SolveOptions fields")
     require_known(path, "options", table, fields)
+    check_types(path, "options", table, field_types(SolveOptions), lists=False)
     try:
         return SolveOptions(**table)
     except (RbenchError, TypeError) as exc:
