@@ -218,3 +218,20 @@ def test_unlabelled_file_prints_null_detection(tmp_path):
 def test_unsound_reference_warns(data_dir):
     r = run("run", "--dataset", "INTEL-carlone", "--method", "l2", "--max-iterations", "3")
     assert "rbench: warning: reference not sound" in r.output and "NOT SOUND" in r.output
+
+
+def test_gtsam_gnc_writes_its_iteration_log(tmp_path):
+    """GTSAM's GncLMOptimizer runs have an iterations.csv too: row 0 (the start) and every
+    inner LM iteration, numbered on across the inner solves; damping and weights NaN."""
+    import pandas as pd
+
+    run("run", "--dataset", "synthetic:manhattan2d?n=60&seed=1", "--outliers", "0.2",
+        "--method", "gnc-tls", "--adapter", "gtsam", "-o", str(tmp_path / "r"))
+    log = pd.read_csv(tmp_path / "r" / "iterations.csv")
+    rec = json.loads((tmp_path / "r" / "record.json").read_text())
+    assert rec["adapter"] == "gtsam" and rec["iterations"] >= 1
+    assert len(log) == rec["extra"]["inner_iterations"] + 1
+    assert log["iteration"].tolist() == list(range(len(log)))
+    assert np.isfinite(log["cost"]).all() and log["cost"].iloc[-1] < log["cost"].iloc[0]
+    assert log["damping"].iloc[1:].isna().all() and log["weight_mean"].isna().all()
+    assert (log["active_edges"] == rec["edges"]).all() and log["time_s"].is_monotonic_increasing

@@ -17,7 +17,10 @@ converting values are outside it).  The per-iteration log comes from GTSAM's
 ``iterationHook`` (one Python call per outer iteration, negligible): cost before/after each
 iteration and LM's lambda.  ``step_norm`` is NaN (not recorded: computing it would need a
 copy and ``localCoordinates`` of all values inside the timed region); for robust solves
-``weight_min``/``weight_mean`` are NaN and ``active_edges`` is the edge count.
+``weight_min``/``weight_mean`` are NaN and ``active_edges`` is the edge count.  GNC's log
+(:func:`_gnc_log`) is every inner LM iteration of ``GncLMOptimizer``, numbered on across
+its inner solves, with those NaNs and a NaN damping (neither the inner optimizers nor the
+weights are exposed before the end).
 
 Status: ``CONVERGED`` when GTSAM's own ``checkConvergence`` holds for the last iteration
 (this includes LM giving up at its lambda bound after at least one accepted step; the
@@ -86,7 +89,10 @@ class _Recorder:
 
     def __call__(self, iteration, before, after):
         now = time.perf_counter() - self.t0
-        lam = self.optimizer.lambda_() if hasattr(self.optimizer, "lambda_") else 0.0
+        if self.optimizer is None:     # GNC: its inner LM optimizers are not exposed
+            lam = float("nan")
+        else:                          # GN has no lambda
+            lam = self.optimizer.lambda_() if hasattr(self.optimizer, "lambda_") else 0.0
         self.rows.append((int(iteration), float(before), float(after), float(lam), now))
         if self.timeout_s is not None and now > self.timeout_s:
             self.timed_out = True
@@ -125,6 +131,16 @@ def _log(rec: _Recorder, m: int, robust: bool, lambda0: float) -> tuple[Iteratio
     for it, _, after, lam, t in rec.rows:
         out.append(IterationRecord(it, after, float("nan"), lam, m, wmin, wmean, t))
     return tuple(out)
+
+
+def _gnc_log(rec: _Recorder, m: int, lambda0: float) -> tuple[IterationRecord, ...]:
+    """GNC's log: every inner LM iteration (the iteration hook sees them all), numbered on
+    across the inner solves as the NumPy engine's GNC log is, after row 0 (the first
+    solve's starting cost).  ``cost`` is the inner solve's weighted cost; ``damping``
+    (after row 0), ``weight_min`` and ``weight_mean`` are NaN: ``GncOptimizer`` exposes
+    neither its inner optimizers nor its weights before the end."""
+    return tuple(dataclasses.replace(r, iteration=k)
+                 for k, r in enumerate(_log(rec, m, True, lambda0)))
 
 
 def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, robust=None,
@@ -304,6 +320,7 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         runs[-1]["iterations"] = it
         runs[-1]["cost"] = after
     outer = max(len(runs) - 1, 0)
+    log = _gnc_log(rec, graph.n_edges, base.getlambdaInitial())
     thresholds = np.asarray(opt.getInlierCostThresholds(), dtype=float).ravel()
     extra: dict[str, Any] = {
         "loss": loss, "inner_iterations": int(sum(r["iterations"] for r in runs)),
@@ -315,7 +332,7 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         timeout = error == "timeout"
         return SolveResult(poses=P0.copy(), status=Status.TIMEOUT if timeout else Status.FAILED,
                            iterations=outer, solver_time_s=solver_time, cost=float("nan"),
-                           weights=None, extra=extra,
+                           weights=None, extra=extra, log=log,
                            message=(f"timeout after {solver_time:.3f} s" if timeout
                                     else f"GTSAM raised: {error}"))
     w_all = np.asarray(opt.getWeights(), dtype=float)
@@ -331,4 +348,4 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         status = Status.CONVERGED
     return SolveResult(poses=poses, status=status, iterations=outer,
                        solver_time_s=solver_time, cost=cost, weights=w_all[edge_slots],
-                       extra=extra)
+                       extra=extra, log=log)
