@@ -319,16 +319,18 @@ def artifacts(outcome: RunOutcome, full: bool = True) -> dict[str, str]:
 
 
 def write_outputs(outcome: RunOutcome, directory) -> dict[str, str]:
-    """Write :func:`artifacts` into ``directory`` (created); returns ``{name: path}`` with
-    names ``record``, ``trajectory_g2o``, ``trajectory_tum``, ``reference_tum``,
-    ``weights``, ``iterations``."""
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {}
-    for fname, text in artifacts(outcome).items():
-        (out / fname).write_text(text, encoding="utf-8")
-        paths[_OUTPUT_NAMES[fname]] = str(out / fname)
-    return paths
+    """Write :func:`artifacts` into ``directory`` (created; each file replaced atomically,
+    :mod:`rbench.output`); returns ``{name: path}`` with names ``record``,
+    ``trajectory_g2o``, ``trajectory_tum``, ``reference_tum``, ``weights``,
+    ``iterations``."""
+    from .output import atomic_write, check_folder, check_target
+
+    out = check_folder(directory)
+    files = artifacts(outcome)
+    for fname in files:                   # refuse before writing any
+        check_target(out / fname)
+    return {_OUTPUT_NAMES[fname]: str(atomic_write(out / fname, text))
+            for fname, text in files.items()}
 
 
 _OUTPUT_NAMES = {"record.json": "record", "trajectory.g2o": "trajectory_g2o",
@@ -344,11 +346,15 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
     ``rbench run --dataset OUTPUT`` finds the same ground truth and reference as the
     in-memory instance (:mod:`rbench.instance`)."""
     from . import __version__, io, registry
+    from .output import atomic_output, atomic_write, check_target
 
-    output = Path(output)
+    output = check_target(output)
+    sidecar = check_target(output.with_name(output.name + ".json"))
+    fmt = io.format_for_path(output)
     g = registry.load_dataset(dataset, **(read or {}))
     out = inject(g, spec)
-    io.write(out, output)
+    with atomic_output(output) as tmp:
+        io.write(out, tmp, fmt)
     labels = {
         "rbench": __version__, "dataset": dataset, "source_sha256": g.meta.get("sha256"),
         "graph_hash": g.content_hash(ground_truth=False), "spec": spec.to_dict(),
@@ -362,7 +368,7 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
     text = json.dumps(labels, indent=1, sort_keys=True)
     # one outlier per line keeps the sidecar short and diff-able
     text = re.sub(r"\[\n\s+(\d+),\n\s+(\d+),\n\s+(\d+)\n\s+\]", r"[\1, \2, \3]", text)
-    output.with_name(output.name + ".json").write_text(text + "\n")
+    atomic_write(sidecar, text + "\n")
     return labels
 
 

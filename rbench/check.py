@@ -453,12 +453,10 @@ def _shown_path(path: str) -> str:
 
 def write_baseline(path, doc: dict[str, Any]) -> None:
     """Indented, sorted keys, one trailing newline: reviewable in a diff."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n",
-                   encoding="utf-8")
-    tmp.replace(path)
+    from .output import atomic_write
+
+    atomic_write(path, json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n",
+                 "--baseline")
 
 
 def read_baseline(path) -> Baseline:

@@ -11,7 +11,11 @@ import click
 from . import __version__
 from .errors import RbenchError
 from .methods import GNC_MU0, GNC_SCHEDULES
+from .output import (OutputError, atomic_output, atomic_write, check_folder, check_parents,
+                     check_target, guard)
 
+PATH = click.Path(path_type=Path)
+"""Paths are checked by :mod:`rbench.output` (one-line errors, exit 1), not by click."""
 RATIO_HELP = ("R = fraction of loop closures in the corrupted graph that are outliers: "
               "n_out = round(R*L/(1-R)) with L the original loop closures, 0 <= R < 1.")
 
@@ -168,7 +172,7 @@ def datasets_fetch(dataset, force):
 # ------------------------------------------------------------------------------ convert
 @main.command()
 @click.argument("source")
-@click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("target", type=PATH)
 @click.option("--format", "fmt", type=click.Choice(["g2o", "toro"]), default=None,
               help="Output format.  Default: from TARGET's extension (.g2o, .graph).")
 @_read_options
@@ -178,8 +182,10 @@ def convert(source, target, fmt, **read):
     information and TORO's entry order come out right."""
     from . import io, registry
 
+    fmt = io.format_for_path(check_target(target, "TARGET"), fmt)
     g = registry.load_dataset(source, **_read_kw(**read))
-    io.write(g, target, fmt)
+    with atomic_output(target, "TARGET") as tmp:
+        io.write(g, tmp, fmt)
     click.echo(f"wrote {target}: {g.n_poses} poses, {g.n_edges} edges")
 
 
@@ -218,7 +224,7 @@ def convert(source, target, fmt, **read):
                    "initial guess): chi2 test of r^T Omega r at --reject-prob.")
 @click.option("--reject-prob", type=float, default=0.99, show_default=True,
               help="Probability of the chi2 test of --reject-consistent.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+@click.option("-o", "--output", type=PATH, required=True,
               help="Corrupted graph (.g2o or .graph).  Labels: each outlier edge is preceded "
                    "by the comment '# rbench:outlier'; OUTPUT.json holds the full spec.")
 @_read_options
@@ -238,7 +244,8 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
                        sigma_trans=sigma_trans, sigma_rot_deg=sigma_rot_deg,
                        information=information, reject_consistent=reject_consistent,
                        reject_prob=reject_prob)
-    labels = api.inject_to_file(dataset, spec, output, _read_kw(**read))
+    with guard(output, "-o"):
+        labels = api.inject_to_file(dataset, spec, output, _read_kw(**read))
     n_out, L = labels["n_outliers"], labels["n_original_loops"]
     click.echo(f"wrote {output}: {L} loop closures + {n_out} outliers "
                f"({n_out / max(1, L + n_out):.3f} of loop closures); "
@@ -343,7 +350,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Solve a graph whose poses are not all connected to the gauge (an error "
                    "otherwise).")
 @click.option("--json", "as_json", is_flag=True, help="Print the machine-readable record.")
-@click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
+@click.option("-o", "--output", "output_dir", type=PATH,
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
 def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, beta, xi, w_null,
@@ -356,6 +363,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
     from .methods import MethodSpec
     from .outliers import OutlierSpec
 
+    if output_dir is not None:
+        check_folder(output_dir, "-o")
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
                                        ("w", w_null), ("alpha_min", alpha_min), ("tau", tau),
                                        ("steps", steps)) if v is not None)
@@ -379,7 +388,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
     for w in rec.warnings:
         click.echo(f"rbench: warning: {w}", err=True)
     if output_dir is not None:
-        written = api.write_outputs(outcome, output_dir)
+        with guard(output_dir, "-o"):
+            written = api.write_outputs(outcome, output_dir)
         if not as_json:
             click.echo(f"wrote {', '.join(sorted(Path(p).name for p in written.values()))} "
                        f"to {output_dir}")
@@ -632,7 +642,7 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
               "run nothing.")
 @click.option("--rerun", type=click.Choice(["failed", "all"]), default=None,
               help="Redo stored runs: failed (not converged / max-iterations) or all.")
-@click.option("--store", "store_path", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--store", "store_path", type=PATH,
               default=None, help="Result store (default results/rbench.sqlite).")
 @click.option("--scheduler", default=None,
               help="Address of a Dask scheduler (tcp://host:8786): run on that cluster.")
@@ -700,23 +710,30 @@ def _progress(total: int):
                    "error (bad config, missing baseline).")
 @click.option("--config", default="ci", show_default=True,
               help="Check config: a file or a shipped name (configs/NAME.toml).")
-@click.option("--baseline", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--baseline", type=PATH,
               default=Path("results/baseline.json"), show_default=True,
               help="The baseline JSON to compare with (or write, with --update).")
 @click.option("--update", is_flag=True, help="Rewrite the baseline from this run and print "
               "what changed against the old one.")
-@click.option("--markdown", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--markdown", type=PATH, default=None,
               help="Also write the report as Markdown (a pull-request comment).")
-@click.option("--junit", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--junit", type=PATH, default=None,
               help="Also write JUnit XML: one testcase per run, a failure per regression.")
 @click.option("--jobs", type=int, default=None,
               help="Runs in parallel (default: the config's check.jobs).")
-@click.option("--store", "store_path", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--store", "store_path", type=PATH,
               default=None, help="Keep the runs in this result store (every run redone per "
               "repeat; default: a temporary store per repeat).")
 def check(config, baseline, update, markdown, junit, jobs, store_path):
     from . import api
     from . import check as check_mod
+
+    for flag, path in (("--markdown", markdown), ("--junit", junit),
+                       ("--baseline", baseline if update else None)):
+        if path is not None:
+            check_target(path, flag)
+    if store_path is not None:
+        check_parents(store_path, "--store")
 
     def progress(repeat, repeats, runs):
         click.echo(f"check: repeat {repeat + 1} of {repeats}: {runs} runs", err=True)
@@ -724,10 +741,10 @@ def check(config, baseline, update, markdown, junit, jobs, store_path):
 
     result = api.check(config, baseline, update, jobs, store_path, progress)
     click.echo(check_mod.render_text(result, colour=sys.stdout.isatty()))
-    for path, text in ((markdown, check_mod.render_markdown), (junit, check_mod.render_junit)):
+    for flag, path, text in (("--markdown", markdown, check_mod.render_markdown),
+                             ("--junit", junit, check_mod.render_junit)):
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text(result), encoding="utf-8")
+            atomic_write(path, text(result), flag)
             click.echo(f"wrote {path}")
     sys.exit(result.exit_status)
 
@@ -748,7 +765,7 @@ def _store_options(f):
 
 
 def _store_option(f):
-    return click.option("--store", "store_path", type=click.Path(dir_okay=False, path_type=Path),
+    return click.option("--store", "store_path", type=PATH,
                         default=None, help="The result store (default: results/rbench.sqlite)."
                         )(f)
 
@@ -807,8 +824,8 @@ def results_show(key, store_path):
 
 
 @results.command("export")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="The file to write (replaced atomically).")
+@click.option("-o", "--output", type=PATH, required=True,
+              help="The file to write: a regular file (replaced atomically) or a new path.")
 @click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default=None,
               help="Default: from the extension (.csv; .parquet or .pq).")
 @_store_options
@@ -816,10 +833,9 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
     """Write the matching runs as CSV or Parquet (pandas; Parquet through pyarrow): one row
     per run, one column per record field plus key, artifact_names and stored_at_utc;
     dict and tuple fields (spec, versions, warnings, extra) as JSON text."""
-    import os
-
     from .errors import ConfigError
 
+    check_target(output, "-o")
     fmt = fmt or {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}.get(
         output.suffix.lower())
     if fmt is None:
@@ -827,16 +843,11 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
                           "give --format csv or --format parquet")
     with _open_store(store_path) as store:
         df = store.dataframe(**_filters(sweep, dataset, method, adapter, status))
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_output(output, "-o") as tmp:
         if fmt == "csv":
             df.to_csv(tmp, index=False)
         else:
             df.to_parquet(tmp, index=False, engine="pyarrow")
-        os.replace(tmp, output)
-    finally:
-        tmp.unlink(missing_ok=True)
     click.echo(f"exported {len(df)} runs to {output} ({fmt})")
 
 
@@ -849,7 +860,7 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
               "= VALUE; repeat (same key: any of, different keys: all of).")
 @click.option("--format", "fmt", type=click.Choice(["md", "csv", "html", "latex"]),
               default="html", show_default=True)
-@click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
+@click.option("-o", "--output", "output_dir", type=PATH,
               default=None, help="Output folder (default: <store dir>/report/<sweep>).")
 @click.option("--compare", nargs=2, default=None, metavar="A B",
               help="Paired comparison of two methods (METHOD or METHOD@ADAPTER) on the same "
@@ -868,13 +879,16 @@ def report(sweep, store_path, filters, fmt, output_dir, compare, trajectories, s
     from . import report as report_mod
     from .report.tables import parse_filters
 
+    if output_dir is not None:
+        check_folder(output_dir, "-o")
     with _open_store(store_path) as store:
         rep = report_mod.build(store, sweep, parse_filters(filters),
                                report_mod.SuccessRule(success_factor, success_floor), compare)
         keys = [store.resolve(k) for k in trajectories]
         out = output_dir or report_mod.default_output(store.path, rep.sweep)
-        written = report_mod.write(rep, out, fmt, plots=not no_plots, trajectories=keys,
-                                   store=store)
+        with guard(out, "-o" if output_dir else ""):
+            written = report_mod.write(rep, out, fmt, plots=not no_plots,
+                                       trajectories=keys, store=store)
     if rep.sign_test is not None:
         click.echo(rep.sign_test.text(*compare))
     for p in written:

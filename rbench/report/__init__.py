@@ -16,6 +16,7 @@ from typing import Sequence
 import pandas as pd
 
 from ..errors import ConfigError
+from ..output import atomic_output, atomic_write, check_folder
 from . import stats, tables
 from .stats import SuccessRule
 
@@ -216,34 +217,31 @@ def _intro(rep: Report) -> list[str]:
 def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
           trajectories: Sequence[str] = (), store=None) -> list[Path]:
     """Render ``rep`` into ``out_dir``: ``report.md`` / ``report.tex`` / ``report.html``
-    (self-contained) or ``cells.csv`` + ``runs.csv``; figures under ``figures/``.
-    Returns the main files written."""
+    (self-contained) or ``cells.csv`` + ``runs.csv``; figures under ``figures/``.  The
+    main files are replaced atomically (:mod:`rbench.output`).  Returns them."""
     from . import render
 
     if fmt not in FORMATS:
         raise ConfigError(f"--format {fmt}: one of {', '.join(FORMATS)}")
-    out_dir = Path(out_dir)
+    out_dir = check_folder(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if fmt == "csv":
-        cells_p, runs_p = out_dir / "cells.csv", out_dir / "runs.csv"
-        rep.cells.to_csv(cells_p, index=False)
-        rep.runs.to_csv(runs_p, index=False)
-        if rep.comparison is None:
-            return [cells_p, runs_p]
-        cmp_p = out_dir / "compare.csv"
-        pd.DataFrame(rep.comparison.rows, columns=rep.comparison.header).to_csv(cmp_p,
-                                                                                index=False)
-        return [cells_p, runs_p, cmp_p]
+        frames = {"cells.csv": rep.cells, "runs.csv": rep.runs}
+        if rep.comparison is not None:
+            frames["compare.csv"] = pd.DataFrame(rep.comparison.rows,
+                                                 columns=rep.comparison.header)
+        for name, frame in frames.items():
+            with atomic_output(out_dir / name) as tmp:
+                frame.to_csv(tmp, index=False)
+        return [out_dir / name for name in frames]
     figs = figures(rep, out_dir / "figures", trajectories, store) if plots else {}
     extra = [rep.comparison] if rep.comparison is not None else []
     if fmt == "html":
         from . import html as html_mod
 
         sections = [(ds, rep.tables[ds], figs.get(ds, [])) for ds in rep.datasets]
-        p = out_dir / "report.html"
-        p.write_text(html_mod.page(rep.title, _intro(rep), rep.summary, sections, extra),
-                     encoding="utf-8")
-        return [p]
+        return [atomic_write(out_dir / "report.html", html_mod.page(
+            rep.title, _intro(rep), rep.summary, sections, extra))]
     if fmt == "md":
         parts = [f"# {rep.title}", ""] + [line + "  " for line in _intro(rep)] + [""]
         parts.append(render.markdown(rep.summary))
@@ -252,9 +250,7 @@ def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
             parts.append(f"## {ds}\n")
             parts += [f"![{cap}](figures/{png.name})\n" for png, cap in figs.get(ds, [])]
             parts += [render.markdown(t) for t in rep.tables[ds]]
-        p = out_dir / "report.md"
-        p.write_text("\n".join(parts), encoding="utf-8")
-        return [p]
+        return [atomic_write(out_dir / "report.md", "\n".join(parts))]
     body = [r"% rbench report: \usepackage{booktabs,graphicx}", ""]
     body.append(render.latex(rep.summary))
     body += [render.latex(t) for t in extra]
@@ -264,9 +260,7 @@ def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
                         f"{{figures/{png.name}}}\n"
                         f"\\caption{{{render.latex_escape(cap)}}}\n\\end{{figure}}\n")
         body += [render.latex(t) for t in rep.tables[ds]]
-    p = out_dir / "report.tex"
-    p.write_text("\n".join(body), encoding="utf-8")
-    return [p]
+    return [atomic_write(out_dir / "report.tex", "\n".join(body))]
 
 
 def default_output(store_path: Path, sweep: str | None) -> Path:
