@@ -81,8 +81,9 @@ class SolveOptions:
                                   f"got {getattr(self, field)!r}")
         if self.max_iterations < 1:
             raise ConfigError(f"max_iterations must be >= 1, got {self.max_iterations}")
-        if self.timeout_s is not None and not self.timeout_s > 0:
-            raise ConfigError(f"timeout must be positive (seconds), got {self.timeout_s}")
+        if self.timeout_s is not None and not 0 < self.timeout_s < float("inf"):
+            raise ConfigError(f"timeout must be positive and finite (seconds), got "
+                              f"{self.timeout_s}")
         for field in ("rel_cost_tol", "step_tol"):
             if not getattr(self, field) >= 0:
                 raise ConfigError(f"{field} must be >= 0, got {getattr(self, field)}")

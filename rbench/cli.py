@@ -3,13 +3,14 @@ and renders its result; errors rbench raises on purpose print as one line and ex
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
 import click
 
 from . import __version__
-from .errors import RbenchError
+from .errors import ConfigError, RbenchError
 from .methods import GNC_MU0, GNC_SCHEDULES
 from .output import (OutputError, atomic_output, atomic_write, check_folder, check_parents,
                      check_target, guard)
@@ -42,6 +43,16 @@ def _read_options(f):
 def _read_kw(toro_dialect, skip_unknown, indefinite, equiv) -> dict:
     return {"toro_dialect": toro_dialect, "skip_unknown": skip_unknown,
             "indefinite": indefinite, "equiv": equiv}
+
+
+def _timeout_option(help_text: str):
+    """``--timeout`` in seconds: refused (one line, exit 1) unless finite and > 0."""
+    def check(ctx, param, value):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"--timeout must be positive and finite (seconds), got {value:g}")
+        return value
+    return click.option("--timeout", "timeout_s", type=float, default=None, callback=check,
+                        help=help_text)
 
 
 class _Group(click.Group):
@@ -254,7 +265,8 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
 
 # ------------------------------------------------------------------------------ run
 EXIT_BACKEND = 3
-"""Exit status of ``rbench run`` when the back-end failed, diverged or timed out."""
+"""Exit status of ``rbench run`` when the back-end failed, diverged or timed out, and of
+``rbench sweep`` when runs failed and none succeeded."""
 
 REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
                   "its L2 optimum, else none), ground-truth, clean-l2-optimum, "
@@ -334,8 +346,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--adapter", default="numpy", show_default=True, help="Back-end (rbench methods).")
 @click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)
 @click.option("--max-iterations", type=int, default=100, show_default=True)
-@click.option("--timeout", "timeout_s", type=float, default=None,
-              help="Solver time limit in seconds, > 0 (default: none).")
+@_timeout_option("Solver time limit in seconds, > 0 (default: none).")
 @click.option("--init", "--initial", "initial", default="file", show_default=True,
               help=INIT_HELP)
 @click.option("--outliers", "ratio", type=float, default=None, help="Outlier ratio R.")
@@ -631,13 +642,17 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
                    "outliers, seeds, methods and adapters (README: Sweeps), each run in its "
                    "own process, results in the store.  CONFIG: a file or a shipped config "
                    "name (quick, paper, crosslib, aliasing, sphere-exercise).  Runs already "
-                   "in the store are skipped, so an interrupted sweep resumes.")
+                   "in the store are skipped, so an interrupted sweep resumes.  Exit status: "
+                   "0 when a run of the sweep succeeded (converged or max-iterations, now or "
+                   "stored before) or none failed, 1 on a user error (nothing runs) or when "
+                   "the store cannot be written (the sweep stops; what it stored is whole), "
+                   "2 on a usage error, 3 when runs failed and none succeeded (the failures "
+                   "are counted by status, the first messages printed).")
 @click.argument("config")
 @click.option("--jobs", type=int, default=1, show_default=True,
               help="Runs in parallel (local processes).")
-@click.option("--timeout", "timeout_s", type=float, default=None,
-              help="Hard wall-time limit per run, seconds: the run's process is killed "
-                   "(default: 2 x the solver timeout + 30 s, none without one).")
+@_timeout_option("Hard wall-time limit per run, seconds > 0: the run's process is killed "
+                 "(default: 2 x the solver timeout + 30 s, none without one).")
 @click.option("--dry-run", is_flag=True, help="Print the expanded runs and an estimate; "
               "run nothing.")
 @click.option("--rerun", type=click.Choice(["failed", "all"]), default=None,
@@ -663,9 +678,7 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
     for flag, value in (("--jobs", jobs), ("--threads", threads)):
         if value is not None and value < 1:
             raise ConfigError(f"{flag} must be >= 1, got {value}")
-    from .store import DEFAULT_PATH, Store
-
-    store = Store(store_path or DEFAULT_PATH)
+    store = _create_store(store_path)
     if dry_run:
         click.echo(sweep_mod.runner.describe(spec, store))
         return
@@ -678,6 +691,44 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
                f"{summary.unsupported} unsupported, {summary.skipped} skipped (already "
                f"stored) in {summary.wall_s:.1f} s; results in {store.path} "
                f"(rbench results list --sweep {spec.name})")
+    from .record import OK_STATUSES
+
+    if summary.failed and not summary.done and not store.keys(sweep=spec.name,
+                                                              status=list(OK_STATUSES)):
+        click.echo(_failure_summary(spec.name, summary.failures), err=True)
+        sys.exit(EXIT_BACKEND)
+
+
+def _failure_summary(name: str, failures: list, shown: int = 3) -> str:
+    """What a sweep none of whose runs succeeded prints: the failures counted by status
+    and the first line of the first ``shown`` messages."""
+    import collections
+
+    counts = collections.Counter(status for status, _ in failures)
+    lines = [f"rbench: sweep {name}: no run succeeded: "
+             + ", ".join(f"{c} {status}" for status, c in counts.most_common())]
+    for _, message in failures[:shown]:
+        first = (message.strip().splitlines() or [""])[0]
+        lines.append(f"  {first[:200]}")
+    if len(failures) > shown:
+        lines.append(f"  ... and {len(failures) - shown} more (rbench results list --sweep "
+                     f"{name} --status failed)")
+    return "\n".join(lines)
+
+
+def _create_store(store_path):
+    """The result store at ``--store`` (default results/rbench.sqlite), created if missing;
+    a folder that cannot be made or a file SQLite cannot open is one line naming it."""
+    import sqlite3
+
+    from .store import DEFAULT_PATH, Store
+
+    path = check_parents(store_path or DEFAULT_PATH, "--store")
+    with guard(path, "--store"):
+        try:
+            return Store(path)
+        except sqlite3.Error as exc:
+            raise OutputError(path, f"cannot open the result store: {exc}", "--store") from None
 
 
 def _progress(total: int):

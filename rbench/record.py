@@ -166,7 +166,11 @@ class RunRecord:
     @property
     def ok(self) -> bool:
         """The solve finished (converged or at its iteration cap)."""
-        return self.status in ("converged", "max-iterations")
+        return self.status in OK_STATUSES
+
+
+OK_STATUSES = ("converged", "max-iterations")
+"""The statuses of a run that succeeded (:attr:`RunRecord.ok`)."""
 
 
 # libraries whose version can change an adapter's numbers (others' do not)

@@ -168,3 +168,104 @@ def test_check_refuses_its_outputs_before_running(device, tmp_path):
         one_line_error(cli("check", flag, device), f"{flag} {device}: is a character device")
     one_line_error(cli("check", "--update", "--baseline", tmp_path), f"--baseline {tmp_path}: is a folder")
     assert still_device(device)
+
+
+def test_sweep_store_under_a_file(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    (tmp_path / "afile").write_text("")
+    db = tmp_path / "afile" / "r.sqlite"
+    one_line_error(cli("sweep", cfg, "--store", db), f"--store {db}: {tmp_path / 'afile'} is not a folder")
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf"])
+def test_non_positive_timeouts_are_refused(value, tmp_path):
+    """`sweep --timeout 0` used to run and store 32 "killed after 0 s" timeouts."""
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    db = tmp_path / "r.sqlite"
+    one_line_error(cli("sweep", cfg, "--store", db, "--timeout", value),
+                   "--timeout must be positive and finite (seconds)")
+    assert not db.exists()
+    one_line_error(cli("run", "--dataset", DATASET, "--timeout", value),
+                   "--timeout must be positive and finite (seconds)")
+
+
+def test_an_unreachable_scheduler_is_one_line_naming_it(tmp_path, monkeypatch):
+    from rbench.sweep import runner
+
+    monkeypatch.setattr(runner, "DASK_CONNECT_S", 1.0)
+    with socket.socket() as s:             # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    r = cli("sweep", cfg, "--store", tmp_path / "r.sqlite", "--scheduler", address)
+    assert r.exit_code == 1, r.output
+    last = r.output.strip().splitlines()[-1]
+    assert last.startswith(f"rbench: error: Dask scheduler {address}: cannot connect within 1 s")
+    assert "Traceback" not in r.output
+
+
+def _no_partial_commit(db):
+    """The store is whole: integrity, every row's files present, no staging folders."""
+    with Store(db) as s:
+        assert s.verify() == []
+        n = len(s)
+    art = db.parent / "artifacts"
+    staged = [p for p in art.iterdir() if p.name.startswith(".")] if art.is_dir() else []
+    assert staged == []
+    return n
+
+
+def test_an_unwritable_artifacts_folder_stops_the_sweep_in_one_line(tmp_path):
+    """`artifacts` is a file: every put of a run's files fails (ENOTDIR, as root too)."""
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    db = tmp_path / "st" / "r.sqlite"
+    db.parent.mkdir()
+    (db.parent / "artifacts").write_text("")
+    r = cli("sweep", cfg, "--store", db)
+    assert r.exit_code == 1, r.output
+    last = r.output.strip().splitlines()[-1]
+    assert last.startswith(f"rbench: error: {db}: cannot store run ") and "Not a directory" in last
+    assert "the sweep stopped" in last and "Traceback" not in r.output
+    assert _no_partial_commit(db) == 0
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 512 KiB tmpfs (needs mount rights: root in a container; skipped otherwise)."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(mnt)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def test_a_full_disk_mid_sweep_stops_it_in_one_line_with_nothing_half_stored(tmp_path, small_disk):
+    """The store fits, its first runs are stored; then the disk fills (the rest of it
+    taken by a file) and the next run's put fails with ENOSPC or SQLite's "disk is full":
+    one line naming the store, the runs before intact, nothing of the failed one kept."""
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    db = small_disk / "r.sqlite"
+    assert cli("sweep", cfg, "--store", db).exit_code == 0
+    before = _no_partial_commit(db)
+    assert before == 2
+    filler = small_disk / "filler"
+    with open(filler, "wb", buffering=0) as fh:
+        with pytest.raises(OSError):
+            while True:
+                fh.write(b"\0" * 4096)
+    more = tmp_path / "more.toml"
+    more.write_text(TINY.replace("[0.0, 0.3]", "[0.0, 0.3, 0.4]").replace("cauchy", "huber"))
+    r = cli("sweep", more, "--store", db)
+    assert r.exit_code == 1, r.output
+    last = r.output.strip().splitlines()[-1]
+    assert last.startswith(f"rbench: error: {db}: cannot store run ")
+    assert "No space left on device" in last or "disk is full" in last, last
+    filler.unlink()
+    assert _no_partial_commit(db) == before

@@ -216,3 +216,29 @@ def test_cli_dry_run_then_run(tmp_path):
     from rbench.store import Store
 
     assert {rec.extra["blas_threads"] for rec in Store(db).records()} == {1}
+
+
+def test_a_sweep_none_of_whose_runs_succeeded_exits_3_with_the_failures(tmp_path, plugins):
+    """Every run crashed or timed out: exit 3 and the failures counted by status with the
+    first messages (it used to exit 0); once a run of the sweep succeeds, exit 0."""
+    from click.testing import CliRunner
+
+    from rbench.cli import main
+
+    text = SMALL.replace('adapters = ["numpy", "gtsam"]', 'adapters = ["crash", "hang"]')
+    text = text.replace("seeds = 2", "seeds = 1").replace("[0.0, 0.3]", "[0.3]")
+    text = text.replace('[[methods]]\nname = "gnc-tls"\n', "")
+    db = str(tmp_path / "r.sqlite")
+    r = CliRunner().invoke(main, ["sweep", cfg(tmp_path, text), "--store", db, "--timeout", "2"])
+    assert r.exit_code == 3, r.output
+    head = next(line for line in r.output.splitlines() if "no run succeeded" in line)
+    assert head.startswith("rbench: sweep small: no run succeeded: ")
+    assert set(head.split(": ")[-1].split(", ")) == {"1 failed", "1 timeout"}
+    assert "cauchy on crash" in r.output and "signal 6" in r.output
+    assert "cauchy on hang" in r.output and "killed after 2 s" in r.output
+    assert "Traceback" not in r.output
+    text = text.replace('adapters = ["crash", "hang"]', 'adapters = ["crash", "numpy"]')
+    r = CliRunner().invoke(main, ["sweep", cfg(tmp_path, text), "--store", db])
+    assert r.exit_code == 0, r.output
+    assert "1 done, 0 failed, 0 unsupported, 1 skipped" in r.output
+    assert "no run succeeded" not in r.output

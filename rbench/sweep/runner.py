@@ -17,7 +17,9 @@
   library versions).  Keys already stored are skipped (``rerun="failed"`` redoes runs whose
   status is not converged / max-iterations, ``rerun="all"`` everything).  Each record is
   committed in its own transaction by the parent, so killing a sweep loses at most the runs
-  in flight and duplicates nothing.
+  in flight and duplicates nothing.  A run that cannot be stored (a full disk, an
+  unwritable artifacts folder) stops the sweep with a one-line :class:`StoreError`; the
+  runs in flight are killed and the store keeps whole rows only.
 * **Dask.**  With ``scheduler=ADDRESS`` the runs are tasks on a ``distributed`` cluster;
   each worker builds (and keeps) the instances and initial guesses it needs and forks the
   same isolated child;
@@ -32,6 +34,7 @@ import multiprocessing as mp
 import os
 import pickle
 import signal
+import sqlite3
 import sys
 import tempfile
 import time
@@ -41,11 +44,16 @@ from typing import Any, Callable
 from .. import api
 from .. import reference as reference_mod
 from ..adapter import Status, get_adapter
+from ..errors import ConfigError
+from ..output import reason as _os_reason
 from ..record import RunRecord, environment, run_key, use_environment
+from ..store import StoreError
 from .config import SweepSpec
 
 GRACE_S = 30.0
 """Hard limit of a run beyond its solver timeout (instance set-up, metrics, slack)."""
+DASK_CONNECT_S = 5.0
+"""How long a sweep tries to reach its Dask scheduler before giving up."""
 
 
 @dataclasses.dataclass
@@ -58,6 +66,8 @@ class Summary:
     wall_s: float = 0.0
     solver_s: float = 0.0
     keys: list = dataclasses.field(default_factory=list, repr=False)
+    failures: list = dataclasses.field(default_factory=list, repr=False)
+    """``(status, "method on adapter, dataset: message")`` of each failed run, in order."""
 
     @property
     def remaining(self) -> int:
@@ -399,7 +409,12 @@ def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = 
     def record(rec: RunRecord, key: str, files: dict) -> None:
         if timing:
             rec = rec.replace(extra={**rec.extra, "load_avg_1m": os.getloadavg()[0]})
-        store.put(rec, key=key, sweep=sweep.name, artifacts=files or None)
+        try:
+            store.put(rec, key=key, sweep=sweep.name, artifacts=files or None)
+        except (OSError, sqlite3.Error) as exc:   # a full disk, an unwritable folder
+            raise StoreError(f"{store.path}: cannot store run {key[:12]} ({rec.method} on "
+                             f"{rec.adapter}): {_os_reason(exc)}; the sweep stopped, the runs "
+                             "stored before it are whole (run it again to resume)") from None
         summary.keys.append(key)
         if rec.status == "unsupported":
             summary.unsupported += 1
@@ -407,6 +422,8 @@ def run_sweep(sweep: SweepSpec, store, jobs: int = 1, timeout_s: float | None = 
             summary.done += 1
         else:
             summary.failed += 1
+            summary.failures.append((rec.status, f"{rec.method} on {rec.adapter}, "
+                                                 f"{rec.dataset}: {rec.message}"))
         summary.solver_s += rec.solver_time_s or 0.0
         summary.wall_s = time.perf_counter() - t0
         report(summary, f"{rec.method} on {rec.adapter}, {rec.dataset}: {rec.status}")
@@ -435,6 +452,8 @@ def _pending(sweep, store, versions, done, redo, summary, record, report):
         except Exception as exc:  # an instance that cannot be built fails its runs
             for s in specs:
                 summary.failed += 1
+                summary.failures.append(("failed", f"{s.method.label} on {s.adapter}, "
+                                                   f"{s.dataset}: {type(exc).__name__}: {exc}"))
                 report(summary, f"{s.dataset}: {type(exc).__name__}: {exc}")
             continue
         ghash = inst.graph.content_hash()
@@ -573,7 +592,12 @@ def dask_task(spec_dict: dict[str, Any], limit: float | None):
 def _run_dask(pending, scheduler, timeout_s, record) -> None:
     from distributed import Client, as_completed
 
-    with Client(scheduler) as client:
+    try:
+        client = Client(scheduler, timeout=DASK_CONNECT_S)
+    except (OSError, ValueError, TimeoutError) as exc:
+        raise ConfigError(f"Dask scheduler {scheduler}: cannot connect within "
+                          f"{DASK_CONNECT_S:g} s ({exc})") from None
+    with client:
         futures = {}
         for spec, key, inst, ref in pending:
             f = client.submit(dask_task, spec.to_dict(), hard_timeout(spec, timeout_s),
