@@ -3,15 +3,20 @@ and renders its result; errors rbench raises on purpose print as one line and ex
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
 import click
 
 from . import __version__
-from .errors import RbenchError
+from .errors import ConfigError, RbenchError
 from .methods import GNC_MU0, GNC_SCHEDULES
+from .output import (OutputError, atomic_output, atomic_write, check_folder, check_parents,
+                     check_target, guard)
 
+PATH = click.Path(path_type=Path)
+"""Paths are checked by :mod:`rbench.output` (one-line errors, exit 1), not by click."""
 RATIO_HELP = ("R = fraction of loop closures in the corrupted graph that are outliers: "
               "n_out = round(R*L/(1-R)) with L the original loop closures, 0 <= R < 1.")
 
@@ -38,6 +43,16 @@ def _read_options(f):
 def _read_kw(toro_dialect, skip_unknown, indefinite, equiv) -> dict:
     return {"toro_dialect": toro_dialect, "skip_unknown": skip_unknown,
             "indefinite": indefinite, "equiv": equiv}
+
+
+def _timeout_option(help_text: str):
+    """``--timeout`` in seconds: refused (one line, exit 1) unless finite and > 0."""
+    def check(ctx, param, value):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"--timeout must be positive and finite (seconds), got {value:g}")
+        return value
+    return click.option("--timeout", "timeout_s", type=float, default=None, callback=check,
+                        help=help_text)
 
 
 class _Group(click.Group):
@@ -168,7 +183,7 @@ def datasets_fetch(dataset, force):
 # ------------------------------------------------------------------------------ convert
 @main.command()
 @click.argument("source")
-@click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("target", type=PATH)
 @click.option("--format", "fmt", type=click.Choice(["g2o", "toro"]), default=None,
               help="Output format.  Default: from TARGET's extension (.g2o, .graph).")
 @_read_options
@@ -178,8 +193,10 @@ def convert(source, target, fmt, **read):
     information and TORO's entry order come out right."""
     from . import io, registry
 
+    fmt = io.format_for_path(check_target(target, "TARGET"), fmt)
     g = registry.load_dataset(source, **_read_kw(**read))
-    io.write(g, target, fmt)
+    with atomic_output(target, "TARGET") as tmp:
+        io.write(g, tmp, fmt)
     click.echo(f"wrote {target}: {g.n_poses} poses, {g.n_edges} edges")
 
 
@@ -218,7 +235,7 @@ def convert(source, target, fmt, **read):
                    "initial guess): chi2 test of r^T Omega r at --reject-prob.")
 @click.option("--reject-prob", type=float, default=0.99, show_default=True,
               help="Probability of the chi2 test of --reject-consistent.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+@click.option("-o", "--output", type=PATH, required=True,
               help="Corrupted graph (.g2o or .graph).  Labels: each outlier edge is preceded "
                    "by the comment '# rbench:outlier'; OUTPUT.json holds the full spec.")
 @_read_options
@@ -238,7 +255,8 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
                        sigma_trans=sigma_trans, sigma_rot_deg=sigma_rot_deg,
                        information=information, reject_consistent=reject_consistent,
                        reject_prob=reject_prob)
-    labels = api.inject_to_file(dataset, spec, output, _read_kw(**read))
+    with guard(output, "-o"):
+        labels = api.inject_to_file(dataset, spec, output, _read_kw(**read))
     n_out, L = labels["n_outliers"], labels["n_original_loops"]
     click.echo(f"wrote {output}: {L} loop closures + {n_out} outliers "
                f"({n_out / max(1, L + n_out):.3f} of loop closures); "
@@ -247,7 +265,8 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
 
 # ------------------------------------------------------------------------------ run
 EXIT_BACKEND = 3
-"""Exit status of ``rbench run`` when the back-end failed, diverged or timed out."""
+"""Exit status of ``rbench run`` when the back-end failed, diverged or timed out, and of
+``rbench sweep`` when runs failed and none succeeded."""
 
 REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
                   "its L2 optimum, else none), ground-truth, clean-l2-optimum, "
@@ -327,8 +346,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--adapter", default="numpy", show_default=True, help="Back-end (rbench methods).")
 @click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)
 @click.option("--max-iterations", type=int, default=100, show_default=True)
-@click.option("--timeout", "timeout_s", type=float, default=None,
-              help="Solver time limit in seconds, > 0 (default: none).")
+@_timeout_option("Solver time limit in seconds, > 0 (default: none).")
 @click.option("--init", "--initial", "initial", default="file", show_default=True,
               help=INIT_HELP)
 @click.option("--outliers", "ratio", type=float, default=None, help="Outlier ratio R.")
@@ -343,7 +361,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Solve a graph whose poses are not all connected to the gauge (an error "
                    "otherwise).")
 @click.option("--json", "as_json", is_flag=True, help="Print the machine-readable record.")
-@click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
+@click.option("-o", "--output", "output_dir", type=PATH,
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
 def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, beta, xi, w_null,
@@ -356,6 +374,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
     from .methods import MethodSpec
     from .outliers import OutlierSpec
 
+    if output_dir is not None:
+        check_folder(output_dir, "-o")
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
                                        ("w", w_null), ("alpha_min", alpha_min), ("tau", tau),
                                        ("steps", steps)) if v is not None)
@@ -379,7 +399,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
     for w in rec.warnings:
         click.echo(f"rbench: warning: {w}", err=True)
     if output_dir is not None:
-        written = api.write_outputs(outcome, output_dir)
+        with guard(output_dir, "-o"):
+            written = api.write_outputs(outcome, output_dir)
         if not as_json:
             click.echo(f"wrote {', '.join(sorted(Path(p).name for p in written.values()))} "
                        f"to {output_dir}")
@@ -621,18 +642,22 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
                    "outliers, seeds, methods and adapters (README: Sweeps), each run in its "
                    "own process, results in the store.  CONFIG: a file or a shipped config "
                    "name (quick, paper, crosslib, aliasing, sphere-exercise).  Runs already "
-                   "in the store are skipped, so an interrupted sweep resumes.")
+                   "in the store are skipped, so an interrupted sweep resumes.  Exit status: "
+                   "0 when a run of the sweep succeeded (converged or max-iterations, now or "
+                   "stored before) or none failed, 1 on a user error (nothing runs) or when "
+                   "the store cannot be written (the sweep stops; what it stored is whole), "
+                   "2 on a usage error, 3 when runs failed and none succeeded (the failures "
+                   "are counted by status, the first messages printed).")
 @click.argument("config")
 @click.option("--jobs", type=int, default=1, show_default=True,
               help="Runs in parallel (local processes).")
-@click.option("--timeout", "timeout_s", type=float, default=None,
-              help="Hard wall-time limit per run, seconds: the run's process is killed "
-                   "(default: 2 x the solver timeout + 30 s, none without one).")
+@_timeout_option("Hard wall-time limit per run, seconds > 0: the run's process is killed "
+                 "(default: 2 x the solver timeout + 30 s, none without one).")
 @click.option("--dry-run", is_flag=True, help="Print the expanded runs and an estimate; "
               "run nothing.")
 @click.option("--rerun", type=click.Choice(["failed", "all"]), default=None,
               help="Redo stored runs: failed (not converged / max-iterations) or all.")
-@click.option("--store", "store_path", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--store", "store_path", type=PATH,
               default=None, help="Result store (default results/rbench.sqlite).")
 @click.option("--scheduler", default=None,
               help="Address of a Dask scheduler (tcp://host:8786): run on that cluster.")
@@ -654,9 +679,7 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
     for flag, value in (("--jobs", jobs), ("--threads", threads)):
         if value is not None and value < 1:
             raise ConfigError(f"{flag} must be >= 1, got {value}")
-    from .store import DEFAULT_PATH, Store
-
-    store = Store(store_path or DEFAULT_PATH)
+    store = _create_store(store_path)
     if dry_run:
         click.echo(sweep_mod.runner.describe(spec, store))
         return
@@ -670,6 +693,44 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
                f"{summary.unsupported} unsupported, {summary.skipped} skipped (already "
                f"stored{others}) in {summary.wall_s:.1f} s; results in {store.path} "
                f"(rbench results list --sweep {spec.name})")
+    from .record import OK_STATUSES
+
+    if summary.failed and not summary.done and not store.keys(sweep=spec.name,
+                                                              status=list(OK_STATUSES)):
+        click.echo(_failure_summary(spec.name, summary.failures), err=True)
+        sys.exit(EXIT_BACKEND)
+
+
+def _failure_summary(name: str, failures: list, shown: int = 3) -> str:
+    """What a sweep none of whose runs succeeded prints: the failures counted by status
+    and the first line of the first ``shown`` messages."""
+    import collections
+
+    counts = collections.Counter(status for status, _ in failures)
+    lines = [f"rbench: sweep {name}: no run succeeded: "
+             + ", ".join(f"{c} {status}" for status, c in counts.most_common())]
+    for _, message in failures[:shown]:
+        first = (message.strip().splitlines() or [""])[0]
+        lines.append(f"  {first[:200]}")
+    if len(failures) > shown:
+        lines.append(f"  ... and {len(failures) - shown} more (rbench results list --sweep "
+                     f"{name} --status failed)")
+    return "\n".join(lines)
+
+
+def _create_store(store_path):
+    """The result store at ``--store`` (default results/rbench.sqlite), created if missing;
+    a folder that cannot be made or a file SQLite cannot open is one line naming it."""
+    import sqlite3
+
+    from .store import DEFAULT_PATH, Store
+
+    path = check_parents(store_path or DEFAULT_PATH, "--store")
+    with guard(path, "--store"):
+        try:
+            return Store(path)
+        except sqlite3.Error as exc:
+            raise OutputError(path, f"cannot open the result store: {exc}", "--store") from None
 
 
 def _progress(total: int):
@@ -704,23 +765,30 @@ def _progress(total: int):
                    "with --update); 1: a user error (bad config, missing baseline).")
 @click.option("--config", default="ci", show_default=True,
               help="Check config: a file or a shipped name (configs/NAME.toml).")
-@click.option("--baseline", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--baseline", type=PATH,
               default=Path("results/baseline.json"), show_default=True,
               help="The baseline JSON to compare with (or write, with --update).")
 @click.option("--update", is_flag=True, help="Rewrite the baseline from this run and print "
               "what changed against the old one.")
-@click.option("--markdown", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--markdown", type=PATH, default=None,
               help="Also write the report as Markdown (a pull-request comment).")
-@click.option("--junit", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--junit", type=PATH, default=None,
               help="Also write JUnit XML: one testcase per run, a failure per regression.")
 @click.option("--jobs", type=int, default=None,
               help="Runs in parallel (default: the config's check.jobs).")
-@click.option("--store", "store_path", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--store", "store_path", type=PATH,
               default=None, help="Keep the runs in this result store (every run redone per "
               "repeat; default: a temporary store per repeat).")
 def check(config, baseline, update, markdown, junit, jobs, store_path):
     from . import api
     from . import check as check_mod
+
+    for flag, path in (("--markdown", markdown), ("--junit", junit),
+                       ("--baseline", baseline if update else None)):
+        if path is not None:
+            check_target(path, flag)
+    if store_path is not None:
+        check_parents(store_path, "--store")
 
     def progress(repeat, repeats, runs):
         click.echo(f"check: repeat {repeat + 1} of {repeats}: {runs} runs", err=True)
@@ -728,10 +796,10 @@ def check(config, baseline, update, markdown, junit, jobs, store_path):
 
     result = api.check(config, baseline, update, jobs, store_path, progress)
     click.echo(check_mod.render_text(result, colour=sys.stdout.isatty()))
-    for path, text in ((markdown, check_mod.render_markdown), (junit, check_mod.render_junit)):
+    for flag, path, text in (("--markdown", markdown, check_mod.render_markdown),
+                             ("--junit", junit, check_mod.render_junit)):
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text(result), encoding="utf-8")
+            atomic_write(path, text(result), flag)
             click.echo(f"wrote {path}")
     sys.exit(result.exit_status)
 
@@ -752,7 +820,7 @@ def _store_options(f):
 
 
 def _store_option(f):
-    return click.option("--store", "store_path", type=click.Path(dir_okay=False, path_type=Path),
+    return click.option("--store", "store_path", type=PATH,
                         default=None, help="The result store (default: results/rbench.sqlite)."
                         )(f)
 
@@ -812,8 +880,8 @@ def results_show(key, store_path):
 
 
 @results.command("export")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="The file to write (replaced atomically).")
+@click.option("-o", "--output", type=PATH, required=True,
+              help="The file to write: a regular file (replaced atomically) or a new path.")
 @click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default=None,
               help="Default: from the extension (.csv; .parquet or .pq).")
 @_store_options
@@ -821,10 +889,9 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
     """Write the matching runs as CSV or Parquet (pandas; Parquet through pyarrow): one row
     per run, one column per record field plus key, artifact_names and stored_at_utc;
     dict and tuple fields (spec, versions, warnings, extra) as JSON text."""
-    import os
-
     from .errors import ConfigError
 
+    check_target(output, "-o")
     fmt = fmt or {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}.get(
         output.suffix.lower())
     if fmt is None:
@@ -832,16 +899,11 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
                           "give --format csv or --format parquet")
     with _open_store(store_path) as store:
         df = store.dataframe(**_filters(sweep, dataset, method, adapter, status))
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_output(output, "-o") as tmp:
         if fmt == "csv":
             df.to_csv(tmp, index=False)
         else:
             df.to_parquet(tmp, index=False, engine="pyarrow")
-        os.replace(tmp, output)
-    finally:
-        tmp.unlink(missing_ok=True)
     click.echo(f"exported {len(df)} runs to {output} ({fmt})")
 
 
@@ -854,7 +916,7 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
               "= VALUE; repeat (same key: any of, different keys: all of).")
 @click.option("--format", "fmt", type=click.Choice(["md", "csv", "html", "latex"]),
               default="html", show_default=True)
-@click.option("-o", "--output", "output_dir", type=click.Path(file_okay=False, path_type=Path),
+@click.option("-o", "--output", "output_dir", type=PATH,
               default=None, help="Output folder (default: <store dir>/report/<sweep>).")
 @click.option("--compare", nargs=2, default=None, metavar="A B",
               help="Paired comparison of two methods (METHOD or METHOD@ADAPTER) on the same "
@@ -873,13 +935,16 @@ def report(sweep, store_path, filters, fmt, output_dir, compare, trajectories, s
     from . import report as report_mod
     from .report.tables import parse_filters
 
+    if output_dir is not None:
+        check_folder(output_dir, "-o")
     with _open_store(store_path) as store:
         rep = report_mod.build(store, sweep, parse_filters(filters),
                                report_mod.SuccessRule(success_factor, success_floor), compare)
         keys = [store.resolve(k) for k in trajectories]
         out = output_dir or report_mod.default_output(store.path, rep.sweep)
-        written = report_mod.write(rep, out, fmt, plots=not no_plots, trajectories=keys,
-                                   store=store)
+        with guard(out, "-o" if output_dir else ""):
+            written = report_mod.write(rep, out, fmt, plots=not no_plots,
+                                       trajectories=keys, store=store)
     if rep.sign_test is not None:
         click.echo(rep.sign_test.text(*compare))
     for p in written:

@@ -46,13 +46,12 @@ def baseline_document(cfg: CheckConfig, measured: Measured) -> dict[str, Any]:
 
 
 def write_baseline(path, doc: dict[str, Any]) -> None:
-    """Indented, sorted keys, one trailing newline; written whole, then renamed."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n",
-                   encoding="utf-8")
-    tmp.replace(path)
+    """Indented, sorted keys, one trailing newline; written whole, then renamed
+    (:func:`rbench.output.atomic_write`: only over a regular file)."""
+    from ..output import atomic_write
+
+    atomic_write(path, json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n",
+                 "--baseline")
 
 
 def read_baseline(path, any_version: bool = False) -> Baseline:
