@@ -335,7 +335,10 @@ class Store:
             self._columns = set(_table_columns(self._conn, "runs"))
             if not readonly:
                 self.collect_garbage()
-        except sqlite3.DatabaseError as exc:
+        except sqlite3.OperationalError as exc:     # a real store on a full or failing disk
+            self.close()
+            raise StoreError(f"{self.path}: cannot open the result store ({exc})") from exc
+        except sqlite3.DatabaseError as exc:        # "file is not a database" and the like
             self.close()
             raise StoreError(f"{self.path}: not a result store ({exc})") from exc
         except BaseException:

@@ -265,7 +265,10 @@ def test_a_full_disk_mid_sweep_stops_it_in_one_line_with_nothing_half_stored(tmp
     r = cli("sweep", more, "--store", db)
     assert r.exit_code == 1, r.output
     last = r.output.strip().splitlines()[-1]
-    assert last.startswith(f"rbench: error: {db}: cannot store run ")
-    assert "No space left on device" in last or "disk is full" in last, last
+    # opening the store and claiming a run write too, and may be what fails first
+    assert last.startswith(tuple(f"rbench: error: {db}: cannot {what}" for what in (
+        "store run ", "claim run ", "open the result store "))), last
+    assert any(m in last for m in ("No space left on device", "disk is full",
+                                   "disk I/O error")), last
     filler.unlink()
     assert _no_partial_commit(db) == before

@@ -508,7 +508,13 @@ class _Claims:
     def take(self, spec, key) -> bool:
         """True: the run is this sweep's to do.  A run stored meanwhile joins the sweep
         as skipped; one a live sweep holds is deferred."""
-        state = self.store.claim(key, self.name, self.redo_before(key))
+        try:
+            state = self.store.claim(key, self.name, self.redo_before(key))
+        except (OSError, sqlite3.Error) as exc:   # a full disk, an unwritable store
+            raise StoreError(f"{self.store.path}: cannot claim run {key[:12]} "
+                             f"({spec.method.label} on {spec.adapter}): {_os_reason(exc)}; "
+                             "the sweep stopped, the runs stored before it are whole (run "
+                             "it again to resume)") from None
         if state == "stored":
             self.store.add_to_sweep(key, self.name)
             self.summary.skipped += 1
