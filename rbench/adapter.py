@@ -9,7 +9,6 @@ same door); loading an entry point must not import the adapter's library -- that
 from __future__ import annotations
 
 import dataclasses
-import enum
 from importlib import metadata
 from typing import Any, Protocol, runtime_checkable
 
@@ -18,18 +17,9 @@ import numpy as np
 from .errors import ConfigError, RbenchError
 from .methods import MethodSpec
 from .model import PoseGraph
+from .status import IterationRecord, Status  # the interface hands both on to the back-ends
 
 ENTRY_POINT_GROUP = "rbench.adapters"
-
-
-class Status(str, enum.Enum):
-    """How a solve ended.  Values are what users type and what the result store holds."""
-
-    CONVERGED = "converged"
-    MAX_ITERATIONS = "max-iterations"
-    DIVERGED = "diverged"
-    FAILED = "failed"
-    TIMEOUT = "timeout"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,20 +76,6 @@ class SolveOptions:
         for field in ("rel_cost_tol", "step_tol"):
             if not getattr(self, field) >= 0:
                 raise ConfigError(f"{field} must be >= 0, got {getattr(self, field)}")
-
-
-@dataclasses.dataclass(frozen=True)
-class IterationRecord:
-    """One line of a solver's iteration log."""
-
-    iteration: int
-    cost: float              # robust cost, GTSAM's 1/2 convention: sum 1/2 rho(x^2)
-    step_norm: float         # infinity norm of the accepted step (m, rad); 0 if rejected
-    damping: float           # LM lambda (0 for GN)
-    active_edges: int        # edges with non-zero weight in the normal equations
-    weight_min: float
-    weight_mean: float
-    time_s: float            # wall time since the solve started
 
 
 @dataclasses.dataclass(frozen=True)

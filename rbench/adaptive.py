@@ -58,12 +58,11 @@ import math
 import numpy as np
 
 from . import gnc
-from .adapter import IterationRecord, Status
 from .errors import ConfigError
-from .methods import ADAPTIVE_STRATEGIES
+from .status import IterationRecord, Status
 
-#: method names (strategies of :class:`rbench.methods.MethodSpec`)
-STRATEGIES = ADAPTIVE_STRATEGIES
+#: method names (strategies of :class:`rbench.methods.MethodSpec`, which takes them from here)
+STRATEGIES = ("adaptive-barron", "gnc-barron")
 ADAPTIVE, GNC_BARRON = STRATEGIES
 #: each strategy's parameters (``MethodSpec.params``) and their defaults
 DEFAULTS = {ADAPTIVE: {"alpha_min": -10.0, "tau": 10.0},
@@ -185,7 +184,7 @@ def check(method) -> None:
 # ------------------------------------------------------------------------------ outer loop
 @dataclasses.dataclass(frozen=True)
 class AlphaIterationRecord(IterationRecord):
-    """An :class:`rbench.adapter.IterationRecord` with the α the weights of that inner
+    """An :class:`rbench.status.IterationRecord` with the α the weights of that inner
     iteration were computed at (the ``alpha`` column of ``iterations.csv``)."""
 
     alpha: float = math.nan

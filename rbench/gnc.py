@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .adapter import Status
+from .status import Status
 
 MU_MIN = 1e-6  # GTSAM's clamp of the initial TLS parameter
 GNC_WEIGHTS_TOL = 1e-4  # GTSAM weightsTol: a weight this close to 0 or 1 counts as binary
@@ -105,7 +105,7 @@ def converged(loss: str, w: np.ndarray, mu_used: float,
 class Inner:
     """What an adapter's inner weighted least-squares solve returns to :func:`run`.
 
-    ``log`` holds :class:`rbench.adapter.IterationRecord` numbered from 1 within this
+    ``log`` holds :class:`rbench.status.IterationRecord` numbered from 1 within this
     solve; :func:`run` renumbers them to run on across the inner solves."""
 
     poses: np.ndarray

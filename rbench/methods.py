@@ -15,11 +15,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from . import adaptive
 from .errors import ConfigError, check_keys
 from .pcm import DEFAULT_ODOM_PROB, DEFAULT_PAIR_PROB, PcmParams
 
 #: Barron's loss with α from the residuals, or annealed (rbench.adaptive)
-ADAPTIVE_STRATEGIES = ("adaptive-barron", "gnc-barron")
+ADAPTIVE_STRATEGIES = adaptive.STRATEGIES
 STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture", *ADAPTIVE_STRATEGIES)
 #: strategies with their own model instead of a kernel (rbench.switchable)
 MODEL_STRATEGIES = STRATEGIES[2:5]
@@ -129,8 +130,6 @@ class MethodSpec:
                 raise ConfigError(f"{self.strategy} uses no kernel (kernel must be 'l2')")
             switchable.check(self)
         if self.strategy in ADAPTIVE_STRATEGIES:
-            from . import adaptive
-
             if self.kernel != "barron":
                 raise ConfigError(f"{self.strategy} is Barron's loss (kernel must be 'barron')")
             if self.probability is not None:
@@ -232,9 +231,7 @@ class MethodSpec:
         if self.strategy in MODEL_STRATEGIES:
             return make_kernel("l2")
         if self.strategy in ADAPTIVE_STRATEGIES:
-            from .adaptive import DEFAULT_C
-
-            return make_kernel("barron", DEFAULT_C if self.threshold is None else
+            return make_kernel("barron", adaptive.DEFAULT_C if self.threshold is None else
                                self.threshold, alpha=2.0)
         return make_kernel(self.kernel, self.threshold, probability=self.probability, dof=dof,
                            **dict(self.params))
