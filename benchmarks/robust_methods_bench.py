@@ -60,10 +60,10 @@ def _best(f, n=5):
 
 def schur_vs_full(g) -> dict:
     """Times (s, best of 5) of one SC Gauss-Newton step both ways."""
-    from adapters.numpy_irls.linsolve import SPDSolver
     from adapters.numpy_irls.normal_equations import assemble
     from adapters.numpy_irls.solver import Problem
     from adapters.numpy_irls.switchable import Switches
+    from rbench.linsolve import SPDSolver
 
     prob = Problem.from_graph(g)
     sw = Switches(switchable.switch_parameters(MethodSpec.parse("sc"), g), g.edge_i, g.edge_j)

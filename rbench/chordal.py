@@ -57,6 +57,7 @@ from scipy.sparse import csgraph
 
 from . import gnc, lie
 from .errors import ConfigError
+from .linsolve import SPDSolver
 from .model import EdgeKind, PoseGraph
 
 
@@ -88,13 +89,11 @@ class LinearLSQ:
     per-pose unknowns ``x_v`` of size k (``r`` right-hand-side columns), the anchors'
     ``x`` given.  The normal equations are assembled block-sparse, vectorized over edges,
     from the edges of non-zero weight only (random outlier loop closures cause most of
-    the factor's fill); one :class:`~adapters.numpy_irls.linsolve.SPDSolver` is kept so
+    the factor's fill); one :class:`~rbench.linsolve.SPDSolver` is kept so
     that solves on an unchanged pattern reuse the symbolic analysis."""
 
     def __init__(self, n: int, k: int, edge_i: np.ndarray, edge_j: np.ndarray,
                  fixed: np.ndarray):
-        from adapters.numpy_irls.linsolve import SPDSolver
-
         self.n, self.k = n, k
         self.ei, self.ej = edge_i, edge_j
         free = np.ones(n, bool)

@@ -1,4 +1,4 @@
-"""Tests of adapters.numpy_irls.linsolve (the SPD normal-equations solver).
+"""Tests of rbench.linsolve (the SPD normal-equations solver).
 
 The systems have the block pattern of real pose graphs (M3500: 2D, 10 500 unknowns;
 sphere2500: 3D, 15 000 unknowns) with random values: ``H = J^T J`` for a whitened random
@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from adapters.numpy_irls import linsolve
-from adapters.numpy_irls.linsolve import NotPositiveDefinite, SPDSolver, available_backends
+from rbench import linsolve
 from rbench.errors import ConfigError, RbenchError
+from rbench.linsolve import NotPositiveDefinite, SPDSolver, available_backends
 
 HAVE_CHOLMOD = "cholmod" in available_backends()
 needs_cholmod = pytest.mark.skipif(

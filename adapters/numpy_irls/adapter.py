@@ -28,7 +28,7 @@ class NumpyAdapter:
         import numpy
         import scipy
 
-        from .linsolve import available_backends
+        from rbench.linsolve import available_backends
 
         return Availability(True, "", {"numpy": numpy.__version__, "scipy": scipy.__version__,
                                        "linear_solvers": ",".join(available_backends())})

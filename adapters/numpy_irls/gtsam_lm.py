@@ -33,10 +33,10 @@ import time
 import numpy as np
 
 from rbench.adapter import IterationRecord, SolveOptions, Status
+from rbench.linsolve import NotPositiveDefinite
 from rbench.mapping import GTSAM_LM
 
 from .linearize import retract
-from .linsolve import NotPositiveDefinite
 from .normal_equations import assemble
 from .solver import LoopResult, Problem, Weigh
 

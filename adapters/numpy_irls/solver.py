@@ -28,10 +28,10 @@ import numpy as np
 from rbench import lie
 from rbench.adapter import IterationRecord, SolveOptions, Status
 from rbench.io.parametrization import from_tangent
+from rbench.linsolve import NotPositiveDefinite, SPDSolver
 
 from . import g2o_residual, linearize
 from .linearize import retract
-from .linsolve import NotPositiveDefinite, SPDSolver
 from .normal_equations import Pattern, assemble, build_pattern, free_index
 from .switchable import Switches
 

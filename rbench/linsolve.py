@@ -1,4 +1,5 @@
-"""Sparse symmetric-positive-definite solver for the NumPy Gauss-Newton / LM engine.
+"""Sparse symmetric-positive-definite solver for the NumPy Gauss-Newton / LM engine and the
+chordal initialization (:mod:`rbench.chordal`); it imports nothing of rbench but its errors.
 
 Every iteration the engine solves the normal equations ``H dx = b`` with ``H = J^T W J``
 (+ LM damping).  While the active edge set is fixed the sparsity pattern of ``H`` is fixed,
