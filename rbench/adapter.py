@@ -3,23 +3,23 @@
 An adapter turns ``(PoseGraph, MethodSpec, SolveOptions)`` into a :class:`SolveResult` and
 does nothing else: no file I/O, no metrics, no storage.  Adapters are found through the
 ``rbench.adapters`` entry-point group (rbench's own included, so third-party adapters use the
-same door); loading an entry point must not import the adapter's library -- that happens in
-``available()``.
+same door; :mod:`rbench.plugins` loads them); loading an entry point must not import the
+adapter's library -- that happens in ``available()``.
 """
 from __future__ import annotations
 
 import dataclasses
-from importlib import metadata
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from . import plugins
 from .errors import ConfigError, RbenchError
 from .methods import MethodSpec
 from .model import PoseGraph
 from .status import IterationRecord, Status  # the interface hands both on to the back-ends
 
-ENTRY_POINT_GROUP = "rbench.adapters"
+ENTRY_POINT_GROUP = plugins.ENTRY_POINT_GROUP
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +102,9 @@ class Availability:
 
 @runtime_checkable
 class Adapter(Protocol):
-    """A back-end.  ``name`` is what ``--adapter`` takes."""
+    """A back-end.  ``name`` is what ``--adapter`` takes.  Optionally it also offers
+    initial-guess strategies that need its library: their names in ``initial_guesses``,
+    computed by ``initial_guess(strategy, graph, use)`` (:func:`rbench.plugins.initial_guesses`)."""
 
     name: str
 
@@ -130,37 +132,22 @@ class AdapterUnavailable(RbenchError):
         super().__init__(f"adapter {adapter!r} is unavailable: {reason}")
 
 
-@dataclasses.dataclass(frozen=True)
-class LoadedAdapter:
-    name: str
-    package: str
-    obj: Adapter | None
-    error: str = ""
+#: a discovered adapter: ``obj`` None, with the reason in ``error``, when it is unusable
+LoadedAdapter = plugins.Plugin
 
 
 def discover(entry_points=None) -> dict[str, LoadedAdapter]:
-    """All adapters registered under ``rbench.adapters``, loaded, sorted by name.  A
-    plugin that fails to load or does not implement :class:`Adapter` is returned with
-    ``obj=None`` and the reason, never raised."""
-    eps = entry_points if entry_points is not None else metadata.entry_points(group=ENTRY_POINT_GROUP)
+    """All adapters registered under ``rbench.adapters`` (:func:`rbench.plugins.load`),
+    sorted by name.  A plugin that fails to load or does not implement :class:`Adapter` is
+    returned with ``obj=None`` and the reason, never raised."""
     out: dict[str, LoadedAdapter] = {}
-    for ep in sorted(eps, key=lambda e: e.name):
-        pkg = getattr(getattr(ep, "dist", None), "name", "") or ""
-        try:
-            factory = ep.load()
-            obj = factory() if isinstance(factory, type) or callable(factory) else factory
-        except Exception as exc:  # a broken plugin must not break rbench
-            out[ep.name] = LoadedAdapter(ep.name, pkg, None, f"failed to load: {exc!r}")
-            continue
-        if not isinstance(obj, Adapter):
-            out[ep.name] = LoadedAdapter(ep.name, pkg, None,
-                                         "does not implement rbench.adapter.Adapter")
-            continue
-        if obj.name != ep.name:
-            out[ep.name] = LoadedAdapter(ep.name, pkg, None,
-                                         f"entry point {ep.name!r} names adapter {obj.name!r}")
-            continue
-        out[ep.name] = LoadedAdapter(ep.name, pkg, obj)
+    for name, p in plugins.load(entry_points).items():
+        if p.obj is not None and not isinstance(p.obj, Adapter):
+            p = LoadedAdapter(name, p.package, None, "does not implement rbench.adapter.Adapter")
+        elif p.obj is not None and p.obj.name != name:
+            p = LoadedAdapter(name, p.package, None,
+                              f"entry point {name!r} names adapter {p.obj.name!r}")
+        out[name] = p
     return out
 
 

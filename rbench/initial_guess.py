@@ -38,17 +38,15 @@ Strategies (``InitSpec.strategy``):
     measurements) and ``step`` (GNC's factor on mu, default 1.4).  Needs the odometry edges and priors alone to connect the graph
     (it may reject every loop closure).  Why not GNC on the rotations alone, or PCM:
     :mod:`rbench.chordal` and BENCHMARKS.md "Initial guess".
-``lago``
-    GTSAM's 2D LAGO (Carlone, Aragues, Castellanos, Bona, "A fast and accurate
-    approximation for planar pose graph optimization", IJRR 2014) through
-    ``gtsam.lago.initialize``, as a library reference; 3D graphs are a ConfigError
-    ("lago is 2D; use chordal"), and so are GTSAM missing and information with cross
-    terms (GTSAM's LAGO assumes diagonal noise models: INTEL-sesync).
 ``ground-truth``
     the dataset's ground truth.
 ``ground-truth+noise``
     the ground truth perturbed on the right by seeded Gaussian tangent noise
     (``rot_deg``, ``trans_m`` standard deviations), for controlled studies.
+
+Plugins add strategies that need their library (:func:`rbench.plugins.initial_guesses`;
+rbench's GTSAM adapter offers ``lago``, GTSAM's 2D LAGO: :mod:`adapters.gtsam_backend.lago`);
+they are graph-based, taking ``outliers`` as the strategies above do.
 
 Whether the labelled outlier loop closures take part is explicit (``outliers=include``, the
 default and what a real system does; ``outliers=exclude`` drops the injected ones, an oracle
@@ -68,18 +66,40 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from . import chordal, lie
-from .errors import ConfigError
+from . import chordal, lie, plugins
+from .errors import ConfigError, RbenchError
 from .initialization import DisconnectedGraph, chain_poses
 from .model import EdgeKind, PoseGraph
 
-STRATEGIES = ("file", "odometry", "spanning-tree", "chordal", "robust-chordal", "lago",
+#: rbench's own strategies; plugins add theirs (:func:`strategies`)
+STRATEGIES = ("file", "odometry", "spanning-tree", "chordal", "robust-chordal",
               "ground-truth", "ground-truth+noise")
 #: the keys each strategy takes, beyond ``outliers`` (which all graph-based ones take)
 _KEYS = {"spanning-tree": ("edges",), "robust-chordal": ("prob", "step"),
          "ground-truth+noise": ("rot_deg", "trans_m", "seed")}
 _FLOAT_KEYS = ("rot_deg", "trans_m", "prob", "step")
-_USES_EDGES = ("odometry", "spanning-tree", "chordal", "robust-chordal", "lago")
+#: the strategies that use no edges (every other one is graph-based: plugins' too)
+_WITHOUT_EDGES = ("file", "ground-truth", "ground-truth+noise")
+
+
+def strategies(offered: dict | None = None) -> tuple[str, ...]:
+    """Every strategy there is: rbench's own, then those the plugins offer (``offered``,
+    default :func:`rbench.plugins.initial_guesses`)."""
+    offered = plugins.initial_guesses() if offered is None else offered
+    return STRATEGIES + tuple(s for s in offered if s not in STRATEGIES)
+
+
+def _plugin(strategy: str) -> plugins.Plugin:
+    """The plugin that computes ``strategy``.  ConfigError when none does, naming the
+    strategies there are and the plugins that failed to load."""
+    loaded = plugins.load()
+    offered = plugins.initial_guesses(loaded)
+    if strategy in offered:
+        return offered[strategy]
+    broken = [f"{p.name} ({p.error})" for p in loaded.values() if p.obj is None]
+    raise ConfigError(f"unknown initial guess {strategy!r}; choose from "
+                      + ", ".join(strategies(offered))
+                      + (f"; plugins that failed to load: {'; '.join(broken)}" if broken else ""))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,8 +117,7 @@ class InitSpec:
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
-            raise ConfigError(f"unknown initial guess {self.strategy!r}; choose from "
-                              + ", ".join(STRATEGIES))
+            _plugin(self.strategy)                      # ConfigError unless a plugin offers it
         if self.outliers not in ("include", "exclude"):
             raise ConfigError(f"init outliers={self.outliers!r}: use include or exclude")
         if self.edges not in ("all", "odometry"):
@@ -118,10 +137,12 @@ class InitSpec:
             return text
         name, _, query = str(text).strip().partition("?")
         kw: dict[str, Any] = {}
-        allowed = _KEYS.get(name, ()) + (("outliers",) if name in _USES_EDGES else ())
+        allowed = _KEYS.get(name, ()) + (("outliers",) if name not in _WITHOUT_EDGES else ())
         for part in filter(None, query.split("&")):
             key, eq, value = part.partition("=")
             if not eq or key not in allowed:
+                if name not in STRATEGIES:
+                    _plugin(name)                       # an unknown strategy says so first
                 raise ConfigError(f"initial guess {text!r}: unknown parameter {key!r}"
                                   + (f" (takes {', '.join(allowed)})" if allowed
                                      else f" ({name} takes none)"))
@@ -136,7 +157,7 @@ class InitSpec:
     @property
     def label(self) -> str:
         default = InitSpec()
-        keys = ("outliers",) if self.strategy in _USES_EDGES else ()
+        keys = ("outliers",) if self.strategy not in _WITHOUT_EDGES else ()
         keys += _KEYS.get(self.strategy, ())
         parts = [f"{k}={_number(getattr(self, k))}" for k in keys
                  if getattr(self, k) != getattr(default, k)]
@@ -206,32 +227,14 @@ def _ground_truth(graph: PoseGraph, spec: InitSpec) -> np.ndarray:
     return lie.compose(graph.dim, gt, lie.exp(graph.dim, xi))
 
 
-def _lago(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
-    """GTSAM's LAGO (``gtsam.lago.initialize``) on the edges ``use``, through the GTSAM
-    adapter's graph builder: without prior edges its prior gauge holds pose 0 at its
-    value and LAGO regularizes the angles along the odometric path
-    (``useOdometricPath=True``, GTSAM's default, which keeps loop closures -- outliers
-    among them -- out of that tree); with prior edges those anchor the graph, and LAGO
-    uses its spanning tree (GTSAM 4.3.0's odometric path fails on them: ``map::at``)."""
-    if graph.dim != 2:
-        raise ConfigError("init lago is 2D; use chordal")
-    try:
-        import gtsam
-        from adapters.gtsam_backend.graph import build, poses_from_values
-    except ImportError as exc:
-        raise ConfigError(f"init lago needs GTSAM ({exc})") from None
-    from .pcm import drop_rejected
-
-    chordal.check_connected(graph, use, "lago")
-    sub = drop_rejected(graph, use)
-    off = sub.information * (1.0 - np.eye(3))
-    if np.any(off != 0):
-        raise ConfigError(f"init lago: {graph.name or 'the graph'} has information with "
-                          "cross terms, and GTSAM's LAGO assumes diagonal noise models; "
-                          "use chordal")
-    odometric = not np.any(sub.kind == EdgeKind.PRIOR)
-    fg, _, _ = build(sub)
-    return poses_from_values(gtsam.lago.initialize(fg, odometric), 2, graph.n_poses)
+def _from_plugin(plugin: plugins.Plugin, graph: PoseGraph, spec: InitSpec,
+                 use: np.ndarray) -> np.ndarray:
+    """A plugin's strategy (:func:`rbench.plugins.initial_guesses`) on the edges ``use``."""
+    poses = np.asarray(plugin.obj.initial_guess(spec.strategy, graph, use), float)
+    if poses.shape != np.shape(graph.poses):
+        raise RbenchError(f"init {spec.label}: the {plugin.name} plugin returned poses of "
+                          f"shape {poses.shape}, not {np.shape(graph.poses)}")
+    return poses
 
 
 def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
@@ -240,6 +243,7 @@ def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
     ``labelled``: whether ``graph.is_outlier`` holds real labels (``outliers=exclude``
     needs them)."""
     spec = InitSpec.parse(spec)
+    plugin = None if spec.strategy in STRATEGIES else _plugin(spec.strategy)
     t0 = time.perf_counter()
     info: dict[str, Any] = {}
     s = spec.strategy
@@ -260,7 +264,7 @@ def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
                                              chordal.RobustParams(spec.prob, spec.step))
         info.pop("weights")
     else:
-        poses = _lago(graph, _edges_for(graph, spec, labelled))
+        poses = _from_plugin(plugin, graph, spec, _edges_for(graph, spec, labelled))
     return InitResult(poses, time.perf_counter() - t0, spec, info)
 
 

@@ -84,7 +84,7 @@ import numpy as np
 import pytest
 
 from . import generators
-from .adapter import Adapter, Availability, SolveOptions, SolveResult, Status
+from .adapter import Adapter, Availability, SolveOptions, SolveResult, Status, get_adapter
 from .crosscheck import adapter_residual, pose_difference
 from .errors import ConfigError
 from .methods import MethodSpec, method_matrix
@@ -132,11 +132,10 @@ def absurd_graph() -> PoseGraph:
 
 @functools.cache
 def numpy_reference(dim: int, residual: str) -> SolveResult:
-    """The NumPy engine's clean L2 optimum of :func:`clean_graph` in ``residual``."""
-    from adapters.numpy_irls.adapter import NumpyAdapter
-
-    return NumpyAdapter().solve(clean_graph(dim), MethodSpec("l2"),
-                                dataclasses.replace(TIGHT, residual=residual))
+    """The NumPy engine's clean L2 optimum of :func:`clean_graph` in ``residual`` (the
+    ``numpy`` adapter, found as every adapter is: :func:`rbench.adapter.get_adapter`)."""
+    return get_adapter("numpy").solve(clean_graph(dim), MethodSpec("l2"),
+                                      dataclasses.replace(TIGHT, residual=residual))
 
 
 def _outcome(adapter, graph: PoseGraph, method: MethodSpec, options: SolveOptions):

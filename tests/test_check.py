@@ -273,7 +273,7 @@ def plugin():
         return list(found) + [ep] if kw.get("group") == adapter_mod.ENTRY_POINT_GROUP else found
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(adapter_mod.metadata, "entry_points", eps)
+        mp.setattr(metadata, "entry_points", eps)
         mp.delenv("RBENCH_TEST_TWEAK", raising=False)
         yield mp
 

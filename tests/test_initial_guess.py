@@ -6,8 +6,8 @@ import pytest
 from scipy import stats
 
 from rbench import chordal, generators, lie, registry
-from rbench.errors import ConfigError
-from rbench.initial_guess import STRATEGIES, InitSpec, gate_fractions, initial_poses
+from rbench.errors import ConfigError, RbenchError
+from rbench.initial_guess import InitSpec, gate_fractions, initial_poses, strategies
 from rbench.model import EdgeKind, PoseGraph
 from rbench.outliers import OutlierSpec, inject
 
@@ -222,7 +222,8 @@ def test_parse_label_round_trip(text):
 
 
 def test_every_strategy_round_trips_with_defaults():
-    for s in STRATEGIES:
+    assert "lago" in strategies()             # offered by the gtsam plugin
+    for s in strategies():
         assert InitSpec.parse(InitSpec(s).label) == InitSpec(s)
 
 
@@ -245,6 +246,73 @@ def test_defaults_are_omitted_from_the_label():
 def test_bad_text_is_a_config_error(text, match):
     with pytest.raises(ConfigError, match=match):
         InitSpec.parse(text)
+
+
+# ------------------------------------------------------------------------------ plugins
+class Shift:
+    """A plugin offering one initial guess, ``shift``: the graph's poses 1 m further in x;
+    it keeps the edge masks it was given in ``seen``."""
+
+    initial_guesses = ("shift",)
+    seen: list = []
+
+    def initial_guess(self, strategy, graph, use):
+        assert strategy == "shift"
+        Shift.seen.append(use)
+        return graph.poses + [1.0, 0.0, 0.0]
+
+
+class Short(Shift):
+    """A faulty plugin: one pose short."""
+
+    initial_guesses = ("short",)
+
+    def initial_guess(self, strategy, graph, use):
+        return graph.poses[1:]
+
+
+@pytest.fixture
+def shift_plugin(monkeypatch):
+    """``shift`` (and the faulty ``short``) installed, and a plugin that fails to load."""
+    from importlib import metadata
+
+    from rbench import plugins
+
+    real = metadata.entry_points
+    extra = [metadata.EntryPoint("shift", f"{__name__}:Shift", plugins.ENTRY_POINT_GROUP),
+             metadata.EntryPoint("short", f"{__name__}:Short", plugins.ENTRY_POINT_GROUP),
+             metadata.EntryPoint("broken", "no_such_module:X", plugins.ENTRY_POINT_GROUP)]
+
+    def eps(**kw):
+        found = real(**kw)
+        return list(found) + extra if kw.get("group") == plugins.ENTRY_POINT_GROUP else found
+
+    monkeypatch.setattr(metadata, "entry_points", eps)
+    monkeypatch.setattr(Shift, "seen", [])
+    return Shift.seen
+
+
+def test_a_plugin_adds_an_initial_guess(shift_plugin):
+    """A strategy a plugin declares is parsed, labelled and computed like rbench's own, on
+    the edges its ``outliers`` key leaves."""
+    g = inject(generators.generate("manhattan2d", n_poses=40, seed=1), OutlierSpec(count=3))
+    assert "shift" in strategies()
+    spec = InitSpec.parse("shift?outliers=exclude")
+    assert spec.label == "shift?outliers=exclude" and InitSpec.parse(spec.label) == spec
+    r = initial_poses(g, spec, labelled=True)
+    assert np.array_equal(r.poses, g.poses + [1.0, 0.0, 0.0]) and r.spec == spec
+    assert len(shift_plugin) == 1 and np.array_equal(shift_plugin[0], ~g.is_outlier)
+    with pytest.raises(ConfigError, match="unknown parameter 'edges' .takes outliers"):
+        InitSpec.parse("shift?edges=all")
+    with pytest.raises(RbenchError, match=r"short plugin returned poses of shape \(39, 3\)"):
+        initial_poses(g, "short")
+
+
+def test_an_unknown_guess_names_the_plugins_that_failed_to_load(shift_plugin):
+    with pytest.raises(ConfigError, match=r"unknown initial guess 'dijkstra'; choose from "
+                       r"file, .*, ground-truth\+noise, .*shift.*; plugins that failed to "
+                       r"load: broken \(failed to load"):
+        InitSpec.parse("dijkstra?outliers=exclude")
 
 
 # ------------------------------------------------------------------------------ gate fractions

@@ -104,7 +104,7 @@ def plugins(monkeypatch):
             return list(found) + extra
         return found
 
-    monkeypatch.setattr(adapter_mod.metadata, "entry_points", eps)
+    monkeypatch.setattr(metadata, "entry_points", eps)
 
 
 def test_hang_is_killed_and_crash_is_one_failed_run(tmp_path, plugins):

@@ -47,6 +47,8 @@ class GtsamAdapter:
     """``--adapter gtsam``."""
 
     name = "gtsam"
+    #: initial-guess strategies this adapter offers rbench (:func:`rbench.plugins.initial_guesses`)
+    initial_guesses = ("lago",)
 
     def available(self) -> Availability:
         try:
@@ -59,6 +61,12 @@ class GtsamAdapter:
 
     def supports(self, method: MethodSpec) -> bool | str:
         return library_support(method, "gtsam")
+
+    def initial_guess(self, strategy: str, graph: PoseGraph, use: np.ndarray) -> np.ndarray:
+        """The poses of ``strategy`` (``lago``: :func:`.lago.lago`) from the edges ``use``."""
+        from .lago import lago
+
+        return lago(graph, use)
 
     def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
         ok = self.supports(method)
