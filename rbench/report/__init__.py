@@ -185,12 +185,12 @@ def trajectory_figure(store, key: str, out_dir: Path):
 def _reference_positions(rec):
     """The reference's positions and the graph's vertex ids, rebuilt from the spec (the
     sweep does not store the reference; L2 optima come from the reference cache)."""
-    from .. import api, lie
+    from .. import lie, runs
     from .. import reference as reference_mod
 
     try:
-        spec = api.RunSpec.from_dict(rec.spec)
-        inst = api.build_instance(spec)
+        spec = runs.RunSpec.from_dict(rec.spec)
+        inst = runs.build_instance(spec)
         ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean,
                                     inst.source_dataset)
     except Exception:   # a dataset no longer on this machine: draw the estimate alone

@@ -1,5 +1,5 @@
 """Sweep definitions: a TOML file -> a validated, frozen :class:`SweepSpec` (a tuple of
-:class:`~rbench.api.RunSpec`), before anything runs.
+:class:`~rbench.runs.RunSpec`), before anything runs.
 
 Format (README "Sweeps" has the full key list)::
 
@@ -154,7 +154,7 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
     runs, unsupported, seen = [], [], set()
 
     def add(ds, outl, mname, method, adapter, opts):
-        from ..api import RunSpec
+        from ..runs import RunSpec
 
         axes = {"dataset": ds["name"], "adapter": adapter, "method": mname,
                 "seed": None if outl is None else outl.seed,

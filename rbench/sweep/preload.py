@@ -2,7 +2,7 @@
 that every run starts with rbench, NumPy, SciPy and the installed back-ends' libraries
 already imported -- but never run: a fork of a process that has run OpenMP or a threaded
 BLAS hangs."""
-import rbench.api  # noqa: F401
+import rbench.runs  # noqa: F401  (everything a run imports)
 from rbench.adapter import discover
 
 for _la in discover().values():       # imports each adapter's module and library

@@ -2,13 +2,13 @@
 
 * **Once per instance.**  Runs are grouped by instance (dataset, outliers, labels,
   reference); each instance is built and its reference resolved once
-  (:func:`rbench.api.build_instance`, :func:`rbench.reference.resolve`, cached on disk),
+  (:func:`rbench.runs.build_instance`, :func:`rbench.reference.resolve`, cached on disk),
   then sent once to a holder process (:class:`_Holder`), which forks one child per method
   and adapter on it, so nothing is loaded, corrupted or pickled again per run.  Each
   initial guess (``init``) of an instance is computed once too, by the sweep's process
   (:class:`_Inits`), and sent with its runs.  Finished runs are stored while the next ones
   solve.
-* **Isolation.**  A child runs :func:`rbench.api.execute` in its own process group and dies
+* **Isolation.**  A child runs :func:`rbench.runs.execute` in its own process group and dies
   with its holder, which dies with the sweep (``PR_SET_PDEATHSIG``); one that outlives its
   hard timeout is killed with its whole group (the Ceres helper included) and stored as
   ``timeout``; one that dies (a segfault in C++, ``os._exit``) is stored as ``failed``
@@ -38,9 +38,10 @@ import time
 import traceback
 from typing import Any, Callable
 
-from .. import api
+from .. import runs
 from .. import reference as reference_mod
-from ..adapter import Status, get_adapter
+from ..adapter import SolveOptions, Status, get_adapter
+from ..methods import MethodSpec
 from ..record import RunRecord, environment, run_key, use_environment
 from .config import SweepSpec
 
@@ -64,20 +65,20 @@ class Summary:
         return self.total - self.skipped - self.done - self.failed - self.unsupported
 
 
-def instance_key(spec: api.RunSpec) -> tuple:
+def instance_key(spec: runs.RunSpec) -> tuple:
     return (spec.dataset, None if spec.outliers is None else spec.outliers.to_dict().__repr__(),
             spec.labels, spec.reference, spec.allow_disconnected)
 
 
-def plan(sweep: SweepSpec) -> dict[tuple, list[api.RunSpec]]:
+def plan(sweep: SweepSpec) -> dict[tuple, list[runs.RunSpec]]:
     """Runs grouped by instance, in the sweep's order."""
-    groups: dict[tuple, list[api.RunSpec]] = {}
+    groups: dict[tuple, list[runs.RunSpec]] = {}
     for s in sweep.runs:
         groups.setdefault(instance_key(s), []).append(s)
     return groups
 
 
-def hard_timeout(spec: api.RunSpec, timeout_s: float | None) -> float | None:
+def hard_timeout(spec: runs.RunSpec, timeout_s: float | None) -> float | None:
     """The wall-time limit after which a run's process is killed."""
     if timeout_s is not None:
         return timeout_s
@@ -113,7 +114,7 @@ def _die_with_parent() -> None:
         pass
 
 
-def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, threads: int,
+def _child(out_path: str, spec: runs.RunSpec, adapter, inst, ref, threads: int,
            pools, init=None) -> None:
     """Body of a run (a fork of its instance's holder): execute from the initial guess
     ``init`` (computed by the sweep; None: the file's poses), pickle ``(record dict,
@@ -124,7 +125,7 @@ def _child(out_path: str, spec: api.RunSpec, adapter, inst, ref, threads: int,
         os.setpgid(0, 0)
         limits = pools.limit(limits=threads)          # BLAS / OpenMP threads of this run
         try:
-            out = api.execute(spec, adapter, inst, ref, init=init)
+            out = runs.execute(spec, adapter, inst, ref, init=init)
             rec = out.record.replace(extra={**out.record.extra, "blas_threads": threads})
             res = out.result                          # arrays; the record kept its extras
             msg = (rec.to_dict(), None if res is None else dataclasses.replace(res, extra={}))
@@ -278,11 +279,11 @@ class _Run:
         return None if self.limit is None else self.t0 + self.limit
 
     def files(self, rec: RunRecord, result) -> dict[str, str]:
-        """The run's artifacts (:func:`rbench.api.artifacts`, the sweep's short set)."""
+        """The run's artifacts (:func:`rbench.runs.artifacts`, the sweep's short set)."""
         if result is None:
             return {}
-        outcome = api.RunOutcome(rec, self.holder.inst.graph, result, self.holder.ref.poses)
-        return api.artifacts(outcome, full=False)
+        outcome = runs.RunOutcome(rec, self.holder.inst.graph, result, self.holder.ref.poses)
+        return runs.artifacts(outcome, full=False)
 
     def poll(self):
         """None while running, else ``(record, solve result or None)``; the artifacts are
@@ -343,11 +344,11 @@ class _Run:
 
 
 def _stub(spec, inst, ref, status, message, wall_s) -> RunRecord:
-    rec = api._stub_record(spec, inst, ref, status, message)
+    rec = runs.stub_record(spec, inst, ref, status, message)
     return rec.replace(total_time_s=wall_s)
 
 
-def run_isolated(spec: api.RunSpec, inst, ref, limit: float | None, init=None):
+def run_isolated(spec: runs.RunSpec, inst, ref, limit: float | None, init=None):
     """One run in its own process (one BLAS thread: a Dask worker is one slot), waited
     for: ``(record, artifacts)``."""
     holder = _Holder(inst, ref)
@@ -429,7 +430,7 @@ def _pending(sweep, store, versions, done, redo, summary, record, report):
         groups.setdefault(instance_key(s), []).append(s)
     for specs in groups.values():
         try:
-            inst = api.build_instance(specs[0])
+            inst = runs.build_instance(specs[0])
             ref = reference_mod.resolve(specs[0].reference, inst.graph, inst.clean,
                                         inst.source_dataset)
         except Exception as exc:  # an instance that cannot be built fails its runs
@@ -446,7 +447,7 @@ def _pending(sweep, store, versions, done, redo, summary, record, report):
                 report(summary, f"skipped {s.method.label} on {s.adapter} (done)")
                 continue
             if s.hash in unsupported:
-                record(api._stub_record(s, inst, ref, api.UNSUPPORTED, unsupported[s.hash]),
+                record(runs.stub_record(s, inst, ref, runs.UNSUPPORTED, unsupported[s.hash]),
                        key, {})
                 continue
             yield s, key, inst, ref
@@ -470,7 +471,7 @@ class _Inits:
             self.inst, self.by_label = inst, {}
         if label not in self.by_label:
             try:
-                self.by_label[label] = api.initial_guess_for(inst, label)
+                self.by_label[label] = runs.initial_guess_for(inst, label)
             except Exception as exc:  # noqa: BLE001 -- the runs from it are failed runs
                 self.by_label[label] = f"initial guess {label}: {type(exc).__name__}: {exc}"
         return self.by_label[label]
@@ -543,8 +544,8 @@ def _run_local(pending, jobs, threads, timeout_s, record, report, summary) -> No
 def _worker_instance(spec_json: str):
     import json
 
-    spec = api.RunSpec.from_dict(json.loads(spec_json))
-    inst = api.build_instance(spec)
+    spec = runs.RunSpec.from_dict(json.loads(spec_json))
+    inst = runs.build_instance(spec)
     ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
     return inst, ref
 
@@ -553,7 +554,7 @@ def _worker_instance(spec_json: str):
 def _worker_init(spec_json: str, label: str):
     if label == "file":
         return None
-    return api.initial_guess_for(_worker_instance(spec_json)[0], label)
+    return runs.initial_guess_for(_worker_instance(spec_json)[0], label)
 
 
 def dask_task(spec_dict: dict[str, Any], limit: float | None):
@@ -561,9 +562,9 @@ def dask_task(spec_dict: dict[str, Any], limit: float | None):
     isolated run."""
     import json
 
-    spec = api.RunSpec.from_dict(spec_dict)
-    inst_spec = dataclasses.replace(spec, method=api.MethodSpec(), adapter="numpy",
-                                    options=api.SolveOptions())
+    spec = runs.RunSpec.from_dict(spec_dict)
+    inst_spec = dataclasses.replace(spec, method=MethodSpec(), adapter="numpy",
+                                    options=SolveOptions())
     key = json.dumps(inst_spec.to_dict(), sort_keys=True)
     inst, ref = _worker_instance(key)
     rec, files = run_isolated(spec, inst, ref, limit, _worker_init(key, spec.options.initial))
@@ -625,7 +626,7 @@ def describe(sweep: SweepSpec, store) -> str:
         lines.append(f"  {axis}: " + ", ".join(f"{k} ({v})" for k, v in c.items()))
     todo, estimate, unknown = 0, 0.0, 0
     for specs in plan(sweep).values():
-        ghash = api.build_instance(specs[0]).graph.content_hash()
+        ghash = runs.build_instance(specs[0]).graph.content_hash()
         for s in specs:
             if run_key(s.hash, ghash, s.adapter, versions) in done:
                 continue
