@@ -1,0 +1,277 @@
+"""The import structure of rbench: no import cycles, imports only point down the layers,
+and the core (``rbench/``) imports neither a back-end package (``adapters/``) nor a
+back-end's library -- it reaches both only through the ``rbench.adapters`` entry points
+(:mod:`rbench.plugins`).
+
+Every module under ``rbench/`` and ``adapters/`` is read with :mod:`ast` (nothing is run):
+every import statement counts, also one inside a function or under ``if TYPE_CHECKING``,
+and relative imports are resolved.  ``from P import name`` is an import of the module
+``P.name`` when that file exists, else of ``P`` itself.  A package's ``__init__`` is the
+module named like the package; importing ``P.m`` does not count as importing ``P``'s
+``__init__`` (so a package's face may hand on its modules' names).
+
+:data:`LAYERS` is the layer table, lowest first: a module may import its own layer and the
+layers below it, never one above; within a layer only the cycle check applies.  A new
+module must be given its layer here (README "Layout" draws the same table).
+"""
+from __future__ import annotations
+
+import ast
+import functools
+import graphlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("rbench", "adapters")
+#: the back-ends' libraries (``g2opy`` is the g2o wheel's module)
+LIBRARIES = ("gtsam", "gtsam_unstable", "g2o", "g2opy", "pyceres")
+
+#: (layer, its modules), lowest first.  A name ending in ``.*`` is a package with all its
+#: modules; other names are one module each (``rbench`` is the package's own ``__init__``).
+LAYERS: list[tuple[str, list[str]]] = [
+    ("base", ["rbench", "rbench.errors", "rbench.lie", "rbench.linsolve", "rbench.plugins"]),
+    ("graph", ["rbench.model", "rbench.initialization", "rbench.io.*", "rbench.generators",
+               "rbench.registry", "rbench.outliers", "rbench.instance", "rbench.metrics",
+               "rbench.crosscheck"]),
+    ("robust", ["rbench.status", "rbench.kernels", "rbench.switchable", "rbench.pcm",
+                "rbench.gnc", "rbench.adaptive", "rbench.methods", "rbench.mapping"]),
+    ("init", ["rbench.chordal", "rbench.initial_guess"]),
+    ("solve", ["rbench.adapter", "rbench.testing"]),
+    ("back-ends", ["adapters.*"]),
+    ("run", ["rbench.runs", "rbench.record", "rbench.reference"]),
+    ("services", ["rbench.sweep.*", "rbench.store", "rbench.report.*", "rbench.check.*"]),
+    ("door", ["rbench.api"]),
+    ("cli", ["rbench.cli.*"]),
+]
+
+
+# ------------------------------------------------------------------------------ the reader
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+@functools.cache
+def modules() -> dict[str, Path]:
+    """Every module of the two packages: ``{dotted name: file}``."""
+    return {_module_name(p): p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))}
+
+
+def _ours(name: str, known) -> str | None:
+    """The module of ``known`` that importing ``name`` runs last: ``name`` itself, else its
+    longest prefix that is one (``rbench.io.reader.load`` -> ``rbench.io.reader``)."""
+    parts = name.split(".")
+    while parts and ".".join(parts) not in known:
+        parts.pop()
+    return ".".join(parts) or None
+
+
+def imports(source: str, module: str, is_package: bool, known) -> tuple[set[str], set[str]]:
+    """``(the modules of known it imports, the top-level names of the others)`` of the
+    code ``source`` of ``module`` (a package's ``__init__`` when ``is_package``)."""
+    package = module if is_package else module.rpartition(".")[0]
+    ours, others = set(), set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            up = package.split(".")[:len(package.split(".")) - node.level + 1]
+            base = ".".join(up + [node.module or ""]).strip(".") if node.level else node.module
+            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base
+                       for a in node.names]
+        else:
+            continue
+        for t in targets:
+            found = _ours(t, known)
+            if found:
+                ours.add(found)
+            else:
+                others.add(t.split(".")[0])
+    ours.discard(module)
+    return ours, others
+
+
+@functools.cache
+def imports_of(module: str) -> tuple[set[str], set[str]]:
+    path = modules()[module]
+    return imports(path.read_text(encoding="utf-8"), module, path.name == "__init__.py",
+                   modules())
+
+
+def graph() -> dict[str, set[str]]:
+    """``{module: the modules of ours it imports}``."""
+    return {m: imports_of(m)[0] for m in modules()}
+
+
+# ------------------------------------------------------------------------------ the rules
+def layer_of(module: str) -> tuple[int, str] | None:
+    """``(index, name)`` of the module's layer in :data:`LAYERS`; None when it has none.
+    An exact name wins over a package pattern, a longer pattern over a shorter one."""
+    best = None
+    for i, (name, members) in enumerate(LAYERS):
+        for pattern in members:
+            if pattern == module:
+                rank = (2, len(pattern))
+            elif pattern.endswith(".*") and (module == pattern[:-2]
+                                             or module.startswith(pattern[:-1])):
+                rank = (1, len(pattern))
+            else:
+                continue
+            if best is None or rank > best[0]:
+                best = (rank, (i, name))
+    return None if best is None else best[1]
+
+
+def upward(g: dict[str, set[str]]) -> list[str]:
+    """Every import of ``g`` from a lower layer to a higher one, as a sentence."""
+    out = []
+    for m, targets in sorted(g.items()):
+        here = layer_of(m)
+        for t in sorted(targets):
+            there = layer_of(t)
+            if here and there and there[0] > here[0]:
+                out.append(f"{m} ({here[1]}) imports {t} ({there[1]}), a higher layer")
+    return out
+
+
+def cycle(g: dict[str, set[str]]) -> str | None:
+    """One import cycle of ``g`` as ``a -> b -> a``, or None."""
+    try:
+        tuple(graphlib.TopologicalSorter(g).static_order())
+    except graphlib.CycleError as exc:
+        return " -> ".join(reversed(exc.args[1]))
+    return None
+
+
+# ------------------------------------------------------------------------------ the checks
+def test_the_reader_sees_every_kind_of_import():
+    """Module level, in a function, under ``if TYPE_CHECKING``, relative (``.``, ``..``),
+    ``from package import module`` and a library's import: each one found."""
+    known = {"rbench", "rbench.io", "rbench.io.reader", "rbench.errors", "rbench.kernels",
+             "rbench.lie", "rbench.api", "rbench.sweep", "rbench.sweep.runner"}
+    source = """
+import os
+import rbench.io.reader.load
+from . import lie
+from .. import api
+from ..sweep import run_sweep
+from .reader import load
+from rbench import errors, __version__
+
+def f():
+    from rbench.kernels import make_kernel
+    import gtsam.utils
+
+if TYPE_CHECKING:
+    from rbench.sweep.runner import Summary
+"""
+    ours, others = imports(source, "rbench.io.text", False, known)
+    assert ours == {"rbench.io.reader", "rbench.io", "rbench.api", "rbench.sweep",
+                    "rbench.errors", "rbench", "rbench.kernels", "rbench.sweep.runner"}
+    assert others == {"os", "gtsam"}
+    assert imports("from . import reader\nfrom .reader import x", "rbench.io", True,
+                   known)[0] == {"rbench.io.reader"}
+    assert "rbench.lie" not in ours          # ``from . import lie`` in rbench.io is rbench.io.lie
+    assert imports("from .. import lie", "rbench.io.text", False, known)[0] == {"rbench.lie"}
+
+
+def test_a_cycle_and_an_upward_import_are_named():
+    assert cycle({"rbench.a": {"rbench.b"}, "rbench.b": {"rbench.a"}}) in (
+        "rbench.a -> rbench.b -> rbench.a", "rbench.b -> rbench.a -> rbench.b")
+    assert upward({"rbench.gnc": {"rbench.adapter", "rbench.lie"}}) == [
+        "rbench.gnc (robust) imports rbench.adapter (solve), a higher layer"]
+
+
+def test_every_module_has_a_layer():
+    missing = [m for m in modules() if layer_of(m) is None]
+    assert not missing, (f"{', '.join(missing)}: no layer; give each one in LAYERS of "
+                         "tests/test_layers.py (and README 'Layout')")
+    assert len(modules()) > 60                              # the walk found the tree
+
+
+def test_no_import_cycles():
+    found = cycle(graph())
+    assert found is None, f"import cycle: {found}"
+
+
+def test_imports_point_down_the_layers():
+    up = upward(graph())
+    assert not up, "imports must point down (tests/test_layers.py LAYERS):\n" + "\n".join(up)
+
+
+def test_core_imports_no_backend_and_no_library():
+    """rbench's core reaches back-ends through entry points only, and never imports their
+    libraries, not even inside a function."""
+    bad = []
+    for m in sorted(m for m in modules() if m.split(".")[0] == "rbench"):
+        ours, others = imports_of(m)
+        bad += [f"{m} imports {t}" for t in sorted(ours) if t.split(".")[0] == "adapters"]
+        bad += [f"{m} imports {t}" for t in sorted(others & set(LIBRARIES))]
+    assert not bad, "\n".join(bad)
+
+
+#: run first in a child process: every import of a back-end library fails, as on a machine
+#: without them
+_BLOCKER = f"""
+import importlib, sys
+
+class _NoBackendLibraries:
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in {LIBRARIES!r}:
+            raise ModuleNotFoundError(f"No module named {{name!r}} (blocked)", name=name)
+        return None
+
+sys.meta_path.insert(0, _NoBackendLibraries())
+"""
+
+
+def _without_libraries(code: str) -> str:
+    """``code`` run after :data:`_BLOCKER` in a fresh interpreter; its standard output."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    r = subprocess.run([sys.executable, "-c", _BLOCKER + code], capture_output=True,
+                       text=True, env=env, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.strip()
+
+
+def test_every_core_module_imports_without_the_backend_libraries():
+    core = sorted(m for m in modules() if m.split(".")[0] == "rbench")
+    out = _without_libraries(f"""
+for m in {core!r}:
+    try:
+        importlib.import_module(m)
+    except Exception as exc:
+        print(f"{{m}}: {{type(exc).__name__}}: {{exc}}")
+print("\\n".join(f"loaded {{n}}" for n in sys.modules if n.partition(".")[0] in {LIBRARIES!r}))
+""")
+    assert out == "", out
+
+
+def test_core_runs_without_the_backend_libraries():
+    """Without the libraries a run on the NumPy engine still works, and a guess that needs
+    one (``lago``, the GTSAM plugin's) is a one-line error saying why."""
+    out = _without_libraries("""
+from rbench import api
+from rbench.errors import ConfigError
+from rbench.initial_guess import InitSpec
+from rbench.methods import MethodSpec
+from rbench.outliers import OutlierSpec
+
+r = api.run(api.RunSpec(dataset="synthetic:manhattan2d?n=60&seed=1",
+                        outliers=OutlierSpec(ratio=0.2, seed=1), method=MethodSpec.parse("gnc-tls"),
+                        options=api.SolveOptions(initial="chordal")))
+print(r.record.status, r.record.recall)
+try:
+    InitSpec.parse("lago")
+except ConfigError as exc:
+    print(exc)
+""")
+    assert len(out.splitlines()) == 2, out
+    status, error = out.splitlines()
+    assert status == "converged 1.0", out
+    assert error.startswith("unknown initial guess 'lago'; choose from file, ") and \
+        "plugins that failed to load: " in error and "gtsam (failed to load: " in error, out
