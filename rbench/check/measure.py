@@ -143,7 +143,7 @@ def run_ids(records: list) -> list[str]:
 
 def read_weights(path: Path) -> tuple[tuple | None, tuple | None]:
     """``(rejected loop closures, labelled outliers)`` from a run's ``weights.csv``
-    (:func:`rbench.api.artifacts`); None where the file, the weights or the labels are
+    (:func:`rbench.runs.artifacts`); None where the file, the weights or the labels are
     missing."""
     if not path.is_file():
         return None, None
