@@ -79,7 +79,7 @@ def per_request(reps: int = 40) -> str:
         spec = CeresAdapter._base_spec(g, g.loop_mask, SolveOptions())
         (tmp / "s.json").write_text(json.dumps(spec))
         srv = serve.Server(CeresAdapter().helper, tmp / "g.g2o", tmp / "s.json", g.ids,
-                           g.n_edges, 3, None, tmp)
+                           g.n_edges, 3, None)
         try:
             x = srv.request(serve.SOLVE, g.poses, np.ones(g.n_edges)).poses
             cost = {}

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -339,7 +340,7 @@ def test_serve_evaluates_the_residual_it_minimises(helper, tmp_path, g3d, residu
     writer.write(g, tmp_path / "g.g2o", "g2o")
     (tmp_path / "s.json").write_text(json.dumps(spec))
     srv = serve.Server(helper_path(), tmp_path / "g.g2o", tmp_path / "s.json", g.ids,
-                       g.n_edges, 7, None, tmp_path)
+                       g.n_edges, 7, None)
     try:
         x2 = srv.request(serve.EVALUATE, g.poses).x2
         if residual == "log":
@@ -516,3 +517,184 @@ def test_refusals(ceres, g2d):
                             np.tile(np.eye(3), (2, 1, 1)))
     with pytest.raises(ConfigError, match="prior"):
         ceres.solve(prior, MethodSpec("l2"), SolveOptions())
+
+
+# ------------------------------------------------------------------ (e) nothing outlives a run
+# Every process a run starts carries MARK=<token> in its environment (set in the environment of
+# the sweep or `rbench run` started here, or of this process for the in-process tests), so the
+# scan of /proc finds them all: the sweep's fork server, holders and runs, the helpers and what
+# they started.  TMPDIR points at an empty folder, so the folder check is exact.
+MARK = "RBENCH_TEST_LIFETIME"
+SLEEPER = 'case "$1" in --version) echo "rbench_ceres 2 ceres 2.1.0";; *) sleep 300;; esac'
+LIFETIME = '''
+name = "lifetime"
+datasets = ["{dataset}"]
+adapters = ["ceres"]
+{outliers}
+[[methods]]
+name = "cauchy"
+[[methods]]
+name = "gnc-tls"
+'''
+"""A run of each mode: cauchy one-shot, gnc-tls --serve."""
+SYNTHETIC = "synthetic:manhattan2d?n=80&seed=3"
+
+
+def _marked(token: str) -> dict[int, list[str]]:
+    """``pid -> argv`` of the live processes whose environment has ``MARK=token``."""
+    needle = f"{MARK}={token}".encode()
+    found = {}
+    for pid in (d for d in os.listdir("/proc") if d.isdigit()):
+        try:
+            with open(f"/proc/{pid}/environ", "rb") as fh:
+                if needle not in fh.read().split(b"\0"):
+                    continue
+            with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                found[int(pid)] = fh.read().decode(errors="replace").split("\0")[:-1]
+        except OSError:                      # ended meanwhile, or not ours
+            continue
+    return found
+
+
+def _left_after(token: str, wait_s: float = 15.0) -> list[str]:
+    """The marked processes still alive after waiting up to ``wait_s`` for them to end."""
+    end = time.monotonic() + wait_s
+    while (left := _marked(token)) and time.monotonic() < end:
+        time.sleep(0.1)
+    return [" ".join(argv) for argv in left.values()]
+
+
+@pytest.fixture
+def lifetime(tmp_path, monkeypatch):
+    """``(token, env, tmpdir)``: a fresh marker, an environment carrying it (TMPDIR: an empty
+    folder); whatever still carries the marker at the end is killed (the old code left
+    helpers sleeping)."""
+    import uuid
+
+    token = uuid.uuid4().hex
+    tmpdir = tmp_path / "tmp"
+    tmpdir.mkdir()
+    env = dict(os.environ, **{MARK: token}, TMPDIR=str(tmpdir), PYTHONUNBUFFERED="1")
+    yield token, env, tmpdir
+    for pid in _marked(token):
+        try:
+            os.kill(pid, 9)
+        except OSError:
+            pass
+
+
+def _scratch_left(tmpdir) -> list[str]:
+    return sorted(p.name for p in tmpdir.glob("rbench-ceres-*"))
+
+
+def _wait_for_helpers(token: str, proc, exe: str, n: int, wait_s: float = 300.0) -> None:
+    """Wait until ``n`` marked processes run ``exe`` to solve (not ``--version``)."""
+    end = time.monotonic() + wait_s
+    while sum(exe in argv and "--version" not in argv for argv in _marked(token).values()) < n:
+        assert proc.poll() is None, "ended before its helpers started"
+        assert time.monotonic() < end, "the helpers never started"
+        time.sleep(0.05)
+
+
+def _sweep_cmd(tmp_path, dataset=SYNTHETIC, outliers="") -> list[str]:
+    """`rbench sweep` of :data:`LIFETIME`, both runs at once."""
+    cfg = tmp_path / "lifetime.toml"
+    cfg.write_text(LIFETIME.format(dataset=dataset, outliers=outliers))
+    return [sys.executable, "-m", "rbench.cli", "sweep", str(cfg), "--store",
+            str(tmp_path / "r.sqlite"), "--jobs", "2"]
+
+
+def _killed_when_solving(cmd: list[str], env: dict, token: str, exe: str, n: int,
+                         solving_s: float = 0.0) -> None:
+    """Start ``cmd``, SIGKILL it ``solving_s`` after ``n`` helpers started solving."""
+    with subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL) as p:
+        _wait_for_helpers(token, p, exe, n)
+        time.sleep(solving_s)
+        p.kill()
+
+
+def test_sweep_timeout_leaves_no_helper_behind(tmp_path, lifetime):
+    """The sweep's hard limit kills runs whose helpers sleep (with a child; both modes): by
+    the time the sweep has returned, nothing of them is left."""
+    token, env, tmpdir = lifetime
+    env[HELPER_ENV] = _fake_helper(tmp_path, SLEEPER)
+    p = subprocess.run(_sweep_cmd(tmp_path) + ["--timeout", "3"], env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 3, p.stderr                  # no run succeeded
+    assert "no run succeeded: 2 timeout" in p.stderr, p.stderr
+    assert _left_after(token) == [] and _scratch_left(tmpdir) == []
+
+
+def test_sigkill_of_a_sweep_leaves_no_helper_behind(tmp_path, lifetime):
+    """SIGKILL of a sweep while its helpers sleep (both modes): nothing is left."""
+    token, env, tmpdir = lifetime
+    exe = env[HELPER_ENV] = _fake_helper(tmp_path, SLEEPER)
+    _killed_when_solving(_sweep_cmd(tmp_path), env, token, exe, 2)
+    assert _left_after(token) == [] and _scratch_left(tmpdir) == []
+
+
+@pytest.mark.parametrize("method", ["cauchy", "gnc-tls"])
+def test_sigkill_of_rbench_run_leaves_no_helper_behind(tmp_path, lifetime, method):
+    """The same for `rbench run` (one process: no sweep to clean up after it)."""
+    token, env, tmpdir = lifetime
+    exe = env[HELPER_ENV] = _fake_helper(tmp_path, SLEEPER)
+    cmd = [sys.executable, "-m", "rbench.cli", "run", "--dataset", SYNTHETIC, "--adapter",
+           "ceres", "--method", method]
+    _killed_when_solving(cmd, env, token, exe, 1)
+    assert _left_after(token) == [] and _scratch_left(tmpdir) == []
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_sweep_mid_solve_stops_the_real_helper(helper, data_dir, tmp_path,
+                                                            lifetime):
+    """The finding: a sweep killed while the real helper solves M3500 at 50 % outliers (for
+    tens of seconds, both modes)."""
+    token, env, tmpdir = lifetime
+    env[HELPER_ENV] = helper
+    _killed_when_solving(_sweep_cmd(tmp_path, "M3500", "seeds = 1\n[outliers]\nratio = [0.5]"),
+                         env, token, helper, 2, solving_s=1.0)
+    assert _left_after(token) == [] and _scratch_left(tmpdir) == []
+
+
+@pytest.fixture
+def marked_here(lifetime, monkeypatch):
+    """:func:`lifetime` for solves in this process: its marker and TMPDIR in our environment
+    (so in the helpers'), not in this process's own /proc entry."""
+    token, env, tmpdir = lifetime
+    monkeypatch.setenv(MARK, token)
+    monkeypatch.setenv("TMPDIR", str(tmpdir))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    return token, tmpdir
+
+
+def test_adapter_timeout_kills_the_helper_and_its_child(tmp_path, marked_here, g2d):
+    """The adapter's own limit (timeout_s + grace_s): the helper and what it started are gone
+    when solve returns (both modes)."""
+    token, tmpdir = marked_here
+    exe = _fake_helper(tmp_path, SLEEPER)
+    for m in ("cauchy", "gnc-tls"):
+        r = CeresAdapter(helper=exe, grace_s=0.5).solve(g2d, MethodSpec.parse(m),
+                                                         SolveOptions(timeout_s=0.2))
+        assert r.status is Status.TIMEOUT
+        assert _left_after(token) == [] and _scratch_left(tmpdir) == []
+
+
+def test_what_a_helper_leaves_running_is_killed(tmp_path, marked_here, g2d):
+    """A helper that exits (here: with no result) but leaves a child running: the child is
+    killed with the helper's group."""
+    token, tmpdir = marked_here
+    exe = _fake_helper(tmp_path, 'sleep 300 >/dev/null 2>&1 & echo "not json" > "$3"')
+    with pytest.raises(RbenchError, match="no readable result"):
+        CeresAdapter(helper=exe).solve(g2d, MethodSpec("l2"), SolveOptions())
+    assert _left_after(token) == [] and _scratch_left(tmpdir) == []
+
+
+def test_solves_leave_nothing(ceres, marked_here, g2d):
+    """Solves that end normally (both modes) leave no process (the keepers included) and
+    nothing in TMPDIR."""
+    token, tmpdir = marked_here
+    g = inject(g2d, OutlierSpec(ratio=0.2, seed=1))
+    for m in ("cauchy", "gnc-tls"):
+        assert ceres.solve(g, MethodSpec.parse(m), SolveOptions()).status is Status.CONVERGED
+    assert _marked(token) == {} and list(tmpdir.iterdir()) == []

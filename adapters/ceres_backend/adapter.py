@@ -3,10 +3,11 @@
 Ceres has no Python pose-graph factors, so rbench ships a small C++ program,
 ``rbench_ceres`` (``adapters/ceres_backend/cpp``, linked against Debian's ``libceres-dev``
 2.1; ``make ceres`` builds it into ``build/ceres/``), and this adapter runs it as a
-subprocess.  ``RBENCH_CERES_HELPER`` overrides the helper's path.  Its only I/O is a
-private temporary directory: the graph written with :func:`rbench.io.writer.write` (g2o:
-``EDGE_SE2`` / ``EDGE_SE3:QUAT``, information in g2o's convention, edges in rbench's edge
-order) and a JSON spec.  Two ways to run, one per kind of method:
+subprocess.  ``RBENCH_CERES_HELPER`` overrides the helper's path.  Its only I/O is unnamed
+temporary files (:mod:`.lifetime`), handed to it as ``/dev/fd/N``: the graph written with
+:func:`rbench.io.writer.write` (g2o: ``EDGE_SE2`` / ``EDGE_SE3:QUAT``, information in g2o's
+convention, edges in rbench's edge order) and a JSON spec.  Two ways to run, one per kind
+of method:
 
 * **IRLS** (a loss from ``rbench.mapping.map_kernel(kernel, "ceres")``, switchable
   constraints, max-mixture): one ``rbench_ceres GRAPH SPEC OUT`` runs the whole method,
@@ -30,6 +31,13 @@ and the result is ``Status.TIMEOUT`` (initial poses); a crash, a non-zero exit o
 malformed answer raises :class:`rbench.errors.RbenchError` carrying the helper's stderr
 (which ``rbench.api.run`` records as a failed run); ``extra["total_time_s"]`` is the
 call's wall time including the file I/O and the subprocess.
+
+Nothing outlives the call (:mod:`.lifetime`): the helper and anything it starts run in a
+process group that is killed when the call ends -- returned, raised, timed out,
+interrupted -- and, by a keeper process, when the calling process ends without running
+Python (a sweep's hard limit, SIGKILL of the sweep or of ``rbench run``); its files have
+no name, so the kernel frees them with the last process holding them and nothing is left
+in ``TMPDIR``.
 
 Conventions in the helper (README "Ceres adapter"):
 
@@ -59,7 +67,6 @@ import json
 import math
 import os
 import subprocess
-import tempfile
 import time
 from pathlib import Path
 
@@ -73,7 +80,8 @@ from rbench.mapping import library_support, map_adaptive, map_gnc, map_kernel
 from rbench.methods import MethodSpec
 from rbench.model import EdgeKind, PoseGraph
 
-from .serve import EVALUATE, SOLVE, Overrun, Server, failure, kill_group
+from . import lifetime
+from .serve import EVALUATE, SOLVE, Overrun, Server, failure
 
 HELPER_ENV = "RBENCH_CERES_HELPER"
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -97,21 +105,24 @@ def helper_path() -> Path:
     return Path(env) if env else DEFAULT_HELPER
 
 
-def _run(cmd: list[str], timeout: float | None) -> subprocess.CompletedProcess | None:
-    """Run ``cmd`` (no shell) in its own process group; None when it overran ``timeout``,
-    after the whole group -- the helper and anything it started -- was killed (SIGKILL).
-    Killing only the helper could leave a child holding the pipes open, and reading them
-    would then block."""
-    with subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                          stderr=subprocess.PIPE, text=True, start_new_session=True) as p:
+def _run(cmd: list[str], timeout: float | None,
+         files: list) -> subprocess.CompletedProcess | None:
+    """Run ``cmd`` (no shell; ``files`` inherited) in a :class:`~.lifetime.Group`, which
+    dies with this process; None when it overran ``timeout``, after the whole group -- the
+    helper and anything it started -- was killed (SIGKILL).  Killing only the helper could
+    leave a child holding the pipes open, and reading them would then block.  Whatever the
+    helper leaves running when it exits is killed too."""
+    with lifetime.Group() as group, group.popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True, pass_fds=[f.fileno() for f in files]) as p:
         try:
             out, err = p.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
-            kill_group(p)
+            group.close()
             p.communicate()
             return None
         except BaseException:               # KeyboardInterrupt: do not leave it running
-            kill_group(p)
+            group.close()
             raise
     return subprocess.CompletedProcess(cmd, p.returncode, out, err)
 
@@ -187,20 +198,20 @@ class CeresAdapter:
             return self._outer(graph, start, exe, method, options, t_start)
         spec, call = self._spec(graph, method, options)
 
-        with tempfile.TemporaryDirectory(prefix="rbench-ceres-") as tmp:
-            gpath, spath, opath = (Path(tmp) / n for n in ("graph.g2o", "spec.json", "out.json"))
-            writer.write(start, gpath, "g2o")
-            spath.write_text(json.dumps(spec), encoding="utf-8")
+        with lifetime.unnamed() as gf, lifetime.unnamed(json.dumps(spec)) as sf, \
+                lifetime.unnamed() as of:                 # graph, spec, result
+            writer.write(start, lifetime.path(gf), "g2o")
             limit = None if options.timeout_s is None else options.timeout_s + self.grace_s
             t_run = time.perf_counter()
-            proc = _run([str(exe), str(gpath), str(spath), str(opath)], limit)
+            cmd = [str(exe), *(lifetime.path(f) for f in (gf, sf, of))]
+            proc = _run(cmd, limit, [gf, sf, of])
             if proc is None:
                 elapsed = time.perf_counter() - t_run
                 return self._killed(start, options, call, elapsed, t_start)
             if proc.returncode != 0:
                 raise failure(proc.returncode, proc.stderr)
             try:
-                out = json.loads(opath.read_text(encoding="utf-8"))
+                out = json.loads(lifetime.contents(of))
             except (OSError, ValueError) as exc:
                 raise RbenchError(f"rbench_ceres wrote no readable result ({exc}); "
                                   f"stderr: {proc.stderr.strip()}") from None
@@ -221,14 +232,11 @@ class CeresAdapter:
         deadline = None if options.timeout_s is None else t_start + options.timeout_s
         x0 = np.array(start.poses)
         spec = self._base_spec(graph, robust, options)
-        with tempfile.TemporaryDirectory(prefix="rbench-ceres-") as tmp:
-            gpath, spath = Path(tmp) / "graph.g2o", Path(tmp) / "spec.json"
-            writer.write(start, gpath, "g2o")
-            spath.write_text(json.dumps(spec), encoding="utf-8")
+        with lifetime.unnamed() as gf, lifetime.unnamed(json.dumps(spec)) as sf:
+            writer.write(start, lifetime.path(gf), "g2o")
             limit = None if deadline is None else deadline + self.grace_s
             try:
-                server = Server(exe, gpath, spath, graph.ids, graph.n_edges, x0.shape[1],
-                                limit, Path(tmp))
+                server = Server(exe, gf, sf, graph.ids, graph.n_edges, x0.shape[1], limit)
             except Overrun:
                 return self._killed(start, options, call, time.perf_counter() - t_start,
                                     t_start)

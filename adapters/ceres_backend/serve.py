@@ -12,14 +12,14 @@ request is ``kind cap budget`` then n·p poses and m weights; a reply is ``"RBCR
 iterations, accepted steps, solver seconds, cost, message length, then the poses, the
 per-edge ``x²`` and the message.  Every read waits at most until a deadline: a helper
 that overruns it is killed with its whole process group (:class:`Overrun`); one that dies
-or answers garbage raises :class:`rbench.errors.RbenchError` carrying its stderr.
+or answers garbage raises :class:`rbench.errors.RbenchError` carrying its stderr.  The
+group dies with this process too, however it ends (:mod:`.lifetime`).
 """
 from __future__ import annotations
 
 import dataclasses
 import os
 import select
-import signal
 import struct
 import subprocess
 import time
@@ -29,6 +29,8 @@ import numpy as np
 
 from rbench.adapter import Status
 from rbench.errors import RbenchError
+
+from . import lifetime
 
 VERSION = 1
 QUIT, SOLVE, EVALUATE = 0, 1, 2
@@ -66,31 +68,38 @@ def failure(returncode: int, stderr: str) -> RbenchError:
     return RbenchError(f"rbench_ceres {how}: {stderr.strip() or '(no message on stderr)'}")
 
 
-def kill_group(proc: subprocess.Popen) -> None:
-    """SIGKILL the helper's process group (it and anything it started) and reap it."""
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    proc.wait()
+def handle(f) -> tuple[str, list[int]]:
+    """The helper's name for ``f`` -- a path, or an open file (an unnamed one:
+    :func:`.lifetime.path`) -- and the descriptors it must inherit for it."""
+    if hasattr(f, "fileno"):
+        return lifetime.path(f), [f.fileno()]
+    return str(f), []
 
 
 class Server:
-    """``rbench_ceres --serve GRAPH SPEC`` for the poses of ``ids`` (rbench's vertex order).
+    """``rbench_ceres --serve GRAPH SPEC`` for the poses of ``ids`` (rbench's vertex order);
+    ``graph`` and ``spec``: paths or open files (:func:`handle`).
 
     ``deadline`` (``time.perf_counter()`` seconds, None: none) bounds every wait, the
-    start-up included; the caller passes each solve the time left itself."""
+    start-up included; the caller passes each solve the time left itself.  The helper runs
+    in a :class:`~.lifetime.Group` (it dies with this process) and writes its stderr to an
+    unnamed file (a full stderr pipe could block it)."""
 
-    def __init__(self, exe: Path, graph: Path, spec: Path, ids: np.ndarray, n_edges: int,
-                 pose_size: int, deadline: float | None, workdir: Path):
+    def __init__(self, exe: Path, graph, spec, ids: np.ndarray, n_edges: int,
+                 pose_size: int, deadline: float | None):
         self.deadline = deadline
         self.solves = self.requests = 0
         self.round_trip_s = 0.0    # Σ over requests of (time to the reply − helper's solve)
-        self._err_path = workdir / "stderr.txt"
-        with open(self._err_path, "wb") as err:   # a file: a full stderr pipe cannot block it
-            self._proc = subprocess.Popen([str(exe), "--serve", str(graph), str(spec)],
-                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                          stderr=err, start_new_session=True)
+        (gname, gfds), (sname, sfds) = handle(graph), handle(spec)
+        self._group, self._err = lifetime.Group(), lifetime.unnamed()
+        try:
+            self._proc = self._group.popen([str(exe), "--serve", gname, sname],
+                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                           stderr=self._err, pass_fds=gfds + sfds)
+        except BaseException:
+            self._group.close()
+            self._err.close()
+            raise
         os.set_blocking(self._proc.stdin.fileno(), False)
         try:
             magic, version, n, p, m = _READY.unpack(self._read(_READY.size))
@@ -137,7 +146,7 @@ class Server:
                      body[k + 8 * self.m:].decode("utf-8", "replace"))
 
     def close(self, kill: bool = False) -> None:
-        """Ask the helper to quit (or kill it) and reap it."""
+        """Ask the helper to quit (or kill it), reap it, and kill what is left of its group."""
         p = self._proc
         if p.poll() is None and not kill:
             try:
@@ -146,9 +155,8 @@ class Server:
                 p.wait(timeout=5.0)
             except (OSError, Overrun, RbenchError, subprocess.TimeoutExpired):
                 pass
-        if p.poll() is None:
-            kill_group(p)
-        for f in (p.stdin, p.stdout):
+        self._kill()                    # what the helper left running, if anything
+        for f in (p.stdin, p.stdout, self._err):
             try:
                 f.close()
             except OSError:
@@ -181,26 +189,31 @@ class Server:
             except BrokenPipeError:
                 raise self._died() from None
 
+    def _kill(self) -> None:
+        """SIGKILL the helper's group (it and anything it started) and reap the helper."""
+        self._group.close()
+        self._proc.wait()
+
     def _overrun(self):
-        kill_group(self._proc)
+        self._kill()
         raise Overrun()
 
     def _stderr(self) -> str:
         try:
-            return self._err_path.read_text(encoding="utf-8", errors="replace")
-        except OSError:
+            return lifetime.contents(self._err)
+        except (OSError, ValueError):      # closed already
             return ""
 
     def _died(self) -> RbenchError:
         try:
             code = self._proc.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
-            kill_group(self._proc)
+            self._kill()
             code = self._proc.returncode
         return failure(code, self._stderr())
 
     def _garbage(self, what: str) -> RbenchError:
-        kill_group(self._proc)
+        self._kill()
         err = self._stderr().strip()
         return RbenchError(f"rbench_ceres --serve answered a malformed {what}"
                            + (f"; stderr: {err}" if err else ""))
