@@ -10,9 +10,10 @@
   solve.
 * **Isolation.**  A child runs :func:`rbench.api.execute` in its own process group and dies
   with its holder, which dies with the sweep (``PR_SET_PDEATHSIG``); one that outlives its
-  hard timeout is killed with its whole group (the Ceres helper included) and stored as
-  ``timeout``; one that dies (a segfault in C++, ``os._exit``) is stored as ``failed``
-  with its signal or exit code.
+  hard timeout is killed with its whole group and stored as ``timeout`` (the Ceres helper,
+  in a group of its own, dies with its run: ``adapters/ceres_backend/lifetime.py``); one
+  that dies (a segfault in C++, ``os._exit``) is stored as ``failed`` with its signal or
+  exit code.
 * **Resume.**  A run's store key is :func:`rbench.record.run_key` (spec, instance content,
   library versions).  Keys already stored are skipped (``rerun="failed"`` redoes runs whose
   status is not converged / max-iterations, ``rerun="all"`` everything).  Each record is
