@@ -288,6 +288,29 @@ def test_cli_dry_run_then_run(tmp_path):
     assert {rec.blas_threads for rec in Store(db).records()} == {1}
 
 
+def test_results_do_not_depend_on_jobs(tmp_path):
+    """One BLAS thread per run by default: --jobs 1 and --jobs 2 store the same numbers
+    (they used to differ in the last digits: 2 threads per run with --jobs 1)."""
+    from click.testing import CliRunner
+
+    from rbench.cli import main
+    from rbench.store import Store
+
+    path, fields = cfg(tmp_path), ("status", "iterations", "cost", "ate_trans_m",
+                                   "ate_rot_deg", "precision", "recall")
+    got = []
+    for jobs in ("1", "2"):
+        db = str(tmp_path / f"j{jobs}.sqlite")
+        r = CliRunner().invoke(main, ["sweep", path, "--store", db, "--jobs", jobs])
+        assert r.exit_code == 0, r.output
+        with Store(db) as s:
+            recs = s.records()
+            assert {rec.blas_threads for rec in recs} == {1}
+            got.append(sorted((rec.spec_hash, *(getattr(rec, f) for f in fields))
+                              for rec in recs))
+    assert got[0] == got[1] and len(got[0]) == N_SMALL
+
+
 def test_a_sweep_none_of_whose_runs_succeeded_exits_3_with_the_failures(tmp_path, plugins):
     """Every run crashed or timed out: exit 3 and the failures counted by status with the
     first messages (it used to exit 0); once a run of the sweep succeeds, exit 0."""
