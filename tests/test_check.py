@@ -313,6 +313,7 @@ repeats = 2
 jobs = 2
 [check.tolerances]
 time_ratio = { factor = 3.0, floor = 1.0 }
+adapter_time = { factor = 10.0 }   # sums of millisecond runs: noisy under load
 '''
 RUNS = 5          # clean: l2, dcs, dcs@tweak; 30 %: dcs, dcs@tweak
 SLOW = "tiny|random 0.3 seed 1|dcs|tweak"

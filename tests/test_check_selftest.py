@@ -4,7 +4,7 @@ A copy of ``rbench/`` and ``adapters/`` is made, a baseline is written from it o
 config (real sweeps, the NumPy engine and GTSAM), and then each change of issue 20 is
 applied to the copy in turn: Huber's default threshold x1.05, the DCS weight x1.05, GNC
 stopping one outer iteration early, a uniform delay in every NumPy LM iteration (CPU work,
-about 20 ms on a quiet machine: unlike a sleep it stretches with the machine's load, as the
+about 60 ms on a quiet machine: unlike a sleep it stretches with the machine's load, as the
 yardstick does, so the test holds at any load).  Each
 must make the check exit 4 with the findings that name it; the unchanged copy must pass
 (so a check that always fails cannot pass this test either).
@@ -45,7 +45,7 @@ method = "l2"
 repeats = 2
 jobs = 2
 [check.tolerances]
-adapter_time = { factor = 3.0 }    # runs of milliseconds: their sums are noisier than CI's
+adapter_time = { factor = 5.0 }    # runs of milliseconds: their sums are noisier than CI's
 '''
 
 # (file, target text, replacement): each one change of the issue
@@ -63,7 +63,7 @@ CHANGES = {
                   "    return _polished("),
     "numpy-delay": ("adapters/numpy_irls/solver.py", "    for it in range(1, max_it + 1):\n",
                     "    for it in range(1, max_it + 1):\n"
-                    "        sum(i * i for i in range(300_000))\n"),
+                    "        sum(i * i for i in range(1_000_000))\n"),
 }
 
 
