@@ -15,5 +15,3 @@ from .measure import (Measurement, decode_ranges, encode_ranges, measure, run_id
 from .render import QUIET, render_junit, render_markdown, render_text, summary_line
 from .run import EXIT_CHANGED, EXIT_ERROR, EXIT_OK, CheckResult, run_check
 from .yardstick import Yardstick
-
-EXIT_REGRESSION = EXIT_CHANGED
