@@ -1,4 +1,4 @@
-"""Adaptive kernels (rbench.adaptive): adaptive-barron (α from the residuals, Chebrolu et al.
+"""Adaptive kernels (rbench.robust.adaptive): adaptive-barron (α from the residuals, Chebrolu et al.
 RA-L 2021; at the default c = 1σ and at c = 3σ) and gnc-barron (α annealed from 2 to −10)
 against Barron's loss at fixed α (0 and −2, at the same default c = 1σ), Huber, DCS and
 GNC-TLS, on INTEL-sesync and M3500 at 10 and
@@ -18,9 +18,10 @@ import time
 from pathlib import Path
 
 from emit import finish
-from rbench import adaptive, api
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench.robust import adaptive
+from rbench import api
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 DATASETS = ("INTEL-sesync", "M3500")
 RATIOS = (0.1, 0.5)

@@ -22,8 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rbench.adapter import SolveOptions, get_adapter  # noqa: E402
-from rbench.methods import MethodSpec  # noqa: E402
+from rbench.solve.interface import SolveOptions, get_adapter  # noqa: E402
+from rbench.robust.methods import MethodSpec  # noqa: E402
 from run import Instance  # noqa: E402  (benchmarks/run.py)
 
 GNC_TIMEOUT_S = 300.0

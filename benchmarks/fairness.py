@@ -4,17 +4,17 @@
     python benchmarks/fairness.py --datasets INTEL-sesync --reps 1
 
 For every dataset and case (``clean``, and ``50%``: 50 % random outliers, seed 1, injected by
-:func:`rbench.outliers.inject`) the graph is written once with :func:`rbench.io.writer.write`
+:func:`rbench.graph.outliers.inject`) the graph is written once with :func:`rbench.graph.io.writer.write`
 to a temporary g2o file (comment lines -- rbench's header and its ``# rbench:outlier``
 labels -- removed: ``gtsam.readG2o`` stops reading a 2D file at the first ``#`` line).  Then,
 alternating, minimum solver time of ``--reps`` (outlier cases: ``--outlier-reps``):
 
-* **adapter**: rbench reads that file (:func:`rbench.io.reader.load`) and runs
+* **adapter**: rbench reads that file (:func:`rbench.graph.io.reader.load`) and runs
   ``--adapter gtsam`` / ``--adapter g2o`` with the method (L2, or the robust kernel on the
   loop closures).
 * **GTSAM natively**: ``gtsam.readG2o(file, is3D)``, each loop-closure factor's noise model
   wrapped in ``noiseModel.Robust.Create(mEstimator, noise)`` (the mEstimator from
-  :func:`rbench.mapping.map_kernel`, so both runs have the same kernel), the prior of
+  :func:`rbench.robust.mapping.map_kernel`, so both runs have the same kernel), the prior of
   GTSAM's ``Pose2SLAMExample_g2o.py`` / ``Pose3SLAMExample_g2o.py`` on the first pose, and
   ``LevenbergMarquardtOptimizer`` with the adapter's tolerances.
 * **g2o natively**: ``SparseOptimizer.load(file)``, the first vertex ``set_fixed``, the
@@ -46,16 +46,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rbench import registry  # noqa: E402
-from rbench.adapter import SolveOptions, get_adapter  # noqa: E402
-from rbench.io import reader, writer  # noqa: E402
-from rbench.io.parametrization import to_tangent  # noqa: E402
-from rbench.mapping import map_kernel  # noqa: E402
-from rbench.methods import MethodSpec  # noqa: E402
-from rbench.outliers import OutlierSpec, inject  # noqa: E402
+from rbench.graph import registry  # noqa: E402
+from rbench.solve.interface import SolveOptions, get_adapter  # noqa: E402
+from rbench.graph.io import reader, writer  # noqa: E402
+from rbench.graph.io.parametrization import to_tangent  # noqa: E402
+from rbench.robust.mapping import map_kernel  # noqa: E402
+from rbench.robust.methods import MethodSpec  # noqa: E402
+from rbench.graph.outliers import OutlierSpec, inject  # noqa: E402
 
 #: robust kernel per library under outliers: DCS (Φ = χ²₀.₉₉) for GTSAM (the issue's
-#: measurement); g2o's RobustKernelDCS is not the canonical DCS (rbench.mapping), so Cauchy.
+#: measurement); g2o's RobustKernelDCS is not the canonical DCS (rbench.robust.mapping), so Cauchy.
 KERNELS = {"gtsam": "dcs", "g2o": "cauchy"}
 CASES = {"clean": 0.0, "50%": 0.5}
 

@@ -1,5 +1,5 @@
 """GNC: exact GTSAM schedule -- the NumPy engine's ``--gnc-schedule gtsam``
-(rbench.gnc.run_gtsam around GTSAM's LM, adapters/numpy_irls/gtsam_lm.py) against GTSAM's
+(rbench.robust.gnc.run_gtsam around GTSAM's LM, adapters/numpy_irls/gtsam_lm.py) against GTSAM's
 own ``GncLMOptimizer`` on the same corrupted instances (random outliers, seed 1), GNC-TLS
 with default parameters: ATE against the clean L2 optimum, outliers accepted (weight > 1/2), inliers rejected, whether
 the two final inlier sets are equal, the largest pose-coordinate difference between the two
@@ -22,8 +22,8 @@ import numpy as np
 
 from emit import finish
 from rbench import api
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 CASES = ("INTEL-sesync:0.5", "M3500:0.1", "sphere2500:0.1", "M3500:0.5")
 ADAPTERS = (("numpy", "NumPy, gtsam schedule"), ("gtsam", "GTSAM GncLMOptimizer"))

@@ -38,10 +38,11 @@ sys.path.insert(0, str(ROOT))
 from adapters.numpy_irls.adapter import NumpyAdapter  # noqa: E402
 from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
-from rbench import initial_guess, metrics, registry  # noqa: E402
-from rbench.adapter import SolveOptions  # noqa: E402
-from rbench.methods import MethodSpec  # noqa: E402
-from rbench.outliers import OutlierSpec, inject  # noqa: E402
+from rbench.init import strategies as initial_guess
+from rbench.graph import metrics, registry  # noqa: E402
+from rbench.solve.interface import SolveOptions  # noqa: E402
+from rbench.robust.methods import MethodSpec  # noqa: E402
+from rbench.graph.outliers import OutlierSpec, inject  # noqa: E402
 
 CASES = ("M3500:0", "M3500:0.5", "M3500:0.8", "sphere2500:0", "sphere2500:0.5",
          "sphere2500:0.8")

@@ -1,4 +1,4 @@
-"""Initial guesses (rbench.initial_guess): what each costs, how close it starts, and where
+"""Initial guesses (rbench.init.strategies): what each costs, how close it starts, and where
 GNC-TLS, DCS and Huber (NumPy engine) end from it.
 
     nice -n 19 python benchmarks/init_bench.py -o benchmarks/init.md
@@ -13,8 +13,8 @@ chordal, robust-chordal at its defaults, and lago in 2D) is timed and judged:
   Levenberg-Marquardt iteration on the same corrupted graph (solver time of a one-iteration
   solve from the file's poses);
 * ``ATE₀``: translation ATE of the initial poses against the clean graph's L2 optimum
-  (:func:`rbench.reference.l2_optimum`, what every ATE here is measured against);
-* gate fractions at the initial poses (:func:`rbench.initial_guess.gate_fractions`,
+  (:func:`rbench.run.reference.l2_optimum`, what every ATE here is measured against);
+* gate fractions at the initial poses (:func:`rbench.init.strategies.gate_fractions`,
   χ²_d(0.99)): true loop closures over the gate (they start out looking like outliers)
   and injected outliers over it;
 * per method (default parameters; ``gnc-tls-gate`` is GNC-TLS with ``gnc_mu0 = "gate"``,
@@ -35,11 +35,14 @@ from pathlib import Path
 
 import numpy as np
 
-from rbench import initial_guess, instance, lie, metrics, reference
-from rbench.adapter import SolveOptions, get_adapter
+from rbench.init import strategies as initial_guess
+from rbench.graph import instance, metrics
+from rbench.numerics import lie
+from rbench.run import reference
+from rbench.solve.interface import SolveOptions, get_adapter
 from rbench.errors import ConfigError
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 DATASETS = ("M3500", "INTEL-sesync", "sphere2500")
 RATIOS = (0.1, 0.5)

@@ -37,12 +37,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from adapters.ceres_backend.adapter import CeresAdapter  # noqa: E402
-from rbench import registry  # noqa: E402
-from rbench.adapter import SolveOptions  # noqa: E402
-from rbench.io import writer  # noqa: E402
-from rbench.mapping import map_gnc  # noqa: E402
-from rbench.methods import MethodSpec  # noqa: E402
-from rbench.outliers import OutlierSpec, inject  # noqa: E402
+from rbench.graph import registry  # noqa: E402
+from rbench.solve.interface import SolveOptions  # noqa: E402
+from rbench.graph.io import writer  # noqa: E402
+from rbench.robust.mapping import map_gnc  # noqa: E402
+from rbench.robust.methods import MethodSpec  # noqa: E402
+from rbench.graph.outliers import OutlierSpec, inject  # noqa: E402
 
 INSTANCES = (("M3500", 0.1), ("M3500", 0.5), ("sphere2500", 0.1))
 METHOD = MethodSpec.parse("gnc-tls")

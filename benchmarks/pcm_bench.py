@@ -1,8 +1,8 @@
-"""PCM (rbench.pcm): its steps' times as the loop closures grow, and PCM + GNC-TLS against
+"""PCM (rbench.robust.pcm): its steps' times as the loop closures grow, and PCM + GNC-TLS against
 GNC-TLS and DCS.
 
 * Scaling: M3500 with a random subset of its 1954 true loop closures plus as many random
-  outliers (``rbench.outliers``, seed 0) again (more outliers past 3908), 100 to 10 000 loop
+  outliers (``rbench.graph.outliers``, seed 0) again (more outliers past 3908), 100 to 10 000 loop
   closures; the odometry check's, the pairwise step's and the clique's times, the
   heuristic's clique against the exact solver's (networkx ``max_weight_clique`` on the
   k-core-pruned graph, in a child process stopped after ``--exact-cap`` seconds).
@@ -26,9 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from emit import finish
-from rbench import api, pcm, registry
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec, inject
+from rbench import api
+from rbench.robust import pcm
+from rbench.graph import registry
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec, inject
 
 SIZES = (100, 300, 1000, 3000, 10000)
 METHODS = ("pcm+gnc-tls", "gnc-tls", "dcs")

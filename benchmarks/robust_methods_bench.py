@@ -32,10 +32,12 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from rbench import api, instance, registry, switchable
-from rbench.adapter import SolveOptions
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench import api
+from rbench.graph import instance, registry
+from rbench.robust import switchable
+from rbench.solve.interface import SolveOptions
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 FILES = ["manhattan_switchable_100", "manhattan_switchable_group10_500",
          "ring_switchable_local_100", "intel_maxmix_100", "sphere2500_switchable_100"]
@@ -63,7 +65,7 @@ def schur_vs_full(g) -> dict:
     from adapters.numpy_irls.normal_equations import assemble
     from adapters.numpy_irls.solver import Problem
     from adapters.numpy_irls.switchable import Switches
-    from rbench.linsolve import SPDSolver
+    from rbench.numerics.linsolve import SPDSolver
 
     prob = Problem.from_graph(g)
     sw = Switches(switchable.switch_parameters(MethodSpec.parse("sc"), g), g.edge_i, g.edge_j)

@@ -31,10 +31,11 @@ sys.path.insert(0, str(ROOT))
 from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.linearize import jacobians  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
-from rbench import api, reference  # noqa: E402
-from rbench.adapter import SolveOptions, get_adapter  # noqa: E402
-from rbench.methods import MethodSpec  # noqa: E402
-from rbench.outliers import OutlierSpec  # noqa: E402
+from rbench import api
+from rbench.run import reference  # noqa: E402
+from rbench.solve.interface import SolveOptions, get_adapter  # noqa: E402
+from rbench.robust.methods import MethodSpec  # noqa: E402
+from rbench.graph.outliers import OutlierSpec  # noqa: E402
 
 # result columns written by older versions of this script, under the run record's names
 RENAMED = {"time_s": "solver_time_s", "ate_m": "ate_trans_m", "ate_deg": "ate_rot_deg"}
@@ -42,7 +43,7 @@ RENAMED = {"time_s": "solver_time_s", "ate_m": "ate_trans_m", "ate_deg": "ate_ro
 
 class Instance:
     """One corrupted (or clean) instance, built and given its reference once, through
-    rbench.api; :meth:`run` returns the run's :class:`~rbench.record.RunRecord`."""
+    rbench.api; :meth:`run` returns the run's :class:`~rbench.run.record.RunRecord`."""
 
     def __init__(self, dataset: str, ratio: float = 0.0, seed: int = 1):
         outl = OutlierSpec(ratio=ratio, seed=seed) if ratio > 0 else None

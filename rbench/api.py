@@ -1,8 +1,8 @@
 """The one door to rbench: every command, sweep and benchmark goes through here.
 
-* :func:`run` -- a :class:`RunSpec` to a :class:`~rbench.record.RunRecord`: validate the
+* :func:`run` -- a :class:`RunSpec` to a :class:`~rbench.run.record.RunRecord`: validate the
   spec (user errors raise :class:`~rbench.errors.ConfigError` before any solve), build the
-  instance (:mod:`rbench.instance`), resolve its reference (:mod:`rbench.reference`),
+  instance (:mod:`rbench.graph.instance`), resolve its reference (:mod:`rbench.run.reference`),
   solve with one adapter, measure.  A back-end that crashes is a ``failed`` record, never
   an exception.
 * :func:`crosscheck` -- the same instance through every back-end against the NumPy engine.
@@ -11,7 +11,7 @@
 * :func:`check` -- a small fixed sweep against a committed baseline (:mod:`rbench.check`).
 
 One run's pieces -- :class:`RunSpec`, :func:`execute`, :func:`artifacts`, ... -- live a layer
-below, in :mod:`rbench.runs`, so that the sweep runner, the report and the check, which this
+below, in :mod:`rbench.run.spec`, so that the sweep runner, the report and the check, which this
 door calls, can use them; they are handed on here.
 """
 from __future__ import annotations
@@ -25,17 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from . import instance as instance_mod
-from . import reference as reference_mod
-from .adapter import Adapter, SolveOptions, discover, get_adapter
-from .errors import ConfigError
-from .methods import MethodSpec
-from .outliers import OutlierSpec, inject
-from .record import RunRecord
-# one run's pieces (rbench.runs), handed on: ``from rbench.api import RunSpec`` and the rest
-from .runs import (DEFAULT_DATASET, UNAVAILABLE, UNSUPPORTED, RunOutcome,  # noqa: F401
-                   RunSpec, artifacts, build_instance, execute, initial_guess_for, measure,
-                   start, stub_record, utc_now, write_outputs)
+from rbench.graph import instance as instance_mod
+from rbench.run import reference as reference_mod
+from rbench.solve.interface import Adapter, SolveOptions, discover, get_adapter
+from rbench.errors import ConfigError
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec, inject
+from rbench.run.record import RunRecord
+# one run's pieces (rbench.run.spec), handed on: ``from rbench.api import RunSpec`` and the rest
+from rbench.run.spec import (DEFAULT_DATASET, UNAVAILABLE, UNSUPPORTED, RunOutcome, RunSpec, artifacts, build_instance, execute, initial_guess_for, measure, start, stub_record, utc_now, write_outputs)
 
 
 # ------------------------------------------------------------------------------ run
@@ -75,7 +73,7 @@ def difficulty(dataset: str, init: str = "file", outliers: OutlierSpec | None = 
     """How hard ``dataset`` (+ ``outliers``) is from the initial guess ``init``: the
     :func:`start` fields (initial ATE, gate fractions, the guess's time) plus ``init``
     (canonical label) and the reference kind the ATE used (``rbench datasets info``)."""
-    from .initial_guess import InitSpec
+    from rbench.init.strategies import InitSpec
 
     inst = instance_mod.build(dataset, outliers, None, True, read)
     ref = reference_mod.resolve(reference, inst.graph, inst.clean, inst.source_dataset)
@@ -86,7 +84,7 @@ def difficulty(dataset: str, init: str = "file", outliers: OutlierSpec | None = 
 
 def reference(clean, cache: bool = True):
     """Reference of a clean graph: its ground truth, else its L2 optimum
-    (:mod:`rbench.reference`).  Returns ``(poses, kind)``."""
+    (:mod:`rbench.run.reference`).  Returns ``(poses, kind)``."""
     r = reference_mod.resolve("auto", clean, clean, clean.name, cache)
     return r.poses, r.quality.kind
 
@@ -97,9 +95,10 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
     marked ``# rbench:outlier``) and the labels sidecar ``OUTPUT.json``; returns the
     sidecar's content.  The sidecar names the source dataset and its content hash, so
     ``rbench run --dataset OUTPUT`` finds the same ground truth and reference as the
-    in-memory instance (:mod:`rbench.instance`)."""
-    from . import __version__, io, registry
-    from .output import atomic_output, atomic_write, check_target
+    in-memory instance (:mod:`rbench.graph.instance`)."""
+    from rbench import __version__
+    from rbench.graph import io, registry
+    from rbench.output import atomic_output, atomic_write, check_target
 
     output = check_target(output)
     sidecar = check_target(output.with_name(output.name + ".json"))
@@ -128,7 +127,7 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
 # ------------------------------------------------------------------------------ methods
 def methods_matrix() -> dict[str, dict[str, str]]:
     """``{method: {adapter: "yes" | "no: <reason>"}}`` over every discovered adapter."""
-    from .methods import method_matrix
+    from rbench.robust.methods import method_matrix
 
     table: dict[str, dict[str, str]] = {}
     for a, la in discover().items():
@@ -152,7 +151,7 @@ def check(config: str = "ci", baseline="results/baseline.json", update: bool = F
     ``store``), compare with ``baseline`` (or rewrite it with ``update``); returns a
     :class:`rbench.check.CheckResult` (its ``exit_status``, findings, renderers in
     :mod:`rbench.check`).  A missing baseline without ``update`` is a ConfigError."""
-    from .check import run_check
+    from rbench.check import run_check
 
     return run_check(config, baseline, update, jobs, store, progress)
 
@@ -161,7 +160,7 @@ def check(config: str = "ci", baseline="results/baseline.json", update: bool = F
 @dataclasses.dataclass(frozen=True)
 class CrosscheckRow:
     """One back-end's run (``record``) and how far it lands from the NumPy engine run in
-    the same library's residual convention (``baseline``; see :mod:`rbench.crosscheck`)."""
+    the same library's residual convention (``baseline``; see :mod:`rbench.graph.crosscheck`)."""
 
     record: RunRecord
     residual: str
@@ -192,7 +191,7 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
     available one), each compared with the NumPy engine in its residual convention.
     ``l2`` runs on the clean graph, other methods on the corrupted instance.  GNC runs
     ``gnc_schedule`` everywhere (GTSAM's ``GncLMOptimizer`` has only its own)."""
-    from .crosscheck import adapter_residual
+    from rbench.graph.crosscheck import adapter_residual
 
     options = options or CROSSCHECK_OPTIONS
     found = discover()
@@ -248,7 +247,7 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
 
 
 def _xrow(out: RunOutcome, conv, label, base, base_log, with_poses) -> CrosscheckRow:
-    from .crosscheck import compare
+    from rbench.graph.crosscheck import compare
 
     nums = {} if out.result is None or base is None else \
         compare(out.graph, out.result, base.result, base_log.result)

@@ -9,11 +9,10 @@ from pathlib import Path
 
 import click
 
-from . import __version__
-from .errors import ConfigError, RbenchError
-from .methods import GNC_MU0, GNC_SCHEDULES
-from .output import (OutputError, atomic_output, atomic_write, check_folder, check_parents,
-                     check_target, guard)
+from rbench import __version__
+from rbench.errors import ConfigError, RbenchError
+from rbench.robust.methods import GNC_MU0, GNC_SCHEDULES
+from rbench.output import (OutputError, atomic_output, atomic_write, check_folder, check_parents, check_target, guard)
 
 PATH = click.Path(path_type=Path)
 """Paths are checked by :mod:`rbench.output` (one-line errors, exit 1), not by click."""
@@ -94,7 +93,7 @@ def datasets_list(as_json):
     """Table of registered dataset variants: name, dimension, poses, edges, loop closures
     (edges whose ids differ by more than one), ground truth, and where the file is
     available here (data-path, gtsam, cache, generated, fetchable, missing)."""
-    from . import registry
+    from rbench.graph import registry
 
     rows = []
     for e in registry.load_registry().values():
@@ -130,8 +129,9 @@ def datasets_info(dataset, as_json, init, ratio, seed, **read):
     its counts, format, reader decisions, provenance and difficulty from --init: the
     initial ATE and the fractions of true loop closures (and injected outliers) outside
     the chi2(0.99) gate there."""
-    from . import api, registry
-    from .outliers import OutlierSpec
+    from rbench import api
+    from rbench.graph import registry
+    from rbench.graph.outliers import OutlierSpec
 
     g = registry.load_dataset(dataset, **_read_kw(**read))
     info = g.summary()
@@ -174,7 +174,7 @@ def datasets_info(dataset, as_json, init, ratio, seed, **read):
 @click.option("--force", is_flag=True, help="Download again even if cached.")
 def datasets_fetch(dataset, force):
     """Download DATASET (and its ground truth) into the cache, verifying sha256."""
-    from . import registry
+    from rbench.graph import registry
 
     for p in registry.fetch_entry(registry.get_entry(dataset), force=force):
         click.echo(str(p))
@@ -191,7 +191,7 @@ def convert(source, target, fmt, **read):
     """Convert SOURCE (file or dataset name) to TARGET (g2o or TORO).  Information is
     converted through rbench's tangent convention, so g2o's quaternion-part rotation
     information and TORO's entry order come out right."""
-    from . import io, registry
+    from rbench.graph import io, registry
 
     fmt = io.format_for_path(check_target(target, "TARGET"), fmt)
     g = registry.load_dataset(source, **_read_kw(**read))
@@ -241,9 +241,9 @@ def convert(source, target, fmt, **read):
 @_read_options
 def inject(dataset, ratio, count, seed, model, window, group_size, measurement, sigma_trans,
            sigma_rot_deg, information, reject_consistent, reject_prob, output, **read):
-    from . import api
-    from .errors import ConfigError
-    from .outliers import OutlierSpec
+    from rbench import api
+    from rbench.errors import ConfigError
+    from rbench.graph.outliers import OutlierSpec
 
     if information != "copy":
         try:
@@ -369,10 +369,10 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
         pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
         allow_disconnected, as_json, output_dir):
-    from . import api
-    from .adapter import SolveOptions
-    from .methods import MethodSpec
-    from .outliers import OutlierSpec
+    from rbench import api
+    from rbench.solve.interface import SolveOptions
+    from rbench.robust.methods import MethodSpec
+    from rbench.graph.outliers import OutlierSpec
 
     if output_dir is not None:
         check_folder(output_dir, "-o")
@@ -449,7 +449,7 @@ def _print_record(rec) -> None:
 
 
 @main.command(help="What to pass to GTSAM, g2o and Ceres for the same canonical kernel "
-                   "(rbench.mapping), as exact code: Python for GTSAM and g2o (g2opy), the "
+                   "(rbench.robust.mapping), as exact code: Python for GTSAM and g2o (g2opy), the "
                    "JSON spec rbench's Ceres helper reads (and C++ for Ceres' own losses).  "
                    "Each row's origin: native (the library's class), rbench-written (code "
                    "rbench ships inside the library) or unsupported (with the reason).  "
@@ -477,9 +477,9 @@ def _print_record(rec) -> None:
 def thresholds(kernel, threshold, prob, dof, beta, alpha, origin, as_json):
     import math
 
-    from .errors import ConfigError
-    from .kernels import KERNELS, make_kernel, resolve_name
-    from .mapping import report
+    from rbench.errors import ConfigError
+    from rbench.robust.kernels import KERNELS, make_kernel, resolve_name
+    from rbench.robust.mapping import report
 
     name = resolve_name(kernel)
     info = KERNELS[name]
@@ -552,7 +552,7 @@ def thresholds(kernel, threshold, prob, dof, beta, alpha, origin, as_json):
                    "included), and why not where it does not.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def methods(as_json):
-    from . import api
+    from rbench import api
 
     table = api.methods_matrix()
     names = list(table)
@@ -600,8 +600,8 @@ def methods(as_json):
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
 def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_schedule,
                as_json):
-    from . import api
-    from .outliers import OutlierSpec
+    from rbench import api
+    from rbench.graph.outliers import OutlierSpec
 
     rows = api.crosscheck(dataset, OutlierSpec(ratio=ratio, seed=seed, model=model),
                           [m.strip() for m in method_names.split(",")],
@@ -672,8 +672,8 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
               "not depend on --jobs).")
 def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_unsupported,
           timing, threads):
-    from . import sweep as sweep_mod
-    from .errors import ConfigError
+    from rbench import sweep as sweep_mod
+    from rbench.errors import ConfigError
 
     spec = sweep_mod.load(config, on_unsupported)
     for flag, value in (("--jobs", jobs), ("--threads", threads)):
@@ -693,7 +693,7 @@ def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_uns
                f"{summary.unsupported} unsupported, {summary.skipped} skipped (already "
                f"stored{others}) in {summary.wall_s:.1f} s; results in {store.path} "
                f"(rbench results list --sweep {spec.name})")
-    from .record import OK_STATUSES
+    from rbench.run.record import OK_STATUSES
 
     if summary.failed and not summary.done and not store.keys(sweep=spec.name,
                                                               status=list(OK_STATUSES)):
@@ -723,7 +723,7 @@ def _create_store(store_path):
     a folder that cannot be made or a file SQLite cannot open is one line naming it."""
     import sqlite3
 
-    from .store import DEFAULT_PATH, Store
+    from rbench.store import DEFAULT_PATH, Store
 
     path = check_parents(store_path or DEFAULT_PATH, "--store")
     with guard(path, "--store"):
@@ -735,7 +735,7 @@ def _create_store(store_path):
 
 def _progress(total: int):
     """A tqdm bar on a terminal, periodic plain lines otherwise."""
-    from .sweep.runner import plain_progress
+    from rbench.sweep.runner import plain_progress
 
     if not sys.stderr.isatty():
         return plain_progress()
@@ -780,8 +780,8 @@ def _progress(total: int):
               default=None, help="Keep the runs in this result store (every run redone per "
               "repeat; default: a temporary store per repeat).")
 def check(config, baseline, update, markdown, junit, jobs, store_path):
-    from . import api
-    from . import check as check_mod
+    from rbench import api
+    from rbench import check as check_mod
 
     for flag, path in (("--markdown", markdown), ("--junit", junit),
                        ("--baseline", baseline if update else None)):
@@ -827,7 +827,7 @@ def _store_option(f):
 
 def _open_store(store_path):
     """The store a reading command reads, opened read-only: never created or changed."""
-    from .store import DEFAULT_PATH, Store
+    from rbench.store import DEFAULT_PATH, Store
 
     return Store(store_path or DEFAULT_PATH, readonly=True)
 
@@ -889,7 +889,7 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
     """Write the matching runs as CSV or Parquet (pandas; Parquet through pyarrow): one row
     per run, one column per record field plus key, artifact_names and stored_at_utc;
     dict and tuple fields (spec, versions, warnings, extra) as JSON text."""
-    from .errors import ConfigError
+    from rbench.errors import ConfigError
 
     check_target(output, "-o")
     fmt = fmt or {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}.get(
@@ -932,8 +932,8 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
 def report(sweep, store_path, filters, fmt, output_dir, compare, trajectories, success_factor,
            success_floor, no_plots):
     """Tables, figures and one HTML page from the result store (README "Reports")."""
-    from . import report as report_mod
-    from .report.tables import parse_filters
+    from rbench import report as report_mod
+    from rbench.report.tables import parse_filters
 
     if output_dir is not None:
         check_folder(output_dir, "-o")

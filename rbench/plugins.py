@@ -1,6 +1,6 @@
 """rbench's plugins: the objects registered under the ``rbench.adapters`` entry-point group.
 
-A plugin is mostly a back-end (:func:`rbench.adapter.discover` keeps those that implement
+A plugin is mostly a back-end (:func:`rbench.solve.interface.discover` keeps those that implement
 the adapter interface), and it may offer more than solves: initial-guess strategies that
 need its library (:func:`initial_guesses`; rbench's GTSAM adapter offers ``lago``).  So
 that any core module can ask "which plugin offers this", the loader lives here, below all

@@ -1,7 +1,7 @@
 """The result store: one SQLite row per run, keyed by what makes runs comparable.
 
-* One table ``runs``: ``key`` (PRIMARY KEY, :func:`rbench.record.record_key` by default),
-  one column per :class:`~rbench.record.RunRecord` field (built from
+* One table ``runs``: ``key`` (PRIMARY KEY, :func:`rbench.run.record.record_key` by default),
+  one column per :class:`~rbench.run.record.RunRecord` field (built from
   ``dataclasses.fields``: ints and bools INTEGER, floats REAL, strings TEXT, dicts and
   tuples canonical JSON TEXT), ``record_json`` (the full record, what is read back),
   ``artifact_names`` (JSON list of the run's files), ``stored_at_utc`` and
@@ -48,8 +48,8 @@ import uuid
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from .errors import RbenchError
-from .record import RunRecord, canonical_json, record_key
+from rbench.errors import RbenchError
+from rbench.run.record import RunRecord, canonical_json, record_key
 
 DEFAULT_PATH = Path("results/rbench.sqlite")
 TIMEOUT_S = 30.0

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rbench import registry
+from rbench.graph import registry
 
 
 def _require() -> bool:

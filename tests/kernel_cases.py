@@ -3,7 +3,7 @@ not 1, so that a k-versus-k² mix-up cannot pass, the x grid [0, 20] and a full 
 information matrix."""
 import numpy as np
 
-from rbench.kernels import make_kernel
+from rbench.robust.kernels import make_kernel
 
 THRESHOLDS = {"huber": 1.5, "cauchy": 1.2, "geman-mcclure": 1.7, "tukey": 3.0,
               "welsch": 2.2, "fair": 1.3, "pseudo-huber": 1.1, "dcs": 2.0, "tls": 2.5,

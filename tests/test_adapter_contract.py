@@ -1,4 +1,4 @@
-"""Every adapter runs the adapter contract (:mod:`rbench.testing`): rbench's own four,
+"""Every adapter runs the adapter contract (:mod:`rbench.solve.contract`): rbench's own four,
 any other installed plugin, and a tiny third-party adapter defined here and loaded through
 an entry point, as a plugin's own test suite would.
 
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from adapters.numpy_irls.adapter import NumpyAdapter
-from rbench.adapter import ENTRY_POINT_GROUP, Status, discover
+from rbench.solve.interface import ENTRY_POINT_GROUP, Status, discover
 from rbench.errors import ConfigError
-from rbench.testing import AdapterContract
+from rbench.solve.contract import AdapterContract
 
 OWN = ("numpy", "gtsam", "g2o", "ceres")
 

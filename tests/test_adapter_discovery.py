@@ -4,7 +4,7 @@ from importlib.metadata import EntryPoint
 
 import pytest
 
-from rbench.adapter import AdapterUnavailable, discover, get_adapter
+from rbench.solve.interface import AdapterUnavailable, discover, get_adapter
 from rbench.errors import ConfigError
 
 GROUP = "rbench.adapters"
@@ -18,7 +18,7 @@ class Unavailable:
     name = "down"
 
     def available(self):
-        from rbench.adapter import Availability
+        from rbench.solve.interface import Availability
         return Availability(False, "libfoo is not installed; pip install foo")
 
     def supports(self, method):

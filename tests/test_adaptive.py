@@ -1,4 +1,4 @@
-"""Adaptive kernels (rbench.adaptive): Barron's loss with α chosen from the residuals by
+"""Adaptive kernels (rbench.robust.adaptive): Barron's loss with α chosen from the residuals by
 the truncated likelihood of Chebrolu et al. (RA-L 2021), and GNC over α -- the
 normalisation against quadrature, α recovered from residuals drawn from the density itself,
 the weights being the canonical barron kernel's, inlier recovery on a small corrupted graph
@@ -10,12 +10,13 @@ import pytest
 from click.testing import CliRunner
 from scipy import integrate
 
-from rbench import adaptive, api, mapping
+from rbench.robust import adaptive, mapping
+from rbench import api
 from rbench.cli import main
 from rbench.errors import ConfigError
-from rbench.kernels import make_kernel
-from rbench.methods import MethodSpec, method_matrix
-from rbench.outliers import OutlierSpec
+from rbench.robust.kernels import make_kernel
+from rbench.robust.methods import MethodSpec, method_matrix
+from rbench.graph.outliers import OutlierSpec
 
 GRAPH = "synthetic:manhattan2d?n=200&seed=3"
 

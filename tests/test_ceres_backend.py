@@ -16,16 +16,17 @@ import numpy as np
 import pytest
 
 from adapters.ceres_backend.adapter import HELPER_ENV, NOT_BUILT, CeresAdapter, helper_path
-from rbench import lie, metrics, registry
-from rbench.adapter import AdapterUnavailable, SolveOptions, Status, get_adapter
+from rbench.numerics import lie
+from rbench.graph import metrics, registry
+from rbench.solve.interface import AdapterUnavailable, SolveOptions, Status, get_adapter
 from rbench.errors import ConfigError, RbenchError
-from rbench.generators import generate
-from rbench.io import parametrization, writer
-from rbench.kernels import KERNELS, make_kernel
-from rbench.mapping import map_kernel
-from rbench.methods import MethodSpec
-from rbench.model import PoseGraph
-from rbench.outliers import OutlierSpec, inject
+from rbench.graph.generators import generate
+from rbench.graph.io import parametrization, writer
+from rbench.robust.kernels import KERNELS, make_kernel
+from rbench.robust.mapping import map_kernel
+from rbench.robust.methods import MethodSpec
+from rbench.graph.model import PoseGraph
+from rbench.graph.outliers import OutlierSpec, inject
 
 
 def _require() -> bool:
@@ -270,7 +271,7 @@ def test_robust_matches_numpy_inlier_set(ceres, numpy_adapter, g2d, meth, ratio)
 
 
 def test_gnc_gm_and_schedules_run(ceres, numpy_adapter, g2d):
-    """rbench.gnc.run drives both back-ends, so every schedule is the same algorithm."""
+    """rbench.robust.gnc.run drives both back-ends, so every schedule is the same algorithm."""
     g = inject(g2d, OutlierSpec(ratio=0.5, seed=1))
     for meth, sched in [("gnc-gm", "restart"), ("gnc-tls", "warm"), ("gnc-tls", "gtsam")]:
         m = MethodSpec.parse(meth, gnc_schedule=sched)
@@ -285,7 +286,7 @@ def test_gnc_gm_and_schedules_run(ceres, numpy_adapter, g2d):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_gnc_gtsam_schedule_is_numpys(ceres, numpy_adapter, dim):
-    """The gtsam schedule on Ceres is rbench.gnc.run_gtsam's loop around Ceres' LM (the
+    """The gtsam schedule on Ceres is rbench.robust.gnc.run_gtsam's loop around Ceres' LM (the
     persistent helper's inner solves): the same outer iterations and inlier set as the NumPy engine's (measured on
     10 instances: equal, poses within 6e-4 -- Ceres' LM stops elsewhere on the flat
     optimum)."""
@@ -309,7 +310,7 @@ def test_gnc_without_outliers_is_least_squares(ceres, g2d):
 
 @pytest.mark.parametrize("meth", ["adaptive-barron", "gnc-barron"])
 def test_adaptive_matches_numpy_and_rejects_the_outliers(ceres, numpy_adapter, g2d, meth):
-    """rbench.adaptive.run around the persistent helper: NumPy's final α and weights
+    """rbench.robust.adaptive.run around the persistent helper: NumPy's final α and weights
     (weight > ½ the same), the injected loop closures rejected."""
     g = inject(g2d, OutlierSpec(ratio=0.5, seed=1))
     m = MethodSpec.parse(meth)

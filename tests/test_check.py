@@ -20,7 +20,7 @@ import pytest
 from click.testing import CliRunner
 
 from adapters.numpy_irls.adapter import NumpyAdapter
-from rbench import adapter as adapter_mod
+from rbench.solve import interface as adapter_mod
 from rbench import check
 from rbench.check import (BETTER, CHANGED, FASTER, MISSING, NEW, SLOWER, UNREPRODUCIBLE,
                           WITHIN, WORSE, Measurement, Tolerance)
@@ -236,7 +236,7 @@ def test_a_missing_dataset_is_a_user_error(tmp_path, monkeypatch):
 
 
 def test_shipped_ci_config_loads():
-    from rbench.adapter import discover
+    from rbench.solve.interface import discover
 
     ceres = discover()["ceres"].obj.available()
     if not ceres.ok and os.environ.get("RBENCH_REQUIRE_CERES") != "1":

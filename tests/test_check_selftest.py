@@ -50,11 +50,11 @@ adapter_time = { factor = 5.0 }    # runs of milliseconds: their sums are noisie
 
 # (file, target text, replacement): each one change of the issue
 CHANGES = {
-    "huber-default": ("rbench/kernels.py", '"huber", "sigma", 1.345,',
+    "huber-default": ("rbench/robust/kernels.py", '"huber", "sigma", 1.345,',
                       '"huber", "sigma", 1.345 * 1.05,'),
-    "dcs-weight": ("rbench/kernels.py", "out[1] = np.where(inner, 1.0, 4.0 * t * t)",
+    "dcs-weight": ("rbench/robust/kernels.py", "out[1] = np.where(inner, 1.0, 4.0 * t * t)",
                    "out[1] = np.where(inner, 1.0, 4.0 * t * t) * 1.05"),
-    "gnc-early": ("rbench/gnc.py",
+    "gnc-early": ("rbench/robust/gnc.py",
                   "        prev_cost = cost\n        mu = update_mu(loss, mu, method.gnc_step)\n"
                   "    return _polished(",
                   "        prev_cost = cost\n        mu = update_mu(loss, mu, method.gnc_step)\n"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from rbench import io
+from rbench.graph import io
 from rbench.cli import main
 
 
@@ -194,7 +194,7 @@ def test_backend_timeout_is_a_recorded_run_with_exit_3():
 
 
 def test_unlabelled_file_prints_null_detection(tmp_path):
-    from rbench import registry
+    from rbench.graph import registry
 
     path = tmp_path / "own.g2o"
     io.write(registry.load_dataset("synthetic:manhattan2d?n=100&seed=9").replace(name="x"),

@@ -4,9 +4,10 @@ them as distinct variants)."""
 import numpy as np
 import pytest
 
-from rbench import lie, registry
-from rbench.io import parametrization as P
-from rbench.io.text import upper_to_matrix
+from rbench.numerics import lie
+from rbench.graph import registry
+from rbench.graph.io import parametrization as P
+from rbench.graph.io.text import upper_to_matrix
 
 
 def match_edges(a, b):

@@ -1,7 +1,7 @@
 """Cross-library agreement: the proof that the mapping layer is right.
 
 The same corrupted instance, the same canonical method, every back-end (NumPy, GTSAM, g2o,
-Ceres), through :func:`rbench.crosscheck.crosscheck`, which compares each library with the
+Ceres), through :func:`rbench.graph.crosscheck.crosscheck`, which compares each library with the
 NumPy engine run in *that library's* residual convention.  Tolerances (measured values in
 BENCHMARKS.md / the closing notes of issue 4):
 
@@ -27,12 +27,12 @@ import dataclasses
 
 import pytest
 
-from rbench import metrics, registry
-from rbench.adapter import SolveOptions, discover, get_adapter
+from rbench.graph import metrics, registry
+from rbench.solve.interface import SolveOptions, discover, get_adapter
 from rbench.api import crosscheck
-from rbench.crosscheck import adapter_residual, pose_difference
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec, inject
+from rbench.graph.crosscheck import adapter_residual, pose_difference
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec, inject
 
 LIBRARIES = ("gtsam", "g2o", "ceres")
 ROBUST = ("huber", "cauchy", "gnc-tls")

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rbench import io, lie, registry
-from rbench.io import parametrization
+from rbench.graph import io, registry
+from rbench.numerics import lie
+from rbench.graph.io import parametrization
 from rbench.errors import FormatError
-from rbench.io.groundtruth import load_ground_truth
+from rbench.graph.io.groundtruth import load_ground_truth
 
 UNTAGGED = ("ground truth, untagged",)
 

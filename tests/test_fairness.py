@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from rbench import generators
-from rbench.adapter import SolveOptions
-from rbench.outliers import OutlierSpec, inject
+from rbench.graph import generators
+from rbench.solve.interface import SolveOptions
+from rbench.graph.outliers import OutlierSpec, inject
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 fairness = pytest.importorskip("benchmarks.fairness")
@@ -53,13 +53,13 @@ def test_a_different_objective_is_caught(tmp_path):
     """GTSAM reading the ordinary 3D g2o file (rotation information 4x rbench's) reaches
     another cost: the comparison above would fail if the adapter and the native run did not
     minimise the same objective."""
-    from rbench.methods import MethodSpec
+    from rbench.robust.methods import MethodSpec
 
     g = _graph(3, False)
     path = tmp_path / "g2o-convention.g2o"
     fairness.write_plain(g, path)
     native = fairness.gtsam_native(path, 3, None, OPTS)
-    from rbench.adapter import get_adapter
+    from rbench.solve.interface import get_adapter
 
     ours = get_adapter("gtsam").solve(g, MethodSpec("l2"), OPTS)
     assert abs(ours.cost - native.cost) > 1e-3 * native.cost

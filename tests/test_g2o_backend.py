@@ -24,13 +24,14 @@ pytest.importorskip("g2opy")
 
 from adapters.g2o_backend import graph as G  # noqa: E402
 from adapters.g2o_backend.adapter import INSTALL_HINT, G2oAdapter  # noqa: E402
-from rbench import lie, metrics, registry  # noqa: E402
-from rbench.adapter import SolveOptions, Status, get_adapter  # noqa: E402
+from rbench.numerics import lie
+from rbench.graph import metrics, registry  # noqa: E402
+from rbench.solve.interface import SolveOptions, Status, get_adapter  # noqa: E402
 from rbench.errors import ConfigError  # noqa: E402
-from rbench.io.parametrization import from_tangent  # noqa: E402
-from rbench.methods import MethodSpec  # noqa: E402
-from rbench.model import PoseGraph  # noqa: E402
-from rbench.outliers import OutlierSpec, inject  # noqa: E402
+from rbench.graph.io.parametrization import from_tangent  # noqa: E402
+from rbench.robust.methods import MethodSpec  # noqa: E402
+from rbench.graph.model import PoseGraph  # noqa: E402
+from rbench.graph.outliers import OutlierSpec, inject  # noqa: E402
 
 
 
@@ -67,7 +68,7 @@ def g2o_cost(graph, poses):
 
 # ----------------------------------------------------------------------------- discovery
 def test_loading_the_entry_point_does_not_import_g2o():
-    code = ("import sys; from rbench.adapter import discover; d = discover(); "
+    code = ("import sys; from rbench.solve.interface import discover; d = discover(); "
             "assert d['g2o'].obj is not None; print('g2opy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rbench import initialization, generators as G
-from rbench import lie
+from rbench.graph import spanning_tree as initialization, generators as G
+from rbench.numerics import lie
 from rbench.errors import ConfigError
-from rbench.model import EdgeKind, classify_edges
+from rbench.graph.model import EdgeKind, classify_edges
 
 # small instances of every generator, used by the parametrized tests
 SMALL = {

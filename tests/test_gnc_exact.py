@@ -1,6 +1,6 @@
 """The NumPy engine's ``gtsam`` GNC schedule is GTSAM's ``GncLMOptimizer`` (issue 15).
 
-``rbench.gnc.run_gtsam`` follows ``GncOptimizer::optimize`` and its inner solves are GTSAM's
+``rbench.robust.gnc.run_gtsam`` follows ``GncOptimizer::optimize`` and its inner solves are GTSAM's
 LM step for step (``adapters/numpy_irls/gtsam_lm.py``), so on the same instance the two
 must take the same path: the same number of GNC outer iterations, the same final weights
 and poses equal within the inner LM's stopping tolerance.  That tolerance: the inner solves
@@ -27,12 +27,12 @@ from adapters.gtsam_backend.solve import solve_least_squares  # noqa: E402
 from adapters.numpy_irls import gtsam_lm  # noqa: E402
 from adapters.numpy_irls.adapter import _fixed_weigh  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
-from rbench import gnc  # noqa: E402
-from rbench.adapter import SolveOptions, Status, get_adapter  # noqa: E402
-from rbench.generators import generate  # noqa: E402
-from rbench.mapping import GTSAM_LM  # noqa: E402
-from rbench.methods import MethodSpec  # noqa: E402
-from rbench.outliers import OutlierSpec, inject  # noqa: E402
+from rbench.robust import gnc  # noqa: E402
+from rbench.solve.interface import SolveOptions, Status, get_adapter  # noqa: E402
+from rbench.graph.generators import generate  # noqa: E402
+from rbench.robust.mapping import GTSAM_LM  # noqa: E402
+from rbench.robust.methods import MethodSpec  # noqa: E402
+from rbench.graph.outliers import OutlierSpec, inject  # noqa: E402
 
 POSE_TOL = 1e-5
 
@@ -44,7 +44,7 @@ def instance(dim: int, seed: int, ratio: float):
 
 
 def test_parameters_are_gtsams_defaults():
-    """rbench.mapping.GTSAM_LM and gnc's tolerances are what a fresh GTSAM object holds."""
+    """rbench.robust.mapping.GTSAM_LM and gnc's tolerances are what a fresh GTSAM object holds."""
     p = gtsam.LevenbergMarquardtParams()
     assert (p.getlambdaInitial(), p.getlambdaFactor(), p.getlambdaUpperBound(),
             p.getlambdaLowerBound()) == (GTSAM_LM.lambda_initial, GTSAM_LM.lambda_factor,

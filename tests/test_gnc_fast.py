@@ -1,4 +1,4 @@
-"""The ``fast`` GNC schedule (:func:`rbench.gnc.run_fast`, issue 15 "fast at equal
+"""The ``fast`` GNC schedule (:func:`rbench.robust.gnc.run_fast`, issue 15 "fast at equal
 accuracy"): it must end on the ``gtsam`` schedule's inlier set (the NumPy engine's
 reproduction of ``GncLMOptimizer``), validate its parameter, and run through the shared
 outer loop on g2o and Ceres too.  Timing is BENCHMARKS.md's business, not asserted here."""
@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rbench.adapter import SolveOptions, discover, get_adapter
+from rbench.solve.interface import SolveOptions, discover, get_adapter
 from rbench.errors import ConfigError
-from rbench.generators import generate
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec, inject
+from rbench.graph.generators import generate
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec, inject
 
 
 def instance(dim: int, seed: int, ratio: float):

@@ -1,17 +1,20 @@
-"""GNC's first control parameter (``MethodSpec.gnc_mu0``, :func:`rbench.gnc.start_mu`): the
+"""GNC's first control parameter (``MethodSpec.gnc_mu0``, :func:`rbench.robust.gnc.start_mu`): the
 paper's rule over every robustified edge ("all"), or over those the initial guess accepts
 ("gate", issue 14: GNC that keeps what a robust initialization knows)."""
 import numpy as np
 import pytest
 
-from rbench import api, gnc, metrics, reference
-from rbench.adapter import SolveOptions, Status, get_adapter
+from rbench import api
+from rbench.robust import gnc
+from rbench.graph import metrics
+from rbench.run import reference
+from rbench.solve.interface import SolveOptions, Status, get_adapter
 from rbench.errors import ConfigError
-from rbench.gnc import Inner
-from rbench.generators import manhattan_2d
-from rbench.mapping import library_support
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec, inject
+from rbench.robust.gnc import Inner
+from rbench.graph.generators import manhattan_2d
+from rbench.robust.mapping import library_support
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec, inject
 
 CBAR2 = 9.21   # chi2_2(0.99)
 
@@ -127,9 +130,9 @@ def test_sweep_axis_and_report_labels(tmp_path):
 
 @pytest.mark.parametrize("lib", ["g2o", "ceres"])
 def test_other_libraries_take_the_gated_start_too(lib):
-    """g2o and Ceres run rbench.gnc.run, so gnc_mu0 reaches them: the same inlier set as
+    """g2o and Ceres run rbench.robust.gnc.run, so gnc_mu0 reaches them: the same inlier set as
     the NumPy engine's from the same start."""
-    from rbench.adapter import discover
+    from rbench.solve.interface import discover
 
     found = discover()
     if lib not in found or found[lib].obj is None or not found[lib].obj.available().ok:

@@ -10,10 +10,10 @@ test_numpy_vs_gtsam.py); weights within 1e-4 accordingly.
 import numpy as np
 import pytest
 
-from rbench import registry
-from rbench.adapter import SolveOptions, Status, get_adapter
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec, inject
+from rbench.graph import registry
+from rbench.solve.interface import SolveOptions, Status, get_adapter
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec, inject
 
 TIGHT = SolveOptions(rel_cost_tol=1e-12, max_iterations=300)
 

@@ -16,10 +16,11 @@ import gtsam  # noqa: E402  (a core dependency: missing is a failure, not a skip
 from adapters.gtsam_backend import build, poses_from_values, rbench_cost  # noqa: E402
 from adapters.gtsam_backend import graph as G  # noqa: E402
 from adapters.gtsam_backend import solve_gnc, solve_least_squares  # noqa: E402
-from rbench import generators, lie, outliers, registry  # noqa: E402
-from rbench.adapter import SolveOptions, Status  # noqa: E402
+from rbench.graph import generators, outliers, registry
+from rbench.numerics import lie  # noqa: E402
+from rbench.solve.interface import SolveOptions, Status  # noqa: E402
 from rbench.errors import ConfigError  # noqa: E402
-from rbench.model import EdgeKind, PoseGraph  # noqa: E402
+from rbench.graph.model import EdgeKind, PoseGraph  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- helpers

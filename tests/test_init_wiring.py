@@ -9,12 +9,12 @@ import pytest
 from click.testing import CliRunner
 
 from rbench import api, sweep
-from rbench.adapter import Availability, SolveOptions, SolveResult, Status
+from rbench.solve.interface import Availability, SolveOptions, SolveResult, Status
 from rbench.cli import main
 from rbench.errors import ConfigError
-from rbench.initial_guess import InitSpec, initial_poses
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench.init.strategies import InitSpec, initial_poses
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 from rbench.report import tables
 
 DATASET = "synthetic:manhattan2d?n=150&seed=2"
@@ -40,7 +40,7 @@ class Probe:
 
 def _execute(spec):
     inst = api.build_instance(spec)
-    from rbench import reference
+    from rbench.run import reference
 
     ref = reference.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
     probe = Probe()
@@ -76,7 +76,7 @@ def test_the_guess_changes_the_result_and_is_part_of_the_identity():
 
 
 def test_unlabelled_runs_have_null_gate_fractions(tmp_path):
-    from rbench import io, registry
+    from rbench.graph import io, registry
 
     path = tmp_path / "g.g2o"
     io.write(registry.load_dataset(DATASET), path)
@@ -93,7 +93,7 @@ def test_bad_guesses_are_config_errors():
     with pytest.raises(ConfigError, match="unknown parameter 'edges'"):
         SolveOptions(initial="odometry?edges=all")
     with pytest.raises(ConfigError, match="no outlier labels"):
-        from rbench import registry
+        from rbench.graph import registry
 
         initial_poses(registry.load_dataset(DATASET), "odometry?outliers=exclude", False)
 

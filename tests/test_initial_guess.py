@@ -1,15 +1,17 @@
-"""Initial-guess strategies (rbench.initial_guess, rbench.chordal): exact recovery on
+"""Initial-guess strategies (rbench.init.strategies, rbench.init.chordal): exact recovery on
 noise-free graphs, chordal against a dense reference and against GTSAM, robust chordal
 under gross outliers, the text form, gate fractions by hand."""
 import numpy as np
 import pytest
 from scipy import stats
 
-from rbench import chordal, generators, lie, registry
+from rbench.init import chordal
+from rbench.graph import generators, registry
+from rbench.numerics import lie
 from rbench.errors import ConfigError, RbenchError
-from rbench.initial_guess import InitSpec, gate_fractions, initial_poses, strategies
-from rbench.model import EdgeKind, PoseGraph
-from rbench.outliers import OutlierSpec, inject
+from rbench.init.strategies import InitSpec, gate_fractions, initial_poses, strategies
+from rbench.graph.model import EdgeKind, PoseGraph
+from rbench.graph.outliers import OutlierSpec, inject
 
 GRAPH_STRATEGIES = ("odometry", "spanning-tree", "chordal", "robust-chordal", "lago")
 NOISE_FREE = {"manhattan2d": dict(n_poses=200), "sphere3d": dict(n_rings=6, poses_per_ring=12),

@@ -8,10 +8,12 @@ import shutil
 import numpy as np
 import pytest
 
-from rbench import api, instance, io, reference, registry
+from rbench import api
+from rbench.graph import instance, io, registry
+from rbench.run import reference
 from rbench.errors import ConfigError, FormatError
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 SPEC = OutlierSpec(ratio=0.2, seed=1)
 WITH_GT = [n for n, e in registry.load_registry().items() if e.ground_truth and not e.synthetic]

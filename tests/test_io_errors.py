@@ -1,5 +1,5 @@
-"""Bad input to the pose-graph readers (rbench.io) and the ground-truth reader
-(rbench.io.groundtruth): every class of malformed file raises FormatError naming the file,
+"""Bad input to the pose-graph readers (rbench.graph.io) and the ground-truth reader
+(rbench.graph.io.groundtruth): every class of malformed file raises FormatError naming the file,
 the line and the problem; property tests feed the parsers random and mutated input and
 check that nothing but FormatError escapes, and that g2o/TORO round trips are exact."""
 from __future__ import annotations
@@ -14,12 +14,12 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from rbench import lie
+from rbench.numerics import lie
 from rbench.errors import DatasetError, FormatError
-from rbench.io import dumps, load, loads
-from rbench.io.groundtruth import load_ground_truth
-from rbench.io.text import split_lines
-from rbench.model import PoseGraph, information_problems
+from rbench.graph.io import dumps, load, loads
+from rbench.graph.io.groundtruth import load_ground_truth
+from rbench.graph.io.text import split_lines
+from rbench.graph.model import PoseGraph, information_problems
 
 NAME = "bad.g2o"
 
@@ -784,7 +784,7 @@ def test_round_trip_toro_3d_at_gimbal_lock():
         assert _toro3d_pose_round_trip_error(lie.quat_normalize(np.array(q, float))) <= 1e-12
 
 
-@pytest.mark.xfail(strict=True, reason="rbench.lie.rotmat_to_euler near (not at) gimbal lock: "
+@pytest.mark.xfail(strict=True, reason="rbench.numerics.lie.rotmat_to_euler near (not at) gimbal lock: "
                    "roll and yaw come from atan2 of entries ~cos(pitch), so a pitch 1e-9 from "
                    "90 degrees round-trips through TORO 3D with ~2e-7 rotation error (lie.py, "
                    "not owned by this test file); the property test stays 8 degrees away")

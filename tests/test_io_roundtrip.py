@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from rbench import io, registry
-from rbench.outliers import OutlierSpec, inject
+from rbench.graph import io, registry
+from rbench.graph.outliers import OutlierSpec, inject
 
 FIELDS = ("ids", "poses", "edge_i", "edge_j", "measurements", "information", "kind",
           "is_outlier", "fixed")
@@ -43,7 +43,7 @@ def test_toro_3d_round_trip_is_exact_to_rounding(data_dir, tmp_path, name):
     io.write(g, tmp_path / "out.graph")
     h = io.load(tmp_path / "out.graph")
     assert h.meta["toro_dialect"] == "toro"       # has VERTEX3 lines
-    from rbench import lie
+    from rbench.numerics import lie
     for a, b in ((g.poses, h.poses), (g.measurements, h.measurements)):
         np.testing.assert_allclose(lie.to_matrix(3, a), lie.to_matrix(3, b), atol=1e-12)
     np.testing.assert_allclose(h.information, g.information, rtol=1e-12, atol=1e-9)

@@ -1,4 +1,4 @@
-"""Tests of the canonical robust kernels (rbench.kernels).
+"""Tests of the canonical robust kernels (rbench.robust.kernels).
 
 The closed-form table of kernel-conventions.md §2 is written out again here,
 independently of the implementation (in x, ½-convention), and thresholds are never 1 so
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from rbench import kernels
+from rbench.robust import kernels
 from rbench.errors import ConfigError, RbenchError
-from rbench.kernels import KERNELS, Kernel, make_kernel, threshold_from_probability
+from rbench.robust.kernels import KERNELS, Kernel, make_kernel, threshold_from_probability
 
 THRESHOLDS = (1.3, 2.7)
 BETAS = (0.7, 2.2)             # tolerant β, squared units

@@ -32,17 +32,14 @@ LIBRARIES = ("gtsam", "gtsam_unstable", "g2o", "g2opy", "pyceres")
 #: (layer, its modules), lowest first.  A name ending in ``.*`` is a package with all its
 #: modules; other names are one module each (``rbench`` is the package's own ``__init__``).
 LAYERS: list[tuple[str, list[str]]] = [
-    ("base", ["rbench", "rbench.errors", "rbench.output", "rbench.lie", "rbench.linsolve",
-              "rbench.plugins"]),
-    ("graph", ["rbench.model", "rbench.initialization", "rbench.io.*", "rbench.generators",
-               "rbench.registry", "rbench.outliers", "rbench.instance", "rbench.metrics",
-               "rbench.crosscheck"]),
-    ("robust", ["rbench.status", "rbench.kernels", "rbench.switchable", "rbench.pcm",
-                "rbench.gnc", "rbench.adaptive", "rbench.methods", "rbench.mapping"]),
-    ("init", ["rbench.chordal", "rbench.initial_guess"]),
-    ("solve", ["rbench.adapter", "rbench.testing"]),
+    ("base", ["rbench", "rbench.errors", "rbench.output", "rbench.plugins"]),
+    ("numerics", ["rbench.numerics.*"]),
+    ("graph", ["rbench.graph.*"]),
+    ("robust", ["rbench.robust.*"]),
+    ("init", ["rbench.init.*"]),
+    ("solve", ["rbench.solve.*"]),
     ("back-ends", ["adapters.*"]),
-    ("run", ["rbench.runs", "rbench.record", "rbench.reference"]),
+    ("run", ["rbench.run.*"]),
     ("services", ["rbench.sweep.*", "rbench.store", "rbench.report.*", "rbench.check.*"]),
     ("door", ["rbench.api"]),
     ("cli", ["rbench.cli.*"]),
@@ -63,7 +60,7 @@ def modules() -> dict[str, Path]:
 
 def _ours(name: str, known) -> str | None:
     """The module of ``known`` that importing ``name`` runs last: ``name`` itself, else its
-    longest prefix that is one (``rbench.io.reader.load`` -> ``rbench.io.reader``)."""
+    longest prefix that is one (``rbench.graph.io.reader.load`` -> ``rbench.graph.io.reader``)."""
     parts = name.split(".")
     while parts and ".".join(parts) not in known:
         parts.pop()
@@ -182,8 +179,8 @@ if TYPE_CHECKING:
 def test_a_cycle_and_an_upward_import_are_named():
     assert cycle({"rbench.a": {"rbench.b"}, "rbench.b": {"rbench.a"}}) in (
         "rbench.a -> rbench.b -> rbench.a", "rbench.b -> rbench.a -> rbench.b")
-    assert upward({"rbench.gnc": {"rbench.adapter", "rbench.lie"}}) == [
-        "rbench.gnc (robust) imports rbench.adapter (solve), a higher layer"]
+    assert upward({"rbench.robust.gnc": {"rbench.solve.interface", "rbench.numerics.lie"}}) == [
+        "rbench.robust.gnc (robust) imports rbench.solve.interface (solve), a higher layer"]
 
 
 def test_every_module_has_a_layer():
@@ -258,9 +255,9 @@ def test_core_runs_without_the_backend_libraries():
     out = _without_libraries("""
 from rbench import api
 from rbench.errors import ConfigError
-from rbench.initial_guess import InitSpec
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench.init.strategies import InitSpec
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 r = api.run(api.RunSpec(dataset="synthetic:manhattan2d?n=60&seed=1",
                         outliers=OutlierSpec(ratio=0.2, seed=1), method=MethodSpec.parse("gnc-tls"),

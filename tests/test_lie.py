@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from rbench import lie
+from rbench.numerics import lie
 
 import gtsam  # noqa: E402  (a core dependency: missing is a failure, not a skip)
 

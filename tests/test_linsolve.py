@@ -1,4 +1,4 @@
-"""Tests of rbench.linsolve (the SPD normal-equations solver).
+"""Tests of rbench.numerics.linsolve (the SPD normal-equations solver).
 
 The systems have the block pattern of real pose graphs (M3500: 2D, 10 500 unknowns;
 sphere2500: 3D, 15 000 unknowns) with random values: ``H = J^T J`` for a whitened random
@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from rbench import linsolve
+from rbench.numerics import linsolve
 from rbench.errors import ConfigError, RbenchError
-from rbench.linsolve import NotPositiveDefinite, SPDSolver, available_backends
+from rbench.numerics.linsolve import NotPositiveDefinite, SPDSolver, available_backends
 
 HAVE_CHOLMOD = "cholmod" in available_backends()
 needs_cholmod = pytest.mark.skipif(
@@ -62,14 +62,14 @@ def normal_equations(edge_i, edge_j, n_poses: int, d: int, seed: int = 0,
 
 @pytest.fixture(scope="module")
 def m3500(data_dir):
-    from rbench import io
+    from rbench.graph import io
     g = io.load(data_dir / "M3500.g2o")
     return g.edge_i, g.edge_j, len(g.ids), 3
 
 
 @pytest.fixture(scope="module")
 def sphere2500(data_dir):
-    from rbench import registry
+    from rbench.graph import registry
     g = registry.load_dataset("sphere2500")
     return g.edge_i, g.edge_j, len(g.ids), 6
 

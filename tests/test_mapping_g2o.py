@@ -23,8 +23,8 @@ import pytest
 
 import g2opy as g2o  # noqa: E402  (installed by `make setup`; missing is a failure)
 
-from rbench.kernels import KERNELS  # noqa: E402
-from rbench.mapping import map_kernel  # noqa: E402
+from rbench.robust.kernels import KERNELS  # noqa: E402
+from rbench.robust.mapping import map_kernel  # noqa: E402
 from kernel_cases import OMEGA, THRESHOLDS, X, kernel  # noqa: E402
 
 

@@ -11,8 +11,8 @@ import gtsam
 import numpy as np
 import pytest
 
-from rbench.kernels import KERNELS, make_kernel
-from rbench.mapping import LIBRARIES, map_gnc, map_kernel, mapping_table
+from rbench.robust.kernels import KERNELS, make_kernel
+from rbench.robust.mapping import LIBRARIES, map_gnc, map_kernel, mapping_table
 from kernel_cases import OMEGA, X, kernel  # noqa: E402
 
 
@@ -82,8 +82,8 @@ def test_a_k_squared_mixup_would_be_caught():
 def test_gnc_threshold_is_half_cbar_squared(loss):
     """GncLMOptimizer takes barcSq = c̄²/2; with it, GTSAM's graduated weights (the ones
     GncOptimizer applies: GM at mu = 1/lambda, TLS GNC_LINEAR at theta = lambda/(1+lambda))
-    equal rbench.gnc's for the whitened norm x at every control parameter."""
-    from rbench import gnc
+    equal rbench.robust.gnc's for the whitened norm x at every control parameter."""
+    from rbench.robust import gnc
 
     k = make_kernel(loss, 2.7)
     g = map_gnc(k, "gtsam")

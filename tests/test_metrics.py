@@ -3,7 +3,8 @@ known perturbations as constructed, detection counts."""
 import numpy as np
 import pytest
 
-from rbench import lie, metrics
+from rbench.numerics import lie
+from rbench.graph import metrics
 
 RNG = np.random.default_rng(3)
 
@@ -11,7 +12,7 @@ RNG = np.random.default_rng(3)
 def traj(dim, n=200):
     steps = lie.exp(dim, RNG.normal(scale=[0.5] * dim + [0.1] * (lie.tangent_size(dim) - dim),
                                     size=(n - 1, lie.tangent_size(dim))))
-    from rbench.initialization import chain_odometry
+    from rbench.graph.spanning_tree import chain_odometry
     return chain_odometry(dim, lie.identity(dim), steps)
 
 

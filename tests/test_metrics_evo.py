@@ -13,12 +13,13 @@ from evo.core import metrics as em
 from evo.core.trajectory import PoseTrajectory3D
 from evo.tools import file_interface
 
-from rbench import lie, metrics, registry
-from rbench.adapter import SolveOptions, get_adapter
+from rbench.numerics import lie
+from rbench.graph import metrics, registry
+from rbench.solve.interface import SolveOptions, get_adapter
 from rbench.api import RunOutcome, RunSpec, run, write_outputs
-from rbench.io import trajectory
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench.graph.io import trajectory
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 
 def evo_traj(dim, poses, stamps):

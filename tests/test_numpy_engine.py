@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 
 from adapters.numpy_irls.adapter import NumpyAdapter
-from rbench import metrics, registry
-from rbench.adapter import SolveOptions, Status
-from rbench.kernels import KERNELS
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec, inject
+from rbench.graph import metrics, registry
+from rbench.solve.interface import SolveOptions, Status
+from rbench.robust.kernels import KERNELS
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec, inject
 
 
 @pytest.fixture(scope="module")

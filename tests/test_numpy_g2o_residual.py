@@ -8,10 +8,11 @@ from adapters.numpy_irls import g2o_residual
 from adapters.numpy_irls.adapter import NumpyAdapter
 from adapters.numpy_irls.normal_equations import assemble
 from adapters.numpy_irls.solver import Problem
-from rbench import lie, registry
-from rbench.adapter import SolveOptions
-from rbench.io.parametrization import from_tangent
-from rbench.methods import MethodSpec
+from rbench.numerics import lie
+from rbench.graph import registry
+from rbench.solve.interface import SolveOptions
+from rbench.graph.io.parametrization import from_tangent
+from rbench.robust.methods import MethodSpec
 from test_numpy_linearize import numeric as fd_jacobian
 
 
@@ -176,8 +177,8 @@ def test_g2o_mode_equals_g2os_own_optimum(solved):
 def test_robust_methods_run_in_g2o_mode():
     """IRLS and GNC act on g2o's x^2 (Omega_g2o); on a 2D graph with 30 % outliers GNC-TLS
     still separates them, and Gauss-Newton reaches the LM optimum."""
-    from rbench import metrics
-    from rbench.outliers import OutlierSpec, inject
+    from rbench.graph import metrics
+    from rbench.graph.outliers import OutlierSpec, inject
     g = inject(registry.load_dataset("synthetic:manhattan2d?n=400&seed=1"),
                OutlierSpec(ratio=0.3, seed=2))
     opts = SolveOptions(residual="g2o")

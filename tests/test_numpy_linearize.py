@@ -5,13 +5,13 @@ import pytest
 
 from adapters.numpy_irls.linearize import linearize, retract
 from adapters.numpy_irls.normal_equations import assemble, build_pattern, free_index
-from rbench import lie
+from rbench.numerics import lie
 
 RNG = np.random.default_rng(42)
 
 
 def residuals(dim, X, ei, ej, Z):
-    """The definition, r = Log(Z^-1 Xi^-1 Xj), straight from rbench.lie."""
+    """The definition, r = Log(Z^-1 Xi^-1 Xj), straight from rbench.numerics.lie."""
     return lie.log(dim, lie.between(dim, Z, lie.between(dim, X[ei], X[ej])))
 
 

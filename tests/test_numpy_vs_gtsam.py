@@ -13,9 +13,10 @@ import pytest
 
 from adapters.gtsam_backend.solve import solve_least_squares
 from adapters.numpy_irls.adapter import NumpyAdapter
-from rbench import lie, registry
-from rbench.adapter import SolveOptions, Status
-from rbench.methods import MethodSpec
+from rbench.numerics import lie
+from rbench.graph import registry
+from rbench.solve.interface import SolveOptions, Status
+from rbench.robust.methods import MethodSpec
 
 
 def tight(algorithm):

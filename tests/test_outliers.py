@@ -1,4 +1,4 @@
-"""Outlier injection (rbench.outliers): counts, labels, determinism, the statistics of
+"""Outlier injection (rbench.graph.outliers): counts, labels, determinism, the statistics of
 every endpoint / measurement / information model, consistency rejection and errors."""
 import dataclasses
 import json
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rbench import lie
+from rbench.numerics import lie
 from rbench.errors import ConfigError
-from rbench.model import EdgeKind, PoseGraph
-from rbench.outliers import (SPEC_VERSION, OutlierSpec, information_matrix, inject,
+from rbench.graph.model import EdgeKind, PoseGraph
+from rbench.graph.outliers import (SPEC_VERSION, OutlierSpec, information_matrix, inject,
                              n_outliers_for)
 
 N = 200

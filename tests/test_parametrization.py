@@ -1,9 +1,9 @@
-"""The information conversions of rbench.io.parametrization, checked against finite
+"""The information conversions of rbench.graph.io.parametrization, checked against finite
 differences of each format's own error definition."""
 import numpy as np
 
-from rbench import lie
-from rbench.io import parametrization as P
+from rbench.numerics import lie
+from rbench.graph.io import parametrization as P
 
 RNG = np.random.default_rng(7)
 

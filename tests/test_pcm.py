@@ -1,4 +1,4 @@
-"""PCM (rbench.pcm): the consistency metric against a brute-force cycle composition, the
+"""PCM (rbench.robust.pcm): the consistency metric against a brute-force cycle composition, the
 odometry covariance against finite differences, the clique solvers against enumeration,
 inlier recovery on synthetic graphs, and ``pcm+<method>`` through the api and the CLI."""
 import itertools
@@ -6,9 +6,10 @@ import itertools
 import numpy as np
 import pytest
 
-from rbench import lie, pcm
+from rbench.numerics import lie
+from rbench.robust import pcm
 from rbench.errors import ConfigError
-from rbench.model import EdgeKind, PoseGraph
+from rbench.graph.model import EdgeKind, PoseGraph
 
 RNG = np.random.default_rng(7)
 
@@ -269,8 +270,8 @@ SYNTH = {2: "synthetic:manhattan2d?n_poses=200&seed=3", 3: "synthetic:grid3d?nx=
 
 
 def _corrupted(dim, ratio, seed=1):
-    from rbench import registry
-    from rbench.outliers import OutlierSpec, inject
+    from rbench.graph import registry
+    from rbench.graph.outliers import OutlierSpec, inject
 
     return inject(registry.load_dataset(SYNTH[dim]), OutlierSpec(ratio=ratio, seed=seed))
 
@@ -295,8 +296,8 @@ def test_pcm_recovers_the_inlier_set(dim, ratio):
 
 def _spec(method, adapter="numpy", ratio=0.3, dataset=SYNTH[2], **kw):
     from rbench import api
-    from rbench.methods import MethodSpec
-    from rbench.outliers import OutlierSpec
+    from rbench.robust.methods import MethodSpec
+    from rbench.graph.outliers import OutlierSpec
 
     return api.RunSpec(dataset=dataset, adapter=adapter, method=MethodSpec.parse(method, **kw),
                        outliers=None if ratio is None else OutlierSpec(ratio=ratio, seed=1))
@@ -318,7 +319,7 @@ def test_pcm_l2_reaches_the_clean_optimum_where_l2_does_not(adapter):
 def _available(name):
     import os
 
-    from rbench.adapter import discover
+    from rbench.solve.interface import discover
 
     la = discover().get(name)
     av = la.obj.available() if la is not None and la.obj is not None else None
@@ -352,7 +353,7 @@ def test_pcm_gnc_tls_runs_on_every_adapter(adapter):
 
 def test_methods_specs_and_matrix():
     from rbench import api
-    from rbench.methods import MethodSpec
+    from rbench.robust.methods import MethodSpec
 
     m = MethodSpec.parse("pcm+gnc-tls", pcm_prob=0.999, pcm_clique="exact")
     assert m.label == "pcm+gnc-tls" and m.inner == MethodSpec.parse("gnc-tls")

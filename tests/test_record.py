@@ -5,11 +5,12 @@ import json
 
 import pytest
 
-from rbench import api, record
-from rbench.adapter import SolveOptions
+from rbench import api
+from rbench.run import record
+from rbench.solve.interface import SolveOptions
 from rbench.errors import ConfigError
-from rbench.methods import MethodSpec
-from rbench.outliers import OutlierSpec
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 SPEC = api.RunSpec(dataset="synthetic:manhattan2d?n=150&seed=2",
                    outliers=OutlierSpec(ratio=0.3, seed=5),

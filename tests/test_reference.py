@@ -1,12 +1,14 @@
-"""Reference trajectories (rbench.reference): ground truth where the clean graph has one,
+"""Reference trajectories (rbench.run.reference): ground truth where the clean graph has one,
 else its L2 optimum (cached by content, cross-checked against GTSAM, judged sound or not),
 a user's file, or none."""
 import numpy as np
 import pytest
 
-from rbench import api, reference, registry
+from rbench import api
+from rbench.run import reference
+from rbench.graph import registry
 from rbench.errors import ConfigError
-from rbench.io import trajectory
+from rbench.graph.io import trajectory
 
 
 @pytest.fixture
@@ -96,7 +98,7 @@ def test_user_reference_files_round_trip(name, tmp_path):
     r = reference.resolve(str(tum), g, None, None)
     assert r.quality.kind == "user-file" and r.quality.source == str(tum)
     np.testing.assert_allclose(r.poses, gt, atol=1e-12)
-    from rbench import io
+    from rbench.graph import io
 
     g2o = tmp_path / "ref.g2o"
     io.write(g.replace(poses=gt), g2o)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rbench import registry
+from rbench.graph import registry
 from rbench.errors import ConfigError, DatasetError
 
 TINY = ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 2 0 0\n"

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from rbench import record, report
+from rbench.run import record
+from rbench import report
 from rbench.cli import main
 from rbench.report import plots, render, tables
 from rbench.store import Store

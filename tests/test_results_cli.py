@@ -6,9 +6,10 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rbench import api, record
+from rbench import api
+from rbench.run import record
 from rbench.cli import main
-from rbench.outliers import OutlierSpec
+from rbench.graph.outliers import OutlierSpec
 from rbench.store import Store
 
 

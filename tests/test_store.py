@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from rbench import api, record, store
-from rbench.outliers import OutlierSpec
+from rbench import api, store
+from rbench.run import record
+from rbench.graph.outliers import OutlierSpec
 from rbench.store import Store, StoreError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -375,7 +376,8 @@ def test_parallel_writers(tmp_path, rec):
 
 _SCRIPT = """
 import json, sys, time
-from rbench import record, store
+from rbench import store
+from rbench.run import record
 rec = record.RunRecord.from_dict(json.load(open(sys.argv[2])))
 s = store.Store(sys.argv[1])
 if sys.argv[3] == "inside":          # hold a write transaction with a half-written row
@@ -441,7 +443,8 @@ def test_writer_killed_while_writing(tmp_path, rec):
 # ------------------------------------------------------------------------------ killed puts
 _PUT_SCRIPT = """
 import json, os, signal, sys
-from rbench import record, store
+from rbench import store
+from rbench.run import record
 path, rec_json, step, action, files = sys.argv[1:6]
 rec = record.RunRecord.from_dict(json.load(open(rec_json)))
 

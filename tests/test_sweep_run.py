@@ -10,9 +10,9 @@ from importlib import metadata
 
 import pytest
 
-from rbench import adapter as adapter_mod
+from rbench.solve import interface as adapter_mod
 from rbench import sweep
-from rbench.adapter import Availability
+from rbench.solve.interface import Availability
 from rbench.store import Store
 
 SMALL = '''
@@ -212,7 +212,7 @@ def test_a_run_claimed_by_a_sweep_that_dies_is_taken_over(tmp_path):
     """A run another live process claimed is left to it; when that process dies while
     this sweep waits for it, this sweep does the run itself."""
     from rbench import api
-    from rbench.record import environment, run_key
+    from rbench.run.record import environment, run_key
 
     s = sweep.load(cfg(tmp_path))
     spec = s.runs[0]

@@ -15,12 +15,14 @@ from adapters.numpy_irls.adapter import NumpyAdapter
 from adapters.numpy_irls.linearize import retract
 from adapters.numpy_irls.solver import Problem, least_squares
 from adapters.numpy_irls.switchable import Switches
-from rbench import generators, instance, lie, switchable
-from rbench.adapter import SolveOptions, Status
+from rbench.graph import generators, instance
+from rbench.numerics import lie
+from rbench.robust import switchable
+from rbench.solve.interface import SolveOptions, Status
 from rbench.errors import ConfigError
-from rbench.methods import MethodSpec
-from rbench.model import PoseGraph
-from rbench.outliers import OutlierSpec, inject
+from rbench.robust.methods import MethodSpec
+from rbench.graph.model import PoseGraph
+from rbench.graph.outliers import OutlierSpec, inject
 
 from test_numpy_linearize import random_problem
 
@@ -191,7 +193,7 @@ def test_switch_parameters_from_file_method_and_defaults():
 
 
 def test_switch_parameters_follow_the_file():
-    from rbench.io import loads
+    from rbench.graph.io import loads
 
     text = ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 2 0 0\n"
             "EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n"
@@ -381,7 +383,7 @@ def test_sweep_config_takes_xi_and_w():
 
 def test_max_mixture_stopping_rule_ignores_the_component_constants(helper, data_dir):
     """Max-mixture's relative-cost test compares the decrease with the cost without the
-    null components' ``½ d ln(1/w)`` (rbench.switchable, "Stopping rule"): at the default
+    null components' ``½ d ln(1/w)`` (rbench.robust.switchable, "Stopping rule"): at the default
     ``rel_cost_tol`` NumPy and Ceres reach the optimum of manhattan_switchable_100 together
     (with the constants in the reference both stopped after 5 iterations, 0.49 m apart)."""
     from adapters.ceres_backend.adapter import CeresAdapter

@@ -34,13 +34,13 @@ import pytest
 from click.testing import CliRunner
 
 from adapters.ceres_backend.adapter import CeresAdapter
-from rbench import registry
-from rbench.adapter import SolveOptions, discover
+from rbench.graph import registry
+from rbench.solve.interface import SolveOptions, discover
 from rbench.cli import main
-from rbench.io import writer
-from rbench.kernels import KERNELS, make_kernel
-from rbench.mapping import LIBRARIES, library_support, map_gnc, map_kernel
-from rbench.methods import MethodSpec
+from rbench.graph.io import writer
+from rbench.robust.kernels import KERNELS, make_kernel
+from rbench.robust.mapping import LIBRARIES, library_support, map_gnc, map_kernel
+from rbench.robust.methods import MethodSpec
 from kernel_cases import EXTRA, THRESHOLDS, X
 from test_ceres_backend import _eval_loss, _run_helper, helper  # noqa: F401  (fixture)
 from test_mapping_g2o import g2o_weights
@@ -221,7 +221,7 @@ def test_printed_gnc_code_runs(name, flags):
     barc = np.asarray(ns["optimizer"].getInlierCostThresholds()).ravel()
     assert barc[0] == map_gnc(kernel, "gtsam").library_threshold == 0.5 * c * c
     assert ns["optimizer"].optimize().atPose2(1).x() == pytest.approx(1.0, abs=1e-6)
-    # g2o and Ceres: the MethodSpec rbench's adapter runs (rbench.gnc's loop), at exactly c̄
+    # g2o and Ceres: the MethodSpec rbench's adapter runs (rbench.robust.gnc's loop), at exactly c̄
     for lib in ("g2o", "ceres"):
         ns = {}
         exec(rows[lib]["imports"], ns)

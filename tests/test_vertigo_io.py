@@ -1,4 +1,4 @@
-"""Reading Vertigo's switchable-constraint and max-mixture g2o files (rbench.io.vertigo):
+"""Reading Vertigo's switchable-constraint and max-mixture g2o files (rbench.graph.io.vertigo):
 the same graph as the plain g2o original plus the appended false loop closures, the switch
 priors and null-hypothesis scales kept per edge, and malformed lines named by file and line."""
 from __future__ import annotations
@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rbench import instance, lie
+from rbench.graph import instance
+from rbench.numerics import lie
 from rbench.errors import FormatError
-from rbench.io import load, loads
-from rbench.model import EdgeKind
+from rbench.graph.io import load, loads
+from rbench.graph.model import EdgeKind
 
 # Vertigo file -> (plain original in the data folder, robust model, appended outliers)
 FILES = {

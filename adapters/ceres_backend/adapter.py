@@ -5,18 +5,18 @@ Ceres has no Python pose-graph factors, so rbench ships a small C++ program,
 2.1; ``make ceres`` builds it into ``build/ceres/``), and this adapter runs it as a
 subprocess.  ``RBENCH_CERES_HELPER`` overrides the helper's path.  Its only I/O is unnamed
 temporary files (:mod:`.lifetime`), handed to it as ``/dev/fd/N``: the graph written with
-:func:`rbench.io.writer.write` (g2o: ``EDGE_SE2`` / ``EDGE_SE3:QUAT``, information in g2o's
+:func:`rbench.graph.io.writer.write` (g2o: ``EDGE_SE2`` / ``EDGE_SE3:QUAT``, information in g2o's
 convention, edges in rbench's edge order) and a JSON spec.  Two ways to run, one per kind
 of method:
 
-* **IRLS** (a loss from ``rbench.mapping.map_kernel(kernel, "ceres")``, switchable
+* **IRLS** (a loss from ``rbench.robust.mapping.map_kernel(kernel, "ceres")``, switchable
   constraints, max-mixture): one ``rbench_ceres GRAPH SPEC OUT`` runs the whole method,
   with an argument list (never a shell) and a timeout of ``options.timeout_s + grace_s``.
-  OUT becomes the :class:`~rbench.adapter.SolveResult`: poses in ``graph.ids`` order,
+  OUT becomes the :class:`~rbench.solve.interface.SolveResult`: poses in ``graph.ids`` order,
   weights in edge order, iterations, the helper's status, ``solver_time_s`` = the
   helper's wall time of its ``ceres::Solve`` call.
 * **Outer loops** (GNC-TLS / GM with every schedule, adaptive-barron, gnc-barron): rbench's
-  one implementation, :func:`rbench.gnc.run` / :func:`rbench.adaptive.run` -- the loops
+  one implementation, :func:`rbench.robust.gnc.run` / :func:`rbench.robust.adaptive.run` -- the loops
   that also drive the NumPy engine and g2o -- around ``rbench_ceres --serve GRAPH SPEC``,
   started once per solve and kept running (:mod:`.serve`): every inner solve is one
   request (start poses, weights, accepted-step cap, time left) answered by a fresh
@@ -72,13 +72,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rbench import adaptive, gnc, switchable
-from rbench.adapter import Availability, SolveOptions, SolveResult, Status, start_poses
+from rbench.robust import adaptive, gnc, switchable
+from rbench.solve.interface import Availability, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError, RbenchError
-from rbench.io import writer
-from rbench.mapping import library_support, map_adaptive, map_gnc, map_kernel
-from rbench.methods import MethodSpec
-from rbench.model import EdgeKind, PoseGraph
+from rbench.graph.io import writer
+from rbench.robust.mapping import library_support, map_adaptive, map_gnc, map_kernel
+from rbench.robust.methods import MethodSpec
+from rbench.graph.model import EdgeKind, PoseGraph
 
 from . import lifetime
 from .serve import EVALUATE, SOLVE, Overrun, Server, failure
@@ -220,8 +220,8 @@ class CeresAdapter:
     # ------------------------------------------------------------------ outer loops
     def _outer(self, graph: PoseGraph, start: PoseGraph, exe: Path, method: MethodSpec,
                options: SolveOptions, t_start: float) -> SolveResult:
-        """GNC / adaptive Barron: rbench's outer loop (:func:`rbench.gnc.run`,
-        :func:`rbench.adaptive.run`) around solves of one ``rbench_ceres --serve``."""
+        """GNC / adaptive Barron: rbench's outer loop (:func:`rbench.robust.gnc.run`,
+        :func:`rbench.robust.adaptive.run`) around solves of one ``rbench_ceres --serve``."""
         kernel = method.make_kernel(graph.tangent_dim)
         robust = method.robust_mask(graph)
         if method.strategy == "gnc":

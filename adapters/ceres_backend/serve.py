@@ -1,7 +1,7 @@
 """The client side of ``rbench_ceres --serve``: one helper process that keeps a pose graph
 loaded as a Ceres problem and runs weighted least-squares solves on request.
 
-Why: rbench's outer loops (:func:`rbench.gnc.run`, :func:`rbench.adaptive.run`) are written
+Why: rbench's outer loops (:func:`rbench.robust.gnc.run`, :func:`rbench.robust.adaptive.run`) are written
 once, in Python, and drive every back-end through ``solve(x_from, weights, cap)``.  For
 Ceres that solve has to cross a process boundary; keeping the process and its
 ``ceres::Problem`` alive across the calls leaves only the poses and weights to send.
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rbench.adapter import Status
+from rbench.solve.interface import Status
 from rbench.errors import RbenchError
 
 from . import lifetime

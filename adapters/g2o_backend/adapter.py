@@ -11,7 +11,7 @@
   robustified edges: loop closures, or every edge with ``robustify="all"``.  Kernels g2o
   lacks or gets wrong (dcs, l2-deadzone, arctan, tolerant, barron) are refused:
   ``supports()`` returns the mapping's note and ``solve()`` raises :class:`ConfigError`.
-* **GNC** (TLS, GM): rbench's outer loop :func:`rbench.gnc.run` (the NumPy engine's, same
+* **GNC** (TLS, GM): rbench's outer loop :func:`rbench.robust.gnc.run` (the NumPy engine's, same
   schedules; ``gtsam`` is GncOptimizer's loop around g2o's LM, not GTSAM's LM), each inner
   solve a g2o ``optimize()`` (fresh LM damping each time) with the information matrices
   scaled by the GNC weights and the zero-weight edges taken out of the optimization
@@ -23,7 +23,7 @@
   manhattan2d-1k 19 of 912 loop closures classified differently from NumPy (precision
   0.948 vs 0.983), 10x10 sphere 47 (0.657 vs 1.0), M3500 47 (0.977 vs 0.999); with
   ``gnc_inner_iterations=10`` none, none and 5.
-* **adaptive-barron / gnc-barron**: rbench's outer loop :func:`rbench.adaptive.run` (α from
+* **adaptive-barron / gnc-barron**: rbench's outer loop :func:`rbench.robust.adaptive.run` (α from
   the residuals each outer iteration, or annealed), with the same inner solve as GNC.
 * **Weights** in the result: g2o does not expose the weights it used (P6:
   ``robustify()`` is a no-op from Python), so for IRLS they are the canonical kernel's
@@ -50,12 +50,12 @@ from importlib import metadata
 
 import numpy as np
 
-from rbench import adaptive, gnc
-from rbench.adapter import Availability, SolveOptions, SolveResult, start_poses
+from rbench.robust import adaptive, gnc
+from rbench.solve.interface import Availability, SolveOptions, SolveResult, start_poses
 from rbench.errors import ConfigError
-from rbench.mapping import library_support, map_gnc, map_kernel
-from rbench.methods import MethodSpec
-from rbench.model import PoseGraph
+from rbench.robust.mapping import library_support, map_gnc, map_kernel
+from rbench.robust.methods import MethodSpec
+from rbench.graph.model import PoseGraph
 
 INSTALL_HINT = "g2opy is not installed: pip install -e .[g2o]"
 #: GNC: zero-weight edges leave the optimization (level 1) rather than staying in the
@@ -69,7 +69,7 @@ class G2oAdapter:
 
     name = "g2o"
     #: the residual convention g2o minimises, whatever ``SolveOptions.residual`` says
-    #: (:func:`rbench.crosscheck.adapter_residual` compares with NumPy in this one)
+    #: (:func:`rbench.graph.crosscheck.adapter_residual` compares with NumPy in this one)
     residual = "g2o"
 
     def available(self) -> Availability:

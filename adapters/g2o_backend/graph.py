@@ -1,4 +1,4 @@
-"""An rbench :class:`~rbench.model.PoseGraph` as a g2o ``SparseOptimizer``, and running it.
+"""An rbench :class:`~rbench.graph.model.PoseGraph` as a g2o ``SparseOptimizer``, and running it.
 
 This is the only module that imports ``g2opy`` (the package :mod:`adapters.g2o_backend`
 imports it lazily, so loading the adapter's entry point does not).
@@ -54,11 +54,11 @@ import time
 import g2opy as g2o
 import numpy as np
 
-from rbench import lie
-from rbench.adapter import IterationRecord, Status
+from rbench.numerics import lie
+from rbench.solve.interface import IterationRecord, Status
 from rbench.errors import ConfigError
-from rbench.io.parametrization import from_tangent
-from rbench.model import EdgeKind, PoseGraph
+from rbench.graph.io.parametrization import from_tangent
+from rbench.graph.model import EdgeKind, PoseGraph
 
 LINEAR_SOLVER = "Eigen SimplicialLLT, AMD block ordering"
 #: ``SparseOptimizerTerminateAction.set_max_iterations``: never the reason to stop.

@@ -1,12 +1,12 @@
 """``--adapter gtsam``: GTSAM behind rbench's adapter interface.
 
 * IRLS methods: ``LevenbergMarquardtOptimizer`` / ``GaussNewtonOptimizer`` with the mapped
-  mEstimator (``rbench.mapping.map_kernel(kernel, "gtsam")``) wrapped around the full
+  mEstimator (``rbench.robust.mapping.map_kernel(kernel, "gtsam")``) wrapped around the full
   Gaussian noise model of every robustified edge (``noiseModel.Robust``).  Final weights are
   GTSAM's own ``mEstimator.weight(x)`` at the final whitened norms (the weight GTSAM's next
   linearization would apply).
 * GNC: ``GncLMOptimizer`` (TLS or GM), threshold ``setInlierCostThresholds(c̄²/2)``
-  (``rbench.mapping.map_gnc``), known inliers = the edges the method does not robustify
+  (``rbench.robust.mapping.map_gnc``), known inliers = the edges the method does not robustify
   (odometry by default), ``lambdaStep`` = ``MethodSpec.gnc_step``, ``maxIterations`` =
   ``gnc_max_outer``.  GTSAM has one GNC schedule -- its own (every inner solve restarts from
   the initial values); ``MethodSpec.gnc_schedule`` cannot change it, so the record says
@@ -35,12 +35,12 @@ import time
 
 import numpy as np
 
-from rbench import adaptive, gnc, switchable
-from rbench.adapter import Availability, SolveOptions, SolveResult, Status, start_poses
+from rbench.robust import adaptive, gnc, switchable
+from rbench.solve.interface import Availability, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError
-from rbench.mapping import library_support, map_gnc, map_kernel
-from rbench.methods import MethodSpec
-from rbench.model import PoseGraph
+from rbench.robust.mapping import library_support, map_gnc, map_kernel
+from rbench.robust.methods import MethodSpec
+from rbench.graph.model import PoseGraph
 
 
 class GtsamAdapter:
@@ -106,7 +106,7 @@ class GtsamAdapter:
 
     def _adaptive(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions, c: float,
                   robust: np.ndarray) -> SolveResult:
-        """``adaptive-barron`` / ``gnc-barron``: rbench's outer loop (:func:`rbench.adaptive.run`)
+        """``adaptive-barron`` / ``gnc-barron``: rbench's outer loop (:func:`rbench.robust.adaptive.run`)
         around GTSAM's LM with fixed per-edge weights -- each inner solve is a plain GTSAM
         least-squares problem whose edges carry the information ``w Ω`` (edges of weight 0
         left out, as the g2o and Ceres adapters do), started from the loop's estimate, under
@@ -137,7 +137,7 @@ class GtsamAdapter:
         out = adaptive.run(method, c, graph.tangent_dim, robust, x0, inner,
                            graph.mahalanobis_sq)
         extra = {**out.extra(), "library_call": "gtsam.LevenbergMarquardtOptimizer per inner "
-                 "solve, information w*Omega (rbench.adaptive outer loop)"}
+                 "solve, information w*Omega (rbench.robust.adaptive outer loop)"}
         return SolveResult(poses=out.poses, status=out.status, iterations=out.iterations,
                            solver_time_s=solver_time, cost=out.cost, weights=out.weights,
                            message=out.message, log=tuple(out.log), extra=extra)

@@ -1,4 +1,4 @@
-"""Build GTSAM problems from an rbench :class:`~rbench.model.PoseGraph`, exactly.
+"""Build GTSAM problems from an rbench :class:`~rbench.graph.model.PoseGraph`, exactly.
 
 rbench's graph is the single source of truth: GTSAM never reads the file (``gtsam.readG2o``
 treats g2o's 3D rotation information differently, see README "Why not gtsam.readG2o").
@@ -56,9 +56,9 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from rbench import lie
+from rbench.numerics import lie
 from rbench.errors import ConfigError
-from rbench.model import EdgeKind, PoseGraph
+from rbench.graph.model import EdgeKind, PoseGraph
 
 __all__ = ["GAUGES", "GAUGE_SIGMA", "POSE3_PERM", "build", "edge_errors", "gauge_vertices",
            "gtsam_information", "initial_values", "poses_from_values", "rbench_cost"]

@@ -12,10 +12,10 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from rbench.chordal import check_connected
+from rbench.init.chordal import check_connected
 from rbench.errors import ConfigError
-from rbench.model import EdgeKind, PoseGraph
-from rbench.pcm import drop_rejected
+from rbench.graph.model import EdgeKind, PoseGraph
+from rbench.robust.pcm import drop_rejected
 
 from .graph import build, poses_from_values
 

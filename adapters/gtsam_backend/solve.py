@@ -1,11 +1,11 @@
-"""Run GTSAM's optimizers on an rbench :class:`~rbench.model.PoseGraph`.
+"""Run GTSAM's optimizers on an rbench :class:`~rbench.graph.model.PoseGraph`.
 
 * :func:`solve_least_squares` -- ``LevenbergMarquardtOptimizer`` (``options.algorithm ==
   "lm"``) or ``GaussNewtonOptimizer`` (``"gn"``), optionally with a robust noise model on
   the loop closures (``robust``, see :func:`graph.build`).
 * :func:`solve_gnc` -- ``GncLMOptimizer`` (TLS or GM), weights returned per edge.
 
-Honoured :class:`~rbench.adapter.SolveOptions`: ``algorithm``, ``max_iterations``,
+Honoured :class:`~rbench.solve.interface.SolveOptions`: ``algorithm``, ``max_iterations``,
 ``rel_cost_tol`` (GTSAM ``relativeErrorTol``; ``absoluteErrorTol`` is set to
 :data:`ABS_ERROR_TOL` so that the relative test decides), ``timeout_s`` (checked after each
 iteration by the iteration hook, which aborts ``optimize()``), ``initial``.  Not honoured:
@@ -40,10 +40,10 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from rbench.adapter import IterationRecord, SolveOptions, SolveResult, Status, start_poses
+from rbench.solve.interface import IterationRecord, SolveOptions, SolveResult, Status, start_poses
 from rbench.errors import ConfigError
-from rbench.mapping import GTSAM_LM
-from rbench.model import PoseGraph
+from rbench.robust.mapping import GTSAM_LM
+from rbench.graph.model import PoseGraph
 
 from . import graph as G
 

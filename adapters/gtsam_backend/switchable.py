@@ -13,7 +13,7 @@ wraps the edge's own ``BetweenFactorPose2/3`` (C++):
 * the switch: a ``double`` under ``gtsam.symbol('s', k)``, with ``PriorFactorDouble(γ,
   σ = √Ξ)`` -- the paper's ``½ (γ − s)²/Ξ``.
 
-Ψ, γ, Ξ and s₀ are :mod:`rbench.switchable`'s (the method's, the file's or Vertigo's).
+Ψ, γ, Ξ and s₀ are :mod:`rbench.robust.switchable`'s (the method's, the file's or Vertigo's).
 
 Clipping.  Vertigo's GTSAM switch (``SwitchVariableLinear::retract``) clips the switch to
 [0, 1] in its retraction; rbench's NumPy engine and Ceres helper do the same (projection,
@@ -41,9 +41,9 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from rbench.adapter import SolveOptions, SolveResult
-from rbench.model import PoseGraph
-from rbench.switchable import SwitchFunction, SwitchParams
+from rbench.solve.interface import SolveOptions, SolveResult
+from rbench.graph.model import PoseGraph
+from rbench.robust.switchable import SwitchFunction, SwitchParams
 
 from . import graph as G
 from .solve import _log, initial_poses, optimize

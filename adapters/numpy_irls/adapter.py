@@ -1,17 +1,17 @@
 """The NumPy back-end behind rbench's adapter interface: the reference implementation of
 every method (IRLS with any canonical kernel inside GN/LM, GNC-TLS and GNC-GM, switchable
-constraints, max-mixture, and adaptive / annealed Barron: :mod:`rbench.adaptive`)."""
+constraints, max-mixture, and adaptive / annealed Barron: :mod:`rbench.robust.adaptive`)."""
 from __future__ import annotations
 
 import time
 
 import numpy as np
 
-from rbench import adaptive, gnc, switchable
-from rbench.adapter import Availability, SolveOptions, SolveResult, start_poses
+from rbench.robust import adaptive, gnc, switchable
+from rbench.solve.interface import Availability, SolveOptions, SolveResult, start_poses
 from rbench.errors import ConfigError
-from rbench.methods import MethodSpec
-from rbench.model import EdgeKind, PoseGraph
+from rbench.robust.methods import MethodSpec
+from rbench.graph.model import EdgeKind, PoseGraph
 
 from . import gtsam_lm
 from .solver import LoopResult, Problem, least_squares
@@ -28,13 +28,13 @@ class NumpyAdapter:
         import numpy
         import scipy
 
-        from rbench.linsolve import available_backends
+        from rbench.numerics.linsolve import available_backends
 
         return Availability(True, "", {"numpy": numpy.__version__, "scipy": scipy.__version__,
                                        "linear_solvers": ",".join(available_backends())})
 
     def supports(self, method: MethodSpec) -> bool | str:
-        from rbench.kernels import KERNELS
+        from rbench.robust.kernels import KERNELS
 
         if method.kernel not in KERNELS:
             return f"unknown kernel {method.kernel!r}"
@@ -101,7 +101,7 @@ def _irls_weigh(kernel, robust: np.ndarray):
 
 
 def _max_mixture_weigh(w_null: np.ndarray, robust: np.ndarray, dof: int):
-    """Max-mixture (Olson & Agarwal 2012; :mod:`rbench.switchable`): on robust edges the
+    """Max-mixture (Olson & Agarwal 2012; :mod:`rbench.robust.switchable`): on robust edges the
     more likely of the inlier component and the null hypothesis, whose information scale
     is the IRLS weight (1 or w) and whose ``-2 log`` likelihood is the cost."""
     w_r = w_null[robust]
@@ -122,8 +122,8 @@ def _fixed_weigh(w_fixed: np.ndarray):
 
 
 def _fixed_solve(prob: Problem, opts: SolveOptions, deadline, t0, lm=least_squares):
-    """The inner solve the shared outer loops drive (:func:`rbench.gnc.run`,
-    :func:`rbench.adaptive.run`): ``lm`` (this engine's GN/LM, or GTSAM's LM
+    """The inner solve the shared outer loops drive (:func:`rbench.robust.gnc.run`,
+    :func:`rbench.robust.adaptive.run`): ``lm`` (this engine's GN/LM, or GTSAM's LM
     :func:`.gtsam_lm.least_squares`) with the weights held fixed, fresh damping every
     call."""
     def solve(x_from, w, cap):
@@ -136,7 +136,7 @@ def _fixed_solve(prob: Problem, opts: SolveOptions, deadline, t0, lm=least_squar
 def _adaptive(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
               deadline, t0, dof: int) -> tuple[LoopResult, dict]:
     """``adaptive-barron`` / ``gnc-barron`` through the shared outer loop
-    :func:`rbench.adaptive.run` (Chebrolu et al. RA-L 2021; Barron CVPR 2019)."""
+    :func:`rbench.robust.adaptive.run` (Chebrolu et al. RA-L 2021; Barron CVPR 2019)."""
     out = adaptive.run(method, float(kernel.threshold), dof, robust, x0,
                        _fixed_solve(prob, opts, deadline, t0), prob.x2)
     res = LoopResult(out.poses, out.status, out.iterations, out.cost, out.weights,
@@ -146,7 +146,7 @@ def _adaptive(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: Solve
 
 def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
          deadline, t0) -> tuple[LoopResult, dict]:
-    """GNC through the shared outer loop :func:`rbench.gnc.run` (schedules, stopping and
+    """GNC through the shared outer loop :func:`rbench.robust.gnc.run` (schedules, stopping and
     the measurements behind them are documented there); the inner solve is
     :func:`_fixed_solve`: for the ``gtsam`` schedule GTSAM's LM (:mod:`.gtsam_lm`, whatever
     ``opts.algorithm`` says, as ``GncLMOptimizer`` always runs LM), else this engine's."""

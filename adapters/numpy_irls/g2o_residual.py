@@ -12,7 +12,7 @@ is a chart of the error transform ``E = Z^-1 Xi^-1 Xj`` (``EdgeSE2::computeError
   quaternion taken with ``q_w >= 0`` (``internal::toVectorMQT``).
 
 ``Omega_g2o`` is the information the g2o file states, i.e.
-``rbench.io.parametrization.from_tangent(graph.information, dim, "g2o")``: equal to rbench's
+``rbench.graph.io.parametrization.from_tangent(graph.information, dim, "g2o")``: equal to rbench's
 in 2D; in 3D the rotation block is 4x (cross block 2x) because ``q_vec ~= omega / 2``.  Both
 objectives agree to second order in the residual; their optima differ slightly.
 
@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rbench import lie
+from rbench.numerics import lie
 
 from .linearize import _se2_adjoint_inv, _se3_adjoint_inv
 

@@ -3,8 +3,8 @@
 The engine's own LM (:mod:`.solver`) damps Marquardt-style, ``H + lambda diag(H)``, and
 updates lambda from the gain ratio (Nielsen).  ``GncLMOptimizer`` runs GTSAM's
 ``LevenbergMarquardtOptimizer`` with the parameters the GTSAM adapter passes
-(``rbench.mapping.GTSAM_LM``: GTSAM's defaults, with the stopping tolerances set from
-:class:`~rbench.adapter.SolveOptions`).  Differences in damping move the iterates, and in
+(``rbench.robust.mapping.GTSAM_LM``: GTSAM's defaults, with the stopping tolerances set from
+:class:`~rbench.solve.interface.SolveOptions`).  Differences in damping move the iterates, and in
 GNC's non-convex inner problems a different path can end in a different minimum, so this
 module reproduces GTSAM 4.3's ``LevenbergMarquardtOptimizer::iterate`` / ``tryLambda``
 and ``NonlinearOptimizer::defaultOptimize`` / ``checkConvergence``:
@@ -32,9 +32,9 @@ import time
 
 import numpy as np
 
-from rbench.adapter import IterationRecord, SolveOptions, Status
-from rbench.linsolve import NotPositiveDefinite
-from rbench.mapping import GTSAM_LM
+from rbench.solve.interface import IterationRecord, SolveOptions, Status
+from rbench.numerics.linsolve import NotPositiveDefinite
+from rbench.robust.mapping import GTSAM_LM
 
 from .linearize import retract
 from .normal_equations import assemble

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rbench import lie
+from rbench.numerics import lie
 
 # ----------------------------------------------------------------------------- SE(2)
 

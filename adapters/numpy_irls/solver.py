@@ -25,10 +25,10 @@ from typing import Callable
 
 import numpy as np
 
-from rbench import lie
-from rbench.adapter import IterationRecord, SolveOptions, Status
-from rbench.io.parametrization import from_tangent
-from rbench.linsolve import NotPositiveDefinite, SPDSolver
+from rbench.numerics import lie
+from rbench.solve.interface import IterationRecord, SolveOptions, Status
+from rbench.graph.io.parametrization import from_tangent
+from rbench.numerics.linsolve import NotPositiveDefinite, SPDSolver
 
 from . import g2o_residual, linearize
 from .linearize import retract
@@ -126,7 +126,7 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
     the cost is theirs (``weigh`` is not used) and the switches are solved for too.
     ``tolerance_cost(x2, w)``, if given, is the cost the relative-decrease test compares
     the decrease with (default: the cost itself; max-mixture's is its cost without the
-    components' constants, :func:`rbench.switchable.mm_tolerance_cost`)."""
+    components' constants, :func:`rbench.robust.switchable.mm_tolerance_cost`)."""
     t0 = time.perf_counter() if t0 is None else t0
     max_it = opts.max_iterations if max_iterations is None else max_iterations
     lm = opts.algorithm == "lm"

@@ -2,7 +2,7 @@ r"""Switchable constraints (Sünderhauf & Protzel, IROS 2012) in the NumPy engin
 variable per robustified edge, solved jointly with the poses by the engine's GN/LM.
 
 Whitened residuals: ``Ψ(s_e) L_e r_e`` per switchable edge (``L_eᵀ L_e = Ω_e``) and
-``√I_e (γ_e − s_e)`` per switch prior (``I_e = 1/Ξ_e``); see :mod:`rbench.switchable` for
+``√I_e (γ_e − s_e)`` per switch prior (``I_e = 1/Ξ_e``); see :mod:`rbench.robust.switchable` for
 Ψ, γ, Ξ and their defaults.  With ``c = Ψ Ψ′``, ``u = Ω r`` and ``x² = rᵀ Ω r`` the
 Gauss-Newton system over poses x and switches s is::
 
@@ -29,7 +29,7 @@ import dataclasses
 
 import numpy as np
 
-from rbench.switchable import SwitchParams
+from rbench.robust.switchable import SwitchParams
 
 from .normal_equations import Pattern, assemble
 

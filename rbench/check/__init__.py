@@ -5,13 +5,10 @@ baseline (the committed JSON) -> compare (two-sided: any move beyond tolerance f
 render (text, Markdown, JUnit); :mod:`.run` ties them together.  README "CI regression
 check" states the tolerances, the yardstick and the measured reproducibility.
 """
-from .baseline import (BASELINE_FORMAT, BASELINE_VERSION, Baseline, baseline_document,
-                       read_baseline, write_baseline)
-from .compare import (BETTER, CHANGED, FAILING, FASTER, MISSING, NEW, NOTE, SLOWER,
-                      UNREPRODUCIBLE, WITHIN, WORSE, Finding, compare, compare_run)
-from .config import DEFAULT_TOLERANCES, CheckConfig, Tolerance, load_config
-from .measure import (Measurement, decode_ranges, encode_ranges, measure, run_id, run_ids,
-                      summarize)
-from .render import QUIET, render_junit, render_markdown, render_text, summary_line
-from .run import EXIT_CHANGED, EXIT_ERROR, EXIT_OK, CheckResult, run_check
-from .yardstick import Yardstick
+from rbench.check.baseline import (BASELINE_FORMAT, BASELINE_VERSION, Baseline, baseline_document, read_baseline, write_baseline)
+from rbench.check.compare import (BETTER, CHANGED, FAILING, FASTER, MISSING, NEW, NOTE, SLOWER, UNREPRODUCIBLE, WITHIN, WORSE, Finding, compare, compare_run)
+from rbench.check.config import DEFAULT_TOLERANCES, CheckConfig, Tolerance, load_config
+from rbench.check.measure import (Measurement, decode_ranges, encode_ranges, measure, run_id, run_ids, summarize)
+from rbench.check.render import (QUIET, render_junit, render_markdown, render_text, summary_line)
+from rbench.check.run import EXIT_CHANGED, EXIT_ERROR, EXIT_OK, CheckResult, run_check
+from rbench.check.yardstick import Yardstick

@@ -10,9 +10,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..errors import ConfigError
-from .config import CheckConfig, shown_path
-from .measure import Measured, Measurement
+from rbench.errors import ConfigError
+from rbench.check.config import CheckConfig, shown_path
+from rbench.check.measure import Measured, Measurement
 
 BASELINE_FORMAT = "rbench-check-baseline"
 BASELINE_VERSION = 2
@@ -27,8 +27,8 @@ class Baseline:
 
 
 def environment_meta() -> dict[str, Any]:
-    """Versions, rbench commit and machine of this process (:mod:`rbench.record`)."""
-    from ..record import environment
+    """Versions, rbench commit and machine of this process (:mod:`rbench.run.record`)."""
+    from rbench.run.record import environment
 
     env = environment()
     return {k: env[k] for k in ("rbench_version", "rbench_commit", "versions", "host",
@@ -48,7 +48,7 @@ def baseline_document(cfg: CheckConfig, measured: Measured) -> dict[str, Any]:
 def write_baseline(path, doc: dict[str, Any]) -> None:
     """Indented, sorted keys, one trailing newline; written whole, then renamed
     (:func:`rbench.output.atomic_write`: only over a regular file)."""
-    from ..output import atomic_write
+    from rbench.output import atomic_write
 
     atomic_write(path, json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n",
                  "--baseline")

@@ -14,8 +14,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .config import NUMBER_FIELDS, Tolerance
-from .measure import Measurement
+from rbench.check.config import NUMBER_FIELDS, Tolerance
+from rbench.check.measure import Measurement
 
 WORSE, BETTER, CHANGED = "changed (worse)", "changed (better)", "changed"
 SLOWER, FASTER = "slower", "faster"

@@ -13,8 +13,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ..errors import ConfigError
-from ..sweep.config import require_known
+from rbench.errors import ConfigError
+from rbench.sweep.config import require_known
 
 CHECK_KEYS = {"repeats", "jobs", "yardstick_repeats", "tolerances"}
 NUMBER_FIELDS = ("cost", "ate_trans_m", "ate_rot_deg", "precision", "recall")
@@ -78,7 +78,7 @@ def load_config(name_or_path: str) -> CheckConfig:
     table is taken out and validated here, the rest expanded by the sweep loader.  Every
     adapter must be available and every registry dataset present: otherwise a
     :class:`ConfigError` before anything runs."""
-    from ..sweep import config as sweep_config
+    from rbench.sweep import config as sweep_config
 
     path, data = sweep_config.read(name_or_path)
     table = data.pop("check", None)
@@ -128,7 +128,7 @@ def _known(path: str, key: str, table, allowed: set) -> None:
 
 
 def _require_available(path: str, cfg: CheckConfig) -> None:
-    from ..adapter import AdapterUnavailable, get_adapter
+    from rbench.solve.interface import AdapterUnavailable, get_adapter
 
     for name in sorted({s.adapter for s in cfg.sweep.runs}):
         try:
@@ -142,7 +142,7 @@ def _require_available(path: str, cfg: CheckConfig) -> None:
 def _require_datasets(path: str, cfg: CheckConfig) -> None:
     """Registry datasets must be here: a run that cannot load its data would otherwise
     be missing from the check, a failure instead of the user error it is."""
-    from .. import registry
+    from rbench.graph import registry
 
     for name in sorted({s.dataset for s in cfg.sweep.runs}):
         if name.startswith("synthetic:") or Path(name).is_file():
@@ -157,7 +157,7 @@ def _require_datasets(path: str, cfg: CheckConfig) -> None:
 def shown_path(path: str) -> str:
     """A shipped config as ``configs/NAME.toml`` (no machine's checkout path in a
     committed file), any other as given."""
-    from ..sweep.config import CONFIG_DIR
+    from rbench.sweep.config import CONFIG_DIR
 
     p = Path(path).resolve()
     return str(p.relative_to(CONFIG_DIR.parent)) if p.is_relative_to(CONFIG_DIR) else path

@@ -16,12 +16,12 @@ import tempfile
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from . import yardstick as yardstick_mod
-from .config import NUMBER_FIELDS, CheckConfig
+from rbench.check import yardstick as yardstick_mod
+from rbench.check.config import NUMBER_FIELDS, CheckConfig
 
 REJECT_BELOW = 0.5
 """A loop closure is rejected when its final weight is below this (as
-:func:`rbench.metrics.detection` declares outliers)."""
+:func:`rbench.graph.metrics.detection` declares outliers)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,7 +134,7 @@ def run_ids(records: list) -> list[str]:
     """:func:`run_id` of each record, the method named with the parameters that differ
     between the sweep's variants of it (as reports do); a spec-hash prefix where two
     runs would still share an id."""
-    from ..report.tables import method_names
+    from rbench.report.tables import method_names
 
     ids = [run_id(r, m) for r, m in zip(records, method_names(records))]
     seen = {i for i in ids if ids.count(i) > 1}
@@ -143,7 +143,7 @@ def run_ids(records: list) -> list[str]:
 
 def read_weights(path: Path) -> tuple[tuple | None, tuple | None]:
     """``(rejected loop closures, labelled outliers)`` from a run's ``weights.csv``
-    (:func:`rbench.runs.artifacts`); None where the file, the weights or the labels are
+    (:func:`rbench.run.spec.artifacts`); None where the file, the weights or the labels are
     missing."""
     if not path.is_file():
         return None, None
@@ -177,8 +177,8 @@ def measure(cfg: CheckConfig, jobs: int | None = None, store_path=None,
     fresh temporary store (the store skips stored keys), or into ``store_path`` with every
     run redone.  ``progress(repeat, repeats, runs)`` gives the sweep runner's progress
     callback of each repeat."""
-    from ..store import Store
-    from ..sweep import run_sweep
+    from rbench.store import Store
+    from rbench.sweep import run_sweep
 
     repeats, timings = [], yardstick_mod.timings(cfg.yardstick_repeats)
     with yardstick_mod.Sampler() as sampler:

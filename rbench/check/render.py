@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from xml.etree import ElementTree as ET
 
-from .compare import FAILING, NOTE, WITHIN, Finding, largest_spread
-from .config import shown_path
-from .run import CheckResult
+from rbench.check.compare import FAILING, NOTE, WITHIN, Finding, largest_spread
+from rbench.check.config import shown_path
+from rbench.check.run import CheckResult
 
 HEAD = ["verdict", "run", "metric", "baseline", "current", "change", "tolerance"]
 QUIET = "no field moved beyond its tolerance"

@@ -6,12 +6,12 @@ import dataclasses
 import time
 from pathlib import Path
 
-from ..errors import ConfigError
-from . import baseline as baseline_mod
-from .compare import Finding, compare
-from .config import CheckConfig, load_config
-from .measure import measure
-from .yardstick import Yardstick
+from rbench.errors import ConfigError
+from rbench.check import baseline as baseline_mod
+from rbench.check.compare import Finding, compare
+from rbench.check.config import CheckConfig, load_config
+from rbench.check.measure import measure
+from rbench.check.yardstick import Yardstick
 
 EXIT_OK, EXIT_ERROR, EXIT_CHANGED = 0, 1, 4
 """Exit statuses of ``rbench check``: nothing moved beyond its tolerance; a user error

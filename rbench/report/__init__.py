@@ -15,10 +15,10 @@ from typing import Sequence
 
 import pandas as pd
 
-from ..errors import ConfigError
-from ..output import atomic_output, atomic_write, check_folder
-from . import stats, tables
-from .stats import SuccessRule
+from rbench.errors import ConfigError
+from rbench.output import atomic_output, atomic_write, check_folder
+from rbench.report import stats, tables
+from rbench.report.stats import SuccessRule
 
 FORMATS = ("md", "csv", "html", "latex")
 
@@ -84,7 +84,7 @@ def build(store, sweep: str | None = None, filters: dict[str, list[str]] | None 
 def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
             store=None) -> dict[str, list[tuple[Path, str]]]:
     """Write every figure; ``{dataset: [(png, caption)]}`` (PNG and SVG side by side)."""
-    from . import plots
+    from rbench.report import plots
 
     colors = plots.method_colors(rep.cells["method"])
     styles = plots.adapter_styles(rep.cells["adapter"])
@@ -154,8 +154,8 @@ def trajectory_figure(store, key: str, out_dir: Path):
     """``(dataset, png, caption)`` of one run's overlay, or None without its trajectory."""
     import numpy as np
 
-    from ..io.trajectory import read_tum
-    from . import plots
+    from rbench.graph.io.trajectory import read_tum
+    from rbench.report import plots
 
     entry = store.entry(key)
     rec = entry.record
@@ -186,8 +186,9 @@ def trajectory_figure(store, key: str, out_dir: Path):
 def _reference_positions(rec):
     """The reference's positions and the graph's vertex ids, rebuilt from the spec (the
     sweep does not store the reference; L2 optima come from the reference cache)."""
-    from .. import lie, runs
-    from .. import reference as reference_mod
+    from rbench.numerics import lie
+    from rbench.run import spec as runs
+    from rbench.run import reference as reference_mod
 
     try:
         spec = runs.RunSpec.from_dict(rec.spec)
@@ -219,7 +220,7 @@ def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
     """Render ``rep`` into ``out_dir``: ``report.md`` / ``report.tex`` / ``report.html``
     (self-contained) or ``cells.csv`` + ``runs.csv``; figures under ``figures/``.  The
     main files are replaced atomically (:mod:`rbench.output`).  Returns them."""
-    from . import render
+    from rbench.report import render
 
     if fmt not in FORMATS:
         raise ConfigError(f"--format {fmt}: one of {', '.join(FORMATS)}")
@@ -237,7 +238,7 @@ def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
     figs = figures(rep, out_dir / "figures", trajectories, store) if plots else {}
     extra = [rep.comparison] if rep.comparison is not None else []
     if fmt == "html":
-        from . import html as html_mod
+        from rbench.report import html as html_mod
 
         sections = [(ds, rep.tables[ds], figs.get(ds, [])) for ds in rep.datasets]
         return [atomic_write(out_dir / "report.html", html_mod.page(

@@ -7,8 +7,8 @@ import html
 from pathlib import Path
 from typing import Sequence
 
-from . import render
-from .tables import Table
+from rbench.report import render
+from rbench.report.tables import Table
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1200px;padding:0 1em;color:#222}

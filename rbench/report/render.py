@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import html
 
-from .tables import Table
+from rbench.report.tables import Table
 
 
 def _md_escape(s: str) -> str:

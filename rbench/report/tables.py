@@ -20,8 +20,8 @@ from typing import Any, Iterable, Sequence
 
 import pandas as pd
 
-from ..errors import ConfigError
-from . import stats
+from rbench.errors import ConfigError
+from rbench.report import stats
 
 OK_STATUSES = ("converged", "max-iterations")
 UNSUPPORTED = "unsupported"
@@ -61,7 +61,7 @@ def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
 def _label_defaults(label: str) -> dict[str, Any]:
     """Every field of the method ``label`` names at its defaults, flat (empty for a label
     this version cannot parse)."""
-    from ..methods import MethodSpec
+    from rbench.robust.methods import MethodSpec
 
     try:
         spec = MethodSpec.parse(label)

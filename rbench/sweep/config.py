@@ -1,5 +1,5 @@
 """Sweep definitions: a TOML file -> a validated, frozen :class:`SweepSpec` (a tuple of
-:class:`~rbench.runs.RunSpec`), before anything runs.
+:class:`~rbench.run.spec.RunSpec`), before anything runs.
 
 Format (README "Sweeps" has the full key list)::
 
@@ -10,7 +10,7 @@ Format (README "Sweeps" has the full key list)::
     seeds = 3                          # 0, 1, 2 (or a list)
     on_unsupported = "error"           # or "record" (an `unsupported` row) or "skip"
 
-    [outliers]                         # rbench.outliers.OutlierSpec fields, scalars or lists
+    [outliers]                         # rbench.graph.outliers.OutlierSpec fields, scalars or lists
     model = "random"
     ratio = [0.0, 0.2, 0.5]
 
@@ -18,9 +18,9 @@ Format (README "Sweeps" has the full key list)::
     name = "huber"                     # MethodSpec fields (threshold, probability,
     threshold = [1.0, 1.345]           # robustify, gnc_schedule, ...) and alpha / beta
 
-    init = ["odometry", "chordal"]     # initial guesses (rbench.initial_guess); default file
+    init = ["odometry", "chordal"]     # initial guesses (rbench.init.strategies); default file
 
-    [options]                          # rbench.adapter.SolveOptions fields
+    [options]                          # rbench.solve.interface.SolveOptions fields
     max_iterations = 100
 
     [[exclude]]                        # runs matching every key are dropped
@@ -47,10 +47,10 @@ import typing
 from pathlib import Path
 from typing import Any
 
-from ..adapter import SolveOptions, discover
-from ..errors import ConfigError, FormatError, RbenchError
-from ..methods import MethodSpec
-from ..outliers import OutlierSpec
+from rbench.solve.interface import SolveOptions, discover
+from rbench.errors import ConfigError, FormatError, RbenchError
+from rbench.robust.methods import MethodSpec
+from rbench.graph.outliers import OutlierSpec
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 TOP_KEYS = {"name", "description", "datasets", "adapters", "seeds", "outliers", "methods",
@@ -201,7 +201,7 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
     runs, unsupported, seen = [], [], set()
 
     def add(ds, outl, mname, method, adapter, opts):
-        from ..runs import RunSpec
+        from rbench.run.spec import RunSpec
 
         axes = {"dataset": ds["name"], "adapter": adapter, "method": mname,
                 "seed": None if outl is None else outl.seed,
@@ -270,8 +270,8 @@ def _required(path, data, key) -> list:
 
 
 def _dataset(path: str, d) -> dict:
-    from .. import registry
-    from ..instance import is_file_name
+    from rbench.graph import registry
+    from rbench.graph.instance import is_file_name
 
     entry = {"name": d} if isinstance(d, str) else d
     if not isinstance(entry, dict) or "name" not in entry:
@@ -376,7 +376,7 @@ def _inits(path: str, data, options: SolveOptions) -> list[str]:
 
 
 def _init_label(path: str, key: str, value) -> str:
-    from ..initial_guess import InitSpec
+    from rbench.init.strategies import InitSpec
 
     try:
         return InitSpec.parse(value).label

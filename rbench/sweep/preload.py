@@ -2,8 +2,8 @@
 that every run starts with rbench, NumPy, SciPy and the installed back-ends' libraries
 already imported -- but never run: a fork of a process that has run OpenMP or a threaded
 BLAS hangs."""
-import rbench.runs  # noqa: F401  (everything a run imports)
-from rbench.adapter import discover
+import rbench.run.spec  # noqa: F401  (everything a run imports)
+from rbench.solve.interface import discover
 
 for _la in discover().values():       # imports each adapter's module and library
     if _la.obj is not None:

@@ -2,19 +2,19 @@
 
 * **Once per instance.**  Runs are grouped by instance (dataset, outliers, labels,
   reference); each instance is built and its reference resolved once
-  (:func:`rbench.runs.build_instance`, :func:`rbench.reference.resolve`, cached on disk),
+  (:func:`rbench.run.spec.build_instance`, :func:`rbench.run.reference.resolve`, cached on disk),
   then sent once to a holder process (:class:`_Holder`), which forks one child per method
   and adapter on it, so nothing is loaded, corrupted or pickled again per run.  Each
   initial guess (``init``) of an instance is computed once too, by the sweep's process
   (:class:`_Inits`), and sent with its runs.  Finished runs are stored while the next ones
   solve.
-* **Isolation.**  A child runs :func:`rbench.runs.execute` in its own process group and dies
+* **Isolation.**  A child runs :func:`rbench.run.spec.execute` in its own process group and dies
   with its holder, which dies with the sweep (``PR_SET_PDEATHSIG``); one that outlives its
   hard timeout is killed with its whole group and stored as ``timeout`` (the Ceres helper,
   in a group of its own, dies with its run: ``adapters/ceres_backend/lifetime.py``); one
   that dies (a segfault in C++, ``os._exit``) is stored as ``failed`` with its signal or
   exit code.
-* **Resume.**  A run's store key is :func:`rbench.record.run_key` (spec, instance content,
+* **Resume.**  A run's store key is :func:`rbench.run.record.run_key` (spec, instance content,
   library versions).  Keys already stored are skipped (``rerun="failed"`` redoes runs whose
   status is not converged / max-iterations, ``rerun="all"`` everything).  Each record is
   committed in its own transaction by the parent, so killing a sweep loses at most the runs
@@ -48,15 +48,15 @@ import time
 import traceback
 from typing import Any, Callable
 
-from .. import runs
-from .. import reference as reference_mod
-from ..adapter import SolveOptions, Status, get_adapter
-from ..errors import ConfigError
-from ..methods import MethodSpec
-from ..output import reason as _os_reason
-from ..record import RunRecord, environment, run_key, use_environment
-from ..store import StoreError, utc_now
-from .config import SweepSpec
+from rbench.run import spec as runs
+from rbench.run import reference as reference_mod
+from rbench.solve.interface import SolveOptions, Status, get_adapter
+from rbench.errors import ConfigError
+from rbench.robust.methods import MethodSpec
+from rbench.output import reason as _os_reason
+from rbench.run.record import RunRecord, environment, run_key, use_environment
+from rbench.store import StoreError, utc_now
+from rbench.sweep.config import SweepSpec
 
 GRACE_S = 30.0
 """Hard limit of a run beyond its solver timeout (instance set-up, metrics, slack)."""
@@ -299,7 +299,7 @@ class _Run:
         return None if self.limit is None else self.t0 + self.limit
 
     def files(self, rec: RunRecord, result) -> dict[str, str]:
-        """The run's artifacts (:func:`rbench.runs.artifacts`, the sweep's short set)."""
+        """The run's artifacts (:func:`rbench.run.spec.artifacts`, the sweep's short set)."""
         if result is None:
             return {}
         outcome = runs.RunOutcome(rec, self.holder.inst.graph, result, self.holder.ref.poses)
@@ -570,7 +570,7 @@ class _Inits:
         self.inst, self.by_label = None, {}
 
     def get(self, inst, label: str):
-        """The :class:`~rbench.initial_guess.InitResult` of ``label`` on ``inst`` (None for
+        """The :class:`~rbench.init.strategies.InitResult` of ``label`` on ``inst`` (None for
         ``file``: the run's own poses), or the failure's message."""
         if label == "file":
             return None

@@ -11,7 +11,7 @@
 //          SE(3) [translation of E; vector part of E's unit quaternion with w >= 0].
 //          The g2o file's information applies to this residual as written.
 //   "log": rbench's r = Log(E) (translation first), with the file information converted
-//          to it exactly as rbench.io.parametrization.to_tangent does (SE(3): the rotation
+//          to it exactly as rbench.graph.io.parametrization.to_tangent does (SE(3): the rotation
 //          block times 1/4, the cross block times 1/2; SE(2) unchanged).
 // The cost function returns the whitened residual f = U r with U = L^T upper triangular,
 // Omega = L L^T, so s = |f|^2 = r^T Omega r = x^2.

@@ -1,0 +1,59 @@
+"""Cross-library agreement: the same instance, the same canonical method, every back-end
+(run by :func:`rbench.api.crosscheck`; this module holds the comparisons).
+
+This is the evidence that the mapping layer is right.  Libraries do not define the residual
+alike (GTSAM: Log(Z⁻¹Xi⁻¹Xj); g2o and rbench's Ceres helper: g2o's chart, README
+"Conventions"), so each library is compared with the NumPy engine run in *that library's*
+residual convention (its ``residual`` attribute, default ``"log"``): whatever difference is
+left is the library's solver, and for robust methods its kernel.  Rows also give the
+distance to NumPy in rbench's own convention, which is what the conventions explain.
+
+``l2`` runs on the clean graph (the outlier-free optimum); every other method on the
+corrupted instance.  GNC runs GTSAM's schedule everywhere by default (``gnc_schedule``),
+since GTSAM's ``GncLMOptimizer`` has no other and the point is like-for-like.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rbench.numerics import lie
+from rbench.graph import metrics
+
+DEFAULT_METHODS = ("l2", "huber", "cauchy", "gnc-tls")
+
+
+def adapter_residual(adapter) -> str:
+    """The residual convention a back-end's library uses (``"log"`` or ``"g2o"``)."""
+    return getattr(adapter, "residual", "log")
+
+
+def pose_difference(dim: int, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Largest translation (m) and rotation (deg) difference between two pose sets (same
+    gauge, no alignment)."""
+    dt = np.linalg.norm(lie.translations(dim, a) - lie.translations(dim, b), axis=1)
+    rel = lie.between(dim, a, b)
+    if dim == 2:
+        ang = np.abs(lie.wrap_angle(rel[:, 2]))
+    else:
+        ang = np.linalg.norm(lie.so3_log_quat(rel[:, 3:]), axis=1)
+    return float(dt.max(initial=0.0)), float(np.degrees(ang.max(initial=0.0)))
+
+
+def compare(graph, res, base, base_log) -> dict:
+    """How far ``res`` (a SolveResult) lands from the NumPy runs ``base`` (same residual
+    convention) and ``base_log`` (rbench's): largest pose differences, aligned ATE
+    between the two, relative cost difference, loop closures classified differently at
+    weight 0.5 (None when either has no weights)."""
+    out: dict[str, Any] = {}
+    for tag, b in (("", base), ("_log", base_log)):
+        dt, dr = pose_difference(graph.dim, res.poses, b.poses)
+        out[f"dpose_m{tag}"], out[f"drot_deg{tag}"] = dt, dr
+    out["ate_between_m"] = metrics.ate(graph.dim, res.poses, base.poses).trans_rmse_m
+    out["cost_rel"] = (res.cost - base.cost) / max(abs(base.cost), 1e-300)
+    if res.weights is not None and base.weights is not None:
+        m = graph.loop_mask
+        out["inliers_differ"] = int(np.count_nonzero((res.weights[m] > 0.5)
+                                                     != (base.weights[m] > 0.5)))
+    return out

@@ -1,0 +1,1 @@
+"""Initial guesses: the strategies a run can start from (odometry, chordal, ...)."""

@@ -1,0 +1,264 @@
+"""Chordal initialization of a pose graph, plain and robust (GNC-TLS), as sparse linear
+least squares.
+
+Chordal (Carlone, Tron, Daniilidis, Dellaert, "Initialization techniques for 3D SLAM: a
+survey on rotation estimation and its use in pose graph optimization", ICRA 2015):
+
+1. **Rotations** by the chordal relaxation: minimise ``sum_e w_e ||R_j - R_i Z_e||_F^2``
+   over unconstrained ``d x d`` matrices (``Z_e`` the measured relative rotation), the
+   anchor's rotation held at its value, then project every block onto SO(d) by SVD
+   (``U diag(1, .., det(U V^T)) V^T``).  Row ``r`` of ``R_j - R_i Z`` is
+   ``u_j - Z^T u_i`` with ``u`` row ``r`` of R transposed, so the ``d^2 n`` unknowns split
+   into ``d`` systems sharing one matrix: one factorization, ``d`` right-hand sides.
+   Weight: ``w_e = tr(Omega_rr) / (2 d_r)``, half the mean diagonal of the edge's rotation
+   information block (``d_r`` = 1 or 3 rotation dof).  With it ``w_e ||R_j - R_i Z||_F^2``
+   is, to second order in the angle, ``r_rot^T Omega_rr r_rot`` for isotropic rotation
+   information (``||R(theta) - I||_F^2 ~= 2 theta^2``): the chordal cost is in the same
+   squared-sigma units as rbench's ``x^2``.  GTSAM's ``InitializePose3`` differs in two
+   ways: its weight is ``sqrt(Omega_00)`` (its noise model's whitened first rotation
+   axis), and its anchor is soft -- an extra key with a unit-precision prior in the
+   relaxed problem, tied to pose 0 by the converted prior factor -- so its relaxed
+   matrices shrink against the edges' larger precisions.  With GTSAM's weights and the
+   information scaled down until its anchor is effectively hard, the two solve the same
+   linear problem (``tests/test_initial_guess.py`` checks both cases on sphere2500).
+2. **Translations** with the rotations fixed: minimise
+   ``sum_e e_e^T Q Omega_tt Q^T e_e`` with ``e_e = t_j - t_i - R_i t_e`` and
+   ``Q = R_i Z_R`` (the translation residual's frame, so ``Omega_tt`` -- the translation
+   block of the edge's information -- weighs it as the residual ``r_e`` does to first
+   order).
+
+Priors (``i == j``, measurement the absolute pose) enter as ``R_i = Z_R`` and
+``t_i = Z_t``.  The gauge is the NumPy engine's: ``graph.fixed`` if any, else pose 0,
+held at their poses in ``graph.poses``.
+
+Robust chordal (:func:`robust_chordal`): graduated non-convexity with the truncated
+least-squares loss (Yang, Antonante, Tzoumas, Carlone, RA-L 2020; :mod:`rbench.robust.gnc`) with
+the chordal initialization as its non-minimal inner solver: each outer iteration weighs
+the loop closures by GNC-TLS on their full ``x^2 = r^T Omega r`` at the current chordal
+poses against ``chi2.ppf(prob, d)``, and solves both weighted linear stages again
+(odometry and priors are known inliers, weight 1, as in rbench's GNC).  Why the full
+``x^2`` and not GNC on the rotation stage alone: where the rotation information is weak
+(M3500) random outlier rotations often pass the rotation gate, the rotation-only TLS
+problem has a better minimum than the truth and GNC finds it (outliers accepted, true
+loop closures rejected), whereas the full residual, translations included, separates
+them.  Nor PCM (:mod:`rbench.robust.pcm`) in front of plain chordal: its odometry-propagated
+covariances are wide on the same graphs, it keeps many outliers, which pull the chordal
+poses far off, and it costs more than this.  The measurements behind both choices and
+behind the default ``prob``: BENCHMARKS.md "Initial guess".
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse as sp
+from scipy import stats
+from scipy.sparse import csgraph
+
+from rbench.robust import gnc
+from rbench.numerics import lie
+from rbench.errors import ConfigError
+from rbench.numerics.linsolve import SPDSolver
+from rbench.graph.model import EdgeKind, PoseGraph
+
+
+def anchors(graph: PoseGraph) -> np.ndarray:
+    """The poses held at their values: ``graph.fixed``, else pose 0 (the NumPy engine's
+    gauge)."""
+    return np.unique(graph.fixed) if graph.fixed.size else np.zeros(1, np.int64)
+
+
+def check_connected(graph: PoseGraph, use: np.ndarray, what: str, edges: str = "edges") -> None:
+    """ConfigError unless the edges ``use`` tie every pose to an anchor or a prior
+    (``edges`` names them in the message)."""
+    between = use & (graph.edge_i != graph.edge_j)
+    n = graph.n_poses
+    A = sp.coo_matrix((np.ones(int(between.sum())), (graph.edge_i[between],
+                                                       graph.edge_j[between])), shape=(n, n))
+    ncomp, label = csgraph.connected_components(A, directed=False)
+    held = np.zeros(ncomp, bool)
+    held[label[anchors(graph)]] = True
+    held[label[graph.edge_i[use & ~between]]] = True
+    if not held.all():
+        free = int(np.count_nonzero(~held[label]))
+        raise ConfigError(f"init {what}: the {edges} of {graph.name or 'the graph'} leave "
+                          f"{free} poses unconnected to the first pose ({ncomp} parts)")
+
+
+class LinearLSQ:
+    """``min sum_e w_e (A_e x_i + B_e x_j - c_e)^T W_e (A_e x_i + B_e x_j - c_e)`` over
+    per-pose unknowns ``x_v`` of size k (``r`` right-hand-side columns), the anchors'
+    ``x`` given.  The normal equations are assembled block-sparse, vectorized over edges,
+    from the edges of non-zero weight only (random outlier loop closures cause most of
+    the factor's fill); one :class:`~rbench.numerics.linsolve.SPDSolver` is kept so
+    that solves on an unchanged pattern reuse the symbolic analysis."""
+
+    def __init__(self, n: int, k: int, edge_i: np.ndarray, edge_j: np.ndarray,
+                 fixed: np.ndarray):
+        self.n, self.k = n, k
+        self.ei, self.ej = edge_i, edge_j
+        free = np.ones(n, bool)
+        free[fixed] = False
+        dof = lambda v: (v[:, None] * k + np.arange(k)).ravel()  # noqa: E731
+        self.free, self.fixed = dof(np.flatnonzero(free)), dof(np.asarray(fixed))
+        b = np.arange(k)
+        ends = [(edge_i, edge_i), (edge_j, edge_j), (edge_i, edge_j), (edge_j, edge_i)]
+        self.rows = np.stack([p[:, None, None] * k + b[:, None] + 0 * b for p, _ in ends])
+        self.cols = np.stack([q[:, None, None] * k + 0 * b[:, None] + b for _, q in ends])
+        self.solver = SPDSolver("auto")
+
+    def solve(self, A: np.ndarray, B: np.ndarray, W: np.ndarray, c: np.ndarray,
+              x_fixed: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """``x (n, k, r)`` given ``A, B, W (m, k, k)``, ``c (m, k, r)``, the anchors'
+        values ``x_fixed (n_fixed, k, r)`` and per-edge ``weights`` (default 1)."""
+        on = np.ones(A.shape[0], bool) if weights is None else weights > 0
+        if weights is not None:
+            W = weights[on, None, None] * W[on]
+        else:
+            W = W[on]
+        A, B, c = A[on], B[on], c[on]
+        At, Bt = np.swapaxes(A, 1, 2) @ W, np.swapaxes(B, 1, 2) @ W
+        blocks = np.stack([At @ A, Bt @ B, At @ B, Bt @ A])
+        N = self.n * self.k
+        H = sp.csc_matrix((blocks.ravel(), (self.rows[:, on].ravel(),
+                                            self.cols[:, on].ravel())), shape=(N, N))
+        r = c.shape[2]
+        g = np.zeros((self.n, self.k, r))
+        np.add.at(g, self.ei[on], At @ c)
+        np.add.at(g, self.ej[on], Bt @ c)
+        g = g.reshape(N, r)
+        x = np.zeros((N, r))
+        x[self.fixed] = x_fixed.reshape(-1, r)
+        Hf = H[self.free]
+        rhs = g[self.free] - Hf[:, self.fixed] @ x[self.fixed]
+        Hff = Hf[:, self.free].tocsc()
+        Hff.sort_indices()
+        x[self.free] = self.solver.solve(Hff, rhs).reshape(-1, r)
+        return x.reshape(self.n, self.k, r)
+
+
+def project_rotations(M: np.ndarray) -> np.ndarray:
+    """The nearest rotations (Frobenius) of ``(n, d, d)`` matrices, by batched SVD."""
+    U, _, Vt = np.linalg.svd(M)
+    s = np.sign(np.linalg.det(U @ Vt))
+    U[..., -1] *= s[:, None]
+    return U @ Vt
+
+
+@dataclasses.dataclass
+class Chordal:
+    """The two stages of one graph (edges ``use``), reusable across GNC's weighted
+    solves: :meth:`rotations` and :meth:`translations` take per-edge weights."""
+
+    graph: PoseGraph
+    use: np.ndarray
+
+    def __post_init__(self):
+        g, e = self.graph, np.flatnonzero(self.use)
+        self.e, self.d = e, g.dim
+        self.prior = g.kind[e] == EdgeKind.PRIOR
+        self.ei, self.ej = g.edge_i[e], g.edge_j[e]
+        t = g.dim
+        info = g.information[e]
+        self.w_rot = np.trace(info[:, t:, t:], axis1=1, axis2=2) / (2 * (info.shape[1] - t))
+        self.info_tt = info[:, :t, :t]
+        self.Z_R = lie.rotation_matrices(t, g.measurements[e])
+        self.Z_t = lie.translations(t, g.measurements[e])
+        self.fix = anchors(g)
+        X0 = np.asarray(g.poses, float)[self.fix]
+        self.R_fix, self.t_fix = lie.rotation_matrices(t, X0), lie.translations(t, X0)
+        self.lsq = LinearLSQ(g.n_poses, t, self.ei, self.ej, self.fix)
+        eye = np.broadcast_to(np.eye(t), self.Z_R.shape)
+        # rotation rows: u_j - Z^T u_i = 0; prior: u_i = Z_R^T (row r of Z_R)
+        self.A_rot = np.where(self.prior[:, None, None], eye, -np.swapaxes(self.Z_R, 1, 2))
+        self.B_rot = np.where(self.prior[:, None, None], 0.0, eye)
+        self.c_rot = np.where(self.prior[:, None, None], np.swapaxes(self.Z_R, 1, 2), 0.0)
+        self.A_tr = np.where(self.prior[:, None, None], eye, -eye)
+        self.B_tr = self.B_rot
+
+    def rotations(self, weights: np.ndarray | None = None) -> np.ndarray:
+        """Rotation matrices ``(n, d, d)``: the chordal relaxation, projected."""
+        W = self.w_rot[:, None, None] * np.eye(self.d)
+        U = self.lsq.solve(self.A_rot, self.B_rot, W, self.c_rot,
+                           np.swapaxes(self.R_fix, 1, 2), weights)
+        return project_rotations(np.swapaxes(U, 1, 2))
+
+    def _frame(self, R: np.ndarray) -> np.ndarray:
+        return np.where(self.prior[:, None, None], self.Z_R, R[self.ei] @ self.Z_R)
+
+    def _target(self, R: np.ndarray) -> np.ndarray:
+        rel = np.einsum("eab,eb->ea", R[self.ei], self.Z_t)
+        return np.where(self.prior[:, None], self.Z_t, rel)
+
+    def translations(self, R: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """Translations ``(n, d)`` with the rotations ``R`` fixed."""
+        Q = self._frame(R)
+        W = Q @ self.info_tt @ np.swapaxes(Q, 1, 2)
+        x = self.lsq.solve(self.A_tr, self.B_tr, W, self._target(R)[:, :, None],
+                           self.t_fix[:, :, None], weights)
+        return x[:, :, 0]
+
+    def poses(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        T = np.zeros((R.shape[0], self.d + 1, self.d + 1))
+        T[:, :self.d, :self.d], T[:, :self.d, self.d], T[:, self.d, self.d] = R, t, 1.0
+        return lie.from_matrix(self.d, T)
+
+
+def chordal(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
+    """Chordal initialization (module doc) from the edges ``use``: poses ``(n, p)``."""
+    check_connected(graph, use, "chordal")
+    c = Chordal(graph, use)
+    R = c.rotations()
+    return c.poses(R, c.translations(R))
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustParams:
+    """``prob``: chi-square probability of the TLS threshold ``cbar2 = chi2.ppf(prob, d)``
+    on the edge's full ``x^2``; ``step``: GNC's factor on mu per outer iteration;
+    ``max_outer``: cap on the outer iterations."""
+
+    prob: float = 0.9999
+    step: float = 1.4
+    max_outer: int = 100
+
+
+def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
+    """GNC-TLS with the chordal initialization as its inner solver (module doc) from the
+    edges ``use``.  Returns the poses and an info dict: ``gnc_outer`` iterations,
+    ``rejected`` loop closures (final weight < 0.5) and ``weights`` over every graph edge
+    (0 for unused ones).
+
+    Two departures from :func:`rbench.robust.gnc.run`, both for the first, all-edges chordal
+    solve, whose loop-closure residuals are huge under gross outliers (true loop closures'
+    too, the estimate being pulled off): ``mu0`` is not clamped at
+    :data:`rbench.robust.gnc.MU_MIN` (at the clamp all those edges would start at weight 0 and
+    never recover), and the weights count as converged only when exactly binary (every
+    ``x^2`` outside GNC's band; at such a small ``mu`` every loop closure's weight is
+    below the usual 1e-4 tolerance without being decided)."""
+    check_connected(graph, use & ~graph.loop_mask, "robust-chordal",
+                    "odometry edges and priors (the loop closures may all be rejected)")
+    c = Chordal(graph, use)
+    robust = graph.kind[c.e] == EdgeKind.LOOP
+    cbar2 = float(stats.chi2.ppf(params.prob, graph.tangent_dim))
+
+    def solve(w):
+        R = c.rotations(w)
+        X = c.poses(R, c.translations(R, w))
+        return X, graph.mahalanobis_sq(X)[c.e]
+
+    w = np.ones(c.e.size)
+    X, x2 = solve(w)
+    mu = gnc.initial_mu("tls", x2[robust], cbar2, mu_min=0.0)
+    outer = 0
+    while mu is not None and outer < params.max_outer:
+        outer += 1
+        w[robust] = gnc.weights("tls", x2[robust], mu, cbar2)
+        X, x2 = solve(w)
+        if gnc.converged("tls", w[robust], mu, weights_tol=0.0):
+            break
+        mu = gnc.update_mu("tls", mu, params.step)
+    weights = np.zeros(graph.n_edges)
+    weights[c.e] = w
+    return X, {"gnc_outer": outer, "rejected": int(np.count_nonzero(robust & (w < 0.5))),
+               "weights": weights}

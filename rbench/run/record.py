@@ -1,0 +1,296 @@
+"""The one typed run record: what :func:`rbench.api.run` returns, what ``rbench run --json``
+prints, what crosscheck rows and the benchmarks carry, and -- field for field -- the columns
+of the result store.
+
+Rules the fields follow:
+
+* units are in the names (``_s``, ``_m``, ``_deg``); counts are plain ints;
+* a metric that is undefined is ``None`` (JSON ``null``), never 0 or 1: ATE without a
+  reference, precision/recall without labels or with 0/0;
+* the spec's canonical JSON (sorted keys, shortest round-trip floats) and its sha256
+  (``spec_hash``) are the run's identity;
+* the environment (library versions, rbench commit, host, CPU) travels with every record,
+  since a number without them cannot be compared with another.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import platform
+import socket
+import subprocess
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from rbench import __version__
+
+RECORD_VERSION = 1
+"""Bumped when a field changes meaning (the store migrates on it)."""
+
+# statuses a record can have besides a solve's own (rbench.solve.interface.Status)
+SKIPPED = "skipped"
+
+
+def canonical_json(obj: Any) -> str:
+    """Sorted keys, no spaces, ``repr`` floats; NaN/inf are refused (not JSON)."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def spec_hash(spec_dict: dict[str, Any]) -> str:
+    return hashlib.sha256(canonical_json(spec_dict).encode()).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceQuality:
+    """How far the reference trajectory can be trusted.
+
+    ``kind``: ``ground-truth`` (the dataset's), ``clean-l2-optimum`` (L2 optimum of the
+    outlier-free graph), ``user-file`` (``--reference FILE``), ``l2-optimum-of-input`` (L2
+    optimum of the graph as given, outliers included: only what the user asked for) or
+    ``none``.  For optima: the reference solve's ``status`` and ``iterations`` and GTSAM's
+    LM on the same problem (``gtsam_cost_rel`` = (GTSAM - rbench) / rbench cost,
+    ``gtsam_max_pose_diff``: largest pose-coordinate difference, m or rad).  ``ok`` is
+    False when the solve did not converge or disagrees with GTSAM beyond the tolerances of
+    :mod:`rbench.run.reference`; None when there is no reference."""
+
+    kind: str = "none"
+    source: str | None = None
+    ok: bool | None = None
+    status: str | None = None
+    iterations: int | None = None
+    gtsam_cost_rel: float | None = None
+    gtsam_max_pose_diff: float | None = None
+    note: str = ""
+
+
+#: the record fields that are wall-clock measurements (they differ between repeats of the
+#: same run; everything else is a function of the spec and the library versions)
+TIMING_FIELDS = ("solver_time_s", "total_time_s", "prefilter_time_s", "init_time_s",
+                 "started_at_utc")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunRecord:
+    """One finished (or failed) run.  See the module doc for the rules; README "Run
+    record" lists every field."""
+
+    # identity
+    spec: dict[str, Any]
+    spec_hash: str
+    # the instance
+    dataset: str                     # as the user named it (registry name, file, synthetic:)
+    graph_name: str
+    source_dataset: str | None       # registry entry of the clean graph, when known
+    graph_hash: str                  # content hash of the solved (corrupted) graph
+    clean_graph_hash: str | None     # of the outlier-free graph, when known
+    dim: int
+    poses: int
+    edges: int
+    loop_closures: int               # loop-closure edges in the solved graph (outliers incl.)
+    outliers: int | None             # labelled outliers; None without labels
+    labels: str                      # injected | file-markers | sidecar | user-file | dataset | none
+    initial_guess: str               # rbench.init.strategies.InitSpec label: file, odometry, ...
+    # what ran
+    method: str
+    adapter: str
+    status: str
+    message: str = ""
+    iterations: int | None = None
+    solver_time_s: float | None = None
+    total_time_s: float | None = None   # instance, solve, reference and metrics
+    cost: float | None = None
+    prefilter_time_s: float | None = None   # a pcm+ method's PCM (in total, not solver)
+    prefilter_rejected: int | None = None   # loop closures PCM dropped; None: no pre-filter
+    # the start (rbench.init.strategies): the same poses for every adapter of the run
+    init_time_s: float | None = None        # the initial guess's own time (in total)
+    initial_ate_trans_m: float | None = None  # the initial guess against the reference
+    initial_ate_rot_deg: float | None = None
+    init_true_loops_over_gate: float | None = None  # r^T Omega r > chi2(0.99, dof) there
+    init_outliers_over_gate: float | None = None    # None: no labels (or no outliers)
+    # reference and accuracy
+    reference: str = "none"
+    reference_source: str | None = None
+    reference_ok: bool | None = None
+    reference_status: str | None = None
+    reference_iterations: int | None = None
+    reference_gtsam_cost_rel: float | None = None
+    reference_gtsam_max_pose_diff: float | None = None
+    ate_trans_m: float | None = None
+    ate_rot_deg: float | None = None
+    ate_trans_max_m: float | None = None
+    rpe_trans_m: float | None = None
+    rpe_rot_deg: float | None = None
+    # outlier detection (outliers = positive class, loop closures only)
+    precision: float | None = None
+    recall: float | None = None
+    f1: float | None = None
+    tp: int | None = None
+    fp: int | None = None
+    fn: int | None = None
+    tn: int | None = None
+    # environment
+    rbench_version: str = __version__
+    rbench_commit: str | None = None
+    versions: dict[str, str] = dataclasses.field(default_factory=dict)
+    host: str = ""
+    cpu_model: str = ""
+    machine: str = ""
+    blas_threads: int | None = None   # BLAS / OpenMP threads the run was limited to
+    started_at_utc: str = ""
+    warnings: tuple[str, ...] = ()
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    record_version: int = RECORD_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready dict (non-finite floats become None)."""
+        d = dataclasses.asdict(self)
+        d["warnings"] = list(self.warnings)
+        return _finite(d)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RunRecord":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown run-record fields: {', '.join(sorted(unknown))}")
+        d = dict(d)
+        d["warnings"] = tuple(d.get("warnings", ()))
+        return cls(**d)
+
+    def replace(self, **changes) -> "RunRecord":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def ok(self) -> bool:
+        """The solve finished (converged or at its iteration cap)."""
+        return self.status in OK_STATUSES
+
+
+OK_STATUSES = ("converged", "max-iterations")
+"""The statuses of a run that succeeded (:attr:`RunRecord.ok`)."""
+
+
+# libraries whose version can change an adapter's numbers (others' do not)
+ADAPTER_LIBRARIES = {
+    "numpy": ("numpy", "scipy", "scikit-sparse", "numpy.linear_solvers"),
+    "gtsam": ("gtsam",),
+    "g2o": ("g2opy", "g2o.linear_solver"),
+    "ceres": ("ceres", "ceres.helper_sha256"),
+}
+
+
+def run_key(spec_hash_: str, graph_hash: str, adapter: str, versions: dict[str, str]) -> str:
+    """A run's identity in the result store: the hash of everything that determines its
+    numbers -- the spec (method, options, outlier spec and seed, reference, labels), the
+    solved graph's content, rbench's version and the versions of the libraries the adapter
+    uses (numpy and scipy always: the metrics use them).  rbench's git commit is recorded
+    but not part of the key, so a sweep re-run after an unrelated commit skips what is
+    done."""
+    libs = ("numpy", "scipy") + ADAPTER_LIBRARIES.get(adapter, tuple(
+        k for k in versions if k.startswith(adapter + ".")))
+    used = {k: versions[k] for k in sorted(set(libs)) if k in versions}
+    return spec_hash(
+        {"spec": spec_hash_, "graph": graph_hash, "rbench": __version__, "libraries": used})
+
+
+def record_key(rec: "RunRecord") -> str:
+    """:func:`run_key` of a finished record."""
+    return run_key(rec.spec_hash, rec.graph_hash, rec.adapter, rec.versions)
+
+
+def field_names() -> list[str]:
+    """The record's fields in order: the store's columns."""
+    return [f.name for f in dataclasses.fields(RunRecord)]
+
+
+def _finite(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+# ------------------------------------------------------------------------------ environment
+_ENVIRONMENT: dict[str, Any] | None = None
+
+
+def environment() -> dict[str, Any]:
+    """Versions of every library a run can involve, rbench's git commit, host and CPU.
+    Computed once per process (a sweep hands its own to every run's process:
+    :func:`use_environment`)."""
+    global _ENVIRONMENT
+    if _ENVIRONMENT is None:
+        _ENVIRONMENT = _compute_environment()
+    return _ENVIRONMENT
+
+
+def use_environment(env: dict[str, Any]) -> None:
+    """Take ``env`` (another process's :func:`environment`) as this process's."""
+    global _ENVIRONMENT
+    _ENVIRONMENT = env
+
+
+def _compute_environment() -> dict[str, Any]:
+    versions: dict[str, str] = {}
+    for dist in ("numpy", "scipy", "gtsam", "g2opy", "scikit-sparse"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            pass
+    versions.update(_backend_versions())
+    return {"rbench_version": __version__, "rbench_commit": git_commit(),
+            "versions": versions, "host": socket.gethostname(), "cpu_model": cpu_model(),
+            "machine": platform.machine()}
+
+
+def _backend_versions() -> dict[str, str]:
+    """What each available adapter reports (Ceres and its helper, linear solvers...),
+    prefixed by the adapter's name where it is not a library name already."""
+    from rbench.solve.interface import discover
+
+    out: dict[str, str] = {}
+    for name, la in discover().items():
+        if la.obj is None:
+            continue
+        try:
+            av = la.obj.available()
+        except Exception:  # a broken plugin must not stop a run's record
+            continue
+        if not av.ok:
+            continue
+        for k, v in av.versions.items():
+            out[k if k in ("ceres", "gtsam", "g2opy", "numpy", "scipy") else f"{name}.{k}"] = str(v)
+    return out
+
+
+def git_commit() -> str | None:
+    """rbench's source commit (``+dirty`` with local changes), or None outside a checkout."""
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        return None
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                "--untracked-files=no"], capture_output=True, text=True,
+                               timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return rev + ("+dirty" if dirty else "")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip() + f" ({os.cpu_count()} cpus)"
+    except OSError:
+        pass
+    return (platform.processor() or platform.machine()) + f" ({os.cpu_count()} cpus)"
