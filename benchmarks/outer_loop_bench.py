@@ -36,7 +36,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from adapters.ceres_backend.adapter import CeresAdapter  # noqa: E402
+from adapters.ceres_backend.adapter import CeresAdapter, base_spec  # noqa: E402
 from rbench.graph import registry  # noqa: E402
 from rbench.solve.interface import SolveOptions  # noqa: E402
 from rbench.graph.io import writer  # noqa: E402
@@ -51,7 +51,7 @@ METHOD = MethodSpec.parse("gnc-tls")
 def old_loop(exe: str, graph, method: MethodSpec, options: SolveOptions) -> dict:
     """The deleted C++ loop: one ``rbench_ceres GRAPH SPEC OUT`` with the spec the adapter
     used to send for GNC (``strategy: "gnc"``)."""
-    spec = CeresAdapter._base_spec(graph, method.robust_mask(graph), options)
+    spec = base_spec(graph, method.robust_mask(graph), options)
     g = map_gnc(method.make_kernel(graph.tangent_dim), "ceres")
     spec.update(loss={"name": "trivial", "args": []}, strategy="gnc",
                 gnc={"loss": g.loss, "cbar": g.library_threshold, "step": method.gnc_step,
@@ -76,7 +76,7 @@ def per_request(reps: int = 40) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         writer.write(g, tmp / "g.g2o", "g2o")
-        spec = CeresAdapter._base_spec(g, g.loop_mask, SolveOptions())
+        spec = base_spec(g, g.loop_mask, SolveOptions())
         (tmp / "s.json").write_text(json.dumps(spec))
         srv = serve.Server(CeresAdapter().helper, tmp / "g.g2o", tmp / "s.json", g.ids,
                            g.n_edges, 3, None)

@@ -57,3 +57,22 @@ def initial_guesses(loaded: dict[str, Plugin] | None = None) -> dict[str, Plugin
         for strategy in getattr(p.obj, "initial_guesses", ()) if p.obj is not None else ():
             out.setdefault(strategy, p)
     return out
+
+
+def strategies(loaded: dict[str, Plugin] | None = None) -> dict[str, Plugin]:
+    """``{strategy: the plugin that runs it}`` for the robust strategies plugins add (a new
+    method without touching rbench): a plugin lists them in ``strategies``, a mapping of
+    the strategy's name (also its method name, ``--method NAME``) to the canonical kernel
+    it weighs edges with, and runs one with ``run_strategy(job, problem)`` -- rbench's
+    :class:`rbench.solve.interface.Job` and the back-end's problem (its ``inner`` solve
+    with fixed weights and ``x2`` residuals), returning an object with ``poses``,
+    ``status``, ``iterations``, ``cost``, ``weights``, ``message``, ``log`` (and optionally
+    ``extra``).  It runs on every back-end that declares the strategy ``outer-loop``, or,
+    for a back-end that does not name it, on any back-end whose capabilities list
+    ``"*"`` as outer-loop (one with an inner solve).  The first plugin by name wins."""
+    out: dict[str, Plugin] = {}
+    for p in (load() if loaded is None else loaded).values():
+        for strategy in dict(getattr(p.obj, "strategies", None) or {}) if p.obj is not None \
+                else ():
+            out.setdefault(strategy, p)
+    return out

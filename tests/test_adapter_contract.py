@@ -81,6 +81,12 @@ class EchoNumpy:
     def available(self):
         return self._engine.available()
 
+    def capabilities(self):
+        return self._engine.capabilities()
+
+    def problem(self, job):
+        return self._engine.problem(job)
+
     def supports(self, method):
         ok = self._engine.supports(method)
         if ok is True and method.kernel == "barron":

@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+
+from rbench.solve.interface import discover
 from click.testing import CliRunner
 from scipy import integrate
 
@@ -187,9 +189,10 @@ def test_parse_labels_and_round_trip():
 
 def test_support_per_library():
     m = MethodSpec.parse("adaptive-barron")
-    for lib in ("g2o", "ceres", "gtsam"):
-        assert mapping.library_support(m, lib) is True
-    assert "runs on numpy, gtsam, g2o and ceres" in mapping.adaptive_support(m.strategy, "x")
+    adapters = discover()              # supports() reads the declared capabilities only
+    for lib in ("numpy", "g2o", "ceres", "gtsam"):
+        assert adapters[lib].obj.supports(m) is True
+        assert adapters[lib].obj.capabilities().support(m.strategy).how == "outer-loop"
 
 
 @pytest.mark.parametrize("name,kw,match", [

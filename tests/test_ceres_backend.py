@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from adapters.ceres_backend.adapter import HELPER_ENV, NOT_BUILT, CeresAdapter, helper_path
+from adapters.ceres_backend.adapter import HELPER_ENV, NOT_BUILT, CeresAdapter, base_spec, helper_path
 from rbench.numerics import lie
 from rbench.graph import metrics, registry
 from rbench.solve.interface import AdapterUnavailable, SolveOptions, Status, get_adapter
@@ -337,7 +337,7 @@ def test_serve_evaluates_the_residual_it_minimises(helper, tmp_path, g3d, residu
     from adapters.ceres_backend import serve
 
     g = g3d
-    spec = CeresAdapter._base_spec(g, g.loop_mask, SolveOptions(residual=residual))
+    spec = base_spec(g, g.loop_mask, SolveOptions(residual=residual))
     writer.write(g, tmp_path / "g.g2o", "g2o")
     (tmp_path / "s.json").write_text(json.dumps(spec))
     srv = serve.Server(helper_path(), tmp_path / "g.g2o", tmp_path / "s.json", g.ids,

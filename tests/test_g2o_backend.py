@@ -193,7 +193,7 @@ def test_huber_on_corrupted_instance(corrupted):
     assert r.cost == pytest.approx(cost(r.poses), rel=1e-12)
     np.testing.assert_array_equal(r.weights[rob], k.weight(np.sqrt(x2[rob])))
     np.testing.assert_array_equal(r.weights[~rob], 1.0)
-    assert r.extra["g2o_call"] == "g2o.RobustKernelHuber(1.345)"
+    assert r.extra["library_call"] == "g2o.RobustKernelHuber(1.345)"
     # a local minimum: no random perturbation of the free poses lowers the cost
     rng = np.random.default_rng(1)
     for _ in range(10):

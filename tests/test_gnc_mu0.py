@@ -12,7 +12,7 @@ from rbench.solve.interface import SolveOptions, Status, get_adapter
 from rbench.errors import ConfigError
 from rbench.robust.gnc import Inner
 from rbench.graph.generators import manhattan_2d
-from rbench.robust.mapping import library_support
+from rbench.solve.interface import discover
 from rbench.robust.methods import MethodSpec
 from rbench.graph.outliers import OutlierSpec, inject
 
@@ -82,10 +82,11 @@ def test_spec_validation_and_run_key():
 
 def test_gtsam_says_why_it_cannot():
     gate = MethodSpec.parse("gnc-tls", gnc_mu0="gate")
-    reason = library_support(gate, "gtsam")
+    adapters = discover()
+    reason = adapters["gtsam"].obj.supports(gate)
     assert isinstance(reason, str) and "initializeMu" in reason
-    assert library_support(gate, "g2o") is True
-    assert library_support(MethodSpec.parse("gnc-tls"), "gtsam") is True
+    assert adapters["g2o"].obj.supports(gate) is True
+    assert adapters["gtsam"].obj.supports(MethodSpec.parse("gnc-tls")) is True
 
 
 def test_gate_from_a_good_guess_finds_the_clean_inlier_set():

@@ -33,13 +33,14 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from adapters.ceres_backend.adapter import CeresAdapter
+from adapters.ceres_backend.adapter import CeresAdapter, helper_spec
+from rbench.solve.driver import prepare
 from rbench.graph import registry
 from rbench.solve.interface import SolveOptions, discover
 from rbench.cli import main
 from rbench.graph.io import writer
 from rbench.robust.kernels import KERNELS, make_kernel
-from rbench.robust.mapping import LIBRARIES, library_support, map_gnc, map_kernel
+from rbench.robust.mapping import LIBRARIES, map_gnc, map_kernel
 from rbench.robust.methods import MethodSpec
 from kernel_cases import EXTRA, THRESHOLDS, X
 from test_ceres_backend import _eval_loss, _run_helper, helper  # noqa: F401  (fixture)
@@ -149,7 +150,7 @@ def check_ceres(row: dict, kernel) -> None:
     arguments (both run in the helper / libceres below)."""
     spec = strict(row["call"])
     graph = _graph()
-    sent, _ = CeresAdapter()._spec(graph, _method(kernel), SolveOptions())
+    sent, _ = helper_spec(prepare(CeresAdapter(), graph, _method(kernel), SolveOptions()))
     assert spec == {"loss": sent["loss"]}
     assert row["origin"] == ("native" if row["cpp"] else "rbench-written")
     if row["cpp"]:
@@ -361,9 +362,8 @@ def test_origin_is_the_one_rule_for_supported(name):
     rows = printed(name, flags)["libraries"]
     adapters = discover()              # supports() needs no helper binary, so no available()
     for row in rows:
-        ok = library_support(_method(kernel), row["library"])
+        ok = adapters[row["library"]].obj.supports(_method(kernel))
         assert (ok is True) == (row["origin"] != "unsupported"), row
-        assert adapters[row["library"]].obj.supports(_method(kernel)) == ok
         if row["origin"] == "unsupported":
             assert row["note"] in ok
     for origin in ("native", "rbench-written"):

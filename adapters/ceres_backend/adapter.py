@@ -72,12 +72,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rbench.robust import adaptive, gnc, switchable
-from rbench.solve.interface import Availability, SolveOptions, SolveResult, Status, start_poses
+from rbench.robust import gnc, switchable
+from rbench.solve.backend import Backend
+from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
+                                    Killed, SolveOptions, SolveResult, Status, Support)
 from rbench.errors import ConfigError, RbenchError
 from rbench.graph.io import writer
-from rbench.robust.mapping import library_support, map_adaptive, map_gnc, map_kernel
-from rbench.robust.methods import MethodSpec
+from rbench.robust.mapping import map_kernel
 from rbench.graph.model import EdgeKind, PoseGraph
 
 from . import lifetime
@@ -127,7 +128,65 @@ def _run(cmd: list[str], timeout: float | None,
     return subprocess.CompletedProcess(cmd, p.returncode, out, err)
 
 
-class CeresAdapter:
+CAPABILITIES = Capabilities(
+    strategies={**{s: Support(NATIVE) for s in ("irls", *switchable.STRATEGIES)},
+                **{s: Support(OUTER_LOOP)
+                   for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}},
+    kernel=lambda k: map_kernel(k, "ceres"), algorithms=("lm",),
+    refusals={"algorithm": "ceres: Ceres has no Gauss-Newton minimizer; use algorithm='lm' "
+                           "(trust-region Levenberg-Marquardt)"})
+
+
+def base_spec(graph: PoseGraph, robust: np.ndarray, options: SolveOptions) -> dict:
+    """The helper spec's keys every mode reads: residual, robust edges, gauge, solver."""
+    fixed = graph.fixed if graph.fixed.size else np.array([0])
+    solver = {"algorithm": "lm", "max_iterations": int(options.max_iterations),
+              "function_tolerance": float(options.rel_cost_tol),
+              "parameter_tolerance": float(options.step_tol),
+              "max_time_s": None if options.timeout_s is None else float(options.timeout_s),
+              "initial_trust_region_radius": INITIAL_TRUST_REGION_RADIUS}
+    return {"residual": options.residual,
+            "robust": [int(e) for e in np.flatnonzero(robust)],
+            "fixed": [int(i) for i in graph.ids[fixed]], "solver": solver}
+
+
+def helper_spec(job: Job):
+    """``(spec, call)``: the JSON spec of the one-shot helper run of ``job`` (IRLS, SC,
+    max-mixture) and the library call it stands for."""
+    spec = base_spec(job.graph, job.robust, job.options)
+    if job.method.strategy in switchable.STRATEGIES:
+        return _model_spec(job, spec)
+    m = job.mapped
+    spec.update(loss={"name": m.name, "args": list(m.args)}, strategy="irls")
+    return spec, m.call
+
+
+def _model_spec(job: Job, spec: dict):
+    """Switchable constraints: one bounded switch block and prior residual per robust
+    edge (the helper's strategy "sc"); max-mixture: the helper's loss
+    ``max_mixture(w, d)`` (one w for all edges)."""
+    graph = job.graph
+    if job.method.strategy == switchable.MM_STRATEGY:
+        w = job.mapped[np.asarray(spec["robust"], np.int64)]
+        if w.size and not np.all(w == w[0]):
+            raise ConfigError("ceres: max-mixture with per-edge null-hypothesis scales w "
+                              "(the file's) is not supported; give one w")
+        args = [float(w[0]) if w.size else switchable.MM_DEFAULT_W,
+                float(graph.tangent_dim)]
+        spec.update(loss={"name": "max_mixture", "args": args}, strategy="irls")
+        return spec, f"rbench_ceres MaxMixtureLoss(w={args[0]!r}, d={int(args[1])})"
+    p = job.mapped
+    fn = p.function
+    spec.update(loss={"name": "trivial", "args": []}, strategy="sc",
+                robust=[int(e) for e in p.edges],
+                switches={"function": fn.name, "lower": fn.lower, "upper": fn.upper,
+                          "initial": p.initial.tolist(), "prior": p.prior.tolist(),
+                          "information": p.information.tolist()})
+    return spec, (f"rbench_ceres SwitchableEdgeCost ({fn.name} switch in "
+                  f"[{fn.lower!r}, {fn.upper!r}]) + SwitchPriorCost")
+
+
+class CeresAdapter(Backend):
     """``--adapter ceres``.
 
     Parameters
@@ -175,39 +234,131 @@ class CeresAdapter:
         return Availability(True, "", {"ceres": words[3], "helper": str(exe),
                                        "helper_sha256": sha})
 
-    def supports(self, method: MethodSpec) -> bool | str:
-        return library_support(method, "ceres")
+    def capabilities(self) -> Capabilities:
+        return CAPABILITIES
 
-    def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
-        t_start = time.perf_counter()
-        ok = self.supports(method)
-        if ok is not True:
-            raise ConfigError(str(ok))
-        if options.algorithm != "lm":
-            raise ConfigError("ceres: Ceres has no Gauss-Newton minimizer; use algorithm='lm' "
-                              "(trust-region Levenberg-Marquardt)")
-        if np.any(graph.kind == EdgeKind.PRIOR):
+    def problem(self, job: Job) -> "CeresProblem":
+        return CeresProblem(self, job)
+
+
+class CeresProblem:
+    """The job for rbench's Ceres helper: one ``rbench_ceres GRAPH SPEC OUT`` for a native
+    method (:meth:`native`), or one ``rbench_ceres --serve`` for rbench's outer loops,
+    started on entering and closed (killed on an error) on leaving."""
+
+    def __init__(self, adapter: CeresAdapter, job: Job):
+        g = job.graph
+        if np.any(g.kind == EdgeKind.PRIOR):
             raise ConfigError("ceres: the helper reads g2o files, which have no prior edges; "
-                              f"{graph.name or 'this graph'} has "
-                              f"{int(np.count_nonzero(graph.kind == EdgeKind.PRIOR))}")
-        start = graph.replace(poses=start_poses(graph, options))
-        exe = self.helper
-        if not exe.is_file():
-            raise RbenchError(NOT_BUILT + f" (looked for {exe})")
-        if method.strategy == "gnc" or method.strategy in adaptive.STRATEGIES:
-            return self._outer(graph, start, exe, method, options, t_start)
-        spec, call = self._spec(graph, method, options)
+                              f"{g.name or 'this graph'} has "
+                              f"{int(np.count_nonzero(g.kind == EdgeKind.PRIOR))}")
+        self.exe, self.grace_s, self.job = adapter.helper, adapter.grace_s, job
+        if not self.exe.is_file():
+            raise RbenchError(NOT_BUILT + f" (looked for {self.exe})")
+        self.extra: dict = {"residual": job.options.residual}
+        self.server = None
+        self._solver_s = 0.0
+        self._known: dict = {}                       # id(poses) -> (poses, x2)
+        self._stack = None
 
+    # ------------------------------------------------------------------ lifetime
+    def __enter__(self):
+        if self.job.support.how != OUTER_LOOP:
+            return self
+        import contextlib
+
+        j = self.job
+        self._stack = contextlib.ExitStack()
+        spec = base_spec(j.graph, j.robust, j.options)
+        gf = self._stack.enter_context(lifetime.unnamed())
+        sf = self._stack.enter_context(lifetime.unnamed(json.dumps(spec)))
+        writer.write(j.graph, lifetime.path(gf), "g2o")
+        limit = None if j.deadline is None else j.deadline + self.grace_s
+        try:
+            self.server = Server(self.exe, gf, sf, j.graph.ids, j.graph.n_edges,
+                                 j.x0.shape[1], limit)
+            self.extra["setup_s"] = time.perf_counter() - j.t0
+            x0 = j.x0
+            self._x0 = x0
+            self._remember(x0, self.server.request(EVALUATE, x0).x2)
+        except Overrun:
+            self._close(kill=True)
+            raise self._killed() from None
+        except BaseException:
+            self._close(kill=True)
+            raise
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if isinstance(exc, Overrun):
+            self._close(kill=True)
+            raise self._killed() from None
+        self._close(kill=exc is not None)
+        self.extra["total_time_s"] = time.perf_counter() - self.job.t0
+        return False
+
+    def _close(self, kill: bool) -> None:
+        if self.server is not None:
+            self.server.close(kill=kill)
+            self.extra.update(solves=self.server.solves, requests=self.server.requests,
+                              round_trip_s=self.server.round_trip_s)
+            self.server = None
+        if self._stack is not None:
+            self._stack.close()
+            self._stack = None
+
+    def _killed(self) -> Killed:
+        """The helper was killed for overrunning ``timeout_s + grace_s``."""
+        elapsed = time.perf_counter() - self.job.t0
+        self.extra["total_time_s"] = elapsed
+        return Killed(f"rbench_ceres killed after {elapsed:.3g} s (timeout_s "
+                      f"{self.job.options.timeout_s} + grace {self.grace_s} s)")
+
+    # ------------------------------------------------------------------ outer loops
+    @property
+    def solver_time_s(self) -> float:
+        return self._solver_s
+
+    def _remember(self, poses, x2) -> None:
+        """x² comes from the helper, in the residual Ceres minimises.  The start's and the
+        last reply's are kept (all the loops ask for); other poses are evaluated."""
+        for k in [k for k in self._known if k != id(self._x0)]:
+            del self._known[k]
+        self._known[id(poses)] = poses, x2
+
+    def x2(self, poses):
+        hit = self._known.get(id(poses))
+        if hit is not None and hit[0] is poses:
+            return hit[1]
+        return self.server.request(EVALUATE, poses).x2
+
+    def inner(self, x_from, w, cap):
+        """One weighted Ceres solve in the helper: what the outer loops drive."""
+        left = self.job.time_left()
+        if left is not None and left <= 0.0:
+            return gnc.Inner(x_from, Status.TIMEOUT, 0, "time limit reached")
+        r = self.server.request(SOLVE, x_from, w, cap, left)
+        self._solver_s += r.solver_s
+        status = r.status
+        if not math.isfinite(r.cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
+            status = Status.DIVERGED
+        self._remember(r.poses, r.x2)
+        return gnc.Inner(r.poses, status, r.iterations, r.message)
+
+    # ------------------------------------------------------------------ one-shot
+    def native(self) -> SolveResult:
+        """IRLS with the mapped Ceres loss, switchable constraints or max-mixture: the whole
+        method in one helper run."""
+        j = self.job
+        spec, call = helper_spec(j)
         with lifetime.unnamed() as gf, lifetime.unnamed(json.dumps(spec)) as sf, \
                 lifetime.unnamed() as of:                 # graph, spec, result
-            writer.write(start, lifetime.path(gf), "g2o")
-            limit = None if options.timeout_s is None else options.timeout_s + self.grace_s
-            t_run = time.perf_counter()
-            cmd = [str(exe), *(lifetime.path(f) for f in (gf, sf, of))]
+            writer.write(j.graph, lifetime.path(gf), "g2o")
+            limit = None if j.options.timeout_s is None else j.options.timeout_s + self.grace_s
+            cmd = [str(self.exe), *(lifetime.path(f) for f in (gf, sf, of))]
             proc = _run(cmd, limit, [gf, sf, of])
             if proc is None:
-                elapsed = time.perf_counter() - t_run
-                return self._killed(start, options, call, elapsed, t_start)
+                raise self._killed()
             if proc.returncode != 0:
                 raise failure(proc.returncode, proc.stderr)
             try:
@@ -215,148 +366,12 @@ class CeresAdapter:
             except (OSError, ValueError) as exc:
                 raise RbenchError(f"rbench_ceres wrote no readable result ({exc}); "
                                   f"stderr: {proc.stderr.strip()}") from None
-        return self._result(graph, out, call, time.perf_counter() - t_start, proc.stderr)
-
-    # ------------------------------------------------------------------ outer loops
-    def _outer(self, graph: PoseGraph, start: PoseGraph, exe: Path, method: MethodSpec,
-               options: SolveOptions, t_start: float) -> SolveResult:
-        """GNC / adaptive Barron: rbench's outer loop (:func:`rbench.robust.gnc.run`,
-        :func:`rbench.robust.adaptive.run`) around solves of one ``rbench_ceres --serve``."""
-        kernel = method.make_kernel(graph.tangent_dim)
-        robust = method.robust_mask(graph)
-        if method.strategy == "gnc":
-            mapped = map_gnc(kernel, "ceres")
-            call = mapped.call
-        else:
-            call = map_adaptive(kernel, "ceres").call
-        deadline = None if options.timeout_s is None else t_start + options.timeout_s
-        x0 = np.array(start.poses)
-        spec = self._base_spec(graph, robust, options)
-        with lifetime.unnamed() as gf, lifetime.unnamed(json.dumps(spec)) as sf:
-            writer.write(start, lifetime.path(gf), "g2o")
-            limit = None if deadline is None else deadline + self.grace_s
-            try:
-                server = Server(exe, gf, sf, graph.ids, graph.n_edges, x0.shape[1], limit)
-            except Overrun:
-                return self._killed(start, options, call, time.perf_counter() - t_start,
-                                    t_start)
-            setup_s = time.perf_counter() - t_start
-            # x² comes from the helper, in the residual Ceres minimises.  The start's and the
-            # last reply's are kept (all the loops ask for); other poses are evaluated.
-            known: dict = {}                       # id(poses) -> (poses, x2)
-            solver_s = [0.0]
-
-            def remember(poses, x2):
-                for k in [k for k in known if k != id(x0)]:
-                    del known[k]
-                known[id(poses)] = poses, x2
-
-            def x2(poses):
-                hit = known.get(id(poses))
-                if hit is not None and hit[0] is poses:
-                    return hit[1]
-                return server.request(EVALUATE, poses).x2
-
-            def inner(x_from, w, cap):
-                """One weighted Ceres solve in the helper: what the outer loops drive."""
-                left = None if deadline is None else deadline - time.perf_counter()
-                if left is not None and left <= 0.0:
-                    return gnc.Inner(x_from, Status.TIMEOUT, 0, "time limit reached")
-                r = server.request(SOLVE, x_from, w, cap, left)
-                solver_s[0] += r.solver_s
-                status = r.status
-                if not math.isfinite(r.cost) and status in (Status.CONVERGED,
-                                                            Status.MAX_ITERATIONS):
-                    status = Status.DIVERGED
-                remember(r.poses, r.x2)
-                return gnc.Inner(r.poses, status, r.iterations, r.message)
-
-            try:
-                remember(x0, server.request(EVALUATE, x0).x2)
-                if method.strategy == "gnc":
-                    out = gnc.run(mapped.loss, mapped.threshold ** 2, robust, x0, inner, x2,
-                                  method)
-                    extra = {"gnc_outer_iterations": out.outer_iterations,
-                             "gnc_mu_final": out.mu, "gnc_schedule": method.gnc_schedule}
-                else:
-                    out = adaptive.run(method, float(kernel.threshold), graph.tangent_dim,
-                                       robust, x0, inner, x2)
-                    extra = out.extra()
-            except Overrun:                     # killed already
-                server.close(kill=True)
-                return self._killed(start, options, call, time.perf_counter() - t_start,
-                                    t_start)
-            except BaseException:               # a crash, KeyboardInterrupt: no lingering
-                server.close(kill=True)
-                raise
-            server.close()
-        status, message = out.status, out.message
-        if not math.isfinite(out.cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
-            status, message = Status.DIVERGED, f"the cost is not finite ({message})"
-        extra.update(total_time_s=time.perf_counter() - t_start, library_call=call,
-                     residual=options.residual, solves=server.solves, setup_s=setup_s,
-                     requests=server.requests, round_trip_s=server.round_trip_s)
-        return SolveResult(poses=out.poses, status=status, iterations=out.iterations,
-                           solver_time_s=solver_s[0], cost=out.cost, weights=out.weights,
-                           message=message, log=tuple(out.log), extra=extra)
-
-    def _killed(self, start: PoseGraph, options: SolveOptions, call: str, elapsed: float,
-                t_start: float) -> SolveResult:
-        """The result of a helper killed for overrunning ``timeout_s + grace_s``."""
-        return SolveResult(
-            poses=np.array(start.poses), status=Status.TIMEOUT, iterations=0,
-            solver_time_s=elapsed, cost=math.nan, weights=None,
-            message=f"rbench_ceres killed after {elapsed:.3g} s (timeout_s "
-                    f"{options.timeout_s} + grace {self.grace_s} s)",
-            extra={"total_time_s": time.perf_counter() - t_start, "library_call": call})
+        res = CeresProblem._result(j.graph, out, call, time.perf_counter() - j.t0,
+                                   proc.stderr)
+        self.extra["total_time_s"] = res.extra["total_time_s"]
+        return res
 
     # ------------------------------------------------------------------ helpers
-    @staticmethod
-    def _base_spec(graph: PoseGraph, robust: np.ndarray, options: SolveOptions) -> dict:
-        """The spec keys every mode reads: residual, robust edges, gauge, solver."""
-        fixed = graph.fixed if graph.fixed.size else np.array([0])
-        solver = {"algorithm": "lm", "max_iterations": int(options.max_iterations),
-                  "function_tolerance": float(options.rel_cost_tol),
-                  "parameter_tolerance": float(options.step_tol),
-                  "max_time_s": None if options.timeout_s is None else float(options.timeout_s),
-                  "initial_trust_region_radius": INITIAL_TRUST_REGION_RADIUS}
-        return {"residual": options.residual,
-                "robust": [int(e) for e in np.flatnonzero(robust)],
-                "fixed": [int(i) for i in graph.ids[fixed]], "solver": solver}
-
-    def _spec(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions):
-        kernel = method.make_kernel(graph.tangent_dim)
-        spec = self._base_spec(graph, method.robust_mask(graph), options)
-        if method.strategy in switchable.STRATEGIES:
-            return self._model_spec(graph, method, spec)
-        m = map_kernel(kernel, "ceres")
-        spec.update(loss={"name": m.name, "args": list(m.args)}, strategy="irls")
-        return spec, m.call
-
-    @staticmethod
-    def _model_spec(graph: PoseGraph, method: MethodSpec, spec: dict):
-        """Switchable constraints: one bounded switch block and prior residual per robust
-        edge (the helper's strategy "sc"); max-mixture: the helper's loss
-        ``max_mixture(w, d)`` (one w for all edges)."""
-        if method.strategy == switchable.MM_STRATEGY:
-            w = switchable.mm_null_scale(method, graph)[np.asarray(spec["robust"], np.int64)]
-            if w.size and not np.all(w == w[0]):
-                raise ConfigError("ceres: max-mixture with per-edge null-hypothesis scales w "
-                                  "(the file's) is not supported; give one w")
-            args = [float(w[0]) if w.size else switchable.MM_DEFAULT_W,
-                    float(graph.tangent_dim)]
-            spec.update(loss={"name": "max_mixture", "args": args}, strategy="irls")
-            return spec, f"rbench_ceres MaxMixtureLoss(w={args[0]!r}, d={int(args[1])})"
-        p = switchable.switch_parameters(method, graph)
-        fn = p.function
-        spec.update(loss={"name": "trivial", "args": []}, strategy="sc",
-                    robust=[int(e) for e in p.edges],
-                    switches={"function": fn.name, "lower": fn.lower, "upper": fn.upper,
-                              "initial": p.initial.tolist(), "prior": p.prior.tolist(),
-                              "information": p.information.tolist()})
-        return spec, (f"rbench_ceres SwitchableEdgeCost ({fn.name} switch in "
-                      f"[{fn.lower!r}, {fn.upper!r}]) + SwitchPriorCost")
-
     @staticmethod
     def _result(graph: PoseGraph, out, call: str, total: float, stderr: str) -> SolveResult:
         def bad(why: str):

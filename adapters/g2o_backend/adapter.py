@@ -10,7 +10,8 @@
   ``map_kernel(kernel, "g2o")`` (the threshold-mapping layer, never re-derived here) on the
   robustified edges: loop closures, or every edge with ``robustify="all"``.  Kernels g2o
   lacks or gets wrong (dcs, l2-deadzone, arctan, tolerant, barron) are refused:
-  ``supports()`` returns the mapping's note and ``solve()`` raises :class:`ConfigError`.
+  ``supports()`` returns the mapping's note and ``solve()`` raises :class:`ConfigError`
+  (the solve driver reads :data:`CAPABILITIES`).
 * **GNC** (TLS, GM): rbench's outer loop :func:`rbench.robust.gnc.run` (the NumPy engine's, same
   schedules; ``gtsam`` is GncOptimizer's loop around g2o's LM, not GTSAM's LM), each inner
   solve a g2o ``optimize()`` (fresh LM damping each time) with the information matrices
@@ -45,17 +46,15 @@
 """
 from __future__ import annotations
 
-import time
 from importlib import metadata
 
 import numpy as np
 
-from rbench.robust import adaptive, gnc
-from rbench.solve.interface import Availability, SolveOptions, SolveResult, start_poses
-from rbench.errors import ConfigError
-from rbench.robust.mapping import library_support, map_gnc, map_kernel
-from rbench.robust.methods import MethodSpec
-from rbench.graph.model import PoseGraph
+from rbench.robust import gnc
+from rbench.robust.mapping import map_kernel
+from rbench.solve.backend import Backend
+from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
+                                    SolveResult, Support)
 
 INSTALL_HINT = "g2opy is not installed: pip install -e .[g2o]"
 #: GNC: zero-weight edges leave the optimization (level 1) rather than staying in the
@@ -63,8 +62,14 @@ INSTALL_HINT = "g2opy is not installed: pip install -e .[g2o]"
 #: (:func:`.graph.set_weights`).
 PRUNE = True
 
+CAPABILITIES = Capabilities(
+    strategies={"irls": Support(NATIVE),
+                **{s: Support(OUTER_LOOP)
+                   for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}},
+    kernel=lambda k: map_kernel(k, "g2o"))
 
-class G2oAdapter:
+
+class G2oAdapter(Backend):
     """``--adapter g2o``."""
 
     name = "g2o"
@@ -85,57 +90,59 @@ class G2oAdapter:
             version = "unknown"
         return Availability(True, "", {"g2opy": version, "linear_solver": LINEAR_SOLVER})
 
-    def supports(self, method: MethodSpec) -> bool | str:
-        return library_support(method, "g2o")
+    def capabilities(self) -> Capabilities:
+        return CAPABILITIES
 
-    def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
-        ok = self.supports(method)
-        if ok is not True:
-            raise ConfigError(str(ok))
+    def problem(self, job: Job) -> "G2oProblem":
+        return G2oProblem(job)
+
+
+class G2oProblem:
+    """The job's graph as a g2o ``SparseOptimizer`` (:mod:`.graph`), built once: g2o's own
+    robust kernels (IRLS), and for rbench's outer loops g2o's solve with the information
+    scaled by fixed weights."""
+
+    def __init__(self, job: Job):
         from . import graph as G
 
-        t0 = time.perf_counter()
-        deadline = None if options.timeout_s is None else t0 + options.timeout_s
-        x0 = start_poses(graph, options)
-        gg = G.build(graph, x0, options.algorithm)
-        robust = method.robust_mask(graph)
-        kernel = method.make_kernel(graph.tangent_dim)
-        extra = {"residual": "g2o", "linear_solver": G.LINEAR_SOLVER,
-                 "optimizer": "levenberg" if options.algorithm == "lm" else "gauss-newton"}
+        self.job, self.G = job, G
+        o = job.options
+        self.gg = G.build(job.graph, job.x0, o.algorithm)
+        self.extra = {"residual": "g2o", "linear_solver": G.LINEAR_SOLVER,
+                      "optimizer": "levenberg" if o.algorithm == "lm" else "gauss-newton"}
 
-        def inner(x_from, w, cap):
-            """g2o's solve with fixed weights: what the shared outer loops drive."""
-            G.set_poses(gg, x_from)
-            G.set_weights(gg, w, prune=PRUNE)
-            run = G.optimize(gg, cap or options.max_iterations, options.rel_cost_tol,
-                             deadline, t0, weights=w)
-            return gnc.Inner(G.get_poses(gg), run.status, run.iterations, run.message,
-                             run.log)
+    def __enter__(self):
+        return self
 
-        x2 = lambda P: G.x2(graph, gg.information, P)   # noqa: E731
-        if method.strategy in adaptive.STRATEGIES or method.strategy == "gnc":
-            if method.strategy == "gnc":
-                g = map_gnc(kernel, "g2o")
-                out = gnc.run(g.loss, g.threshold ** 2, robust, x0, inner, x2, method)
-                extra.update(gnc_outer_iterations=out.outer_iterations, gnc_mu_final=out.mu,
-                             g2o_call=g.call)
-            else:
-                out = adaptive.run(method, float(kernel.threshold), graph.tangent_dim,
-                                   robust, x0, inner, x2)
-                extra.update(out.extra())
-            poses, status, iterations, cost, weights = (out.poses, out.status,
-                                                        out.iterations, out.cost, out.weights)
-            message, log = out.message, out.log
-        else:
-            lk = map_kernel(kernel, "g2o")
-            G.set_kernel(gg, robust, lk.name, lk.args)
-            run = G.optimize(gg, options.max_iterations, options.rel_cost_tol, deadline, t0)
-            poses = G.get_poses(gg)
-            weights = np.ones(graph.n_edges)
-            weights[robust] = kernel.weight(np.sqrt(x2(poses)[robust]))
-            status, iterations, message, log = run.status, run.iterations, run.message, run.log
-            cost = 0.5 * run.final_chi2
-            extra.update(initial_cost=0.5 * run.initial_chi2, g2o_call=lk.call)
-        return SolveResult(poses=poses, status=status, iterations=iterations,
-                           solver_time_s=gg.solver_time_s, cost=float(cost), weights=weights,
-                           message=message, log=tuple(log), extra=extra)
+    def __exit__(self, *exc):
+        return False
+
+    @property
+    def solver_time_s(self) -> float:
+        return self.gg.solver_time_s
+
+    def x2(self, poses):
+        return self.G.x2(self.job.graph, self.gg.information, poses)
+
+    def inner(self, x_from, w, cap):
+        """g2o's solve with fixed weights: what the shared outer loops drive."""
+        G, gg, j = self.G, self.gg, self.job
+        G.set_poses(gg, x_from)
+        G.set_weights(gg, w, prune=PRUNE)
+        run = G.optimize(gg, cap or j.options.max_iterations, j.options.rel_cost_tol,
+                         j.deadline, j.t0, weights=w)
+        return gnc.Inner(G.get_poses(gg), run.status, run.iterations, run.message, run.log)
+
+    def native(self) -> SolveResult:
+        """IRLS with g2o's kernel from the mapping (:attr:`Job.mapped`)."""
+        G, gg, j = self.G, self.gg, self.job
+        G.set_kernel(gg, j.robust, j.mapped.name, j.mapped.args)
+        run = G.optimize(gg, j.options.max_iterations, j.options.rel_cost_tol, j.deadline,
+                         j.t0)
+        poses = G.get_poses(gg)
+        weights = np.ones(j.graph.n_edges)
+        weights[j.robust] = j.kernel.weight(np.sqrt(self.x2(poses)[j.robust]))
+        return SolveResult(poses=poses, status=run.status, iterations=run.iterations,
+                           solver_time_s=gg.solver_time_s, cost=float(0.5 * run.final_chi2),
+                           weights=weights, message=run.message, log=tuple(run.log),
+                           extra={"initial_cost": 0.5 * run.initial_chi2})

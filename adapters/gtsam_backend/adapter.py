@@ -25,25 +25,49 @@
   the factor graph its users run: ``benchmarks/fairness.py`` times the adapter against
   ``gtsam.readG2o`` + that prior on the same file (BENCHMARKS.md "Fairness").
 
-The library is imported only in :meth:`GtsamAdapter.available` / :meth:`solve`, so that
+The library is imported only in :meth:`GtsamAdapter.available` and the solves, so that
 listing adapters never imports GTSAM.
 """
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 
-from rbench.robust import adaptive, gnc, switchable
-from rbench.solve.interface import Availability, SolveOptions, SolveResult, Status, start_poses
-from rbench.errors import ConfigError
-from rbench.robust.mapping import library_support, map_gnc, map_kernel
-from rbench.robust.methods import MethodSpec
 from rbench.graph.model import PoseGraph
+from rbench.robust import gnc
+from rbench.robust.mapping import map_gnc, map_kernel
+from rbench.solve.backend import Backend
+from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
+                                    SolveResult, Status, Support)
 
 
-class GtsamAdapter:
+def _refuse(method, options) -> str | None:
+    """GTSAM's GNC computes its first control parameter itself."""
+    if method.strategy == "gnc" and method.gnc_mu0 != "all":
+        return ("gtsam runs GNC as GncLMOptimizer, which computes its first control "
+                "parameter itself (initializeMu, over every factor); gnc_mu0 = "
+                f"{method.gnc_mu0!r} runs on numpy, g2o and ceres")
+    return None
+
+
+CAPABILITIES = Capabilities(
+    strategies={"irls": Support(NATIVE), "gnc": Support(NATIVE), "sc": Support(NATIVE),
+                "sc-sigmoid": Support("unsupported", (
+                    "gtsam runs sc (the linear switch) only: a GTSAM double cannot be "
+                    "clipped to the sigmoid's [-10, 10] as Vertigo's switch is, and without "
+                    "it LM ends at other minima")),
+                "max-mixture": Support("unsupported",
+                                       "gtsam has no max-mixture implementation in rbench"),
+                **{s: Support(OUTER_LOOP) for s in ("adaptive-barron", "gnc-barron", "*")}},
+    kernel=lambda k: map_kernel(k, "gtsam"), gnc=lambda k: map_gnc(k, "gtsam"),
+    residuals=("log",),
+    refusals={"residual": "the gtsam adapter only supports residual='log' (GTSAM's "
+                          "BetweenFactor error is Log(Z^-1 Xi^-1 Xj))"},
+    refuse=_refuse)
+
+
+class GtsamAdapter(Backend):
     """``--adapter gtsam``."""
 
     name = "gtsam"
@@ -52,15 +76,15 @@ class GtsamAdapter:
 
     def available(self) -> Availability:
         try:
-            import gtsam
+            import gtsam  # noqa: F401  (the check itself)
         except ImportError as exc:  # pragma: no cover - gtsam is a core dependency
             return Availability(False, f"gtsam is not importable ({exc}); pip install gtsam")
         from importlib import metadata
 
         return Availability(True, "", {"gtsam": metadata.version("gtsam")})
 
-    def supports(self, method: MethodSpec) -> bool | str:
-        return library_support(method, "gtsam")
+    def capabilities(self) -> Capabilities:
+        return CAPABILITIES
 
     def initial_guess(self, strategy: str, graph: PoseGraph, use: np.ndarray) -> np.ndarray:
         """The poses of ``strategy`` (``lago``: :func:`.lago.lago`) from the edges ``use``."""
@@ -68,76 +92,74 @@ class GtsamAdapter:
 
         return lago(graph, use)
 
-    def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
-        ok = self.supports(method)
-        if ok is not True:
-            raise ConfigError(str(ok))
+    def problem(self, job: Job) -> "GtsamProblem":
+        return GtsamProblem(job)
+
+
+class GtsamProblem:
+    """The job's graph for GTSAM: its native solves (LM / GN with a robust noise model,
+    ``GncLMOptimizer``, switchable constraints), and for rbench's outer loops a plain
+    least-squares problem per inner solve whose edges carry the information ``w Ω``
+    (edges of weight 0 left out, as the g2o and Ceres adapters do), started from the
+    loop's estimate, under the job's deadline."""
+
+    extra: dict = {}
+
+    def __init__(self, job: Job):
+        self.job = job
+        self.x2 = job.graph.mahalanobis_sq
+        self._solver_time = 0.0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    @property
+    def solver_time_s(self) -> float:
+        return self._solver_time
+
+    def inner(self, x_from, w, cap):
+        from .solve import solve_least_squares
+
+        j, g = self.job, self.job.graph
+        left = j.time_left()
+        if left is not None and left <= 0:
+            return gnc.Inner(np.asarray(x_from, float), Status.TIMEOUT, 0,
+                             "time limit reached")
+        w = np.asarray(w, float)
+        keep = w > 0
+        sub = g.edge_subset(keep, poses=np.asarray(x_from, float))
+        sub = sub.replace(information=sub.information * w[keep, None, None])
+        res = solve_least_squares(sub, dataclasses.replace(
+            j.options, initial="file", timeout_s=left,
+            max_iterations=cap or j.options.max_iterations))
+        self._solver_time += res.solver_time_s
+        return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
+
+    def native(self) -> SolveResult:
         import gtsam
 
         from .solve import solve_gnc, solve_least_squares
 
-        if method.strategy == "sc":
+        j, g = self.job, self.job.graph
+        m = j.method
+        if m.strategy == "sc":
             from .switchable import solve_switchable
 
-            return solve_switchable(graph, switchable.switch_parameters(method, graph), options)
-        kernel = method.make_kernel(graph.tangent_dim)
-        robust = method.robust_mask(graph)
-        if method.strategy in adaptive.STRATEGIES:
-            return self._adaptive(graph, method, options, float(kernel.threshold), robust)
-        if method.strategy == "gnc":
-            g = map_gnc(kernel, "gtsam")
-            res = solve_gnc(graph, options, loss=g.loss.upper(), barc_sq=g.library_threshold,
-                            known_inliers=~robust, max_outer_iterations=method.gnc_max_outer,
-                            lambda_step=method.gnc_step)
-            res.extra.update(gnc_schedule="gtsam", library_call=g.call)
+            return solve_switchable(g, j.mapped, j.options)
+        if m.strategy == "gnc":
+            res = solve_gnc(g, j.options, loss=j.mapped.loss.upper(),
+                            barc_sq=j.mapped.library_threshold, known_inliers=~j.robust,
+                            max_outer_iterations=m.gnc_max_outer, lambda_step=m.gnc_step)
+            res.extra.update(gnc_schedule="gtsam")
             return res
-        m = map_kernel(kernel, "gtsam")
-        if kernel.name == "l2":
-            res = solve_least_squares(graph, options)
-            res.extra["library_call"] = m.call
-            return res
-        mest = getattr(gtsam.noiseModel.mEstimator, m.name)(*m.args)
-        res = solve_least_squares(graph, options, robust=(mest, robust))
-        x = np.sqrt(graph.mahalanobis_sq(res.poses))
-        w = np.ones(graph.n_edges)
-        w[robust] = [mest.weight(float(v)) for v in x[robust]]
-        res.extra["library_call"] = m.call
+        if j.kernel.name == "l2":
+            return solve_least_squares(g, j.options)
+        mest = getattr(gtsam.noiseModel.mEstimator, j.mapped.name)(*j.mapped.args)
+        res = solve_least_squares(g, j.options, robust=(mest, j.robust))
+        x = np.sqrt(g.mahalanobis_sq(res.poses))
+        w = np.ones(g.n_edges)
+        w[j.robust] = [mest.weight(float(v)) for v in x[j.robust]]
         return dataclasses.replace(res, weights=w)
-
-    def _adaptive(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions, c: float,
-                  robust: np.ndarray) -> SolveResult:
-        """``adaptive-barron`` / ``gnc-barron``: rbench's outer loop (:func:`rbench.robust.adaptive.run`)
-        around GTSAM's LM with fixed per-edge weights -- each inner solve is a plain GTSAM
-        least-squares problem whose edges carry the information ``w Ω`` (edges of weight 0
-        left out, as the g2o and Ceres adapters do), started from the loop's estimate, under
-        one deadline for the whole method."""
-        from .solve import solve_least_squares
-
-        t0 = time.perf_counter()
-        solver_time = 0.0
-        x0 = start_poses(graph, options)
-
-        def inner(x_from, w, cap):
-            nonlocal solver_time
-            left = None if options.timeout_s is None else \
-                options.timeout_s - (time.perf_counter() - t0)
-            if left is not None and left <= 0:
-                return gnc.Inner(np.asarray(x_from, float), Status.TIMEOUT, 0,
-                                 "time limit reached")
-            w = np.asarray(w, float)
-            keep = w > 0
-            sub = graph.edge_subset(keep, poses=np.asarray(x_from, float))
-            sub = sub.replace(information=sub.information * w[keep, None, None])
-            res = solve_least_squares(sub, dataclasses.replace(
-                options, initial="file", timeout_s=left,
-                max_iterations=cap or options.max_iterations))
-            solver_time += res.solver_time_s
-            return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
-
-        out = adaptive.run(method, c, graph.tangent_dim, robust, x0, inner,
-                           graph.mahalanobis_sq)
-        extra = {**out.extra(), "library_call": "gtsam.LevenbergMarquardtOptimizer per inner "
-                 "solve, information w*Omega (rbench.robust.adaptive outer loop)"}
-        return SolveResult(poses=out.poses, status=out.status, iterations=out.iterations,
-                           solver_time_s=solver_time, cost=out.cost, weights=out.weights,
-                           message=out.message, log=tuple(out.log), extra=extra)

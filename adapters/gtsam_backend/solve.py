@@ -40,7 +40,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from rbench.solve.interface import IterationRecord, SolveOptions, SolveResult, Status, start_poses
+from rbench.solve.interface import IterationRecord, SolveOptions, SolveResult, Status
 from rbench.errors import ConfigError
 from rbench.robust.mapping import GTSAM_LM
 from rbench.graph.model import PoseGraph
@@ -59,11 +59,17 @@ class _Timeout(Exception):
 
 
 def initial_poses(graph: PoseGraph, options: SolveOptions) -> np.ndarray:
-    """Starting poses per ``options.initial``; also refuses options GTSAM cannot honour."""
+    """Starting poses per ``options.initial`` (the graph's own for ``file``, which is what
+    the solve driver hands on); also refuses options GTSAM cannot honour, for callers of
+    this module's functions that bypass the driver."""
     if options.residual != "log":
         raise ConfigError("the gtsam adapter only supports residual='log' "
                           "(GTSAM's BetweenFactor error is Log(Z^-1 Xi^-1 Xj))")
-    return start_poses(graph, options)
+    if options.initial == "file":
+        return np.asarray(graph.poses, dtype=float)
+    from rbench.init.strategies import initial_poses as guess
+
+    return guess(graph, options.initial).poses
 
 
 def _configure(params, options: SolveOptions) -> None:

@@ -1,25 +1,38 @@
 """The NumPy back-end behind rbench's adapter interface: the reference implementation of
-every method (IRLS with any canonical kernel inside GN/LM, GNC-TLS and GNC-GM, switchable
-constraints, max-mixture, and adaptive / annealed Barron: :mod:`rbench.robust.adaptive`)."""
+every method.  Natively: IRLS with any canonical kernel inside GN/LM (weights recomputed at
+every linearization), switchable constraints (a switch per robust edge, eliminated by a
+Schur complement) and max-mixture.  Through rbench's outer loops (the solve driver,
+:mod:`rbench.solve.driver`): GNC-TLS / GNC-GM with every schedule, adaptive-barron and
+gnc-barron, and any plugin strategy -- each around this engine's GN/LM with fixed weights
+(for the ``gtsam`` GNC schedule GTSAM's LM step for step, :mod:`.gtsam_lm`, whatever
+``options.algorithm`` says, as ``GncLMOptimizer`` always runs LM).
+
+``options.residual="g2o"`` minimises g2o's objective (g2o's error, the file-convention
+information; :mod:`.g2o_residual`): costs, weights, kernel thresholds and GNC then all act
+on g2o's ``x^2``."""
 from __future__ import annotations
 
 import time
 
 import numpy as np
 
-from rbench.robust import adaptive, gnc, switchable
-from rbench.solve.interface import Availability, SolveOptions, SolveResult, start_poses
 from rbench.errors import ConfigError
-from rbench.robust.methods import MethodSpec
-from rbench.graph.model import EdgeKind, PoseGraph
+from rbench.graph.model import EdgeKind
+from rbench.robust import gnc, switchable
+from rbench.solve.backend import Backend
+from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
+                                    SolveResult, Support)
 
 from . import gtsam_lm
-from .solver import LoopResult, Problem, least_squares
+from .solver import Problem, least_squares
 from .switchable import Switches
 
+CAPABILITIES = Capabilities(strategies={
+    **{s: Support(NATIVE) for s in ("irls", *switchable.STRATEGIES)},
+    **{s: Support(OUTER_LOOP) for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}})
 
 
-class NumpyAdapter:
+class NumpyAdapter(Backend):
     """``--adapter numpy``."""
 
     name = "numpy"
@@ -33,55 +46,71 @@ class NumpyAdapter:
         return Availability(True, "", {"numpy": numpy.__version__, "scipy": scipy.__version__,
                                        "linear_solvers": ",".join(available_backends())})
 
-    def supports(self, method: MethodSpec) -> bool | str:
-        from rbench.robust.kernels import KERNELS
+    def capabilities(self) -> Capabilities:
+        return CAPABILITIES
 
-        if method.kernel not in KERNELS:
-            return f"unknown kernel {method.kernel!r}"
-        return True
+    def problem(self, job: Job) -> "NumpyProblem":
+        return NumpyProblem(job)
 
-    def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult:
-        """Solve ``graph`` with ``method``.  ``options.residual="g2o"`` minimises g2o's
-        objective (g2o's error, the file-convention information; see
-        :mod:`.g2o_residual`): costs, weights, kernel thresholds and GNC then all act on
-        g2o's ``x^2``."""
-        ok = self.supports(method)
-        if ok is not True:
-            raise ConfigError(str(ok))
-        if np.any(graph.kind == EdgeKind.PRIOR):
-            raise ConfigError(f"{graph.name or 'graph'} has prior edges (i == j), which the "
+
+class NumpyProblem:
+    """One graph prepared for this engine (:class:`.solver.Problem`) and the job's
+    solves on it."""
+
+    def __init__(self, job: Job):
+        g = job.graph
+        if np.any(g.kind == EdgeKind.PRIOR):
+            raise ConfigError(f"{g.name or 'graph'} has prior edges (i == j), which the "
                               "NumPy engine does not linearize; the gauge is graph.fixed or "
                               "vertex 0")
-        t0 = time.perf_counter()
-        deadline = None if options.timeout_s is None else t0 + options.timeout_s
-        x0 = start_poses(graph, options)
-        prob = Problem.from_graph(graph, options.linear_solver, options.residual)
-        robust = method.robust_mask(graph)
-        kernel = method.make_kernel(graph.tangent_dim)
-        if method.strategy in adaptive.STRATEGIES:
-            res, extra = _adaptive(prob, x0, robust, kernel, method, options, deadline, t0,
-                                   graph.tangent_dim)
-        elif method.strategy == "gnc":
-            res, extra = _gnc(prob, x0, robust, kernel, method, options, deadline, t0)
-        elif method.strategy in switchable.SC_STRATEGIES:
-            sw = Switches(switchable.switch_parameters(method, graph), graph.edge_i,
-                          graph.edge_j)
-            res = least_squares(prob, x0, None, options, deadline=deadline, t0=t0,
-                                switches=sw)
+        self.job = job
+        o = job.options
+        self.prob = Problem.from_graph(g, o.linear_solver, o.residual)
+        m = job.method
+        self._lm = gtsam_lm.least_squares if m.strategy == "gnc" and \
+            m.gnc_schedule == "gtsam" else least_squares
+        self.x2 = self.prob.x2
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    @property
+    def extra(self) -> dict:
+        return {"linear_solver": self.prob.linear.backend}
+
+    @property
+    def solver_time_s(self) -> float:
+        return time.perf_counter() - self.job.t0
+
+    def inner(self, x_from, w, cap):
+        """This engine's LM (or GTSAM's, :attr:`_lm`) with the weights held fixed, fresh
+        damping every call: what the outer loops drive."""
+        j = self.job
+        res = self._lm(self.prob, x_from, _fixed_weigh(w), j.options, max_iterations=cap,
+                       deadline=j.deadline, t0=j.t0)
+        return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
+
+    def native(self) -> SolveResult:
+        """IRLS with the canonical kernel, switchable constraints or max-mixture."""
+        j = self.job
+        s, kw = j.method.strategy, dict(deadline=j.deadline, t0=j.t0)
+        extra = {}
+        if s in switchable.SC_STRATEGIES:
+            sw = Switches(j.mapped, j.graph.edge_i, j.graph.edge_j)
+            res = least_squares(self.prob, j.x0, None, j.options, switches=sw, **kw)
             extra = {"switches": int(sw.params.edges.size)}
-        elif method.strategy == switchable.MM_STRATEGY:
-            w_null = switchable.mm_null_scale(method, graph)
-            res = least_squares(prob, x0, _max_mixture_weigh(w_null, robust, prob.d),
-                                options, deadline=deadline, t0=t0,
-                                tolerance_cost=switchable.mm_tolerance_cost)
-            extra = {}
+        elif s == switchable.MM_STRATEGY:
+            res = least_squares(self.prob, j.x0, _max_mixture_weigh(j.mapped, j.robust,
+                                                                    self.prob.d),
+                                j.options, tolerance_cost=switchable.mm_tolerance_cost, **kw)
         else:
-            res = least_squares(prob, x0, _irls_weigh(kernel, robust), options,
-                                deadline=deadline, t0=t0)
-            extra = {}
-        extra["linear_solver"] = prob.linear.backend
+            res = least_squares(self.prob, j.x0, _irls_weigh(j.kernel, j.robust), j.options,
+                                **kw)
         return SolveResult(poses=res.poses, status=res.status, iterations=res.iterations,
-                           solver_time_s=time.perf_counter() - t0, cost=res.cost,
+                           solver_time_s=self.solver_time_s, cost=res.cost,
                            weights=res.weights, message=res.message, log=tuple(res.log),
                            extra=extra)
 
@@ -119,41 +148,3 @@ def _fixed_weigh(w_fixed: np.ndarray):
     def weigh(x2):
         return 0.5 * w_fixed * x2, w_fixed
     return weigh
-
-
-def _fixed_solve(prob: Problem, opts: SolveOptions, deadline, t0, lm=least_squares):
-    """The inner solve the shared outer loops drive (:func:`rbench.robust.gnc.run`,
-    :func:`rbench.robust.adaptive.run`): ``lm`` (this engine's GN/LM, or GTSAM's LM
-    :func:`.gtsam_lm.least_squares`) with the weights held fixed, fresh damping every
-    call."""
-    def solve(x_from, w, cap):
-        res = lm(prob, x_from, _fixed_weigh(w), opts, max_iterations=cap,
-                 deadline=deadline, t0=t0)
-        return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
-    return solve
-
-
-def _adaptive(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
-              deadline, t0, dof: int) -> tuple[LoopResult, dict]:
-    """``adaptive-barron`` / ``gnc-barron`` through the shared outer loop
-    :func:`rbench.robust.adaptive.run` (Chebrolu et al. RA-L 2021; Barron CVPR 2019)."""
-    out = adaptive.run(method, float(kernel.threshold), dof, robust, x0,
-                       _fixed_solve(prob, opts, deadline, t0), prob.x2)
-    res = LoopResult(out.poses, out.status, out.iterations, out.cost, out.weights,
-                     out.message, out.log, 0.0)
-    return res, out.extra()
-
-
-def _gnc(prob: Problem, x0, robust, kernel, method: MethodSpec, opts: SolveOptions,
-         deadline, t0) -> tuple[LoopResult, dict]:
-    """GNC through the shared outer loop :func:`rbench.robust.gnc.run` (schedules, stopping and
-    the measurements behind them are documented there); the inner solve is
-    :func:`_fixed_solve`: for the ``gtsam`` schedule GTSAM's LM (:mod:`.gtsam_lm`, whatever
-    ``opts.algorithm`` says, as ``GncLMOptimizer`` always runs LM), else this engine's."""
-    lm = gtsam_lm.least_squares if method.gnc_schedule == "gtsam" else least_squares
-    solve = _fixed_solve(prob, opts, deadline, t0, lm)
-    loss = "tls" if method.kernel == "tls" else "gm"
-    out = gnc.run(loss, float(kernel.threshold) ** 2, robust, x0, solve, prob.x2, method)
-    res = LoopResult(out.poses, out.status, out.iterations, out.cost, out.weights,
-                     out.message, out.log, 0.0)
-    return res, {"gnc_outer_iterations": out.outer_iterations, "gnc_mu_final": out.mu}

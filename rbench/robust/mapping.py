@@ -48,8 +48,8 @@ ORIGINS = ("native", "rbench-written", "unsupported")
 mapping*): ``native`` is the library's own class; ``rbench-written`` is code rbench ships
 and runs inside the library (the Ceres helper's LossFunctions and GNC loop, rbench's GNC
 outer loop around g2o); ``unsupported`` is neither, and the row's note says why.  A pair is
-supported -- :func:`library_support`, every adapter's ``supports()`` -- exactly when its
-origin is not ``unsupported``."""
+supported -- every adapter's declared ``Capabilities.kernel`` and so its ``supports()``
+(:func:`rbench.solve.driver.refusal`) -- exactly when its origin is not ``unsupported``."""
 
 #: the import line every library's ``call`` needs (Ceres' is JSON for rbench's helper)
 IMPORTS = {"gtsam": "import gtsam", "g2o": "import g2opy as g2o", "ceres": ""}
@@ -315,49 +315,20 @@ def map_gnc(kernel: Kernel, library: str) -> LibraryGnc:
                           "barcSq is a cost ½x², c̄ = √(2·barcSq) (P15); graph and initial "
                           "are yours" + ("; GNC-GM's final kernel is canonical GM with "
                                          "k = c̄" if loss == "gm" else ""))
+    return outer_loop_gnc(kernel, library)
+
+
+def outer_loop_gnc(kernel: Kernel, library: str) -> LibraryGnc:
+    """GNC run by rbench's outer loop (:mod:`rbench.robust.gnc`) around ``library``'s
+    solve with fixed weights: the canonical threshold c̄ (σ units) as it is."""
+    if kernel.name not in _GNC_KERNEL.values():
+        raise ConfigError(f"GNC is defined for tls and geman-mcclure, not {kernel.name!r}")
+    loss = next(g for g, name in _GNC_KERNEL.items() if name == kernel.name)
+    c = float(kernel.threshold)
     return LibraryGnc(library, loss, "rbench-written", c, c,
                       f"{library} has no GNC: rbench re-weights the edges per outer "
                       f"iteration (rbench.robust.gnc, Yang et al. 2020); run it with rbench's "
                       f"{library} adapter (--adapter {library})")
-
-
-def library_support(method, library: str) -> bool | str:
-    """``True`` when ``library`` can run ``method`` (a :class:`rbench.robust.methods.MethodSpec`),
-    else the reason: what every library adapter's ``supports`` answers.  GNC runs
-    everywhere (GTSAM's own, or rbench's outer loop; GTSAM's own has no ``gnc_mu0``); IRLS needs an exact kernel mapping,
-    which does not depend on the edge dimension."""
-    try:
-        kernel = method.make_kernel(3)
-    except ConfigError as exc:
-        return str(exc)
-    from rbench.robust.methods import ADAPTIVE_STRATEGIES
-    from rbench.robust.switchable import STRATEGIES, library_support as model_support
-
-    if method.strategy in STRATEGIES:
-        return model_support(method.strategy, library)
-    if method.strategy in ADAPTIVE_STRATEGIES:
-        return adaptive_support(method.strategy, library)
-    if method.strategy == "gnc":
-        if library == "gtsam" and method.gnc_mu0 != "all":
-            return ("gtsam runs GNC as GncLMOptimizer, which computes its first control "
-                    "parameter itself (initializeMu, over every factor); gnc_mu0 = "
-                    f"{method.gnc_mu0!r} runs on numpy, g2o and ceres")
-        return True
-    m = map_kernel(kernel, library)
-    return True if m.supported else f"{library} cannot run {method.kernel}: {m.note}"
-
-
-def adaptive_support(strategy: str, library: str) -> bool | str:
-    """``adaptive-barron`` / ``gnc-barron`` (:mod:`rbench.robust.adaptive`): no library has Barron's
-    loss, let alone its α chosen per iteration, so rbench's outer loop re-weights the
-    edges.  It needs a solve with fixed per-edge weights from Python: g2o's adapter and
-    Ceres' (its persistent helper, ``rbench_ceres --serve``) have one (GNC's); GTSAM's
-    builds a least-squares problem with information ``w Ω`` per inner solve."""
-    if library in ("g2o", "ceres", "gtsam"):
-        return True
-    return (f"{library} has no Barron loss, and {strategy} needs rbench's outer loop "
-            f"(rbench.robust.adaptive) around a solve with fixed per-edge weights, which rbench's "
-            f"{library} adapter does not expose; runs on numpy, gtsam, g2o and ceres")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -365,7 +336,7 @@ class LibraryAdaptive(_Printed):
     """Barron's kernel with α chosen per iteration (``adaptive-barron``) or annealed
     (``gnc-barron``) for a library: rbench's outer loop (:mod:`rbench.robust.adaptive`) around the
     library's solve with fixed weights (``origin="rbench-written"``), or ``unsupported``
-    with the reason (:func:`adaptive_support`).  ``threshold`` is Barron's c, σ units."""
+    with the reason.  ``threshold`` is Barron's c, σ units."""
 
     library: str
     origin: str
@@ -390,14 +361,18 @@ class LibraryAdaptive(_Printed):
 def map_adaptive(kernel: Kernel, library: str) -> LibraryAdaptive:
     """``adaptive-barron`` / ``gnc-barron`` at Barron's scale ``kernel.threshold`` for
     ``library``."""
-    ok = adaptive_support("adaptive-barron", library)
-    c = float(kernel.threshold)
-    if ok is True:
-        return LibraryAdaptive(library, "rbench-written", c,
-                               f"{library} has no Barron loss: rbench re-weights the edges "
-                               f"every outer iteration (rbench.robust.adaptive, Chebrolu et al. "
-                               f"2021); run it with rbench's {library} adapter")
-    return LibraryAdaptive(library, "unsupported", c, ok)
+    if library not in LIBRARIES:
+        raise ConfigError(f"unknown library {library!r}; known: {', '.join(LIBRARIES)}")
+    return outer_loop_adaptive(kernel, library)
+
+
+def outer_loop_adaptive(kernel: Kernel, library: str) -> LibraryAdaptive:
+    """``adaptive-barron`` / ``gnc-barron`` run by rbench's outer loop
+    (:mod:`rbench.robust.adaptive`) around ``library``'s solve with fixed weights."""
+    return LibraryAdaptive(library, "rbench-written", float(kernel.threshold),
+                           f"{library} has no Barron loss: rbench re-weights the edges "
+                           f"every outer iteration (rbench.robust.adaptive, Chebrolu et al. "
+                           f"2021); run it with rbench's {library} adapter")
 
 
 def mapping_table(kernel: Kernel) -> list[LibraryKernel]:

@@ -29,6 +29,14 @@ GNC_SCHEDULES = ("restart", "gtsam", "warm", "fast")
 GNC_MU0 = ("all", "gate")
 GNC_KERNELS = ("tls", "geman-mcclure")
 PREFILTERS = ("pcm",)
+
+
+def plugin_strategies() -> dict[str, str]:
+    """Strategies plugins add (:func:`rbench.plugins.strategies`): ``{name: the canonical
+    kernel it weighs edges with}``; each is also a method name (``--method NAME``)."""
+    from rbench import plugins
+
+    return {name: dict(p.obj.strategies)[name] for name, p in plugins.strategies().items()}
 #: MethodSpec fields of the PCM pre-filter, and their defaults
 PCM_FIELDS = {"pcm_odom_prob": DEFAULT_ODOM_PROB, "pcm_prob": DEFAULT_PAIR_PROB,
               "pcm_clique": "auto"}
@@ -111,8 +119,9 @@ class MethodSpec:
         from rbench.robust.kernels import resolve_name
 
         object.__setattr__(self, "kernel", resolve_name(self.kernel))   # ConfigError if unknown
-        if self.strategy not in STRATEGIES:
-            raise ConfigError(f"strategy must be one of {', '.join(STRATEGIES)}")
+        if self.strategy not in STRATEGIES and self.strategy not in plugin_strategies():
+            raise ConfigError(f"strategy must be one of "
+                              f"{', '.join([*STRATEGIES, *plugin_strategies()])}")
         if self.robustify not in ROBUSTIFY:
             raise ConfigError(f"robustify must be one of {', '.join(ROBUSTIFY)}")
         if self.threshold is not None and self.probability is not None:
@@ -189,6 +198,8 @@ class MethodSpec:
             return cls(kernel="l2", strategy=name, **kw)
         if name in ADAPTIVE_STRATEGIES:
             return cls(kernel="barron", strategy=name, **kw)
+        if name not in KERNELS and name in plugin_strategies():
+            return cls(kernel=plugin_strategies()[name], strategy=name, **kw)
         aliases = {"gnc-gm": "geman-mcclure", "gm": "geman-mcclure", "gnc-tls": "tls"}
         gnc = name.startswith("gnc-")
         kernel = aliases.get(name, name[4:] if gnc else name)
@@ -198,7 +209,7 @@ class MethodSpec:
             import difflib
 
             known = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES,
-                                     *ADAPTIVE_STRATEGIES]
+                                     *ADAPTIVE_STRATEGIES, *plugin_strategies()]
             close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
             raise ConfigError(f"unknown method {name!r}.{hint} Known methods: "
@@ -207,8 +218,8 @@ class MethodSpec:
 
     @property
     def label(self) -> str:
-        if self.strategy in MODEL_STRATEGIES or self.strategy in ADAPTIVE_STRATEGIES:
-            label = self.strategy
+        if self.strategy in MODEL_STRATEGIES or self.strategy not in ("irls", "gnc"):
+            label = self.strategy                  # adaptive, a plugin's strategy
             return label if self.prefilter is None else f"{self.prefilter}+{label}"
         k = "gm" if self.kernel == "geman-mcclure" else self.kernel
         label = f"gnc-{k}" if self.strategy == "gnc" else self.kernel

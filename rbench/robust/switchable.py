@@ -225,17 +225,3 @@ def mm_tolerance_cost(x2: np.ndarray, w: np.ndarray) -> float:
     (``w`` the per-edge information scale, 1 off the robust set): what the relative-cost
     stopping test compares a decrease with (module doc, "Stopping rule")."""
     return 0.5 * float(np.sum(w * x2))
-
-
-def library_support(strategy: str, library: str) -> bool | str:
-    """Which libraries run SC / MM: the NumPy engine (its adapter), Ceres (rbench's helper:
-    switch parameter blocks with priors, a max-mixture loss), GTSAM SC only (a
-    ``CustomFactor`` per switchable edge, ``adapters/gtsam_backend/switchable.py``; the
-    linear switch only, the module says why)."""
-    if library == "ceres" or (library == "gtsam" and strategy == "sc"):
-        return True
-    if library == "gtsam" and strategy == "sc-sigmoid":
-        return ("gtsam runs sc (the linear switch) only: a GTSAM double cannot be clipped to "
-                "the sigmoid's [-10, 10] as Vertigo's switch is, and without it LM ends at "
-                "other minima")
-    return f"{library} has no {strategy} implementation in rbench"

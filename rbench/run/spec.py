@@ -3,8 +3,9 @@ executing it on a built instance, and the files it leaves.
 
 * :class:`RunSpec` -- everything that defines a run, and its identity (:attr:`RunSpec.hash`).
 * :func:`build_instance` / :func:`execute` -- the instance (:mod:`rbench.graph.instance`), then the
-  solve from the run's initial guess (computed once, :func:`initial_guess_for`), PCM's
-  pre-filter for ``pcm+`` methods, the adapter's solve and the measurements, as a
+  solve from the run's initial guess (computed once, :func:`initial_guess_for`) through
+  the solve driver (:func:`rbench.solve.driver.solve`: PCM's pre-filter for ``pcm+``
+  methods, the strategy on the adapter) and the measurements, as a
   :class:`RunOutcome`.  A back-end that crashes is a ``failed`` record, never an exception.
 * :func:`stub_record` -- the record of a run that did not solve (unsupported, unavailable).
 * :func:`artifacts` / :func:`write_outputs` -- a run's files.
@@ -26,6 +27,7 @@ import numpy as np
 from rbench.graph import instance as instance_mod
 from rbench.graph import metrics
 from rbench.run import reference as reference_mod
+from rbench.solve import driver
 from rbench.solve.interface import Adapter, SolveOptions, SolveResult, Status
 from rbench.errors import RbenchError, check_keys
 from rbench.robust.methods import MethodSpec
@@ -108,13 +110,11 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     graph, init_fields = start(inst, spec.options.initial, ref.poses, init)
     base.update(init_fields)
     try:
-        solved, pre = _prefilter(graph, spec.method)
+        result = driver.solve(adapter, graph, spec.method,
+                              dataclasses.replace(spec.options, initial="file"))
+        pre = result.prefilter
         if pre is not None:
             base.update(prefilter_time_s=pre.time_s, prefilter_rejected=pre.rejected)
-        result = adapter.solve(solved, spec.method.inner,
-                               dataclasses.replace(spec.options, initial="file"))
-        if pre is not None:
-            result = _full_weights(result, pre)
     except RbenchError:
         raise                                   # the user's request, not the back-end
     except Exception as exc:  # a crashed back-end is a failed run, not a crashed sweep
@@ -163,26 +163,6 @@ def start(inst: instance_mod.Instance, init: str, ref_poses,
         e = metrics.ate(graph.dim, got.poses, ref_poses)
         fields.update(initial_ate_trans_m=e.trans_rmse_m, initial_ate_rot_deg=e.rot_rmse_deg)
     return graph, fields
-
-
-def _prefilter(graph, method: MethodSpec):
-    """``(graph the adapter solves, PcmResult or None)``: PCM's kept edges for a
-    ``pcm+`` method (:mod:`rbench.robust.pcm`), else the graph itself."""
-    if method.prefilter is None:
-        return graph, None
-    from rbench.robust import pcm
-
-    pre = pcm.run(graph, method.pcm_params())
-    return pcm.drop_rejected(graph, pre.keep), pre
-
-
-def _full_weights(result: SolveResult, pre) -> SolveResult:
-    """Weights over the whole graph: 0 for the loop closures PCM rejected, the inner
-    method's (1 when it reports none, as plain least squares) for the rest; PCM's counts
-    and step times in ``extra``."""
-    w = np.zeros(pre.keep.size)
-    w[pre.keep] = 1.0 if result.weights is None else result.weights
-    return dataclasses.replace(result, weights=w, extra={**result.extra, **pre.summary()})
 
 
 def measure(graph, result: SolveResult, ref_poses, labelled: bool) -> dict[str, Any]:

@@ -1,7 +1,10 @@
 """The one small interface every back-end implements, and plugin discovery.
 
-An adapter turns ``(PoseGraph, MethodSpec, SolveOptions)`` into a :class:`SolveResult` and
-does nothing else: no file I/O, no metrics, no storage.  Adapters are found through the
+An adapter declares what it can run (:class:`Capabilities`) and builds its library's
+problem for a prepared :class:`Job` (:class:`Problem`: residuals, a solve with fixed
+weights, the library's own robust solve); rbench's solve driver (:mod:`rbench.solve.driver`)
+turns ``(PoseGraph, MethodSpec, SolveOptions)`` into a :class:`SolveResult` with it.  An
+adapter does nothing else: no file I/O, no metrics, no storage.  Adapters are found through the
 ``rbench.adapters`` entry-point group (rbench's own included, so third-party adapters use the
 same door; :mod:`rbench.plugins` loads them); loading an entry point must not import the
 adapter's library -- that happens in ``available()``.
@@ -9,7 +12,8 @@ adapter's library -- that happens in ``available()``.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Protocol, runtime_checkable
+import time
+from typing import Any, Callable, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -92,6 +96,8 @@ class SolveResult:
     message: str = ""
     log: tuple[IterationRecord, ...] = ()
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: PCM's :class:`~rbench.robust.pcm.PcmResult` of a ``pcm+`` method (else None)
+    prefilter: Any = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,30 +107,159 @@ class Availability:
     versions: dict[str, str] = dataclasses.field(default_factory=dict)
 
 
+#: how a back-end runs a strategy (:class:`Support`)
+NATIVE, OUTER_LOOP, UNSUPPORTED = "native", "outer-loop", "unsupported"
+
+
+@dataclasses.dataclass(frozen=True)
+class Support:
+    """How a back-end runs one strategy: ``native`` (the library's own solve of the whole
+    method, :meth:`Problem.native`), ``outer-loop`` (rbench's outer loop around the
+    library's solve with fixed per-edge weights, :meth:`Problem.inner`) or ``unsupported``
+    (``note`` says why)."""
+
+    how: str
+    note: str = ""
+
+    def __post_init__(self):
+        if self.how not in (NATIVE, OUTER_LOOP, UNSUPPORTED):
+            raise ValueError(f"Support.how must be native, outer-loop or unsupported, "
+                             f"got {self.how!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Capabilities:
+    """What a back-end can run, declared by the back-end itself (core never decides it
+    from the library's name).  :func:`rbench.solve.driver.refusal` reads it to accept or
+    refuse a method once, before any solve.
+
+    Attributes
+    ----------
+    strategies : mapping of strategy -> Support
+        Every strategy (:data:`rbench.robust.methods.STRATEGIES`, a plugin's too) the
+        back-end runs, and how; a strategy it does not list is unsupported.
+    kernel : callable or None
+        ``kernel(Kernel) -> LibraryKernel``: an IRLS kernel in the library's own units
+        (:mod:`rbench.robust.mapping`); a row whose origin is ``unsupported`` refuses the
+        kernel with its note.  None: the back-end runs rbench's canonical kernels as they
+        are (the NumPy engine).
+    gnc : callable or None
+        ``gnc(Kernel) -> LibraryGnc`` for a back-end whose GNC is native (GTSAM's
+        ``GncLMOptimizer``): what its library is given.
+    algorithms, residuals : tuple of str
+        The ``SolveOptions.algorithm`` / ``residual`` values it honours; the refusal's
+        text is ``refusals["algorithm"]`` / ``refusals["residual"]``, else a generic one.
+    refuse : callable or None
+        ``refuse(method, options) -> str | None``: refusals that depend on more than the
+        strategy (e.g. GTSAM's GNC computes its own first control parameter).
+    """
+
+    strategies: Mapping[str, Support]
+    kernel: Callable[[Any], Any] | None = None
+    gnc: Callable[[Any], Any] | None = None
+    algorithms: tuple[str, ...] = ("lm", "gn")
+    residuals: tuple[str, ...] = ("log", "g2o")
+    refusals: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    refuse: Callable[[Any, Any], str | None] | None = None
+
+    def support(self, strategy: str) -> Support:
+        """How ``strategy`` runs here: as listed; a plugin's strategy the back-end does not
+        name as ``"*"`` says (every back-end with an inner solve lists ``"*"``: outer-loop);
+        otherwise unsupported."""
+        from rbench.robust.methods import STRATEGIES
+
+        if strategy in self.strategies:
+            return self.strategies[strategy]
+        if strategy not in STRATEGIES and "*" in self.strategies:
+            return self.strategies["*"]
+        return Support(UNSUPPORTED, "")
+
+
+@dataclasses.dataclass
+class Job:
+    """One solve as the driver prepared it, handed to :meth:`Adapter.problem`: the graph
+    (its poses are the start), the method and options (validated), the edges the method
+    robustifies, the canonical kernel, ``mapped`` (the kernel, or for native GNC the GNC
+    row, in the library's units; None for a canonical back-end), the strategy's
+    :class:`Support` and the deadline (``time.perf_counter()`` seconds; None: no limit),
+    counted from ``t0``."""
+
+    graph: PoseGraph
+    method: MethodSpec
+    options: SolveOptions
+    robust: np.ndarray
+    kernel: Any
+    mapped: Any
+    support: Support
+    t0: float
+    deadline: float | None
+
+    @property
+    def x0(self) -> np.ndarray:
+        return np.asarray(self.graph.poses, dtype=float)
+
+    def time_left(self) -> float | None:
+        """Seconds to the deadline (None: no limit; may be <= 0)."""
+        return None if self.deadline is None else self.deadline - time.perf_counter()
+
+
+class Killed(RbenchError):
+    """Raised by a back-end whose library was stopped for overrunning the time limit (a
+    helper process killed): the driver records a ``timeout`` from the start poses, with
+    this message, instead of a failure."""
+
+
+@runtime_checkable
+class Problem(Protocol):
+    """One graph built in one library for one solve (:meth:`Adapter.problem`); a context
+    manager, closed when the solve ends however it ends.
+
+    ``x2(poses)``: the squared whitened residuals in the convention the library minimises.
+    ``inner(x_from, w, cap)``: the library's solve with fixed per-edge weights ``w`` from
+    ``x_from`` (at most ``cap`` iterations, None: the options' cap; under the job's
+    deadline), a :class:`rbench.robust.gnc.Inner` -- what every ``outer-loop`` strategy
+    drives.  ``native()``: the job's method the library's own way (``native``
+    strategies), a :class:`SolveResult`.  ``solver_time_s``: the library's solve time so
+    far.  ``extra``: what every result of this problem records (residual convention,
+    linear solver, ...)."""
+
+    extra: dict
+
+    def x2(self, poses: np.ndarray) -> np.ndarray: ...
+
+    def inner(self, x_from: np.ndarray, w: np.ndarray, cap: int | None): ...
+
+    def native(self) -> SolveResult: ...
+
+    @property
+    def solver_time_s(self) -> float: ...
+
+    def __enter__(self): ...
+
+    def __exit__(self, *exc): ...
+
+
 @runtime_checkable
 class Adapter(Protocol):
-    """A back-end.  ``name`` is what ``--adapter`` takes.  Optionally it also offers
-    initial-guess strategies that need its library: their names in ``initial_guesses``,
-    computed by ``initial_guess(strategy, graph, use)`` (:func:`rbench.plugins.initial_guesses`)."""
+    """A back-end.  ``name`` is what ``--adapter`` takes.  It declares what it can run
+    (:meth:`capabilities`) and builds its library's problem for a prepared :class:`Job`
+    (:meth:`problem`); rbench's one solve driver (:mod:`rbench.solve.driver`) does the
+    rest, and :class:`rbench.solve.backend.Backend` gives it ``supports`` and ``solve``.
+    Optionally it also offers initial-guess strategies that need its library: their
+    names in ``initial_guesses``, computed by ``initial_guess(strategy, graph, use)``
+    (:func:`rbench.plugins.initial_guesses`)."""
 
     name: str
 
     def available(self) -> Availability: ...
 
+    def capabilities(self) -> Capabilities: ...
+
+    def problem(self, job: Job) -> Problem: ...
+
     def supports(self, method: MethodSpec) -> bool | str: ...
 
     def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult: ...
-
-
-def start_poses(graph: PoseGraph, options: SolveOptions) -> np.ndarray:
-    """The poses a solve starts from, per ``options.initial``
-    (:func:`rbench.init.strategies.initial_poses`; ``file``: the graph's own).  Runs through
-    :mod:`rbench.api` arrive with the guess already in ``graph.poses`` and ``file``."""
-    if options.initial == "file":
-        return np.asarray(graph.poses, dtype=float)
-    from rbench.init.strategies import initial_poses
-
-    return initial_poses(graph, options.initial).poses
 
 
 class AdapterUnavailable(RbenchError):

@@ -1,0 +1,20 @@
+"""The base class rbench's back-ends share: ``supports`` and ``solve`` through the one
+solve driver (:mod:`rbench.solve.driver`), so an adapter writes only ``name``,
+``available``, ``capabilities`` and ``problem``."""
+from __future__ import annotations
+
+from rbench.solve import driver
+from rbench.solve.interface import SolveOptions, SolveResult
+
+
+class Backend:
+    """Mix-in for an :class:`~rbench.solve.interface.Adapter`."""
+
+    def supports(self, method) -> bool | str:
+        """True, or why this back-end cannot run ``method`` (:func:`driver.refusal`)."""
+        why = driver.refusal(self, method)
+        return True if why is None else why
+
+    def solve(self, graph, method, options: SolveOptions | None = None) -> SolveResult:
+        """:func:`driver.solve` on this back-end."""
+        return driver.solve(self, graph, method, options or SolveOptions())

@@ -1,0 +1,202 @@
+"""The one solve pipeline: ``(adapter, PoseGraph, MethodSpec, SolveOptions) -> SolveResult``.
+
+Every solve of every back-end runs through :func:`solve`, which does once what each
+adapter used to do for itself:
+
+1. **validates** the method and options against the adapter's own
+   :class:`~rbench.solve.interface.Capabilities` (:func:`refusal`; an option or method the
+   back-end cannot honour is refused with the reason, never replaced);
+2. sets the **deadline** (``options.timeout_s`` from the start of the call);
+3. takes the **start poses** from the graph (``options.init`` other than ``file`` is
+   computed here, once; runs through :mod:`rbench.api` arrive with it computed);
+4. builds the **robust mask** and the canonical **kernel** once, and maps it once into
+   the library's units (:mod:`rbench.robust.mapping`, through the adapter's declared
+   ``Capabilities.kernel`` / ``gnc``);
+5. runs PCM's **pre-filter** for ``pcm+`` methods (:mod:`rbench.robust.pcm`) and the
+   inner method on the loop closures it keeps;
+6. **dispatches the strategy**: a ``native`` one is the library's own solve
+   (:meth:`Problem.native`); an ``outer-loop`` one is rbench's loop --
+   :func:`rbench.robust.gnc.run` (GNC-TLS / GNC-GM, every schedule),
+   :func:`rbench.robust.adaptive.run` (adaptive-barron, gnc-barron) or a plugin's
+   (:func:`rbench.plugins.strategies`) -- around the library's solve with fixed weights
+   (:meth:`Problem.inner`) and its residuals (:meth:`Problem.x2`).
+
+An adapter supplies only what its library does (:class:`~rbench.solve.interface.Adapter`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from rbench import plugins
+from rbench.errors import ConfigError
+from rbench.robust import adaptive, gnc, mapping, switchable
+from rbench.robust.methods import MethodSpec
+from rbench.solve.interface import (NATIVE, OUTER_LOOP, UNSUPPORTED, Adapter, Job, Killed,
+                                    SolveOptions, SolveResult, Status)
+
+#: strategies whose loop is rbench's (``outer-loop``): strategy -> the loop
+OUTER_LOOPS = {"gnc": "gnc", **{s: "adaptive" for s in adaptive.STRATEGIES}}
+
+
+def refusal(adapter: Adapter, method: MethodSpec,
+            options: SolveOptions | None = None) -> str | None:
+    """Why ``adapter`` cannot run ``method`` (with ``options``, when given), or None: the
+    one check every door asks (the adapter's declared capabilities, nothing else)."""
+    method = method.inner
+    caps = adapter.capabilities()
+    try:
+        kernel = method.make_kernel(3)
+    except ConfigError as exc:
+        return str(exc)
+    sup = caps.support(method.strategy)
+    if sup.how == UNSUPPORTED:
+        return sup.note or f"{adapter.name} has no {method.strategy} implementation in rbench"
+    if sup.how == OUTER_LOOP and method.strategy not in OUTER_LOOPS \
+            and method.strategy not in plugins.strategies():
+        return f"{adapter.name}: strategy {method.strategy!r} has no rbench outer loop"
+    if method.strategy == "irls" and caps.kernel is not None:
+        m = caps.kernel(kernel)
+        if not m.supported:
+            return f"{adapter.name} cannot run {method.kernel}: {m.note}"
+    if caps.refuse is not None:
+        why = caps.refuse(method, options)
+        if why:
+            return why
+    if options is not None:
+        for field, allowed in (("algorithm", caps.algorithms), ("residual", caps.residuals)):
+            value = getattr(options, field)
+            if value not in allowed:
+                return caps.refusals.get(field) or (
+                    f"{adapter.name} does not run {field}={value!r} "
+                    f"(it runs {', '.join(allowed)})")
+    return None
+
+
+def solve(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions) -> SolveResult:
+    """Solve ``graph`` with ``method`` on ``adapter`` (module doc).  Raises
+    :class:`~rbench.errors.ConfigError` when the adapter cannot honour the request."""
+    if method.prefilter is not None:
+        return _prefiltered(adapter, graph, method, options)
+    job = prepare(adapter, graph, method, options)
+    t0 = job.t0
+    call = getattr(job.mapped, "call", None)
+    prob = adapter.problem(job)
+    try:
+        with prob:
+            res = prob.native() if support.how == NATIVE else _outer(job, prob)
+    except Killed as exc:
+        return SolveResult(poses=job.x0, status=Status.TIMEOUT, iterations=0,
+                           solver_time_s=time.perf_counter() - t0, cost=math.nan,
+                           weights=None, message=str(exc),
+                           extra=_extra({}, prob.extra, call))
+    status, message = res.status, res.message
+    if not math.isfinite(res.cost) and status in (Status.CONVERGED, Status.MAX_ITERATIONS):
+        status, message = Status.DIVERGED, f"the cost is not finite ({message})"
+    return dataclasses.replace(res, status=status, message=message,
+                               extra=_extra(res.extra, prob.extra, call))
+
+
+def prepare(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions) -> Job:
+    """Steps 1-4 of the module doc: the :class:`~rbench.solve.interface.Job` the adapter's
+    :meth:`~rbench.solve.interface.Adapter.problem` is given (what :func:`solve` runs;
+    public so that a test or benchmark can see what a back-end is handed).  Raises
+    :class:`~rbench.errors.ConfigError` when the adapter cannot honour the request."""
+    why = refusal(adapter, method, options)
+    if why:
+        raise ConfigError(why)
+    t0 = time.perf_counter()
+    deadline = None if options.timeout_s is None else t0 + options.timeout_s
+    graph, options = _start(graph, options)
+    caps = adapter.capabilities()
+    support = caps.support(method.strategy)
+    kernel = method.make_kernel(graph.tangent_dim)
+    return Job(graph, method, options, method.robust_mask(graph), kernel,
+               _mapped(adapter, caps, method, kernel, graph, support.how), support, t0,
+               deadline)
+
+
+def _extra(own: dict, problem: dict, call) -> dict:
+    """A result's ``extra``: the problem's, then the solve's own; ``library_call`` the
+    mapped call unless the solve names its own."""
+    out = {**problem, **own}
+    if call is not None:
+        out.setdefault("library_call", call)
+    return out
+
+
+def _start(graph, options: SolveOptions):
+    """The graph with its poses at the start (``options.initial``, computed here once when
+    it is not ``file``) and the options saying ``file``."""
+    if options.initial == "file":
+        return graph, options
+    from rbench.init.strategies import initial_poses
+
+    start = initial_poses(graph, options.initial).poses
+    return graph.replace(poses=start), dataclasses.replace(options, initial="file")
+
+
+def _mapped(adapter: Adapter, caps, method: MethodSpec, kernel, graph, how: str):
+    """What the library is given, mapped once: the IRLS kernel in its units, GNC's row
+    (native or rbench's loop), adaptive Barron's row, the switches' parameters, the
+    max-mixture null scales."""
+    s = method.strategy
+    if s == "irls":
+        return None if caps.kernel is None else caps.kernel(kernel)
+    if s == "gnc":
+        return caps.gnc(kernel) if how == NATIVE else mapping.outer_loop_gnc(kernel,
+                                                                             adapter.name)
+    if s in adaptive.STRATEGIES:
+        return mapping.outer_loop_adaptive(kernel, adapter.name)
+    if s in switchable.SC_STRATEGIES:
+        return switchable.switch_parameters(method, graph)
+    if s == switchable.MM_STRATEGY:
+        return switchable.mm_null_scale(method, graph)
+    return None
+
+
+def _outer(job: Job, prob) -> SolveResult:
+    """An ``outer-loop`` strategy: rbench's loop around ``prob.inner``."""
+    m, x0 = job.method, job.x0
+    loop = OUTER_LOOPS.get(m.strategy)
+    if loop == "gnc":
+        out = gnc.run(job.mapped.loss, job.mapped.threshold ** 2, job.robust, x0, prob.inner,
+                      prob.x2, m)
+        extra = {"gnc_outer_iterations": out.outer_iterations, "gnc_mu_final": out.mu,
+                 "gnc_schedule": m.gnc_schedule}
+    elif loop == "adaptive":
+        out = adaptive.run(m, float(job.kernel.threshold), job.graph.tangent_dim, job.robust,
+                           x0, prob.inner, prob.x2)
+        extra = out.extra()
+    else:
+        out = plugins.strategies()[m.strategy].obj.run_strategy(job, prob)
+        extra = dict(getattr(out, "extra", None) or {})
+    return SolveResult(poses=out.poses, status=out.status, iterations=out.iterations,
+                       solver_time_s=prob.solver_time_s, cost=float(out.cost),
+                       weights=out.weights, message=out.message, log=tuple(out.log),
+                       extra=extra if isinstance(extra, dict) else {})
+
+
+# ------------------------------------------------------------------------------ PCM
+def _prefiltered(adapter: Adapter, graph, method: MethodSpec,
+                 options: SolveOptions) -> SolveResult:
+    """``pcm+<method>``: PCM's consistent loop closures (:mod:`rbench.robust.pcm`), the
+    inner method solved on them, and weights over the whole graph -- 0 for the loop
+    closures PCM rejected, the inner method's (1 when it reports none, as plain least
+    squares) for the rest; PCM's counts and step times in ``extra``, the
+    :class:`~rbench.robust.pcm.PcmResult` as ``prefilter``."""
+    from rbench.robust import pcm
+
+    why = refusal(adapter, method.inner, options)
+    if why:
+        raise ConfigError(why)
+    graph, options = _start(graph, options)
+    pre = pcm.run(graph, method.pcm_params())
+    result = solve(adapter, pcm.drop_rejected(graph, pre.keep), method.inner, options)
+    w = np.zeros(pre.keep.size)
+    w[pre.keep] = 1.0 if result.weights is None else result.weights
+    return dataclasses.replace(result, weights=w, extra={**result.extra, **pre.summary()},
+                               prefilter=pre)
