@@ -52,7 +52,7 @@ import numpy as np
 
 from rbench.robust import gnc
 from rbench.robust.mapping import map_kernel
-from rbench.solve.backend import Backend
+from rbench.solve.backend import Backend, BaseProblem
 from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
                                     SolveResult, Support)
 
@@ -97,7 +97,7 @@ class G2oAdapter(Backend):
         return G2oProblem(job)
 
 
-class G2oProblem:
+class G2oProblem(BaseProblem):
     """The job's graph as a g2o ``SparseOptimizer`` (:mod:`.graph`), built once: g2o's own
     robust kernels (IRLS), and for rbench's outer loops g2o's solve with the information
     scaled by fixed weights."""
@@ -110,12 +110,6 @@ class G2oProblem:
         self.gg = G.build(job.graph, job.x0, o.algorithm)
         self.extra = {"residual": "g2o", "linear_solver": G.LINEAR_SOLVER,
                       "optimizer": "levenberg" if o.algorithm == "lm" else "gauss-newton"}
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
     @property
     def solver_time_s(self) -> float:

@@ -37,7 +37,7 @@ import numpy as np
 from rbench.graph.model import PoseGraph
 from rbench.robust import gnc
 from rbench.robust.mapping import map_gnc, map_kernel
-from rbench.solve.backend import Backend
+from rbench.solve.backend import Backend, BaseProblem
 from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
                                     SolveResult, Status, Support)
 
@@ -96,25 +96,17 @@ class GtsamAdapter(Backend):
         return GtsamProblem(job)
 
 
-class GtsamProblem:
+class GtsamProblem(BaseProblem):
     """The job's graph for GTSAM: its native solves (LM / GN with a robust noise model,
     ``GncLMOptimizer``, switchable constraints), and for rbench's outer loops a plain
     least-squares problem per inner solve whose edges carry the information ``w Ω``
     (edges of weight 0 left out, as the g2o and Ceres adapters do), started from the
     loop's estimate, under the job's deadline."""
 
-    extra: dict = {}
-
     def __init__(self, job: Job):
         self.job = job
         self.x2 = job.graph.mahalanobis_sq
         self._solver_time = 0.0
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
     @property
     def solver_time_s(self) -> float:

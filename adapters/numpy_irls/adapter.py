@@ -19,7 +19,7 @@ import numpy as np
 from rbench.errors import ConfigError
 from rbench.graph.model import EdgeKind
 from rbench.robust import gnc, switchable
-from rbench.solve.backend import Backend
+from rbench.solve.backend import Backend, BaseProblem
 from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
                                     SolveResult, Support)
 
@@ -53,7 +53,7 @@ class NumpyAdapter(Backend):
         return NumpyProblem(job)
 
 
-class NumpyProblem:
+class NumpyProblem(BaseProblem):
     """One graph prepared for this engine (:class:`.solver.Problem`) and the job's
     solves on it."""
 
@@ -70,12 +70,6 @@ class NumpyProblem:
         self._lm = gtsam_lm.least_squares if m.strategy == "gnc" and \
             m.gnc_schedule == "gtsam" else least_squares
         self.x2 = self.prob.x2
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
     @property
     def extra(self) -> dict:

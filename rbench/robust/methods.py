@@ -282,13 +282,14 @@ MATRIX_PLACEHOLDERS: dict[str, dict[str, Any]] = {
 def method_matrix(prefilters: bool = False) -> dict[str, MethodSpec]:
     """Every method name of the methods matrix (each canonical kernel with IRLS, then
     ``gnc-tls``, ``gnc-gm``, ``sc``, ``sc-sigmoid``, ``max-mixture``, ``adaptive-barron``
-    and ``gnc-barron``; with
+    and ``gnc-barron``, then the strategies plugins add; with
     ``prefilters`` each of them as ``pcm+<method>`` too, as ``rbench methods`` lists them)
     with the spec it stands for.  Adapters are asked about the methods without pre-filter
     only: the pre-filter runs in rbench."""
     from rbench.robust.kernels import KERNELS
 
-    names = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES, *ADAPTIVE_STRATEGIES]
+    names = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES, *ADAPTIVE_STRATEGIES,
+                             *plugin_strategies()]
     pre = ("", *(f + "+" for f in PREFILTERS)) if prefilters else ("",)
     return {p + n: MethodSpec.parse(p + n, **MATRIX_PLACEHOLDERS.get(n, {}))
             for p in pre for n in names}

@@ -18,3 +18,18 @@ class Backend:
     def solve(self, graph, method, options: SolveOptions | None = None) -> SolveResult:
         """:func:`driver.solve` on this back-end."""
         return driver.solve(self, graph, method, options or SolveOptions())
+
+
+class BaseProblem:
+    """Defaults for a back-end's :class:`~rbench.solve.interface.Problem`: a context
+    manager with nothing to release (override ``__exit__`` to close a library's resources),
+    no ``extra``.  A subclass defines ``x2``, ``inner``, ``native`` and ``solver_time_s``
+    as its library offers them."""
+
+    extra: dict = {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False

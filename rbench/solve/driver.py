@@ -87,7 +87,7 @@ def solve(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions) ->
     prob = adapter.problem(job)
     try:
         with prob:
-            res = prob.native() if support.how == NATIVE else _outer(job, prob)
+            res = prob.native() if job.support.how == NATIVE else _outer(job, prob)
     except Killed as exc:
         return SolveResult(poses=job.x0, status=Status.TIMEOUT, iterations=0,
                            solver_time_s=time.perf_counter() - t0, cost=math.nan,
