@@ -226,14 +226,24 @@ sys.meta_path.insert(0, _NoBackendLibraries())
 """
 
 
-def _without_libraries(code: str) -> str:
-    """``code`` run after :data:`_BLOCKER` in a fresh interpreter; its standard output."""
+def _child(code: str, *args: str) -> subprocess.CompletedProcess:
+    """``code`` run after :data:`_BLOCKER` in a fresh interpreter, ``args`` its argv."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
-    r = subprocess.run([sys.executable, "-c", _BLOCKER + code], capture_output=True,
-                       text=True, env=env, cwd=ROOT, timeout=300)
+    return subprocess.run([sys.executable, "-c", _BLOCKER + code, *args], capture_output=True,
+                          text=True, env=env, cwd=ROOT, timeout=300)
+
+
+def _without_libraries(code: str) -> str:
+    """``code`` run after :data:`_BLOCKER` in a fresh interpreter; its standard output."""
+    r = _child(code)
     assert r.returncode == 0, r.stderr
     return r.stdout.strip()
+
+
+def _cli_without_libraries(*args: str) -> subprocess.CompletedProcess:
+    """``rbench ARGS`` (the console script's entry point) without the back-end libraries."""
+    return _child("from rbench.cli import main\nmain(prog_name='rbench')", *args)
 
 
 def test_every_core_module_imports_without_the_backend_libraries():
@@ -273,3 +283,22 @@ except ConfigError as exc:
     assert status == "converged 1.0", out
     assert error.startswith("unknown initial guess 'lago'; choose from file, ") and \
         "plugins that failed to load: " in error and "gtsam (failed to load: " in error, out
+
+
+def test_cli_runs_without_the_backend_libraries():
+    """Without the libraries ``rbench datasets list`` and a NumPy run work, and asking for a
+    back-end whose library is missing is the one-line "unavailable" error, exit status 1."""
+    listing = _cli_without_libraries("datasets", "list")
+    assert listing.returncode == 0, listing.stderr
+    assert "manhattan2d-1k" in listing.stdout
+    run = _cli_without_libraries("run", "--adapter", "numpy", "--dataset", "manhattan2d-1k",
+                                 "--method", "huber")
+    assert run.returncode == 0, run.stderr
+    assert "huber on numpy" in run.stdout and "status converged" in run.stdout, run.stdout
+    for adapter, library in (("gtsam", "gtsam"), ("g2o", "g2opy")):
+        r = _cli_without_libraries("run", "--adapter", adapter, "--method", "huber")
+        assert r.returncode == 1, r.stderr
+        assert r.stdout == "" and len(r.stderr.splitlines()) == 1, r.stderr
+        assert r.stderr.startswith(f"rbench: error: adapter '{adapter}' is unavailable: "), \
+            r.stderr
+        assert library in r.stderr, r.stderr
