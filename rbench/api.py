@@ -31,7 +31,7 @@ from rbench.solve.interface import Adapter, SolveOptions, discover, get_adapter
 from rbench.errors import ConfigError
 from rbench.robust.methods import MethodSpec
 from rbench.graph.outliers import OutlierSpec, inject
-from rbench.run.record import RunRecord
+from rbench.run.record import OLD_NAMES, RunRecord
 # one run's pieces (rbench.run.spec), handed on: ``from rbench.api import RunSpec`` and the rest
 from rbench.run.spec import (DEFAULT_DATASET, UNAVAILABLE, UNSUPPORTED, RunOutcome, RunSpec, artifacts, build_instance, execute, initial_guess_for, measure, start, stub_record, utc_now, write_outputs)
 
@@ -79,7 +79,10 @@ def difficulty(dataset: str, init: str = "file", outliers: OutlierSpec | None = 
     ref = reference_mod.resolve(reference, inst.graph, inst.clean, inst.source_dataset)
     label = InitSpec.parse(init).label
     _, fields = start(inst, label, ref.poses)
-    return {"init": label, "reference": ref.quality.kind, "gate_prob": 0.99, **fields}
+    old_names = {old: fields[new] for old, new in OLD_NAMES.items() if new in fields}
+    # the renamed start fields under their old names too, for one release
+    return {"init": label, "reference": ref.quality.kind, "gate_prob": 0.99, **fields,
+            **old_names}
 
 
 def reference(clean, cache: bool = True):

@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from rbench.errors import RbenchError
-from rbench.run.record import RunRecord, canonical_json, record_key
+from rbench.run.record import OLD_NAMES, RENAMED, RunRecord, canonical_json, record_key, upgrade
 
 DEFAULT_PATH = Path("results/rbench.sqlite")
 TIMEOUT_S = 30.0
@@ -216,9 +216,30 @@ def migrate_to_5(conn: sqlite3.Connection) -> None:
                  " WHERE blas_threads IS NULL")
 
 
+def migrate_to_6(conn: sqlite3.Connection) -> None:
+    """Record version 2's renames (``initial_guess`` -> ``init``, ``initial_ate_*`` ->
+    ``init_ate_*``: :data:`rbench.run.record.RENAMED`): the columns renamed, each
+    ``record_json`` rewritten by :func:`rbench.run.record.upgrade`.  Keys stay: they hash
+    the spec, the graph and the versions, none of which a rename touches."""
+    have = set(_table_columns(conn, "runs"))
+    kinds = record_columns()
+    for old, new in RENAMED[2].items():
+        if old in have and new in have:     # an earlier step added the new name, empty
+            conn.execute(f'ALTER TABLE runs DROP COLUMN "{old}"')
+        elif old in have:
+            conn.execute(f'ALTER TABLE runs RENAME COLUMN "{old}" TO "{new}"')
+        elif new not in have:
+            conn.execute(f'ALTER TABLE runs ADD COLUMN "{new}" {_sql_type(kinds[new])}')
+    rows = conn.execute("SELECT key, record_json FROM runs").fetchall()
+    conn.executemany("UPDATE runs SET record_json = ? WHERE key = ?",
+                     [(canonical_json(upgrade(json.loads(text))), key) for key, text in rows])
+    for name in (*RENAMED[2].values(), "record_version"):
+        conn.execute(f'UPDATE runs SET "{name}" = {_extract(name, kinds[name])}')
+
+
 MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1, migrate_to_2,
                                                           migrate_to_3, migrate_to_4,
-                                                          migrate_to_5]
+                                                          migrate_to_5, migrate_to_6]
 """``MIGRATIONS[i]`` takes a database from ``user_version`` i to i+1."""
 
 
@@ -436,6 +457,9 @@ class Store:
             return f'"{name}"'
         if name == "artifact_folder":
             return "CASE artifact_names WHEN '[]' THEN NULL ELSE key END"
+        old = next((o for o, n in OLD_NAMES.items() if n == name and o in self._columns), None)
+        if old is not None:                 # a field renamed since (schema 6)
+            return f'"{old}" AS "{name}"'
         return f'{_extract(name, record_columns()[name])} AS "{name}"'
 
     # writing ---------------------------------------------------------------------

@@ -56,10 +56,10 @@ def test_the_adapter_starts_from_the_guess_and_the_record_says_so(init):
     poses, options = probe.got
     np.testing.assert_array_equal(poses, want)
     assert options.initial == "file"              # the adapter must not start again
-    assert rec.initial_guess == InitSpec.parse(init).label
-    assert rec.init_time_s >= 0 and rec.initial_ate_trans_m >= 0
+    assert rec.init == InitSpec.parse(init).label
+    assert rec.init_time_s >= 0 and rec.init_ate_trans_m >= 0
     # the probe returns the start: the initial ATE is the run's ATE
-    assert rec.initial_ate_trans_m == pytest.approx(rec.ate_trans_m, rel=1e-12)
+    assert rec.init_ate_trans_m == pytest.approx(rec.ate_trans_m, rel=1e-12)
     assert 0 <= rec.init_true_loops_over_gate <= 1 and 0 <= rec.init_outliers_over_gate <= 1
 
 
@@ -70,8 +70,8 @@ def test_the_guess_changes_the_result_and_is_part_of_the_identity():
                                                                  initial="spanning-tree"))
     a, b = api.run(SPEC).record, api.run(tree).record
     assert a.spec_hash != b.spec_hash
-    assert (a.initial_guess, b.initial_guess) == ("file", "spanning-tree")
-    assert a.initial_ate_trans_m != b.initial_ate_trans_m
+    assert (a.init, b.init) == ("file", "spanning-tree")
+    assert a.init_ate_trans_m != b.init_ate_trans_m
     assert a.spec_hash == api.run(SPEC).record.spec_hash
 
 
@@ -82,9 +82,9 @@ def test_unlabelled_runs_have_null_gate_fractions(tmp_path):
     io.write(registry.load_dataset(DATASET), path)
     rec = api.run(api.RunSpec(dataset=str(path), reference="none",
                               options=SolveOptions(initial="odometry"))).record
-    assert rec.initial_guess == "odometry" and rec.init_time_s >= 0
+    assert rec.init == "odometry" and rec.init_time_s >= 0
     assert rec.init_true_loops_over_gate is None and rec.init_outliers_over_gate is None
-    assert rec.initial_ate_trans_m is None                 # no reference: null, not 0
+    assert rec.init_ate_trans_m is None                    # no reference: null, not 0
 
 
 def test_bad_guesses_are_config_errors():
@@ -103,7 +103,7 @@ def test_cli_init_and_its_old_name():
                                   "5", "--init", "spanning-tree?edges=odometry", "--json"])
     assert r.exit_code == 0, r.output
     rec = json.loads(r.output)
-    assert rec["initial_guess"] == "spanning-tree?edges=odometry"
+    assert rec["init"] == "spanning-tree?edges=odometry"
     r = CliRunner().invoke(main, ["run", "--dataset", DATASET, "--initial", "ground-truth"])
     assert r.exit_code == 0 and "start ground-truth" in r.output, r.output
     r = CliRunner().invoke(main, ["run", "--dataset", DATASET, "--init", "chordl"])
@@ -117,10 +117,12 @@ def test_datasets_info_reports_the_difficulty():
     d = json.loads(r.output)["difficulty"]
     want = api.difficulty(DATASET, "odometry", OutlierSpec(ratio=0.3, seed=0))
     assert d["init"] == "odometry" and d["reference"] == "ground-truth"
-    for k in ("initial_ate_trans_m", "init_true_loops_over_gate", "init_outliers_over_gate"):
+    for k in ("init_ate_trans_m", "init_true_loops_over_gate", "init_outliers_over_gate"):
         assert d[k] == want[k], k
+    assert d["initial_ate_trans_m"] == d["init_ate_trans_m"]      # the old name, one release
     text = CliRunner().invoke(main, ["datasets", "info", DATASET]).output
     assert "start          file" in text and "of true loop closures" in text
+    assert "ATE -" not in text and " m (vs ground-truth)" in text
 
 
 SWEEP = '''
@@ -191,20 +193,20 @@ def test_a_sweep_computes_each_guess_once_and_matches_the_api(tmp_path):
     summary = sweep.run_sweep(s, store, jobs=2)
     recs = store.records(sweep="inits")
     assert len(recs) == len(s.runs) == 2 * 2 * 3 * 2
-    lago3d = [r for r in recs if r.dim == 3 and r.initial_guess == "lago"]
+    lago3d = [r for r in recs if r.dim == 3 and r.init == "lago"]
     assert summary.failed == len(lago3d) == 4
     assert all(r.status == "failed" and "initial guess lago" in r.message for r in lago3d)
     ran = [r for r in recs if r not in lago3d]
     assert all(r.ok for r in ran)
     for dim in (2, 3):
         times = {r.init_time_s for r in ran
-                 if r.dim == dim and r.initial_guess == "robust-chordal"}
+                 if r.dim == dim and r.init == "robust-chordal"}
         assert len(times) == 1 and times.pop() > 0
     spec = next(x for x in s.runs if x.options.initial == "robust-chordal"
                 and x.method.label == "gnc-tls" and x.adapter == "numpy"
                 and x.dataset.startswith("synthetic:sphere3d"))
     direct = api.run(spec).record
     stored = next(r for r in ran if r.spec_hash == direct.spec_hash)
-    assert stored.initial_ate_trans_m == direct.initial_ate_trans_m
+    assert stored.init_ate_trans_m == direct.init_ate_trans_m
     assert stored.init_outliers_over_gate == direct.init_outliers_over_gate
     assert (stored.cost, stored.ate_trans_m) == (direct.cost, direct.ate_trans_m)

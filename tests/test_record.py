@@ -31,7 +31,7 @@ def test_record_is_frozen_and_typed(rec):
     assert rec.solver_time_s <= rec.total_time_s
     assert rec.labels == "injected" and rec.outliers == rec.tp + rec.fn
     assert rec.reference == "ground-truth" and rec.reference_ok is True
-    assert rec.initial_guess == "file" and rec.method == "cauchy" and rec.adapter == "numpy"
+    assert rec.init == "file" and rec.method == "cauchy" and rec.adapter == "numpy"
     assert rec.started_at_utc.endswith("+00:00")
 
 
@@ -48,6 +48,25 @@ def test_json_round_trip_is_strict(rec):
         record.RunRecord.from_dict({**rec.to_dict(), "nope": 1})
     # non-finite numbers are not JSON: they become null
     assert rec.replace(cost=float("inf")).to_dict()["cost"] is None
+
+
+def test_a_version_1_record_reads_under_the_new_names(rec):
+    """Record version 2 renamed ``initial_guess`` -> ``init`` and ``initial_ate_*`` ->
+    ``init_ate_*``: an older record (a stored run, a ``record.json``) reads with its old
+    names, the old attribute names still read, and the spec hash and run key stay."""
+    was = {new: old for old, new in record.OLD_NAMES.items()}
+    old = {was.get(k, k): v for k, v in rec.to_dict().items()}
+    old["record_version"] = 1
+    assert {"initial_guess", "initial_ate_trans_m", "initial_ate_rot_deg"} <= set(old)
+    back = record.RunRecord.from_dict(old)
+    assert back == rec and back.record_version == record.RECORD_VERSION == 2
+    assert record.record_key(back) == record.record_key(rec) and back.spec_hash == SPEC.hash
+    assert (rec.initial_guess, rec.initial_ate_trans_m) == (rec.init, rec.init_ate_trans_m)
+    with pytest.raises(AttributeError, match="no attribute 'initial'"):
+        rec.initial                                                   # noqa: B018
+    with pytest.raises(ValueError, match="both 'initial_guess' and its new name 'init'"):
+        record.RunRecord.from_dict({**old, "init": "file"})
+    assert record.RunRecord.from_dict(rec.to_dict()) == rec        # current: unchanged
 
 
 def test_spec_identity(rec):

@@ -66,7 +66,7 @@ def st(tmp_path):
 def test_open_creates_wal_database_at_the_current_version(tmp_path):
     path = tmp_path / "a" / "b" / "rbench.sqlite"
     with Store(path) as s:
-        assert path.is_file() and s.user_version == store.schema_version() == 5
+        assert path.is_file() and s.user_version == store.schema_version() == 6
         assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert s._conn.execute("PRAGMA busy_timeout").fetchone()[0] >= 5000
         cols = store._table_columns(s._conn, "runs")
@@ -271,7 +271,7 @@ def test_a_schema_2_store_gains_the_start_columns(tmp_path, rec):
     """rbench before --init (schema 2) had no init_* / initial_ate_* columns: opening its
     store adds them, filled from each record's JSON (null where the record lacks them)."""
     path = tmp_path / "rbench.sqlite"
-    cols = ("init_time_s", "initial_ate_trans_m", "initial_ate_rot_deg",
+    cols = ("init_time_s", "init_ate_trans_m", "init_ate_rot_deg",
             "init_true_loops_over_gate", "init_outliers_over_gate")
     keys = _older_store(path, rec, drop=cols)
     with sqlite3.connect(path) as c:
@@ -298,9 +298,74 @@ def test_a_schema_4_store_gains_blas_threads_from_extra(tmp_path, rec):
         c.execute("UPDATE runs SET record_json = json_remove(record_json, '$.blas_threads')")
         c.execute("PRAGMA user_version = 4")
     with Store(path) as s:
-        assert s.user_version == store.schema_version() == 5
+        assert s.user_version == store.schema_version() == 6
         got = dict(s._conn.execute("SELECT key, blas_threads FROM runs"))
         assert got == {k1: 2, k2: None}
+
+
+def _schema_5_store(path, recs, version=5, drop=()):
+    """A store as schema 5 left it (``version``: an older one, without the columns
+    ``drop``): record version 1, whose ``initial_guess`` and ``initial_ate_*`` are
+    ``init`` and ``init_ate_*`` now, in its columns and its records' JSON."""
+    with Store(path) as s:
+        keys = [s.put(r, sweep="old") for r in recs]
+    renamed = record.RENAMED[2]
+    with sqlite3.connect(path) as c:
+        for old, new in renamed.items():
+            c.execute(f"ALTER TABLE runs RENAME COLUMN {new} TO {old}")
+        c.execute("UPDATE runs SET record_version = 1")
+        for key, text in c.execute("SELECT key, record_json FROM runs").fetchall():
+            d = {next((o for o, n in renamed.items() if n == k), k): v
+                 for k, v in json.loads(text).items()}
+            c.execute("UPDATE runs SET record_json = ? WHERE key = ?",
+                      (record.canonical_json({**d, "record_version": 1}), key))
+        for col in drop:
+            c.execute(f"ALTER TABLE runs DROP COLUMN {col}")
+        c.execute(f"PRAGMA user_version = {version}")
+    return keys
+
+
+def test_a_schema_5_store_reads_initial_guess_as_init_and_keeps_its_keys(tmp_path, rec):
+    """Record version 2 renamed ``initial_guess`` to ``init`` (and ``initial_ate_*`` to
+    ``init_ate_*``): a read-only open reads a schema-5 store under the new names as it is;
+    a writable open migrates it (columns and JSON), with the same keys and records."""
+    path = tmp_path / "rbench.sqlite"
+    recs = [variant(rec, i, init=init) for i, init in enumerate(("file", "chordal"))]
+    keys = _schema_5_store(path, recs)
+    assert keys == [record.record_key(r) for r in recs]
+    before = path.read_bytes()
+    with Store(path, readonly=True) as s:
+        assert s.user_version == 5 and s.records() == recs
+        df = s.dataframe()
+        assert list(df["init"]) == ["file", "chordal"]
+        assert list(df["init_ate_trans_m"]) == [r.init_ate_trans_m for r in recs]
+    assert path.read_bytes() == before
+    with Store(path) as s:
+        assert s.user_version == store.schema_version() == 6
+        cols = store._table_columns(s._conn, "runs")
+        assert {"init", "init_ate_trans_m", "init_ate_rot_deg"} <= set(cols)
+        assert not {"initial_guess", "initial_ate_trans_m", "initial_ate_rot_deg"} & set(cols)
+        assert cols[:-4] == ["key", *record.field_names()]     # the renames kept their places
+        assert s.keys(sweep="old") == set(keys) and [s.get(k) for k in keys] == recs
+        got = s._conn.execute("SELECT init, init_ate_trans_m, record_version, record_json "
+                              "FROM runs ORDER BY init DESC").fetchall()
+        assert [g[:3] for g in got] == [("file", recs[0].init_ate_trans_m, 2),
+                                        ("chordal", recs[1].init_ate_trans_m, 2)]
+        assert [json.loads(g[3]) for g in got] == [r.to_dict() for r in recs]
+        assert s.records(sweep="old") == recs
+
+
+def test_a_schema_2_store_with_the_old_names_migrates_to_the_new(tmp_path, rec):
+    """Before schema 3 the start's columns did not exist: step 3 adds them under their
+    current names (empty for the renamed ones), step 6 fills them from the renamed JSON."""
+    path = tmp_path / "rbench.sqlite"
+    keys = _schema_5_store(path, [rec], version=2,
+                           drop=("initial_ate_trans_m", "initial_ate_rot_deg", "init_time_s"))
+    with Store(path) as s:
+        assert s.get(keys[0]) == rec and s.user_version == 6
+        got = s._conn.execute("SELECT init, init_ate_trans_m, init_time_s FROM runs").fetchone()
+        assert got == (rec.init, rec.init_ate_trans_m, rec.init_time_s)
+        assert "initial_ate_trans_m" not in store._table_columns(s._conn, "runs")
 
 
 def test_migrations_run_from_version_0_and_roll_back_on_failure(tmp_path, monkeypatch):

@@ -74,7 +74,7 @@ def _method_fields(rec, defaults: dict[str, Any]) -> dict[str, Any]:
     """A record's method fields (flat; the ones its spec leaves out at their defaults) and
     its initial guess as ``init``."""
     return {**defaults, **_flat((rec.spec or {}).get("method") or {}),
-            "init": rec.initial_guess}
+            "init": rec.init}
 
 
 def _named(label: str, fields: dict[str, Any], keys) -> str:
@@ -105,7 +105,7 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
         rows.append({
             "key": key, "dataset": rec.dataset, "method": method, "adapter": rec.adapter,
             "ratio": _ratio(rec), "seed": _outlier_field(rec, "seed"),
-            "model": _outlier_field(rec, "model") or "clean", "init": rec.initial_guess,
+            "model": _outlier_field(rec, "model") or "clean", "init": rec.init,
             "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
             "reference": rec.reference, "reference_ok": rec.reference_ok,
             "precision": rec.precision, "recall": rec.recall, "f1": rec.f1,

@@ -28,8 +28,19 @@ from typing import Any
 
 from rbench import __version__
 
-RECORD_VERSION = 1
-"""Bumped when a field changes meaning (the store migrates on it)."""
+RECORD_VERSION = 2
+"""Bumped when a field changes meaning or name (the store migrates on it)."""
+
+#: the fields each record version renamed, ``{version: {old name: new name}}``: one name
+#: per concept (``init`` as in ``--init`` and a sweep's ``init`` axis).  Records of older
+#: versions are read with their old names (:func:`upgrade`), the store renames its columns
+#: (``rbench.store.migrate_to_6``), and the old attribute names still read, for one release.
+RENAMED: dict[int, dict[str, str]] = {
+    2: {"initial_guess": "init", "initial_ate_trans_m": "init_ate_trans_m",
+        "initial_ate_rot_deg": "init_ate_rot_deg"},
+}
+#: every old field name and its current one
+OLD_NAMES = {old: new for renames in RENAMED.values() for old, new in renames.items()}
 
 # statuses a record can have besides a solve's own (rbench.solve.interface.Status)
 SKIPPED = "skipped"
@@ -93,7 +104,7 @@ class RunRecord:
     loop_closures: int               # loop-closure edges in the solved graph (outliers incl.)
     outliers: int | None             # labelled outliers; None without labels
     labels: str                      # injected | file-markers | sidecar | user-file | dataset | none
-    initial_guess: str               # rbench.init.strategies.InitSpec label: file, odometry, ...
+    init: str                        # rbench.init.strategies.InitSpec label: file, odometry, ...
     # what ran
     method: str
     adapter: str
@@ -107,8 +118,8 @@ class RunRecord:
     prefilter_rejected: int | None = None   # loop closures PCM dropped; None: no pre-filter
     # the start (rbench.init.strategies): the same poses for every adapter of the run
     init_time_s: float | None = None        # the initial guess's own time (in total)
-    initial_ate_trans_m: float | None = None  # the initial guess against the reference
-    initial_ate_rot_deg: float | None = None
+    init_ate_trans_m: float | None = None   # the initial guess against the reference
+    init_ate_rot_deg: float | None = None
     init_true_loops_over_gate: float | None = None  # r^T Omega r > chi2(0.99, dof) there
     init_outliers_over_gate: float | None = None    # None: no labels (or no outliers)
     # reference and accuracy
@@ -153,13 +164,22 @@ class RunRecord:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "RunRecord":
+        """The record of :meth:`to_dict`'s dict, or of an older record version's
+        (:func:`upgrade`: a stored run or a ``record.json`` written before a rename)."""
         names = {f.name for f in dataclasses.fields(cls)}
+        d = upgrade(d)
         unknown = set(d) - names
         if unknown:
             raise ValueError(f"unknown run-record fields: {', '.join(sorted(unknown))}")
-        d = dict(d)
         d["warnings"] = tuple(d.get("warnings", ()))
         return cls(**d)
+
+    def __getattr__(self, name: str):
+        """A renamed field by its old name (:data:`OLD_NAMES`), for one release: code
+        written against the old names (``rec.initial_guess``) keeps reading."""
+        if name in OLD_NAMES:
+            return getattr(self, OLD_NAMES[name])
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def replace(self, **changes) -> "RunRecord":
         return dataclasses.replace(self, **changes)
@@ -172,6 +192,23 @@ class RunRecord:
 
 OK_STATUSES = ("converged", "max-iterations")
 """The statuses of a run that succeeded (:attr:`RunRecord.ok`)."""
+
+
+def upgrade(d: dict[str, Any]) -> dict[str, Any]:
+    """A copy of the record dict ``d`` in the current layout: the fields renamed since its
+    ``record_version`` (default 1) under their new names (:data:`RENAMED`), and the version
+    set to :data:`RECORD_VERSION`.  Only renames: run keys and spec hashes do not change."""
+    d = dict(d)
+    version = d.get("record_version", 1)
+    for v in sorted(k for k in RENAMED if k > version):
+        for old, new in RENAMED[v].items():
+            if old in d:
+                if new in d:
+                    raise ValueError(f"run record has both {old!r} and its new name {new!r}")
+                d[new] = d.pop(old)
+    if version < RECORD_VERSION:
+        d["record_version"] = RECORD_VERSION
+    return d
 
 
 # libraries whose version can change an adapter's numbers (others' do not)

@@ -161,7 +161,7 @@ def start(inst: instance_mod.Instance, init: str, ref_poses,
               "init_outliers_over_gate": gates["outliers_over_gate"]}
     if ref_poses is not None:
         e = metrics.ate(graph.dim, got.poses, ref_poses)
-        fields.update(initial_ate_trans_m=e.trans_rmse_m, initial_ate_rot_deg=e.rot_rmse_deg)
+        fields.update(init_ate_trans_m=e.trans_rmse_m, init_ate_rot_deg=e.rot_rmse_deg)
     return graph, fields
 
 
@@ -214,7 +214,7 @@ def _base_fields(spec: RunSpec, inst, ref: reference_mod.Reference, started: str
         clean_graph_hash=None if inst.clean is None else inst.clean.content_hash(),
         dim=g.dim, poses=g.n_poses, edges=g.n_edges, loop_closures=g.n_loops,
         outliers=g.n_outliers if inst.labelled else None, labels=inst.labels,
-        initial_guess=spec.options.initial, method=spec.method.label, adapter=spec.adapter,
+        init=spec.options.initial, method=spec.method.label, adapter=spec.adapter,
         reference=q.kind, reference_source=q.source, reference_ok=q.ok,
         reference_status=q.status, reference_iterations=q.iterations,
         reference_gtsam_cost_rel=q.gtsam_cost_rel,
