@@ -6,6 +6,8 @@ bug and keeps its traceback.
 """
 from __future__ import annotations
 
+import sys
+
 
 class RbenchError(Exception):
     """Root of all errors rbench raises on purpose."""
@@ -56,3 +58,18 @@ def check_keys(cls, d, what: str) -> dict:
     if unknown:
         raise ConfigError(f"{what}: unknown key(s) {', '.join(map(repr, unknown))}")
     return d
+
+
+_SAID: set[tuple[str, str, str]] = set()
+
+
+def deprecated(old: str, new: str, where: str = "") -> None:
+    """Tell the user, on stderr and once per process, that the spelling ``old`` still
+    works for one release but ``new`` is the name now: ``rbench: warning: WHERE: OLD is
+    deprecated, use NEW`` (``where``: the file or command that used it).  One line: a
+    deprecation is not an error and must not bury the output."""
+    if (old, new, where) in _SAID:
+        return
+    _SAID.add((old, new, where))
+    print(f"rbench: warning: {where + ': ' if where else ''}{old} is deprecated, use {new}",
+          file=sys.stderr)

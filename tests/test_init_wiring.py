@@ -152,7 +152,8 @@ def test_sweep_axis_exclude_and_include(tmp_path):
     with pytest.raises(ConfigError, match="init = 'odometri'"):
         sweep.load(str(p))
     p.write_text(SWEEP + '[options]\ninitial = "file"\n')
-    with pytest.raises(ConfigError, match="options.initial"):
+    with pytest.raises(ConfigError, match="options.initial = 'file': give the initial guess "
+                                          "once"):
         sweep.load(str(p))
 
 

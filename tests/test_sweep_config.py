@@ -167,3 +167,49 @@ def test_a_file_that_is_not_utf8_names_its_line(tmp_path):
     p.write_bytes(b'datasets = ["manhattan2d-1k"]\nname = "\xff"\n')
     with pytest.raises(FormatError, match=r"s\.toml:2: not UTF-8 text \(byte 0xff"):
         sweep.load(str(p))
+
+
+@pytest.fixture
+def fresh_warnings(monkeypatch):
+    """Deprecation messages are said once per process: start each test with none said."""
+    from rbench import errors
+
+    monkeypatch.setattr(errors, "_SAID", set())
+
+
+def test_options_initial_is_init_s_deprecated_spelling(tmp_path, capsys, fresh_warnings):
+    """``[options] initial`` still works for one release: the same runs and spec hashes as
+    the top-level ``init``, and one line on stderr naming the file and the new key (once
+    per process); with ``init`` too it is an error."""
+    old = write(tmp_path, BASE + '[options]\ninitial = "odometry"\nmax_iterations = 7\n',
+                "old.toml")
+    new = write(tmp_path, 'init = "odometry"\n' + BASE + '[options]\nmax_iterations = 7\n',
+                "new.toml")
+    runs = sweep.load(old).runs
+    assert [r.hash for r in runs] == [r.hash for r in sweep.load(new).runs]
+    assert {(r.options.initial, r.options.max_iterations) for r in runs} == {("odometry", 7)}
+    err = capsys.readouterr().err
+    assert err == (f"rbench: warning: {old}: [options] initial is deprecated, use the "
+                   "top-level 'init' key\n")
+    sweep.load(old)
+    assert capsys.readouterr().err == ""                        # once per process
+    both = write(tmp_path, 'init = "file"\n' + BASE + '[options]\ninitial = "file"\n')
+    with pytest.raises(ConfigError, match="options.initial = 'file': give the initial "
+                                          "guess once, as the top-level 'init'"):
+        sweep.load(both)
+    for value, match in (('"odometri"', "options.initial = 'odometri': unknown initial"),
+                         ('["file"]', r"options.initial = \['file'\]: must be a string")):
+        bad = write(tmp_path, BASE + f"[options]\ninitial = {value}\n", "bad.toml")
+        with pytest.raises(ConfigError, match=match):
+            sweep.load(bad)
+    assert capsys.readouterr().err == ""         # an error is one line: no warning before it
+
+
+def test_deprecated_says_each_old_spelling_once(capsys, fresh_warnings):
+    from rbench.errors import deprecated
+
+    deprecated("--initial", "--init", "rbench run")
+    deprecated("--initial", "--init", "rbench run")
+    deprecated("x", "y")
+    assert capsys.readouterr().err == ("rbench: warning: rbench run: --initial is deprecated, "
+                                       "use --init\nrbench: warning: x is deprecated, use y\n")

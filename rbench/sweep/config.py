@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from rbench.solve.interface import SolveOptions, discover
-from rbench.errors import ConfigError, FormatError, RbenchError
+from rbench.errors import ConfigError, FormatError, RbenchError, deprecated
 from rbench.robust.methods import MethodSpec
 from rbench.graph.outliers import OutlierSpec
 
@@ -193,8 +193,8 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
     outliers = _outliers(path, data.get("outliers"), seeds)
     methods = [m for i, t in enumerate(_required(path, data, "methods"))
                for m in _methods(path, i, t)]
+    inits = _inits(path, data)
     options = _options(path, data.get("options", {}))
-    inits = _inits(path, data, options)
     excludes = [_match(path, f"exclude[{i}]", e) for i, e in enumerate(data.get("exclude", []))]
 
     found = discover()
@@ -356,6 +356,7 @@ def _options(path: str, table) -> SolveOptions:
     fields = {f.name for f in dataclasses.fields(SolveOptions)}
     if not isinstance(table, dict):
         raise _err(path, "options", table, "a table of SolveOptions fields")
+    table = {k: v for k, v in table.items() if k != "initial"}     # init's old name: _inits
     require_known(path, "options", table, fields)
     check_types(path, "options", table, field_types(SolveOptions), lists=False)
     try:
@@ -364,14 +365,22 @@ def _options(path: str, table) -> SolveOptions:
         raise _err(path, "options", table, str(exc)) from None
 
 
-def _inits(path: str, data, options: SolveOptions) -> list[str]:
-    """The initial-guess axis (top-level ``init``, canonical labels); one value,
-    ``[options] initial`` (default ``file``), without it."""
+def _inits(path: str, data) -> list[str]:
+    """The initial-guess axis (top-level ``init``, canonical labels; default ``file``).
+    ``[options] initial``, its old spelling (one value), is accepted for one release with
+    a deprecation message, and gives the same runs; not together with ``init``."""
+    options = data.get("options")
+    if isinstance(options, dict) and "initial" in options:
+        if "init" in data:
+            raise _err(path, "options.initial", options["initial"],
+                       "give the initial guess once, as the top-level 'init'")
+        if not isinstance(options["initial"], str):
+            raise _err(path, "options.initial", options["initial"], "must be a string")
+        label = _init_label(path, "options.initial", options["initial"])
+        deprecated("[options] initial", "the top-level 'init' key", path)
+        return [label]
     if "init" not in data:
-        return [options.initial]
-    if "initial" in data.get("options", {}):
-        raise _err(path, "options.initial", data["options"]["initial"],
-                   "give the initial guess once, as the top-level 'init'")
+        return [SolveOptions.initial]
     return [_init_label(path, "init", v) for v in _required(path, data, "init")]
 
 
