@@ -30,7 +30,8 @@
   claim on the key in the row's transaction.
 * The schema is versioned by ``PRAGMA user_version``; :data:`MIGRATIONS` lists
   ``migrate_to_N`` in order.  A new record field needs only a new step
-  (``_add_record_columns``), not a second column list.
+  (``_add_record_columns``), not a second column list; a renamed one a step like
+  :func:`migrate_to_6` (columns and ``record_json``; keys stay).
 """
 from __future__ import annotations
 
