@@ -94,7 +94,7 @@ def test_failed_backend_is_a_record(monkeypatch):
     def crash(self, *a, **k):
         raise RuntimeError("segfault-like")
 
-    monkeypatch.setattr(numpy_adapter.NumpyAdapter, "solve", crash)
+    monkeypatch.setattr(numpy_adapter.NumpyAdapter, "problem", crash)
     r = api.run(SPEC).record
     assert r.status == "failed" and "segfault-like" in r.message and not r.ok
     assert r.ate_trans_m is None and r.iterations is None and r.total_time_s > 0
