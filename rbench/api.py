@@ -9,6 +9,10 @@
 * :func:`inject_to_file` -- a corrupted graph and its labels sidecar on disk.
 * :func:`methods_matrix` -- which method runs on which adapter, and why not.
 * :func:`check` -- a small fixed sweep against a committed baseline (:mod:`rbench.check`).
+* datasets and graphs (:func:`datasets`, :func:`dataset_info`, :func:`load_graph`,
+  :func:`write_graph`, ...), :func:`thresholds`, sweeps (:func:`load_sweep`, :func:`sweep`),
+  the result store (:func:`open_store`) and reports (:func:`report`): each delegates to the
+  layer that owns it, so that the CLI and the benchmarks need no other rbench module.
 
 One run's pieces -- :class:`RunSpec`, :func:`execute`, :func:`artifacts`, ... -- live a layer
 below, in :mod:`rbench.run.spec`, so that the sweep runner, the report and the check, which this
@@ -34,6 +38,12 @@ from rbench.graph.outliers import OutlierSpec, inject
 from rbench.run.record import RunRecord
 # one run's pieces (rbench.run.spec), handed on: ``from rbench.api import RunSpec`` and the rest
 from rbench.run.spec import (DEFAULT_DATASET, UNAVAILABLE, UNSUPPORTED, RunOutcome, RunSpec, artifacts, build_instance, execute, initial_guess_for, measure, start, stub_record, utc_now, write_outputs)
+# names the CLI and the benchmarks use, handed on so that nothing above this door imports the
+# layers below it (tests/test_layers.py)
+from rbench.graph.outliers import MEASUREMENTS as OUTLIER_MEASUREMENTS, MODELS as OUTLIER_MODELS
+from rbench.robust.kernels import KERNELS
+from rbench.robust.methods import GNC_MU0, GNC_SCHEDULES
+from rbench.run.record import OK_STATUSES
 
 
 # ------------------------------------------------------------------------------ run
@@ -253,3 +263,169 @@ def _xrow(out: RunOutcome, conv, label, base, base_log, with_poses) -> Crosschec
         compare(out.graph, out.result, base.result, base_log.result)
     return CrosscheckRow(out.record, conv, label if base is not None else None, **nums,
                          poses=out.result.poses if with_poses and out.result else None)
+
+
+# ------------------------------------------------------------------------------ datasets
+def datasets() -> list[dict[str, Any]]:
+    """One row per registered dataset variant: name, dim, poses, edges, loops,
+    ground_truth ("yes" / "no") and where its file is available here."""
+    from rbench.graph import registry
+
+    return [{"name": e.name, "dim": e.dim, "poses": e.poses, "edges": e.edges,
+             "loops": e.loops, "ground_truth": "yes" if (e.ground_truth or e.synthetic) else "no",
+             "available": registry.availability(e)} for e in registry.load_registry().values()]
+
+
+def dataset_info(dataset: str, init: str = "file", outliers: OutlierSpec | None = None,
+                 read: dict | None = None) -> dict[str, Any]:
+    """``dataset``'s summary counts, its reader ``meta``, its :func:`difficulty` from
+    ``init`` (+ ``outliers``) and, for a registry name, its ``origin`` and ``notes``."""
+    from rbench.errors import RbenchError
+    from rbench.graph import registry
+
+    g = load_graph(dataset, read)
+    info = g.summary()
+    info["meta"] = g.meta
+    info["difficulty"] = difficulty(dataset, init, outliers, read=read)
+    try:
+        e = registry.get_entry(dataset)
+        info.update(origin=e.origin, notes=e.notes)
+    except RbenchError:
+        pass
+    return info
+
+
+def fetch_dataset(dataset: str, force: bool = False) -> list[Path]:
+    """Download the registry entry ``dataset`` (and its ground truth) into the cache,
+    verifying sha256; returns the files."""
+    from rbench.graph import registry
+
+    return registry.fetch_entry(registry.get_entry(dataset), force=force)
+
+
+def load_graph(source: str, read: dict | None = None):
+    """The :class:`~rbench.graph.model.PoseGraph` of a registry name, ``synthetic:`` spec
+    or file path; ``read``: the reader options (toro_dialect, skip_unknown, ...)."""
+    from rbench.graph import registry
+
+    return registry.load_dataset(source, **(read or {}))
+
+
+def graph_format(path, fmt: str | None = None) -> str:
+    """The file format to write ``path`` in: ``fmt`` if given, else by its extension."""
+    from rbench.graph import io
+
+    return io.format_for_path(path, fmt)
+
+
+def write_graph(graph, path, fmt: str | None = None) -> None:
+    """Write ``graph`` to ``path`` as g2o or TORO (``fmt``, default by extension)."""
+    from rbench.graph import io
+
+    io.write(graph, path, fmt)
+
+
+# ------------------------------------------------------------------------------ thresholds
+def kernel_info(name: str):
+    """``(canonical name, its KernelInfo)`` for a user spelling of a kernel; a ConfigError
+    for an unknown one."""
+    from rbench.robust.kernels import resolve_name
+
+    canonical = resolve_name(name)
+    return canonical, KERNELS[canonical]
+
+
+def thresholds(kernel: str, threshold: float | None = None, probability: float | None = None,
+               dof: int | None = None, origin: str = "all", **params: float) -> dict:
+    """What ``rbench thresholds`` prints: the canonical kernel and what each library is
+    given for it (:func:`rbench.robust.mapping.report`), rows of ``origin`` only."""
+    from rbench.robust.kernels import make_kernel
+    from rbench.robust.mapping import report as mapping_report
+
+    return mapping_report(make_kernel(kernel, threshold, probability=probability, dof=dof,
+                                      **params), origin)
+
+
+# ------------------------------------------------------------------------------ sweep
+def load_sweep(config: str, on_unsupported: str | None = None):
+    """The :class:`~rbench.sweep.SweepSpec` of a sweep TOML (a file or a shipped name)."""
+    from rbench.sweep import load
+
+    return load(config, on_unsupported)
+
+
+def describe_sweep(spec, store) -> str:
+    """``rbench sweep --dry-run``: the expanded runs, what is stored, an estimate."""
+    from rbench.sweep.runner import describe
+
+    return describe(spec, store)
+
+
+def sweep(spec, store, **options):
+    """Run the sweep ``spec`` into ``store`` (:func:`rbench.sweep.run_sweep`'s options:
+    jobs, timeout_s, rerun, scheduler, timing, progress, threads); returns its Summary."""
+    from rbench.sweep import run_sweep
+
+    return run_sweep(spec, store, **options)
+
+
+def plain_progress(every_s: float = 10.0):
+    """A :func:`sweep` progress callback printing a plain line to stderr at most every
+    ``every_s`` seconds (for a log, not a terminal)."""
+    from rbench.sweep.runner import plain_progress as progress
+
+    return progress(every_s=every_s)
+
+
+# ------------------------------------------------------------------------------ store
+def default_store() -> Path:
+    """Where the result store lives unless told: results/rbench.sqlite."""
+    from rbench.store import DEFAULT_PATH
+
+    return DEFAULT_PATH
+
+
+def open_store(path=None, readonly: bool = False):
+    """The result :class:`~rbench.store.Store` at ``path`` (default :func:`default_store`);
+    ``readonly``: never created or changed."""
+    from rbench.store import Store
+
+    return Store(path or default_store(), readonly=readonly)
+
+
+# ------------------------------------------------------------------------------ report
+def report(store, sweep: str | None = None, filters=(), success_factor: float = 2.0,
+           success_floor: float = 0.05, compare=None):
+    """The :class:`~rbench.report.Report` of ``sweep`` in ``store``; ``filters``: strings
+    ``KEY=VALUE`` (same key: any of; different keys: all of)."""
+    from rbench import report as report_mod
+    from rbench.report.tables import parse_filters
+
+    return report_mod.build(store, sweep, parse_filters(filters),
+                            report_mod.SuccessRule(success_factor, success_floor), compare)
+
+
+def report_folder(store_path, sweep: str | None) -> Path:
+    """Where a report goes unless told: ``<store dir>/report/<sweep or all>``."""
+    from rbench.report import default_output
+
+    return default_output(store_path, sweep)
+
+
+def write_report(rep, folder, fmt: str = "html", plots: bool = True, trajectories=(),
+                 store=None) -> list[Path]:
+    """Render ``rep`` into ``folder`` as md, csv, html or latex (figures unless not
+    ``plots``; ``trajectories``: run keys to draw); returns the files written."""
+    from rbench.report import write
+
+    return write(rep, folder, fmt, plots=plots, trajectories=trajectories, store=store)
+
+
+def render_check(result, fmt: str = "text", colour: bool = False) -> str:
+    """A :func:`check` result as ``text`` (coloured when ``colour``), ``markdown`` or
+    ``junit`` XML."""
+    from rbench.check import render_junit, render_markdown, render_text
+
+    if fmt == "text":
+        return render_text(result, colour=colour)
+    return {"markdown": render_markdown, "junit": render_junit}[fmt](result)
