@@ -701,6 +701,12 @@ class Store:
         return dict(self._conn.execute(
             "SELECT sweep, count(*) FROM sweep_runs GROUP BY sweep ORDER BY sweep"))
 
+    def latest_sweep(self) -> str | None:
+        """The sweep a run was most recently added to; None when no run belongs to one."""
+        row = self._conn.execute("SELECT sweep FROM sweep_runs ORDER BY added_at_utc DESC, "
+                                 "rowid DESC LIMIT 1").fetchone()
+        return None if row is None else row[0]
+
     def __len__(self) -> int:
         return self._conn.execute("SELECT count(*) FROM runs").fetchone()[0]
 

@@ -281,12 +281,12 @@ def test_html_in_a_headless_browser(broken_store, tmp_path):
             tables_ = page.evaluate("""Array.from(document.querySelectorAll('table')).map(
                 t => [t.tHead.rows[0].cells.length, t.tBodies[0].rows.length])""")
             first_before = page.evaluate(
-                "document.querySelector('#" + tables._slug(DS) + "-ate tbody tr td')"
+                "document.querySelector('#" + tables.slug(DS) + "-ate tbody tr td')"
                 ".textContent")
-            page.click("#" + tables._slug(DS) + "-ate th:nth-child(1)")
-            page.click("#" + tables._slug(DS) + "-ate th:nth-child(1)")   # descending
+            page.click("#" + tables.slug(DS) + "-ate th:nth-child(1)")
+            page.click("#" + tables.slug(DS) + "-ate th:nth-child(1)")   # descending
             first_after = page.evaluate(
-                "document.querySelector('#" + tables._slug(DS) + "-ate tbody tr td')"
+                "document.querySelector('#" + tables.slug(DS) + "-ate tbody tr td')"
                 ".textContent")
         finally:
             browser.close()

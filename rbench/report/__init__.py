@@ -46,9 +46,7 @@ class Report:
 def latest_sweep(store) -> str | None:
     """The sweep a run was most recently added to (README "Result store", table
     ``sweep_runs``); None when no run belongs to a sweep."""
-    row = store._conn.execute("SELECT sweep FROM sweep_runs ORDER BY added_at_utc DESC, "
-                              "rowid DESC LIMIT 1").fetchone()
-    return None if row is None else row[0]
+    return store.latest_sweep()
 
 
 def build(store, sweep: str | None = None, filters: dict[str, list[str]] | None = None,
@@ -90,7 +88,7 @@ def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
     styles = plots.adapter_styles(rep.cells["adapter"])
     out: dict[str, list[tuple[Path, str]]] = {}
     for i, ds in enumerate(rep.datasets):
-        slug = f"{i:02d}-{tables._slug(ds)}"
+        slug = f"{i:02d}-{tables.slug(ds)}"
         figs = []
 
         def add(paths, caption):

@@ -321,11 +321,13 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
         out.append(Table(f"{dataset}: {title}", ["method @ adapter"] +
                          [ratio_label(r) for r in ratios], rows,
                          notes + ([UNSOUND_NOTE] if unsound else []),
-                         anchor=f"{_slug(dataset)}-{name}"))
+                         anchor=f"{slug(dataset)}-{name}"))
     return out
 
 
-def _slug(s: str) -> str:
+def slug(s: str) -> str:
+    """``s`` as an HTML anchor and file-name part: alphanumerics kept, the rest ``-``,
+    lower case."""
     return "".join(ch if ch.isalnum() else "-" for ch in s).strip("-").lower()
 
 
