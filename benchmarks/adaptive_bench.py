@@ -18,14 +18,11 @@ import time
 from pathlib import Path
 
 from emit import finish
-from rbench.robust import adaptive
 from rbench import api
-from rbench.robust.methods import MethodSpec
-from rbench.graph.outliers import OutlierSpec
 
 DATASETS = ("INTEL-sesync", "M3500")
 RATIOS = (0.1, 0.5)
-C = adaptive.DEFAULT_C
+C = api.ADAPTIVE_DEFAULT_C
 METHODS = (("adaptive-barron", {}),
            ("adaptive-barron c=3σ", {"name": "adaptive-barron", "threshold": 3.0}),
            ("gnc-barron", {}),
@@ -46,8 +43,8 @@ def table(adapter: str, timeout_s: float, datasets=DATASETS, ratios=RATIOS,
                     continue
                 kw = dict(kw)
                 name = kw.pop("name", label)
-                spec = api.RunSpec(dataset=ds, outliers=OutlierSpec(ratio=ratio, seed=0),
-                                   method=MethodSpec.parse(name, **kw), adapter=adapter,
+                spec = api.RunSpec(dataset=ds, outliers=api.OutlierSpec(ratio=ratio, seed=0),
+                                   method=api.MethodSpec.parse(name, **kw), adapter=adapter,
                                    options=api.SolveOptions(timeout_s=timeout_s))
                 r = api.run(spec).record
                 a = r.extra.get("alpha_final")

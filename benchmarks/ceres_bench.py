@@ -22,8 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rbench.solve.interface import SolveOptions, get_adapter  # noqa: E402
-from rbench.robust.methods import MethodSpec  # noqa: E402
+from rbench import api  # noqa: E402
 from run import Instance  # noqa: E402  (benchmarks/run.py)
 
 GNC_TIMEOUT_S = 300.0
@@ -33,7 +32,7 @@ def adapters(names):
     out = {}
     for n in names:
         try:
-            out[n] = get_adapter(n)
+            out[n] = api.get_adapter(n)
         except Exception as exc:  # not installed / not built: listed, not fatal
             print(f"<!-- adapter {n} skipped: {exc} -->", file=sys.stderr)
     return out
@@ -67,10 +66,11 @@ def main(argv=None):
     for name in args.datasets.split(","):
         for section in args.sections.split(","):
             if section == "clean":
-                inst, method, opts = Instance(name), MethodSpec("l2"), SolveOptions()
+                inst, method, opts = Instance(name), api.MethodSpec("l2"), api.SolveOptions()
             else:
                 inst = Instance(name, 0.5)
-                method, opts = MethodSpec.parse("gnc-tls"), SolveOptions(timeout_s=GNC_TIMEOUT_S)
+                method = api.MethodSpec.parse("gnc-tls")
+                opts = api.SolveOptions(timeout_s=GNC_TIMEOUT_S)
             for an, a in ads.items():
                 if section == "gnc" and an == "gtsam" and not args.gtsam_gnc:
                     continue

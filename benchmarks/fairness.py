@@ -4,17 +4,17 @@
     python benchmarks/fairness.py --datasets INTEL-sesync --reps 1
 
 For every dataset and case (``clean``, and ``50%``: 50 % random outliers, seed 1, injected by
-:func:`rbench.graph.outliers.inject`) the graph is written once with :func:`rbench.graph.io.writer.write`
+:func:`rbench.api.inject`) the graph is written once with :func:`rbench.api.write_graph`
 to a temporary g2o file (comment lines -- rbench's header and its ``# rbench:outlier``
 labels -- removed: ``gtsam.readG2o`` stops reading a 2D file at the first ``#`` line).  Then,
 alternating, minimum solver time of ``--reps`` (outlier cases: ``--outlier-reps``):
 
-* **adapter**: rbench reads that file (:func:`rbench.graph.io.reader.load`) and runs
+* **adapter**: rbench reads that file (:func:`rbench.api.load_graph`) and runs
   ``--adapter gtsam`` / ``--adapter g2o`` with the method (L2, or the robust kernel on the
   loop closures).
 * **GTSAM natively**: ``gtsam.readG2o(file, is3D)``, each loop-closure factor's noise model
   wrapped in ``noiseModel.Robust.Create(mEstimator, noise)`` (the mEstimator from
-  :func:`rbench.robust.mapping.map_kernel`, so both runs have the same kernel), the prior of
+  :func:`rbench.api.map_kernel`, so both runs have the same kernel), the prior of
   GTSAM's ``Pose2SLAMExample_g2o.py`` / ``Pose3SLAMExample_g2o.py`` on the first pose, and
   ``LevenbergMarquardtOptimizer`` with the adapter's tolerances.
 * **g2o natively**: ``SparseOptimizer.load(file)``, the first vertex ``set_fixed``, the
@@ -46,13 +46,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rbench.graph import registry  # noqa: E402
-from rbench.solve.interface import SolveOptions, get_adapter  # noqa: E402
-from rbench.graph.io import reader, writer  # noqa: E402
-from rbench.graph.io.parametrization import to_tangent  # noqa: E402
-from rbench.robust.mapping import map_kernel  # noqa: E402
-from rbench.robust.methods import MethodSpec  # noqa: E402
-from rbench.graph.outliers import OutlierSpec, inject  # noqa: E402
+from rbench import api  # noqa: E402
+from rbench.api import MethodSpec, SolveOptions  # noqa: E402
 
 #: robust kernel per library under outliers: DCS (Φ = χ²₀.₉₉) for GTSAM (the issue's
 #: measurement); g2o's RobustKernelDCS is not the canonical DCS (rbench.robust.mapping), so Cauchy.
@@ -65,8 +60,10 @@ def write_plain(graph, path, gtsam_3d: bool = False) -> None:
     """``graph`` as a g2o file without comment lines; ``gtsam_3d``: 3D information in
     rbench's (= GTSAM's) rotation-vector convention instead of g2o's (module doc)."""
     if gtsam_3d and graph.dim == 3:
-        graph = graph.replace(information=to_tangent(graph.information, 3, "g2o", None, None))
-    text = writer.dumps(graph, "g2o")
+        graph = graph.replace(information=api.to_tangent(graph.information, 3, "g2o", None,
+                                                         None))
+    api.write_graph(graph, path, "g2o")
+    text = Path(path).read_text()
     Path(path).write_text("".join(line + "\n" for line in text.splitlines()
                                   if line and not line.startswith("#")))
 
@@ -94,7 +91,7 @@ def gtsam_native(path, dim: int, kernel, options: SolveOptions) -> NativeRun:
     fg, initial = gtsam.readG2o(str(path), dim == 3)
     mest = None
     if kernel is not None and kernel.name != "l2":
-        m = map_kernel(kernel, "gtsam")
+        m = api.map_kernel(kernel, "gtsam")
         mest = getattr(gtsam.noiseModel.mEstimator, m.name)(*m.args)
     graph = gtsam.NonlinearFactorGraph()
     Between = gtsam.BetweenFactorPose2 if dim == 2 else gtsam.BetweenFactorPose3
@@ -143,7 +140,7 @@ def g2o_native(path, dim: int, kernel, options: SolveOptions) -> NativeRun:
     opt.vertex(first).set_fixed(True)
     keep = [linear, block, algo]
     if kernel is not None and kernel.name != "l2":
-        m = map_kernel(kernel, "g2o")
+        m = api.map_kernel(kernel, "g2o")
         rk = getattr(g2o, m.name)(*[float(a) for a in m.args])
         keep.append(rk)
         for e in opt.edges():
@@ -177,7 +174,7 @@ def gtsam_equality_gauge(graph, kernel, options: SolveOptions) -> float:
 
     robust = None
     if kernel is not None and kernel.name != "l2":
-        m = map_kernel(kernel, "gtsam")
+        m = api.map_kernel(kernel, "gtsam")
         robust = (getattr(gtsam.noiseModel.mEstimator, m.name)(*m.args), graph.loop_mask)
     return solve_least_squares(graph, options, robust, gauge="equality").solver_time_s
 
@@ -194,11 +191,11 @@ def compare(library: str, graph, kernel_name: str | None, options: SolveOptions,
     if library == "gtsam" and graph.dim == 3:
         native_path = os.path.join(tmp, "graph-gtsam.g2o")
         write_plain(graph, native_path, gtsam_3d=True)
-    g = reader.load(plain)
+    g = api.load_graph(plain)
     method = MethodSpec("l2") if kernel_name is None else \
         MethodSpec.parse(kernel_name, probability=0.99 if kernel_name == "dcs" else None)
     kernel = method.make_kernel(g.tangent_dim) if kernel_name is not None else None
-    adapter = get_adapter(library)
+    adapter = api.get_adapter(library)
     best_a = best_n = None
     equality_s = None
     for _ in range(reps):
@@ -252,10 +249,10 @@ def main(argv=None):
     args = ap.parse_args(argv)
     rows = []
     for name in args.datasets.split(","):
-        clean = registry.load_dataset(name)
+        clean = api.load_graph(name)
         for case in args.cases.split(","):
             ratio = CASES[case]
-            g = inject(clean, OutlierSpec(ratio=ratio, seed=1)) if ratio else clean
+            g = api.inject(clean, api.OutlierSpec(ratio=ratio, seed=1)) if ratio else clean
             opts = SolveOptions() if not ratio else \
                 SolveOptions(max_iterations=args.outlier_iterations)
             for lib in args.libraries.split(","):

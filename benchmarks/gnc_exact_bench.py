@@ -22,8 +22,7 @@ import numpy as np
 
 from emit import finish
 from rbench import api
-from rbench.robust.methods import MethodSpec
-from rbench.graph.outliers import OutlierSpec
+from rbench.api import MethodSpec, OutlierSpec
 
 CASES = ("INTEL-sesync:0.5", "M3500:0.1", "sphere2500:0.1", "M3500:0.5")
 ADAPTERS = (("numpy", "NumPy, gtsam schedule"), ("gtsam", "GTSAM GncLMOptimizer"))

@@ -28,8 +28,7 @@ import numpy as np
 
 from emit import finish
 from rbench import api
-from rbench.robust.methods import MethodSpec
-from rbench.graph.outliers import OutlierSpec
+from rbench.api import MethodSpec, OutlierSpec
 
 CASES = tuple(f"{ds}:{r}:random:{s}" for ds in ("INTEL-sesync", "M3500")
               for r in (0.1, 0.5) for s in (1, 2))

@@ -35,14 +35,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from adapters.numpy_irls.adapter import NumpyAdapter  # noqa: E402
 from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
-from rbench.init import strategies as initial_guess
-from rbench.graph import metrics, registry  # noqa: E402
-from rbench.solve.interface import SolveOptions  # noqa: E402
-from rbench.robust.methods import MethodSpec  # noqa: E402
-from rbench.graph.outliers import OutlierSpec, inject  # noqa: E402
+from rbench import api  # noqa: E402
 
 CASES = ("M3500:0", "M3500:0.5", "M3500:0.8", "sphere2500:0", "sphere2500:0.5",
          "sphere2500:0.8")
@@ -50,8 +45,8 @@ ORDERINGS = ("amd", "colamd", "metis", "nesdis")
 
 
 def instance(dataset: str, ratio: float):
-    g = registry.load_dataset(dataset)
-    return inject(g, OutlierSpec(ratio=ratio, seed=1)) if ratio > 0 else g
+    g = api.load_graph(dataset)
+    return api.inject(g, api.OutlierSpec(ratio=ratio, seed=1)) if ratio > 0 else g
 
 
 def first_system(graph):
@@ -83,17 +78,17 @@ def orderings(H, reps: int) -> list[tuple[str, float, float, int]]:
 
 
 VARIANTS = {
-    "default": ("file", MethodSpec.parse("gnc-tls")),
-    "gate": ("robust-chordal", MethodSpec.parse("gnc-tls", gnc_schedule="fast",
-                                                gnc_mu0="gate")),
+    "default": ("file", api.MethodSpec.parse("gnc-tls")),
+    "gate": ("robust-chordal", api.MethodSpec.parse("gnc-tls", gnc_schedule="fast",
+                                                    gnc_mu0="gate")),
 }
 
 
 def per_iteration(graph, variant: str = "default") -> tuple[str, int, float, str]:
     init, method = VARIANTS[variant]
-    start = graph.replace(poses=initial_guess.initial_poses(graph, init, True).poses)
-    r = NumpyAdapter().solve(start, method, SolveOptions())
-    d = metrics.detection(graph.is_outlier, r.weights, mask=graph.loop_mask)
+    start = graph.replace(poses=api.initial_poses(graph, init, True).poses)
+    r = api.get_adapter("numpy").solve(start, method, api.SolveOptions())
+    d = api.detection(graph.is_outlier, r.weights, mask=graph.loop_mask)
     pr = " / ".join("-" if v is None else f"{v:.3f}" for v in (d.precision, d.recall))
     return r.status.value, r.iterations, r.solver_time_s, pr
 

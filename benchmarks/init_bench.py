@@ -13,8 +13,8 @@ chordal, robust-chordal at its defaults, and lago in 2D) is timed and judged:
   Levenberg-Marquardt iteration on the same corrupted graph (solver time of a one-iteration
   solve from the file's poses);
 * ``ATE₀``: translation ATE of the initial poses against the clean graph's L2 optimum
-  (:func:`rbench.run.reference.l2_optimum`, what every ATE here is measured against);
-* gate fractions at the initial poses (:func:`rbench.init.strategies.gate_fractions`,
+  (``--reference clean-l2-optimum``, what every ATE here is measured against);
+* gate fractions at the initial poses (:func:`rbench.api.gate_fractions`,
   χ²_d(0.99)): true loop closures over the gate (they start out looking like outliers)
   and injected outliers over it;
 * per method (default parameters; ``gnc-tls-gate`` is GNC-TLS with ``gnc_mu0 = "gate"``,
@@ -35,14 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rbench.init import strategies as initial_guess
-from rbench.graph import instance, metrics
-from rbench.numerics import lie
-from rbench.run import reference
-from rbench.solve.interface import SolveOptions, get_adapter
+from rbench import api
+from rbench.api import MethodSpec, SolveOptions
 from rbench.errors import ConfigError
-from rbench.robust.methods import MethodSpec
-from rbench.graph.outliers import OutlierSpec
 
 DATASETS = ("M3500", "INTEL-sesync", "sphere2500")
 RATIOS = (0.1, 0.5)
@@ -62,19 +57,20 @@ def _fmt(v, spec=".3f"):
 
 
 def rms_radius(dim: int, poses: np.ndarray) -> float:
-    p = lie.translations(dim, poses)
+    p = np.asarray(poses, dtype=float)[:, :dim]
     return float(np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, axis=1))))
 
 
 def one_l2_iteration(graph) -> float:
-    r = get_adapter("numpy").solve(graph, MethodSpec("l2"), SolveOptions(max_iterations=1))
+    r = api.get_adapter("numpy").solve(graph, MethodSpec("l2"), SolveOptions(max_iterations=1))
     return r.solver_time_s
 
 
 def rows_for(ds: str, ratio: float, timeout: float, inits, methods) -> list[str]:
-    inst = instance.build(ds, OutlierSpec(ratio=ratio, seed=1))
+    inst = api.build_instance(api.RunSpec(dataset=ds,
+                                          outliers=api.OutlierSpec(ratio=ratio, seed=1)))
     g = inst.graph
-    ref = reference.l2_optimum(inst.clean).poses
+    ref = api.resolve_reference(inst, "clean-l2-optimum").poses
     radius = rms_radius(g.dim, ref)
     l2_it = one_l2_iteration(g)
     out = []
@@ -82,21 +78,22 @@ def rows_for(ds: str, ratio: float, timeout: float, inits, methods) -> list[str]
         if name == "lago" and g.dim != 2:
             continue
         try:
-            init = initial_guess.initial_poses(g, name, labelled=True)
+            init = api.initial_poses(g, name, labelled=True)
         except ConfigError as exc:              # lago on non-diagonal information
             out.append(f"| {ds} | {ratio:.0%} | {name} | n/a: {exc} |" + " |" * (5 + len(methods)))
             print(out[-1], flush=True)
             continue
-        gate = initial_guess.gate_fractions(g, init.poses, labelled=True)
-        a0 = metrics.ate(g.dim, init.poses, ref).trans_rmse_m
+        gate = api.gate_fractions(g, init.poses, labelled=True)
+        a0 = api.ate(g.dim, init.poses, ref).trans_rmse_m
         cells = []
         start = g.replace(poses=init.poses)
         for m in methods:
             _, label, fields = METHODS[m]
-            r = get_adapter("numpy").solve(start, MethodSpec.parse(label, **fields),
-                                           SolveOptions(max_iterations=200, timeout_s=timeout))
-            ate = metrics.ate(g.dim, r.poses, ref).trans_rmse_m
-            d = metrics.detection(g.is_outlier, r.weights, mask=g.loop_mask)
+            r = api.get_adapter("numpy").solve(start, MethodSpec.parse(label, **fields),
+                                               SolveOptions(max_iterations=200,
+                                                            timeout_s=timeout))
+            ate = api.ate(g.dim, r.poses, ref).trans_rmse_m
+            d = api.detection(g.is_outlier, r.weights, mask=g.loop_mask)
             ok = ("yes" if d.precision == 1 and d.recall == 1
                   and ate <= SUCCESS_FRACTION * radius else "no")
             status = "" if r.status.value == "converged" else f" ({r.status.value})"

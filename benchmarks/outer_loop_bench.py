@@ -37,22 +37,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from adapters.ceres_backend.adapter import CeresAdapter  # noqa: E402
-from rbench.graph import registry  # noqa: E402
-from rbench.solve.interface import SolveOptions  # noqa: E402
-from rbench.graph.io import writer  # noqa: E402
-from rbench.robust.mapping import map_gnc  # noqa: E402
-from rbench.robust.methods import MethodSpec  # noqa: E402
-from rbench.graph.outliers import OutlierSpec, inject  # noqa: E402
+from rbench import api  # noqa: E402
 
 INSTANCES = (("M3500", 0.1), ("M3500", 0.5), ("sphere2500", 0.1))
-METHOD = MethodSpec.parse("gnc-tls")
+METHOD = api.MethodSpec.parse("gnc-tls")
 
 
-def old_loop(exe: str, graph, method: MethodSpec, options: SolveOptions) -> dict:
+def old_loop(exe: str, graph, method: api.MethodSpec, options: api.SolveOptions) -> dict:
     """The deleted C++ loop: one ``rbench_ceres GRAPH SPEC OUT`` with the spec the adapter
     used to send for GNC (``strategy: "gnc"``)."""
     spec = CeresAdapter._base_spec(graph, method.robust_mask(graph), options)
-    g = map_gnc(method.make_kernel(graph.tangent_dim), "ceres")
+    g = api.map_gnc(method.make_kernel(graph.tangent_dim), "ceres")
     spec.update(loss={"name": "trivial", "args": []}, strategy="gnc",
                 gnc={"loss": g.loss, "cbar": g.library_threshold, "step": method.gnc_step,
                      "schedule": method.gnc_schedule, "max_outer": method.gnc_max_outer,
@@ -60,7 +55,7 @@ def old_loop(exe: str, graph, method: MethodSpec, options: SolveOptions) -> dict
     with tempfile.TemporaryDirectory() as tmp:
         gp, sp, op = (Path(tmp) / n for n in ("g.g2o", "s.json", "o.json"))
         t0 = time.perf_counter()
-        writer.write(graph, gp, "g2o")
+        api.write_graph(graph, gp, "g2o")
         sp.write_text(json.dumps(spec))
         subprocess.run([exe, str(gp), str(sp), str(op)], check=True, capture_output=True)
         out = json.loads(op.read_text())
@@ -72,11 +67,11 @@ def per_request(reps: int = 40) -> str:
     """Median cost of one evaluation and of one 1-step solve beyond its ``ceres::Solve``."""
     from adapters.ceres_backend import serve
 
-    g = inject(registry.load_dataset("M3500"), OutlierSpec(ratio=0.1, seed=1))
+    g = api.inject(api.load_graph("M3500"), api.OutlierSpec(ratio=0.1, seed=1))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        writer.write(g, tmp / "g.g2o", "g2o")
-        spec = CeresAdapter._base_spec(g, g.loop_mask, SolveOptions())
+        api.write_graph(g, tmp / "g.g2o", "g2o")
+        spec = CeresAdapter._base_spec(g, g.loop_mask, api.SolveOptions())
         (tmp / "s.json").write_text(json.dumps(spec))
         srv = serve.Server(CeresAdapter().helper, tmp / "g.g2o", tmp / "s.json", g.ids,
                            g.n_edges, 3, None)
@@ -107,7 +102,7 @@ def main(argv=None) -> int:
     if not ceres.available().ok:
         print(f"ceres unavailable: {ceres.available().reason}", file=sys.stderr)
         return 1
-    opts = SolveOptions()
+    opts = api.SolveOptions()
     head = ["dataset", "outliers", "outer it.", "requests", "wall (s)", "set-up (s)",
             "solver (s)", "round trips (s)", "Python loop (s)", "share"]
     if args.old_helper:
@@ -115,7 +110,7 @@ def main(argv=None) -> int:
                  "differently"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, ratio in INSTANCES:
-        g = inject(registry.load_dataset(name), OutlierSpec(ratio=ratio, seed=1))
+        g = api.inject(api.load_graph(name), api.OutlierSpec(ratio=ratio, seed=1))
         r = min((ceres.solve(g, METHOD, opts) for _ in range(args.reps)),
                 key=lambda r: r.extra["total_time_s"])
         wall, setup, solver = r.extra["total_time_s"], r.extra["setup_s"], r.solver_time_s

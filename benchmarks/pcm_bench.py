@@ -27,10 +27,7 @@ import numpy as np
 
 from emit import finish
 from rbench import api
-from rbench.robust import pcm
-from rbench.graph import registry
-from rbench.robust.methods import MethodSpec
-from rbench.graph.outliers import OutlierSpec, inject
+from rbench.api import MethodSpec, OutlierSpec
 
 SIZES = (100, 300, 1000, 3000, 10000)
 METHODS = ("pcm+gnc-tls", "gnc-tls", "dcs")
@@ -43,12 +40,12 @@ def scaled_graph(base, n_loops: int, seed: int = 0):
     inl = min(loops.size, n_loops // 2)
     keep = ~base.loop_mask
     keep[rng.choice(loops, inl, replace=False)] = True
-    return inject(pcm.drop_rejected(base, keep), OutlierSpec(count=n_loops - inl, seed=seed))
+    return api.inject(api.drop_rejected(base, keep), OutlierSpec(count=n_loops - inl, seed=seed))
 
 
 def _exact_child(adj, conn):
     t0 = time.perf_counter()
-    size = pcm.clique_exact(adj).size
+    size = api.clique_exact(adj).size
     conn.send((size, time.perf_counter() - t0))
 
 
@@ -69,15 +66,15 @@ def _row(*cells) -> str:
 
 
 def scaling(cap_s: float) -> list[str]:
-    base = registry.load_dataset("M3500")
+    base = api.load_graph("M3500")
     rows = ["| loop closures | outliers | candidates | consistent pairs | odometry check (s) | "
             "pairwise (s) | heuristic clique (s) | heuristic size (proven) | exact (s) | "
             "exact size |", "|---|---|---|---|---|---|---|---|---|---|"]
     for n in SIZES:
         g = scaled_graph(base, n)
-        c = pcm.consistency(g, pcm.PcmParams())
+        c = api.pcm_consistency(g, api.PcmParams())
         t0 = time.perf_counter()
-        heur, proven = pcm.clique_heuristic(c.adj)
+        heur, proven = api.clique_heuristic(c.adj)
         t_heur = time.perf_counter() - t0
         size, t_exact = exact_capped(c.adj, cap_s)
         exact = f"{t_exact:.2f}" if size is not None else f"> {cap_s:.0f} (stopped)"
@@ -120,7 +117,7 @@ def main(argv=None) -> int:
     scale = scaling(args.exact_cap)
     acc = accuracy(cases)
     return finish("pcm_bench.py", argv, t0, load0,
-                  f"defaults p_odom = p = {pcm.DEFAULT_PAIR_PROB}, clique auto",
+                  f"defaults p_odom = p = {api.PCM_DEFAULT_PAIR_PROB}, clique auto",
                   ["PCM's steps as the loop closures grow (M3500, random outliers):", "",
                    *scale, "", "PCM + GNC-TLS against GNC-TLS and DCS (NumPy engine, seed 0):",
                    "", *acc], args.output)

@@ -33,11 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from rbench import api
-from rbench.graph import instance, registry
-from rbench.robust import switchable
-from rbench.solve.interface import SolveOptions
-from rbench.robust.methods import MethodSpec
-from rbench.graph.outliers import OutlierSpec
+from rbench.api import MethodSpec, OutlierSpec, SolveOptions
 
 FILES = ["manhattan_switchable_100", "manhattan_switchable_group10_500",
          "ring_switchable_local_100", "intel_maxmix_100", "sphere2500_switchable_100"]
@@ -45,7 +41,7 @@ METHODS = ["sc", "max-mixture", "dcs", "gnc-tls", "huber"]
 
 
 def _vertigo_dir() -> Path:
-    for d in registry.data_path_dirs():
+    for d in api.data_path_dirs():
         if (d / "vertigo").is_dir():
             return d / "vertigo"
     raise SystemExit("no vertigo/ folder in RBENCH_DATA_PATH")
@@ -65,10 +61,9 @@ def schur_vs_full(g) -> dict:
     from adapters.numpy_irls.normal_equations import assemble
     from adapters.numpy_irls.solver import Problem
     from adapters.numpy_irls.switchable import Switches
-    from rbench.numerics.linsolve import SPDSolver
 
     prob = Problem.from_graph(g)
-    sw = Switches(switchable.switch_parameters(MethodSpec.parse("sc"), g), g.edge_i, g.edge_j)
+    sw = Switches(api.switch_parameters(MethodSpec.parse("sc"), g), g.edge_i, g.edge_j)
     S = sw.initial
     X = g.poses
     x2, T, r = prob.evaluate(X)
@@ -108,7 +103,7 @@ def schur_vs_full(g) -> dict:
         Hf.sort_indices()
         return Hf, -np.concatenate([grad, lin.gs]), lin
 
-    red_solver, full_solver = SPDSolver("cholmod"), SPDSolver("cholmod")
+    red_solver, full_solver = api.SPDSolver("cholmod"), api.SPDSolver("cholmod")
     Hr, br, lin = reduced_system()
     Hf, bf, _ = full_system()
     red_solver.solve(Hr, br)
@@ -176,7 +171,7 @@ def injected(timeout: float, datasets=INJECTED_DATASETS, cases=INJECTED_CASES) -
             "precision | recall | solver time (s) | total (s) |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for ds in datasets:
-        base = registry.load_dataset(ds)
+        base = api.load_graph(ds)
         timed_out: set[tuple[str, str]] = set()
         for model, ratio in cases:
             n_out = int(math.floor(ratio * base.n_loops / (1 - ratio) + 0.5))
@@ -212,16 +207,15 @@ def injected(timeout: float, datasets=INJECTED_DATASETS, cases=INJECTED_CASES) -
 def gtsam_sc_cost() -> list[str]:
     """Part 4 (``gtsam``): GTSAM's SC (one ``CustomFactor`` per switchable edge) against
     the GTSAM adapter's plain L2 on the same file, time per LM iteration."""
-    from adapters.gtsam_backend.adapter import GtsamAdapter
-
     rows = ["| file | switches | variables | L2: iterations, s / iteration | SC: iterations, "
             "s / iteration | ratio |", "|---|---|---|---|---|---|"]
     vdir = _vertigo_dir()
     for f in ("manhattan_switchable_100", "sphere2500_switchable_100"):
-        g = registry.load_dataset(str(vdir / f"{f}.g2o"))
+        g = api.load_graph(str(vdir / f"{f}.g2o"))
         per = []
         for name, cap in (("l2", 5), ("sc", 2)):
-            r = GtsamAdapter().solve(g, MethodSpec.parse(name), SolveOptions(max_iterations=cap))
+            r = api.get_adapter("gtsam").solve(g, MethodSpec.parse(name),
+                                               SolveOptions(max_iterations=cap))
             per.append((r.iterations, r.solver_time_s / max(r.iterations, 1)))
         rows.append(f"| {f} | {g.n_loops} | {g.n_poses + g.n_loops} | {per[0][0]}, "
                     f"{per[0][1]:.3f} | {per[1][0]}, {per[1][1]:.2f} | "
@@ -308,7 +302,7 @@ def main():
                 "| file | pose vars | switches | nnz reduced / full | build reduced / full | "
                 "solve reduced / full | max step difference |", "|---|---|---|---|---|---|---|"]
         for f in ("manhattan_switchable_100", "sphere2500_switchable_100"):
-            g = registry.load_dataset(str(vdir / f"{f}.g2o"))
+            g = api.load_graph(str(vdir / f"{f}.g2o"))
             s = schur_vs_full(g)
             out.append(f"| {f} | {s['n']} | {s['switches']} | {s['nnz_reduced']} / "
                        f"{s['nnz_full']} | {1e3 * s['build_reduced']:.1f} / "

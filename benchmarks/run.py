@@ -31,11 +31,8 @@ sys.path.insert(0, str(ROOT))
 from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.linearize import jacobians  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
-from rbench import api
-from rbench.run import reference  # noqa: E402
-from rbench.solve.interface import SolveOptions, get_adapter  # noqa: E402
-from rbench.robust.methods import MethodSpec  # noqa: E402
-from rbench.graph.outliers import OutlierSpec  # noqa: E402
+from rbench import api  # noqa: E402
+from rbench.api import MethodSpec, OutlierSpec, SolveOptions  # noqa: E402
 
 # result columns written by older versions of this script, under the run record's names
 RENAMED = {"time_s": "solver_time_s", "ate_m": "ate_trans_m", "ate_deg": "ate_rot_deg"}
@@ -50,13 +47,12 @@ class Instance:
         self.base = api.RunSpec(dataset=dataset, outliers=outl)
         self.inst = api.build_instance(self.base)
         self.graph = self.inst.graph
-        self.ref = reference.resolve("auto", self.graph, self.inst.clean,
-                                     self.inst.source_dataset)
+        self.ref = api.resolve_reference(self.inst)
 
     def run(self, adapter: str, method: MethodSpec, options: SolveOptions):
         spec = api.RunSpec(dataset=self.base.dataset, outliers=self.base.outliers,
                            method=method, adapter=adapter, options=options)
-        return api.execute(spec, get_adapter(adapter), self.inst, self.ref).record
+        return api.execute(spec, api.get_adapter(adapter), self.inst, self.ref).record
 
 
 def best_of_pair(fa, fb, reps):

@@ -21,8 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rbench import sweep
-from rbench.store import Store
+from rbench import api
 
 METHODS = ("l2", "huber", "cauchy", "dcs", "gnc-tls")
 
@@ -34,9 +33,9 @@ def definition(seeds: int) -> dict:
 
 
 def timed(spec, jobs: int, threads: int, root: Path):
-    store = Store(root / f"jobs{jobs}-threads{threads}.sqlite")
+    store = api.open_store(root / f"jobs{jobs}-threads{threads}.sqlite")
     t0 = time.perf_counter()
-    s = sweep.run_sweep(spec, store, jobs=jobs, threads=threads)
+    s = api.sweep(spec, store, jobs=jobs, threads=threads)
     wall = time.perf_counter() - t0
     recs = store.records()
     solver = sum(r.solver_time_s or 0.0 for r in recs)
@@ -48,10 +47,10 @@ def main(argv=None) -> int:
     ap.add_argument("--runs-per-method", type=int, default=20)
     ap.add_argument("-o", "--output", type=Path, default=None)
     args = ap.parse_args(argv)
-    spec = sweep.config.expand(definition(args.runs_per_method), "overhead")
+    spec = api.expand_sweep(definition(args.runs_per_method), "overhead")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        sweep.run_sweep(sweep.config.expand(definition(1), "warm-up"), Store(root / "w.sqlite"))
+        api.sweep(api.expand_sweep(definition(1), "warm-up"), api.open_store(root / "w.sqlite"))
         load0 = os.getloadavg()[0]
         rows = [timed(spec, j, t, root) for j, t in ((1, 2), (1, 1), (2, 1))]
         load1 = os.getloadavg()[0]

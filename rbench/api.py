@@ -44,6 +44,18 @@ from rbench.graph.outliers import MEASUREMENTS as OUTLIER_MEASUREMENTS, MODELS a
 from rbench.robust.kernels import KERNELS
 from rbench.robust.methods import GNC_MU0, GNC_SCHEDULES
 from rbench.run.record import OK_STATUSES
+# ... and the pieces benchmark scripts time or compare on their own (benchmarks/*.py)
+from rbench.graph.io.parametrization import to_tangent
+from rbench.graph.metrics import ate, detection
+from rbench.graph.registry import data_path_dirs
+from rbench.init.strategies import gate_fractions, initial_poses
+from rbench.numerics.linsolve import SPDSolver
+from rbench.robust.adaptive import DEFAULT_C as ADAPTIVE_DEFAULT_C
+from rbench.robust.mapping import map_gnc, map_kernel
+from rbench.robust.pcm import DEFAULT_PAIR_PROB as PCM_DEFAULT_PAIR_PROB
+from rbench.robust.pcm import PcmParams, clique_exact, clique_heuristic, drop_rejected
+from rbench.robust.pcm import consistency as pcm_consistency
+from rbench.robust.switchable import switch_parameters
 
 
 # ------------------------------------------------------------------------------ run
@@ -90,6 +102,12 @@ def difficulty(dataset: str, init: str = "file", outliers: OutlierSpec | None = 
     label = InitSpec.parse(init).label
     _, fields = start(inst, label, ref.poses)
     return {"init": label, "reference": ref.quality.kind, "gate_prob": 0.99, **fields}
+
+
+def resolve_reference(inst, kind: str = "auto"):
+    """The :class:`~rbench.run.reference.Reference` a run of the built instance ``inst``
+    measures ATE against under ``--reference kind`` (for :func:`execute`)."""
+    return reference_mod.resolve(kind, inst.graph, inst.clean, inst.source_dataset)
 
 
 def reference(clean, cache: bool = True):
@@ -352,6 +370,15 @@ def load_sweep(config: str, on_unsupported: str | None = None):
     from rbench.sweep import load
 
     return load(config, on_unsupported)
+
+
+def expand_sweep(definition: dict[str, Any], path: str = "<sweep>",
+                 on_unsupported: str | None = None):
+    """The :class:`~rbench.sweep.SweepSpec` of a sweep definition given as a dict (the
+    TOML's tables); ``path`` names it in error messages."""
+    from rbench.sweep.config import expand
+
+    return expand(definition, path, on_unsupported)
 
 
 def describe_sweep(spec, store) -> str:
