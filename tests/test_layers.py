@@ -67,6 +67,15 @@ def _ours(name: str, known) -> str | None:
     return ".".join(parts) or None
 
 
+def _from_base(node: ast.ImportFrom, package: str) -> str:
+    """The absolute module ``from BASE import ...`` names, relative imports resolved
+    against ``package``."""
+    if not node.level:
+        return node.module
+    up = package.split(".")[:len(package.split(".")) - node.level + 1]
+    return ".".join(up + [node.module or ""]).strip(".")
+
+
 def imports(source: str, module: str, is_package: bool, known) -> tuple[set[str], set[str]]:
     """``(the modules of known it imports, the top-level names of the others)`` of the
     code ``source`` of ``module`` (a package's ``__init__`` when ``is_package``)."""
@@ -76,8 +85,7 @@ def imports(source: str, module: str, is_package: bool, known) -> tuple[set[str]
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
-            up = package.split(".")[:len(package.split(".")) - node.level + 1]
-            base = ".".join(up + [node.module or ""]).strip(".") if node.level else node.module
+            base = _from_base(node, package)
             targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base
                        for a in node.names]
         else:
@@ -273,3 +281,169 @@ except ConfigError as exc:
     assert status == "converged 1.0", out
     assert error.startswith("unknown initial guess 'lago'; choose from file, ") and \
         "plugins that failed to load: " in error and "gtsam (failed to load: " in error, out
+
+
+# ------------------------------------------------------------------------------ the door
+#: what a module of the CLI may import of rbench besides ``rbench.cli.*``: the door, the
+#: error and output helpers, and the package itself (its ``__version__``)
+CLI_MAY_IMPORT = ("rbench", "rbench.api", "rbench.errors", "rbench.output")
+#: what a benchmark script may import of rbench (back-end packages, ``adapters.*``, are
+#: plugins beside rbench: an engine's micro-benchmark may time their parts)
+BENCHMARKS_MAY_IMPORT = ("rbench.api", "rbench.errors")
+
+
+def benchmark_scripts() -> dict[str, Path]:
+    """``{benchmarks.NAME: file}`` for every script in ``benchmarks/``."""
+    return {f"benchmarks.{p.stem}": p for p in sorted((ROOT / "benchmarks").glob("*.py"))}
+
+
+def past_the_door(module: str, source: str, is_package: bool, allowed) -> list[str]:
+    """The rbench modules ``source`` (of ``module``) imports that are neither ``allowed``
+    nor ``rbench.cli.*`` when ``module`` is one of the CLI's, as sentences."""
+    ours, _ = imports(source, module, is_package, modules())
+    cli = module == "rbench.cli" or module.startswith("rbench.cli.")
+    return [f"{module} imports {t}" for t in sorted(ours)
+            if t.split(".")[0] == "rbench" and t not in allowed
+            and not (cli and (t == "rbench.cli" or t.startswith("rbench.cli.")))]
+
+
+def test_an_import_past_the_door_is_named():
+    source = "from rbench import api, errors\nfrom rbench.graph import registry\n" \
+             "from . import options\nimport adapters.numpy_irls.solver\n"
+    assert past_the_door("rbench.cli.run", source, False, CLI_MAY_IMPORT) == [
+        "rbench.cli.run imports rbench.graph.registry"]
+    assert past_the_door("benchmarks.x", source, False, BENCHMARKS_MAY_IMPORT) == [
+        "benchmarks.x imports rbench.graph.registry"]
+    assert past_the_door("benchmarks.x", "from rbench.cli import options", False,
+                         BENCHMARKS_MAY_IMPORT) == ["benchmarks.x imports rbench.cli.options"]
+
+
+def test_the_cli_goes_through_the_door():
+    """A command reaches rbench through :mod:`rbench.api` only (and the error and output
+    helpers), so the door is the one place the CLI's needs are written."""
+    cli = {m: p for m, p in modules().items() if m.split(".")[:2] == ["rbench", "cli"]}
+    assert len(cli) > 10, sorted(cli)                 # the package, options, its commands
+    bad = [b for m, p in sorted(cli.items())
+           for b in past_the_door(m, p.read_text(encoding="utf-8"), p.name == "__init__.py",
+                                  CLI_MAY_IMPORT)]
+    assert not bad, "the CLI imports only rbench.api (and errors, output):\n" + "\n".join(bad)
+
+
+def test_the_benchmarks_go_through_the_door():
+    scripts = benchmark_scripts()
+    assert len(scripts) > 10, sorted(scripts)
+    bad = [b for m, p in scripts.items()
+           for b in past_the_door(m, p.read_text(encoding="utf-8"), False,
+                                  BENCHMARKS_MAY_IMPORT)]
+    assert not bad, "benchmarks import only rbench.api (and errors):\n" + "\n".join(bad)
+
+
+# ------------------------------------------------------------------------------ private names
+#: private names still taken from adapters/, as (module, use); adapters/ is being reworked
+#: (issue 21's solve layer) and gives them public names there: drop each entry as it goes
+KNOWN_PRIVATE_USES = {
+    ("adapters.gtsam_backend.switchable", "from adapters.gtsam_backend.solve import _log"),
+    ("adapters.numpy_irls.g2o_residual",
+     "from adapters.numpy_irls.linearize import _se2_adjoint_inv"),
+    ("adapters.numpy_irls.g2o_residual",
+     "from adapters.numpy_irls.linearize import _se3_adjoint_inv"),
+    ("benchmarks.outer_loop_bench", "CeresAdapter._base_spec"),   # the spec the helper reads
+}
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__") and len(name) > 1
+
+
+def _defined_here(tree: ast.AST) -> set[str]:
+    """Every name the module itself gives a binding: functions, classes, assigned names and
+    assigned attributes (``self._x = ...``), import aliases."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            out.add(node.name)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            out.add(node.id)
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+            out.add(node.attr)
+        elif isinstance(node, ast.alias):
+            out.add((node.asname or node.name).split(".")[0])
+    return out
+
+
+def _root(node: ast.AST) -> str | None:
+    """The name an expression such as ``a.b(c)[d].e`` starts from (``a``), or None."""
+    while isinstance(node, (ast.Attribute, ast.Call, ast.Subscript)):
+        node = node.func if isinstance(node, ast.Call) else node.value
+    return node.id if isinstance(node, ast.Name) else None
+
+
+def private_uses(source: str, module: str, is_package: bool, known) -> list[str]:
+    """Where ``source`` (of ``module``) reaches another module's private name, as
+    ``from X import _y`` (X one of ours, relative imports resolved) or ``E._y``: ``E``
+    starts from a name bound by an import of ours, or from anything but ``self``/``cls``
+    or a library's import while the module itself defines no ``_y``."""
+    package = module if is_package else module.rpartition(".")[0]
+    tree = ast.parse(source)
+    ours_bound, library_bound, found = set(), set(), []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                mine = a.name.split(".")[0] in PACKAGES
+                (ours_bound if mine else library_bound).add(a.asname or a.name.split(".")[0])
+        elif isinstance(node, ast.ImportFrom):
+            base = _from_base(node, package)
+            mine = bool(node.level) or base.split(".")[0] in PACKAGES
+            for a in node.names:
+                (ours_bound if mine else library_bound).add(a.asname or a.name)
+                if mine and _private(a.name):
+                    found.append(f"from {base} import {a.name}")
+    here = _defined_here(tree)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and _private(node.attr):
+            root = _root(node.value)
+            if root in ("self", "cls") or root in library_bound:
+                continue
+            if root in ours_bound or node.attr not in here:
+                found.append(f"{ast.unparse(node.value)}.{node.attr}")
+    return found
+
+
+def test_a_private_use_is_named():
+    source = """
+import os
+import rbench.store
+from rbench.report import tables
+from .linearize import _se2_adjoint_inv, jacobians
+from adapters.ceres_backend.adapter import CeresAdapter
+
+class Box:
+    def __init__(self):
+        self._size = 1
+
+    def same(self, other):
+        return other._size == self._size and os._exit and self._other
+
+def f(store, mp):
+    return (tables._slug("x"), CeresAdapter._base_spec, store._conn, rbench.store._host(),
+            mp.current_process()._config)
+"""
+    # not other._size (Box's own), os._exit (a library's), self._other
+    assert sorted(private_uses(source, "adapters.numpy_irls.g2o_residual", False,
+                               modules())) == [
+        "CeresAdapter._base_spec", "from adapters.numpy_irls.linearize import _se2_adjoint_inv",
+        "mp.current_process()._config", "rbench.store._host", "store._conn", "tables._slug"]
+
+
+def test_no_module_takes_another_modules_private_names():
+    """A name with a leading underscore is its module's own: rbench/, adapters/ and
+    benchmarks/ never import one from, or read one off, another module."""
+    files = {**modules(), **benchmark_scripts()}
+    found = {(m, use) for m, p in sorted(files.items())
+             for use in private_uses(p.read_text(encoding="utf-8"), m, p.name == "__init__.py",
+                                     modules())}
+    new = sorted(f"{m}: {use}" for m, use in found - KNOWN_PRIVATE_USES)
+    assert not new, "another module's private name (make it public or keep it home):\n" + \
+        "\n".join(new)
+    gone = sorted(f"{m}: {use}" for m, use in KNOWN_PRIVATE_USES - found)
+    assert not gone, "fixed, drop from KNOWN_PRIVATE_USES:\n" + "\n".join(gone)
