@@ -47,7 +47,7 @@ from rbench.graph.model import PoseGraph
 
 from . import graph as G
 
-__all__ = ["ABS_ERROR_TOL", "Run", "solve_least_squares", "solve_gnc", "initial_poses",
+__all__ = ["ABS_ERROR_TOL", "Run", "solve_least_squares", "solve_gnc", "initial_poses", "iteration_log",
            "optimize"]
 
 #: GTSAM ``absoluteErrorTol`` (cost units, ½ convention): small so ``rel_cost_tol`` decides.
@@ -129,7 +129,8 @@ def _status(rec: _Recorder, params, options: SolveOptions, final_error: float,
     return Status.FAILED, msg or "GTSAM stopped without meeting its convergence test"
 
 
-def _log(rec: _Recorder, m: int, robust: bool, lambda0: float) -> tuple[IterationRecord, ...]:
+def iteration_log(rec: _Recorder, m: int, robust: bool,
+                  lambda0: float) -> tuple[IterationRecord, ...]:
     if not rec.rows:
         return ()
     wmin = wmean = float("nan") if robust else 1.0
@@ -146,7 +147,7 @@ def _gnc_log(rec: _Recorder, m: int, lambda0: float) -> tuple[IterationRecord, .
     (after row 0), ``weight_min`` and ``weight_mean`` are NaN: ``GncOptimizer`` exposes
     neither its inner optimizers nor its weights before the end."""
     return tuple(dataclasses.replace(r, iteration=k)
-                 for k, r in enumerate(_log(rec, m, True, lambda0)))
+                 for k, r in enumerate(iteration_log(rec, m, True, lambda0)))
 
 
 def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, robust=None,
@@ -169,7 +170,7 @@ def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, r
         poses=poses, status=status, iterations=int(run.opt.iterations()),
         solver_time_s=run.solver_time, cost=cost, weights=None, message=msg,
         extra=run.extra(graph, fg, info, poses, cost),
-        log=_log(run.rec, graph.n_edges, robust is not None, run.lambda0))
+        log=iteration_log(run.rec, graph.n_edges, robust is not None, run.lambda0))
 
 
 @dataclasses.dataclass

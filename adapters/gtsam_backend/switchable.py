@@ -46,7 +46,7 @@ from rbench.graph.model import PoseGraph
 from rbench.robust.switchable import SwitchFunction, SwitchParams
 
 from . import graph as G
-from .solve import _log, initial_poses, optimize
+from .solve import initial_poses, iteration_log, optimize
 
 __all__ = ["build", "solve_switchable", "switch_key", "switchable_factor"]
 
@@ -118,6 +118,7 @@ def solve_switchable(graph: PoseGraph, sw: SwitchParams,
                               "PriorFactorDouble(gamma, sqrt(xi))")
     return SolveResult(poses=poses, status=status, iterations=int(run.opt.iterations()),
                        solver_time_s=run.solver_time, cost=cost, weights=w, message=msg,
-                       log=_log(run.rec, graph.n_edges, True, run.lambda0), extra=extra)
+                       log=iteration_log(run.rec, graph.n_edges, True, run.lambda0),
+                       extra=extra)
 
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from rbench.numerics import lie
 
-from .linearize import _se2_adjoint_inv, _se3_adjoint_inv
+from .linearize import se2_adjoint_inv, se3_adjoint_inv
 
 
 def relative_and_residuals(dim: int, poses: np.ndarray, edge_i, edge_j, measurements):
@@ -53,13 +53,13 @@ def jacobians(dim: int, T: np.ndarray, r: np.ndarray):
     if dim == 2:
         D[:, :2, :2] = lie.rot2(r[:, 2])
         D[:, 2, 2] = 1.0
-        Adi = _se2_adjoint_inv(T)
+        Adi = se2_adjoint_inv(T)
     else:
         v = r[:, 3:]
         w = np.sqrt(np.maximum(1.0 - np.einsum("ki,ki->k", v, v), 0.0))
         D[:, :3, :3] = lie.quat_to_rotmat(np.concatenate([v, w[:, None]], axis=1))
         D[:, 3:, 3:] = 0.5 * (w[:, None, None] * np.eye(3) + lie.hat3(v))
-        Adi = _se3_adjoint_inv(T)
+        Adi = se3_adjoint_inv(T)
     return -D @ Adi, D
 
 

@@ -50,7 +50,7 @@ def _se2_jr_inv(r: np.ndarray) -> np.ndarray:
     return out
 
 
-def _se2_adjoint_inv(T: np.ndarray) -> np.ndarray:
+def se2_adjoint_inv(T: np.ndarray) -> np.ndarray:
     """``Ad(T^-1)`` for 2D poses T, order (x, y, theta)."""
     c, s = np.cos(T[:, 2]), np.sin(T[:, 2])
     tx, ty = T[:, 0], T[:, 1]
@@ -124,7 +124,7 @@ def _se3_jr_inv(r: np.ndarray) -> np.ndarray:
     return out
 
 
-def _se3_adjoint_inv(T: np.ndarray) -> np.ndarray:
+def se3_adjoint_inv(T: np.ndarray) -> np.ndarray:
     """``Ad(T^-1) = [[R^T, -R^T [t]x], [0, R^T]]`` for 3D poses T (order rho, omega)."""
     R = lie.quat_to_rotmat(T[:, 3:])
     Rt = np.swapaxes(R, 1, 2)
@@ -147,9 +147,9 @@ def relative_and_residuals(dim: int, poses: np.ndarray, edge_i, edge_j, measurem
 def jacobians(dim: int, T: np.ndarray, r: np.ndarray):
     """``J_i, J_j`` ``(m, d, d)`` from the relative poses and residuals."""
     if dim == 2:
-        Jinv, Adi = _se2_jr_inv(r), _se2_adjoint_inv(T)
+        Jinv, Adi = _se2_jr_inv(r), se2_adjoint_inv(T)
     else:
-        Jinv, Adi = _se3_jr_inv(r), _se3_adjoint_inv(T)
+        Jinv, Adi = _se3_jr_inv(r), se3_adjoint_inv(T)
     return -Jinv @ Adi, Jinv
 
 
