@@ -47,8 +47,8 @@ from rbench.graph.model import PoseGraph
 
 from . import graph as G
 
-__all__ = ["ABS_ERROR_TOL", "Run", "solve_least_squares", "solve_gnc", "initial_poses", "iteration_log",
-           "optimize"]
+__all__ = ["ABS_ERROR_TOL", "Run", "solve_least_squares", "solve_gnc", "initial_poses",
+           "iteration_log", "optimize"]
 
 #: GTSAM ``absoluteErrorTol`` (cost units, ½ convention): small so ``rel_cost_tol`` decides.
 ABS_ERROR_TOL = GTSAM_LM.absolute_error_tol
