@@ -108,3 +108,29 @@ def progress(total: int):
 def percent(v) -> str:
     """A fraction as ``12.3 %``; ``-`` for None."""
     return "-" if v is None else f"{100 * v:.1f} %"
+
+
+def renamed(old: str, new: str, param: str, **option_kw):
+    """Accept ``old``, the deprecated spelling of the flag ``new`` (parameter ``param``),
+    for one release: the value goes to ``param`` and a one-line warning says so
+    (:func:`rbench.errors.deprecated`); giving both is a usage error.  The old flag is
+    hidden from ``--help``."""
+    import functools
+
+    from rbench.errors import deprecated
+
+    hidden = f"_renamed_{param}"
+
+    def decorate(command):
+        @functools.wraps(command)
+        def wrapper(*args, **kw):
+            value = kw.pop(hidden, None)
+            if value is not None:
+                ctx = click.get_current_context()
+                if ctx.get_parameter_source(param) is click.core.ParameterSource.COMMANDLINE:
+                    raise click.UsageError(f"give {new} or its old spelling {old}, not both")
+                deprecated(old, new, ctx.command_path)
+                kw[param] = value
+            return command(*args, **kw)
+        return click.option(old, hidden, hidden=True, default=None, **option_kw)(wrapper)
+    return decorate

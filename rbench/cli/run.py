@@ -9,7 +9,7 @@ import click
 
 from rbench import api
 from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, gnc_schedule_option,
-                                model_option, percent, timeout_option)
+                                model_option, percent, renamed, timeout_option)
 from rbench.output import check_folder, guard
 
 REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
@@ -46,8 +46,9 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Kernel parameter in sigma units (DCS: Phi, squared units).  Default: the "
                    "kernel's (95 %-efficiency constants; TLS/GNC: chi2 0.99; tolerant has "
                    "none: required).")
-@click.option("--prob", type=float, default=None,
+@click.option("--probability", "prob", type=float, default=None,
               help="Threshold as a chi2 probability for the edge dimension instead.")
+@renamed("--prob", "--probability", "prob", type=float)
 @click.option("--alpha", type=float, default=None,
               help="Barron's shape parameter alpha (required for barron; gnc-barron: the "
                    "target alpha, default -10).")
@@ -89,8 +90,8 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--algorithm", type=click.Choice(["lm", "gn"]), default="lm", show_default=True)
 @click.option("--max-iterations", type=int, default=100, show_default=True)
 @timeout_option("Solver time limit in seconds, > 0 (default: none).")
-@click.option("--init", "--initial", "initial", default="file", show_default=True,
-              help=INIT_HELP)
+@click.option("--init", "initial", default="file", show_default=True, help=INIT_HELP)
+@renamed("--initial", "--init", "initial")
 @click.option("--outliers", "ratio", type=float, default=None, help="Outlier ratio R.")
 @click.option("--count", type=int, default=None, help="Absolute number of outliers.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Outlier seed.")
