@@ -21,6 +21,12 @@ class Unavailable:
         from rbench.solve.interface import Availability
         return Availability(False, "libfoo is not installed; pip install foo")
 
+    def capabilities(self):
+        raise AssertionError
+
+    def problem(self, job):
+        raise AssertionError
+
     def supports(self, method):
         return True
 

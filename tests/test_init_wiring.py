@@ -9,7 +9,10 @@ import pytest
 from click.testing import CliRunner
 
 from rbench import api, sweep
-from rbench.solve.interface import Availability, SolveOptions, SolveResult, Status
+from rbench.robust.methods import STRATEGIES
+from rbench.solve.backend import Backend, BaseProblem
+from rbench.solve.interface import (NATIVE, Availability, Capabilities, SolveOptions,
+                                    SolveResult, Status, Support)
 from rbench.cli import main
 from rbench.errors import ConfigError
 from rbench.init.strategies import InitSpec, initial_poses
@@ -22,7 +25,7 @@ SPEC = api.RunSpec(dataset=DATASET, outliers=OutlierSpec(ratio=0.3, seed=5),
                    method=MethodSpec.parse("cauchy"), options=SolveOptions(max_iterations=50))
 
 
-class Probe:
+class Probe(Backend):
     """An adapter that returns the poses and options it was handed (0 iterations)."""
 
     name = "probe"
@@ -30,12 +33,21 @@ class Probe:
     def available(self):
         return Availability(True)
 
-    def supports(self, method):
-        return True
+    def capabilities(self):
+        return Capabilities(strategies={s: Support(NATIVE) for s in STRATEGIES})
 
-    def solve(self, graph, method, options):
-        self.got = (np.array(graph.poses), options)
-        return SolveResult(np.array(graph.poses), Status.CONVERGED, 0, 0.0, 0.0)
+    def problem(self, job):
+        self.got = (np.array(job.graph.poses), job.options)
+        return _Echo(job)
+
+
+class _Echo(BaseProblem):
+    def __init__(self, job):
+        self.job = job
+
+    def native(self):
+        x = np.array(self.job.graph.poses)
+        return SolveResult(x, Status.CONVERGED, 0, 0.0, 0.0)
 
 
 def _execute(spec):

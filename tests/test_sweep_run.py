@@ -12,7 +12,9 @@ import pytest
 
 from rbench.solve import interface as adapter_mod
 from rbench import sweep
-from rbench.solve.interface import Availability
+from rbench.robust.methods import STRATEGIES
+from rbench.solve.backend import Backend, BaseProblem
+from rbench.solve.interface import NATIVE, Availability, Capabilities, Support
 from rbench.store import Store
 
 SMALL = '''
@@ -60,23 +62,33 @@ def test_sweep_stores_every_run_and_resumes(tmp_path):
     assert {"record.json", "trajectory.tum", "weights.csv"} <= {p.name for p in art.iterdir()}
 
 
-class Hang:
+class Hang(Backend):
+    """A back-end whose library hangs in its solve (every strategy native)."""
+
     name = "hang"
 
     def available(self):
         return Availability(True, "", {"hang": "1"})
 
-    def supports(self, method):
-        return True
+    def capabilities(self):
+        return Capabilities(strategies={s: Support(NATIVE) for s in STRATEGIES})
 
-    def solve(self, graph, method, options):
+    def problem(self, job):
+        return _Misbehaving(self.misbehave)
+
+    def misbehave(self):
         time.sleep(3600)
+
+
+class _Misbehaving(BaseProblem):
+    def __init__(self, native):
+        self.native = native
 
 
 class Crash(Hang):
     name = "crash"
 
-    def solve(self, graph, method, options):
+    def misbehave(self):
         import faulthandler
 
         faulthandler.disable()      # a C library's abort, without pytest's dump
@@ -87,7 +99,7 @@ class KillHolder(Hang):
     """Kills the process that forked it (its instance's holder), then hangs."""
     name = "killholder"
 
-    def solve(self, graph, method, options):
+    def misbehave(self):
         os.kill(os.getppid(), signal.SIGKILL)
         time.sleep(3600)
 

@@ -146,9 +146,10 @@ def _mapped(adapter: Adapter, caps, method: MethodSpec, kernel, graph, how: str)
     s = method.strategy
     if s == "irls":
         return None if caps.kernel is None else caps.kernel(kernel)
-    if s == "gnc":
-        return caps.gnc(kernel) if how == NATIVE else mapping.outer_loop_gnc(kernel,
-                                                                             adapter.name)
+    if s == "gnc":                 # a native GNC without a mapping takes rbench's threshold
+        if how == NATIVE and caps.gnc is not None:
+            return caps.gnc(kernel)
+        return mapping.outer_loop_gnc(kernel, adapter.name)
     if s in adaptive.STRATEGIES:
         return mapping.outer_loop_adaptive(kernel, adapter.name)
     if s in switchable.SC_STRATEGIES:
