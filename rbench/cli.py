@@ -735,7 +735,7 @@ def _create_store(store_path):
 
 def _progress(total: int):
     """A tqdm bar on a terminal, periodic plain lines otherwise."""
-    from rbench.sweep.runner import plain_progress
+    from rbench.sweep.progress import plain_progress
 
     if not sys.stderr.isatty():
         return plain_progress()

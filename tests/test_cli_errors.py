@@ -192,9 +192,9 @@ def test_non_positive_timeouts_are_refused(value, tmp_path):
 
 
 def test_an_unreachable_scheduler_is_one_line_naming_it(tmp_path, monkeypatch):
-    from rbench.sweep import runner
+    from rbench.sweep import cluster
 
-    monkeypatch.setattr(runner, "DASK_CONNECT_S", 1.0)
+    monkeypatch.setattr(cluster, "DASK_CONNECT_S", 1.0)
     with socket.socket() as s:             # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         address = f"tcp://127.0.0.1:{s.getsockname()[1]}"

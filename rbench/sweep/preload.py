@@ -1,4 +1,4 @@
-"""Imported once by the sweep's fork server (:func:`rbench.sweep.runner._context`), so
+"""Imported once by the sweep's fork server (:func:`rbench.sweep.isolation._context`), so
 that every run starts with rbench, NumPy, SciPy and the installed back-ends' libraries
 already imported -- but never run: a fork of a process that has run OpenMP or a threaded
 BLAS hangs."""
