@@ -402,7 +402,7 @@ def sweep(spec, store, **options):
 def plain_progress(every_s: float = 10.0):
     """A :func:`sweep` progress callback printing a plain line to stderr at most every
     ``every_s`` seconds (for a log, not a terminal)."""
-    from rbench.sweep.runner import plain_progress as progress
+    from rbench.sweep.progress import plain_progress as progress
 
     return progress(every_s=every_s)
 
