@@ -263,7 +263,7 @@ class LibraryGnc(_Printed):
 
     @property
     def imports(self) -> str:
-        return IMPORTS["gtsam"] if self.library == "gtsam" else "import rbench.robust.methods"
+        return IMPORTS["gtsam"] if self.library == "gtsam" else "import rbench.api"
 
     @property
     def call(self) -> str:
@@ -275,7 +275,7 @@ class LibraryGnc(_Printed):
                     f"params.setLossType(gtsam.GncLossType.{self.loss.upper()})\n"
                     f"optimizer = gtsam.GncLMOptimizer(graph, initial, params)\n"
                     f"optimizer.setInlierCostThresholds({self.library_threshold!r})")
-        return (f"rbench.robust.methods.MethodSpec(kernel={_GNC_KERNEL[self.loss]!r}, "
+        return (f"rbench.api.MethodSpec(kernel={_GNC_KERNEL[self.loss]!r}, "
                 f"threshold={self.threshold!r}, strategy='gnc')")
 
     cpp = None
@@ -345,14 +345,14 @@ class LibraryAdaptive(_Printed):
 
     @property
     def imports(self) -> str:
-        return "import rbench.robust.methods" if self.origin != "unsupported" else ""
+        return "import rbench.api" if self.origin != "unsupported" else ""
 
     @property
     def call(self) -> str | None:
         """The :class:`rbench.robust.methods.MethodSpec` rbench's adapter runs (None: unsupported)."""
         if self.origin == "unsupported":
             return None
-        return (f"rbench.robust.methods.MethodSpec.parse('adaptive-barron', "
+        return (f"rbench.api.MethodSpec.parse('adaptive-barron', "
                 f"threshold={self.threshold!r})  # or 'gnc-barron'")
 
     cpp = None
