@@ -20,7 +20,10 @@ import pytest
 from click.testing import CliRunner
 
 from adapters.numpy_irls.adapter import NumpyAdapter
+from rbench.robust.methods import STRATEGIES
 from rbench.solve import interface as adapter_mod
+from rbench.solve.backend import Backend, BaseProblem
+from rbench.solve.interface import NATIVE, Capabilities, Support
 from rbench import check
 from rbench.check import (BETTER, CHANGED, FASTER, MISSING, NEW, SLOWER, UNREPRODUCIBLE,
                           WITHIN, WORSE, Measurement, Tolerance)
@@ -259,10 +262,11 @@ def test_baseline_errors(tmp_path):
 
 
 # ------------------------------------------------------------------ end to end
-class Tweak:
+class Tweak(Backend):
     """rbench's NumPy engine as a third-party adapter, changed by RBENCH_TEST_TWEAK:
     ``sleep=S`` sleeps S seconds inside its solve (its solver time includes the sleep);
-    ``flip`` accepts the first outlier it rejected (weight 1; the poses are the same)."""
+    ``flip`` accepts the first outlier it rejected (weight 1; the poses are the same).
+    Its "library" is the NumPy engine's whole solve, so every strategy is native here."""
 
     name = "tweak"
 
@@ -272,19 +276,29 @@ class Tweak:
     def available(self):
         return self._engine.available()
 
-    def supports(self, method):
-        return self._engine.supports(method)
+    def capabilities(self):
+        return Capabilities(strategies={s: Support(NATIVE) for s in STRATEGIES})
 
-    def solve(self, graph, method, options):
+    def problem(self, job):
+        return _Tweaked(self._engine, job)
+
+
+class _Tweaked(BaseProblem):
+    def __init__(self, engine, job):
+        self.engine, self.job = engine, job
+
+    def native(self):
         how = os.environ.get("RBENCH_TEST_TWEAK", "")
         t0 = time.perf_counter()
         if how.startswith("sleep="):
             time.sleep(float(how.partition("=")[2]))
-        r = self._engine.solve(graph, method, options)
+        j = self.job
+        r = self.engine.solve(j.graph, j.method, j.options)
         r = dataclasses.replace(r, solver_time_s=time.perf_counter() - t0)
         if how == "flip" and r.weights is not None:
             w = np.array(r.weights, float)
-            hits = np.flatnonzero(graph.loop_mask & graph.is_outlier & (w < 0.5))
+            g = j.graph
+            hits = np.flatnonzero(g.loop_mask & g.is_outlier & (w < 0.5))
             w[hits[:1]] = 1.0
             r = dataclasses.replace(r, weights=w)
         return r

@@ -159,7 +159,7 @@ def test_run_writes_outputs(tmp_path):
     (["--method", "tolerant", "--beta", "1"], "tolerant"),
     (["--timeout", "-1"], "timeout must be positive"),
     (["--max-iterations", "0"], "max_iterations must be >= 1"),
-    (["--threshold", "1", "--prob", "0.9"], "threshold or a probability, not both"),
+    (["--threshold", "1", "--probability", "0.9"], "threshold or a probability, not both"),
     (["--reference", "nowhere.tum"], "--reference nowhere.tum: neither a file nor one of"),
 ])
 def test_user_errors_exit_1_before_any_solve(args, match, monkeypatch):

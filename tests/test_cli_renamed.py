@@ -16,7 +16,10 @@ def _run(*flags):
     return CliRunner().invoke(main, [*BASE, *flags])
 
 
-def test_old_spellings_warn_and_run_the_same():
+def test_old_spellings_warn_and_run_the_same(monkeypatch):
+    from rbench import errors
+
+    monkeypatch.setattr(errors, "_SAID", set())     # each warning is said once per process
     new = _run("--probability", "0.95", "--init", "odometry")
     old = _run("--prob", "0.95", "--initial", "odometry")
     assert new.exit_code == old.exit_code == 0, (new.output, old.output)
