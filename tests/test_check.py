@@ -238,7 +238,7 @@ def test_a_missing_dataset_is_a_user_error(tmp_path, monkeypatch):
         check.load_config(str(p))
 
 
-def test_shipped_ci_config_loads():
+def test_shipped_ci_config_loads(data_dir):
     from rbench.solve.interface import discover
 
     ceres = discover()["ceres"].obj.available()
