@@ -8,10 +8,9 @@
 * GNC: ``GncLMOptimizer`` (TLS or GM), threshold ``setInlierCostThresholds(c̄²/2)``
   (``rbench.robust.mapping.map_gnc``), known inliers = the edges the method does not robustify
   (odometry by default), ``lambdaStep`` = ``MethodSpec.gnc_step``, ``maxIterations`` =
-  ``gnc_max_outer``.  GTSAM has one GNC schedule -- its own (every inner solve restarts from
-  the initial values); ``MethodSpec.gnc_schedule`` cannot change it, so the record says
-  ``gnc_schedule: "gtsam"`` whatever was asked (compare with ``--adapter numpy
-  --gnc-schedule gtsam`` for like-for-like runs).
+  ``gnc_max_outer``.  GTSAM has one GNC schedule -- its own, the reference one (every inner
+  solve restarts from the initial values), which every adapter runs for ``gnc-tls`` /
+  ``gnc-gm``; the variants (``gnc-tls-restart``, ``gnc-tls-fast-gate``, ...) are refused.
 * Switchable constraints (``sc``, the linear switch): a ``CustomFactor`` per switchable
   edge on its poses and a scalar switch, with a ``PriorFactorDouble`` per switch, solved by
   LM / GN (:mod:`.switchable`, which says why not ``sc-sigmoid``); the weights are the
@@ -43,11 +42,16 @@ from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabiliti
 
 
 def _refuse(method, options) -> str | None:
-    """GTSAM's GNC computes its first control parameter itself."""
+    """GTSAM's GNC is ``GncLMOptimizer``: its own schedule, its own first control
+    parameter; the variants run on the other back-ends, never silently as GTSAM's."""
     if method.strategy == "gnc" and method.gnc_mu0 != "all":
         return ("gtsam runs GNC as GncLMOptimizer, which computes its first control "
                 "parameter itself (initializeMu, over every factor); gnc_mu0 = "
                 f"{method.gnc_mu0!r} runs on numpy, g2o and ceres")
+    if method.strategy == "gnc" and method.gnc_schedule != "gtsam":
+        return (f"gtsam runs GNC as GncLMOptimizer, whose schedule is its own ('gtsam', "
+                f"the reference: gnc-{'tls' if method.kernel == 'tls' else 'gm'}); "
+                f"{method.label} runs on numpy, g2o and ceres")
     return None
 
 
@@ -145,7 +149,7 @@ class GtsamProblem(BaseProblem):
             res = solve_gnc(g, j.options, loss=j.mapped.loss.upper(),
                             barc_sq=j.mapped.library_threshold, known_inliers=~j.robust,
                             max_outer_iterations=m.gnc_max_outer, lambda_step=m.gnc_step)
-            res.extra.update(gnc_schedule="gtsam")
+            res.extra.update(gnc_schedule=m.gnc_schedule)
             return res
         if j.kernel.name == "l2":
             return solve_least_squares(g, j.options)

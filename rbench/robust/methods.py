@@ -25,10 +25,38 @@ STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture", *ADAPTIVE_STRATE
 #: strategies with their own model instead of a kernel (rbench.robust.switchable)
 MODEL_STRATEGIES = STRATEGIES[2:5]
 ROBUSTIFY = ("loops", "all")
-GNC_SCHEDULES = ("restart", "gtsam", "warm", "fast")
+GNC_SCHEDULES = ("gtsam", "restart", "warm", "fast")
+#: GNC's reference algorithm: the authors' implementation in GTSAM (``GncOptimizer``), which
+#: the default schedule reproduces on every adapter; the others are variants with names of
+#: their own (``gnc-tls-restart``, ``gnc-tls-fast-gate``, ...: :attr:`MethodSpec.label`)
+GNC_REFERENCE_SCHEDULE = "gtsam"
 GNC_MU0 = ("all", "gate")
 GNC_KERNELS = ("tls", "geman-mcclure")
 PREFILTERS = ("pcm",)
+
+
+def _gnc_variant(name: str):
+    """``("gnc-tls", {"gnc_schedule": "fast", "gnc_mu0": "gate"})`` for a GNC variant's
+    name (``gnc-<tls|gm>[-<schedule>][-<mu0>]``, schedule not the reference one); None for
+    any other name."""
+    for base in ("gnc-tls", "gnc-gm"):
+        if not name.startswith(base + "-"):
+            continue
+        rest, fields = name[len(base) + 1:].split("-"), {}
+        if rest and rest[0] in GNC_SCHEDULES and rest[0] != GNC_REFERENCE_SCHEDULE:
+            fields["gnc_schedule"] = rest.pop(0)
+        if rest and rest[0] in GNC_MU0 and rest[0] != "all":
+            fields["gnc_mu0"] = rest.pop(0)
+        return (base, fields) if fields and not rest else None
+    return None
+
+
+#: the GNC variants with a name of their own (:attr:`MethodSpec.label`), as ``rbench
+#: methods`` lists them: every non-reference schedule, and each with the gated first
+#: control parameter (not with the reference schedule, whose GncOptimizer computes its own)
+GNC_VARIANTS = tuple(f"gnc-{k}-{s}{g}" for k in ("tls", "gm")
+                     for s in GNC_SCHEDULES if s != GNC_REFERENCE_SCHEDULE
+                     for g in ("", "-gate"))
 
 
 def plugin_strategies() -> dict[str, str]:
@@ -70,13 +98,15 @@ class MethodSpec:
         Extra kernel parameters (Barron's alpha, Tolerant's beta).
     gnc_step : float
         GNC control-parameter factor per outer iteration (paper and GTSAM: 1.4).
-    gnc_schedule : {"restart", "gtsam", "warm", "fast"}
-        "restart" (default): ``gnc_inner_iterations`` LM iterations from the initial
-        values per outer iteration, then one full solve.  "gtsam": ``GncLMOptimizer``'s
-        loop line for line (:func:`rbench.robust.gnc.run_gtsam`), every inner solve run to
-        convergence from the initial values -- in the NumPy engine by GTSAM's own LM
-        (``adapters/numpy_irls/gtsam_lm.py``), so it reproduces GTSAM's result; exact but
-        slow.  "warm": the inner iterations continue from the previous estimate.  "fast":
+    gnc_schedule : {"gtsam", "restart", "warm", "fast"}
+        "gtsam" (default, the reference algorithm: Yang et al.'s own implementation in
+        GTSAM): ``GncLMOptimizer``'s loop line for line (:func:`rbench.robust.gnc.run_gtsam`),
+        every inner solve run to convergence from the initial values -- on GTSAM by
+        ``GncLMOptimizer`` itself, in the NumPy engine by GTSAM's own LM
+        (``adapters/numpy_irls/gtsam_lm.py``, so it reproduces GTSAM's result), on g2o and
+        Ceres by their own LM.  The others are variants, each a method name of its own
+        (``gnc-tls-restart`` ...): "restart": ``gnc_inner_iterations`` LM iterations from
+        the initial values per outer iteration, then one full solve.  "warm": the inner iterations continue from the previous estimate.  "fast":
         safeguarded warm starts, inner steps until the cost decrease falls below
         ``gnc_inner_tol``, stop on binary weights only (:func:`rbench.robust.gnc.run_fast`).
         The measurements behind the default: README "GNC", BENCHMARKS.md.
@@ -105,7 +135,7 @@ class MethodSpec:
     robustify: str = "loops"
     params: tuple[tuple[str, float], ...] = ()
     gnc_step: float = 1.4
-    gnc_schedule: str = "restart"
+    gnc_schedule: str = GNC_REFERENCE_SCHEDULE
     gnc_max_outer: int = 100
     gnc_inner_iterations: int = 3
     gnc_inner_tol: float = 1e-3
@@ -200,6 +230,16 @@ class MethodSpec:
             return cls(kernel="barron", strategy=name, **kw)
         if name not in KERNELS and name in plugin_strategies():
             return cls(kernel=plugin_strategies()[name], strategy=name, **kw)
+        variant = _gnc_variant(name)
+        if variant is not None:
+            base, fields = variant
+            clash = {f for f in fields if f in kw and kw[f] != fields[f]}
+            if clash:
+                raise ConfigError(f"method {name!r} is {base} with "
+                                  f"{', '.join(f'{f}={fields[f]!r}' for f in sorted(clash))}; "
+                                  f"it cannot take {', '.join(f'{f}={kw[f]!r}' for f in sorted(clash))}"
+                                  f" (use {base} with those options)")
+            return cls.parse(base, **{**kw, **fields})
         aliases = {"gnc-gm": "geman-mcclure", "gm": "geman-mcclure", "gnc-tls": "tls"}
         gnc = name.startswith("gnc-")
         kernel = aliases.get(name, name[4:] if gnc else name)
@@ -208,7 +248,7 @@ class MethodSpec:
         except ConfigError:
             import difflib
 
-            known = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES,
+            known = list(KERNELS) + ["gnc-tls", "gnc-gm", *GNC_VARIANTS, *MODEL_STRATEGIES,
                                      *ADAPTIVE_STRATEGIES, *plugin_strategies()]
             close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
             hint = f" Did you mean {', '.join(close)}?" if close else ""
@@ -223,6 +263,11 @@ class MethodSpec:
             return label if self.prefilter is None else f"{self.prefilter}+{label}"
         k = "gm" if self.kernel == "geman-mcclure" else self.kernel
         label = f"gnc-{k}" if self.strategy == "gnc" else self.kernel
+        if self.strategy == "gnc":                 # a variant has a name of its own
+            if self.gnc_schedule != GNC_REFERENCE_SCHEDULE:
+                label += f"-{self.gnc_schedule}"
+            if self.gnc_mu0 != "all":
+                label += f"-{self.gnc_mu0}"
         return label if self.prefilter is None else f"{self.prefilter}+{label}"
 
     def robust_mask(self, graph):
@@ -259,6 +304,11 @@ class MethodSpec:
             del d["gnc_inner_tol"]
         if self.gnc_mu0 == "all":
             del d["gnc_mu0"]
+        if self.strategy != "gnc":          # fields the method does not use
+            for f in ("gnc_step", "gnc_schedule"):
+                d.pop(f)
+            if self.strategy not in ADAPTIVE_STRATEGIES:
+                d.pop("gnc_max_outer"), d.pop("gnc_inner_iterations")
         return d
 
     @classmethod
@@ -288,8 +338,8 @@ def method_matrix(prefilters: bool = False) -> dict[str, MethodSpec]:
     only: the pre-filter runs in rbench."""
     from rbench.robust.kernels import KERNELS
 
-    names = list(KERNELS) + ["gnc-tls", "gnc-gm", *MODEL_STRATEGIES, *ADAPTIVE_STRATEGIES,
-                             *plugin_strategies()]
+    names = list(KERNELS) + ["gnc-tls", "gnc-gm", *GNC_VARIANTS, *MODEL_STRATEGIES,
+                             *ADAPTIVE_STRATEGIES, *plugin_strategies()]
     pre = ("", *(f + "+" for f in PREFILTERS)) if prefilters else ("",)
     return {p + n: MethodSpec.parse(p + n, **MATRIX_PLACEHOLDERS.get(n, {}))
             for p in pre for n in names}
