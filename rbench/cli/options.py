@@ -69,10 +69,11 @@ def model_option(help_text: str | None = None):
                         show_default=True, help=help_text)
 
 
-def gnc_schedule_option(default: str, help_text: str):
-    """``--gnc-schedule``: GNC's inner-solve schedule."""
+def gnc_schedule_option(default: str | None, help_text: str):
+    """``--gnc-schedule``: GNC's inner-solve schedule (None: the method's own -- the
+    reference ``gtsam`` for ``gnc-tls`` / ``gnc-gm``, a variant's for a variant name)."""
     return click.option("--gnc-schedule", type=click.Choice(api.GNC_SCHEDULES),
-                        default=default, show_default=True, help=help_text)
+                        default=default, show_default=default is not None, help=help_text)
 
 
 def store_option(f):

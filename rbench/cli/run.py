@@ -69,16 +69,19 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
                    "Default: the file's, else 1e-11.")
 @click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
-@gnc_schedule_option("restart", "GNC inner-solve schedule (README: GNC).")
+@gnc_schedule_option(None, "GNC schedule.  Default: the method's -- gtsam (GncOptimizer's, the "
+                           "reference) for gnc-tls / gnc-gm; a variant name (gnc-tls-fast, ...) "
+                           "names its own (README: GNC).")
 @click.option("--gnc-inner-iterations", type=int, default=3, show_default=True,
               help="LM iterations per GNC outer iteration (restart and warm schedules).")
 @click.option("--gnc-inner-tol", type=float, default=1e-3, show_default=True,
               help="fast schedule: inner steps stop once one lowers the weighted cost by "
                    "less than this fraction, in (0, 1).")
-@click.option("--gnc-mu0", type=click.Choice(api.GNC_MU0), default="all", show_default=True,
+@click.option("--gnc-mu0", type=click.Choice(api.GNC_MU0), default=None,
               help="GNC's first control parameter from every robustified edge at the "
                    "initial guess (all), or from those inside the threshold (gate: trusts "
-                   "a good guess such as --init robust-chordal; README: GNC).")
+                   "a good guess such as --init robust-chordal; README: GNC).  Default: all, "
+                   "or the variant's (gnc-tls-fast-gate, ...).")
 @click.option("--pcm-odom-prob", type=float, default=None,
               help="pcm+ methods: chi2 probability of PCM's odometry check (default "
                    "0.999999: 5.5 sigma in 2D, 6.2 in 3D).")
@@ -118,11 +121,11 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                                        ("steps", steps)) if v is not None)
     pcm = {k: v for k, v in (("pcm_odom_prob", pcm_odom_prob), ("pcm_prob", pcm_prob),
                              ("pcm_clique", pcm_clique)) if v is not None}
+    gnc = {k: v for k, v in (("gnc_schedule", gnc_schedule), ("gnc_mu0", gnc_mu0))
+           if v is not None}                  # only what was given: a variant names its own
     method = api.MethodSpec.parse(method_name, threshold=threshold, probability=prob,
-                                  robustify=robustify, gnc_schedule=gnc_schedule,
-                                  gnc_inner_iterations=gnc_inner_iterations,
-                                  gnc_inner_tol=gnc_inner_tol, gnc_mu0=gnc_mu0, params=params,
-                                  **pcm)
+                                  robustify=robustify, gnc_inner_iterations=gnc_inner_iterations,
+                                  gnc_inner_tol=gnc_inner_tol, params=params, **gnc, **pcm)
     outl = None
     if ratio is not None or count is not None:
         outl = api.OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
