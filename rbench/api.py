@@ -30,7 +30,9 @@ from typing import Any
 import numpy as np
 
 from rbench.graph import instance as instance_mod
+from rbench.run import presets
 from rbench.run import reference as reference_mod
+from rbench.run.presets import PRESETS
 from rbench.solve.interface import Adapter, SolveOptions, discover, get_adapter
 from rbench.errors import ConfigError
 from rbench.robust.methods import MethodSpec
@@ -63,14 +65,34 @@ def validate(spec: RunSpec) -> Adapter:
     """Check what can be checked without the instance; return the adapter.  Raises
     ConfigError (unknown or unavailable adapter, a method it does not support)."""
     adapter = get_adapter(spec.adapter)
-    ok = adapter.supports(spec.method.inner)
+    ok = adapter.supports(spec.method.inner, spec.options)
     if ok is not True:
-        raise ConfigError(f"{spec.method.label} is not supported by the {spec.adapter} "
+        raise ConfigError(f"{spec.label} is not supported by the {spec.adapter} "
                           f"adapter: {ok}")
     if spec.reference not in reference_mod.KINDS and not Path(spec.reference).is_file():
         raise ConfigError(f"--reference {spec.reference}: neither a file nor one of "
                           f"{', '.join(reference_mod.KINDS)}")
     return adapter
+
+
+def preset(name: str, init: str | None = None):
+    """The :class:`rbench.run.presets.Preset` called ``name`` (None: ``name`` is no
+    preset), checked against an explicitly given ``init`` (a different one: ConfigError).
+    A run of it: ``RunSpec(method=MethodSpec.parse(p.method), options=SolveOptions(
+    initial=p.init), preset=p.name)``."""
+    return presets.expand(name, init)
+
+
+def resolved(spec: RunSpec, adapter: Adapter | None = None) -> RunSpec:
+    """``spec`` with the options its adapter decides (``step_tol``, ``residual``,
+    ``linear_solver`` left unset) filled in as the adapter runs them
+    (:func:`rbench.solve.driver.resolve`): the spec a record stores and a store keys,
+    so that it says what ran.  Raises ConfigError for an option the adapter cannot
+    honour."""
+    from rbench.solve import driver
+
+    adapter = adapter or get_adapter(spec.adapter)
+    return dataclasses.replace(spec, options=driver.resolve(adapter, spec.method, spec.options))
 
 
 def run(spec: RunSpec, threads: int = 1) -> RunOutcome:
@@ -81,6 +103,7 @@ def run(spec: RunSpec, threads: int = 1) -> RunOutcome:
 
     t0, started = time.perf_counter(), utc_now()
     adapter = validate(spec)
+    spec = resolved(spec, adapter)
     inst = build_instance(spec)
     spec.method.make_kernel(inst.graph.tangent_dim)        # kernel parameters complete?
     ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
@@ -157,7 +180,9 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
 
 # ------------------------------------------------------------------------------ methods
 def methods_matrix() -> dict[str, dict[str, str]]:
-    """``{method: {adapter: "yes" | "no: <reason>"}}`` over every discovered adapter."""
+    """``{method: {adapter: "native" | "outer-loop" | "no: <reason>"}}`` over every
+    discovered adapter: how each runs the method (its library's own solve, or rbench's
+    outer loop around the library's solve), or why it does not."""
     from rbench.robust.methods import method_matrix
 
     table: dict[str, dict[str, str]] = {}
@@ -170,9 +195,26 @@ def methods_matrix() -> dict[str, dict[str, str]]:
                 cell = f"no: {av.reason}"
             else:
                 ok = la.obj.supports(m.inner)
-                cell = "yes" if ok is True else f"no: {ok}"
+                cell = la.obj.capabilities().support(m.inner.strategy).how if ok is True \
+                    else f"no: {ok}"
             table.setdefault(n, {})[a] = cell
     return table
+
+
+def methods_table() -> dict[str, Any]:
+    """``rbench methods``: every method name with its reference algorithm and source
+    (:func:`rbench.robust.methods.reference`) and how each adapter runs it
+    (:func:`methods_matrix`), and the presets with their expansion."""
+    from rbench.robust.methods import method_matrix, reference as method_reference
+
+    specs = method_matrix(prefilters=True)
+    out = {}
+    for n, cells in methods_matrix().items():
+        algo, src = method_reference(specs[n])
+        out[n] = {"algorithm": algo, "source": src, "adapters": cells}
+    return {"methods": out,
+            "presets": {p.name: {"method": p.method, "init": p.init, "about": p.about}
+                        for p in PRESETS.values()}}
 
 
 # ------------------------------------------------------------------------------ check
@@ -222,7 +264,7 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
     available one), each compared with the NumPy engine in its residual convention.
     ``l2`` runs on the clean graph, other methods on the corrupted instance.  GNC runs
     ``gnc_schedule`` everywhere (GTSAM's ``GncLMOptimizer`` has only its own)."""
-    from rbench.graph.crosscheck import adapter_residual
+    from rbench.solve.driver import own_residual
 
     options = options or CROSSCHECK_OPTIONS
     found = discover()
@@ -269,7 +311,7 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
             if ok is not True:
                 rows.append(CrosscheckRow(stub_record(s, inst, ref, UNSUPPORTED, str(ok)), "-"))
                 continue
-            conv = adapter_residual(la.obj)
+            conv = own_residual(la.obj)
             base = baseline(conv)
             s = dataclasses.replace(s, options=dataclasses.replace(options, residual=conv))
             out = execute(s, la.obj, inst, ref)

@@ -30,7 +30,8 @@ import pytest
 from rbench.graph import metrics, registry
 from rbench.solve.interface import SolveOptions, discover, get_adapter
 from rbench.api import crosscheck
-from rbench.graph.crosscheck import adapter_residual, pose_difference
+from rbench.graph.crosscheck import pose_difference
+from rbench.solve.driver import own_residual
 from rbench.robust.methods import MethodSpec
 from rbench.graph.outliers import OutlierSpec, inject
 
@@ -64,7 +65,7 @@ def check(name, spec, methods=("l2",) + ROBUST, same_minimum=("cauchy", "gnc-tls
             assert r.dpose_m <= COLD_POSE_TOL, r
             assert abs(r.cost_rel) <= 1e-9, r
             a = get_adapter(lib)
-            opts = dataclasses.replace(tight, residual=adapter_residual(a))
+            opts = dataclasses.replace(tight, residual=own_residual(a))
             ours = numpy.solve(clean, MethodSpec("l2"), opts)
             warm = a.solve(clean.replace(poses=ours.poses), MethodSpec("l2"), opts)
             dt, _ = pose_difference(clean.dim, warm.poses, ours.poses)

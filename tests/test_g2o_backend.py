@@ -260,7 +260,9 @@ def test_gnc_tls_at_50_percent_finds_numpys_inlier_set(half):
 
 def test_gnc_gm_runs_to_mu_one(small3d):
     g = inject(small3d, OutlierSpec(ratio=0.3, seed=2))
-    r = G2oAdapter().solve(g, MethodSpec.parse("gnc-gm"), SolveOptions(algorithm="gn"))
+    # LM: the reference schedule starts with a plain least-squares solve of the corrupted
+    # graph, on which g2o's Gauss-Newton fails (its linear solve; measured)
+    r = G2oAdapter().solve(g, MethodSpec.parse("gnc-gm"), SolveOptions())
     assert r.extra["gnc_mu_final"] == 1.0
     d = metrics.detection(g.is_outlier, r.weights, mask=g.loop_mask)
     assert d.recall > 0.95

@@ -132,9 +132,12 @@ CAPABILITIES = Capabilities(
     strategies={**{s: Support(NATIVE) for s in ("irls", *switchable.STRATEGIES)},
                 **{s: Support(OUTER_LOOP)
                    for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}},
-    kernel=lambda k: map_kernel(k, "ceres"), algorithms=("lm",),
+    kernel=lambda k: map_kernel(k, "ceres"), algorithms=("lm",), residuals=("log", "g2o"),
+    options={"residual": "log", "step_tol": 1e-9},
     refusals={"algorithm": "ceres: Ceres has no Gauss-Newton minimizer; use algorithm='lm' "
-                           "(trust-region Levenberg-Marquardt)"})
+                           "(trust-region Levenberg-Marquardt)",
+              "linear_solver": "ceres has no linear_solver option in rbench: it runs "
+                               "SPARSE_NORMAL_CHOLESKY"})
 
 
 def base_spec(graph: PoseGraph, robust: np.ndarray, options: SolveOptions) -> dict:

@@ -34,12 +34,12 @@
   x²``).  ``solver_time_s`` is the wall time of g2o's ``optimize()`` calls alone.
 * **Options**: ``algorithm`` (LM / GN), ``max_iterations``, ``rel_cost_tol`` (g2o's
   relative chi2 gain test), ``timeout_s`` (from the start of ``solve``; g2o runs in
-  chunks, see :func:`.graph.optimize`), ``initial``.  Not honoured: ``step_tol`` (g2o
-  exposes no step), ``linear_solver`` (NumPy engine only).
+  chunks, see :func:`.graph.optimize`), ``initial``.  Refused when given (the record
+  says null): ``step_tol`` (g2o exposes no step), ``linear_solver`` (NumPy engine only).
 * **Residual**: g2o only has its own convention (2D ``(x, y, theta)`` of
-  ``Z^-1 Xi^-1 Xj``; 3D translation + quaternion vector part; :attr:`G2oAdapter.residual`).
-  ``residual="log"`` (the default) runs g2o's residual anyway -- it is the library's
-  convention -- and every result records ``extra["residual"] = "g2o"``.  Clean optima
+  ``Z^-1 Xi^-1 Xj``; 3D translation + quaternion vector part; ``Capabilities.options``).
+  Unset, ``residual`` resolves to ``"g2o"`` (the record says so); ``residual="log"`` is
+  refused.  Clean optima
   differ from the Log-residual ones by < 0.1 mm (sphere3d-2500: 9e-5 m), and equal the
   NumPy engine's with ``residual="g2o"`` (cost to 1e-15, poses to 2e-6 m at relative cost
   tolerance 1e-12; ``tests/test_g2o_backend.py``).
@@ -66,16 +66,20 @@ CAPABILITIES = Capabilities(
     strategies={"irls": Support(NATIVE),
                 **{s: Support(OUTER_LOOP)
                    for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}},
-    kernel=lambda k: map_kernel(k, "g2o"))
+    kernel=lambda k: map_kernel(k, "g2o"), residuals=("g2o",), options={"residual": "g2o"},
+    refusals={"residual": "g2o minimises its own residual (residual='g2o': plain SE(2) "
+                          "coordinates, SE(3) translation + quaternion vector part); for "
+                          "rbench's Log residual use numpy, gtsam or ceres",
+              "step_tol": "g2o has no step_tol: its optimizer exposes no step-size test "
+                          "(rel_cost_tol is its gain threshold)",
+              "linear_solver": "g2o has no linear_solver option in rbench: it runs Eigen "
+                               "SimplicialLLT (AMD block ordering)"})
 
 
 class G2oAdapter(Backend):
     """``--adapter g2o``."""
 
     name = "g2o"
-    #: the residual convention g2o minimises, whatever ``SolveOptions.residual`` says
-    #: (:func:`rbench.graph.crosscheck.adapter_residual` compares with NumPy in this one)
-    residual = "g2o"
 
     def available(self) -> Availability:
         try:

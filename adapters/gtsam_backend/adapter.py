@@ -65,9 +65,13 @@ CAPABILITIES = Capabilities(
                                        "gtsam has no max-mixture implementation in rbench"),
                 **{s: Support(OUTER_LOOP) for s in ("adaptive-barron", "gnc-barron", "*")}},
     kernel=lambda k: map_kernel(k, "gtsam"), gnc=lambda k: map_gnc(k, "gtsam"),
-    residuals=("log",),
+    residuals=("log",), options={"residual": "log"},
     refusals={"residual": "the gtsam adapter only supports residual='log' (GTSAM's "
-                          "BetweenFactor error is Log(Z^-1 Xi^-1 Xj))"},
+                          "BetweenFactor error is Log(Z^-1 Xi^-1 Xj))",
+              "step_tol": "gtsam has no step_tol: GTSAM's optimizers have no step-size test "
+                          "(they stop on relative / absolute error decrease)",
+              "linear_solver": "gtsam has no linear_solver option in rbench: GTSAM runs its "
+                               "multifrontal Cholesky (COLAMD ordering)"},
     refuse=_refuse)
 
 

@@ -27,9 +27,27 @@ from . import gtsam_lm
 from .solver import Problem, least_squares
 from .switchable import Switches
 
+def _options(method) -> dict:
+    """The engine's own options: every knob, except the step test in the reference GNC,
+    whose inner solves are GTSAM's LM (:mod:`.gtsam_lm`: GTSAM has no step test)."""
+    own = {"step_tol": 1e-9, "residual": "log", "linear_solver": "auto"}
+    if _gtsam_lm(method):
+        del own["step_tol"]
+    return own
+
+
+def _gtsam_lm(method) -> bool:
+    """Whether ``method``'s inner solves are GTSAM's LM (GNC's reference schedule)."""
+    return method.strategy == "gnc" and method.gnc_schedule == "gtsam"
+
+
 CAPABILITIES = Capabilities(strategies={
     **{s: Support(NATIVE) for s in ("irls", *switchable.STRATEGIES)},
-    **{s: Support(OUTER_LOOP) for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}})
+    **{s: Support(OUTER_LOOP) for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}},
+    residuals=("log", "g2o"), options=_options,
+    refusals={"step_tol": "numpy runs the reference GNC (gnc-tls, gnc-gm) with GTSAM's LM as "
+                          "its inner solve, which has no step test; leave step_tol unset "
+                          "(a variant such as gnc-tls-restart takes it)"})
 
 
 class NumpyAdapter(Backend):
@@ -67,8 +85,7 @@ class NumpyProblem(BaseProblem):
         o = job.options
         self.prob = Problem.from_graph(g, o.linear_solver, o.residual)
         m = job.method
-        self._lm = gtsam_lm.least_squares if m.strategy == "gnc" and \
-            m.gnc_schedule == "gtsam" else least_squares
+        self._lm = gtsam_lm.least_squares if _gtsam_lm(m) else least_squares
         self.x2 = self.prob.x2
 
     @property

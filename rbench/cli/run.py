@@ -123,6 +123,11 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                              ("pcm_clique", pcm_clique)) if v is not None}
     gnc = {k: v for k, v in (("gnc_schedule", gnc_schedule), ("gnc_mu0", gnc_mu0))
            if v is not None}                  # only what was given: a variant names its own
+    given = click.get_current_context().get_parameter_source("initial") is \
+        click.core.ParameterSource.COMMANDLINE or initial != "file"
+    preset = api.preset(method_name, initial if given else None)
+    if preset is not None:                    # a method with its start: both from the preset
+        method_name, initial = preset.method, preset.init
     method = api.MethodSpec.parse(method_name, threshold=threshold, probability=prob,
                                   robustify=robustify, gnc_inner_iterations=gnc_inner_iterations,
                                   gnc_inner_tol=gnc_inner_tol, params=params, **gnc, **pcm)
@@ -134,7 +139,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                                                 max_iterations=max_iterations,
                                                 timeout_s=timeout_s, initial=initial),
                        labels=labels, reference=reference,
-                       allow_disconnected=allow_disconnected)
+                       allow_disconnected=allow_disconnected,
+                       preset=None if preset is None else preset.name)
     outcome = api.run(spec)
     rec = outcome.record
     for w in rec.warnings:

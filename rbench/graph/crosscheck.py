@@ -24,11 +24,6 @@ from rbench.graph import metrics
 DEFAULT_METHODS = ("l2", "huber", "cauchy", "gnc-tls")
 
 
-def adapter_residual(adapter) -> str:
-    """The residual convention a back-end's library uses (``"log"`` or ``"g2o"``)."""
-    return getattr(adapter, "residual", "log")
-
-
 def pose_difference(dim: int, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """Largest translation (m) and rotation (deg) difference between two pose sets (same
     gauge, no alignment)."""

@@ -62,9 +62,10 @@ def _label_defaults(label: str) -> dict[str, Any]:
     """Every field of the method ``label`` names at its defaults, flat (empty for a label
     this version cannot parse)."""
     from rbench.robust.methods import MethodSpec
+    from rbench.run.presets import PRESETS
 
     try:
-        spec = MethodSpec.parse(label)
+        spec = MethodSpec.parse(PRESETS[label].method if label in PRESETS else label)
     except Exception:  # noqa: BLE001 -- a record from another version: no defaults known
         return {}
     return _flat({**dataclasses.asdict(spec), "params": dict(spec.params)})

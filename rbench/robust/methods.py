@@ -329,6 +329,77 @@ MATRIX_PLACEHOLDERS: dict[str, dict[str, Any]] = {
 }
 
 
+#: the reference algorithm of each strategy with its own name: ``(algorithm, source)``;
+#: every adapter that runs the name runs this (``rbench methods``, :func:`reference`)
+STRATEGY_REFERENCES = {
+    "gnc": ("graduated non-convexity as GTSAM's GncOptimizer: an L2 solve, then mu from the "
+            "largest residual, weights from the kernel at mu, every inner solve run to "
+            "convergence from the initial values, mu updated by gnc_step until the weights "
+            "are binary (TLS) or mu = 1 (GM)",
+            "Yang, Antonante, Tzoumas, Carlone, Graduated Non-Convexity for Robust Spatial "
+            "Perception, RA-L 2020; the authors' gtsam/nonlinear/GncOptimizer.h"),
+    "sc": ("switchable constraints, linear switch s in [0, 1] per robust edge with a "
+           "Gaussian prior (gamma = 1, Xi = 1/k^2), optimised jointly with the poses",
+           "Suenderhauf & Protzel, Switchable Constraints for Robust Pose Graph SLAM, IROS "
+           "2012; Vertigo's VertexSwitchLinear / SwitchVariableLinear"),
+    "sc-sigmoid": ("switchable constraints, sigmoid switch Psi(s) = 1/(1 + e^-s), s in "
+                   "[-10, 10], prior gamma = 10, Xi = 20^2",
+                   "Suenderhauf & Protzel, IROS 2012; Vertigo's SwitchVariableSigmoid"),
+    "max-mixture": ("max-mixture of the inlier Gaussian and a null hypothesis (information "
+                    "scaled by w), the more likely component at each linearization",
+                    "Olson & Agarwal, Inference on Networks of Mixtures for Robust Robot "
+                    "Mapping, RSS 2012 / IJRR 2013; Vertigo's EdgeSE2MaxMixture"),
+    "adaptive-barron": ("IRLS with Barron's kernel, its shape alpha re-chosen from the "
+                        "residuals (truncated-density likelihood) every outer iteration",
+                        "Chebrolu, Laebe, Vysotska, Behley, Stachniss, Adaptive Robust "
+                        "Kernels for Non-Linear Least Squares Problems, RA-L 2021"),
+    "gnc-barron": ("graduated non-convexity over Barron's alpha: alpha annealed from 2 "
+                   "towards alpha_min, an inner solve at each step",
+                   "Barron, A General and Adaptive Robust Loss Function, CVPR 2019, sec. 3"),
+}
+#: what each GNC schedule other than the reference one does (a variant's description)
+GNC_SCHEDULE_NOTES = {
+    "restart": "gnc_inner_iterations LM iterations from the initial values per outer "
+               "iteration, then one full solve",
+    "warm": "the inner iterations continue from the previous estimate",
+    "fast": "safeguarded warm starts, inner steps until the cost decrease falls below "
+            "gnc_inner_tol, stop on binary weights",
+}
+
+
+def reference(method: "MethodSpec") -> tuple[str, str]:
+    """``(algorithm, source)``: the one algorithm ``method``'s name stands for on every
+    adapter (``rbench methods``).  A GNC variant is rbench's variant of the reference GNC;
+    a ``pcm+`` method is PCM's pre-filter, then its inner method's reference."""
+    from rbench.robust.kernels import KERNELS
+
+    if method.prefilter is not None:
+        algo, src = reference(method.inner)
+        return (f"PCM pre-filter (pairwise consistency, maximum clique; in rbench, the same "
+                f"on every adapter), then {method.inner.label}: {algo}",
+                f"Mangelson, Dominic, Eustice, Vasudevan, Pairwise Consistent Measurement Set "
+                f"Maximization for Robust Multi-robot Map Merging, ICRA 2018; {src}")
+    if method.strategy == "irls":
+        info = KERNELS[method.kernel]
+        return (f"IRLS with the canonical kernel, {info.formula} (threshold mapped exactly "
+                f"to each library's kernel)", info.paper)
+    if method.strategy == "gnc":
+        algo, src = STRATEGY_REFERENCES["gnc"]
+        parts = []
+        if method.gnc_schedule != GNC_REFERENCE_SCHEDULE:
+            parts.append(f"{method.gnc_schedule} schedule ("
+                         f"{GNC_SCHEDULE_NOTES[method.gnc_schedule]})")
+        if method.gnc_mu0 != "all":
+            parts.append("first mu from the robust edges inside the threshold at the start")
+        if parts:
+            base = "gnc-tls" if method.kernel == "tls" else "gnc-gm"
+            return (f"rbench's variant of {base}: {'; '.join(parts)}", "rbench (README 'GNC')")
+        return algo, src
+    if method.strategy in STRATEGY_REFERENCES:
+        return STRATEGY_REFERENCES[method.strategy]
+    return (f"the plugin strategy {method.strategy!r}", "its plugin's documentation")
+
+
 def method_matrix(prefilters: bool = False) -> dict[str, MethodSpec]:
     """Every method name of the methods matrix (each canonical kernel with IRLS, then
     ``gnc-tls``, ``gnc-gm``, ``sc``, ``sc-sigmoid``, ``max-mixture``, ``adaptive-barron``

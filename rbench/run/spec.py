@@ -26,10 +26,11 @@ import numpy as np
 
 from rbench.graph import instance as instance_mod
 from rbench.graph import metrics
+from rbench.run import presets
 from rbench.run import reference as reference_mod
 from rbench.solve import driver
 from rbench.solve.interface import Adapter, SolveOptions, SolveResult, Status
-from rbench.errors import RbenchError, check_keys
+from rbench.errors import ConfigError, RbenchError, check_keys
 from rbench.robust.methods import MethodSpec
 from rbench.graph.model import EdgeKind
 from rbench.graph.outliers import OutlierSpec
@@ -47,7 +48,9 @@ class RunSpec:
     ``labels``: a labels file for a file dataset (:func:`rbench.graph.instance.read_labels`).
     ``reference``: ``auto``, ``ground-truth``, ``clean-l2-optimum``,
     ``l2-optimum-of-input``, ``none`` or a file (:mod:`rbench.run.reference`).
-    ``allow_disconnected``: solve graphs whose poses are not all tied to the gauge."""
+    ``allow_disconnected``: solve graphs whose poses are not all tied to the gauge.
+    ``preset``: the :mod:`rbench.run.presets` name the run was asked by (None: none); the
+    method and init are then its expansion, and the preset's name is the run's label."""
 
     dataset: str = DEFAULT_DATASET
     outliers: OutlierSpec | None = None
@@ -57,13 +60,37 @@ class RunSpec:
     labels: str | None = None
     reference: str = "auto"
     allow_disconnected: bool = False
+    preset: str | None = None
+
+    def __post_init__(self):
+        if self.preset is None:
+            return
+        p = presets.expand(self.preset)
+        if p is None:
+            raise ConfigError(f"unknown preset {self.preset!r}; known: "
+                              f"{', '.join(presets.PRESETS)}")
+        from rbench.init.strategies import InitSpec
+
+        if self.method.label != MethodSpec.parse(p.method).label or \
+                self.options.initial != InitSpec.parse(p.init).label:
+            raise ConfigError(f"preset {p.name!r} is {p.method} from init {p.init!r}, not "
+                              f"{self.method.label} from {self.options.initial!r}")
+
+    @property
+    def label(self) -> str:
+        """What tables, plots and baselines call the run's method: the preset's name, else
+        the method's label (:attr:`MethodSpec.label`)."""
+        return self.preset or self.method.label
 
     def to_dict(self) -> dict[str, Any]:
-        return {"dataset": self.dataset,
-                "outliers": None if self.outliers is None else self.outliers.to_dict(),
-                "method": self.method.to_dict(), "adapter": self.adapter,
-                "options": dataclasses.asdict(self.options), "labels": self.labels,
-                "reference": self.reference, "allow_disconnected": self.allow_disconnected}
+        d = {"dataset": self.dataset,
+             "outliers": None if self.outliers is None else self.outliers.to_dict(),
+             "method": self.method.to_dict(), "adapter": self.adapter,
+             "options": dataclasses.asdict(self.options), "labels": self.labels,
+             "reference": self.reference, "allow_disconnected": self.allow_disconnected}
+        if self.preset is not None:           # absent otherwise: earlier runs keep their key
+            d["preset"] = self.preset
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "RunSpec":
@@ -194,7 +221,7 @@ def _base_fields(spec: RunSpec, inst, ref: reference_mod.Reference, started: str
         clean_graph_hash=None if inst.clean is None else inst.clean.content_hash(),
         dim=g.dim, poses=g.n_poses, edges=g.n_edges, loop_closures=g.n_loops,
         outliers=g.n_outliers if inst.labelled else None, labels=inst.labels,
-        init=spec.options.initial, method=spec.method.label, adapter=spec.adapter,
+        init=spec.options.initial, method=spec.label, adapter=spec.adapter,
         reference=q.kind, reference_source=q.source, reference_ok=q.ok,
         reference_status=q.status, reference_iterations=q.iterations,
         reference_gtsam_cost_rel=q.gtsam_cost_rel,

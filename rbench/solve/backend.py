@@ -10,9 +10,10 @@ from rbench.solve.interface import SolveOptions, SolveResult
 class Backend:
     """Mix-in for an :class:`~rbench.solve.interface.Adapter`."""
 
-    def supports(self, method) -> bool | str:
-        """True, or why this back-end cannot run ``method`` (:func:`driver.refusal`)."""
-        why = driver.refusal(self, method)
+    def supports(self, method, options: SolveOptions | None = None) -> bool | str:
+        """True, or why this back-end cannot run ``method`` (with ``options``, when given;
+        :func:`driver.refusal`)."""
+        why = driver.refusal(self, method, options)
         return True if why is None else why
 
     def solve(self, graph, method, options: SolveOptions | None = None) -> SolveResult:

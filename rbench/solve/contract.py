@@ -31,7 +31,7 @@ contract runs in seconds per adapter.  Every check is a test method:
 ``test_clean_optimum``
     L2 on a clean graph, 2D and 3D, at a tight tolerance: status converged, poses of the
     right shape, and the NumPy engine's optimum run in the adapter's residual convention
-    (:func:`rbench.graph.crosscheck.adapter_residual`): cost within :attr:`cost_rtol` relative,
+    (:func:`rbench.solve.driver.own_residual`): cost within :attr:`cost_rtol` relative,
     poses within :attr:`pose_tol_m` / :attr:`rot_tol_deg`.
 ``test_robust_weights``
     every robust method of the matrix the adapter supports (30 iterations on a corrupted
@@ -85,7 +85,8 @@ import pytest
 
 from rbench.graph import generators
 from rbench.solve.interface import (Adapter, Availability, SolveOptions, SolveResult, Status, get_adapter)
-from rbench.graph.crosscheck import adapter_residual, pose_difference
+from rbench.graph.crosscheck import pose_difference
+from rbench.solve.driver import own_residual
 from rbench.errors import ConfigError
 from rbench.robust.methods import MethodSpec, method_matrix
 from rbench.graph.model import PoseGraph
@@ -251,7 +252,7 @@ class AdapterContract:
     @pytest.mark.parametrize("dim", [2, 3])
     def test_clean_optimum(self, ready, dim):
         g = clean_graph(dim)
-        residual = adapter_residual(ready)
+        residual = own_residual(ready)
         ref = numpy_reference(dim, residual)
         r = ready.solve(g, MethodSpec("l2"), dataclasses.replace(TIGHT, residual=residual))
         self.check_result(g, r)

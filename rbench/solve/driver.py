@@ -5,7 +5,8 @@ adapter used to do for itself:
 
 1. **validates** the method and options against the adapter's own
    :class:`~rbench.solve.interface.Capabilities` (:func:`refusal`; an option or method the
-   back-end cannot honour is refused with the reason, never replaced);
+   back-end cannot honour is refused with the reason, never replaced) and fills in the
+   options left to the back-end with what it runs (:func:`resolve`);
 2. sets the **deadline** (``options.timeout_s`` from the start of the call);
 3. takes the **start poses** from the graph (``options.init`` other than ``file`` is
    computed here, once; runs through :mod:`rbench.api` arrive with it computed);
@@ -35,8 +36,8 @@ from rbench import plugins
 from rbench.errors import ConfigError
 from rbench.robust import adaptive, gnc, mapping, switchable
 from rbench.robust.methods import MethodSpec
-from rbench.solve.interface import (NATIVE, OUTER_LOOP, UNSUPPORTED, Adapter, Job, Killed,
-                                    SolveOptions, SolveResult, Status)
+from rbench.solve.interface import (BACKEND_OPTIONS, NATIVE, OUTER_LOOP, UNSUPPORTED, Adapter,
+                                    Job, Killed, SolveOptions, SolveResult, Status)
 
 #: strategies whose loop is rbench's (``outer-loop``): strategy -> the loop
 OUTER_LOOPS = {"gnc": "gnc", **{s: "adaptive" for s in adaptive.STRATEGIES}}
@@ -67,13 +68,46 @@ def refusal(adapter: Adapter, method: MethodSpec,
         if why:
             return why
     if options is not None:
-        for field, allowed in (("algorithm", caps.algorithms), ("residual", caps.residuals)):
-            value = getattr(options, field)
-            if value not in allowed:
-                return caps.refusals.get(field) or (
-                    f"{adapter.name} does not run {field}={value!r} "
-                    f"(it runs {', '.join(allowed)})")
+        return _option_refusal(adapter.name, caps, method, options)
     return None
+
+
+def _option_refusal(name: str, caps, method: MethodSpec, options: SolveOptions) -> str | None:
+    """Why the back-end cannot honour ``options`` for ``method`` (None: it can)."""
+    own = caps.own_options(method)
+    for field in BACKEND_OPTIONS:
+        if getattr(options, field) is not None and field not in own:
+            return caps.refusals.get(field) or (
+                f"{name} has no {field} option (leave it unset: the record then says "
+                f"null){'' if method.strategy == 'irls' else f' for {method.label}'}")
+    for field, allowed in (("algorithm", caps.algorithms), ("residual", caps.residuals)):
+        value = getattr(options, field)
+        if value is not None and value not in allowed:
+            return caps.refusals.get(field) or (
+                f"{name} does not run {field}={value!r} (it runs {', '.join(allowed)})")
+    return None
+
+
+def own_residual(adapter: Adapter) -> str:
+    """The residual convention ``adapter``'s library minimises when none is asked for
+    (``"log"`` or ``"g2o"``), as it declares it (``Capabilities.options``): what the NumPy
+    engine is run in to compare with it (:mod:`rbench.graph.crosscheck`)."""
+    return adapter.capabilities().own_options(MethodSpec("l2")).get("residual") or "log"
+
+
+def resolve(adapter: Adapter, method: MethodSpec, options: SolveOptions) -> SolveOptions:
+    """``options`` as ``adapter`` runs them for ``method``: each
+    :data:`~rbench.solve.interface.BACKEND_OPTIONS` knob left None gets the back-end's own
+    value (:meth:`~rbench.solve.interface.Capabilities.own_options`; None where it has no
+    such knob).  What a record stores, so its spec says what ran; idempotent.  Raises
+    :class:`~rbench.errors.ConfigError` for a value the back-end cannot honour."""
+    caps = adapter.capabilities()
+    why = _option_refusal(adapter.name, caps, method.inner, options)
+    if why:
+        raise ConfigError(why)
+    own = caps.own_options(method.inner)
+    return dataclasses.replace(options, **{f: own.get(f) for f in BACKEND_OPTIONS
+                                          if getattr(options, f) is None})
 
 
 def solve(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions) -> SolveResult:
@@ -110,7 +144,7 @@ def prepare(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions) 
         raise ConfigError(why)
     t0 = time.perf_counter()
     deadline = None if options.timeout_s is None else t0 + options.timeout_s
-    graph, options = _start(graph, options)
+    graph, options = _start(graph, resolve(adapter, method, options))
     caps = adapter.capabilities()
     support = caps.support(method.strategy)
     kernel = method.make_kernel(graph.tangent_dim)

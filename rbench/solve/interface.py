@@ -26,9 +26,20 @@ from rbench.robust.status import IterationRecord, Status  # the interface hands 
 ENTRY_POINT_GROUP = plugins.ENTRY_POINT_GROUP
 
 
+#: the :class:`SolveOptions` a back-end has only where its library has the knob; None in
+#: SolveOptions means "the back-end's own" (:attr:`Capabilities.options`)
+BACKEND_OPTIONS = ("step_tol", "residual", "linear_solver")
+
+
 @dataclasses.dataclass(frozen=True)
 class SolveOptions:
-    """Options every adapter honours (where its library has the knob).
+    """What a solve is asked to do.  ``algorithm``, ``max_iterations``, ``rel_cost_tol``,
+    ``timeout_s`` and ``initial`` every back-end honours; the :data:`BACKEND_OPTIONS`
+    (``step_tol``, ``residual``, ``linear_solver``) only where its library has the knob:
+    None (the default) is "the back-end's own", which :func:`rbench.solve.driver.resolve`
+    replaces by what the back-end declares it runs (:attr:`Capabilities.options`; None
+    again where it has no such knob), and a value given for a knob the back-end does not
+    have is refused -- so a record's options say what ran.
 
     Attributes
     ----------
@@ -38,8 +49,10 @@ class SolveOptions:
         Cap on (inner) iterations.
     rel_cost_tol : float
         Stop when the relative cost decrease of an accepted step is below this.
-    step_tol : float
-        Stop when the step's infinity norm (tangent units: m, rad) is below this.
+    step_tol : float or None
+        Stop when the step's infinity norm (tangent units: m, rad) is below this (NumPy
+        engine: 1e-9; Ceres: its ``parameter_tolerance``, relative; GTSAM and g2o have no
+        step test).
     timeout_s : float or None
         Wall-time limit of the solve, seconds; exceeded -> ``Status.TIMEOUT``.
     initial : str
@@ -47,21 +60,22 @@ class SolveOptions:
         default: the graph's poses; ``odometry``, ``chordal``, ``ground-truth``, ...),
         stored in canonical form.  ``rbench.api`` computes it once per run and hands
         the adapter a graph whose poses are the guess.
-    residual : {"log", "g2o"}
+    residual : {"log", "g2o"} or None
         Residual convention: rbench's ``Log(Z^-1 Xi^-1 Xj)`` or g2o's (plain SE(2)
-        coordinates; SE(3) translation + quaternion vector part).
-    linear_solver : {"auto", "cholmod", "scipy"}
-        Sparse solver of the NumPy engine.
+        coordinates; SE(3) translation + quaternion vector part).  The back-end's own:
+        ``log`` (NumPy, GTSAM, Ceres), ``g2o`` (g2o).
+    linear_solver : {"auto", "cholmod", "scipy"} or None
+        Sparse solver of the NumPy engine (its own: ``auto``); no other back-end has it.
     """
 
     algorithm: str = "lm"
     max_iterations: int = 100
     rel_cost_tol: float = 1e-6
-    step_tol: float = 1e-9
+    step_tol: float | None = None
     timeout_s: float | None = None
     initial: str = "file"
-    residual: str = "log"
-    linear_solver: str = "auto"
+    residual: str | None = None
+    linear_solver: str | None = None
 
     def __post_init__(self):
         from rbench.init.strategies import InitSpec
@@ -70,7 +84,8 @@ class SolveOptions:
         choices = {"algorithm": ("lm", "gn"),
                    "residual": ("log", "g2o"), "linear_solver": ("auto", "cholmod", "scipy")}
         for field, allowed in choices.items():
-            if getattr(self, field) not in allowed:
+            if getattr(self, field) not in allowed and not (
+                    field in BACKEND_OPTIONS and getattr(self, field) is None):
                 raise ConfigError(f"{field} must be one of {', '.join(allowed)}, "
                                   f"got {getattr(self, field)!r}")
         if self.max_iterations < 1:
@@ -79,7 +94,7 @@ class SolveOptions:
             raise ConfigError(f"timeout must be positive and finite (seconds), got "
                               f"{self.timeout_s}")
         for field in ("rel_cost_tol", "step_tol"):
-            if not getattr(self, field) >= 0:
+            if getattr(self, field) is not None and not getattr(self, field) >= 0:
                 raise ConfigError(f"{field} must be >= 0, got {getattr(self, field)}")
 
 
@@ -152,15 +167,28 @@ class Capabilities:
     refuse : callable or None
         ``refuse(method, options) -> str | None``: refusals that depend on more than the
         strategy (e.g. GTSAM's GNC computes its own first control parameter).
+    options : mapping, or callable ``options(method) -> mapping``
+        The :data:`BACKEND_OPTIONS` the back-end honours (for ``method``), each with the
+        value it runs when the user gives none: e.g. the NumPy engine ``{"step_tol": 1e-9,
+        "residual": "log", "linear_solver": "auto"}``.  An option it does not list it
+        does not have: the record says None, and a value given is refused with
+        ``refusals[field]`` (else a generic reason).
     """
 
     strategies: Mapping[str, Support]
     kernel: Callable[[Any], Any] | None = None
     gnc: Callable[[Any], Any] | None = None
     algorithms: tuple[str, ...] = ("lm", "gn")
-    residuals: tuple[str, ...] = ("log", "g2o")
+    residuals: tuple[str, ...] = ("log",)
     refusals: Mapping[str, str] = dataclasses.field(default_factory=dict)
     refuse: Callable[[Any, Any], str | None] | None = None
+    options: Mapping[str, Any] | Callable[[Any], Mapping[str, Any]] = \
+        dataclasses.field(default_factory=lambda: {"residual": "log"})
+
+    def own_options(self, method) -> Mapping[str, Any]:
+        """:attr:`options` for ``method``: the back-end's own value of each
+        :data:`BACKEND_OPTIONS` knob it has."""
+        return self.options(method) if callable(self.options) else self.options
 
     def support(self, strategy: str) -> Support:
         """How ``strategy`` runs here: as listed; a plugin's strategy the back-end does not
@@ -257,7 +285,7 @@ class Adapter(Protocol):
 
     def problem(self, job: Job) -> Problem: ...
 
-    def supports(self, method: MethodSpec) -> bool | str: ...
+    def supports(self, method: MethodSpec, options: SolveOptions | None = None) -> bool | str: ...
 
     def solve(self, graph: PoseGraph, method: MethodSpec, options: SolveOptions) -> SolveResult: ...
 

@@ -47,6 +47,8 @@ import typing
 from pathlib import Path
 from typing import Any
 
+from rbench.run import presets
+from rbench.solve import driver
 from rbench.solve.interface import SolveOptions, discover
 from rbench.errors import ConfigError, FormatError, RbenchError, deprecated
 from rbench.robust.methods import MethodSpec
@@ -203,6 +205,9 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
     def add(ds, outl, mname, method, adapter, opts):
         from rbench.run.spec import RunSpec
 
+        preset = presets.PRESETS.get(mname)
+        if preset is not None:           # a preset brings its own start (init axis or not)
+            opts = dataclasses.replace(opts, initial=preset.init)
         axes = {"dataset": ds["name"], "adapter": adapter, "method": mname,
                 "seed": None if outl is None else outl.seed,
                 "ratio": None if outl is None else outl.ratio,
@@ -212,16 +217,22 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
                 "init": opts.initial}
         if any(_matches(e, axes) for e in excludes):
             return
-        spec = RunSpec(dataset=ds["name"], outliers=outl, method=method, adapter=adapter,
-                       options=opts, labels=ds.get("labels"),
-                       reference=ds.get("reference", "auto"),
-                       allow_disconnected=ds.get("allow_disconnected", False))
+        try:
+            spec = RunSpec(dataset=ds["name"], outliers=outl, method=method, adapter=adapter,
+                           options=opts, labels=ds.get("labels"),
+                           reference=ds.get("reference", "auto"),
+                           allow_disconnected=ds.get("allow_disconnected", False),
+                           preset=None if preset is None else mname)
+        except RbenchError as exc:
+            raise _err(path, "methods", mname, str(exc)) from None
+        la = found.get(adapter)
+        ok = la.obj.supports(method, opts) if la is not None and la.obj is not None else \
+            "adapter not installed"
+        if ok is True:               # the options as the adapter runs them: what is stored
+            spec = dataclasses.replace(spec, options=driver.resolve(la.obj, method, opts))
         if spec.hash in seen:
             return
         seen.add(spec.hash)
-        la = found.get(adapter)
-        ok = la.obj.supports(method) if la is not None and la.obj is not None else \
-            "adapter not installed"
         if ok is True:
             runs.append(spec)
         elif policy == "error":
@@ -344,7 +355,8 @@ def _methods(path: str, i: int, table) -> list[tuple[str, MethodSpec]]:
         name = combo.pop("name")
         params = tuple((k, combo.pop(k)) for k in METHOD_PARAMS if k in combo)
         try:
-            m = MethodSpec.parse(name, params=params, **combo)
+            m = MethodSpec.parse(presets.PRESETS[name].method if name in presets.PRESETS
+                                 else name, params=params, **combo)
             m.make_kernel(3)      # required parameters present?
         except (RbenchError, TypeError) as exc:
             raise _err(path, f"methods[{i}]", {"name": name, **combo}, str(exc)) from None

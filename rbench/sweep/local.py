@@ -76,7 +76,7 @@ def run_local(pending, jobs, threads, timeout_s, record, report, summary) -> Non
             running.append(holders[id(inst)].start(
                 spec, key, adapters[spec.adapter], hard_timeout(spec, timeout_s), threads,
                 init))
-            report(summary, f"started {spec.method.label} on {spec.adapter}, {spec.dataset}")
+            report(summary, f"started {spec.label} on {spec.adapter}, {spec.dataset}")
 
     try:
         while True:

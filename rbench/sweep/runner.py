@@ -135,7 +135,7 @@ def _pending(sweep, store, versions, done, redo, summary, record, report, claims
         except Exception as exc:  # an instance that cannot be built fails its runs
             for s in specs:
                 summary.failed += 1
-                summary.failures.append(("failed", f"{s.method.label} on {s.adapter}, "
+                summary.failures.append(("failed", f"{s.label} on {s.adapter}, "
                                                    f"{s.dataset}: {type(exc).__name__}: {exc}"))
                 report(summary, f"{s.dataset}: {type(exc).__name__}: {exc}")
             continue
@@ -145,7 +145,7 @@ def _pending(sweep, store, versions, done, redo, summary, record, report, claims
             if key in done and key not in redo:
                 store.add_to_sweep(key, sweep.name)
                 summary.skipped += 1
-                report(summary, f"skipped {s.method.label} on {s.adapter} (done)")
+                report(summary, f"skipped {s.label} on {s.adapter} (done)")
                 continue
             if s.hash in unsupported:
                 record(runs.stub_record(s, inst, ref, runs.UNSUPPORTED, unsupported[s.hash]),
@@ -179,14 +179,14 @@ class _Claims:
             state = self.store.claim(key, self.name, self.redo_before(key))
         except (OSError, sqlite3.Error) as exc:   # a full disk, an unwritable store
             raise StoreError(f"{self.store.path}: cannot claim run {key[:12]} "
-                             f"({spec.method.label} on {spec.adapter}): {_os_reason(exc)}; "
+                             f"({spec.label} on {spec.adapter}): {_os_reason(exc)}; "
                              "the sweep stopped, the runs stored before it are whole (run "
                              "it again to resume)") from None
         if state == "stored":
             self.store.add_to_sweep(key, self.name)
             self.summary.skipped += 1
             self.summary.by_other += 1
-            self.report(self.summary, f"skipped {spec.method.label} on {spec.adapter} "
+            self.report(self.summary, f"skipped {spec.label} on {spec.adapter} "
                                       "(done by another sweep)")
         elif state == "held":
             self.deferred.append((spec, key))
@@ -240,7 +240,7 @@ def describe(sweep: SweepSpec, store) -> str:
             past[(r.dataset, r.method, r.adapter)].append(r.total_time_s)
     lines = [f"sweep {sweep.name} ({sweep.path}): {len(sweep.runs)} runs"
              + (f" + {len(sweep.unsupported)} unsupported rows" if sweep.unsupported else "")]
-    for axis, get in (("datasets", lambda s: s.dataset), ("methods", lambda s: s.method.label),
+    for axis, get in (("datasets", lambda s: s.dataset), ("methods", lambda s: s.label),
                       ("adapters", lambda s: s.adapter)):
         c = collections.Counter(get(s) for s in sweep.runs)
         lines.append(f"  {axis}: " + ", ".join(f"{k} ({v})" for k, v in c.items()))
@@ -251,7 +251,7 @@ def describe(sweep: SweepSpec, store) -> str:
             if run_key(s.hash, ghash, s.adapter, versions) in done:
                 continue
             todo += 1
-            t = past.get((s.dataset, s.method.label, s.adapter))
+            t = past.get((s.dataset, s.label, s.adapter))
             if t:
                 estimate += statistics.median(t)
             else:
