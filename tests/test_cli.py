@@ -132,12 +132,26 @@ def test_thresholds_prints_each_librarys_constructor():
 
 
 def test_methods_lists_availability_per_adapter():
-    d = json.loads(run("methods", "--json").output)
-    assert d["huber"]["numpy"] == "yes" and d["huber"]["gtsam"] == "yes"
+    out = json.loads(run("methods", "--json").output)
+    d = {n: r["adapters"] for n, r in out["methods"].items()}
+    assert d["huber"]["numpy"] == "native" and d["huber"]["gtsam"] == "native"
     assert d["pseudo-huber"]["gtsam"].startswith("no: ") and "mEstimator" in d["pseudo-huber"]["gtsam"]
-    assert d["gnc-tls"]["gtsam"] == "yes"
+    # one name, one algorithm: GNC-TLS is GTSAM's GncOptimizer, native there, rbench's loop
+    # (the same algorithm) elsewhere; a variant has its own name and GTSAM refuses it
+    assert d["gnc-tls"] == {"gtsam": "native", "numpy": "outer-loop", "g2o": "outer-loop",
+                            "ceres": "outer-loop"}
+    assert "GncOptimizer" in out["methods"]["gnc-tls"]["algorithm"]
+    assert "Yang" in out["methods"]["gnc-tls"]["source"]
+    assert d["gnc-tls-restart"]["gtsam"].startswith("no: ") and \
+        "GncLMOptimizer" in d["gnc-tls-restart"]["gtsam"]
+    assert "restart schedule" in out["methods"]["gnc-tls-restart"]["algorithm"]
+    assert out["presets"]["robust-start"] == {
+        "method": "gnc-tls-fast-gate", "init": "robust-chordal",
+        "about": out["presets"]["robust-start"]["about"]}
     table = run("methods").output
     assert table.splitlines()[0].split()[0] == "method" and "[1]" in table
+    assert "robust-start = --method gnc-tls-fast-gate --init robust-chordal" in table
+    assert "pcm+huber" not in table and "pcm+huber" in run("methods", "--pcm").output
 
 
 def test_run_writes_outputs(tmp_path):

@@ -270,7 +270,17 @@ def test_gnc_gm_runs_to_mu_one(small3d):
 
 # ----------------------------------------------------------------------------- status
 def test_residual_option_is_recorded(m2d):
-    for residual in ("log", "g2o"):
+    """g2o minimises its own residual: unset, the option resolves to it (what a record
+    stores); rbench's Log residual, which g2o cannot run, is refused, never run as g2o's."""
+    from rbench.solve import driver
+
+    for residual in (None, "g2o"):
         r = G2oAdapter().solve(m2d, MethodSpec("l2"),
                                SolveOptions(residual=residual, max_iterations=1))
         assert r.extra["residual"] == "g2o"
+    assert driver.resolve(G2oAdapter(), MethodSpec("l2"), SolveOptions()).residual == "g2o"
+    with pytest.raises(ConfigError, match="g2o minimises its own residual"):
+        G2oAdapter().solve(m2d, MethodSpec("l2"), SolveOptions(residual="log"))
+    for field, value in (("step_tol", 1e-12), ("linear_solver", "scipy")):
+        with pytest.raises(ConfigError, match=f"g2o has no {field}"):
+            G2oAdapter().solve(m2d, MethodSpec("l2"), SolveOptions(**{field: value}))

@@ -70,18 +70,21 @@ def test_first_inner_solve_gets_the_gated_weights(schedule):
 
 
 def test_spec_validation_and_run_key():
-    gate = MethodSpec.parse("gnc-tls", gnc_mu0="gate")
+    gate = MethodSpec.parse("gnc-tls", gnc_schedule="restart", gnc_mu0="gate")
+    assert gate == MethodSpec.parse("gnc-tls-restart-gate") and gate.label == "gnc-tls-restart-gate"
     assert gate.to_dict()["gnc_mu0"] == "gate"
     assert MethodSpec.from_dict(gate.to_dict()) == gate
     assert "gnc_mu0" not in MethodSpec.parse("gnc-tls").to_dict()     # old run keys kept
     with pytest.raises(ConfigError, match="gnc_mu0 must be one of"):
         MethodSpec.parse("gnc-tls", gnc_mu0="guess")
     with pytest.raises(ConfigError, match="'gtsam' schedule"):
-        MethodSpec.parse("gnc-tls", gnc_schedule="gtsam", gnc_mu0="gate")
+        MethodSpec.parse("gnc-tls", gnc_mu0="gate")       # the reference schedule's own mu0
+    with pytest.raises(ConfigError, match="gnc-tls-fast-gate' is gnc-tls with"):
+        MethodSpec.parse("gnc-tls-fast-gate", gnc_mu0="all")
 
 
 def test_gtsam_says_why_it_cannot():
-    gate = MethodSpec.parse("gnc-tls", gnc_mu0="gate")
+    gate = MethodSpec.parse("gnc-tls-restart-gate")
     adapters = discover()
     reason = adapters["gtsam"].obj.supports(gate)
     assert isinstance(reason, str) and "initializeMu" in reason
@@ -93,7 +96,7 @@ def test_gate_from_a_good_guess_finds_the_clean_inlier_set():
     g = inject(manhattan_2d(n_poses=200, seed=3), OutlierSpec(ratio=0.5, seed=3))
     clean = reference.l2_optimum(g.edge_subset(~g.is_outlier))
     r = get_adapter("numpy").solve(g.replace(poses=clean.poses),
-                                   MethodSpec.parse("gnc-tls", gnc_mu0="gate"), SolveOptions())
+                                   MethodSpec.parse("gnc-tls-restart-gate"), SolveOptions())
     d = metrics.detection(g.is_outlier, r.weights, mask=g.loop_mask)
     assert (d.precision, d.recall) == (1.0, 1.0)
     assert metrics.ate(2, r.poses, clean.poses).trans_rmse_m < 1e-3
@@ -104,11 +107,13 @@ def test_gate_from_a_good_guess_finds_the_clean_inlier_set():
 def test_m3500_from_robust_chordal_reaches_the_clean_inlier_set(data_dir, ratio):
     """Issue 14's target through the API: GNC-TLS from the robust initialization, with the
     gated first parameter, classifies every loop closure of M3500 correctly."""
+    p = api.preset("robust-start")
     spec = api.RunSpec(dataset="M3500", outliers=OutlierSpec(ratio=ratio, seed=1),
-                       method=MethodSpec.parse("gnc-tls", gnc_mu0="gate"), adapter="numpy",
-                       options=SolveOptions(initial="robust-chordal"))
+                       method=MethodSpec.parse(p.method), adapter="numpy",
+                       options=SolveOptions(initial=p.init), preset=p.name)
     rec = api.run(spec).record
-    assert rec.status == "converged"
+    assert rec.status == "converged" and rec.method == "robust-start"
+    assert rec.spec["method"]["gnc_schedule"] == "fast" and rec.init == "robust-chordal"
     assert (rec.precision, rec.recall) == (1.0, 1.0)
     assert rec.init_true_loops_over_gate == 0.0
 
@@ -120,13 +125,13 @@ def test_sweep_axis_and_report_labels(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text('datasets = ["synthetic:manhattan2d?n=60&seed=1"]\ninit = ["ground-truth"]\n'
                  '[outliers]\nratio = [0.3]\n'
-                 '[[methods]]\nname = "gnc-tls"\ngnc_mu0 = ["all", "gate"]\n')
+                 '[[methods]]\nname = "gnc-tls"\ngnc_schedule = "restart"\n'
+                 'gnc_mu0 = ["all", "gate"]\n')
     runs = sweep.load(str(p)).runs
     assert sorted(r.method.gnc_mu0 for r in runs) == ["all", "gate"]
     recs = [api.run(r).record for r in runs]
     names = tables.method_names(recs)
-    assert len(set(names)) == 2 and any("gnc_mu0=gate" in n for n in names)
-    assert sorted(names) == ["gnc-tls(gnc_mu0=all)", "gnc-tls(gnc_mu0=gate)"]  # no "=None"
+    assert sorted(names) == ["gnc-tls-restart", "gnc-tls-restart-gate"]  # each its own name
 
 
 @pytest.mark.parametrize("lib", ["g2o", "ceres"])
@@ -140,7 +145,7 @@ def test_other_libraries_take_the_gated_start_too(lib):
         pytest.fail(f"{lib} not available")
     g = inject(manhattan_2d(n_poses=100, seed=1), OutlierSpec(ratio=0.5, seed=1))
     g = g.replace(poses=reference.l2_optimum(g.edge_subset(~g.is_outlier)).poses)
-    m = MethodSpec.parse("gnc-tls", gnc_mu0="gate")
+    m = MethodSpec.parse("gnc-tls-restart-gate")
     ours, theirs = (get_adapter(a).solve(g, m, SolveOptions()) for a in ("numpy", lib))
     assert theirs.status.value == "converged", theirs.message
     np.testing.assert_array_equal(theirs.weights > 0.5, ours.weights > 0.5)

@@ -391,7 +391,7 @@ def test_cli_run_pcm_dcs_and_bad_parameters():
                      (["--method", "pcm+dcss"], "unknown method 'dcss'")):
         r = _cli("run", "--dataset", SYNTH[2], *bad)
         assert r.exit_code == 1 and msg in r.output, r.output
-    r = _cli("methods")
+    r = _cli("methods", "--pcm")
     assert r.exit_code == 0 and "pcm+gnc-tls" in r.output
 
 

@@ -48,6 +48,10 @@ def _refuse(method, options) -> str | None:
         return ("gtsam runs GNC as GncLMOptimizer, which computes its first control "
                 "parameter itself (initializeMu, over every factor); gnc_mu0 = "
                 f"{method.gnc_mu0!r} runs on numpy, g2o and ceres")
+    if method.strategy == "gnc" and options is not None and options.algorithm != "lm":
+        return ("gtsam runs GNC as GncLMOptimizer, whose inner solves are Levenberg-Marquardt; "
+                f"algorithm={options.algorithm!r} is refused (g2o runs GNC's loop with "
+                "Gauss-Newton inner solves)")
     if method.strategy == "gnc" and method.gnc_schedule != "gtsam":
         return (f"gtsam runs GNC as GncLMOptimizer, whose schedule is its own ('gtsam', "
                 f"the reference: gnc-{'tls' if method.kernel == 'tls' else 'gm'}); "
@@ -153,7 +157,7 @@ class GtsamProblem(BaseProblem):
             res = solve_gnc(g, j.options, loss=j.mapped.loss.upper(),
                             barc_sq=j.mapped.library_threshold, known_inliers=~j.robust,
                             max_outer_iterations=m.gnc_max_outer, lambda_step=m.gnc_step)
-            res.extra.update(gnc_schedule=m.gnc_schedule)
+            res.extra.update(gnc_schedule="gtsam")         # GncLMOptimizer: its own
             return res
         if j.kernel.name == "l2":
             return solve_least_squares(g, j.options)

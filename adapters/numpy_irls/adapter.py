@@ -41,10 +41,19 @@ def _gtsam_lm(method) -> bool:
     return method.strategy == "gnc" and method.gnc_schedule == "gtsam"
 
 
+def _refuse(method, options) -> str | None:
+    """The reference GNC's inner solves are GTSAM's LM: no Gauss-Newton there."""
+    if options is not None and options.algorithm != "lm" and _gtsam_lm(method):
+        return ("numpy runs the reference GNC (gnc-tls, gnc-gm) with GTSAM's LM as its inner "
+                f"solve, as GncLMOptimizer; algorithm={options.algorithm!r} is refused (a "
+                "variant such as gnc-tls-restart takes it)")
+    return None
+
+
 CAPABILITIES = Capabilities(strategies={
     **{s: Support(NATIVE) for s in ("irls", *switchable.STRATEGIES)},
     **{s: Support(OUTER_LOOP) for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}},
-    residuals=("log", "g2o"), options=_options,
+    residuals=("log", "g2o"), options=_options, refuse=_refuse,
     refusals={"step_tol": "numpy runs the reference GNC (gnc-tls, gnc-gm) with GTSAM's LM as "
                           "its inner solve, which has no step test; leave step_tol unset "
                           "(a variant such as gnc-tls-restart takes it)"})

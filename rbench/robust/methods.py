@@ -192,7 +192,9 @@ class MethodSpec:
                                   f"got {self.gnc_mu0!r}")
             if self.gnc_mu0 != "all" and self.gnc_schedule == "gtsam":
                 raise ConfigError("gnc_mu0 = 'gate' does not apply to the 'gtsam' schedule "
-                                  "(GncOptimizer computes its own first parameter)")
+                                  "(GncOptimizer, the reference, computes its own first "
+                                  "parameter); the gated variants are "
+                                  f"{', '.join(v for v in GNC_VARIANTS if v.endswith('-gate'))}")
         if self.prefilter is not None and self.prefilter not in PREFILTERS:
             raise ConfigError(f"prefilter must be one of {', '.join(PREFILTERS)}, "
                               f"got {self.prefilter!r}")

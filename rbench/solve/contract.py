@@ -88,7 +88,7 @@ from rbench.solve.interface import (Adapter, Availability, SolveOptions, SolveRe
 from rbench.graph.crosscheck import pose_difference
 from rbench.solve.driver import own_residual
 from rbench.errors import ConfigError
-from rbench.robust.methods import MethodSpec, method_matrix
+from rbench.robust.methods import GNC_VARIANTS, MethodSpec, method_matrix
 from rbench.graph.model import PoseGraph
 from rbench.graph.outliers import OutlierSpec, inject
 
@@ -181,9 +181,15 @@ def _solve_in_child(adapter, graph: PoseGraph, method: MethodSpec, options: Solv
     return out
 
 
+#: the GNC variants the contract runs: one per schedule (each is a different outer-loop
+#: path); the others differ only in the kernel or the first control parameter
+CONTRACT_GNC_VARIANTS = ("gnc-tls-restart", "gnc-tls-warm", "gnc-tls-fast-gate")
+
+
 def _robust_methods() -> dict[str, MethodSpec]:
-    return {n: m for n, m in method_matrix().items() if not (m.kernel == "l2"
-                                                             and m.strategy == "irls")}
+    return {n: m for n, m in method_matrix().items()
+            if not (m.kernel == "l2" and m.strategy == "irls")
+            and (n not in GNC_VARIANTS or n in CONTRACT_GNC_VARIANTS)}
 
 
 # ------------------------------------------------------------------------------ contract
