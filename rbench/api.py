@@ -258,12 +258,14 @@ CROSSCHECK_OPTIONS = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
 
 
 def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=None,
-               gnc_schedule: str = "gtsam", options: SolveOptions | None = None,
+               gnc_schedule: str | None = None, options: SolveOptions | None = None,
                with_poses: bool = False) -> list[CrosscheckRow]:
     """The same instance, the same methods, every back-end (``adapters``, default every
     available one), each compared with the NumPy engine in its residual convention.
-    ``l2`` runs on the clean graph, other methods on the corrupted instance.  GNC runs
-    ``gnc_schedule`` everywhere (GTSAM's ``GncLMOptimizer`` has only its own)."""
+    ``l2`` runs on the clean graph, other methods on the corrupted instance.  A GNC
+    method runs its own schedule everywhere (``gnc-tls``: the reference, GTSAM's);
+    ``gnc_schedule`` given names the variant of every GNC method (``fast``: gnc-tls-fast,
+    which GTSAM refuses)."""
     from rbench.solve.driver import own_residual
 
     options = options or CROSSCHECK_OPTIONS
@@ -280,8 +282,8 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
     rows: list[CrosscheckRow] = []
     for mname in methods:
         method = MethodSpec.parse(mname)
-        if method.strategy == "gnc":
-            method = dataclasses.replace(method, gnc_schedule=gnc_schedule)
+        if method.strategy == "gnc" and gnc_schedule is not None:
+            method = MethodSpec.parse(mname, gnc_schedule=gnc_schedule)
         is_l2 = method.kernel == "l2" and method.strategy == "irls"
         inst = clean_inst if is_l2 else corrupted_inst
         spec0 = RunSpec(dataset=dataset, outliers=None if is_l2 else outliers, method=method,
@@ -290,8 +292,9 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
 
         def baseline(conv: str) -> RunOutcome:
             if conv not in baselines:
-                s = dataclasses.replace(spec0, adapter="numpy",
-                                        options=dataclasses.replace(options, residual=conv))
+                s = resolved(dataclasses.replace(
+                    spec0, adapter="numpy", options=dataclasses.replace(options, residual=conv)),
+                    numpy)
                 baselines[conv] = execute(s, numpy, inst, ref)
                 rows.append(_xrow(baselines[conv], conv, f"numpy ({conv})", None, None,
                                   with_poses))
@@ -313,7 +316,9 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
                 continue
             conv = own_residual(la.obj)
             base = baseline(conv)
-            s = dataclasses.replace(s, options=dataclasses.replace(options, residual=conv))
+            s = resolved(dataclasses.replace(s, options=dataclasses.replace(options,
+                                                                            residual=conv)),
+                         la.obj)
             out = execute(s, la.obj, inst, ref)
             rows.append(_xrow(out, conv, f"numpy ({conv})", base, baselines["log"], with_poses))
     return rows

@@ -37,10 +37,13 @@ name = "huber"
 [[methods]]
 name = "dcs"
 [[methods]]
-name = "gnc-tls"
+name = "gnc-tls-restart"
 [[exclude]]
 ratio = 0.3
 method = "l2"
+[[exclude]]
+method = "gnc-tls-restart"
+adapter = "gtsam"
 [check]
 repeats = 2
 jobs = 2
@@ -134,8 +137,8 @@ def test_the_unchanged_copy_passes(copy):
                        ("huber", "numpy", "random"), ("huber", "gtsam", "random")}),
     # a kernel weight: rbench's own kernels (GTSAM runs its native DCS)
     ("dcs-weight", {("dcs", "numpy", "random")}),
-    # GNC's outer loop (GTSAM runs its own GncOptimizer)
-    ("gnc-early", {("gnc-tls", "numpy", "random")}),
+    # GNC's outer loop (GTSAM runs its own GncOptimizer and no variant)
+    ("gnc-early", {("gnc-tls-restart", "numpy", "random")}),
 ])
 def test_a_changed_algorithm_fails(copy, name, expect):
     r, runs = check_changed(copy, name)

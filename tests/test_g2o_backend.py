@@ -240,11 +240,11 @@ def half(m2d):
 
 
 def test_gnc_tls_at_50_percent_finds_numpys_inlier_set(half):
-    """Gauss-Newton inner solves (see the adapter docstring: with g2o's LM, whose initial
-    damping 1e-5·max diag(H) g2opy cannot change, 3 inner iterations lag the weights; 19
-    of 912 loop closures differ here, none with 10)."""
+    """The restart variant with Gauss-Newton inner solves (see the adapter docstring: with
+    g2o's LM, whose initial damping 1e-5·max diag(H) g2opy cannot change, 3 inner
+    iterations lag the weights; 19 of 912 loop closures differ here, none with 10)."""
     g = half
-    m, opts = MethodSpec.parse("gnc-tls"), SolveOptions(algorithm="gn")
+    m, opts = MethodSpec.parse("gnc-tls-restart"), SolveOptions(algorithm="gn")
     r = G2oAdapter().solve(g, m, opts)
     ref = get_adapter("numpy").solve(g, m, opts)
     assert r.status is Status.CONVERGED, r.message

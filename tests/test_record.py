@@ -16,6 +16,8 @@ SPEC = api.RunSpec(dataset="synthetic:manhattan2d?n=150&seed=2",
                    outliers=OutlierSpec(ratio=0.3, seed=5),
                    method=MethodSpec.parse("cauchy", threshold=2.0),
                    options=SolveOptions(max_iterations=50))
+#: the spec as the NumPy engine runs it (api.resolved): what its record stores
+RAN = api.resolved(SPEC)
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +62,7 @@ def test_a_version_1_record_reads_under_the_new_names(rec):
     assert {"initial_guess", "initial_ate_trans_m", "initial_ate_rot_deg"} <= set(old)
     back = record.RunRecord.from_dict(old)
     assert back == rec and back.record_version == record.RECORD_VERSION == 2
-    assert record.record_key(back) == record.record_key(rec) and back.spec_hash == SPEC.hash
+    assert record.record_key(back) == record.record_key(rec) and back.spec_hash == RAN.hash
     assert (rec.initial_guess, rec.initial_ate_trans_m) == (rec.init, rec.init_ate_trans_m)
     with pytest.raises(AttributeError, match="no attribute 'initial'"):
         rec.initial                                                   # noqa: B018
@@ -70,7 +72,12 @@ def test_a_version_1_record_reads_under_the_new_names(rec):
 
 
 def test_spec_identity(rec):
-    assert rec.spec == SPEC.to_dict() and rec.spec_hash == SPEC.hash
+    # the record's spec is what ran: the options the back-end decides (step_tol, residual,
+    # linear_solver, left unset) filled in with its own values
+    assert rec.spec == RAN.to_dict() and rec.spec_hash == RAN.hash
+    assert SPEC.options.step_tol is None and rec.spec["options"]["step_tol"] == 1e-9
+    assert rec.spec["options"]["linear_solver"] == "auto" and rec.spec["options"]["residual"] == "log"
+    assert api.resolved(RAN) == RAN                                  # idempotent
     again = api.RunSpec.from_dict(json.loads(json.dumps(SPEC.to_dict())))
     assert again == SPEC and again.hash == SPEC.hash
     other = dataclasses.replace(SPEC, method=MethodSpec.parse("cauchy", threshold=2.5))

@@ -128,12 +128,15 @@ def _run(cmd: list[str], timeout: float | None,
     return subprocess.CompletedProcess(cmd, p.returncode, out, err)
 
 
+#: Ceres' step test as rbench sets it when none is asked (``parameter_tolerance``)
+STEP_TOL = 1e-9
+
 CAPABILITIES = Capabilities(
     strategies={**{s: Support(NATIVE) for s in ("irls", *switchable.STRATEGIES)},
                 **{s: Support(OUTER_LOOP)
                    for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}},
     kernel=lambda k: map_kernel(k, "ceres"), algorithms=("lm",), residuals=("log", "g2o"),
-    options={"residual": "log", "step_tol": 1e-9},
+    options={"residual": "log", "step_tol": STEP_TOL},
     refusals={"algorithm": "ceres: Ceres has no Gauss-Newton minimizer; use algorithm='lm' "
                            "(trust-region Levenberg-Marquardt)",
               "linear_solver": "ceres has no linear_solver option in rbench: it runs "
@@ -145,7 +148,8 @@ def base_spec(graph: PoseGraph, robust: np.ndarray, options: SolveOptions) -> di
     fixed = graph.fixed if graph.fixed.size else np.array([0])
     solver = {"algorithm": "lm", "max_iterations": int(options.max_iterations),
               "function_tolerance": float(options.rel_cost_tol),
-              "parameter_tolerance": float(options.step_tol),
+              "parameter_tolerance": float(STEP_TOL if options.step_tol is None
+                                           else options.step_tol),
               "max_time_s": None if options.timeout_s is None else float(options.timeout_s),
               "initial_trust_region_radius": INITIAL_TRUST_REGION_RADIUS}
     return {"residual": options.residual,

@@ -62,7 +62,7 @@ def initial_poses(graph: PoseGraph, options: SolveOptions) -> np.ndarray:
     """Starting poses per ``options.initial`` (the graph's own for ``file``, which is what
     the solve driver hands on); also refuses options GTSAM cannot honour, for callers of
     this module's functions that bypass the driver."""
-    if options.residual != "log":
+    if options.residual not in (None, "log"):
         raise ConfigError("the gtsam adapter only supports residual='log' "
                           "(GTSAM's BetweenFactor error is Log(Z^-1 Xi^-1 Xj))")
     if options.initial == "file":

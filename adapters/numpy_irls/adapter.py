@@ -24,13 +24,13 @@ from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabiliti
                                     SolveResult, Support)
 
 from . import gtsam_lm
-from .solver import Problem, least_squares
+from .solver import STEP_TOL, Problem, least_squares
 from .switchable import Switches
 
 def _options(method) -> dict:
     """The engine's own options: every knob, except the step test in the reference GNC,
     whose inner solves are GTSAM's LM (:mod:`.gtsam_lm`: GTSAM has no step test)."""
-    own = {"step_tol": 1e-9, "residual": "log", "linear_solver": "auto"}
+    own = {"step_tol": STEP_TOL, "residual": "log", "linear_solver": "auto"}
     if _gtsam_lm(method):
         del own["step_tol"]
     return own

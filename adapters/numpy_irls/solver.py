@@ -42,6 +42,8 @@ Weigh = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 #: residual convention -> module with ``relative_and_residuals`` and ``jacobians``
 CONVENTIONS = {"log": linearize, "g2o": g2o_residual}
+#: the engine's own step test: stop when the step's infinity norm is below this (m, rad)
+STEP_TOL = 1e-9
 
 
 @dataclasses.dataclass
@@ -128,6 +130,8 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
     the decrease with (default: the cost itself; max-mixture's is its cost without the
     components' constants, :func:`rbench.robust.switchable.mm_tolerance_cost`)."""
     t0 = time.perf_counter() if t0 is None else t0
+    if opts.step_tol is None:           # unset: the engine's own (what the driver resolves)
+        opts = dataclasses.replace(opts, step_tol=STEP_TOL)
     max_it = opts.max_iterations if max_iterations is None else max_iterations
     lm = opts.algorithm == "lm"
     X = np.array(poses0, dtype=float)

@@ -24,8 +24,9 @@ from rbench.cli.options import RATIO_HELP, gnc_schedule_option, model_option
               show_default=True, help="Comma-separated method names.")
 @click.option("--adapters", "adapter_names", default=None,
               help="Comma-separated adapters (default: every available one).")
-@gnc_schedule_option("gtsam", "GNC schedule for the back-ends that run rbench's outer loop "
-                              "(GTSAM has only its own, 'gtsam').")
+@gnc_schedule_option(None, "Run every GNC method as this schedule's variant (fast: "
+                           "gnc-tls-fast, ...; GTSAM runs the reference only).  Default: each "
+                           "method's own (gnc-tls: the reference, GTSAM's GncOptimizer).")
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
 def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_schedule,
                as_json):

@@ -58,7 +58,8 @@ class ToyAdapter(Backend):
         return Capabilities(strategies={"irls": Support(NATIVE),
                                         **{s: Support(OUTER_LOOP) for s in
                                            ("gnc", "adaptive-barron", "gnc-barron", "*")}},
-                            kernel=_kernel, residuals=("log",))
+                            kernel=_kernel, residuals=("log",),
+                            options={"residual": "log", "step_tol": 1e-9})
 
     def problem(self, job) -> "ToyProblem":
         return ToyProblem(job)
