@@ -31,7 +31,8 @@
 * The schema is versioned by ``PRAGMA user_version``; :data:`MIGRATIONS` lists
   ``migrate_to_N`` in order.  A new record field needs only a new step
   (``_add_record_columns``), not a second column list; a renamed one a step like
-  :func:`migrate_to_6` (columns and ``record_json``; keys stay).
+  :func:`migrate_to_6` (columns and ``record_json``; keys stay); a derived one a step like
+  :func:`migrate_to_7` (``record_json`` upgraded, the column filled from it).
 """
 from __future__ import annotations
 
@@ -231,16 +232,34 @@ def migrate_to_6(conn: sqlite3.Connection) -> None:
             conn.execute(f'ALTER TABLE runs RENAME COLUMN "{old}" TO "{new}"')
         elif new not in have:
             conn.execute(f'ALTER TABLE runs ADD COLUMN "{new}" {_sql_type(kinds[new])}')
-    rows = conn.execute("SELECT key, record_json FROM runs").fetchall()
-    conn.executemany("UPDATE runs SET record_json = ? WHERE key = ?",
-                     [(canonical_json(upgrade(json.loads(text))), key) for key, text in rows])
+    _upgrade_records(conn)
     for name in (*RENAMED[2].values(), "record_version"):
         conn.execute(f'UPDATE runs SET "{name}" = {_extract(name, kinds[name])}')
 
 
+def migrate_to_7(conn: sqlite3.Connection) -> None:
+    """Record version 3's ``outlier_ratio`` (R = outliers / loop closures, null without
+    labels or loop closures): the column added, each ``record_json`` rewritten by
+    :func:`rbench.run.record.upgrade` (which computes R from the counts), the column and
+    ``record_version`` filled from it.  Keys stay: R is derived from stored counts."""
+    _add_record_columns(conn)
+    _upgrade_records(conn)
+    kinds = record_columns()
+    for name in ("outlier_ratio", "record_version"):
+        conn.execute(f'UPDATE runs SET "{name}" = {_extract(name, kinds[name])}')
+
+
+def _upgrade_records(conn: sqlite3.Connection) -> None:
+    """Rewrite every ``record_json`` in the current record layout (:func:`upgrade`)."""
+    rows = conn.execute("SELECT key, record_json FROM runs").fetchall()
+    conn.executemany("UPDATE runs SET record_json = ? WHERE key = ?",
+                     [(canonical_json(upgrade(json.loads(text))), key) for key, text in rows])
+
+
 MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1, migrate_to_2,
                                                           migrate_to_3, migrate_to_4,
-                                                          migrate_to_5, migrate_to_6]
+                                                          migrate_to_5, migrate_to_6,
+                                                          migrate_to_7]
 """``MIGRATIONS[i]`` takes a database from ``user_version`` i to i+1."""
 
 
@@ -461,6 +480,8 @@ class Store:
         old = next((o for o, n in OLD_NAMES.items() if n == name and o in self._columns), None)
         if old is not None:                 # a field renamed since (schema 6)
             return f'"{old}" AS "{name}"'
+        if name in DERIVED:                 # a field added since, from older columns
+            return f'{DERIVED[name]} AS "{name}"'
         return f'{_extract(name, record_columns()[name])} AS "{name}"'
 
     # writing ---------------------------------------------------------------------
@@ -760,6 +781,10 @@ class Store:
         return problems
 
 
+DERIVED = {"outlier_ratio": "(CASE WHEN outliers IS NULL OR NOT loop_closures THEN NULL "
+                            "ELSE CAST(outliers AS REAL) / loop_closures END)"}
+"""Record fields computed from other columns where a read-only store predates them (as
+:func:`rbench.run.record.outlier_ratio` computes them)."""
 _INHERITED: list[sqlite3.Connection] = []
 """Connections a forked child inherited: closing them there could disturb the parent's."""
 _ENTRY_COLUMNS = "key, record_json, artifact_names, stored_at_utc"

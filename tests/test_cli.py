@@ -206,12 +206,13 @@ def test_unlabelled_file_prints_null_detection(tmp_path):
     assert "reference: none" in out and "ATE - m" in out
     rec = json.loads(run("run", "--dataset", str(path), "--method", "cauchy", "--json").output)
     assert rec["precision"] is None and rec["outliers"] is None and rec["ate_trans_m"] is None
+    assert rec["outlier_ratio"] is None and rec["loop_closures"] > 0   # unknown, never 0
     r = run("run", "--dataset", str(path), "--reference", "ground-truth", ok=False)
     assert r.exit_code == 1 and "has no ground truth" in r.output
     # clean runs of labelled data: 0/0 is null too
     rec = json.loads(run("run", "--dataset", "synthetic:manhattan2d?n=100&seed=9", "--method",
                          "cauchy", "--json").output)
-    assert rec["outliers"] == 0 and rec["recall"] is None
+    assert rec["outliers"] == 0 and rec["outlier_ratio"] == 0.0 and rec["recall"] is None
     assert rec["precision"] is None or rec["precision"] == 0.0
 
 

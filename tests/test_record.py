@@ -50,6 +50,28 @@ def test_json_round_trip_is_strict(rec):
     assert rec.replace(cost=float("inf")).to_dict()["cost"] is None
 
 
+def test_outlier_ratio_is_stored_beside_the_count_and_derived_from_it(rec):
+    """Both outlier conventions: the count and R = outliers / loop closures of the solved
+    graph (what the ratio spec asked for, to its rounding), in the JSON and back; derived
+    on every construction, so a replace of the counts moves it and it cannot be set."""
+    n, loops = rec.outliers, rec.loop_closures
+    assert n > 0 and rec.outlier_ratio == n / loops and abs(rec.outlier_ratio - 0.3) < 0.01
+    d = rec.to_dict()
+    assert d["outlier_ratio"] == n / loops
+    assert record.RunRecord.from_dict(json.loads(json.dumps(d))) == rec
+    assert record.RunRecord.from_dict({**d, "outlier_ratio": 0.9}).outlier_ratio == n / loops
+    assert rec.replace(outliers=None).outlier_ratio is None        # unlabelled: null, not 0
+    assert rec.replace(outliers=0).outlier_ratio == 0.0
+    assert rec.replace(outliers=0, loop_closures=0).outlier_ratio is None
+    with pytest.raises(ValueError, match="outlier_ratio"):
+        rec.replace(outlier_ratio=0.5)
+    v2 = {k: v for k, v in d.items() if k != "outlier_ratio"} | {"record_version": 2}
+    assert record.upgrade(v2)["outlier_ratio"] == n / loops
+    assert record.RunRecord.from_dict(v2) == rec
+    assert record.outlier_text(n, n / loops) == f"R {n / loops:.3g} (n = {n})"
+    assert record.outlier_text(None, None) == "unlabelled"
+
+
 def test_a_version_1_record_reads_under_the_new_names(rec):
     """Record version 2 renamed ``initial_guess`` -> ``init`` and ``initial_ate_*`` ->
     ``init_ate_*``: an older record (a stored run, a ``record.json``) reads with its old
@@ -59,7 +81,7 @@ def test_a_version_1_record_reads_under_the_new_names(rec):
     old["record_version"] = 1
     assert {"initial_guess", "initial_ate_trans_m", "initial_ate_rot_deg"} <= set(old)
     back = record.RunRecord.from_dict(old)
-    assert back == rec and back.record_version == record.RECORD_VERSION == 2
+    assert back == rec and back.record_version == record.RECORD_VERSION == 3
     assert record.record_key(back) == record.record_key(rec) and back.spec_hash == SPEC.hash
     assert (rec.initial_guess, rec.initial_ate_trans_m) == (rec.init, rec.init_ate_trans_m)
     with pytest.raises(AttributeError, match="no attribute 'initial'"):

@@ -66,7 +66,7 @@ def st(tmp_path):
 def test_open_creates_wal_database_at_the_current_version(tmp_path):
     path = tmp_path / "a" / "b" / "rbench.sqlite"
     with Store(path) as s:
-        assert path.is_file() and s.user_version == store.schema_version() == 6
+        assert path.is_file() and s.user_version == store.schema_version() == 7
         assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert s._conn.execute("PRAGMA busy_timeout").fetchone()[0] >= 5000
         cols = store._table_columns(s._conn, "runs")
@@ -298,27 +298,69 @@ def test_a_schema_4_store_gains_blas_threads_from_extra(tmp_path, rec):
         c.execute("UPDATE runs SET record_json = json_remove(record_json, '$.blas_threads')")
         c.execute("PRAGMA user_version = 4")
     with Store(path) as s:
-        assert s.user_version == store.schema_version() == 6
+        assert s.user_version == store.schema_version() == 7
         got = dict(s._conn.execute("SELECT key, blas_threads FROM runs"))
         assert got == {k1: 2, k2: None}
+
+
+def _schema_6_store(path, recs, version=6, record_version=2):
+    """A store as schema 6 left it (``version``: the older one it claims to be):
+    record version 2, without ``outlier_ratio`` in its columns and its records' JSON."""
+    with Store(path) as s:
+        keys = [s.put(r, sweep="old") for r in recs]
+    with sqlite3.connect(path) as c:
+        c.execute("ALTER TABLE runs DROP COLUMN outlier_ratio")
+        c.execute(f"UPDATE runs SET record_version = {record_version}")
+        for key, text in c.execute("SELECT key, record_json FROM runs").fetchall():
+            d = {k: v for k, v in json.loads(text).items() if k != "outlier_ratio"}
+            c.execute("UPDATE runs SET record_json = ? WHERE key = ?",
+                      (record.canonical_json({**d, "record_version": record_version}), key))
+        c.execute(f"PRAGMA user_version = {version}")
+    return keys
+
+
+def test_a_schema_6_store_gains_outlier_ratio_from_the_counts(tmp_path, rec):
+    """Record version 3 added ``outlier_ratio`` (R = outliers / loop closures): a
+    read-only open of a schema-6 store computes it from the counts; a writable open adds
+    the column and the JSON field (null for an unlabelled run, never 0), keys unchanged."""
+    path = tmp_path / "rbench.sqlite"
+    recs = [rec, variant(rec, 1, outliers=None, labels="none"),
+            variant(rec, 2, outliers=0, loop_closures=0)]
+    want = [rec.outliers / rec.loop_closures, None, None]
+    assert [r.outlier_ratio for r in recs] == want and 0 < want[0] < 1
+    keys = _schema_6_store(path, recs)
+    assert keys == [record.record_key(r) for r in recs]
+    before = path.read_bytes()
+    with Store(path, readonly=True) as s:
+        assert s.user_version == 6 and s.records() == recs
+        col = s.dataframe()["outlier_ratio"]
+        assert col[0] == want[0] and col[1:].isna().all()
+    assert path.read_bytes() == before
+    with Store(path) as s:
+        assert s.user_version == store.schema_version() == 7
+        assert s.keys(sweep="old") == set(keys) and [s.get(k) for k in keys] == recs
+        got = dict((k, (r, v, json.loads(j))) for k, r, v, j in s._conn.execute(
+            "SELECT key, outlier_ratio, record_version, record_json FROM runs"))
+        for k, r, w in zip(keys, recs, want):
+            assert got[k][:2] == (w, 3) and got[k][2] == r.to_dict()
+            assert got[k][2]["outlier_ratio"] == w
 
 
 def _schema_5_store(path, recs, version=5, drop=()):
     """A store as schema 5 left it (``version``: an older one, without the columns
     ``drop``): record version 1, whose ``initial_guess`` and ``initial_ate_*`` are
-    ``init`` and ``init_ate_*`` now, in its columns and its records' JSON."""
-    with Store(path) as s:
-        keys = [s.put(r, sweep="old") for r in recs]
+    ``init`` and ``init_ate_*`` now, in its columns and its records' JSON; no
+    ``outlier_ratio`` (:func:`_schema_6_store`)."""
+    keys = _schema_6_store(path, recs, version, record_version=1)
     renamed = record.RENAMED[2]
     with sqlite3.connect(path) as c:
         for old, new in renamed.items():
             c.execute(f"ALTER TABLE runs RENAME COLUMN {new} TO {old}")
-        c.execute("UPDATE runs SET record_version = 1")
         for key, text in c.execute("SELECT key, record_json FROM runs").fetchall():
             d = {next((o for o, n in renamed.items() if n == k), k): v
                  for k, v in json.loads(text).items()}
             c.execute("UPDATE runs SET record_json = ? WHERE key = ?",
-                      (record.canonical_json({**d, "record_version": 1}), key))
+                      (record.canonical_json(d), key))
         for col in drop:
             c.execute(f"ALTER TABLE runs DROP COLUMN {col}")
         c.execute(f"PRAGMA user_version = {version}")
@@ -341,16 +383,18 @@ def test_a_schema_5_store_reads_initial_guess_as_init_and_keeps_its_keys(tmp_pat
         assert list(df["init_ate_trans_m"]) == [r.init_ate_trans_m for r in recs]
     assert path.read_bytes() == before
     with Store(path) as s:
-        assert s.user_version == store.schema_version() == 6
+        assert s.user_version == store.schema_version() == 7
         cols = store._table_columns(s._conn, "runs")
         assert {"init", "init_ate_trans_m", "init_ate_rot_deg"} <= set(cols)
         assert not {"initial_guess", "initial_ate_trans_m", "initial_ate_rot_deg"} & set(cols)
-        assert cols[:-4] == ["key", *record.field_names()]     # the renames kept their places
+        assert cols[-1] == "outlier_ratio"                  # step 7 appended it
+        assert cols[:-5] == ["key", *(n for n in record.field_names()
+                                      if n != "outlier_ratio")]  # the renames kept their places
         assert s.keys(sweep="old") == set(keys) and [s.get(k) for k in keys] == recs
         got = s._conn.execute("SELECT init, init_ate_trans_m, record_version, record_json "
                               "FROM runs ORDER BY init DESC").fetchall()
-        assert [g[:3] for g in got] == [("file", recs[0].init_ate_trans_m, 2),
-                                        ("chordal", recs[1].init_ate_trans_m, 2)]
+        assert [g[:3] for g in got] == [("file", recs[0].init_ate_trans_m, 3),
+                                        ("chordal", recs[1].init_ate_trans_m, 3)]
         assert [json.loads(g[3]) for g in got] == [r.to_dict() for r in recs]
         assert s.records(sweep="old") == recs
 
@@ -362,7 +406,7 @@ def test_a_schema_2_store_with_the_old_names_migrates_to_the_new(tmp_path, rec):
     keys = _schema_5_store(path, [rec], version=2,
                            drop=("initial_ate_trans_m", "initial_ate_rot_deg", "init_time_s"))
     with Store(path) as s:
-        assert s.get(keys[0]) == rec and s.user_version == 6
+        assert s.get(keys[0]) == rec and s.user_version == 7
         got = s._conn.execute("SELECT init, init_ate_trans_m, init_time_s FROM runs").fetchone()
         assert got == (rec.init, rec.init_ate_trans_m, rec.init_time_s)
         assert "initial_ate_trans_m" not in store._table_columns(s._conn, "runs")

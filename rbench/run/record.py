@@ -7,6 +7,10 @@ Rules the fields follow:
 * units are in the names (``_s``, ``_m``, ``_deg``); counts are plain ints;
 * a metric that is undefined is ``None`` (JSON ``null``), never 0 or 1: ATE without a
   reference, precision/recall without labels or with 0/0;
+* the outlier level in both of the literature's conventions: the count ``outliers``
+  (Vertigo, the switchable-constraints papers) and the ratio ``outlier_ratio`` = outliers /
+  loop closures of the solved graph (riSAM, IPC; derived from the two counts, so never
+  out of step with them), both null without labels (:func:`outlier_text` words them);
 * the spec's canonical JSON (sorted keys, shortest round-trip floats) and its sha256
   (``spec_hash``) are the run's identity;
 * the environment (library versions, rbench commit, host, CPU) travels with every record,
@@ -28,8 +32,9 @@ from typing import Any
 
 from rbench import __version__
 
-RECORD_VERSION = 2
-"""Bumped when a field changes meaning or name (the store migrates on it)."""
+RECORD_VERSION = 3
+"""Bumped when a field changes meaning or name, or a field is added (the store migrates on
+it): 2 renamed the start's fields (:data:`RENAMED`), 3 added ``outlier_ratio``."""
 
 #: the fields each record version renamed, ``{version: {old name: new name}}``: one name
 #: per concept (``init`` as in ``--init`` and a sweep's ``init`` axis).  Records of older
@@ -103,6 +108,9 @@ class RunRecord:
     edges: int
     loop_closures: int               # loop-closure edges in the solved graph (outliers incl.)
     outliers: int | None             # labelled outliers; None without labels
+    # R = outliers / loop_closures (None without labels or loop closures): set from the two
+    # counts on every construction (:func:`outlier_ratio`), never given
+    outlier_ratio: float | None = dataclasses.field(default=None, init=False)
     labels: str                      # injected | file-markers | sidecar | user-file | dataset | none
     init: str                        # rbench.init.strategies.InitSpec label: file, odometry, ...
     # what ran
@@ -156,6 +164,10 @@ class RunRecord:
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
     record_version: int = RECORD_VERSION
 
+    def __post_init__(self):
+        object.__setattr__(self, "outlier_ratio",
+                           outlier_ratio(self.outliers, self.loop_closures))
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict (non-finite floats become None)."""
         d = dataclasses.asdict(self)
@@ -165,13 +177,15 @@ class RunRecord:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "RunRecord":
         """The record of :meth:`to_dict`'s dict, or of an older record version's
-        (:func:`upgrade`: a stored run or a ``record.json`` written before a rename)."""
+        (:func:`upgrade`: a stored run or a ``record.json`` written before a rename).
+        ``outlier_ratio`` is derived from the counts, whatever the dict says."""
         names = {f.name for f in dataclasses.fields(cls)}
         d = upgrade(d)
         unknown = set(d) - names
         if unknown:
             raise ValueError(f"unknown run-record fields: {', '.join(sorted(unknown))}")
         d["warnings"] = tuple(d.get("warnings", ()))
+        d.pop("outlier_ratio", None)
         return cls(**d)
 
     def __getattr__(self, name: str):
@@ -194,10 +208,34 @@ OK_STATUSES = ("converged", "max-iterations")
 """The statuses of a run that succeeded (:attr:`RunRecord.ok`)."""
 
 
+def outlier_ratio(outliers: int | None, loop_closures: int | None) -> float | None:
+    """R = outliers / loop closures of the solved graph (the ratio an
+    :class:`~rbench.graph.outliers.OutlierSpec` asks for); None when the outliers are
+    unknown (no labels) or there are no loop closures."""
+    if outliers is None or not loop_closures:
+        return None
+    return outliers / loop_closures
+
+
+def ratio_text(ratio: float | None, none: str = "-") -> str:
+    """An outlier ratio R as the tables and the CLI print it (3 significant digits)."""
+    return none if ratio is None else f"{ratio:.3g}"
+
+
+def outlier_text(outliers: int | None, ratio: float | None, none: str = "-") -> str:
+    """A graph's outlier level in both conventions, ``R 0.301 (n = 43)``, so that a number
+    lines up with papers that state ratios (riSAM, IPC) and with those that state counts
+    (Vertigo, switchable constraints); ``unlabelled`` when the outliers are unknown."""
+    if outliers is None:
+        return "unlabelled"
+    return f"R {ratio_text(ratio, none)} (n = {outliers})"
+
+
 def upgrade(d: dict[str, Any]) -> dict[str, Any]:
     """A copy of the record dict ``d`` in the current layout: the fields renamed since its
     ``record_version`` (default 1) under their new names (:data:`RENAMED`), and the version
-    set to :data:`RECORD_VERSION`.  Only renames: run keys and spec hashes do not change."""
+    set to :data:`RECORD_VERSION`; before version 3, ``outlier_ratio`` computed from the
+    counts.  Run keys and spec hashes do not change."""
     d = dict(d)
     version = d.get("record_version", 1)
     for v in sorted(k for k in RENAMED if k > version):
@@ -206,6 +244,8 @@ def upgrade(d: dict[str, Any]) -> dict[str, Any]:
                 if new in d:
                     raise ValueError(f"run record has both {old!r} and its new name {new!r}")
                 d[new] = d.pop(old)
+    if version < 3:
+        d["outlier_ratio"] = outlier_ratio(d.get("outliers"), d.get("loop_closures"))
     if version < RECORD_VERSION:
         d["record_version"] = RECORD_VERSION
     return d
