@@ -43,7 +43,7 @@ from rbench.run.spec import (DEFAULT_DATASET, UNAVAILABLE, UNSUPPORTED, RunOutco
 from rbench.graph.outliers import MEASUREMENTS as OUTLIER_MEASUREMENTS, MODELS as OUTLIER_MODELS
 from rbench.robust.kernels import KERNELS
 from rbench.robust.methods import GNC_MU0, GNC_SCHEDULES
-from rbench.run.record import OK_STATUSES
+from rbench.run.record import OK_STATUSES, outlier_ratio, outlier_text, ratio_text
 # ... and the pieces benchmark scripts time or compare on their own (benchmarks/*.py)
 from rbench.graph.io.parametrization import to_tangent
 from rbench.graph.metrics import ate, detection

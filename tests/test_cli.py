@@ -193,6 +193,20 @@ def test_backend_timeout_is_a_recorded_run_with_exit_3():
     assert rec["status"] == "timeout" and rec["solver_time_s"] is not None
 
 
+@pytest.mark.parametrize("given", [("--outliers", "0.3"), ("--count", "40")])
+def test_run_states_both_outlier_conventions(given):
+    """``rbench run`` prints R = outliers / loop closures and the count n, whichever of the
+    two was asked for (ratio papers and count papers line up with the same line)."""
+    args = ("run", "--dataset", "synthetic:manhattan2d?n=200&seed=1", "--method", "l2",
+            *given)
+    rec = json.loads(run(*args, "--json").output)
+    n, loops = rec["outliers"], rec["loop_closures"]
+    assert rec["outlier_ratio"] == n / loops and (n == 40 if given[0] == "--count" else
+                                                   abs(n / loops - 0.3) < 0.01)
+    first = run(*args).output.splitlines()[0]
+    assert f"{loops} loop closures, outliers R {n / loops:.3g} (n = {n}) |" in first
+
+
 def test_unlabelled_file_prints_null_detection(tmp_path):
     from rbench.graph import registry
 

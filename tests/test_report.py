@@ -52,7 +52,7 @@ def broken_store(sweep_store, tmp_path_factory):
     with Store(sweep_store) as src, Store(path) as dst:
         for e in src.entries():
             r = e.record
-            ratio = tables._ratio(r)
+            ratio = tables.level(r)[1]
             seed = (r.spec.get("outliers") or {}).get("seed")
             if (r.method, r.adapter, ratio) == ("l2", "numpy", 0.5):
                 continue                                          # missing pair
@@ -91,10 +91,13 @@ def test_cells_match_the_records(rep, sweep_store):
     c = rep.cells
     assert len(c) == 3 * 2 * 3
     for row in c.to_dict("records"):
-        mine = [r for r in recs if (r.method, r.adapter, tables._ratio(r))
-                == (row["method"], row["adapter"], row["ratio"])]
+        mine = [r for r in recs if (r.method, r.adapter, tables.level(r)[0])
+                == (row["method"], row["adapter"], row["level"])]
         ates = [r.ate_trans_m for r in mine]
         assert row["runs"] == len(mine) == (1 if row["ratio"] == 0 else 2)
+        assert row["outliers"] == mine[0].outliers and row["ratio"] == tables.level(mine[0])[1]
+        assert row["outlier_ratio"] == pytest.approx(float(np.median(
+            [r.outliers / r.loop_closures for r in mine])))
         assert row["ate_median_m"] == pytest.approx(float(np.median(ates)))
         assert row["ate_q25_m"] <= row["ate_median_m"] <= row["ate_q75_m"]
         assert row["ate_ci95_lo_m"] <= row["ate_median_m"] <= row["ate_ci95_hi_m"]
@@ -107,11 +110,20 @@ def test_cells_match_the_records(rep, sweep_store):
     assert set(gnc["successes"]) == {2} and set(l2["successes"]) == {0}
 
 
-def test_tables_layout_and_notes(rep):
+def _counts(store_path, ratio):
+    """The outlier counts of the stored runs at the asked ``ratio``."""
+    with Store(store_path) as st:
+        return {r.outliers for r in st.records() if (r.spec["outliers"] or {}).get("ratio")
+                == ratio}
+
+
+def test_tables_layout_and_notes(rep, sweep_store):
     tabs = rep.tables[DS]
     assert [t.anchor.rsplit("-", 1)[1] for t in tabs] == ["ate", "success", "detection", "time"]
-    for t in tabs:
-        assert t.header == ["method @ adapter", "clean", "20 %", "50 %"]
+    (n20,), (n50,) = _counts(sweep_store, 0.2), _counts(sweep_store, 0.5)
+    for t in tabs:     # a ratio sweep: columns by the ratio asked, the count beside it
+        assert t.header == ["method @ adapter", "clean", f"R 0.2 (n = {n20})",
+                            f"R 0.5 (n = {n50})"]
         assert len(t.rows) == 6 and all(len(r) == 4 for r in t.rows)
         assert any("max(2 x ATE of the clean-graph L2 run" in n for n in t.notes)
         assert any(f"bound {rep.bound(DS):.4g} m" in n for n in t.notes)
@@ -143,14 +155,15 @@ def test_report_of_failures_unsupported_and_missing(broken_store):
     rows = {r[0]: r[1:] for r in ate.rows}
     cols = ate.header[1:]
     assert "dcs @ g2o" in rows and set(rows["dcs @ g2o"]) == {"unsupported"}
-    huber = rows["huber @ gtsam"][cols.index("50 %")]
+    half = next(c for c in cols if c.startswith("R 0.5 (n = "))
+    huber = rows["huber @ gtsam"][cols.index(half)]
     assert huber.startswith("–") and "2/2 failed (1 failed, 1 timeout)" in huber
-    assert rows["l2 @ numpy"][cols.index("50 %")] == "not run"
+    assert rows["l2 @ numpy"][cols.index(half)] == "not run"
     assert rows["l2 @ gtsam"][cols.index("clean")].startswith("n/a (no reference)")
     assert "gnc-tls @ numpy †" in rows                      # unsound reference marked
     assert any(n.startswith("†") for n in ate.notes)
     srows = {r[0]: r[1:] for r in success.rows}
-    assert srows["huber @ gtsam"][cols.index("50 %")].startswith("0/2")  # failures count
+    assert srows["huber @ gtsam"][cols.index(half)].startswith("0/2")  # failures count
     cell = rep.cells[(rep.cells["method"] == "huber") & (rep.cells["adapter"] == "gtsam")
                      & (rep.cells["ratio"] == 0.5)].iloc[0]
     assert cell["ate_median_m"] is None and cell["failed"] == 2 and cell["finished"] == 0
@@ -160,6 +173,105 @@ def test_report_of_failures_unsupported_and_missing(broken_store):
         only = report.build(st, filters=tables.parse_filters(["method=huber", "ratio=0.5"]))
     assert set(only.runs["method"]) == {"huber"} and set(only.runs["ratio"]) == {0.5}
     assert only.baselines == rep.baselines
+
+
+# ------------------------------------------------------------------------------ outlier levels
+COUNT_SWEEP = {"name": "counts", "datasets": [DS], "adapters": ["numpy"], "seeds": 2,
+               "outliers": {"count": [0, 10, 30]},
+               "methods": [{"name": "l2"}, {"name": "gnc-tls"}], "options": {"max_iterations": 50}}
+
+
+def _rendered(store_path, out, sweep=None):
+    """The Markdown and HTML reports (no figures) of ``sweep`` in ``store_path``."""
+    sweep_args = ("--sweep", sweep) if sweep else ()
+    for fmt in ("md", "html"):
+        cli("report", "--store", store_path, *sweep_args, "--format", fmt, "-o", out / fmt,
+            "--no-plots")
+    return (out / "md" / "report.md").read_text(), (out / "html" / "report.html").read_text()
+
+
+def test_a_ratio_sweep_states_the_counts_too(sweep_store, tmp_path):
+    """Columns by the ratio asked, with the count beside it, in Markdown, HTML and the
+    paired comparison; the CSV cells carry both as numbers."""
+    md, html = _rendered(sweep_store, tmp_path)
+    (n20,), (n50,) = _counts(sweep_store, 0.2), _counts(sweep_store, 0.5)
+    for label in (f"R 0.2 (n = {n20})", f"R 0.5 (n = {n50})"):
+        assert f"| {label} |" in md and f'<th scope="col">{label}</th>' in html
+    assert "| dataset | clean | R 0.2 | R 0.5 |" in md and f"; n = {n50} |" in md
+    assert "Outliers: R = outliers / loop closures" in md
+    with Store(sweep_store) as st:
+        rep = report.build(st, compare=("gnc-tls", "l2"))
+    assert rep.comparison.header[1] == "outliers"
+    assert [r[1] for r in rep.comparison.rows[:-1]] == ["clean", f"R 0.2 (n = {n20})",
+                                                        f"R 0.5 (n = {n50})"]
+    half = rep.cells[rep.cells["level"] == "ratio=0.5"]
+    assert set(half["outliers"]) == {n50} and set(half["ratio"]) == {0.5}
+
+
+@pytest.fixture(scope="session")
+def count_store(tmp_path_factory):
+    """A real sweep whose outliers are given as counts (10 runs)."""
+    path = tmp_path_factory.mktemp("count-store") / "rbench.sqlite"
+    with Store(path) as st:
+        summary = run_sweep(config.expand(COUNT_SWEEP, "counts"), st, jobs=2)
+    assert summary.done == 10 and summary.failed == 0
+    return path
+
+
+def test_a_count_sweep_is_labelled_by_the_counts_and_states_r(count_store, tmp_path):
+    """Columns by the count asked, with R of the solved graph beside it; the summary's
+    columns by count, each cell with its dataset's R; ``--filter count=N``."""
+    with Store(count_store) as st:
+        recs = st.records()
+    r = {n: {x.outlier_ratio for x in recs if x.outliers == n} for n in (10, 30)}
+    (r10,), (r30,) = r[10], r[30]
+    assert r10 == 10 / next(x.loop_closures for x in recs if x.outliers == 10)
+    md, html = _rendered(count_store, tmp_path)
+    for label in (f"n = 10 (R {r10:.3g})", f"n = 30 (R {r30:.3g})"):
+        assert f"| {label} |" in md and f'<th scope="col">{label}</th>' in html
+    assert "| dataset | clean | n = 10 | n = 30 |" in md and f"; R {r30:.3g} |" in md
+    assert "%" not in md.split("| dataset |")[1].split("\n")[0]
+    with Store(count_store) as st:
+        rep = report.build(st)
+        only = report.build(st, filters=tables.parse_filters(["count=30"]))
+    assert rep.tables[DS][0].header[1:] == ["clean", f"n = 10 (R {r10:.3g})",
+                                            f"n = 30 (R {r30:.3g})"]
+    assert list(rep.cells["level"].unique()) == ["clean", "count=10", "count=30"]
+    assert set(only.runs["count"]) == {30} and set(only.runs["outliers"]) == {30}
+    assert rep.baselines[DS] is not None                      # the count-0 runs are clean
+
+
+def test_files_as_given_and_unlabelled(tmp_path):
+    """A labelled file without an outlier spec: its labels' R and n; an unlabelled file:
+    both unknown (null, never 0), its own column, never the clean baseline."""
+    from rbench import api
+
+    labelled = tmp_path / "m.g2o"
+    api.inject_to_file(DS, api.OutlierSpec(count=12, seed=1), labelled)
+    plain = tmp_path / "plain.g2o"
+    plain.write_text("".join(line for line in labelled.read_text().splitlines(True)
+                             if not line.startswith("# rbench:outlier")))
+    recs = [api.run(api.RunSpec(dataset=str(d), method=api.MethodSpec.parse(m))).record
+            for d in (labelled, plain) for m in ("l2", "gnc-tls")]
+    assert [r.labels for r in recs] == ["sidecar", "sidecar", "none", "none"]
+    with Store(tmp_path / "rbench.sqlite") as st:
+        for r in recs:
+            st.put(r, sweep="files")
+        rep = report.build(st)
+    given, none = recs[0], recs[2]
+    assert given.outliers == 12 and none.outliers is None and none.outlier_ratio is None
+    runs = rep.runs.set_index("dataset")
+    assert set(runs.loc[str(plain), "level"]) == {"unlabelled"}
+    assert runs.loc[str(plain), "outliers"].isna().all()
+    assert runs.loc[str(plain), "outlier_ratio"].isna().all()
+    assert rep.tables[str(labelled)][0].header[1:] == [
+        f"as given (R {given.outlier_ratio:.3g}, n = 12)"]
+    assert rep.tables[str(plain)][0].header[1:] == ["unlabelled"]
+    cells = rep.cells.set_index("dataset")
+    assert cells.loc[str(plain), "outlier_ratio"].isna().all()
+    assert rep.baselines[str(labelled)] is None and rep.baselines[str(plain)] is None
+    rows = {r[0]: r[1:] for r in rep.summary.rows}
+    assert rows[str(labelled)][0].endswith(f"; R {given.outlier_ratio:.3g}, n = 12")
 
 
 # ------------------------------------------------------------------------------ plots
@@ -182,6 +294,20 @@ def test_plots_png_and_svg(rep, sweep_store, tmp_path):
         _decodes(p)
         svg = p.with_suffix(".svg").read_text()
         assert svg.lstrip().startswith("<?xml") and "<svg" in svg
+
+
+def test_figures_put_the_count_on_a_top_axis(rep, sweep_store):
+    """The figures' x axis is R; a top axis gives each level's outlier count n."""
+    (n20,), (n50,) = _counts(sweep_store, 0.2), _counts(sweep_store, 0.5)
+    plt = plots._plt()
+    fig, ax = plt.subplots()
+    try:
+        plots._count_axis(ax, rep.cells[rep.cells["dataset"] == DS])
+        (top,) = ax.child_axes
+        assert list(top.get_xticks()) == [0.0, 0.2, 0.5] and top.get_xlabel() == "outliers n"
+        assert [t.get_text() for t in top.get_xticklabels()] == ["0", str(n20), str(n50)]
+    finally:
+        plt.close(fig)
 
 
 def test_colors_are_consistent():

@@ -58,13 +58,15 @@ def test_missing_store_is_an_error(tmp_path):
 def test_list_table_and_filters(filled):
     path, recs, keys = filled
     lines = run("results", "list", "--store", path).output.splitlines()
-    assert lines[0].split() == ["key", "dataset", "outliers", "method", "adapter", "status",
-                                "ate_m", "time_s"]
+    assert lines[0].split() == ["key", "dataset", "outliers", "R", "method", "adapter",
+                                "status", "ate_m", "time_s"]
     assert len(lines) == 5 and [ln.split()[0] for ln in lines[1:]] == [k[:12] for k in keys]
     row = lines[1].split()
-    assert row[2:6] == [str(recs[0].outliers), "l2", "numpy", "converged"]
-    assert row[6] == f"{recs[0].ate_trans_m:.4f}" and row[7] == f"{recs[0].total_time_s:.2f}"
-    assert lines[2].split()[2] == "-" and lines[2].split()[6] == "-"
+    ratio = recs[0].outliers / recs[0].loop_closures
+    assert row[2:7] == [str(recs[0].outliers), f"{ratio:.3g}", "l2", "numpy", "converged"]
+    assert row[7] == f"{recs[0].ate_trans_m:.4f}" and row[8] == f"{recs[0].total_time_s:.2f}"
+    # unlabelled: count and ratio unknown, never 0
+    assert lines[2].split()[2:4] == ["-", "-"] and lines[2].split()[7] == "-"
     out = run("results", "list", "--store", path, "--method", "huber", "--status", "failed",
               "--status", "skipped").output.splitlines()
     assert [ln.split()[0] for ln in out[1:]] == [keys[1][:12], keys[3][:12]]

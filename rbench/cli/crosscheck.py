@@ -38,8 +38,9 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
     if as_json:
         click.echo(json.dumps([r.to_dict() for r in rows], indent=1))
         return
-    n_out = max((r.record.outliers or 0) for r in rows)
-    click.echo(f"{first.graph_name}: {first.poses} poses, {n_out} outliers (seed {seed}); ATE "
+    worst = max((r.record for r in rows), key=lambda rec: rec.outliers or 0)
+    click.echo(f"{first.graph_name}: {first.poses} poses, outliers "
+               f"{api.outlier_text(worst.outliers, worst.outlier_ratio)} (seed {seed}); ATE "
                f"against the {first.reference}")
     cols = [("method", "{}"), ("adapter", "{}"), ("status", "{}"), ("solver_time_s", "{:.3f}"),
             ("ate_trans_m", "{:.4f}"), ("dpose_m", "{:.2e}"), ("drot_deg", "{:.2e}"),

@@ -60,6 +60,7 @@ def inject(dataset, ratio, count, seed, model, window, group_size, measurement, 
     with guard(output, "-o"):
         labels = api.inject_to_file(dataset, spec, output, read_kw(**read))
     n_out, L = labels["n_outliers"], labels["n_original_loops"]
+    ratio = api.ratio_text(api.outlier_ratio(n_out, L + n_out))
     click.echo(f"wrote {output}: {L} loop closures + {n_out} outliers "
-               f"({n_out / max(1, L + n_out):.3f} of loop closures); "
+               f"(R {ratio} of the loop closures); "
                f"labels in {output.with_name(output.name + '.json')}")

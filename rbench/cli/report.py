@@ -12,8 +12,9 @@ from rbench.output import check_folder, guard
 @click.option("--sweep", default=None, help="The sweep to report (default: the latest one).")
 @store_option
 @click.option("--filter", "filters", multiple=True, metavar="KEY=VALUE",
-              help="Only runs with KEY (dataset, method, adapter, status, ratio, seed, model) "
-              "= VALUE; repeat (same key: any of, different keys: all of).")
+              help="Only runs with KEY (dataset, method, adapter, status, ratio, count, seed, "
+              "model, init) = VALUE (ratio: R as asked, or of the solved graph; count: as "
+              "asked); repeat (same key: any of, different keys: all of).")
 @click.option("--format", "fmt", type=click.Choice(["md", "csv", "html", "latex"]),
               default="html", show_default=True)
 @click.option("-o", "--output", "output_dir", type=PATH,
@@ -23,7 +24,7 @@ from rbench.output import check_folder, guard
               "instances: win/loss counts and a sign test.")
 @click.option("--trajectory", "trajectories", multiple=True, metavar="KEY",
               help="Draw this run's trajectory overlay (key or prefix; repeat). Default: per "
-              "dataset the summary's winner and L2 at the highest ratio.")
+              "dataset the summary's winner and L2 at the highest outlier level.")
 @click.option("--success-factor", type=float, default=2.0, show_default=True,
               help="Success: ATE <= max(FACTOR x clean-L2 ATE, FLOOR).")
 @click.option("--success-floor", type=float, default=0.05, show_default=True,

@@ -5,6 +5,7 @@ import json
 
 import click
 
+from rbench import api
 from rbench.cli.options import PATH, open_store, store_option
 from rbench.errors import ConfigError
 from rbench.output import atomic_output, check_target
@@ -34,8 +35,9 @@ def _filters(sweep, dataset, method, adapter, status) -> dict:
 @click.option("--json", "as_json", is_flag=True,
               help="Print a JSON list of {key, sweeps, artifacts, stored_at_utc, record}.")
 def results_list(store_path, sweep, dataset, method, adapter, status, as_json):
-    """Table of stored runs: key prefix, dataset, outliers, method, adapter, status, ATE
-    (translation RMSE, m) and the run's total time (s), in the order they were stored."""
+    """Table of stored runs: key prefix, dataset, outliers (the count n and the ratio R =
+    n / loop closures; - without labels), method, adapter, status, ATE (translation RMSE,
+    m) and the run's total time (s), in the order they were stored."""
     with open_store(store_path) as store:
         entries = store.entries(**_filters(sweep, dataset, method, adapter, status))
     if as_json:
@@ -47,9 +49,11 @@ def results_list(store_path, sweep, dataset, method, adapter, status, as_json):
     if not entries:
         click.echo("no runs")
         return
-    head = ["key", "dataset", "outliers", "method", "adapter", "status", "ate_m", "time_s"]
+    head = ["key", "dataset", "outliers", "R", "method", "adapter", "status", "ate_m",
+            "time_s"]
     cells = [head] + [
-        [e.key[:12], e.record.dataset, _cell(e.record.outliers), e.record.method,
+        [e.key[:12], e.record.dataset, _cell(e.record.outliers),
+         api.ratio_text(e.record.outlier_ratio), e.record.method,
          e.record.adapter, e.record.status, _cell(e.record.ate_trans_m, "{:.4f}"),
          _cell(e.record.total_time_s, "{:.2f}")] for e in entries]
     widths = [max(len(row[i]) for row in cells) for i in range(len(head))]

@@ -157,9 +157,9 @@ def print_record(rec) -> None:
     def f(v, fmt="{:.4g}"):
         return "-" if v is None else fmt.format(v)
 
-    outl = "unlabelled" if rec.outliers is None else f"{rec.outliers} outliers"
-    click.echo(f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {outl} | "
-               f"{rec.method} on {rec.adapter}")
+    outl = api.outlier_text(rec.outliers, rec.outlier_ratio)
+    click.echo(f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {rec.loop_closures} "
+               f"loop closures, outliers {outl} | {rec.method} on {rec.adapter}")
     click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
                f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
                f" s)  cost {f(rec.cost)}")

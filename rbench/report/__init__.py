@@ -19,6 +19,7 @@ from rbench.errors import ConfigError
 from rbench.output import atomic_output, atomic_write, check_folder
 from rbench.report import stats, tables
 from rbench.report.stats import SuccessRule
+from rbench.run.record import outlier_text
 
 FORMATS = ("md", "csv", "html", "latex")
 
@@ -97,21 +98,23 @@ def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
         add(plots.metric_vs_ratio(rep.cells, ds, "ate_median_m", "median ATE (m)", out_dir,
                                   f"{slug}-ate", colors, styles, log=True,
                                   band=("ate_q25_m", "ate_q75_m")),
-            f"{ds}: median ATE vs outlier ratio (log scale; band: IQR over seeds; hollow "
-            "markers at the bottom: cells with failed runs, with their count)")
+            f"{ds}: median ATE vs outlier ratio R (top axis: outlier count n; log scale; "
+            "band: IQR over seeds; hollow markers at the bottom: cells with failed runs, "
+            "with their count)")
         bound = rep.bound(ds)
         if bound is not None:
             add(plots.metric_vs_ratio(rep.cells, ds, "success_rate", "success rate", out_dir,
                                       f"{slug}-success", colors, styles, ylim=(-0.05, 1.05)),
-                f"{ds}: success rate vs ratio (ATE <= {bound:.4g} m; {rep.rule.text()})")
+                f"{ds}: success rate vs outlier ratio R (top axis: count n; ATE <= "
+                f"{bound:.4g} m; {rep.rule.text()})")
         add(plots.metric_vs_ratio(rep.cells, ds, "solver_time_s", "median solver time (s)",
                                   out_dir, f"{slug}-time", colors, styles, log=True),
-            f"{ds}: median solver time vs ratio (log scale)")
+            f"{ds}: median solver time vs outlier ratio R (top axis: count n; log scale)")
         for col, label in (("precision", "precision"), ("recall", "recall")):
             add(plots.metric_vs_ratio(rep.cells, ds, col, f"median {label}", out_dir,
                                       f"{slug}-{col}", colors, styles, ylim=(-0.05, 1.05)),
-                f"{ds}: outlier-detection {label} vs ratio (loop closures, weight < 0.5 = "
-                "rejected)")
+                f"{ds}: outlier-detection {label} vs outlier ratio R (top axis: count n; "
+                "loop closures, weight < 0.5 = rejected)")
         if rep.cells[rep.cells["dataset"] == ds]["adapter"].nunique() > 1:
             add(plots.crosslib_panel(rep.cells, ds, out_dir, f"{slug}-crosslib", colors,
                                      styles),
@@ -128,8 +131,9 @@ def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
 
 
 def default_trajectory_keys(rep: Report) -> list[str]:
-    """Per dataset, at its highest outlier ratio, the first seed's run of the summary's
-    winner and of L2 on the same adapter (what robustness buys)."""
+    """Per dataset, at its highest outlier level (:func:`tables.winners` order), the first
+    seed's run of the summary's winner and of L2 on the same adapter (what robustness
+    buys)."""
     keys = []
     last = {}
     for w in tables.winners(rep.cells):
@@ -138,7 +142,7 @@ def default_trajectory_keys(rep: Report) -> list[str]:
     for ds, w in last.items():
         method, adapter = [s.strip() for s in w["winner"].split("@")]
         r = rep.runs
-        inst = r[(r["dataset"] == ds) & (r["ratio"] == w["ratio"]) & r["ok"].astype(bool)]
+        inst = r[(r["dataset"] == ds) & (r["level"] == w["level"]) & r["ok"].astype(bool)]
         seeds = sorted(s for s in inst["seed"] if s is not None) or [None]
         inst = inst[inst["seed"].map(lambda s: s == seeds[0])]
         for m in dict.fromkeys([method, "l2"]):
@@ -170,9 +174,9 @@ def trajectory_figure(store, key: str, out_dir: Path):
     if ids is None or ref_xyz is None or not np.array_equal(np.asarray(ids, dtype=int), stamps):
         ref_xyz = None     # the trajectory's vertices are not the rebuilt graph's
     o = rec.spec.get("outliers") or {}
-    title = (f"{rec.dataset}: {rec.method} @ {rec.adapter}, outliers {o.get('ratio', 0)} "
-             f"seed {o.get('seed', '-')} ({rec.status}, ATE {tables.fmt(rec.ate_trans_m)} m) "
-             f"run {entry.key[:12]}")
+    title = (f"{rec.dataset}: {rec.method} @ {rec.adapter}, outliers "
+             f"{outlier_text(rec.outliers, rec.outlier_ratio)} seed {o.get('seed', '-')} "
+             f"({rec.status}, ATE {tables.fmt(rec.ate_trans_m)} m) run {entry.key[:12]}")
     paths = plots.trajectory_overlay(est, ref_xyz, stamps, weights, out_dir,
                                      f"traj-{entry.key[:12]}", title, rec.dim)
     caption = (title + ": reference (black) vs estimate (blue, aligned); loop closures "

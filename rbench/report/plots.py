@@ -4,7 +4,9 @@ Colours: Okabe & Ito's colour-blind-safe palette, one colour per *method* fixed 
 whole report (:func:`method_colors`: sorted method names, so the same method has the same
 colour in every figure and every report of the same methods); adapters differ by line
 style and marker.  A cell with failed runs gets a hollow marker on the x axis with the
-failure count; a band is the inter-quartile range over seeds.
+failure count; a band is the inter-quartile range over seeds.  The x axis is the outlier
+ratio R = outliers / loop closures, with the outlier count n on a top axis (both of the
+literature's conventions).
 """
 from __future__ import annotations
 
@@ -14,6 +16,8 @@ from typing import Sequence
 
 import numpy as np
 import pandas as pd
+
+from rbench.report.tables import counts_text
 
 OKABE_ITO = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442",
              "#000000"]
@@ -54,8 +58,26 @@ def save(fig, out_dir: Path, stem: str) -> list[Path]:
     return paths
 
 
+RATIO_AXIS = "outlier ratio R = outliers / loop closures"
+
+
 def _x(ratios) -> list[float]:
-    return [100.0 * r for r in ratios]
+    return [np.nan if r is None else float(r) for r in ratios]
+
+
+def _count_axis(ax, cells_: pd.DataFrame, label: str | None = "outliers n") -> None:
+    """A top x axis with the outlier count n of each level at its R."""
+    counts: dict[float, list] = {}
+    for r, n in zip(_x(cells_["ratio"]), cells_["outliers"]):
+        if math.isfinite(r) and n is not None and not (isinstance(n, float) and math.isnan(n)):
+            counts.setdefault(r, []).append(n)
+    if not counts:
+        return
+    xs = sorted(counts)
+    top = ax.secondary_xaxis("top")
+    top.set_xticks(xs, labels=[counts_text(counts[x]) for x in xs], fontsize=7)
+    if label:
+        top.set_xlabel(label, fontsize=8)
 
 
 def _failure_markers(ax, xs, cells_, color, marker, y):
@@ -106,7 +128,8 @@ def metric_vs_ratio(cell_df: pd.DataFrame, dataset: str, column: str, ylabel: st
     if log:
         ax.set_yscale("log")
         _plain_log_ticks(ax)
-    ax.set_xlabel("outlier ratio (% of loop closures)")
+    ax.set_xlabel(RATIO_AXIS)
+    _count_axis(ax, d)
     ax.set_ylabel(ylabel)
     ax.set_title(title or f"{dataset}: {ylabel}")
     ax.grid(True, which="both", alpha=0.3)
@@ -124,7 +147,7 @@ def crosslib_panel(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: str
     cols = min(n, 3)
     rows_ = math.ceil(n / cols)
     fig, axes = plt.subplots(rows_, cols, figsize=(4.2 * cols, 3.2 * rows_), squeeze=False,
-                             sharex=True)
+                             sharex=True, layout="constrained")
     for ax, m in zip(axes.flat, methods):
         g = d[d["method"] == m]
         for a, ga in g.groupby("adapter", sort=True):
@@ -136,13 +159,14 @@ def crosslib_panel(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: str
                 ax.text(0.5, 0.5, f"{a}: unsupported", transform=ax.transAxes, ha="center",
                         fontsize=8)
         ax.set_yscale("log")
+        _count_axis(ax, g, None)
         ax.set_title(m, fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
         _plain_log_ticks(ax)
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
-    fig.supxlabel("outlier ratio (%)")
+    fig.supxlabel(RATIO_AXIS + " (top axes: outliers n)")
     fig.supylabel("median ATE (m)")
     fig.suptitle(f"{dataset}: each method through every adapter")
     return save(fig, out_dir, stem)

@@ -1,10 +1,17 @@
 """From stored runs to report tables (pandas).
 
 :func:`runs_frame` flattens records into one row per run (dataset, method, adapter, outlier
-ratio, seed, status, ATE, detection, time, success); :func:`cells` aggregates them per
-dataset x method x adapter x ratio with :mod:`.stats`; :func:`dataset_tables` lays the cells
-out as :class:`Table` objects (rows method x adapter, columns ratio) that
+level, seed, status, ATE, detection, time, success); :func:`cells` aggregates them per
+dataset x method x adapter x level with :mod:`.stats`; :func:`dataset_tables` lays the cells
+out as :class:`Table` objects (rows method x adapter, columns level) that
 :mod:`.render` writes as Markdown, LaTeX or HTML.
+
+The outlier level is stated in both of the literature's conventions: the ratio R =
+outliers / loop closures of the solved graph (riSAM, IPC) and the count n (Vertigo, the
+switchable-constraints papers).  Runs are grouped by what was asked (``level``: a ratio, a
+count, the clean graph, a labelled file as given, an unlabelled one) and each label adds
+the other convention (``R 0.3 (n = 43)``, ``n = 40 (R 0.388)``); ``ratio`` (R as asked, or
+of the solved graph) orders the levels and is the figures' x axis.
 
 Rules: a run whose status is not ``converged``/``max-iterations`` is a failure -- counted in
 its cell ("1/4 failed: timeout"), never in a median; ``unsupported`` rows show as
@@ -22,27 +29,88 @@ import pandas as pd
 
 from rbench.errors import ConfigError
 from rbench.report import stats
+from rbench.run.record import ratio_text
 
 OK_STATUSES = ("converged", "max-iterations")
 UNSUPPORTED = "unsupported"
-FILTER_KEYS = ("dataset", "method", "adapter", "status", "ratio", "seed", "model", "init")
+FILTER_KEYS = ("dataset", "method", "adapter", "status", "ratio", "count", "seed", "model",
+               "init")
 UNSOUND_MARK = "†"
 UNSOUND_NOTE = (f"{UNSOUND_MARK} at least one run of the row has a reference flagged unsound "
                 "(reference_ok = false): its ATE may be measured against a wrong trajectory.")
+CLEAN, GIVEN, UNLABELLED = "clean", "as given", "unlabelled"
+OUTLIER_NOTE = ("Outliers: R = outliers / loop closures of the solved graph (as riSAM and IPC "
+                "state them), n = their number (as Vertigo and the switchable-constraints "
+                "papers do); a column is labelled by what was asked, the other beside it.")
+
+
+# ------------------------------------------------------------------------------ levels
+def level(rec) -> tuple[str, float]:
+    """What outlier level the run was asked for, as a grouping key, and its R (what orders
+    the levels; NaN when unknown): ``ratio=R`` (a ratio spec: R as asked), ``count=N`` (a
+    count spec: R of the solved graph), ``clean`` (no outliers), ``as given`` (a labelled
+    graph without a spec: R of its labels) or ``unlabelled``."""
+    o = (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
+    measured = math.nan if rec.outlier_ratio is None else rec.outlier_ratio
+    if o and o.get("ratio"):
+        return f"ratio={float(o['ratio'])!r}", float(o["ratio"])
+    if o and o.get("count"):
+        return f"count={int(o['count'])}", measured
+    if rec.outliers is None:
+        return UNLABELLED, math.nan
+    return (CLEAN, 0.0) if rec.outliers == 0 else (GIVEN, measured)
+
+
+def level_title(lvl: str) -> str:
+    """A level as asked: ``clean``, ``R 0.3``, ``n = 40``, ``as given``, ``unlabelled``."""
+    kind, _, value = lvl.partition("=")
+    if kind == "ratio":
+        return f"R {ratio_text(float(value))}"
+    return f"n = {value}" if kind == "count" else lvl
+
+
+def level_detail(lvl: str, ratio, counts) -> str:
+    """The convention a level's title does not state, for one dataset (``ratio``: its R,
+    ``counts``: its runs' outlier counts): ``n = 43`` for a ratio, ``R 0.388`` for a
+    count, both for a graph as given, nothing for the clean and unlabelled ones."""
+    kind = lvl.partition("=")[0]
+    n = "n = " + counts_text(counts)
+    r = "R " + ratio_text(None if ratio is None or _nan(ratio) else ratio, "–")
+    return {"ratio": n, "count": r, GIVEN: f"{r}, {n}"}.get(kind, "")
+
+
+def level_label(lvl: str, ratio, counts) -> str:
+    """Both conventions: ``R 0.3 (n = 43)``, ``n = 40 (R 0.388)``, ``as given (R 0.3, n =
+    43)``, ``clean``, ``unlabelled``."""
+    detail = level_detail(lvl, ratio, counts)
+    return level_title(lvl) + (f" ({detail})" if detail else "")
+
+
+def counts_text(counts) -> str:
+    """Distinct outlier counts as ``43`` or ``40–42`` (``–`` when none is known)."""
+    known = sorted({float(c) for c in counts if c is not None and not _nan(c)})
+    if not known:
+        return "–"
+    return f"{known[0]:g}" if len(known) == 1 else f"{known[0]:g}–{known[-1]:g}"
+
+
+def ordered_levels(frame: pd.DataFrame) -> list[str]:
+    """The levels of ``frame`` (runs or cells), by R (clean first, unknown R last), then
+    by name."""
+    lowest: dict[str, float] = {}
+    for lvl, r in zip(frame["level"], frame["ratio"]):
+        r = math.inf if r is None or _nan(r) else float(r)
+        lowest[lvl] = min(r, lowest.get(lvl, math.inf))
+    return sorted(lowest, key=lambda lvl: (lowest[lvl], lvl))
+
+
+def _level_of(frame: pd.DataFrame, lvl: str) -> tuple[float | None, list]:
+    """R (median) and the outlier counts of the rows of ``frame`` at level ``lvl``."""
+    rows = frame[frame["level"] == lvl]
+    return stats.median(rows["ratio"]), list(rows["outliers"])
 
 
 # ------------------------------------------------------------------------------ runs
-def _ratio(rec) -> float:
-    o = (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
-    if not o:
-        return 0.0
-    if o.get("ratio") is not None:
-        return float(o["ratio"])
-    if rec.outliers is not None and rec.loop_closures:
-        return round(rec.outliers / rec.loop_closures, 4)
-    return float("nan")
-
-
 def _outlier_field(rec, name):
     o = (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
     return None if not o else o.get(name)
@@ -102,9 +170,12 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
     pairs = [(e.key, e.record) if hasattr(e, "record") else tuple(e) for e in entries]
     names = method_names([rec for _, rec in pairs])
     for (key, rec), method in zip(pairs, names):
+        lvl, ratio = level(rec)
         rows.append({
             "key": key, "dataset": rec.dataset, "method": method, "adapter": rec.adapter,
-            "ratio": _ratio(rec), "seed": _outlier_field(rec, "seed"),
+            "level": lvl, "ratio": ratio, "count": _outlier_field(rec, "count"),
+            "outliers": rec.outliers, "outlier_ratio": rec.outlier_ratio,
+            "seed": _outlier_field(rec, "seed"),
             "model": _outlier_field(rec, "model") or "clean", "init": rec.init,
             "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
             "reference": rec.reference, "reference_ok": rec.reference_ok,
@@ -112,7 +183,8 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
             "solver_time_s": rec.solver_time_s, "iterations": rec.iterations,
             "dim": rec.dim,
         })
-    cols = ["key", "dataset", "method", "adapter", "ratio", "seed", "model", "init", "status",
+    cols = ["key", "dataset", "method", "adapter", "level", "ratio", "count", "outliers",
+            "outlier_ratio", "seed", "model", "init", "status",
             "ok", "ate_m", "reference", "reference_ok", "precision", "recall", "f1",
             "solver_time_s", "iterations", "dim"]
     return pd.DataFrame(rows, columns=cols, dtype=object)
@@ -149,13 +221,13 @@ def apply_filters(runs: pd.DataFrame, filters: dict[str, list[str]]) -> pd.DataF
 
 # ------------------------------------------------------------------------------ success
 def baselines(runs: pd.DataFrame) -> dict[str, float | None]:
-    """Per dataset, the median ATE of the finished clean-graph (ratio 0) L2 runs (every
-    adapter): the success rule's baseline.  Without such a run: 0 when every run's ATE is
+    """Per dataset, the median ATE of the finished clean-graph (level ``clean``: no
+    outliers, labelled) L2 runs (every adapter): the success rule's baseline.  Without such a run: 0 when every run's ATE is
     measured against the clean-graph L2 optimum (that run's ATE, by definition), else
     None (no bound)."""
     out = {}
     for ds, g in runs.groupby("dataset", sort=False):
-        clean = g[(g["ratio"] == 0.0) & g["method"].str.fullmatch(r"l2(\(.*\))?")
+        clean = g[(g["level"] == CLEAN) & g["method"].str.fullmatch(r"l2(\(.*\))?")
                   & g["ok"].astype(bool)]
         base = stats.median(clean["ate_m"])
         if base is None and set(g["reference"]) == {"clean-l2-optimum"}:
@@ -177,12 +249,14 @@ def add_success(runs: pd.DataFrame, rule: stats.SuccessRule,
 
 # ------------------------------------------------------------------------------ cells
 def cells(runs: pd.DataFrame) -> pd.DataFrame:
-    """One row per dataset x method x adapter x ratio: run counts by outcome, ATE median /
-    quartiles / bootstrap 95 % CI over the finished runs, success count, detection and
-    time medians.  The tidy table of ``--format csv``."""
+    """One row per dataset x method x adapter x outlier level: R and the outlier count
+    (medians over the runs), run counts by outcome, ATE median / quartiles / bootstrap
+    95 % CI over the finished runs, success count, detection and time medians.  The tidy
+    table of ``--format csv``."""
     rows = []
-    for (ds, method, adapter, ratio), g in runs.groupby(
-            ["dataset", "method", "adapter", "ratio"], sort=True, dropna=False):
+    for (ds, method, adapter, lvl), g in runs.groupby(
+            ["dataset", "method", "adapter", "level"], sort=True, dropna=False):
+        ratio, outliers = stats.median(g["ratio"]), stats.median(g["outliers"])
         unsupported = int((g["status"] == UNSUPPORTED).sum())
         g = g[g["status"] != UNSUPPORTED]
         ok = g[g["ok"].astype(bool)]
@@ -192,8 +266,9 @@ def cells(runs: pd.DataFrame) -> pd.DataFrame:
         ci = stats.bootstrap_median_ci(ates)
         succ = [s for s in g["success"] if s is not None]
         rows.append({
-            "dataset": ds, "method": method, "adapter": adapter, "ratio": ratio,
-            "runs": len(g), "finished": len(ok), "failed": sum(failures.values()),
+            "dataset": ds, "method": method, "adapter": adapter, "level": lvl,
+            "ratio": ratio, "outliers": outliers,
+            "outlier_ratio": stats.median(g["outlier_ratio"]), "runs": len(g), "finished": len(ok), "failed": sum(failures.values()),
             "failures": ", ".join(f"{n} {s}" for s, n in sorted(failures.items())),
             "unsupported": unsupported, "ate_null": len(ok) - len(ates),
             "ate_median_m": stats.median(ates),
@@ -232,10 +307,6 @@ def fmt(v, spec: str = "{:.3g}", none: str = "–") -> str:
     if v is None or _nan(v):
         return none
     return spec.format(v)
-
-
-def ratio_label(r: float) -> str:
-    return "clean" if r == 0 else f"{100 * r:g} %"
 
 
 def _status_suffix(c) -> str:
@@ -288,12 +359,14 @@ def row_label(method: str, adapter: str) -> str:
 
 def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
                    bound_m: float | None, baseline_m: float | None) -> list[Table]:
-    """The four tables of one dataset (rows method x adapter, columns ratio), each with
-    the success rule and the dataset's bound under it."""
+    """The four tables of one dataset (rows method x adapter, columns outlier level, each
+    labelled in both conventions), each with the success rule and the dataset's bound
+    under it."""
     d = cell_df[cell_df["dataset"] == dataset]
-    ratios = sorted(set(d["ratio"]))
+    levels = ordered_levels(d)
+    header = ["method @ adapter"] + [level_label(lvl, *_level_of(d, lvl)) for lvl in levels]
     keys = sorted({(m, a) for m, a in zip(d["method"], d["adapter"])})
-    by = {(c["method"], c["adapter"], c["ratio"]): c for c in d.to_dict("records")}
+    by = {(c["method"], c["adapter"], c["level"]): c for c in d.to_dict("records")}
     bound_note = (f"{rule.text()}. For {dataset}: clean L2 ATE {fmt(baseline_m, '{:.4g}')} m, "
                   f"bound {fmt(bound_m, '{:.4g}')} m." if bound_m is not None else
                   f"{rule.text()}. For {dataset}: no finished clean-graph L2 run, so success "
@@ -306,7 +379,7 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
     for name, title, cell in METRICS:
         rows = []
         for m, a in keys:
-            cs = [by.get((m, a, r)) for r in ratios]
+            cs = [by.get((m, a, lvl)) for lvl in levels]
             mark = f" {UNSOUND_MARK}" if any(c is not None and c["reference_unsound"]
                                              for c in cs) else ""
             row = [row_label(m, a) + mark]
@@ -318,8 +391,7 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
                 else:
                     row.append(cell(c))
             rows.append(row)
-        out.append(Table(f"{dataset}: {title}", ["method @ adapter"] +
-                         [ratio_label(r) for r in ratios], rows,
+        out.append(Table(f"{dataset}: {title}", header, rows,
                          notes + ([UNSOUND_NOTE] if unsound else []),
                          anchor=f"{slug(dataset)}-{name}"))
     return out
@@ -333,13 +405,18 @@ def slug(s: str) -> str:
 
 # ------------------------------------------------------------------------------ summary
 def winners(cell_df: pd.DataFrame) -> list[dict[str, Any]]:
-    """Per dataset and ratio, the method @ adapter with the highest success rate, ties
-    broken by the lower median ATE (rows without a finished run cannot win)."""
+    """Per dataset and outlier level (in :func:`ordered_levels` order), the method @ adapter
+    with the highest success rate, ties broken by the lower median ATE (rows without a
+    finished run cannot win); with the level's R and outlier counts."""
     out = []
-    for (ds, ratio), g in cell_df.groupby(["dataset", "ratio"], sort=True, dropna=False):
+    order = {lvl: i for i, lvl in enumerate(ordered_levels(cell_df))}
+    groups = cell_df.groupby(["dataset", "level"], sort=True, dropna=False)
+    for (ds, lvl), g in sorted(groups, key=lambda kv: (kv[0][0], order[kv[0][1]])):
+        ratio, counts = _level_of(g, lvl)
+        where = {"dataset": ds, "level": lvl, "ratio": ratio, "counts": counts}
         cands = [c for c in g.to_dict("records") if c["finished"]]
         if not cands:
-            out.append({"dataset": ds, "ratio": ratio, "winner": None})
+            out.append({**where, "winner": None})
             continue
 
         def key(c):
@@ -347,8 +424,7 @@ def winners(cell_df: pd.DataFrame) -> list[dict[str, Any]]:
             ate = c["ate_median_m"] if c["ate_median_m"] is not None else math.inf
             return (-sr, ate)
         best = min(cands, key=key)
-        out.append({"dataset": ds, "ratio": ratio,
-                    "winner": row_label(best["method"], best["adapter"]),
+        out.append({**where, "winner": row_label(best["method"], best["adapter"]),
                     "success": f"{best['successes']}/{best['success_of']}"
                     if best["success_of"] else "–",
                     "ate_median_m": best["ate_median_m"]})
@@ -356,26 +432,29 @@ def winners(cell_df: pd.DataFrame) -> list[dict[str, Any]]:
 
 
 def summary_table(cell_df: pd.DataFrame) -> Table:
+    """Per dataset (rows) and outlier level as asked (columns), the :func:`winners`; each
+    cell adds the convention the column does not state for its dataset."""
     ws = winners(cell_df)
-    ratios = sorted({w["ratio"] for w in ws})
+    levels = ordered_levels(cell_df)
     datasets = list(dict.fromkeys(w["dataset"] for w in ws))
-    by = {(w["dataset"], w["ratio"]): w for w in ws}
+    by = {(w["dataset"], w["level"]): w for w in ws}
     rows = []
     for ds in datasets:
         row = [ds]
-        for r in ratios:
-            w = by.get((ds, r))
+        for lvl in levels:
+            w = by.get((ds, lvl))
             if w is None:
                 row.append("not run")
-            elif w["winner"] is None:
-                row.append("no finished run")
-            else:
-                row.append(f"{w['winner']} ({w['success']}, ATE {fmt(w['ate_median_m'])} m)")
+                continue
+            detail = level_detail(lvl, w["ratio"], w["counts"])
+            text = "no finished run" if w["winner"] is None else \
+                f"{w['winner']} ({w['success']}, ATE {fmt(w['ate_median_m'])} m)"
+            row.append(text + (f"; {detail}" if detail else ""))
         rows.append(row)
-    return Table("Summary: best method @ adapter per dataset and outlier ratio",
-                 ["dataset"] + [ratio_label(r) for r in ratios], rows,
-                 ["Best = highest success rate, ties broken by the lower median ATE."],
-                 anchor="summary")
+    return Table("Summary: best method @ adapter per dataset and outlier level",
+                 ["dataset"] + [level_title(lvl) for lvl in levels], rows,
+                 ["Best = highest success rate, ties broken by the lower median ATE.",
+                  OUTLIER_NOTE], anchor="summary")
 
 
 # ------------------------------------------------------------------------------ compare
@@ -386,13 +465,13 @@ def parse_side(text: str) -> tuple[str, str | None]:
 
 
 def compare(runs: pd.DataFrame, a: str, b: str) -> tuple[Table, stats.SignTest]:
-    """Paired comparison of A and B on the same instances (dataset, ratio, model, seed,
-    and adapter unless both sides name one): lower ATE wins, a failed run loses to a
-    finished one.  One row per dataset and ratio, a total row, a sign test."""
+    """Paired comparison of A and B on the same instances (dataset, outlier level, model,
+    seed, and adapter unless both sides name one): lower ATE wins, a failed run loses to a
+    finished one.  One row per dataset and level, a total row, a sign test."""
     (ma, aa), (mb, ab) = parse_side(a), parse_side(b)
     if (aa is None) != (ab is None):
         raise ConfigError(f"--compare {a} {b}: give an adapter on both sides or on neither")
-    inst = ["dataset", "ratio", "model", "seed"] + ([] if aa else ["adapter"])
+    inst = ["dataset", "level", "model", "seed"] + ([] if aa else ["adapter"])
 
     def side(m, ad):
         s = runs[(runs["method"] == m) & (runs["status"] != UNSUPPORTED)]
@@ -405,19 +484,20 @@ def compare(runs: pd.DataFrame, a: str, b: str) -> tuple[Table, stats.SignTest]:
     if not common:
         raise ConfigError(f"--compare {a} {b}: no instance has runs of both")
     groups: dict[tuple, list] = {}
-    for k in common:
+    order = {lvl: i for i, lvl in enumerate(ordered_levels(runs))}
+    for k in sorted(common, key=lambda k: (str(k[0]), order[k[1]])):
         groups.setdefault((k[0], k[1]), []).append((sa[k], sb[k]))
     rows = []
-    for (ds, ratio), pairs in groups.items():
+    for (ds, lvl), pairs in groups.items():
         t = stats.sign_test(pairs)
-        rows.append([ds, ratio_label(ratio), str(t.wins), str(t.losses), str(t.ties),
-                     fmt(t.p_value)])
+        rows.append([ds, level_label(lvl, *_level_of(runs[runs["dataset"] == ds], lvl)),
+                     str(t.wins), str(t.losses), str(t.ties), fmt(t.p_value)])
     total = stats.sign_test([(sa[k], sb[k]) for k in common])
     rows.append(["all", "all", str(total.wins), str(total.losses), str(total.ties),
                  fmt(total.p_value)])
     return Table(f"Paired comparison: {a} vs {b}",
-                 ["dataset", "ratio", f"{a} wins", f"{b} wins", "ties", "sign test p"], rows,
-                 ["Same instances (dataset, ratio, outlier model and seed"
+                 ["dataset", "outliers", f"{a} wins", f"{b} wins", "ties", "sign test p"],
+                 rows, ["Same instances (dataset, outlier level, outlier model and seed"
                   + ("" if aa else ", adapter") + "); lower ATE wins, a failed run loses to a "
                   "finished one; ties are left out of the two-sided sign test "
                   "(scipy.stats.binomtest, p = 1/2).", total.text(a, b)],
