@@ -207,6 +207,20 @@ def test_backend_timeout_is_a_recorded_run_with_exit_3():
     assert rec["status"] == "timeout" and rec["solver_time_s"] is not None
 
 
+@pytest.mark.parametrize("given", [("--outliers", "0.3"), ("--count", "40")])
+def test_run_states_both_outlier_conventions(given):
+    """``rbench run`` prints R = outliers / loop closures and the count n, whichever of the
+    two was asked for (ratio papers and count papers line up with the same line)."""
+    args = ("run", "--dataset", "synthetic:manhattan2d?n=200&seed=1", "--method", "l2",
+            *given)
+    rec = json.loads(run(*args, "--json").output)
+    n, loops = rec["outliers"], rec["loop_closures"]
+    assert rec["outlier_ratio"] == n / loops and (n == 40 if given[0] == "--count" else
+                                                   abs(n / loops - 0.3) < 0.01)
+    first = run(*args).output.splitlines()[0]
+    assert f"{loops} loop closures, outliers R {n / loops:.3g} (n = {n}) |" in first
+
+
 def test_unlabelled_file_prints_null_detection(tmp_path):
     from rbench.graph import registry
 
@@ -220,12 +234,13 @@ def test_unlabelled_file_prints_null_detection(tmp_path):
     assert "reference: none" in out and "ATE - m" in out
     rec = json.loads(run("run", "--dataset", str(path), "--method", "cauchy", "--json").output)
     assert rec["precision"] is None and rec["outliers"] is None and rec["ate_trans_m"] is None
+    assert rec["outlier_ratio"] is None and rec["loop_closures"] > 0   # unknown, never 0
     r = run("run", "--dataset", str(path), "--reference", "ground-truth", ok=False)
     assert r.exit_code == 1 and "has no ground truth" in r.output
     # clean runs of labelled data: 0/0 is null too
     rec = json.loads(run("run", "--dataset", "synthetic:manhattan2d?n=100&seed=9", "--method",
                          "cauchy", "--json").output)
-    assert rec["outliers"] == 0 and rec["recall"] is None
+    assert rec["outliers"] == 0 and rec["outlier_ratio"] == 0.0 and rec["recall"] is None
     assert rec["precision"] is None or rec["precision"] == 0.0
 
 
