@@ -132,12 +132,26 @@ def test_thresholds_prints_each_librarys_constructor():
 
 
 def test_methods_lists_availability_per_adapter():
-    d = json.loads(run("methods", "--json").output)
-    assert d["huber"]["numpy"] == "yes" and d["huber"]["gtsam"] == "yes"
+    out = json.loads(run("methods", "--json").output)
+    d = {n: r["adapters"] for n, r in out["methods"].items()}
+    assert d["huber"]["numpy"] == "native" and d["huber"]["gtsam"] == "native"
     assert d["pseudo-huber"]["gtsam"].startswith("no: ") and "mEstimator" in d["pseudo-huber"]["gtsam"]
-    assert d["gnc-tls"]["gtsam"] == "yes"
+    # one name, one algorithm: GNC-TLS is GTSAM's GncOptimizer, native there, rbench's loop
+    # (the same algorithm) elsewhere; a variant has its own name and GTSAM refuses it
+    assert d["gnc-tls"] == {"gtsam": "native", "numpy": "outer-loop", "g2o": "outer-loop",
+                            "ceres": "outer-loop"}
+    assert "GncOptimizer" in out["methods"]["gnc-tls"]["algorithm"]
+    assert "Yang" in out["methods"]["gnc-tls"]["source"]
+    assert d["gnc-tls-restart"]["gtsam"].startswith("no: ") and \
+        "GncLMOptimizer" in d["gnc-tls-restart"]["gtsam"]
+    assert "restart schedule" in out["methods"]["gnc-tls-restart"]["algorithm"]
+    assert out["presets"]["robust-start"] == {
+        "method": "gnc-tls-fast-gate", "init": "robust-chordal",
+        "about": out["presets"]["robust-start"]["about"]}
     table = run("methods").output
     assert table.splitlines()[0].split()[0] == "method" and "[1]" in table
+    assert "robust-start = --method gnc-tls-fast-gate --init robust-chordal" in table
+    assert "pcm+huber" not in table and "pcm+huber" in run("methods", "--pcm").output
 
 
 def test_run_writes_outputs(tmp_path):
@@ -193,6 +207,20 @@ def test_backend_timeout_is_a_recorded_run_with_exit_3():
     assert rec["status"] == "timeout" and rec["solver_time_s"] is not None
 
 
+@pytest.mark.parametrize("given", [("--outliers", "0.3"), ("--count", "40")])
+def test_run_states_both_outlier_conventions(given):
+    """``rbench run`` prints R = outliers / loop closures and the count n, whichever of the
+    two was asked for (ratio papers and count papers line up with the same line)."""
+    args = ("run", "--dataset", "synthetic:manhattan2d?n=200&seed=1", "--method", "l2",
+            *given)
+    rec = json.loads(run(*args, "--json").output)
+    n, loops = rec["outliers"], rec["loop_closures"]
+    assert rec["outlier_ratio"] == n / loops and (n == 40 if given[0] == "--count" else
+                                                   abs(n / loops - 0.3) < 0.01)
+    first = run(*args).output.splitlines()[0]
+    assert f"{loops} loop closures, outliers R {n / loops:.3g} (n = {n}) |" in first
+
+
 def test_unlabelled_file_prints_null_detection(tmp_path):
     from rbench.graph import registry
 
@@ -206,12 +234,13 @@ def test_unlabelled_file_prints_null_detection(tmp_path):
     assert "reference: none" in out and "ATE - m" in out
     rec = json.loads(run("run", "--dataset", str(path), "--method", "cauchy", "--json").output)
     assert rec["precision"] is None and rec["outliers"] is None and rec["ate_trans_m"] is None
+    assert rec["outlier_ratio"] is None and rec["loop_closures"] > 0   # unknown, never 0
     r = run("run", "--dataset", str(path), "--reference", "ground-truth", ok=False)
     assert r.exit_code == 1 and "has no ground truth" in r.output
     # clean runs of labelled data: 0/0 is null too
     rec = json.loads(run("run", "--dataset", "synthetic:manhattan2d?n=100&seed=9", "--method",
                          "cauchy", "--json").output)
-    assert rec["outliers"] == 0 and rec["recall"] is None
+    assert rec["outliers"] == 0 and rec["outlier_ratio"] == 0.0 and rec["recall"] is None
     assert rec["precision"] is None or rec["precision"] == 0.0
 
 

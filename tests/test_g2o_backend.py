@@ -240,11 +240,11 @@ def half(m2d):
 
 
 def test_gnc_tls_at_50_percent_finds_numpys_inlier_set(half):
-    """Gauss-Newton inner solves (see the adapter docstring: with g2o's LM, whose initial
-    damping 1e-5·max diag(H) g2opy cannot change, 3 inner iterations lag the weights; 19
-    of 912 loop closures differ here, none with 10)."""
+    """The restart variant with Gauss-Newton inner solves (see the adapter docstring: with
+    g2o's LM, whose initial damping 1e-5·max diag(H) g2opy cannot change, 3 inner
+    iterations lag the weights; 19 of 912 loop closures differ here, none with 10)."""
     g = half
-    m, opts = MethodSpec.parse("gnc-tls"), SolveOptions(algorithm="gn")
+    m, opts = MethodSpec.parse("gnc-tls-restart"), SolveOptions(algorithm="gn")
     r = G2oAdapter().solve(g, m, opts)
     ref = get_adapter("numpy").solve(g, m, opts)
     assert r.status is Status.CONVERGED, r.message
@@ -260,7 +260,9 @@ def test_gnc_tls_at_50_percent_finds_numpys_inlier_set(half):
 
 def test_gnc_gm_runs_to_mu_one(small3d):
     g = inject(small3d, OutlierSpec(ratio=0.3, seed=2))
-    r = G2oAdapter().solve(g, MethodSpec.parse("gnc-gm"), SolveOptions(algorithm="gn"))
+    # LM: the reference schedule starts with a plain least-squares solve of the corrupted
+    # graph, on which g2o's Gauss-Newton fails (its linear solve; measured)
+    r = G2oAdapter().solve(g, MethodSpec.parse("gnc-gm"), SolveOptions())
     assert r.extra["gnc_mu_final"] == 1.0
     d = metrics.detection(g.is_outlier, r.weights, mask=g.loop_mask)
     assert d.recall > 0.95
@@ -268,7 +270,17 @@ def test_gnc_gm_runs_to_mu_one(small3d):
 
 # ----------------------------------------------------------------------------- status
 def test_residual_option_is_recorded(m2d):
-    for residual in ("log", "g2o"):
+    """g2o minimises its own residual: unset, the option resolves to it (what a record
+    stores); rbench's Log residual, which g2o cannot run, is refused, never run as g2o's."""
+    from rbench.solve import driver
+
+    for residual in (None, "g2o"):
         r = G2oAdapter().solve(m2d, MethodSpec("l2"),
                                SolveOptions(residual=residual, max_iterations=1))
         assert r.extra["residual"] == "g2o"
+    assert driver.resolve(G2oAdapter(), MethodSpec("l2"), SolveOptions()).residual == "g2o"
+    with pytest.raises(ConfigError, match="g2o minimises its own residual"):
+        G2oAdapter().solve(m2d, MethodSpec("l2"), SolveOptions(residual="log"))
+    for field, value in (("step_tol", 1e-12), ("linear_solver", "scipy")):
+        with pytest.raises(ConfigError, match=f"g2o has no {field}"):
+            G2oAdapter().solve(m2d, MethodSpec("l2"), SolveOptions(**{field: value}))

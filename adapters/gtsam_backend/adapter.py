@@ -8,10 +8,9 @@
 * GNC: ``GncLMOptimizer`` (TLS or GM), threshold ``setInlierCostThresholds(c̄²/2)``
   (``rbench.robust.mapping.map_gnc``), known inliers = the edges the method does not robustify
   (odometry by default), ``lambdaStep`` = ``MethodSpec.gnc_step``, ``maxIterations`` =
-  ``gnc_max_outer``.  GTSAM has one GNC schedule -- its own (every inner solve restarts from
-  the initial values); ``MethodSpec.gnc_schedule`` cannot change it, so the record says
-  ``gnc_schedule: "gtsam"`` whatever was asked (compare with ``--adapter numpy
-  --gnc-schedule gtsam`` for like-for-like runs).
+  ``gnc_max_outer``.  GTSAM has one GNC schedule -- its own, the reference one (every inner
+  solve restarts from the initial values), which every adapter runs for ``gnc-tls`` /
+  ``gnc-gm``; the variants (``gnc-tls-restart``, ``gnc-tls-fast-gate``, ...) are refused.
 * Switchable constraints (``sc``, the linear switch): a ``CustomFactor`` per switchable
   edge on its poses and a scalar switch, with a ``PriorFactorDouble`` per switch, solved by
   LM / GN (:mod:`.switchable`, which says why not ``sc-sigmoid``); the weights are the
@@ -43,11 +42,20 @@ from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabiliti
 
 
 def _refuse(method, options) -> str | None:
-    """GTSAM's GNC computes its first control parameter itself."""
+    """GTSAM's GNC is ``GncLMOptimizer``: its own schedule, its own first control
+    parameter; the variants run on the other back-ends, never silently as GTSAM's."""
     if method.strategy == "gnc" and method.gnc_mu0 != "all":
         return ("gtsam runs GNC as GncLMOptimizer, which computes its first control "
                 "parameter itself (initializeMu, over every factor); gnc_mu0 = "
                 f"{method.gnc_mu0!r} runs on numpy, g2o and ceres")
+    if method.strategy == "gnc" and options is not None and options.algorithm != "lm":
+        return ("gtsam runs GNC as GncLMOptimizer, whose inner solves are Levenberg-Marquardt; "
+                f"algorithm={options.algorithm!r} is refused (g2o runs GNC's loop with "
+                "Gauss-Newton inner solves)")
+    if method.strategy == "gnc" and method.gnc_schedule != "gtsam":
+        return (f"gtsam runs GNC as GncLMOptimizer, whose schedule is its own ('gtsam', "
+                f"the reference: gnc-{'tls' if method.kernel == 'tls' else 'gm'}); "
+                f"{method.label} runs on numpy, g2o and ceres")
     return None
 
 
@@ -61,9 +69,13 @@ CAPABILITIES = Capabilities(
                                        "gtsam has no max-mixture implementation in rbench"),
                 **{s: Support(OUTER_LOOP) for s in ("adaptive-barron", "gnc-barron", "*")}},
     kernel=lambda k: map_kernel(k, "gtsam"), gnc=lambda k: map_gnc(k, "gtsam"),
-    residuals=("log",),
+    residuals=("log",), options={"residual": "log"},
     refusals={"residual": "the gtsam adapter only supports residual='log' (GTSAM's "
-                          "BetweenFactor error is Log(Z^-1 Xi^-1 Xj))"},
+                          "BetweenFactor error is Log(Z^-1 Xi^-1 Xj))",
+              "step_tol": "gtsam has no step_tol: GTSAM's optimizers have no step-size test "
+                          "(they stop on relative / absolute error decrease)",
+              "linear_solver": "gtsam has no linear_solver option in rbench: GTSAM runs its "
+                               "multifrontal Cholesky (COLAMD ordering)"},
     refuse=_refuse)
 
 
@@ -145,7 +157,7 @@ class GtsamProblem(BaseProblem):
             res = solve_gnc(g, j.options, loss=j.mapped.loss.upper(),
                             barc_sq=j.mapped.library_threshold, known_inliers=~j.robust,
                             max_outer_iterations=m.gnc_max_outer, lambda_step=m.gnc_step)
-            res.extra.update(gnc_schedule="gtsam")
+            res.extra.update(gnc_schedule="gtsam")         # GncLMOptimizer: its own
             return res
         if j.kernel.name == "l2":
             return solve_least_squares(g, j.options)

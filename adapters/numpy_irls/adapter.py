@@ -24,12 +24,39 @@ from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabiliti
                                     SolveResult, Support)
 
 from . import gtsam_lm
-from .solver import Problem, least_squares
+from .solver import STEP_TOL, Problem, least_squares
 from .switchable import Switches
+
+def _options(method) -> dict:
+    """The engine's own options: every knob, except the step test in the reference GNC,
+    whose inner solves are GTSAM's LM (:mod:`.gtsam_lm`: GTSAM has no step test)."""
+    own = {"step_tol": STEP_TOL, "residual": "log", "linear_solver": "auto"}
+    if _gtsam_lm(method):
+        del own["step_tol"]
+    return own
+
+
+def _gtsam_lm(method) -> bool:
+    """Whether ``method``'s inner solves are GTSAM's LM (GNC's reference schedule)."""
+    return method.strategy == "gnc" and method.gnc_schedule == "gtsam"
+
+
+def _refuse(method, options) -> str | None:
+    """The reference GNC's inner solves are GTSAM's LM: no Gauss-Newton there."""
+    if options is not None and options.algorithm != "lm" and _gtsam_lm(method):
+        return ("numpy runs the reference GNC (gnc-tls, gnc-gm) with GTSAM's LM as its inner "
+                f"solve, as GncLMOptimizer; algorithm={options.algorithm!r} is refused (a "
+                "variant such as gnc-tls-restart takes it)")
+    return None
+
 
 CAPABILITIES = Capabilities(strategies={
     **{s: Support(NATIVE) for s in ("irls", *switchable.STRATEGIES)},
-    **{s: Support(OUTER_LOOP) for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}})
+    **{s: Support(OUTER_LOOP) for s in ("gnc", "adaptive-barron", "gnc-barron", "*")}},
+    residuals=("log", "g2o"), options=_options, refuse=_refuse,
+    refusals={"step_tol": "numpy runs the reference GNC (gnc-tls, gnc-gm) with GTSAM's LM as "
+                          "its inner solve, which has no step test; leave step_tol unset "
+                          "(a variant such as gnc-tls-restart takes it)"})
 
 
 class NumpyAdapter(Backend):
@@ -67,8 +94,7 @@ class NumpyProblem(BaseProblem):
         o = job.options
         self.prob = Problem.from_graph(g, o.linear_solver, o.residual)
         m = job.method
-        self._lm = gtsam_lm.least_squares if m.strategy == "gnc" and \
-            m.gnc_schedule == "gtsam" else least_squares
+        self._lm = gtsam_lm.least_squares if _gtsam_lm(m) else least_squares
         self.x2 = self.prob.x2
 
     @property

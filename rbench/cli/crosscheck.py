@@ -24,8 +24,9 @@ from rbench.cli.options import RATIO_HELP, gnc_schedule_option, model_option
               show_default=True, help="Comma-separated method names.")
 @click.option("--adapters", "adapter_names", default=None,
               help="Comma-separated adapters (default: every available one).")
-@gnc_schedule_option("gtsam", "GNC schedule for the back-ends that run rbench's outer loop "
-                              "(GTSAM has only its own, 'gtsam').")
+@gnc_schedule_option(None, "Run every GNC method as this schedule's variant (fast: "
+                           "gnc-tls-fast, ...; GTSAM runs the reference only).  Default: each "
+                           "method's own (gnc-tls: the reference, GTSAM's GncOptimizer).")
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
 def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_schedule,
                as_json):
@@ -38,8 +39,9 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
     if as_json:
         click.echo(json.dumps([r.to_dict() for r in rows], indent=1))
         return
-    n_out = max((r.record.outliers or 0) for r in rows)
-    click.echo(f"{first.graph_name}: {first.poses} poses, {n_out} outliers (seed {seed}); ATE "
+    worst = max((r.record for r in rows), key=lambda rec: rec.outliers or 0)
+    click.echo(f"{first.graph_name}: {first.poses} poses, outliers "
+               f"{api.outlier_text(worst.outliers, worst.outlier_ratio)} (seed {seed}); ATE "
                f"against the {first.reference}")
     cols = [("method", "{}"), ("adapter", "{}"), ("status", "{}"), ("solver_time_s", "{:.3f}"),
             ("ate_trans_m", "{:.4f}"), ("dpose_m", "{:.2e}"), ("drot_deg", "{:.2e}"),

@@ -69,16 +69,19 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
                    "Default: the file's, else 1e-11.")
 @click.option("--robustify", type=click.Choice(["loops", "all"]), default="loops",
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
-@gnc_schedule_option("restart", "GNC inner-solve schedule (README: GNC).")
+@gnc_schedule_option(None, "GNC schedule.  Default: the method's -- gtsam (GncOptimizer's, the "
+                           "reference) for gnc-tls / gnc-gm; a variant name (gnc-tls-fast, ...) "
+                           "names its own (README: GNC).")
 @click.option("--gnc-inner-iterations", type=int, default=3, show_default=True,
               help="LM iterations per GNC outer iteration (restart and warm schedules).")
 @click.option("--gnc-inner-tol", type=float, default=1e-3, show_default=True,
               help="fast schedule: inner steps stop once one lowers the weighted cost by "
                    "less than this fraction, in (0, 1).")
-@click.option("--gnc-mu0", type=click.Choice(api.GNC_MU0), default="all", show_default=True,
+@click.option("--gnc-mu0", type=click.Choice(api.GNC_MU0), default=None,
               help="GNC's first control parameter from every robustified edge at the "
                    "initial guess (all), or from those inside the threshold (gate: trusts "
-                   "a good guess such as --init robust-chordal; README: GNC).")
+                   "a good guess such as --init robust-chordal; README: GNC).  Default: all, "
+                   "or the variant's (gnc-tls-fast-gate, ...).")
 @click.option("--pcm-odom-prob", type=float, default=None,
               help="pcm+ methods: chi2 probability of PCM's odometry check (default "
                    "0.999999: 5.5 sigma in 2D, 6.2 in 3D).")
@@ -118,11 +121,16 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                                        ("steps", steps)) if v is not None)
     pcm = {k: v for k, v in (("pcm_odom_prob", pcm_odom_prob), ("pcm_prob", pcm_prob),
                              ("pcm_clique", pcm_clique)) if v is not None}
+    gnc = {k: v for k, v in (("gnc_schedule", gnc_schedule), ("gnc_mu0", gnc_mu0))
+           if v is not None}                  # only what was given: a variant names its own
+    given = click.get_current_context().get_parameter_source("initial") is \
+        click.core.ParameterSource.COMMANDLINE or initial != "file"
+    preset = api.preset(method_name, initial if given else None)
+    if preset is not None:                    # a method with its start: both from the preset
+        method_name, initial = preset.method, preset.init
     method = api.MethodSpec.parse(method_name, threshold=threshold, probability=prob,
-                                  robustify=robustify, gnc_schedule=gnc_schedule,
-                                  gnc_inner_iterations=gnc_inner_iterations,
-                                  gnc_inner_tol=gnc_inner_tol, gnc_mu0=gnc_mu0, params=params,
-                                  **pcm)
+                                  robustify=robustify, gnc_inner_iterations=gnc_inner_iterations,
+                                  gnc_inner_tol=gnc_inner_tol, params=params, **gnc, **pcm)
     outl = None
     if ratio is not None or count is not None:
         outl = api.OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
@@ -131,7 +139,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                                                 max_iterations=max_iterations,
                                                 timeout_s=timeout_s, initial=initial),
                        labels=labels, reference=reference,
-                       allow_disconnected=allow_disconnected)
+                       allow_disconnected=allow_disconnected,
+                       preset=None if preset is None else preset.name)
     outcome = api.run(spec)
     rec = outcome.record
     for w in rec.warnings:
@@ -154,9 +163,9 @@ def print_record(rec) -> None:
     def f(v, fmt="{:.4g}"):
         return "-" if v is None else fmt.format(v)
 
-    outl = "unlabelled" if rec.outliers is None else f"{rec.outliers} outliers"
-    click.echo(f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {outl} | "
-               f"{rec.method} on {rec.adapter}")
+    outl = api.outlier_text(rec.outliers, rec.outlier_ratio)
+    click.echo(f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {rec.loop_closures} "
+               f"loop closures, outliers {outl} | {rec.method} on {rec.adapter}")
     click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
                f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
                f" s)  cost {f(rec.cost)}")

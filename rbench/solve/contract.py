@@ -31,7 +31,7 @@ contract runs in seconds per adapter.  Every check is a test method:
 ``test_clean_optimum``
     L2 on a clean graph, 2D and 3D, at a tight tolerance: status converged, poses of the
     right shape, and the NumPy engine's optimum run in the adapter's residual convention
-    (:func:`rbench.graph.crosscheck.adapter_residual`): cost within :attr:`cost_rtol` relative,
+    (:func:`rbench.solve.driver.own_residual`): cost within :attr:`cost_rtol` relative,
     poses within :attr:`pose_tol_m` / :attr:`rot_tol_deg`.
 ``test_robust_weights``
     every robust method of the matrix the adapter supports (30 iterations on a corrupted
@@ -85,9 +85,10 @@ import pytest
 
 from rbench.graph import generators
 from rbench.solve.interface import (Adapter, Availability, SolveOptions, SolveResult, Status, get_adapter)
-from rbench.graph.crosscheck import adapter_residual, pose_difference
+from rbench.graph.crosscheck import pose_difference
+from rbench.solve.driver import own_residual
 from rbench.errors import ConfigError
-from rbench.robust.methods import MethodSpec, method_matrix
+from rbench.robust.methods import GNC_VARIANTS, MethodSpec, method_matrix
 from rbench.graph.model import PoseGraph
 from rbench.graph.outliers import OutlierSpec, inject
 
@@ -180,9 +181,15 @@ def _solve_in_child(adapter, graph: PoseGraph, method: MethodSpec, options: Solv
     return out
 
 
+#: the GNC variants the contract runs: one per schedule (each is a different outer-loop
+#: path); the others differ only in the kernel or the first control parameter
+CONTRACT_GNC_VARIANTS = ("gnc-tls-restart", "gnc-tls-warm", "gnc-tls-fast-gate")
+
+
 def _robust_methods() -> dict[str, MethodSpec]:
-    return {n: m for n, m in method_matrix().items() if not (m.kernel == "l2"
-                                                             and m.strategy == "irls")}
+    return {n: m for n, m in method_matrix().items()
+            if not (m.kernel == "l2" and m.strategy == "irls")
+            and (n not in GNC_VARIANTS or n in CONTRACT_GNC_VARIANTS)}
 
 
 # ------------------------------------------------------------------------------ contract
@@ -251,7 +258,7 @@ class AdapterContract:
     @pytest.mark.parametrize("dim", [2, 3])
     def test_clean_optimum(self, ready, dim):
         g = clean_graph(dim)
-        residual = adapter_residual(ready)
+        residual = own_residual(ready)
         ref = numpy_reference(dim, residual)
         r = ready.solve(g, MethodSpec("l2"), dataclasses.replace(TIGHT, residual=residual))
         self.check_result(g, r)
