@@ -39,10 +39,11 @@ from rbench.robust.methods import MethodSpec
 from rbench.graph.outliers import OutlierSpec, inject
 from rbench.run.record import OLD_NAMES, RunRecord
 # one run's pieces (rbench.run.spec), handed on: ``from rbench.api import RunSpec`` and the rest
-from rbench.run.spec import (DEFAULT_DATASET, UNAVAILABLE, UNSUPPORTED, RunOutcome, RunSpec, artifacts, build_instance, execute, initial_guess_for, measure, start, stub_record, utc_now, write_outputs)
+from rbench.run.spec import (DEFAULT_DATASET, clean_optimum, UNAVAILABLE, UNSUPPORTED, RunOutcome, RunSpec, artifacts, build_instance, execute, initial_guess_for, measure, start, stub_record, utc_now, write_outputs)
 # names the CLI and the benchmarks use, handed on so that nothing above this door imports the
 # layers below it (tests/test_layers.py)
 from rbench.graph.outliers import MEASUREMENTS as OUTLIER_MEASUREMENTS, MODELS as OUTLIER_MODELS
+from rbench.graph.outliers import OUTLIER_PRESETS, outlier_spec
 from rbench.robust.kernels import KERNELS
 from rbench.robust.methods import GNC_MU0, GNC_SCHEDULES
 from rbench.run.record import OK_STATUSES, outlier_ratio, outlier_text, ratio_text
@@ -120,7 +121,7 @@ def difficulty(dataset: str, init: str = "file", outliers: OutlierSpec | None = 
     (canonical label) and the reference kind the ATE used (``rbench datasets info``)."""
     from rbench.init.strategies import InitSpec
 
-    inst = instance_mod.build(dataset, outliers, None, True, read)
+    inst = instance_mod.build(dataset, outliers, None, True, read, optimum=clean_optimum)
     ref = reference_mod.resolve(reference, inst.graph, inst.clean, inst.source_dataset)
     label = InitSpec.parse(init).label
     _, fields = start(inst, label, ref.poses)
@@ -158,7 +159,7 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
     sidecar = check_target(output.with_name(output.name + ".json"))
     fmt = io.format_for_path(output)
     g = registry.load_dataset(dataset, **(read or {}))
-    out = inject(g, spec)
+    out = inject(g, spec, optimum=clean_optimum)
     with atomic_output(output) as tmp:
         io.write(out, tmp, fmt)
     labels = {

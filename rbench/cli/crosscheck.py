@@ -30,7 +30,7 @@ from rbench.cli.options import RATIO_HELP, gnc_schedule_option, model_option
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
 def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_schedule,
                as_json):
-    rows = api.crosscheck(dataset, api.OutlierSpec(ratio=ratio, seed=seed, model=model),
+    rows = api.crosscheck(dataset, api.outlier_spec(model, ratio=ratio, seed=seed),
                           [m.strip() for m in method_names.split(",")],
                           None if adapter_names is None else
                           [a.strip() for a in adapter_names.split(",")],

@@ -64,9 +64,21 @@ def timeout_option(help_text: str):
 
 
 def model_option(help_text: str | None = None):
-    """``--model``: the outlier endpoint model (default random)."""
-    return click.option("--model", type=click.Choice(api.OUTLIER_MODELS), default="random",
-                        show_default=True, help=help_text)
+    """``--model``: the outlier endpoint model, or a named model from the literature
+    (``risam-close``, ...: ``api.OUTLIER_PRESETS``; default random)."""
+    return click.option("--model", type=click.Choice([*api.OUTLIER_MODELS,
+                                                     *api.OUTLIER_PRESETS]),
+                        default="random", show_default=True,
+                        help=(help_text or "Outlier model.") + "  Named models: "
+                        + ", ".join(api.OUTLIER_PRESETS) + " (README 'Outlier injection').")
+
+
+def given(*names: str) -> set[str]:
+    """Which of the current command's parameters ``names`` were given on the command line
+    (a preset fixes fields: only what the user typed may meet them)."""
+    ctx = click.get_current_context()
+    return {n for n in names
+            if ctx.get_parameter_source(n) is click.core.ParameterSource.COMMANDLINE}
 
 
 def gnc_schedule_option(default: str | None, help_text: str):

@@ -133,7 +133,7 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                                   gnc_inner_tol=gnc_inner_tol, params=params, **gnc, **pcm)
     outl = None
     if ratio is not None or count is not None:
-        outl = api.OutlierSpec(ratio=ratio, count=count, seed=seed, model=model)
+        outl = api.outlier_spec(model, ratio=ratio, count=count, seed=seed)
     spec = api.RunSpec(dataset=dataset, outliers=outl, method=method, adapter=adapter,
                        options=api.SolveOptions(algorithm=algorithm,
                                                 max_iterations=max_iterations,

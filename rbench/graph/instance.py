@@ -65,8 +65,11 @@ def is_file_name(name: str) -> bool:
 
 
 def build(dataset: str, outliers: OutlierSpec | None = None, labels: str | None = None,
-          allow_disconnected: bool = False, read: dict | None = None) -> Instance:
-    """The instance ``dataset`` (+ ``outliers`` injected, + ``labels`` file) designates."""
+          allow_disconnected: bool = False, read: dict | None = None,
+          optimum=None) -> Instance:
+    """The instance ``dataset`` (+ ``outliers`` injected, + ``labels`` file) designates.
+    ``optimum(graph) -> poses``: the clean least-squares optimum, for outlier models that
+    test their candidates against it (``OutlierSpec.consistent_with = "clean-optimum"``)."""
     read = read or {}
     if not is_file_name(dataset):
         if labels is not None:
@@ -75,7 +78,7 @@ def build(dataset: str, outliers: OutlierSpec | None = None, labels: str | None 
         clean = _load_named(dataset, tuple(sorted(read.items())))
         inst = Instance(clean, clean, "dataset", dataset)
     else:
-        inst = _from_file(dataset, labels, read)
+        inst = _from_file(dataset, labels, read, optimum)
     if outliers is not None:
         if inst.graph.n_outliers:
             raise ConfigError(f"--outliers: {dataset} already holds {inst.graph.n_outliers} "
@@ -83,7 +86,8 @@ def build(dataset: str, outliers: OutlierSpec | None = None, labels: str | None 
         if inst.labels == "none":
             # the user declares the file outlier-free by corrupting it
             inst = dataclasses.replace(inst, clean=inst.graph)
-        inst = dataclasses.replace(inst, graph=inject(inst.graph, outliers), labels="injected")
+        inst = dataclasses.replace(inst, graph=inject(inst.graph, outliers, optimum=optimum),
+                                   labels="injected")
     if not allow_disconnected:
         check_connected(inst.graph)
     return inst
@@ -97,7 +101,7 @@ def _load_named(name: str, read: tuple) -> PoseGraph:
 
 
 # ------------------------------------------------------------------------------ files
-def _from_file(path: str, labels: str | None, read: dict) -> Instance:
+def _from_file(path: str, labels: str | None, read: dict, optimum=None) -> Instance:
     g = registry.load_dataset(path, **read)
     notes: list[str] = []
     sidecar = _sidecar(path)
@@ -131,7 +135,7 @@ def _from_file(path: str, labels: str | None, read: dict) -> Instance:
     solved = src.with_edges(*_outlier_edges(g), meta=dict(src.meta, file=str(path), **keep))
     if sidecar is not None and sidecar.get("spec"):
         try:
-            regen = inject(src, OutlierSpec.from_dict(sidecar["spec"]))
+            regen = inject(src, OutlierSpec.from_dict(sidecar["spec"]), optimum=optimum)
         except RbenchError:
             regen = None
         if regen is not None and same_content(regen, solved):

@@ -90,13 +90,27 @@ from rbench.numerics import lie
 from rbench.errors import ConfigError, check_keys
 from rbench.graph.model import EdgeKind, PoseGraph, information_problems
 
-__all__ = ["OutlierSpec", "SPEC_VERSION", "MODELS", "MEASUREMENTS", "n_outliers_for",
-           "information_matrix", "inject"]
+__all__ = ["OutlierSpec", "SPEC_VERSION", "MODELS", "MEASUREMENTS", "OUTLIER_PRESETS",
+           "n_outliers_for", "information_matrix", "inject", "outlier_spec", "preset_spec"]
 
 #: Version of the spec's dict form *and* of the sampling procedure (salt, draw order).
 SPEC_VERSION = 1
 MODELS = ("random", "local", "group", "local-group")
-MEASUREMENTS = ("uniform", "gaussian")
+MEASUREMENTS = ("uniform", "gaussian", "identity")
+#: how a group's size is chosen: every group ``group_size`` (the last truncated), or each
+#: group 1 or ``group_size`` with equal odds (riSAM's "mixed")
+GROUP_SIZES = ("fixed", "mixed")
+#: the consistency test of ``reject_consistent``: rbench's (every edge of a group must have
+#: ``x² >= chi2.ppf(p, d)``) or riSAM's (the group's first edge must have the *norm*
+#: ``x >= chi2.ppf(p, d)``, as ``g2o-2-irl`` compares it)
+REJECT_TESTS = ("chi2", "risam")
+#: the poses the consistency test and the radius use: ``auto`` (ground truth, else the
+#: graph's initial poses) or the clean graph's least-squares optimum X* (riSAM's)
+CONSISTENT_WITH = ("auto", "clean-optimum")
+#: fields added after SPEC_VERSION 1: left out of :meth:`OutlierSpec.to_dict` at their
+#: defaults, so every earlier spec keeps its dict, hash and draws
+_NEW_FIELDS = {"radius": None, "group_sizes": "fixed", "reject_test": "chi2",
+               "consistent_with": "auto"}
 
 _SALT = 0x6F75746C  # ASCII "outl"; fixed for SPEC_VERSION 1
 _MAX_PAIR_ROUNDS = 200     # acceptance per round >= 2/9, so failure odds < (7/9)^200
@@ -142,15 +156,30 @@ class OutlierSpec:
         Standard deviation of each translation component for ``"gaussian"``, metres.
     sigma_rot_deg : float
         Standard deviation of each rotation-vector component for ``"gaussian"``, degrees.
-    information : "copy" or sequence of float
-        ``"copy"``, a diagonal (``d`` values) or a row-major upper triangle
-        (``d(d+1)/2`` values) in tangent order.  Stored as a tuple.
+    information : "copy", float or sequence of float
+        ``"copy"``, one number ``c`` (``c·I``, any dimension), a diagonal (``d`` values)
+        or a row-major upper triangle (``d(d+1)/2`` values) in tangent order.  Stored as
+        a tuple.
     reject_consistent : bool
         Redraw candidates (whole groups) that the reference would accept as inliers:
         a candidate is rejected if ``r^T Omega r < chi2.ppf(reject_prob, d)`` for any
         of its edges, with ``r = Log(Z^-1 X_i^-1 X_j)`` evaluated at the reference poses.
     reject_prob : float
         Quantile of the chi-square test, ``0 < p < 1``.
+    radius : float or None
+        "Close" outliers: redraw a group whose first edge's endpoints are farther apart
+        than ``radius`` metres at the reference poses (riSAM's ``--close_outliers``,
+        10 m).  None: anywhere.
+    group_sizes : {"fixed", "mixed"}
+        Group models: every group ``group_size`` long, or each 1 or ``group_size`` with
+        equal odds (riSAM's ``--mixed``).
+    reject_test : {"chi2", "risam"}
+        The consistency test of ``reject_consistent`` (:data:`REJECT_TESTS`).
+    consistent_with : {"auto", "clean-optimum"}
+        The poses the consistency test and ``radius`` are evaluated at
+        (:data:`CONSISTENT_WITH`); ``clean-optimum`` needs the caller to hand
+        :func:`inject` the optimum (the run layer does: :func:`rbench.graph.instance.build`'s
+        ``optimum``).
     """
 
     ratio: float | None = None
@@ -162,9 +191,13 @@ class OutlierSpec:
     measurement: str = "uniform"
     sigma_trans: float = 0.3
     sigma_rot_deg: float = 10.0
-    information: str | tuple = "copy"
+    information: str | float | tuple = "copy"
     reject_consistent: bool = False
     reject_prob: float = 0.99
+    radius: float | None = None
+    group_sizes: str = "fixed"
+    reject_test: str = "chi2"
+    consistent_with: str = "auto"
 
     def __post_init__(self):
         fix = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -211,11 +244,13 @@ class OutlierSpec:
             except (TypeError, ValueError):
                 raise ConfigError(f"outliers: information must be 'copy' or a sequence of "
                                   f"numbers, got {self.information!r}") from None
-            if vals.ndim != 1 or vals.size not in (3, 6, 21):
+            if vals.ndim == 0:
+                vals = vals[None]                  # one number: isotropic, c * I
+            if vals.ndim != 1 or vals.size not in (1, 3, 6, 21):
                 raise ConfigError(
-                    "outliers: explicit information needs 3 or 6 values (2D diagonal or upper "
-                    "triangle) or 6 or 21 values (3D diagonal or upper triangle), got "
-                    f"shape {vals.shape}")
+                    "outliers: explicit information needs 1 value (isotropic), 3 or 6 values "
+                    "(2D diagonal or upper triangle) or 6 or 21 values (3D diagonal or upper "
+                    f"triangle), got shape {vals.shape}")
             if not np.all(np.isfinite(vals)):
                 raise ConfigError("outliers: explicit information holds NaN or infinite values")
             fix("information", tuple(float(v) for v in vals))
@@ -227,6 +262,16 @@ class OutlierSpec:
             raise ConfigError(
                 f"outliers: reject_prob must be in (0, 1), got {self.reject_prob!r}")
         fix("reject_prob", float(self.reject_prob))
+        if self.radius is not None:
+            if not _is_real(self.radius) or not math.isfinite(self.radius) or self.radius <= 0:
+                raise ConfigError(f"outliers: radius must be a positive number of metres, got "
+                                  f"{self.radius!r}")
+            fix("radius", float(self.radius))
+        for name, allowed in (("group_sizes", GROUP_SIZES), ("reject_test", REJECT_TESTS),
+                              ("consistent_with", CONSISTENT_WITH)):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"outliers: {name} must be one of {', '.join(allowed)}, "
+                                  f"got {getattr(self, name)!r}")
 
     @property
     def is_group(self) -> bool:
@@ -234,10 +279,14 @@ class OutlierSpec:
         return self.model in ("group", "local-group")
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready dict of every field plus ``"version"`` (:data:`SPEC_VERSION`)."""
+        """Plain JSON-ready dict of every field plus ``"version"`` (:data:`SPEC_VERSION`);
+        the fields added later (``radius``, ``group_sizes``, ``reject_test``,
+        ``consistent_with``) only when they differ from their defaults."""
         d: dict[str, Any] = {"version": SPEC_VERSION}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if f.name in _NEW_FIELDS and v == _NEW_FIELDS[f.name]:
+                continue                      # earlier specs keep their dict and hash
             d[f.name] = list(v) if isinstance(v, tuple) else v
         return d
 
@@ -263,6 +312,55 @@ class OutlierSpec:
 
 
 _META_KEYS = ("n_outliers", "n_original_loops", "reference")
+
+_RISAM = {"measurement": "identity", "information": (100.0,), "reject_consistent": True,
+          "reject_test": "risam", "reject_prob": 0.99, "consistent_with": "clean-optimum"}
+#: named outlier models from the literature: the :class:`OutlierSpec` fields each fixes
+#: (``rbench inject --model NAME``, ``[outliers] model = NAME``).  The riSAM family is
+#: ``experiments/scripts/g2o-2-irl`` of rpl-cmu/risam (McGann, Rogers, Kaess, ICRA 2023):
+#: identity measurements ("the same place") with information 100·I between uniform
+#: endpoints ``|i - j| >= 2``, kept only when inconsistent with the clean optimum X*
+#: (``x >= chi2.ppf(0.99, d)``, the norm against the quantile); ``close``: the endpoints
+#: within 10 m at X*; ``groups``: runs ``(i + k, j + k)`` of ``group_size``; ``mixed``:
+#: each group 1 or ``group_size`` long.  The ratio convention is rbench's (riSAM
+#: truncates ``R L / (1 - R)``, rbench rounds it half up).
+OUTLIER_PRESETS: dict[str, dict[str, Any]] = {
+    "risam-random": {**_RISAM, "model": "random"},
+    "risam-close": {**_RISAM, "model": "random", "radius": 10.0},
+    "risam-groups": {**_RISAM, "model": "group"},
+    "risam-close-groups": {**_RISAM, "model": "group", "radius": 10.0},
+    "risam-mixed": {**_RISAM, "model": "group", "group_sizes": "mixed"},
+    "risam-close-mixed": {**_RISAM, "model": "group", "group_sizes": "mixed", "radius": 10.0},
+}
+
+
+def outlier_spec(model: str = "random", **fields) -> OutlierSpec:
+    """``OutlierSpec(model=model, **fields)``, or for a preset name
+    (:data:`OUTLIER_PRESETS`) :func:`preset_spec`: the one door for a ``--model`` /
+    ``[outliers] model`` value."""
+    if model in OUTLIER_PRESETS:
+        return preset_spec(model, **fields)
+    return OutlierSpec(model=model, **fields)
+
+
+def preset_spec(name: str, **given) -> OutlierSpec:
+    """The :class:`OutlierSpec` of the preset ``name`` (:data:`OUTLIER_PRESETS`) with
+    ``given`` fields (``ratio`` or ``count``, ``seed``, ``group_size``, ...); a given field
+    the preset fixes to another value is a :class:`ConfigError` (a preset is one model)."""
+    if name not in OUTLIER_PRESETS:
+        raise ConfigError(f"outliers: unknown model preset {name!r}; known: "
+                          f"{', '.join(OUTLIER_PRESETS)}")
+    fixed = OUTLIER_PRESETS[name]
+    clash = sorted(k for k, v in given.items()
+                   if k in fixed and v is not None and _canon(k, v) != _canon(k, fixed[k]))
+    if clash:
+        raise ConfigError(f"outliers: model {name!r} fixes {', '.join(clash)} "
+                          f"({', '.join(f'{k}={fixed[k]!r}' for k in clash)})")
+    return OutlierSpec(**{**{k: v for k, v in given.items() if v is not None}, **fixed})
+
+
+def _canon(name: str, v):
+    return tuple(float(x) for x in np.atleast_1d(v)) if name == "information" else v
 
 
 def n_outliers_for(spec: OutlierSpec, n_loops: int) -> int:
@@ -305,7 +403,9 @@ def information_matrix(spec: OutlierSpec, dim: int) -> np.ndarray | None:
         return None
     d = lie.tangent_size(dim)
     vals = np.asarray(spec.information, dtype=float)
-    if vals.size == d:
+    if vals.size == 1:
+        M = float(vals[0]) * np.eye(d)
+    elif vals.size == d:
         M = np.diag(vals)
     elif vals.size == d * (d + 1) // 2:
         M = np.zeros((d, d))
@@ -376,6 +476,8 @@ def _n_partners(i, m, window):
 
 def _draw_measurements(rng, k: int, dim: int, spec: OutlierSpec, extent: np.ndarray):
     """``(k, 3)`` or ``(k, 7)`` relative poses per the spec's measurement model."""
+    if spec.measurement == "identity":           # "the same place": no draw
+        return lie.identity(dim, k)
     if spec.measurement == "uniform":
         t = rng.uniform(-extent, extent, size=(k, dim))
         if dim == 2:
@@ -401,9 +503,46 @@ def _mahalanobis_sq(dim, ref, ei, ej, Z, Om):
     return np.einsum("ei,eij,ej->e", r, Om, r)
 
 
+def _group_sizes(rng, spec: OutlierSpec, n_out: int) -> np.ndarray:
+    """The groups' lengths, summing to ``n_out``: ``group_size`` each (1 outside the group
+    models), or for ``group_sizes = "mixed"`` each 1 or ``group_size`` with equal odds
+    (drawn first, so the fixed sizes draw nothing); the last truncated."""
+    g = spec.group_size if spec.is_group else 1
+    if spec.is_group and spec.group_sizes == "mixed" and g > 1:
+        c = np.where(rng.random(n_out) < 0.5, 1, g).astype(np.int64)
+        n_groups = int(np.searchsorted(np.cumsum(c), n_out)) + 1
+        sizes = c[:n_groups]
+        sizes[-1] -= int(sizes.sum()) - n_out
+        return sizes
+    n_groups = -(-n_out // g)
+    sizes = np.full(n_groups, g, np.int64)
+    sizes[-1] = n_out - (n_groups - 1) * g
+    return sizes
+
+
+def _acceptable(spec, dim, ref, ci, cj, cZ, cOm, csz, threshold) -> np.ndarray:
+    """Which candidate groups (start ``(ci, cj)``, sizes ``csz``) the spec keeps:
+    ``reject_consistent`` -- every edge with ``x² >= threshold`` (``chi2``) or the first
+    edge with ``x >= threshold`` (``risam``: the norm against the quantile, as riSAM's
+    g2o-2-irl); ``radius`` -- the first edge's endpoints within ``radius`` metres at the
+    reference (riSAM's close outliers)."""
+    ok = np.ones(ci.size, bool)
+    if threshold is not None and spec.reject_test == "risam":
+        ok &= _mahalanobis_sq(dim, ref, ci, cj, cZ, cOm) >= threshold ** 2
+    elif threshold is not None:
+        ei, ej = _expand(ci, cj, csz)
+        x2 = _mahalanobis_sq(dim, ref, ei, ej, np.repeat(cZ, csz, axis=0),
+                             np.repeat(cOm, csz, axis=0))
+        ok &= np.minimum.reduceat(x2, np.cumsum(csz) - csz) >= threshold
+    if spec.radius is not None:
+        t = lie.translations(dim, ref)
+        ok &= np.linalg.norm(t[cj] - t[ci], axis=1) <= spec.radius
+    return ok
+
+
 # ----------------------------------------------------------------------------- inject
 def inject(graph: PoseGraph, spec: OutlierSpec,
-           reference: np.ndarray | None = None) -> PoseGraph:
+           reference: np.ndarray | None = None, optimum=None) -> PoseGraph:
     """Append outlier loop closures to ``graph``.
 
     Parameters
@@ -416,7 +555,12 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
     reference : (n, 3) or (n, 7) array, optional
         Poses used for the translation extent of ``"uniform"`` and for
         ``reject_consistent``.  Defaults to ``graph.ground_truth`` if present, else
-        ``graph.poses`` (the initial estimate, e.g. chained odometry).
+        ``graph.poses`` (the initial estimate, e.g. chained odometry); for
+        ``spec.consistent_with == "clean-optimum"``, ``optimum(graph)``.
+    optimum : callable, optional
+        ``optimum(graph) -> poses``: the clean graph's least-squares optimum, for a spec
+        whose ``consistent_with`` is ``clean-optimum`` (the graph layer has no solver; the run
+        layer hands it :func:`rbench.run.reference.l2_optimum`).
 
     Returns
     -------
@@ -424,7 +568,7 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
         A new graph: the original edges unchanged, then ``n_out`` edges with
         ``kind == EdgeKind.LOOP`` and ``is_outlier == True``.  ``meta["outliers"]`` is
         ``spec.to_dict()`` plus ``n_outliers``, ``n_original_loops`` (``L``) and
-        ``reference`` (``"ground_truth"``, ``"initial"`` or ``"given"``).
+        ``reference`` (``"ground_truth"``, ``"initial"``, ``"clean-optimum"`` or ``"given"``).
 
     Raises
     ------
@@ -449,6 +593,11 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
         if ref.shape != (n, lie.pose_size(dim)) or not np.all(np.isfinite(ref)):
             raise ConfigError(f"outliers: reference must be a finite array of shape "
                               f"{(n, lie.pose_size(dim))}, got shape {ref.shape}")
+    elif spec.consistent_with == "clean-optimum":
+        if optimum is None:
+            raise ConfigError("outliers: consistent_with = 'clean-optimum' needs the clean graph's "
+                              "optimum (inject's optimum=; rbench.api hands it)")
+        ref_name, ref = "clean-optimum", np.asarray(optimum(graph), dtype=float)
     elif graph.ground_truth is not None:
         ref_name, ref = "ground_truth", graph.ground_truth
     else:
@@ -468,10 +617,9 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
     if n < 3:
         raise ConfigError(f"outliers: graph {graph.name!r} has {n} poses; at least 3 are "
                           "needed to place a loop closure (|i - j| >= 2)")
-    g = spec.group_size if spec.is_group else 1
-    n_groups = -(-n_out // g)
-    sizes = np.full(n_groups, g, np.int64)
-    sizes[-1] = n_out - (n_groups - 1) * g
+    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, _SALT]))
+    sizes = _group_sizes(rng, spec, n_out)
+    n_groups = sizes.size
     if n - int(sizes.max()) + 1 < 3:
         raise ConfigError(f"outliers: graph {graph.name!r} has {n} poses, too few for runs "
                           f"of {int(sizes.max())} outliers (needs at least "
@@ -486,14 +634,13 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
         src_info = graph.information[src]
     extent = np.ptp(lie.translations(dim, ref), axis=0)
     threshold = float(stats.chi2.ppf(spec.reject_prob, d)) if spec.reject_consistent else None
-
-    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, _SALT]))
+    filtering = spec.reject_consistent or spec.radius is not None
     start_i = np.zeros(n_groups, np.int64)
     start_j = np.zeros(n_groups, np.int64)
     Z = np.zeros((n_groups, p))
     Om = np.zeros((n_groups, d, d))
     missing = np.arange(n_groups)
-    for rnd in range(_MAX_REJECT_ROUNDS if spec.reject_consistent else 1):
+    for rnd in range(_MAX_REJECT_ROUNDS if filtering else 1):
         factor = min(2 ** rnd, _MAX_REJECT_FACTOR)
         factor = max(1, min(factor, _MAX_CANDIDATES // missing.size))
         slot = np.tile(missing, factor)            # group slot each candidate would fill
@@ -508,14 +655,10 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
             cOm = src_info[rng.integers(0, src_info.shape[0], size=k)]
         else:
             cOm = np.broadcast_to(explicit, (k, d, d))
-        if threshold is None:
+        if not filtering:
             take = np.arange(k)
         else:
-            csz = sizes[slot]
-            ei, ej = _expand(ci, cj, csz)
-            x2 = _mahalanobis_sq(dim, ref, ei, ej, np.repeat(cZ, csz, axis=0),
-                                 np.repeat(cOm, csz, axis=0))
-            ok = np.minimum.reduceat(x2, np.cumsum(csz) - csz) >= threshold
+            ok = _acceptable(spec, dim, ref, ci, cj, cZ, cOm, sizes[slot], threshold)
             passing = np.flatnonzero(ok)
             _, first = np.unique(slot[passing], return_index=True)
             take = passing[first]                  # first passing candidate per slot
@@ -525,11 +668,16 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
         if missing.size == 0:
             break
     if missing.size:
+        tests = [(n, w) for n, w, on in (
+            ("reject_consistent", f"inconsistent with the reference (chi2 {spec.reject_prob} "
+             f"quantile, d={d}, test {spec.reject_test})", spec.reject_consistent),
+            ("radius", f"within {spec.radius} m", spec.radius is not None)) if on]
+        what = " and ".join(w for _, w in tests)
         raise ConfigError(
-            f"outliers: reject_consistent found only {n_groups - missing.size} of {n_groups} "
-            f"candidate groups inconsistent with the reference (chi2 {spec.reject_prob} "
-            f"quantile, d={d}) after {_MAX_REJECT_ROUNDS} rounds; the measurement model "
-            "produces outliers the reference cannot tell from inliers")
+            f"outliers: {' + '.join(n for n, _ in tests)} found only "
+            f"{n_groups - missing.size} of {n_groups} candidate groups "
+            f"{what} after {_MAX_REJECT_ROUNDS} rounds; the model asks for outliers this "
+            "graph's reference cannot provide")
 
     ei, ej = _expand(start_i, start_j, sizes)
     return graph.with_edges(

@@ -122,7 +122,13 @@ class RunOutcome:
 
 def build_instance(spec: RunSpec) -> instance_mod.Instance:
     return instance_mod.build(spec.dataset, spec.outliers, spec.labels,
-                              spec.allow_disconnected)
+                              spec.allow_disconnected, optimum=clean_optimum)
+
+
+def clean_optimum(graph) -> np.ndarray:
+    """The clean graph's least-squares optimum X* (cached on disk by content hash): what
+    outlier models with ``consistent_with = "clean-optimum"`` test their candidates against."""
+    return reference_mod.l2_optimum(graph).poses
 
 
 def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,

@@ -52,7 +52,7 @@ from rbench.solve import driver
 from rbench.solve.interface import SolveOptions, discover
 from rbench.errors import ConfigError, FormatError, RbenchError, deprecated
 from rbench.robust.methods import MethodSpec
-from rbench.graph.outliers import OutlierSpec
+from rbench.graph.outliers import OutlierSpec, outlier_spec
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 TOP_KEYS = {"name", "description", "datasets", "adapters", "seeds", "outliers", "methods",
@@ -336,7 +336,7 @@ def _outliers(path: str, table, seeds) -> list[OutlierSpec | None]:
             continue
         for s in seeds:
             try:
-                out.append(OutlierSpec(**combo, seed=s))
+                out.append(outlier_spec(**combo, seed=s))
             except (RbenchError, TypeError) as exc:
                 raise _err(path, "outliers", combo, str(exc)) from None
     return out
