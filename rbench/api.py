@@ -37,7 +37,7 @@ from rbench.solve.interface import Adapter, SolveOptions, discover, get_adapter
 from rbench.errors import ConfigError
 from rbench.robust.methods import MethodSpec
 from rbench.graph.outliers import OutlierSpec, inject
-from rbench.run.record import OLD_NAMES, RunRecord
+from rbench.run.record import OLD_NAMES, RunRecord, objective_verdict
 # one run's pieces (rbench.run.spec), handed on: ``from rbench.api import RunSpec`` and the rest
 from rbench.run.spec import (DEFAULT_DATASET, clean_optimum, UNAVAILABLE, UNSUPPORTED, RunOutcome, RunSpec, artifacts, build_instance, execute, initial_guess_for, measure, start, stub_record, utc_now, write_outputs)
 # names the CLI and the benchmarks use, handed on so that nothing above this door imports the
@@ -74,6 +74,14 @@ def validate(spec: RunSpec) -> Adapter:
         raise ConfigError(f"--reference {spec.reference}: neither a file nor one of "
                           f"{', '.join(reference_mod.KINDS)}")
     return adapter
+
+
+#: how ``rbench run`` and reports word :func:`objective_verdict`
+OBJECTIVE_VERDICTS = {
+    "worse-minimum": "the solver stopped at a worse minimum of its objective",
+    "prefers-answer": "its objective prefers this answer to X* (where the answer is wrong, "
+                      "the objective is, not the solver)",
+    "equal": "the answer is as good as X* under its objective"}
 
 
 def preset(name: str, init: str | None = None):

@@ -32,7 +32,8 @@
   ``migrate_to_N`` in order.  A new record field needs only a new step
   (``_add_record_columns``), not a second column list; a renamed one a step like
   :func:`migrate_to_6` (columns and ``record_json``; keys stay); a derived one a step like
-  :func:`migrate_to_7` (``record_json`` upgraded, the column filled from it).
+  :func:`migrate_to_7` (``record_json`` upgraded, the column filled from it),
+  :func:`migrate_to_8` (the objective diagnostic's columns, null for earlier runs).
 """
 from __future__ import annotations
 
@@ -249,6 +250,16 @@ def migrate_to_7(conn: sqlite3.Connection) -> None:
         conn.execute(f'UPDATE runs SET "{name}" = {_extract(name, kinds[name])}')
 
 
+def migrate_to_8(conn: sqlite3.Connection) -> None:
+    """Record version 4's objective diagnostic (``objective_answer``,
+    ``objective_reference``; null for earlier runs, whose objective was not evaluated): the
+    columns added, every ``record_json`` and ``record_version`` brought to the layout."""
+    _add_record_columns(conn)
+    _upgrade_records(conn)
+    conn.execute(f'UPDATE runs SET "record_version" = '
+                 f'{_extract("record_version", record_columns()["record_version"])}')
+
+
 def _upgrade_records(conn: sqlite3.Connection) -> None:
     """Rewrite every ``record_json`` in the current record layout (:func:`upgrade`)."""
     rows = conn.execute("SELECT key, record_json FROM runs").fetchall()
@@ -259,7 +270,7 @@ def _upgrade_records(conn: sqlite3.Connection) -> None:
 MIGRATIONS: list[Callable[[sqlite3.Connection], None]] = [migrate_to_1, migrate_to_2,
                                                           migrate_to_3, migrate_to_4,
                                                           migrate_to_5, migrate_to_6,
-                                                          migrate_to_7]
+                                                          migrate_to_7, migrate_to_8]
 """``MIGRATIONS[i]`` takes a database from ``user_version`` i to i+1."""
 
 

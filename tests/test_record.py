@@ -83,7 +83,7 @@ def test_a_version_1_record_reads_under_the_new_names(rec):
     old["record_version"] = 1
     assert {"initial_guess", "initial_ate_trans_m", "initial_ate_rot_deg"} <= set(old)
     back = record.RunRecord.from_dict(old)
-    assert back == rec and back.record_version == record.RECORD_VERSION == 3
+    assert back == rec and back.record_version == record.RECORD_VERSION == 4
     assert record.record_key(back) == record.record_key(rec) and back.spec_hash == RAN.hash
     assert (rec.initial_guess, rec.initial_ate_trans_m) == (rec.init, rec.init_ate_trans_m)
     with pytest.raises(AttributeError, match="no attribute 'initial'"):

@@ -32,6 +32,12 @@ def rec(outcome):
     return outcome.record
 
 
+@pytest.fixture(scope="module")
+def old_rec(rec):
+    """``rec`` as a store of record version <= 3 holds it: no objective diagnostic."""
+    return rec.replace(objective_answer=None, objective_reference=None)
+
+
 def variant(rec: record.RunRecord, i: int, **changes) -> record.RunRecord:
     """Another run (another spec, hence another key) with the same numbers."""
     spec = {**rec.spec, "options": {**rec.spec["options"], "max_iterations": 1000 + i}}
@@ -66,7 +72,7 @@ def st(tmp_path):
 def test_open_creates_wal_database_at_the_current_version(tmp_path):
     path = tmp_path / "a" / "b" / "rbench.sqlite"
     with Store(path) as s:
-        assert path.is_file() and s.user_version == store.schema_version() == 7
+        assert path.is_file() and s.user_version == store.schema_version() == 8
         assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert s._conn.execute("PRAGMA busy_timeout").fetchone()[0] >= 5000
         cols = store._table_columns(s._conn, "runs")
@@ -298,9 +304,13 @@ def test_a_schema_4_store_gains_blas_threads_from_extra(tmp_path, rec):
         c.execute("UPDATE runs SET record_json = json_remove(record_json, '$.blas_threads')")
         c.execute("PRAGMA user_version = 4")
     with Store(path) as s:
-        assert s.user_version == store.schema_version() == 7
+        assert s.user_version == store.schema_version() == 8
         got = dict(s._conn.execute("SELECT key, blas_threads FROM runs"))
         assert got == {k1: 2, k2: None}
+
+
+#: record version 4's objective diagnostic (absent from older stores)
+OBJECTIVE = ("objective_answer", "objective_reference")
 
 
 def _schema_6_store(path, recs, version=6, record_version=2):
@@ -308,18 +318,21 @@ def _schema_6_store(path, recs, version=6, record_version=2):
     record version 2, without ``outlier_ratio`` in its columns and its records' JSON."""
     with Store(path) as s:
         keys = [s.put(r, sweep="old") for r in recs]
+    later = ("outlier_ratio", *OBJECTIVE)            # fields added after record version 2
     with sqlite3.connect(path) as c:
-        c.execute("ALTER TABLE runs DROP COLUMN outlier_ratio")
+        for col in later:
+            c.execute(f"ALTER TABLE runs DROP COLUMN {col}")
         c.execute(f"UPDATE runs SET record_version = {record_version}")
         for key, text in c.execute("SELECT key, record_json FROM runs").fetchall():
-            d = {k: v for k, v in json.loads(text).items() if k != "outlier_ratio"}
+            d = {k: v for k, v in json.loads(text).items() if k not in later}
             c.execute("UPDATE runs SET record_json = ? WHERE key = ?",
                       (record.canonical_json({**d, "record_version": record_version}), key))
         c.execute(f"PRAGMA user_version = {version}")
     return keys
 
 
-def test_a_schema_6_store_gains_outlier_ratio_from_the_counts(tmp_path, rec):
+def test_a_schema_6_store_gains_outlier_ratio_from_the_counts(tmp_path, old_rec):
+    rec = old_rec
     """Record version 3 added ``outlier_ratio`` (R = outliers / loop closures): a
     read-only open of a schema-6 store computes it from the counts; a writable open adds
     the column and the JSON field (null for an unlabelled run, never 0), keys unchanged."""
@@ -337,12 +350,12 @@ def test_a_schema_6_store_gains_outlier_ratio_from_the_counts(tmp_path, rec):
         assert col[0] == want[0] and col[1:].isna().all()
     assert path.read_bytes() == before
     with Store(path) as s:
-        assert s.user_version == store.schema_version() == 7
+        assert s.user_version == store.schema_version() == 8
         assert s.keys(sweep="old") == set(keys) and [s.get(k) for k in keys] == recs
         got = dict((k, (r, v, json.loads(j))) for k, r, v, j in s._conn.execute(
             "SELECT key, outlier_ratio, record_version, record_json FROM runs"))
         for k, r, w in zip(keys, recs, want):
-            assert got[k][:2] == (w, 3) and got[k][2] == r.to_dict()
+            assert got[k][:2] == (w, 4) and got[k][2] == r.to_dict()
             assert got[k][2]["outlier_ratio"] == w
 
 
@@ -367,7 +380,8 @@ def _schema_5_store(path, recs, version=5, drop=()):
     return keys
 
 
-def test_a_schema_5_store_reads_initial_guess_as_init_and_keeps_its_keys(tmp_path, rec):
+def test_a_schema_5_store_reads_initial_guess_as_init_and_keeps_its_keys(tmp_path, old_rec):
+    rec = old_rec
     """Record version 2 renamed ``initial_guess`` to ``init`` (and ``initial_ate_*`` to
     ``init_ate_*``): a read-only open reads a schema-5 store under the new names as it is;
     a writable open migrates it (columns and JSON), with the same keys and records."""
@@ -383,30 +397,32 @@ def test_a_schema_5_store_reads_initial_guess_as_init_and_keeps_its_keys(tmp_pat
         assert list(df["init_ate_trans_m"]) == [r.init_ate_trans_m for r in recs]
     assert path.read_bytes() == before
     with Store(path) as s:
-        assert s.user_version == store.schema_version() == 7
+        assert s.user_version == store.schema_version() == 8
         cols = store._table_columns(s._conn, "runs")
         assert {"init", "init_ate_trans_m", "init_ate_rot_deg"} <= set(cols)
         assert not {"initial_guess", "initial_ate_trans_m", "initial_ate_rot_deg"} & set(cols)
-        assert cols[-1] == "outlier_ratio"                  # step 7 appended it
-        assert cols[:-5] == ["key", *(n for n in record.field_names()
-                                      if n != "outlier_ratio")]  # the renames kept their places
+        assert cols[-3:] == ["outlier_ratio", *OBJECTIVE]   # steps 7 and 8 appended them
+        assert cols[:-7] == ["key", *(n for n in record.field_names()
+                                      if n not in ("outlier_ratio", *OBJECTIVE))]
+        # the renames kept their places
         assert s.keys(sweep="old") == set(keys) and [s.get(k) for k in keys] == recs
         got = s._conn.execute("SELECT init, init_ate_trans_m, record_version, record_json "
                               "FROM runs ORDER BY init DESC").fetchall()
-        assert [g[:3] for g in got] == [("file", recs[0].init_ate_trans_m, 3),
-                                        ("chordal", recs[1].init_ate_trans_m, 3)]
+        assert [g[:3] for g in got] == [("file", recs[0].init_ate_trans_m, 4),
+                                        ("chordal", recs[1].init_ate_trans_m, 4)]
         assert [json.loads(g[3]) for g in got] == [r.to_dict() for r in recs]
         assert s.records(sweep="old") == recs
 
 
-def test_a_schema_2_store_with_the_old_names_migrates_to_the_new(tmp_path, rec):
+def test_a_schema_2_store_with_the_old_names_migrates_to_the_new(tmp_path, old_rec):
+    rec = old_rec
     """Before schema 3 the start's columns did not exist: step 3 adds them under their
     current names (empty for the renamed ones), step 6 fills them from the renamed JSON."""
     path = tmp_path / "rbench.sqlite"
     keys = _schema_5_store(path, [rec], version=2,
                            drop=("initial_ate_trans_m", "initial_ate_rot_deg", "init_time_s"))
     with Store(path) as s:
-        assert s.get(keys[0]) == rec and s.user_version == 7
+        assert s.get(keys[0]) == rec and s.user_version == 8
         got = s._conn.execute("SELECT init, init_ate_trans_m, init_time_s FROM runs").fetchone()
         assert got == (rec.init, rec.init_ate_trans_m, rec.init_time_s)
         assert "initial_ate_trans_m" not in store._table_columns(s._conn, "runs")

@@ -173,6 +173,11 @@ def print_record(rec) -> None:
                f"{f(rec.initial_ate_trans_m)} m; outside the chi2(0.99) gate: "
                f"{percent(rec.init_true_loops_over_gate)} of true loop closures, "
                f"{percent(rec.init_outliers_over_gate)} of outliers")
+    verdict = api.objective_verdict(rec)
+    if verdict is not None:
+        click.echo(f"objective {rec.objective_answer:.6g} at the answer, "
+                   f"{rec.objective_reference:.6g} at the clean optimum X*: "
+                   + api.OBJECTIVE_VERDICTS[verdict])
     if rec.prefilter_time_s is not None:
         click.echo(f"pre-filter: {rec.prefilter_rejected} loop closures rejected in "
                    f"{rec.prefilter_time_s:.3f} s")

@@ -32,9 +32,10 @@ from typing import Any
 
 from rbench import __version__
 
-RECORD_VERSION = 3
+RECORD_VERSION = 4
 """Bumped when a field changes meaning or name, or a field is added (the store migrates on
-it): 2 renamed the start's fields (:data:`RENAMED`), 3 added ``outlier_ratio``."""
+it): 2 renamed the start's fields (:data:`RENAMED`), 3 added ``outlier_ratio``, 4 the
+objective diagnostic (``objective_answer``, ``objective_reference``)."""
 
 #: the fields each record version renamed, ``{version: {old name: new name}}``: one name
 #: per concept (``init`` as in ``--init`` and a sweep's ``init`` axis).  Records of older
@@ -143,6 +144,12 @@ class RunRecord:
     ate_trans_max_m: float | None = None
     rpe_trans_m: float | None = None
     rpe_rot_deg: float | None = None
+    # the method's own objective (rbench.run.spec.objective; kernel methods: IRLS, GNC) at
+    # its answer and at the clean optimum X*: lower at X* -> the solver stopped at a worse
+    # minimum of its objective; lower at a wrong answer -> the objective prefers it.
+    # None: a method without such an objective, or no clean optimum
+    objective_answer: float | None = None
+    objective_reference: float | None = None
     # outlier detection (outliers = positive class, loop closures only)
     precision: float | None = None
     recall: float | None = None
@@ -231,11 +238,29 @@ def outlier_text(outliers: int | None, ratio: float | None, none: str = "-") -> 
     return f"R {ratio_text(ratio, none)} (n = {outliers})"
 
 
+#: relative objective difference below which the answer and X* count as equally good
+OBJECTIVE_RTOL = 1e-6
+
+
+def objective_verdict(rec) -> str | None:
+    """What the objective diagnostic says about a record: ``"worse-minimum"`` (the
+    method's objective is lower at the clean optimum X* than at its answer: the solver
+    stopped at a worse minimum), ``"prefers-answer"`` (lower at the answer than at X*:
+    where the answer is wrong, the objective itself prefers it), ``"equal"`` (within
+    :data:`OBJECTIVE_RTOL`), or None without both values."""
+    a, r = rec.objective_answer, rec.objective_reference
+    if a is None or r is None:
+        return None
+    tol = OBJECTIVE_RTOL * max(abs(a), abs(r), 1e-12)
+    return "worse-minimum" if r < a - tol else "prefers-answer" if a < r - tol else "equal"
+
+
 def upgrade(d: dict[str, Any]) -> dict[str, Any]:
     """A copy of the record dict ``d`` in the current layout: the fields renamed since its
     ``record_version`` (default 1) under their new names (:data:`RENAMED`), and the version
     set to :data:`RECORD_VERSION`; before version 3, ``outlier_ratio`` computed from the
-    counts.  Run keys and spec hashes do not change."""
+    counts; before version 4, the objective diagnostic null.  Run keys and spec hashes do
+    not change."""
     d = dict(d)
     version = d.get("record_version", 1)
     for v in sorted(k for k in RENAMED if k > version):
@@ -246,6 +271,9 @@ def upgrade(d: dict[str, Any]) -> dict[str, Any]:
                 d[new] = d.pop(old)
     if version < 3:
         d["outlier_ratio"] = outlier_ratio(d.get("outliers"), d.get("loop_closures"))
+    if version < 4:                       # not evaluated before version 4
+        for name in ("objective_answer", "objective_reference"):
+            d.setdefault(name, None)
     if version < RECORD_VERSION:
         d["record_version"] = RECORD_VERSION
     return d

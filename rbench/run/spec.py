@@ -159,10 +159,42 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
                   iterations=int(result.iterations), solver_time_s=float(result.solver_time_s),
                   cost=float(result.cost))
     fields.update(measure(graph, result, ref.poses, inst.labelled))
+    fields.update(objective_fields(graph, spec.method, result.poses, inst, ref))
     fields["extra"] = {k: v for k, v in result.extra.items()
                        if isinstance(v, (int, float, str, bool, type(None)))}
     fields["total_time_s"] = time.perf_counter() - t0
     return RunOutcome(RunRecord(**fields), graph, result, ref.poses)
+
+
+def objective(graph, method: MethodSpec, poses: np.ndarray) -> float | None:
+    """``method``'s own objective at ``poses``, ``1/2 sum rho(x^2)`` over the edges it
+    robustifies (its canonical kernel; GNC-TLS / GNC-GM: TLS / Geman-McClure at its
+    threshold, the objective GNC minimises) plus ``1/2 sum x^2`` over the others, in
+    rbench's Log residual -- GTSAM's cost convention.  None for methods whose objective has
+    variables of its own or changes during the solve (switchable constraints,
+    max-mixture, adaptive kernels, plugins) and for ``pcm+`` methods (PCM's choice is not
+    a cost)."""
+    if method.prefilter is not None or method.strategy not in ("irls", "gnc"):
+        return None
+    x2 = graph.mahalanobis_sq(poses)
+    robust = method.robust_mask(graph)
+    rho = method.make_kernel(graph.tangent_dim).rho(x2[robust])[0]
+    return float(0.5 * (np.sum(rho) + np.sum(x2[~robust])))
+
+
+def objective_fields(graph, method: MethodSpec, poses, inst, ref) -> dict[str, Any]:
+    """The objective diagnostic (record fields ``objective_answer``,
+    ``objective_reference``): :func:`objective` at the answer and at the clean optimum X*
+    (the reference when it is that optimum, else the clean graph's, cached on disk); empty
+    when the method has no such objective or there is no clean graph."""
+    at_answer = objective(graph, method, poses)
+    if at_answer is None or inst.clean is None:
+        return {}
+    star = ref.poses if ref.quality.kind == "clean-l2-optimum" and ref.poses is not None \
+        else clean_optimum(inst.clean)
+    if star.shape != np.asarray(poses).shape:
+        return {"objective_answer": at_answer}
+    return {"objective_answer": at_answer, "objective_reference": objective(graph, method, star)}
 
 
 def initial_guess_for(inst: instance_mod.Instance, init: str):
