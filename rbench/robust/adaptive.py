@@ -67,6 +67,10 @@ ADAPTIVE, GNC_BARRON = STRATEGIES
 #: each strategy's parameters (``MethodSpec.params``) and their defaults
 DEFAULTS = {ADAPTIVE: {"alpha_min": -10.0, "tau": 10.0},
             GNC_BARRON: {"alpha": -10.0, "steps": 6.0}}
+#: the :class:`~rbench.robust.methods.MethodSpec` fields each strategy's loop reads (a
+#: result's account, :func:`settings`; another given is refused): gnc-barron runs each
+#: step's solve to convergence, so it has no inner-iteration count
+FIELDS = {ADAPTIVE: ("gnc_max_outer", "gnc_inner_iterations"), GNC_BARRON: ("gnc_max_outer",)}
 #: Barron's scale c in σ units when the method gives no threshold: 1σ, the scale at which
 #: α = 2 is the unit Gaussian whitened inliers follow (and rbench's ``barron`` default);
 #: README "Adaptive kernels" says when a larger c is the better choice
@@ -206,6 +210,11 @@ class Result(gnc.Result):
         text: records keep scalars), ``adaptive_outer_iterations``."""
         return {"alpha_final": self.alpha, "adaptive_outer_iterations": self.outer_iterations,
                 "alpha_path": " ".join(f"{a:g}" for a in self.alphas)}
+
+
+def settings(method) -> dict:
+    """The loop's account of what it runs for ``method`` (:data:`FIELDS`)."""
+    return {f: getattr(method, f) for f in FIELDS[method.strategy]}
 
 
 def gnc_path(target: float, steps: int) -> np.ndarray:

@@ -142,6 +142,22 @@ X2 = Callable[[np.ndarray], np.ndarray]
 
 COST_TOL = 1e-5  # relative change of the weighted cost that ends GNC (GTSAM relativeCostTol)
 
+#: the :class:`~rbench.robust.methods.MethodSpec` fields each schedule's loop reads (beside
+#: ``gnc_schedule``): what a result states it ran (:func:`settings`); a field a schedule
+#: does not read is refused when given (:func:`rbench.solve.driver.refusal`).  ``gtsam``
+#: computes its own first control parameter and runs every inner solve to convergence.
+SCHEDULE_FIELDS = {"gtsam": ("gnc_step", "gnc_max_outer"),
+                   "restart": ("gnc_step", "gnc_max_outer", "gnc_inner_iterations", "gnc_mu0"),
+                   "warm": ("gnc_step", "gnc_max_outer", "gnc_inner_iterations", "gnc_mu0"),
+                   "fast": ("gnc_step", "gnc_max_outer", "gnc_inner_tol", "gnc_mu0")}
+
+
+def settings(method) -> dict:
+    """The loop's account of what it runs for ``method``: its schedule and the fields that
+    schedule reads (:data:`SCHEDULE_FIELDS`), as a result's ``extra`` records them."""
+    return {"gnc_schedule": method.gnc_schedule,
+            **{f: getattr(method, f) for f in SCHEDULE_FIELDS[method.gnc_schedule]}}
+
 
 def _renumber(log: Sequence, offset: int) -> list:
     if not offset:

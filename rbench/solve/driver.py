@@ -5,8 +5,9 @@ adapter used to do for itself:
 
 1. **validates** the method and options against the adapter's own
    :class:`~rbench.solve.interface.Capabilities` (:func:`refusal`; an option or method the
-   back-end cannot honour is refused with the reason, never replaced) and fills in the
-   options left to the back-end with what it runs (:func:`resolve`);
+   back-end cannot honour is refused with the reason, never replaced; so is a loop field the
+   method's strategy does not read, :func:`unused_field`) and fills in the options left to
+   the back-end with what it runs (:func:`resolve`);
 2. sets the **deadline** (``options.timeout_s`` from the start of the call);
 3. takes the **start poses** from the graph (``options.init`` other than ``file`` is
    computed here, once; runs through :mod:`rbench.api` arrive with it computed);
@@ -20,7 +21,10 @@ adapter used to do for itself:
    :func:`rbench.robust.gnc.run` (GNC-TLS / GNC-GM, every schedule),
    :func:`rbench.robust.adaptive.run` (adaptive-barron, gnc-barron) or a plugin's
    (:func:`rbench.plugins.strategies`) -- around the library's solve with fixed weights
-   (:meth:`Problem.inner`) and its residuals (:meth:`Problem.x2`).
+   (:meth:`Problem.inner`, every capped solve held to ``max_iterations`` too) and its
+   residuals (:meth:`Problem.x2`); the result's ``extra`` adds the loop's account of its
+   settings (:func:`rbench.robust.gnc.settings`, :func:`rbench.robust.adaptive.settings`) to
+   the back-end's of its solver (:func:`rbench.solve.interface.solver_account`).
 
 An adapter supplies only what its library does (:class:`~rbench.solve.interface.Adapter`).
 """
@@ -46,13 +50,17 @@ OUTER_LOOPS = {"gnc": "gnc", **{s: "adaptive" for s in adaptive.STRATEGIES}}
 def refusal(adapter: Adapter, method: MethodSpec,
             options: SolveOptions | None = None) -> str | None:
     """Why ``adapter`` cannot run ``method`` (with ``options``, when given), or None: the
-    one check every door asks (the adapter's declared capabilities, nothing else)."""
+    one check every door asks (the method's own fields, :func:`unused_field`, then the
+    adapter's declared capabilities, nothing else)."""
     method = method.inner
     caps = adapter.capabilities()
     try:
         kernel = method.make_kernel(3)
     except ConfigError as exc:
         return str(exc)
+    unused = unused_field(method)
+    if unused:
+        return unused
     sup = caps.support(method.strategy)
     if sup.how == UNSUPPORTED:
         return sup.note or f"{adapter.name} has no {method.strategy} implementation in rbench"
@@ -70,6 +78,46 @@ def refusal(adapter: Adapter, method: MethodSpec,
     if options is not None:
         return _option_refusal(adapter.name, caps, method, options)
     return None
+
+
+#: the :class:`~rbench.robust.methods.MethodSpec` fields only an outer loop reads
+LOOP_FIELDS = ("gnc_schedule", "gnc_mu0", "gnc_step", "gnc_max_outer", "gnc_inner_iterations",
+               "gnc_inner_tol")
+
+
+def loop_fields(method: MethodSpec) -> tuple[str, ...] | None:
+    """The :data:`LOOP_FIELDS` ``method``'s strategy reads (GNC: its schedule's,
+    :data:`rbench.robust.gnc.SCHEDULE_FIELDS`; adaptive: :data:`rbench.robust.adaptive.FIELDS`;
+    none for IRLS and the switch models); None for a plugin's strategy (its own)."""
+    s = method.strategy
+    if s == "gnc":
+        return ("gnc_schedule", *gnc.SCHEDULE_FIELDS[method.gnc_schedule])
+    if s in adaptive.STRATEGIES:
+        return adaptive.FIELDS[s]
+    return None if s in plugins.strategies() else ()
+
+
+def unused_field(method: MethodSpec) -> str | None:
+    """Why ``method`` cannot run as given: a loop field set (not its default) that its
+    strategy or schedule does not read -- accepted, it would be ignored on every adapter."""
+    used = loop_fields(method)
+    if used is None:
+        return None
+    defaults = {f.name: f.default for f in dataclasses.fields(MethodSpec)}
+    for field in LOOP_FIELDS:
+        value = getattr(method, field)
+        if field not in used and value != defaults[field]:
+            return (f"{method.label} does not use {field} (given {value!r}, every adapter "
+                    f"would ignore it): {_reads(method, used)}; leave it unset")
+    return None
+
+
+def _reads(method: MethodSpec, used: tuple[str, ...]) -> str:
+    """What ``method``'s loop reads, for :func:`unused_field`'s message."""
+    what = ", ".join(f for f in used if f != "gnc_schedule") or "none of the GNC fields"
+    if method.strategy == "gnc":
+        return f"the {method.gnc_schedule} schedule reads {what}"
+    return f"{method.strategy} reads {what}"
 
 
 def _option_refusal(name: str, caps, method: MethodSpec, options: SolveOptions) -> str | None:
@@ -197,15 +245,16 @@ def _outer(job: Job, prob) -> SolveResult:
     """An ``outer-loop`` strategy: rbench's loop around ``prob.inner``."""
     m, x0 = job.method, job.x0
     loop = OUTER_LOOPS.get(m.strategy)
+    inner = _capped(prob.inner, job.options.max_iterations)
     if loop == "gnc":
-        out = gnc.run(job.mapped.loss, job.mapped.threshold ** 2, job.robust, x0, prob.inner,
+        out = gnc.run(job.mapped.loss, job.mapped.threshold ** 2, job.robust, x0, inner,
                       prob.x2, m)
         extra = {"gnc_outer_iterations": out.outer_iterations, "gnc_mu_final": out.mu,
-                 "gnc_schedule": m.gnc_schedule}
+                 **gnc.settings(m)}
     elif loop == "adaptive":
         out = adaptive.run(m, float(job.kernel.threshold), job.graph.tangent_dim, job.robust,
-                           x0, prob.inner, prob.x2)
-        extra = out.extra()
+                           x0, inner, prob.x2)
+        extra = {**out.extra(), **adaptive.settings(m)}
     else:
         out = plugins.strategies()[m.strategy].obj.run_strategy(job, prob)
         extra = dict(getattr(out, "extra", None) or {})
@@ -213,6 +262,15 @@ def _outer(job: Job, prob) -> SolveResult:
                        solver_time_s=prob.solver_time_s, cost=float(out.cost),
                        weights=out.weights, message=out.message, log=tuple(out.log),
                        extra=extra if isinstance(extra, dict) else {})
+
+
+def _capped(inner, max_iterations: int):
+    """``inner`` with every capped solve also held to ``max_iterations`` (the options' cap
+    on every inner solve, as :class:`~rbench.solve.interface.SolveOptions` says; a loop's
+    own count, e.g. ``gnc_inner_iterations``, may only be smaller)."""
+    def solve(x_from, w, cap):
+        return inner(x_from, w, None if cap is None else min(int(cap), max_iterations))
+    return solve
 
 
 # ------------------------------------------------------------------------------ PCM
