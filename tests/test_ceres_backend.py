@@ -15,7 +15,8 @@ import time
 import numpy as np
 import pytest
 
-from adapters.ceres_backend.adapter import HELPER_ENV, NOT_BUILT, CeresAdapter, base_spec, helper_path
+from adapters.ceres_backend.adapter import (HELPER_ENV, HELPER_VERSION, NOT_BUILT, CeresAdapter,
+                                            base_spec, helper_path)
 from rbench.numerics import lie
 from rbench.graph import metrics, registry
 from rbench.solve.interface import AdapterUnavailable, SolveOptions, Status, get_adapter
@@ -460,7 +461,8 @@ def _fake_helper(tmp_path, body: str) -> str:
 
 
 def test_hanging_helper_is_killed(tmp_path, g2d):
-    exe = _fake_helper(tmp_path, 'case "$1" in --version) echo "rbench_ceres 2 ceres 2.1.0";;'
+    exe = _fake_helper(tmp_path, 'case "$1" in --version) echo "rbench_ceres '
+                                 f'{HELPER_VERSION} ceres 2.1.0";;'
                                  ' *) sleep 300;; esac')
     a = CeresAdapter(helper=exe, grace_s=0.5)
     assert a.available().ok
@@ -526,7 +528,8 @@ def test_refusals(ceres, g2d):
 # scan of /proc finds them all: the sweep's fork server, holders and runs, the helpers and what
 # they started.  TMPDIR points at an empty folder, so the folder check is exact.
 MARK = "RBENCH_TEST_LIFETIME"
-SLEEPER = 'case "$1" in --version) echo "rbench_ceres 2 ceres 2.1.0";; *) sleep 300;; esac'
+SLEEPER = (f'case "$1" in --version) echo "rbench_ceres {HELPER_VERSION} ceres 2.1.0";; '
+           '*) sleep 300;; esac')
 LIFETIME = '''
 name = "lifetime"
 datasets = ["{dataset}"]

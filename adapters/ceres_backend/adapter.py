@@ -59,6 +59,10 @@ Conventions in the helper (README "Ceres adapter"):
   solves stop after ``gnc_inner_iterations`` accepted steps); ``timeout_s`` ->
   ``max_solver_time_in_seconds`` (outer loops: the time left at each request).
 * Ceres has no Gauss-Newton: ``algorithm="gn"`` is refused.
+* the account (``extra``: ``algorithm``, ``max_iterations``, ``rel_cost_tol``, ``step_tol``,
+  ``residual``, ``linear_solver``; :func:`options_account`) is the ``ceres::Solver::Options``
+  the helper set, read back from them: OUT's ``solver_options`` for a one-shot run, the
+  serve mode's options request (the options every solve of the loop is given).
 """
 from __future__ import annotations
 
@@ -75,7 +79,8 @@ import numpy as np
 from rbench.robust import gnc, switchable
 from rbench.solve.backend import Backend
 from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
-                                    Killed, SolveOptions, SolveResult, Status, Support)
+                                    Killed, SolveOptions, SolveResult, Status, Support,
+                                    solver_account)
 from rbench.errors import ConfigError, RbenchError
 from rbench.graph.io import writer
 from rbench.robust.mapping import map_kernel
@@ -89,8 +94,9 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_HELPER = REPO_ROOT / "build" / "ceres" / "rbench_ceres"
 NOT_BUILT = "rbench_ceres helper not built: run `make ceres` (needs libceres-dev)"
 #: the helper interface this adapter speaks (``rbench_ceres --version``'s second word);
-#: 2: ``--serve`` and no C++ GNC loop
-HELPER_VERSION = 2
+#: 2: ``--serve`` and no C++ GNC loop; 3: the helper reads back the Solver::Options it sets
+#: (OUT's ``solver_options``, the serve mode's options request)
+HELPER_VERSION = 3
 
 # Ceres' LM starts at damping 1/initial_trust_region_radius relative to diag(JᵀJ) (its
 # default radius 1e4 means 1e-4).  The NumPy engine starts at 1e-6
@@ -141,6 +147,24 @@ CAPABILITIES = Capabilities(
                            "(trust-region Levenberg-Marquardt)",
               "linear_solver": "ceres has no linear_solver option in rbench: it runs "
                                "SPARSE_NORMAL_CHOLESKY"})
+
+
+#: Ceres' trust-region strategies -> ``SolveOptions.algorithm``
+ALGORITHMS = {"LEVENBERG_MARQUARDT": "lm"}
+
+
+def options_account(opts: dict) -> dict:
+    """The adapter's account of a solve (:func:`rbench.solve.interface.solver_account`)
+    from the ``ceres::Solver::Options`` the helper read back (its ``solver_options``):
+    ``max_num_iterations``, ``function_tolerance`` (max-mixture: its own test's),
+    ``parameter_tolerance``, the trust-region strategy, the linear solver."""
+    strategy = str(opts["trust_region_strategy_type"])
+    return solver_account(algorithm=ALGORITHMS.get(strategy, strategy.lower()),
+                          max_iterations=opts["max_num_iterations"],
+                          rel_cost_tol=opts.get("mixture_function_tolerance",
+                                                opts["function_tolerance"]),
+                          step_tol=opts["parameter_tolerance"], residual=opts["residual"],
+                          linear_solver=str(opts["linear_solver_type"]))
 
 
 def base_spec(graph: PoseGraph, robust: np.ndarray, options: SolveOptions) -> dict:
@@ -262,7 +286,7 @@ class CeresProblem:
         self.exe, self.grace_s, self.job = adapter.helper, adapter.grace_s, job
         if not self.exe.is_file():
             raise RbenchError(NOT_BUILT + f" (looked for {self.exe})")
-        self.extra: dict = {"residual": job.options.residual}
+        self.extra: dict = {}                      # the account: the helper's (options_account)
         self.server = None
         self._solver_s = 0.0
         self._known: dict = {}                       # id(poses) -> (poses, x2)
@@ -288,6 +312,7 @@ class CeresProblem:
             x0 = j.x0
             self._x0 = x0
             self._remember(x0, self.server.request(EVALUATE, x0).x2)
+            self.extra.update(options_account(self.server.options(x0)))
         except Overrun:
             self._close(kill=True)
             raise self._killed() from None
@@ -388,7 +413,7 @@ class CeresProblem:
         if not isinstance(out, dict):
             raise bad("not a JSON object")
         missing = {"ids", "poses", "weights", "iterations", "status", "solver_time_s",
-                   "cost"} - set(out)
+                   "cost", "solver_options"} - set(out)
         if missing:
             raise bad(f"missing {', '.join(sorted(missing))}")
         try:
@@ -400,7 +425,8 @@ class CeresProblem:
             iterations = int(out["iterations"])
             solver_time = float(out["solver_time_s"])
             cost = math.nan if out["cost"] is None else float(out["cost"])
-        except (TypeError, ValueError) as exc:
+            account = options_account(out["solver_options"])
+        except (TypeError, ValueError, KeyError) as exc:
             raise bad(str(exc)) from None
         p = 3 if graph.dim == 2 else 7
         if poses.shape != (graph.n_poses, p) or ids.shape != (graph.n_poses,):
@@ -416,7 +442,7 @@ class CeresProblem:
         extra = {"total_time_s": total, "library_call": call,
                  "helper_total_time_s": out.get("total_time_s"),
                  "termination": out.get("termination", ""), "solves": out.get("solves"),
-                 "residual": out.get("residual"), "ceres_version": out.get("ceres")}
+                 "ceres_version": out.get("ceres"), **account}
         if "switches" in out:
             extra["switches"] = len(out["switches"])
         message = str(out.get("message", ""))

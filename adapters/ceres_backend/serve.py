@@ -18,6 +18,7 @@ group dies with this process too, however it ends (:mod:`.lifetime`).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import select
 import struct
@@ -32,8 +33,8 @@ from rbench.errors import RbenchError
 
 from . import lifetime
 
-VERSION = 1
-QUIT, SOLVE, EVALUATE = 0, 1, 2
+VERSION = 2
+QUIT, SOLVE, EVALUATE, OPTIONS = 0, 1, 2, 3
 STATUSES = (Status.CONVERGED, Status.MAX_ITERATIONS, Status.TIMEOUT, Status.FAILED)
 _READY = struct.Struct("<4sIIII")
 _REQUEST = struct.Struct("<Iid")
@@ -144,6 +145,15 @@ class Server:
         self.round_trip_s += time.perf_counter() - t0 - solver_s
         return Reply(STATUSES[status], its, ok, solver_s, cost, out.copy(), x2.copy(),
                      body[k + 8 * self.m:].decode("utf-8", "replace"))
+
+    def options(self, poses: np.ndarray) -> dict:
+        """The ``ceres::Solver::Options`` every solve is given (cap and time limit aside),
+        as the helper reads them back (its ``solver_options``)."""
+        text = self.request(OPTIONS, poses).message
+        try:
+            return json.loads(text)
+        except ValueError:
+            raise self._garbage(f"solver options {text[:80]!r}") from None
 
     def close(self, kill: bool = False) -> None:
         """Ask the helper to quit (or kill it), reap it, and kill what is left of its group."""

@@ -112,8 +112,14 @@ class G2oProblem(BaseProblem):
         self.job, self.G = job, G
         o = job.options
         self.gg = G.build(job.graph, job.x0, o.algorithm)
-        self.extra = {"residual": "g2o", "linear_solver": G.LINEAR_SOLVER,
-                      "optimizer": "levenberg" if o.algorithm == "lm" else "gauss-newton"}
+        G.set_tolerance(self.gg, o.rel_cost_tol)
+        self.max_iterations = o.max_iterations       # what a full optimize() is passed
+
+    @property
+    def extra(self) -> dict:
+        """g2o's account of the solve (:func:`.graph.account`), read when it has ended."""
+        acc = self.G.account(self.gg, self.max_iterations)
+        return {**acc, "optimizer": "levenberg" if acc["algorithm"] == "lm" else "gauss-newton"}
 
     @property
     def solver_time_s(self) -> float:
@@ -127,7 +133,7 @@ class G2oProblem(BaseProblem):
         G, gg, j = self.G, self.gg, self.job
         G.set_poses(gg, x_from)
         G.set_weights(gg, w, prune=PRUNE)
-        run = G.optimize(gg, cap or j.options.max_iterations, j.options.rel_cost_tol,
+        run = G.optimize(gg, cap or self.max_iterations, j.options.rel_cost_tol,
                          j.deadline, j.t0, weights=w)
         return gnc.Inner(G.get_poses(gg), run.status, run.iterations, run.message, run.log)
 
@@ -135,8 +141,7 @@ class G2oProblem(BaseProblem):
         """IRLS with g2o's kernel from the mapping (:attr:`Job.mapped`)."""
         G, gg, j = self.G, self.gg, self.job
         G.set_kernel(gg, j.robust, j.mapped.name, j.mapped.args)
-        run = G.optimize(gg, j.options.max_iterations, j.options.rel_cost_tol, j.deadline,
-                         j.t0)
+        run = G.optimize(gg, self.max_iterations, j.options.rel_cost_tol, j.deadline, j.t0)
         poses = G.get_poses(gg)
         weights = np.ones(j.graph.n_edges)
         weights[j.robust] = j.kernel.weight(np.sqrt(self.x2(poses)[j.robust]))

@@ -55,7 +55,7 @@ import g2opy as g2o
 import numpy as np
 
 from rbench.numerics import lie
-from rbench.solve.interface import IterationRecord, Status
+from rbench.solve.interface import IterationRecord, Status, solver_account
 from rbench.errors import ConfigError
 from rbench.graph.io.parametrization import from_tangent
 from rbench.graph.model import EdgeKind, PoseGraph
@@ -234,6 +234,25 @@ def _terminate_actions(gg: G2oGraph):
     return gg.stop
 
 
+#: g2o's algorithm classes -> ``SolveOptions.algorithm``
+ALGORITHMS = {"OptimizationAlgorithmLevenberg": "lm", "OptimizationAlgorithmGaussNewton": "gn"}
+
+
+def set_tolerance(gg: G2oGraph, rel_cost_tol: float) -> None:
+    """g2o's stop test (:func:`_terminate_actions`) at gain threshold ``rel_cost_tol``."""
+    _terminate_actions(gg).set_gain_threshold(float(rel_cost_tol))
+
+
+def account(gg: G2oGraph, max_iterations: int) -> dict:
+    """What g2o was given, read back from the optimizer: its algorithm's class, the stop
+    test's gain threshold; ``max_iterations`` the count a full ``optimize()`` is passed
+    (:func:`rbench.solve.interface.solver_account`).  No step test; g2o's residual."""
+    name = type(gg.optimizer.algorithm()).__name__
+    return solver_account(algorithm=ALGORITHMS.get(name, name), max_iterations=max_iterations,
+                          rel_cost_tol=_terminate_actions(gg).gain_threshold(), step_tol=None,
+                          residual="g2o", linear_solver=LINEAR_SOLVER)
+
+
 def optimize(gg: G2oGraph, max_iterations: int, rel_cost_tol: float,
              deadline: float | None = None, t0: float | None = None,
              weights: np.ndarray | None = None) -> Run:
@@ -256,8 +275,8 @@ def optimize(gg: G2oGraph, max_iterations: int, rel_cost_tol: float,
     """
     opt = gg.optimizer
     t0 = time.perf_counter() if t0 is None else t0
-    stop = _terminate_actions(gg)
-    stop.set_gain_threshold(float(rel_cost_tol))
+    set_tolerance(gg, rel_cost_tol)
+    stop = gg.stop
     if not opt.initialize_optimization(0):
         return Run(Status.FAILED, 0, "g2o initialize_optimization() failed", [], np.nan, np.nan)
     chi0 = _chi2(opt)

@@ -124,6 +124,14 @@ class GtsamProblem(BaseProblem):
     def solver_time_s(self) -> float:
         return self._solver_time
 
+    @property
+    def extra(self) -> dict:
+        """The account of the inner solves (:func:`.solve.params_account`), read back from
+        the parameters a full inner solve is given; a native solve's result has its own."""
+        from .solve import make_params, params_account
+
+        return params_account(make_params(self.job.options)[0])
+
     def inner(self, x_from, w, cap):
         from .solve import solve_least_squares
 
@@ -157,8 +165,7 @@ class GtsamProblem(BaseProblem):
             res = solve_gnc(g, j.options, loss=j.mapped.loss.upper(),
                             barc_sq=j.mapped.library_threshold, known_inliers=~j.robust,
                             max_outer_iterations=m.gnc_max_outer, lambda_step=m.gnc_step)
-            res.extra.update(gnc_schedule="gtsam")         # GncLMOptimizer: its own
-            return res
+            return res                 # its extra: GncLMParams' account, schedule gtsam
         if j.kernel.name == "l2":
             return solve_least_squares(g, j.options)
         mest = getattr(gtsam.noiseModel.mEstimator, j.mapped.name)(*j.mapped.args)

@@ -40,7 +40,8 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from rbench.solve.interface import IterationRecord, SolveOptions, SolveResult, Status
+from rbench.solve.interface import (IterationRecord, SolveOptions, SolveResult, Status,
+                                    solver_account)
 from rbench.errors import ConfigError
 from rbench.robust.mapping import GTSAM_LM
 from rbench.graph.model import PoseGraph
@@ -48,7 +49,7 @@ from rbench.graph.model import PoseGraph
 from . import graph as G
 
 __all__ = ["ABS_ERROR_TOL", "Run", "solve_least_squares", "solve_gnc", "initial_poses",
-           "iteration_log", "optimize"]
+           "iteration_log", "optimize", "make_params", "params_account"]
 
 #: GTSAM ``absoluteErrorTol`` (cost units, ½ convention): small so ``rel_cost_tol`` decides.
 ABS_ERROR_TOL = GTSAM_LM.absolute_error_tol
@@ -77,6 +78,29 @@ def _configure(params, options: SolveOptions) -> None:
     params.setRelativeErrorTol(float(options.rel_cost_tol))
     params.setAbsoluteErrorTol(ABS_ERROR_TOL)
     params.setErrorTol(GTSAM_LM.error_tol)
+
+
+def make_params(options: SolveOptions):
+    """``(params, Optimizer)``: GTSAM's LM (or GN, ``options.algorithm``) parameters
+    configured from ``options``, and the optimizer class they are for."""
+    if options.algorithm == "lm":
+        params, Optimizer = gtsam.LevenbergMarquardtParams(), gtsam.LevenbergMarquardtOptimizer
+    else:
+        params, Optimizer = gtsam.GaussNewtonParams(), gtsam.GaussNewtonOptimizer
+    _configure(params, options)
+    return params, Optimizer
+
+
+def params_account(params) -> dict[str, Any]:
+    """The adapter's account of a solve (:func:`rbench.solve.interface.solver_account`),
+    read back from the ``LevenbergMarquardtParams`` / ``GaussNewtonParams`` GTSAM was given:
+    no step test; the residual is ``BetweenFactor``'s ``Log(Z^-1 Xi^-1 Xj)``."""
+    algorithm = "lm" if isinstance(params, gtsam.LevenbergMarquardtParams) else \
+        "gn" if isinstance(params, gtsam.GaussNewtonParams) else type(params).__name__
+    return solver_account(algorithm=algorithm, max_iterations=params.getMaxIterations(),
+                          rel_cost_tol=params.getRelativeErrorTol(), step_tol=None,
+                          residual="log", linear_solver=f"{params.getLinearSolverType()}/"
+                                                        f"{params.getOrderingType()}")
 
 
 class _Recorder:
@@ -201,8 +225,7 @@ class Run:
             "gauge": info["gauge"], "gauge_vertices": info["gauge_vertices"].tolist(),
             "gauge_error": float(sum(fg.at(int(s)).error(self.result)
                                      for s in info["gauge_slots"])),
-            "optimizer": type(self.opt).__name__,
-            "linear_solver": "MULTIFRONTAL_CHOLESKY/COLAMD",
+            "optimizer": type(self.opt).__name__, **params_account(self.params),
         }
 
 
@@ -210,15 +233,8 @@ def optimize(fg, values, options: SolveOptions) -> Run:
     """GTSAM's LM (or GN, ``options.algorithm``) on ``fg`` from ``values``, configured and
     timed as the module doc says."""
     rec = _Recorder(options.timeout_s)
-    if options.algorithm == "lm":
-        params = gtsam.LevenbergMarquardtParams()
-        Optimizer = gtsam.LevenbergMarquardtOptimizer
-        lambda0 = params.getlambdaInitial()
-    else:
-        params = gtsam.GaussNewtonParams()
-        Optimizer = gtsam.GaussNewtonOptimizer
-        lambda0 = 0.0
-    _configure(params, options)
+    params, Optimizer = make_params(options)
+    lambda0 = params.getlambdaInitial() if options.algorithm == "lm" else 0.0
     params.iterationHook = rec
     opt = Optimizer(fg, values, params)
     rec.optimizer = opt
@@ -254,6 +270,14 @@ def _known_inlier_edges(graph: PoseGraph, known_inliers) -> np.ndarray:
 
 
 _LOSSES = {"TLS": "TLS", "GM": "GM"}
+
+
+def gnc_account(params) -> dict[str, Any]:
+    """The account of a ``GncLMOptimizer`` run, read back from its ``GncLMParams``: the
+    inner LM's (:func:`params_account`) and GNC's own ``lambdaStep`` and ``maxIterations``;
+    its schedule is GTSAM's (the reference, ``gtsam``)."""
+    return {**params_account(params.baseOptimizerParams), "gnc_schedule": "gtsam",
+            "gnc_step": float(params.lambdaStep), "gnc_max_outer": int(params.maxIterations)}
 
 
 def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str = "TLS",
@@ -333,7 +357,7 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         "loss": loss, "inner_iterations": int(sum(r["iterations"] for r in runs)),
         "runs": runs, "barc_sq": float(thresholds[0]) if thresholds.size else None,
         "known_inlier_edges": int(inl_edges.size), "gauge": info["gauge"],
-        "gauge_vertices": info["gauge_vertices"].tolist(),
+        "gauge_vertices": info["gauge_vertices"].tolist(), **gnc_account(params),
     }
     if result is None:
         timeout = error == "timeout"

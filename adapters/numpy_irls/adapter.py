@@ -21,9 +21,9 @@ from rbench.graph.model import EdgeKind
 from rbench.robust import gnc, switchable
 from rbench.solve.backend import Backend, BaseProblem
 from rbench.solve.interface import (NATIVE, OUTER_LOOP, Availability, Capabilities, Job,
-                                    SolveResult, Support)
+                                    SolveResult, Support, solver_account)
 
-from . import gtsam_lm
+from . import gtsam_lm, solver
 from .solver import STEP_TOL, Problem, least_squares
 from .switchable import Switches
 
@@ -93,13 +93,18 @@ class NumpyProblem(BaseProblem):
         self.job = job
         o = job.options
         self.prob = Problem.from_graph(g, o.linear_solver, o.residual)
-        m = job.method
-        self._lm = gtsam_lm.least_squares if _gtsam_lm(m) else least_squares
+        self._engine = gtsam_lm if _gtsam_lm(job.method) else solver
+        self._lm = self._engine.least_squares
         self.x2 = self.prob.x2
 
     @property
     def extra(self) -> dict:
-        return {"linear_solver": self.prob.linear.backend}
+        """The engine's account (:func:`~rbench.solve.interface.solver_account`): what its
+        LM reads of the options, the residual and linear solver its problem was built
+        with."""
+        return solver_account(**self._engine.account(self.job.options),
+                              residual=self.prob.residual,
+                              linear_solver=self.prob.linear.backend)
 
     @property
     def solver_time_s(self) -> float:

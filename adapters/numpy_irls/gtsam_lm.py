@@ -53,6 +53,13 @@ def check_convergence(before: float, after: float, rel_tol: float) -> bool:
                 or decrease <= GTSAM_LM.absolute_error_tol)
 
 
+def account(opts: SolveOptions) -> dict:
+    """What :func:`least_squares` reads of ``opts`` (GTSAM's LM: no step test, always LM;
+    :func:`.solver.account`)."""
+    return {"algorithm": "lm", "max_iterations": opts.max_iterations,
+            "rel_cost_tol": opts.rel_cost_tol, "step_tol": None}
+
+
 def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOptions, *,
                   max_iterations: int | None = None, deadline: float | None = None,
                   t0: float | None = None) -> LoopResult:

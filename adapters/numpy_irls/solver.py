@@ -118,6 +118,14 @@ class LoopResult:
     switches: np.ndarray | None = None      # final switch values (switchable constraints)
 
 
+def account(opts: SolveOptions) -> dict:
+    """What :func:`least_squares` reads of ``opts``: its part of the engine's account
+    (:func:`rbench.solve.interface.solver_account`)."""
+    return {"algorithm": opts.algorithm, "max_iterations": opts.max_iterations,
+            "rel_cost_tol": opts.rel_cost_tol,
+            "step_tol": STEP_TOL if opts.step_tol is None else opts.step_tol}
+
+
 def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOptions, *,
                   max_iterations: int | None = None, deadline: float | None = None,
                   t0: float | None = None, damping: float | None = None,

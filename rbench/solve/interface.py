@@ -98,6 +98,27 @@ class SolveOptions:
                 raise ConfigError(f"{field} must be >= 0, got {getattr(self, field)}")
 
 
+#: the keys of a back-end's account of the solver options it ran (:func:`solver_account`)
+ACCOUNT_KEYS = ("algorithm", "max_iterations", "rel_cost_tol", "step_tol", "residual",
+                "linear_solver")
+
+
+def solver_account(*, algorithm: str, max_iterations: int, rel_cost_tol: float,
+                   step_tol: float | None, residual: str, linear_solver: str) -> dict:
+    """A back-end's own account of the solver options it ran, for a result's ``extra``:
+    read back from the library's own parameter objects where it can be asked, else what
+    the adapter handed it -- never copied from :class:`SolveOptions` unseen, so that a
+    record can be checked to say what ran (``tests/test_options_honoured.py``).  Each key
+    is the :class:`SolveOptions` field of that name as the back-end applied it: ``step_tol``
+    None where it has no step test; ``linear_solver`` the solver it used (the NumPy
+    engine's back-end, ``cholmod`` or ``scipy``, for ``auto``; the library's own where it
+    has no such option).  Every key is required (:data:`ACCOUNT_KEYS`)."""
+    return {"algorithm": algorithm, "max_iterations": int(max_iterations),
+            "rel_cost_tol": float(rel_cost_tol),
+            "step_tol": None if step_tol is None else float(step_tol), "residual": residual,
+            "linear_solver": linear_solver}
+
+
 @dataclasses.dataclass(frozen=True)
 class SolveResult:
     """What an adapter returns: plain arrays and numbers, ready to become a record."""
@@ -249,7 +270,8 @@ class Problem(Protocol):
     drives.  ``native()``: the job's method the library's own way (``native``
     strategies), a :class:`SolveResult`.  ``solver_time_s``: the library's solve time so
     far.  ``extra``: what every result of this problem records (residual convention,
-    linear solver, ...)."""
+    linear solver, ...), read when the solve has ended; rbench's own back-ends include
+    their account of the options they ran (:func:`solver_account`)."""
 
     extra: dict
 

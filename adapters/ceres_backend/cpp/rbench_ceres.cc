@@ -9,7 +9,7 @@
 //   rbench_ceres --serve GRAPH.g2o SPEC.json    binary requests on stdin, replies on stdout
 //   rbench_ceres --eval-loss NAME [ARGS...] -- S1 [S2 ...]
 //       prints "rho rho' rho''" (%.17g) per s, from the same loss objects a solve uses
-//   rbench_ceres --version                     "rbench_ceres 2 ceres X.Y.Z" (2: interface)
+//   rbench_ceres --version                     "rbench_ceres 3 ceres X.Y.Z" (3: interface)
 //
 // SPEC (JSON; every key but "loss" optional):
 //   {"loss": {"name": "huber", "args": [1.345]},   names and units: losses.h
@@ -33,21 +33,29 @@
 // (strategy "sc": final switch values), iterations (Ceres steps), successful_steps, solves,
 // status (converged | max-iterations | timeout | failed), termination, message,
 // solver_time_s (wall time of the Solve call), total_time_s (the helper's whole run),
-// cost (sum 1/2 rho(s) = Ceres' cost = GTSAM's 1/2 convention), initial_cost, ceres.
+// cost (sum 1/2 rho(s) = Ceres' cost = GTSAM's 1/2 convention), initial_cost, ceres,
+// solver_options (the ceres::Solver::Options the solve was given, read back from it:
+// minimizer_type, trust_region_strategy_type, linear_solver_type,
+// sparse_linear_algebra_library_type, max_num_iterations, function_tolerance,
+// parameter_tolerance, gradient_tolerance, initial_trust_region_radius, num_threads,
+// max_solver_time_in_seconds; max-mixture adds mixture_function_tolerance, its own test's;
+// and residual, as above).
 // Exit status: 0 when OUT was written (whatever the solve's status), 2 for bad input
 // (one line on stderr: "rbench_ceres: path:line: message"), 1 for anything else.
 //
 // Serve mode (--serve; "loss", "robust", "strategy" and "solver.max_time_s" of SPEC are
 // ignored: every edge carries a WeightLoss).  All numbers little-endian; u32/i32 4 bytes,
 // f64 8 bytes; n poses of p = 3 | 7 doubles, m edges, both in file order.
-//   ready   "RBCS" u32 version(1) u32 n u32 p u32 m, i64 ids[n]
-//   request u32 kind (0 quit, 1 solve, 2 evaluate) i32 cap f64 budget_s,
+//   ready   "RBCS" u32 version(2) u32 n u32 p u32 m, i64 ids[n]
+//   request u32 kind (0 quit, 1 solve, 2 evaluate, 3 options) i32 cap f64 budget_s,
 //           f64 poses[n*p] f64 weights[m]
 //           solve: from these poses with residual e scaled by sqrt(weights[e]) (edges of
 //           weight 0 leave the problem), a fresh Ceres Solve (fresh LM damping); cap > 0:
 //           stop after cap accepted steps, cap <= 0: to convergence (max_iterations);
 //           budget_s > 0: max_solver_time_in_seconds, <= 0: no limit.
 //           evaluate: the poses' x2 only (weights, cap, budget ignored).
+//           options: as evaluate, the message the solver_options (JSON, as OUT's) every
+//           solve is given (its cap and time limit aside).
 //   reply   "RBCR" u32 status (0 converged, 1 max-iterations, 2 timeout, 3 failed)
 //           i32 iterations i32 successful_steps f64 solver_s f64 cost u32 message_bytes,
 //           f64 poses[n*p] (angles wrapped, quaternions unit with qw >= 0),
@@ -549,9 +557,57 @@ class MixtureCostTolerance final : public ceres::IterationCallback {
   bool fired_ = false;
 };
 
+// The ceres::Solver::Options `opt` as set, read back from it (OUT's "solver_options").
+json Echo(const ceres::Solver::Options& opt) {
+  json j;
+  j["minimizer_type"] = ceres::MinimizerTypeToString(opt.minimizer_type);
+  j["trust_region_strategy_type"] =
+      ceres::TrustRegionStrategyTypeToString(opt.trust_region_strategy_type);
+  j["linear_solver_type"] = ceres::LinearSolverTypeToString(opt.linear_solver_type);
+  j["sparse_linear_algebra_library_type"] =
+      ceres::SparseLinearAlgebraLibraryTypeToString(opt.sparse_linear_algebra_library_type);
+  j["max_num_iterations"] = opt.max_num_iterations;
+  j["function_tolerance"] = opt.function_tolerance;
+  j["parameter_tolerance"] = opt.parameter_tolerance;
+  j["gradient_tolerance"] = opt.gradient_tolerance;
+  j["initial_trust_region_radius"] = opt.initial_trust_region_radius;
+  j["num_threads"] = opt.num_threads;
+  j["max_solver_time_in_seconds"] = opt.max_solver_time_in_seconds;
+  return j;
+}
+
 class Runner {
  public:
   Runner(GraphProblem& gp, const SolverSpec& o) : gp_(gp), o_(o) {}
+
+  // The options every Solve is given, callbacks and time limit aside.  Max-mixture stops on
+  // its own relative-cost test (MixtureCostTolerance) instead of function_tolerance.
+  void Configure(ceres::Solver::Options* opt) const {
+    opt->linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
+    opt->sparse_linear_algebra_library_type = ceres::SUITE_SPARSE;
+    opt->trust_region_strategy_type =
+        o_.algorithm == "dogleg" ? ceres::DOGLEG : ceres::LEVENBERG_MARQUARDT;
+    opt->max_num_iterations = o_.max_iterations;
+    opt->function_tolerance = o_.function_tolerance;
+    if (Mixture()) {
+      opt->function_tolerance = 0.0;
+      opt->update_state_every_iteration = true;
+    }
+    opt->parameter_tolerance = o_.parameter_tolerance;
+    opt->gradient_tolerance = o_.gradient_tolerance;
+    opt->initial_trust_region_radius = o_.initial_trust_region_radius;
+    opt->num_threads = o_.threads;
+    opt->logging_type = ceres::SILENT;
+    opt->minimizer_progress_to_stdout = false;
+  }
+
+  // The options of the last Solve (before one: of the next), as Echo reads them.
+  json Options() const {
+    if (!last_options_.is_null()) return last_options_;
+    ceres::Solver::Options opt;
+    Configure(&opt);
+    return WithMixture(Echo(opt));
+  }
 
   // One ceres::Solve from the current poses, with fresh LM damping
   // (initial_trust_region_radius) and at most `max_time_s` seconds (<= 0: no limit):
@@ -560,28 +616,13 @@ class Runner {
   SolveStats Solve(int successful_cap, double max_time_s) {
     SolveStats st;
     ceres::Solver::Options opt;
-    opt.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
-    opt.sparse_linear_algebra_library_type = ceres::SUITE_SPARSE;
-    opt.trust_region_strategy_type =
-        o_.algorithm == "dogleg" ? ceres::DOGLEG : ceres::LEVENBERG_MARQUARDT;
-    opt.max_num_iterations = o_.max_iterations;
+    Configure(&opt);
     SuccessfulStepCap stop(successful_cap);
     if (successful_cap > 0) opt.callbacks.push_back(&stop);
-    opt.function_tolerance = o_.function_tolerance;
-    double unused;
     MixtureCostTolerance mixture(gp_, o_.function_tolerance);
-    if (gp_.MixtureConstant(&unused)) {  // max-mixture: its own relative-cost test
-      opt.function_tolerance = 0.0;
-      opt.update_state_every_iteration = true;
-      opt.callbacks.push_back(&mixture);
-    }
-    opt.parameter_tolerance = o_.parameter_tolerance;
-    opt.gradient_tolerance = o_.gradient_tolerance;
-    opt.initial_trust_region_radius = o_.initial_trust_region_radius;
-    opt.num_threads = o_.threads;
-    opt.logging_type = ceres::SILENT;
-    opt.minimizer_progress_to_stdout = false;
+    if (Mixture()) opt.callbacks.push_back(&mixture);  // max-mixture: its own test
     if (max_time_s > 0.0) opt.max_solver_time_in_seconds = max_time_s;
+    last_options_ = WithMixture(Echo(opt));
     ceres::Solver::Summary sum;
     const auto a = Clock::now();
     ceres::Solve(opt, &gp_.problem(), &sum);
@@ -627,11 +668,21 @@ class Runner {
   const SolveStats& last() const { return last_; }
 
  private:
+  bool Mixture() const {
+    double unused;
+    return gp_.MixtureConstant(&unused);
+  }
+  json WithMixture(json j) const {
+    if (Mixture()) j["mixture_function_tolerance"] = o_.function_tolerance;
+    return j;
+  }
+
   GraphProblem& gp_;
   const SolverSpec& o_;
   int iterations_ = 0, solves_ = 0, successful_ = 0;
   double time_s_ = 0.0;
   SolveStats last_;
+  json last_options_;
 };
 
 struct Outcome {
@@ -675,6 +726,14 @@ std::vector<std::vector<double>> OutputPoses(const PoseGraph& g) {
 
 json Num(double v) { return std::isfinite(v) ? json(v) : json(nullptr); }
 
+// OUT's "solver_options" (and the serve mode's options reply): the Solver::Options of the
+// runner's solves and the residual the problem was built with.
+json SolverOptions(const Runner& run, const Spec& spec) {
+  json j = run.Options();
+  j["residual"] = spec.log_residual ? "log" : "g2o";
+  return j;
+}
+
 int RunSolve(const std::string& graph_path, const std::string& spec_path,
              const std::string& out_path) {
   const auto t0 = Clock::now();
@@ -711,6 +770,7 @@ int RunSolve(const std::string& graph_path, const std::string& spec_path,
   out["residual"] = spec.log_residual ? "log" : "g2o";
   out["fixed"] = gp.fixed();
   out["ceres"] = CERES_VERSION_STRING;
+  out["solver_options"] = SolverOptions(run, spec);
   if (sc) out["switches"] = gp.switches();
   out["total_time_s"] = Seconds(t0, Clock::now());
   const std::string text = out.dump() + "\n";
@@ -750,7 +810,7 @@ int Serve(const std::string& graph_path, const std::string& spec_path) {
   Runner run(gp, spec.solver);
   const uint32_t n = g.poses.size(), p = g.pose_size(), m = g.edges.size();
   WriteAll("RBCS", 4);
-  for (uint32_t v : {1u, n, p, m}) Put(v);
+  for (uint32_t v : {2u, n, p, m}) Put(v);
   for (long long id : g.ids) Put<int64_t>(id);
   std::fflush(stdout);
   std::vector<double> x(static_cast<size_t>(n) * p), w(m);
@@ -763,7 +823,7 @@ int Serve(const std::string& graph_path, const std::string& spec_path) {
     ReadAll(&budget, sizeof budget);
     ReadAll(x.data(), x.size() * sizeof(double));
     ReadAll(w.data(), w.size() * sizeof(double));
-    if (kind != 1 && kind != 2) throw InputError("serve: unknown request kind " + std::to_string(kind));
+    if (kind < 1 || kind > 3) throw InputError("serve: unknown request kind " + std::to_string(kind));
     for (double v : x) {
       if (!std::isfinite(v)) throw InputError("serve: a start pose is not finite");
     }
@@ -781,10 +841,11 @@ int Serve(const std::string& graph_path, const std::string& spec_path) {
       st = run.Solve(cap, budget);
     }
     const std::vector<double> s = gp.SquaredResiduals();
-    if (kind == 2) {
+    if (kind != 1) {
       st.cost = 0.0;
       for (double v : s) st.cost += 0.5 * v;
     }
+    if (kind == 3) st.termination = SolverOptions(run, spec).dump();
     const uint32_t status = static_cast<uint32_t>(st.status);
     WriteAll("RBCR", 4);
     Put(status);
@@ -838,7 +899,7 @@ int main(int argc, char** argv) {
   FLAGS_minloglevel = google::GLOG_WARNING;
   try {
     if (argc >= 2 && std::string(argv[1]) == "--version") {
-      std::printf("rbench_ceres 2 ceres %s\n", CERES_VERSION_STRING);
+      std::printf("rbench_ceres 3 ceres %s\n", CERES_VERSION_STRING);
       return 0;
     }
     if (argc >= 2 && std::string(argv[1]) == "--eval-loss") return rbench::EvalLoss(argc, argv);
