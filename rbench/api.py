@@ -65,6 +65,11 @@ from rbench.robust.switchable import switch_parameters
 def validate(spec: RunSpec) -> Adapter:
     """Check what can be checked without the instance; return the adapter.  Raises
     ConfigError (unknown or unavailable adapter, a method it does not support)."""
+    from rbench.solve import driver
+
+    unused = driver.unused_field(spec.method.inner)     # no adapter would read it
+    if unused:
+        raise ConfigError(unused)
     adapter = get_adapter(spec.adapter)
     ok = adapter.supports(spec.method.inner, spec.options)
     if ok is not True:

@@ -44,10 +44,9 @@ SOLVER_OPTIONS = (("algorithm", "gn"), ("max_iterations", 7), ("rel_cost_tol", 1
 METHOD_OPTIONS = (("gnc_step", 1.6), ("gnc_inner_iterations", 5), ("gnc_inner_tol", 1e-2),
                   ("gnc_max_outer", 4))
 OPTIONS = SOLVER_OPTIONS + METHOD_OPTIONS
-#: the 3D cases: a few methods and options, every adapter
-CASES_3D = [pytest.param(m, o, id=f"{m}-{o[0]}={o[1]}")
-            for m in ("huber", "gnc-tls", "sc", "adaptive-barron")
-            for o in (("max_iterations", 7), ("rel_cost_tol", 1e-9), ("residual", "g2o"))]
+#: the 3D cases: a few methods and options, every adapter that runs them
+METHODS_3D = ("huber", "gnc-tls", "sc", "adaptive-barron")
+OPTIONS_3D = (("max_iterations", 7), ("rel_cost_tol", 1e-9), ("residual", "g2o"))
 
 
 @functools.cache
@@ -85,8 +84,20 @@ def request(method: str, option: tuple) -> tuple[MethodSpec, SolveOptions]:
     return MethodSpec.parse(method, **{field: value}), SolveOptions()
 
 
+def supported(name: str, methods: tuple[str, ...]) -> tuple[str, ...]:
+    """The ``methods`` the adapter ``name`` runs (``rbench methods``' supported cells): only
+    those are cases.  All of them while it is unavailable: its cases then skip (or fail,
+    :func:`ready`) with the reason."""
+    a = adapter(name)
+    if isinstance(a, str):
+        return methods
+    return tuple(m for m in methods if driver.refusal(a, MethodSpec.parse(m)) is None)
+
+
 CASES = [pytest.param(a, m, o, id=f"{a}-{m}-{o[0]}={o[1]}") for a in ADAPTERS
-         for m in (CERES_METHODS if a == "ceres" else METHODS) for o in OPTIONS]
+         for m in supported(a, CERES_METHODS if a == "ceres" else METHODS) for o in OPTIONS]
+CASES_3D = [pytest.param(a, m, o, id=f"{a}-{m}-{o[0]}={o[1]}") for a in ADAPTERS
+            for m in supported(a, METHODS_3D) for o in OPTIONS_3D]
 
 
 def check_account(extra: dict, method: MethodSpec, resolved: SolveOptions) -> None:
@@ -111,9 +122,7 @@ def check_account(extra: dict, method: MethodSpec, resolved: SolveOptions) -> No
 def run_case(name: str, method_name: str, option: tuple, dim: int = 2) -> None:
     """Refused with a reason naming the option, or run and accounted for as resolved."""
     a = ready(name)
-    plain = MethodSpec.parse(method_name)
-    if driver.refusal(a, plain) is not None:
-        pytest.skip(f"{method_name} is unsupported on {name}")
+    assert driver.refusal(a, MethodSpec.parse(method_name)) is None   # CASES: supported only
     method, options = request(method_name, option)
     why = driver.refusal(a, method, options)
     if why is not None:
@@ -135,8 +144,7 @@ def test_option_is_honoured_or_refused(name, method_name, option):
     run_case(name, method_name, option)
 
 
-@pytest.mark.parametrize("name", ADAPTERS)
-@pytest.mark.parametrize("method_name, option", CASES_3D)
+@pytest.mark.parametrize("name, method_name, option", CASES_3D)
 def test_option_is_honoured_or_refused_3d(name, method_name, option):
     run_case(name, method_name, option, dim=3)
 

@@ -339,12 +339,14 @@ CERES_CASES = [("ring_switchable_local_100", "sc"), ("manhattan_switchable_100",
 
 @pytest.mark.parametrize("case", CERES_CASES, ids=["-".join(c) for c in CERES_CASES])
 def test_ceres_reaches_the_numpy_result(helper, data_dir, case):
-    """The Ceres helper (switch parameter blocks bounded to [0, 1] with prior residuals;
-    the max-mixture loss) and the NumPy engine (Schur-reduced switches; IRLS weights) reach
-    the same optimum from the same start: cost to 1e-9 relative, poses to 1e-5, weights
-    to 1e-4.  (SC is non-convex: on some instances -- sc-sigmoid on
-    manhattan_switchable_100, SC on the 2D grid world of these tests -- the two LMs' paths
-    reach different local minima, so those are not compared.)"""
+    """The Ceres helper (switch parameter blocks clamped to their domain by their retraction,
+    as Vertigo's, with prior residuals; the max-mixture loss) and the NumPy engine
+    (Schur-reduced switches, clipped after each step; IRLS weights) reach the same optimum
+    from the same start: cost to 1e-9 relative, poses to 1e-5, weights to 1e-4.  (SC is
+    non-convex: on some instances -- sc-sigmoid on Vertigo's manhattan and ring files, SC on
+    the 2D grid world of these tests -- the two LMs' damping rules (NumPy's decrease floor
+    0.1, Ceres' 1/3) take paths to different local minima, so those are not compared; with
+    NumPy's floor at 1/3 manhattan's sc-sigmoid agrees.)"""
     from adapters.ceres_backend.adapter import CeresAdapter
 
     f, name = case

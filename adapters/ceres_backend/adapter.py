@@ -95,8 +95,9 @@ DEFAULT_HELPER = REPO_ROOT / "build" / "ceres" / "rbench_ceres"
 NOT_BUILT = "rbench_ceres helper not built: run `make ceres` (needs libceres-dev)"
 #: the helper interface this adapter speaks (``rbench_ceres --version``'s second word);
 #: 2: ``--serve`` and no C++ GNC loop; 3: the helper reads back the Solver::Options it sets
-#: (OUT's ``solver_options``, the serve mode's options request)
-HELPER_VERSION = 3
+#: (OUT's ``solver_options``, the serve mode's options request); 4: the switches clamped by
+#: their retraction (Vertigo's algorithm) instead of bounds
+HELPER_VERSION = 4
 
 # Ceres' LM starts at damping 1/initial_trust_region_radius relative to diag(JᵀJ) (its
 # default radius 1e4 means 1e-4).  The NumPy engine starts at 1e-6
@@ -193,7 +194,7 @@ def helper_spec(job: Job):
 
 
 def _model_spec(job: Job, spec: dict):
-    """Switchable constraints: one bounded switch block and prior residual per robust
+    """Switchable constraints: one clamped switch block and prior residual per robust
     edge (the helper's strategy "sc"); max-mixture: the helper's loss
     ``max_mixture(w, d)`` (one w for all edges)."""
     graph = job.graph

@@ -8,8 +8,9 @@ from pathlib import Path
 import click
 
 from rbench import api
-from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, gnc_schedule_option,
-                                model_option, percent, renamed, timeout_option)
+from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, given,
+                                gnc_schedule_option, model_option, percent, renamed,
+                                timeout_option)
 from rbench.output import check_folder, guard
 
 REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
@@ -123,9 +124,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                              ("pcm_clique", pcm_clique)) if v is not None}
     gnc = {k: v for k, v in (("gnc_schedule", gnc_schedule), ("gnc_mu0", gnc_mu0))
            if v is not None}                  # only what was given: a variant names its own
-    given = click.get_current_context().get_parameter_source("initial") is \
-        click.core.ParameterSource.COMMANDLINE or initial != "file"
-    preset = api.preset(method_name, initial if given else None)
+    init_given = bool(given("initial")) or initial != "file"
+    preset = api.preset(method_name, initial if init_given else None)
     if preset is not None:                    # a method with its start: both from the preset
         method_name, initial = preset.method, preset.init
     method = api.MethodSpec.parse(method_name, threshold=threshold, probability=prob,

@@ -153,6 +153,11 @@ def resolve(adapter: Adapter, method: MethodSpec, options: SolveOptions) -> Solv
     why = _option_refusal(adapter.name, caps, method.inner, options)
     if why:
         raise ConfigError(why)
+    return _filled(caps, method, options)
+
+
+def _filled(caps, method: MethodSpec, options: SolveOptions) -> SolveOptions:
+    """:func:`resolve` once the options are known to be honoured."""
     own = caps.own_options(method.inner)
     return dataclasses.replace(options, **{f: own.get(f) for f in BACKEND_OPTIONS
                                           if getattr(options, f) is None})
@@ -187,13 +192,13 @@ def prepare(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions) 
     :meth:`~rbench.solve.interface.Adapter.problem` is given (what :func:`solve` runs;
     public so that a test or benchmark can see what a back-end is handed).  Raises
     :class:`~rbench.errors.ConfigError` when the adapter cannot honour the request."""
-    why = refusal(adapter, method, options)
+    why = refusal(adapter, method, options)       # the options' refusal included
     if why:
         raise ConfigError(why)
     t0 = time.perf_counter()
     deadline = None if options.timeout_s is None else t0 + options.timeout_s
-    graph, options = _start(graph, resolve(adapter, method, options))
     caps = adapter.capabilities()
+    graph, options = _start(graph, _filled(caps, method, options))
     support = caps.support(method.strategy)
     kernel = method.make_kernel(graph.tangent_dim)
     return Job(graph, method, options, method.robust_mask(graph), kernel,

@@ -358,6 +358,9 @@ def _methods(path: str, i: int, table) -> list[tuple[str, MethodSpec]]:
             m = MethodSpec.parse(presets.PRESETS[name].method if name in presets.PRESETS
                                  else name, params=params, **combo)
             m.make_kernel(3)      # required parameters present?
+            unused = driver.unused_field(m.inner)     # ignored on every adapter alike
+            if unused:
+                raise ConfigError(unused)
         except (RbenchError, TypeError) as exc:
             raise _err(path, f"methods[{i}]", {"name": name, **combo}, str(exc)) from None
         out.append((name, m))

@@ -406,6 +406,39 @@ struct SwitchPriorCost {
 };
 
 // ------------------------------------------------------------------------- manifolds
+// A switch variable's domain [lower, upper] as its retraction: Plus = clamp(s + d), the
+// tangent step unclipped (Jacobian 1).  Vertigo's own switches do this
+// (VertexSwitchLinear::oplus in g2o, SwitchVariableLinear / SwitchVariableSigmoid::retract
+// in GTSAM), and so does rbench's NumPy engine: the trust region's model decrease is the
+// unclipped step's, the cost is evaluated at the clipped switch.  (Bounds, Ceres' own
+// SetParameterLower/UpperBound, would run a projected line search instead: a different
+// algorithm, which lands at other minima for the sigmoid switch.)
+class ClampedLineManifold final : public ceres::Manifold {
+ public:
+  ClampedLineManifold(double lower, double upper) : lower_(lower), upper_(upper) {}
+  int AmbientSize() const override { return 1; }
+  int TangentSize() const override { return 1; }
+  bool Plus(const double* x, const double* d, double* y) const override {
+    y[0] = std::min(upper_, std::max(lower_, x[0] + d[0]));
+    return true;
+  }
+  bool PlusJacobian(const double*, double* J) const override {
+    J[0] = 1.0;
+    return true;
+  }
+  bool Minus(const double* y, const double* x, double* d) const override {
+    d[0] = y[0] - x[0];
+    return true;
+  }
+  bool MinusJacobian(const double*, double* J) const override {
+    J[0] = 1.0;
+    return true;
+  }
+
+ private:
+  double lower_, upper_;
+};
+
 // SE(2), ambient [x, y, theta], tangent [rho_x, rho_y, phi]:
 // Plus = (t + R(theta) V(phi) rho, theta + phi); theta is kept unwrapped in the state (the
 // residual wraps it).

@@ -9,7 +9,7 @@
 //   rbench_ceres --serve GRAPH.g2o SPEC.json    binary requests on stdin, replies on stdout
 //   rbench_ceres --eval-loss NAME [ARGS...] -- S1 [S2 ...]
 //       prints "rho rho' rho''" (%.17g) per s, from the same loss objects a solve uses
-//   rbench_ceres --version                     "rbench_ceres 3 ceres X.Y.Z" (3: interface)
+//   rbench_ceres --version                     "rbench_ceres 4 ceres X.Y.Z" (4: interface)
 //
 // SPEC (JSON; every key but "loss" optional):
 //   {"loss": {"name": "huber", "args": [1.345]},   names and units: losses.h
@@ -19,7 +19,8 @@
 //    "switches": {"function": "linear" | "sigmoid", "lower": 0, "upper": 1,
 //                 "initial": [...], "prior": [...], "information": [...]}
 //                 (strategy "sc": one switch per robust edge, in the order of "robust":
-//                 a 1-parameter block bounded to [lower, upper] with a prior residual
+//                 a 1-parameter block clamped to [lower, upper] by its retraction
+//                 (ClampedLineManifold, as Vertigo's switches) with a prior residual
 //                 sqrt(information) (prior - s); Suenderhauf & Protzel, IROS 2012),
 //    "solver": {"algorithm": "lm" | "dogleg", "max_iterations": 100,
 //               "function_tolerance": 1e-6, "parameter_tolerance": 1e-8,
@@ -303,6 +304,8 @@ class GraphProblem {
     } else {
       manifold_ = std::make_unique<Se3Manifold>();
     }
+    switch_manifold_ = std::make_unique<ClampedLineManifold>(spec.switches.lower,
+                                                             spec.switches.upper);
     const int m = static_cast<int>(g.edges.size());
     robust_.assign(m, false);
     for (long long k : spec.robust) {
@@ -345,8 +348,7 @@ class GraphProblem {
                                 std::sqrt(spec.switches.information[k])});
         costs_.emplace_back(pf);
         problem_->AddResidualBlock(pf, nullptr, sw);
-        problem_->SetParameterLowerBound(sw, 0, spec.switches.lower);
-        problem_->SetParameterUpperBound(sw, 0, spec.switches.upper);
+        problem_->SetManifold(sw, switch_manifold_.get());   // clamped to [lower, upper]
         continue;
       }
       if (g.dim == 2) {
@@ -483,6 +485,7 @@ class GraphProblem {
   const Spec& spec_;
   std::unique_ptr<ceres::Problem> problem_;
   std::unique_ptr<ceres::Manifold> manifold_;
+  std::unique_ptr<ceres::Manifold> switch_manifold_;  // the switches' domain (sc)
   std::unique_ptr<ceres::LossFunction> loss_;
   std::vector<std::unique_ptr<WeightLoss>> weight_loss_;
   std::vector<std::unique_ptr<ceres::CostFunction>> costs_;
@@ -899,7 +902,7 @@ int main(int argc, char** argv) {
   FLAGS_minloglevel = google::GLOG_WARNING;
   try {
     if (argc >= 2 && std::string(argv[1]) == "--version") {
-      std::printf("rbench_ceres 3 ceres %s\n", CERES_VERSION_STRING);
+      std::printf("rbench_ceres 4 ceres %s\n", CERES_VERSION_STRING);
       return 0;
     }
     if (argc >= 2 && std::string(argv[1]) == "--eval-loss") return rbench::EvalLoss(argc, argv);
