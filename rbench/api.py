@@ -37,7 +37,7 @@ from rbench.solve.interface import Adapter, SolveOptions, discover, get_adapter
 from rbench.errors import ConfigError
 from rbench.robust.methods import MethodSpec
 from rbench.graph.outliers import OutlierSpec, inject
-from rbench.run.record import OLD_NAMES, RunRecord, objective_verdict
+from rbench.run.record import OBJECTIVE_VERDICTS, OLD_NAMES, RunRecord, objective_verdict
 # one run's pieces (rbench.run.spec), handed on: ``from rbench.api import RunSpec`` and the rest
 from rbench.run.spec import (DEFAULT_DATASET, clean_optimum, UNAVAILABLE, UNSUPPORTED, RunOutcome, RunSpec, artifacts, build_instance, execute, initial_guess_for, measure, start, stub_record, utc_now, write_outputs)
 # names the CLI and the benchmarks use, handed on so that nothing above this door imports the
@@ -79,14 +79,6 @@ def validate(spec: RunSpec) -> Adapter:
         raise ConfigError(f"--reference {spec.reference}: neither a file nor one of "
                           f"{', '.join(reference_mod.KINDS)}")
     return adapter
-
-
-#: how ``rbench run`` and reports word :func:`objective_verdict`
-OBJECTIVE_VERDICTS = {
-    "worse-minimum": "the solver stopped at a worse minimum of its objective",
-    "prefers-answer": "its objective prefers this answer to X* (where the answer is wrong, "
-                      "the objective is, not the solver)",
-    "equal": "the answer is as good as X* under its objective"}
 
 
 def preset(name: str, init: str | None = None):
@@ -259,12 +251,25 @@ class CrosscheckRow:
     ate_between_m: float | None = None
     cost_rel: float | None = None
     inliers_differ: int | None = None
+    #: why this run and its baseline disagree (:func:`rbench.graph.crosscheck.flag`:
+    #: "cost", "inliers"; None: they agree or there is no baseline)
+    flag: str | None = None
+    base_cost: float | None = None
     poses: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
              if f.name not in ("record", "poses")}
         return {"record": self.record.to_dict(), **d}
+
+    def disagreement(self) -> str | None:
+        """What :attr:`flag` found, in one line (None: nothing)."""
+        from rbench.graph.crosscheck import flag_text
+
+        if self.flag is None:
+            return None
+        return flag_text(self.record.method, self.record.adapter, self.baseline,
+                         self.record.cost, self.base_cost, self.cost_rel, self.flag)
 
 
 CROSSCHECK_OPTIONS = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
@@ -341,8 +346,9 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
 def _xrow(out: RunOutcome, conv, label, base, base_log, with_poses) -> CrosscheckRow:
     from rbench.graph.crosscheck import compare
 
-    nums = {} if out.result is None or base is None else \
-        compare(out.graph, out.result, base.result, base_log.result)
+    nums = {} if out.result is None or base is None or base.result is None else \
+        {**compare(out.graph, out.result, base.result, base_log.result),
+         "base_cost": base.result.cost}
     return CrosscheckRow(out.record, conv, label if base is not None else None, **nums,
                          poses=out.result.poses if with_poses and out.result else None)
 

@@ -64,6 +64,7 @@ def check(name, spec, methods=("l2",) + ROBUST, same_minimum=("cauchy", "gnc-tls
             assert r.record.status in ("converged",), r
             assert r.dpose_m <= COLD_POSE_TOL, r
             assert abs(r.cost_rel) <= 1e-9, r
+            assert r.flag is None and r.disagreement() is None, r
             a = get_adapter(lib)
             opts = dataclasses.replace(tight, residual=own_residual(a))
             ours = numpy.solve(clean, MethodSpec("l2"), opts)
@@ -91,7 +92,29 @@ def check(name, spec, methods=("l2",) + ROBUST, same_minimum=("cauchy", "gnc-tls
             if m in same_minimum:
                 assert r.inliers_differ == 0, r
                 assert r.ate_between_m <= 0.01 * scale, (r, scale)
+                assert r.flag is None, r.disagreement()
     return rows
+
+
+def test_a_solver_stopped_at_another_cost_is_flagged():
+    """:func:`rbench.graph.crosscheck.compare` flags a run that ends at another cost than
+    its baseline from the same start on the same objective (here: the same NumPy solve
+    cut short after 2 iterations) and words it; the converged run against itself is not
+    flagged."""
+    from rbench.graph.crosscheck import COST_RTOL, compare, flag, flag_text
+
+    g = inject(registry.load_dataset("manhattan2d-1k"), OutlierSpec(ratio=0.1, seed=1))
+    numpy, m = get_adapter("numpy"), MethodSpec.parse("cauchy")
+    done = numpy.solve(g, m, SolveOptions(rel_cost_tol=1e-12, max_iterations=500))
+    cut = numpy.solve(g, m, SolveOptions(max_iterations=2))
+    assert compare(g, done, done, done)["flag"] is None
+    out = compare(g, cut, done, done)
+    assert out["cost_rel"] > COST_RTOL and out["flag"] == "cost"
+    text = flag_text("cauchy", "numpy-cut", "numpy (log)", cut.cost, done.cost,
+                     out["cost_rel"], out["flag"])
+    assert "different minima" in text and "numpy (log)'s is lower" in text
+    assert flag(0.0, 3) == "inliers" and flag(float("nan"), 0) == "cost"
+    assert flag(0.5 * COST_RTOL, 0) is None
 
 
 def test_synthetic_default_instance():

@@ -119,7 +119,8 @@ def _counts(store_path, ratio):
 
 def test_tables_layout_and_notes(rep, sweep_store):
     tabs = rep.tables[DS]
-    assert [t.anchor.rsplit("-", 1)[1] for t in tabs] == ["ate", "success", "detection", "time"]
+    assert [t.anchor.rsplit("-", 1)[1] for t in tabs] == ["ate", "success", "detection", "time",
+                                                          "objective"]
     (n20,), (n50,) = _counts(sweep_store, 0.2), _counts(sweep_store, 0.5)
     for t in tabs:     # a ratio sweep: columns by the ratio asked, the count beside it
         assert t.header == ["method @ adapter", "clean", f"R 0.2 (n = {n20})",
@@ -130,6 +131,12 @@ def test_tables_layout_and_notes(rep, sweep_store):
     success = {r[0]: r[1:] for r in tabs[1].rows}
     assert success["gnc-tls @ numpy"] == ["1/1", "2/2", "2/2"]
     assert success["l2 @ gtsam"][2] == "0/2"
+    objective = {r[0]: r[1:] for r in tabs[4].rows}     # the diagnostic, counted per cell
+    for row in tabs[4].rows:
+        for cell in row[1:]:
+            assert cell == "–" or cell.endswith("(of 1)") or cell.endswith("(of 2)"), cell
+    assert objective["l2 @ numpy"][0] == "1 at X* (of 1)"   # the clean L2 run is X* itself
+    assert any("objective prefers" in n and "X*" in n for n in tabs[4].notes)
     md = render.markdown(tabs[0])
     assert md.count("\n|") >= 8 and "IQR" in md and "CI" in md
     assert "\\toprule" in render.latex(tabs[0]) and "\\%" in render.latex(tabs[0])
@@ -420,7 +427,7 @@ def test_html_in_a_headless_browser(broken_store, tmp_path):
     assert all(c and w > 0 and h > 0 for c, w, h in images), images
     # the summary (one dataset) and four tables of 3 methods x 2 adapters + dcs @ g2o,
     # each with the clean / 20 % / 50 % columns
-    assert tables_ == [[4, 1]] + [[4, 7]] * 4, tables_
+    assert tables_ == [[4, 1]] + [[4, 7]] * 5, tables_   # + the objective diagnostic
     assert first_before != first_after           # the table sorted in the browser
 
 

@@ -14,7 +14,10 @@ from rbench.cli.options import RATIO_HELP, gnc_schedule_option, model_option
                     "in that library's residual convention (dpose_m, drot_deg: largest pose "
                     "difference; ate_between_m: aligned RMSE between the two; cost_rel; "
                     "inliers_differ: loop closures classified differently at weight 0.5) and "
-                    "in rbench's own (dpose_m_log).  l2 runs on the clean graph.  " + RATIO_HELP)
+                    "in rbench's own (dpose_m_log).  l2 runs on the clean graph.  A run that ends "
+                    "at another cost than its baseline (same start, same objective: a "
+                    "different minimum) or classifies loop closures differently is listed "
+                    "below the table as 'disagrees'.  " + RATIO_HELP)
 @click.option("--dataset", default="manhattan2d-1k", show_default=True)
 @click.option("--outliers", "ratio", type=float, default=0.1, show_default=True,
               help="Outlier ratio R.")
@@ -63,3 +66,6 @@ def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_sch
     for r in rows:
         if r.record.message and r.record.status in ("unsupported", "failed", "unavailable"):
             click.echo(f"{r.record.method} on {r.record.adapter}: {r.record.message}")
+    for r in rows:
+        if r.flag is not None:
+            click.echo(f"disagrees: {r.disagreement()}")

@@ -22,6 +22,10 @@ from rbench.numerics import lie
 from rbench.graph import metrics
 
 DEFAULT_METHODS = ("l2", "huber", "cauchy", "gnc-tls")
+#: two runs of one method from one start on one objective (same residual convention) whose
+#: final costs differ by more than this, relatively, ended at different minima (the
+#: crosscheck's solves are tight, rel_cost_tol 1e-12: the same minimum agrees to ~1e-9)
+COST_RTOL = 1e-6
 
 
 def pose_difference(dim: int, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
@@ -51,4 +55,29 @@ def compare(graph, res, base, base_log) -> dict:
         m = graph.loop_mask
         out["inliers_differ"] = int(np.count_nonzero((res.weights[m] > 0.5)
                                                      != (base.weights[m] > 0.5)))
+    out["flag"] = flag(out["cost_rel"], out.get("inliers_differ"))
     return out
+
+
+def flag(cost_rel: float, inliers_differ: int | None) -> str | None:
+    """Why two runs of one method from one start on one objective disagree (None: they
+    agree): ``"cost"`` -- their final costs differ beyond :data:`COST_RTOL`, so (at least)
+    one library's solver stopped at a different minimum; ``"inliers"`` -- the same cost
+    but loop closures classified differently.  A non-finite cost is ``"cost"``."""
+    if not np.isfinite(cost_rel) or abs(cost_rel) > COST_RTOL:
+        return "cost"
+    if inliers_differ:
+        return "inliers"
+    return None
+
+
+def flag_text(method: str, adapter: str, baseline: str, cost: float, base_cost: float,
+              cost_rel: float, kind: str) -> str:
+    """One line saying what :func:`flag` found, for ``rbench crosscheck``."""
+    if kind == "inliers":
+        return (f"{method} on {adapter}: the same cost as {baseline} but loop closures "
+                f"classified differently (inliers_differ)")
+    lower = adapter if cost < base_cost else baseline
+    return (f"{method} on {adapter}: cost {cost:.6g} against {baseline}'s {base_cost:.6g} "
+            f"({cost_rel:+.2e} relative) from the same start on the same objective -- "
+            f"different minima; {lower}'s is lower")

@@ -29,7 +29,7 @@ import pandas as pd
 
 from rbench.errors import ConfigError
 from rbench.report import stats
-from rbench.run.record import ratio_text
+from rbench.run.record import OBJECTIVE_VERDICTS, objective_verdict, ratio_text
 
 OK_STATUSES = ("converged", "max-iterations")
 UNSUPPORTED = "unsupported"
@@ -182,12 +182,12 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
             "reference": rec.reference, "reference_ok": rec.reference_ok,
             "precision": rec.precision, "recall": rec.recall, "f1": rec.f1,
             "solver_time_s": rec.solver_time_s, "iterations": rec.iterations,
-            "dim": rec.dim,
+            "dim": rec.dim, "verdict": objective_verdict(rec),
         })
     cols = ["key", "dataset", "method", "adapter", "level", "ratio", "count", "outliers",
             "outlier_ratio", "seed", "model", "init", "status",
             "ok", "ate_m", "reference", "reference_ok", "precision", "recall", "f1",
-            "solver_time_s", "iterations", "dim"]
+            "solver_time_s", "iterations", "dim", "verdict"]
     return pd.DataFrame(rows, columns=cols, dtype=object)
 
 
@@ -266,6 +266,7 @@ def cells(runs: pd.DataFrame) -> pd.DataFrame:
         q = stats.quartiles(ates)
         ci = stats.bootstrap_median_ci(ates)
         succ = [s for s in g["success"] if s is not None]
+        verdicts = Counter(v for v in ok["verdict"] if v is not None)
         rows.append({
             "dataset": ds, "method": method, "adapter": adapter, "level": lvl,
             "ratio": ratio, "outliers": outliers,
@@ -284,8 +285,15 @@ def cells(runs: pd.DataFrame) -> pd.DataFrame:
             "iterations": stats.median(ok["iterations"]),
             "reference": ",".join(sorted({str(r) for r in g["reference"]})),
             "reference_unsound": bool((g["reference_ok"] == False).any()),  # noqa: E712
+            **{verdict_column(v): verdicts.get(v, 0) for v in OBJECTIVE_VERDICTS},
+            "objective_of": sum(verdicts.values()),
         })
     return pd.DataFrame(rows, dtype=object)
+
+
+def verdict_column(verdict: str) -> str:
+    """The :func:`cells` column counting the runs with objective ``verdict``."""
+    return "objective_" + verdict.replace("-", "_")
 
 
 def _nan(v) -> bool:
@@ -346,11 +354,30 @@ def _time_cell(c) -> str:
             + _status_suffix(c))
 
 
+#: the objective diagnostic's short words in a cell (:data:`OBJECTIVE_VERDICTS` in full)
+VERDICT_WORDS = {"worse-minimum": "worse minimum", "prefers-answer": "objective prefers",
+                 "equal": "at X*"}
+
+
+def _objective_cell(c) -> str:
+    if not c["objective_of"]:
+        return "–" + _status_suffix(c)
+    parts = [f"{c[verdict_column(v)]} {VERDICT_WORDS[v]}" for v in OBJECTIVE_VERDICTS
+             if c[verdict_column(v)]]
+    return ", ".join(parts) + f" (of {c['objective_of']})" + _status_suffix(c)
+
+
+OBJECTIVE_NOTE = ("The method's own objective at its answer against at the clean optimum "
+                  "X* (runs with both values): " + "; ".join(
+                      f"{VERDICT_WORDS[v]}: {t}" for v, t in OBJECTIVE_VERDICTS.items()) + ".")
+
 METRICS = (
     ("ate", "ATE (m): median [IQR; bootstrap 95 % CI of the median] over seeds", _ate_cell),
     ("success", "Success (runs within the ATE bound / runs)", _success_cell),
     ("detection", "Outlier detection: precision / recall / F1 (medians)", _detection_cell),
     ("time", "Solver time (median, s) / iterations (median)", _time_cell),
+    ("objective", "Objective diagnostic: the answer against X* under the method's objective "
+                  "(runs)", _objective_cell),
 )
 
 
@@ -377,7 +404,10 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
              "(status other than converged / max-iterations) are counted, never in a median."]
     out = []
     unsound = any(bool(c["reference_unsound"]) for c in by.values())
+    diagnosed = any(c.get("objective_of") for c in by.values())
     for name, title, cell in METRICS:
+        if name == "objective" and not diagnosed:     # no run has the diagnostic
+            continue
         rows = []
         for m, a in keys:
             cs = [by.get((m, a, lvl)) for lvl in levels]
@@ -393,7 +423,8 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
                     row.append(cell(c))
             rows.append(row)
         out.append(Table(f"{dataset}: {title}", header, rows,
-                         notes + ([UNSOUND_NOTE] if unsound else []),
+                         notes + ([UNSOUND_NOTE] if unsound else [])
+                         + ([OBJECTIVE_NOTE] if name == "objective" else []),
                          anchor=f"{slug(dataset)}-{name}"))
     return out
 

@@ -242,6 +242,14 @@ def outlier_text(outliers: int | None, ratio: float | None, none: str = "-") -> 
 OBJECTIVE_RTOL = 1e-6
 
 
+#: how ``rbench run`` and reports word :func:`objective_verdict`
+OBJECTIVE_VERDICTS = {
+    "worse-minimum": "the solver stopped at a worse minimum of its objective",
+    "prefers-answer": "its objective prefers this answer to X* (where the answer is wrong, "
+                      "the objective is, not the solver)",
+    "equal": "the answer is as good as X* under its objective"}
+
+
 def objective_verdict(rec) -> str | None:
     """What the objective diagnostic says about a record: ``"worse-minimum"`` (the
     method's objective is lower at the clean optimum X* than at its answer: the solver
