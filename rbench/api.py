@@ -72,6 +72,8 @@ def validate(spec: RunSpec) -> Adapter:
         raise ConfigError(unused)
     adapter = get_adapter(spec.adapter)
     ok = adapter.supports(spec.method.inner, spec.options)
+    if ok is True:
+        ok = presets.refusal(spec.preset, adapter) or True
     if ok is not True:
         raise ConfigError(f"{spec.label} is not supported by the {spec.adapter} "
                           f"adapter: {ok}")
@@ -219,8 +221,8 @@ def methods_table() -> dict[str, Any]:
         algo, src = method_reference(specs[n])
         out[n] = {"algorithm": algo, "source": src, "adapters": cells}
     return {"methods": out,
-            "presets": {p.name: {"method": p.method, "init": p.init, "about": p.about}
-                        for p in PRESETS.values()}}
+            "presets": {p.name: {"method": p.method, "init": p.init, "fallback": p.fallback,
+                                 "about": p.about} for p in PRESETS.values()}}
 
 
 # ------------------------------------------------------------------------------ check

@@ -146,7 +146,7 @@ def test_methods_lists_availability_per_adapter():
         "GncLMOptimizer" in d["gnc-tls-restart"]["gtsam"]
     assert "restart schedule" in out["methods"]["gnc-tls-restart"]["algorithm"]
     assert out["presets"]["robust-start"] == {
-        "method": "gnc-tls-fast-gate", "init": "robust-chordal",
+        "method": "gnc-tls-fast-gate", "init": "robust-chordal", "fallback": "dcs",
         "about": out["presets"]["robust-start"]["about"]}
     table = run("methods").output
     assert table.splitlines()[0].split()[0] == "method" and "[1]" in table

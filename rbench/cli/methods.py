@@ -50,7 +50,9 @@ def methods(as_json, with_pcm):
                                  subsequent_indent="    "))
     click.echo("\nPresets (a method with the start it is meant for; the record keeps both):")
     for n, p in table["presets"].items():
-        click.echo(textwrap.fill(f"{n} = --method {p['method']} --init {p['init']}: "
+        guard = (f" (guarded: else --method {p['fallback']} from the file's start)"
+                 if p.get("fallback") else "")
+        click.echo(textwrap.fill(f"{n} = --method {p['method']} --init {p['init']}{guard}: "
                                  f"{p['about']}", 100, subsequent_indent="    "))
     click.echo("")
     for why, ref in reasons.items():

@@ -169,10 +169,17 @@ def print_record(rec) -> None:
     click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
                f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
                f" s)  cost {f(rec.cost)}")
-    click.echo(f"start {rec.initial_guess} ({f(rec.init_time_s, '{:.3f}')} s): ATE "
+    extra = rec.extra or {}
+    used = extra.get("start", rec.initial_guess)
+    click.echo(f"start {used} ({f(rec.init_time_s, '{:.3f}')} s): ATE "
                f"{f(rec.initial_ate_trans_m)} m; outside the chi2(0.99) gate: "
                f"{percent(rec.init_true_loops_over_gate)} of true loop closures, "
                f"{percent(rec.init_outliers_over_gate)} of outliers")
+    if "start" in extra:                         # a guarded preset: which branch ran
+        click.echo(f"guard: objective {f(extra.get('guard_objective_init'), '{:.6g}')} from "
+                   f"{rec.initial_guess}, {f(extra.get('guard_objective_file'), '{:.6g}')} "
+                   f"from the file's guess -> {used}"
+                   + (f", running {extra['fallback']}" if extra.get("fallback") else ""))
     verdict = api.objective_verdict(rec)
     if verdict is not None:
         click.echo(f"objective {rec.objective_answer:.6g} at the answer, "

@@ -7,6 +7,22 @@ is exactly the run of its expansion -- the record keeps the expansion (``spec.me
 ``spec.options.initial``) and adds the preset's name (``spec.preset``), which is the label
 tables, plots and baselines show.  Asking for a preset together with a conflicting
 initial guess or GNC option is a user error, never a silent override.
+
+A guarded preset (``fallback`` set) never trusts its start blindly: the run compares its
+``init`` with the file's own initial guess under the method's objective
+(:func:`rbench.run.spec.objective`: TLS at the method's threshold for GNC-TLS) and starts
+from the lower one; when the file's guess wins it runs ``fallback`` instead, at its own
+defaults.  For ``robust-start`` that is ``dcs`` (Φ = 1): where the robust chordal start is
+not trusted, the gated GNC has nothing to gate on, and from the file's guess GNC-TLS
+stops at worse minima under perceptual aliasing (M3500 with close identity outliers at
+50 %: the reference ``gnc-tls`` 12.9 m, the fast schedule 12.4 m from X*; DCS reaches X*
+in 1 s; BENCHMARKS.md "Guarded robust start").  The record
+states the branch: ``extra.start`` (the init used), ``extra.guard_objective_init`` /
+``extra.guard_objective_file`` (the two objectives compared), ``extra.fallback`` (the method
+run instead, when it was) and the adapter's own account (``extra.gnc_mu0``,
+``extra.gnc_schedule``, ``extra.step_tol``, ...).  Why: identity outliers near the trajectory (perceptual aliasing, the
+riSAM models) pull the robust chordal rotations, so that start can be worse than the file's
+-- issue 27, BENCHMARKS.md "Guarded robust start".
 """
 from __future__ import annotations
 
@@ -25,14 +41,17 @@ class Preset:
     method: str
     init: str
     about: str
+    #: the method run when the file's own initial guess beats ``init`` (None: unguarded)
+    fallback: str | None = None
 
 
 PRESETS: dict[str, Preset] = {p.name: p for p in (
     Preset("robust-start", "gnc-tls-fast-gate", "robust-chordal",
            "GNC-TLS (fast schedule, gated first control parameter) from the robust chordal "
-           "initial guess: reaches the clean optimum at high random-outlier ratios where "
-           "the odometry start fails; fooled by perceptual aliasing (identity outliers "
-           "near the trajectory) -- BENCHMARKS.md, 'Robust start'"),
+           "initial guess, guarded: where the file's own initial guess has the lower TLS "
+           "objective (perceptual aliasing pulls the chordal rotations), dcs from the "
+           "file's guess instead -- BENCHMARKS.md, \"Guarded robust start\"",
+           fallback="dcs"),
 )}
 
 
@@ -49,3 +68,17 @@ def expand(name: str, init: str | None = None) -> Preset | None:
             raise ConfigError(f"method {name!r} is {p.method} from init {p.init!r}; it cannot "
                               f"take init {init!r} (use --method {p.method} --init {init})")
     return p
+
+
+def refusal(name: str | None, adapter) -> str | None:
+    """Why ``adapter`` cannot run the preset ``name``'s ``fallback`` (None: it can, or
+    ``name`` is no guarded preset): the preset is then unsupported there, since its guard
+    may pick either branch."""
+    from rbench.robust.methods import MethodSpec
+
+    p = PRESETS.get(name) if name else None
+    if p is None or p.fallback is None:
+        return None
+    ok = adapter.supports(MethodSpec.parse(p.fallback))
+    return None if ok is True else f"its fallback {p.fallback} (the guard's other branch): {ok}"
+

@@ -141,10 +141,16 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     started = started or utc_now()
     base = _base_fields(spec, inst, ref, started)
     graph, init_fields = start(inst, spec.options.initial, ref.poses, init)
+    method, guard = spec.method, {}
+    p = presets.PRESETS.get(spec.preset) if spec.preset else None
+    if p is not None and p.fallback is not None:
+        graph, init_fields, method, guard = guarded(inst, spec, p, graph, init_fields, ref)
     base.update(init_fields)
+    options = dataclasses.replace(spec.options, initial="file")
+    if method is not spec.method:               # the fallback: its own back-end options
+        options = driver.rebase(adapter, options, spec.method, method)
     try:
-        result = driver.solve(adapter, graph, spec.method,
-                              dataclasses.replace(spec.options, initial="file"))
+        result = driver.solve(adapter, graph, method, options)
         pre = result.prefilter
         if pre is not None:
             base.update(prefilter_time_s=pre.time_s, prefilter_rejected=pre.rejected)
@@ -159,8 +165,8 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
                   iterations=int(result.iterations), solver_time_s=float(result.solver_time_s),
                   cost=float(result.cost))
     fields.update(measure(graph, result, ref.poses, inst.labelled))
-    fields.update(objective_fields(graph, spec.method, result.poses, inst, ref))
-    fields["extra"] = {k: v for k, v in result.extra.items()
+    fields.update(objective_fields(graph, method, result.poses, inst, ref))
+    fields["extra"] = {k: v for k, v in {**result.extra, **guard}.items()
                        if isinstance(v, (int, float, str, bool, type(None)))}
     fields["total_time_s"] = time.perf_counter() - t0
     return RunOutcome(RunRecord(**fields), graph, result, ref.poses)
@@ -195,6 +201,33 @@ def objective_fields(graph, method: MethodSpec, poses, inst, ref) -> dict[str, A
     if star.shape != np.asarray(poses).shape:
         return {"objective_answer": at_answer}
     return {"objective_answer": at_answer, "objective_reference": objective(graph, method, star)}
+
+
+def guarded(inst: instance_mod.Instance, spec: RunSpec, preset, graph, init_fields: dict,
+            ref) -> tuple[Any, dict[str, Any], MethodSpec, dict[str, Any]]:
+    """A guarded preset's start (:mod:`rbench.run.presets`): ``graph`` started at the
+    preset's init (and its ``init_fields``) or, when the file's own initial guess has the
+    lower objective of ``spec.method`` (:func:`objective`), the instance's graph as given
+    with the file's start fields and the preset's ``fallback`` method.  Returns ``(graph,
+    init_fields, method, extra)``, ``extra`` the record's account of the choice (``start``,
+    both objectives, and ``fallback``: the method run instead, when it was)."""
+    robust = objective(graph, spec.method, graph.poses)
+    own = objective(inst.graph, spec.method, inst.graph.poses)
+    extra = {"start": spec.options.initial, "guard_objective_init": robust,
+             "guard_objective_file": own}
+    if robust is None or own is None or robust <= own:
+        return graph, init_fields, spec.method, extra
+    file_graph, file_fields = start(inst, "file", ref.poses)
+    file_fields["init_time_s"] = init_fields.get("init_time_s")   # spent on the choice
+    extra.update(start="file", fallback=preset.fallback)
+    return file_graph, file_fields, fallback_method(spec.method, preset), extra
+
+
+def fallback_method(method: MethodSpec, preset) -> MethodSpec:
+    """The preset's ``fallback`` method at its own defaults, on the edges ``method``
+    robustifies (a threshold set on the preset is its method's, in that method's units,
+    and does not carry over)."""
+    return dataclasses.replace(MethodSpec.parse(preset.fallback), robustify=method.robustify)
 
 
 def initial_guess_for(inst: instance_mod.Instance, init: str):

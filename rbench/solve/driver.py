@@ -163,6 +163,18 @@ def _filled(caps, method: MethodSpec, options: SolveOptions) -> SolveOptions:
                                           if getattr(options, f) is None})
 
 
+def rebase(adapter: Adapter, options: SolveOptions, was: MethodSpec,
+           method: MethodSpec) -> SolveOptions:
+    """``options`` resolved for ``was`` (:func:`resolve`), resolved for ``method``
+    instead: each back-end option that holds ``was``'s own value takes ``method``'s own
+    (a guarded preset's fallback, :func:`rbench.run.spec.guarded`); a value the user set
+    stays."""
+    caps = adapter.capabilities()
+    old, new = caps.own_options(was.inner), caps.own_options(method.inner)
+    return dataclasses.replace(options, **{f: new.get(f) for f in BACKEND_OPTIONS
+                                          if getattr(options, f) == old.get(f)})
+
+
 def solve(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions) -> SolveResult:
     """Solve ``graph`` with ``method`` on ``adapter`` (module doc).  Raises
     :class:`~rbench.errors.ConfigError` when the adapter cannot honour the request."""

@@ -33,7 +33,9 @@ Format (README "Sweeps" has the full key list)::
     adapter = "gtsam"
     ratio = 0.5
 
-Every list is crossed with every other.  A ratio of 0 (or count 0) is the clean graph:
+Every list is crossed with every other.  ``[[outliers]]`` (an array of such tables) gives
+several outlier blocks, each crossed on its own (one per model family: fields one model
+takes and another refuses need not meet).  A ratio of 0 (or count 0) is the clean graph:
 one run, whatever the seeds.  Errors name the file, the key and the value.
 """
 from __future__ import annotations
@@ -228,6 +230,8 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
         la = found.get(adapter)
         ok = la.obj.supports(method, opts) if la is not None and la.obj is not None else \
             "adapter not installed"
+        if ok is True:
+            ok = presets.refusal(spec.preset, la.obj) or True
         if ok is True:               # the options as the adapter runs them: what is stored
             spec = dataclasses.replace(spec, options=driver.resolve(la.obj, method, opts))
         if spec.hash in seen:
@@ -318,10 +322,18 @@ def _adapters(path: str, names: list) -> list[str]:
 
 
 def _outliers(path: str, table, seeds) -> list[OutlierSpec | None]:
+    """The outlier specs of ``[outliers]`` (each list field crossed with the others) or of
+    ``[[outliers]]`` (several such tables, e.g. one per model family, concatenated)."""
     if table is None:
         return [None]
+    if isinstance(table, list) and table:
+        out: list[OutlierSpec | None] = []
+        for one in table:
+            out += [o for o in _outliers(path, one, seeds) if o not in out]
+        return out
     if not isinstance(table, dict):
-        raise _err(path, "outliers", table, "a table of OutlierSpec fields")
+        raise _err(path, "outliers", table, "a table of OutlierSpec fields, or an array of "
+                   "them ([[outliers]])")
     if "seed" in table:
         raise _err(path, "outliers.seed", table["seed"], "use the top-level 'seeds'")
     fields = {f.name for f in dataclasses.fields(OutlierSpec)} - {"seed"}
