@@ -176,10 +176,12 @@ def print_record(rec) -> None:
                f"{percent(rec.init_true_loops_over_gate)} of true loop closures, "
                f"{percent(rec.init_outliers_over_gate)} of outliers")
     if "start" in extra:                         # a guarded preset: which branch ran
-        click.echo(f"guard: objective {f(extra.get('guard_objective_init'), '{:.6g}')} from "
-                   f"{rec.initial_guess}, {f(extra.get('guard_objective_file'), '{:.6g}')} "
-                   f"from the file's guess -> {used}"
-                   + (f", running {extra['fallback']}" if extra.get("fallback") else ""))
+        kept = f"{extra['fallback']} from the file's guess" if extra.get("fallback") else \
+            f"its own answer (from {rec.initial_guess})"
+        click.echo(f"guard ({extra.get('guard_judge')} objective at each answer): "
+                   f"{f(extra.get('guard_objective_init'), '{:.9g}')} from {rec.initial_guess}"
+                   f", {f(extra.get('guard_objective_file'), '{:.9g}')} from the file's guess;"
+                   f" kept {kept}")
     verdict = api.objective_verdict(rec)
     if verdict is not None:
         click.echo(f"objective {rec.objective_answer:.6g} at the answer, "
