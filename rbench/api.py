@@ -103,21 +103,42 @@ def resolved(spec: RunSpec, adapter: Adapter | None = None) -> RunSpec:
     return dataclasses.replace(spec, options=driver.resolve(adapter, spec.method, spec.options))
 
 
-def run(spec: RunSpec, threads: int = 1) -> RunOutcome:
+def reader_options(read: dict | None) -> dict:
+    """The reader options of ``read`` that were given (None values dropped): what a run's
+    record states under ``extra.read`` and what :func:`rbench.graph.registry.load_dataset`
+    is handed."""
+    return {k: v for k, v in (read or {}).items() if v is not None}
+
+
+def _instance(spec: RunSpec, read: dict | None = None) -> instance_mod.Instance:
+    """:func:`build_instance` of ``spec``, its dataset read with the reader options ``read``
+    (toro_dialect, skip_unknown, indefinite, equiv; None: the defaults)."""
+    read = reader_options(read)
+    if not read:
+        return build_instance(spec)
+    return instance_mod.build(spec.dataset, spec.outliers, spec.labels,
+                              spec.allow_disconnected, read, optimum=clean_optimum)
+
+
+def run(spec: RunSpec, threads: int = 1, read: dict | None = None) -> RunOutcome:
     """Execute ``spec`` (module doc) with ``threads`` BLAS / OpenMP threads (default 1,
     as every sweep run: a run's numbers then do not depend on the machine's cores, and
-    the same instance gives the same numbers through every door)."""
+    the same instance gives the same numbers through every door).  ``read``: the reader
+    options the dataset is loaded with (``rbench run --skip-unknown``, ...); the record
+    states those given under ``extra.read``."""
     from threadpoolctl import threadpool_limits
 
     t0, started = time.perf_counter(), utc_now()
     adapter = validate(spec)
     spec = resolved(spec, adapter)
-    inst = build_instance(spec)
+    inst = _instance(spec, read)
     spec.method.make_kernel(inst.graph.tangent_dim)        # kernel parameters complete?
     ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
     with threadpool_limits(limits=threads):
         out = execute(spec, adapter, inst, ref, t0, started)
     rec = out.record.replace(blas_threads=threads)
+    if reader_options(read):
+        rec = rec.replace(extra={**(rec.extra or {}), "read": reader_options(read)})
     return dataclasses.replace(out, record=rec)
 
 
@@ -280,13 +301,13 @@ CROSSCHECK_OPTIONS = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
 
 def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=None,
                gnc_schedule: str | None = None, options: SolveOptions | None = None,
-               with_poses: bool = False) -> list[CrosscheckRow]:
+               with_poses: bool = False, read: dict | None = None) -> list[CrosscheckRow]:
     """The same instance, the same methods, every back-end (``adapters``, default every
     available one), each compared with the NumPy engine in its residual convention.
     ``l2`` runs on the clean graph, other methods on the corrupted instance.  A GNC
     method runs its own schedule everywhere (``gnc-tls``: the reference, GTSAM's);
     ``gnc_schedule`` given names the variant of every GNC method (``fast``: gnc-tls-fast,
-    which GTSAM refuses)."""
+    which GTSAM refuses).  ``read``: the reader options the dataset is loaded with."""
     from rbench.solve.driver import own_residual
 
     options = options or CROSSCHECK_OPTIONS
@@ -294,8 +315,8 @@ def crosscheck(dataset: str, outliers: OutlierSpec | None, methods, adapters=Non
     names = list(adapters) if adapters is not None else \
         [n for n, la in found.items() if la.obj is not None and la.obj.available().ok]
     clean_spec = RunSpec(dataset=dataset, options=options)
-    clean_inst = build_instance(clean_spec)
-    corrupted_inst = build_instance(dataclasses.replace(clean_spec, outliers=outliers)) \
+    clean_inst = _instance(clean_spec, read)
+    corrupted_inst = _instance(dataclasses.replace(clean_spec, outliers=outliers), read) \
         if outliers is not None else clean_inst
     ref = reference_mod.resolve("auto", clean_inst.graph, clean_inst.clean,
                                 clean_inst.source_dataset)

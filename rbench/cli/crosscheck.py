@@ -6,7 +6,8 @@ import json
 import click
 
 from rbench import api
-from rbench.cli.options import RATIO_HELP, gnc_schedule_option, model_option
+from rbench.cli.options import (RATIO_HELP, gnc_schedule_option, model_option, read_kw,
+                                read_options)
 
 
 @click.command(help="Run the same methods on the same corrupted instance through every "
@@ -31,13 +32,14 @@ from rbench.cli.options import RATIO_HELP, gnc_schedule_option, model_option
                            "gnc-tls-fast, ...; GTSAM runs the reference only).  Default: each "
                            "method's own (gnc-tls: the reference, GTSAM's GncOptimizer).")
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
+@read_options
 def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_schedule,
-               as_json):
+               as_json, **read):
     rows = api.crosscheck(dataset, api.outlier_spec(model, ratio=ratio, seed=seed),
                           [m.strip() for m in method_names.split(",")],
                           None if adapter_names is None else
                           [a.strip() for a in adapter_names.split(",")],
-                          gnc_schedule=gnc_schedule)
+                          gnc_schedule=gnc_schedule, read=read_kw(**read))
     first = rows[0].record
     if as_json:
         click.echo(json.dumps([r.to_dict() for r in rows], indent=1))

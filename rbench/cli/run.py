@@ -9,8 +9,8 @@ import click
 
 from rbench import api
 from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, given,
-                                gnc_schedule_option, model_option, percent, renamed,
-                                timeout_option)
+                                gnc_schedule_option, model_option, percent, read_kw,
+                                read_options, renamed, timeout_option)
 from rbench.output import check_folder, guard
 
 REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
@@ -110,11 +110,12 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("-o", "--output", "output_dir", type=PATH,
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
+@read_options
 def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, beta, xi, w_null,
         robustify, gnc_schedule, gnc_inner_iterations, gnc_inner_tol, gnc_mu0,
         pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
-        allow_disconnected, as_json, output_dir):
+        allow_disconnected, as_json, output_dir, **read):
     if output_dir is not None:
         check_folder(output_dir, "-o")
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
@@ -141,7 +142,7 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                        labels=labels, reference=reference,
                        allow_disconnected=allow_disconnected,
                        preset=None if preset is None else preset.name)
-    outcome = api.run(spec)
+    outcome = api.run(spec, read=read_kw(**read))
     rec = outcome.record
     for w in rec.warnings:
         click.echo(f"rbench: warning: {w}", err=True)
