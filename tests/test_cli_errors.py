@@ -272,3 +272,12 @@ def test_a_full_disk_mid_sweep_stops_it_in_one_line_with_nothing_half_stored(tmp
                                    "disk I/O error")), last
     filler.unlink()
     assert _no_partial_commit(db) == before
+
+
+def test_a_missing_dataset_names_rbench_data_path_and_fetch(tmp_path, monkeypatch):
+    """The finding: a missing dataset suggested `datasets fetch` but never RBENCH_DATA_PATH."""
+    monkeypatch.setenv("RBENCH_DATA_PATH", str(tmp_path / "data"))
+    monkeypatch.setenv("RBENCH_CACHE", str(tmp_path / "cache"))
+    one_line_error(cli("run", "--dataset", "M3500", "--method", "l2"),
+                   "dataset M3500: M3500.g2o not found", "`rbench datasets fetch M3500`",
+                   "RBENCH_DATA_PATH")

@@ -83,6 +83,24 @@ def test_wrong_file_is_refused_and_right_file_found(env, monkeypatch):
     assert (g.name, g.n_edges, g.n_loops, g.meta["sha256"]) == ("tiny", 3, 1, TINY_SHA)
 
 
+
+def test_a_missing_dataset_names_the_data_path_and_fetch(env, monkeypatch):
+    """Both remedies, whichever applies: a download (fetch) or a local copy (the data path);
+    an entry without a url says fetch cannot get it."""
+    tmp, data, cache = env
+    reg = write_registry(tmp / "r.toml", f'[datasets.tiny]\nfile = "tiny.g2o"\n'
+                         f'sha256 = "{TINY_SHA}"\ndim = 2\nurl = "file:///nowhere/tiny.g2o"\n'
+                         f'[datasets.local]\nfile = "local.g2o"\nsha256 = "{TINY_SHA}"\ndim = 2\n')
+    monkeypatch.setenv(registry.REGISTRY_ENV, str(reg))
+    with pytest.raises(DatasetError) as exc:
+        registry.load_dataset("tiny")
+    assert "`rbench datasets fetch tiny`" in str(exc.value)
+    assert f"{registry.DATA_PATH_ENV} at a folder holding tiny.g2o" in str(exc.value)
+    with pytest.raises(DatasetError) as exc:
+        registry.load_dataset("local")
+    assert f"put local.g2o in a folder listed in {registry.DATA_PATH_ENV}" in str(exc.value)
+    assert "no download address for `rbench datasets fetch`" in str(exc.value)
+
 class _Quiet(http.server.SimpleHTTPRequestHandler):
     def log_message(self, *args):
         pass

@@ -269,8 +269,11 @@ def resolve_path(entry: DatasetEntry) -> Path:
     found = locate(entry.source)
     if found is None:
         places = ", ".join(str(p.parent) for _, p in candidates(entry.source))
-        how = (f"run `rbench datasets fetch {entry.name}`" if entry.source.url
-               else f"put {entry.source.file} in a directory listed in {DATA_PATH_ENV}")
+        how = (f"run `rbench datasets fetch {entry.name}` (downloads it into the cache) or "
+               f"point {DATA_PATH_ENV} at a folder holding {entry.source.file}"
+               if entry.source.url else
+               f"put {entry.source.file} in a folder listed in {DATA_PATH_ENV} (it has no "
+               "download address for `rbench datasets fetch`)")
         raise DatasetError(f"dataset {entry.name}: {entry.source.file} not found (looked in "
                            f"{places}); {how}")
     return found[1]
