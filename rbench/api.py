@@ -181,15 +181,14 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
     in-memory instance (:mod:`rbench.graph.instance`)."""
     from rbench import __version__
     from rbench.graph import io, registry
-    from rbench.output import atomic_output, atomic_write, check_target
+    from rbench.output import (all_or_nothing, atomic_output, atomic_write, check_target,
+                               check_writable)
 
-    output = check_target(output)
+    output = check_writable(check_target(output))
     sidecar = check_target(output.with_name(output.name + ".json"))
     fmt = io.format_for_path(output)
     g = registry.load_dataset(dataset, **(read or {}))
     out = inject(g, spec, optimum=clean_optimum)
-    with atomic_output(output) as tmp:
-        io.write(out, tmp, fmt)
     labels = {
         "rbench": __version__, "dataset": dataset, "source_sha256": g.meta.get("sha256"),
         "graph_hash": g.content_hash(ground_truth=False), "spec": spec.to_dict(),
@@ -203,7 +202,11 @@ def inject_to_file(dataset: str, spec: OutlierSpec, output, read: dict | None = 
     text = json.dumps(labels, indent=1, sort_keys=True)
     # one outlier per line keeps the sidecar short and diff-able
     text = re.sub(r"\[\n\s+(\d+),\n\s+(\d+),\n\s+(\d+)\n\s+\]", r"[\1, \2, \3]", text)
-    atomic_write(sidecar, text + "\n")
+    # the graph replaces the old one only once its sidecar is written: both files or
+    # neither (nor a folder made for them)
+    with all_or_nothing(output.parent), atomic_output(output) as tmp:
+        io.write(out, tmp, fmt)
+        atomic_write(sidecar, text + "\n")
     return labels
 
 

@@ -8,12 +8,18 @@
 * :func:`guard` turns an ``OSError`` of a block that writes under a path (an unwritable
   folder, a full disk) into an :class:`OutputError` naming that path and the option that
   gave it, which the CLI prints as one line.
+* :func:`check_writable` creates (and removes) a file where an output will go, so that a
+  command refuses an unwritable path before its work, not after it.
+* :func:`all_or_nothing` removes the files a failed block added to a folder: a command
+  writing several files leaves all of them or none of the new ones.
 """
 from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import stat
+import tempfile
 import uuid
 from pathlib import Path
 from typing import Iterator
@@ -90,6 +96,55 @@ def check_folder(path, flag: str = "") -> Path:
     if os.path.lexists(path) and not path.is_dir():
         raise OutputError(path, "is not a folder (give a folder path)", flag)
     return path
+
+
+def check_writable(path, flag: str = "") -> Path:
+    """``path`` after creating a file in the folder it will be written to (``path`` itself
+    if it is a folder, else its nearest existing ancestor; the file is removed at once):
+    an :class:`OutputError` naming ``path`` and ``flag`` if that fails (a read-only folder,
+    ``/proc``), before the command spends any time.  Permission bits are not consulted:
+    root ignores them, and only a real attempt tells."""
+    path = Path(path)
+    folder = next((p for p in (path, *path.parents) if p.is_dir()), Path("."))
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".rbench-probe-", dir=folder)
+    except OSError as exc:
+        raise OutputError(path, f"cannot write: {exc.strerror or exc} (creating a file "
+                          f"in {folder})", flag) from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+@contextlib.contextmanager
+def all_or_nothing(folder) -> Iterator[Path]:
+    """Yield ``folder``; if the block raises (a full disk after its first files, Ctrl-C),
+    remove what it added to ``folder`` -- new entries, and the folder and its parents if
+    the block created them -- so a failed command leaves no partial set of files.  Files
+    that existed before are not touched here (each is replaced atomically or not at
+    all)."""
+    folder = Path(folder)
+    made = [p for p in (folder, *folder.parents) if not os.path.lexists(p)]
+    before = set(os.listdir(folder)) if folder.is_dir() else set()
+    try:
+        yield folder
+    except BaseException:
+        _remove_added(folder, before, made)
+        raise
+
+
+def _remove_added(folder: Path, before: set[str], made: list[Path]) -> None:
+    names = set(os.listdir(folder)) if folder.is_dir() else set()
+    for name in names - before:
+        p = folder / name
+        with contextlib.suppress(OSError):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+    for p in made:                                   # deepest first
+        with contextlib.suppress(OSError):
+            p.rmdir()
 
 
 @contextlib.contextmanager

@@ -281,3 +281,68 @@ def test_a_missing_dataset_names_rbench_data_path_and_fetch(tmp_path, monkeypatc
     one_line_error(cli("run", "--dataset", "M3500", "--method", "l2"),
                    "dataset M3500: M3500.g2o not found", "`rbench datasets fetch M3500`",
                    "RBENCH_DATA_PATH")
+
+
+def test_unwritable_outputs_are_refused_before_any_work(store, unwritable_dir):
+    """`run -o DIR` with DIR in a folder nobody can write to used to solve first and fail
+    when writing; now every output is tried (a file created and removed) before the work:
+    one line naming the option and the path, exit 1, nothing left."""
+    base = os.path.join(unwritable_dir, "rbench-x")
+    cases = [(["run", "--dataset", DATASET, "--method", "l2", "-o", f"{base}/run"], "-o", "run"),
+             (["inject", DATASET, "--count", "2", "-o", f"{base}/x.g2o"], "-o", "x.g2o"),
+             (["convert", DATASET, f"{base}/x.graph"], "TARGET", "x.graph"),
+             (["report", "--store", store, "--no-plots", "-o", f"{base}/rep"], "-o", "rep"),
+             (["results", "export", "--store", store, "-o", f"{base}/x.csv"], "-o", "x.csv")]
+    for args, flag, name in cases:
+        one_line_error(cli(*args), f"{flag} {base}/{name}: cannot write:",
+                       f"(creating a file in {unwritable_dir})")
+    assert not os.path.exists(base)
+
+
+def test_missing_folders_of_an_output_are_created(store, tmp_path):
+    """A new path is a path: its folders are made (README "Output files")."""
+    new = tmp_path / "new" / "deeper"
+    for args in (["inject", DATASET, "--count", "2", "-o", new / "x.g2o"],
+                 ["convert", DATASET, new / "x.graph"],
+                 ["run", "--dataset", DATASET, "--method", "l2", "-o", new / "run"],
+                 ["report", "--store", store, "--no-plots", "--format", "md", "-o", new / "rep"],
+                 ["results", "export", "--store", store, "-o", new / "x.csv"]):
+        r = cli(*args)
+        assert r.exit_code == 0, r.output
+    assert {p.name for p in new.iterdir()} == {"x.g2o", "x.g2o.json", "x.graph", "run", "rep",
+                                               "x.csv"}
+    assert (new / "run" / "record.json").is_file() and (new / "rep" / "report.md").is_file()
+
+
+def fill_leaving(disk, free: int):
+    """Fill the tmpfs ``disk`` but ``free`` bytes (a filler file, grown until ENOSPC and
+    cut back)."""
+    filler = disk / "filler"
+    with open(filler, "wb", buffering=0) as fh:
+        with pytest.raises(OSError):
+            while True:
+                fh.write(b"\0" * 4096)
+    os.truncate(filler, filler.stat().st_size - free)
+
+
+def test_a_disk_full_after_the_first_run_file_leaves_none_of_them(small_disk):
+    """record.json fits, trajectory.g2o (280 kB) does not: one line naming -o and the file,
+    and neither the written files nor the folder made for them stay."""
+    fill_leaving(small_disk, 64 * 1024)
+    out = small_disk / "run"
+    r = cli("run", "--method", "l2", "-o", out)
+    one_line_error(r, f"-o {out / 'trajectory.g2o'}: cannot write", "No space left on device")
+    assert not out.exists()
+    assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]
+
+
+def test_inject_writes_its_graph_and_labels_or_neither(small_disk, tmp_path):
+    """The graph fits, its labels sidecar does not: the graph is not left without them."""
+    args = [DATASET.replace("n=40", "n=400"), "--outliers", "0.5"]
+    assert cli("inject", *args, "-o", tmp_path / "x.g2o").exit_code == 0
+    pages = -(-(tmp_path / "x.g2o").stat().st_size // 4096)
+    fill_leaving(small_disk, (pages + 1) * 4096)          # the sidecar needs 2 pages
+    out = small_disk / "sub" / "x.g2o"
+    one_line_error(cli("inject", *args, "-o", out), f"-o {out}.json: cannot write",
+                   "No space left on device")
+    assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]

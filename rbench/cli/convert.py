@@ -5,7 +5,7 @@ import click
 
 from rbench import api
 from rbench.cli.options import PATH, read_kw, read_options
-from rbench.output import atomic_output, check_target
+from rbench.output import atomic_output, check_target, check_writable
 
 
 @click.command()
@@ -18,7 +18,7 @@ def convert(source, target, fmt, **read):
     """Convert SOURCE (file or dataset name) to TARGET (g2o or TORO).  Information is
     converted through rbench's tangent convention, so g2o's quaternion-part rotation
     information and TORO's entry order come out right."""
-    fmt = api.graph_format(check_target(target, "TARGET"), fmt)
+    fmt = api.graph_format(check_writable(check_target(target, "TARGET"), "TARGET"), fmt)
     g = api.load_graph(source, read_kw(**read))
     with atomic_output(target, "TARGET") as tmp:
         api.write_graph(g, tmp, fmt)

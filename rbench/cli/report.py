@@ -5,7 +5,7 @@ import click
 
 from rbench import api
 from rbench.cli.options import PATH, open_store, store_option
-from rbench.output import check_folder, guard
+from rbench.output import all_or_nothing, check_folder, check_writable, guard
 
 
 @click.command()
@@ -34,12 +34,12 @@ def report(sweep, store_path, filters, fmt, output_dir, compare, trajectories, s
            success_floor, no_plots):
     """Tables, figures and one HTML page from the result store (README "Reports")."""
     if output_dir is not None:
-        check_folder(output_dir, "-o")
+        check_writable(check_folder(output_dir, "-o"), "-o")   # before the report is built
     with open_store(store_path) as store:
         rep = api.report(store, sweep, filters, success_factor, success_floor, compare)
         keys = [store.resolve(k) for k in trajectories]
         out = output_dir or api.report_folder(store.path, rep.sweep)
-        with guard(out, "-o" if output_dir else ""):
+        with guard(out, "-o" if output_dir else ""), all_or_nothing(out):
             written = api.write_report(rep, out, fmt, plots=not no_plots,
                                        trajectories=keys, store=store)
     if rep.sign_test is not None:

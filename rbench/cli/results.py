@@ -8,7 +8,7 @@ import click
 from rbench import api
 from rbench.cli.options import PATH, open_store, store_option
 from rbench.errors import ConfigError
-from rbench.output import atomic_output, check_target
+from rbench.output import atomic_output, check_target, check_writable
 
 
 @click.group()
@@ -85,7 +85,7 @@ def results_export(output, fmt, store_path, sweep, dataset, method, adapter, sta
     """Write the matching runs as CSV or Parquet (pandas; Parquet through pyarrow): one row
     per run, one column per record field plus key, artifact_names and stored_at_utc;
     dict and tuple fields (spec, versions, warnings, extra) as JSON text."""
-    check_target(output, "-o")
+    check_writable(check_target(output, "-o"), "-o")
     fmt = fmt or {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}.get(
         output.suffix.lower())
     if fmt is None:

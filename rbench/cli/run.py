@@ -11,7 +11,7 @@ from rbench import api
 from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, given,
                                 gnc_schedule_option, model_option, percent, read_kw,
                                 read_options, renamed, timeout_option)
-from rbench.output import check_folder, guard
+from rbench.output import all_or_nothing, check_folder, check_writable, guard
 
 REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
                   "its L2 optimum, else none), ground-truth, clean-l2-optimum, "
@@ -117,7 +117,7 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
         allow_disconnected, as_json, output_dir, **read):
     if output_dir is not None:
-        check_folder(output_dir, "-o")
+        check_writable(check_folder(output_dir, "-o"), "-o")   # before the solve
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
                                        ("w", w_null), ("alpha_min", alpha_min), ("tau", tau),
                                        ("steps", steps)) if v is not None)
@@ -147,7 +147,7 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
     for w in rec.warnings:
         click.echo(f"rbench: warning: {w}", err=True)
     if output_dir is not None:
-        with guard(output_dir, "-o"):
+        with guard(output_dir, "-o"), all_or_nothing(output_dir):
             written = api.write_outputs(outcome, output_dir)
         if not as_json:
             click.echo(f"wrote {', '.join(sorted(Path(p).name for p in written.values()))} "
