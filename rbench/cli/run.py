@@ -9,9 +9,9 @@ import click
 
 from rbench import api
 from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, given,
-                                gnc_schedule_option, model_option, percent, renamed,
-                                timeout_option)
-from rbench.output import check_folder, guard
+                                gnc_schedule_option, model_option, percent, read_kw,
+                                read_options, renamed, timeout_option)
+from rbench.output import all_or_nothing, check_folder, check_writable, guard
 
 REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
                   "its L2 optimum, else none), ground-truth, clean-l2-optimum, "
@@ -110,13 +110,14 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("-o", "--output", "output_dir", type=PATH,
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
+@read_options
 def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, beta, xi, w_null,
         robustify, gnc_schedule, gnc_inner_iterations, gnc_inner_tol, gnc_mu0,
         pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
-        allow_disconnected, as_json, output_dir):
+        allow_disconnected, as_json, output_dir, **read):
     if output_dir is not None:
-        check_folder(output_dir, "-o")
+        check_writable(check_folder(output_dir, "-o"), "-o")   # before the solve
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
                                        ("w", w_null), ("alpha_min", alpha_min), ("tau", tau),
                                        ("steps", steps)) if v is not None)
@@ -141,12 +142,12 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                        labels=labels, reference=reference,
                        allow_disconnected=allow_disconnected,
                        preset=None if preset is None else preset.name)
-    outcome = api.run(spec)
+    outcome = api.run(spec, read=read_kw(**read))
     rec = outcome.record
     for w in rec.warnings:
         click.echo(f"rbench: warning: {w}", err=True)
     if output_dir is not None:
-        with guard(output_dir, "-o"):
+        with guard(output_dir, "-o"), all_or_nothing(output_dir):
             written = api.write_outputs(outcome, output_dir)
         if not as_json:
             click.echo(f"wrote {', '.join(sorted(Path(p).name for p in written.values()))} "
