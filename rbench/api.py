@@ -113,7 +113,7 @@ def reader_options(read: dict | None) -> dict:
 def _instance(spec: RunSpec, read: dict | None = None) -> instance_mod.Instance:
     """:func:`build_instance` of ``spec``, its dataset read with the reader options ``read``
     (toro_dialect, skip_unknown, indefinite, equiv; None: the defaults)."""
-    read = reader_options(read)
+    read = {**dict(spec.read), **reader_options(read)}
     if not read:
         return build_instance(spec)
     return instance_mod.build(spec.dataset, spec.outliers, spec.labels,

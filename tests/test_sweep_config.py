@@ -213,3 +213,32 @@ def test_deprecated_says_each_old_spelling_once(capsys, fresh_warnings):
     deprecated("x", "y")
     assert capsys.readouterr().err == ("rbench: warning: rbench run: --initial is deprecated, "
                                        "use --init\nrbench: warning: x is deprecated, use y\n")
+
+
+def test_a_dataset_table_carries_reader_options(tmp_path):
+    """A sweep reads a file as `rbench run --skip-unknown` does: the dataset key
+    skip_unknown (and toro_dialect, indefinite, equiv) reaches the reader, becomes part of
+    the run's identity, and a bad value is one error naming the key."""
+    from rbench import api
+    from rbench.sweep.runner import instance_key
+
+    g2o = tmp_path / "lm.g2o"
+    api.write_graph(api.load_graph("synthetic:manhattan2d?n=40&seed=3"), g2o)
+    g2o.write_text(g2o.read_text() + "VERTEX_XY 999 1.0 2.0\n")
+    text = '[[methods]]\nname = "l2"\n'
+    plain = sweep.load(write(tmp_path, f'datasets = ["{g2o}"]\n' + text)).runs[0]
+    with pytest.raises(FormatError, match="unknown tag 'VERTEX_XY'.*skip_unknown"):
+        api.build_instance(plain)
+    read = sweep.load(write(tmp_path, f'datasets = [{{name = "{g2o}", skip_unknown = true, '
+                            'equiv = "error"}]\n' + text)).runs[0]
+    assert read.read == (("equiv", "error"), ("skip_unknown", True))
+    assert read.hash != plain.hash and instance_key(read) != instance_key(plain)
+    assert api.RunSpec.from_dict(read.to_dict()) == read
+    assert api.build_instance(read).graph.meta["skipped_tags"] == {"VERTEX_XY": 1}
+    assert "read" not in plain.to_dict()              # earlier runs keep their keys
+    for bad, match in (('toro_dialect = "g2o"', r"datasets\.toro_dialect = 'g2o': must be one "
+                        "of 'toro', 'isam'"),
+                       ('skip_unknown = "yes"', r"datasets\.skip_unknown = 'yes': must be true"),
+                       ('skip_unknwn = true', r"datasets\.skip_unknwn = True: unknown key")):
+        with pytest.raises(ConfigError, match=match):
+            sweep.load(write(tmp_path, f'datasets = [{{name = "{g2o}", {bad}}}]\n' + text))

@@ -50,7 +50,9 @@ class RunSpec:
     ``l2-optimum-of-input``, ``none`` or a file (:mod:`rbench.run.reference`).
     ``allow_disconnected``: solve graphs whose poses are not all tied to the gauge.
     ``preset``: the :mod:`rbench.run.presets` name the run was asked by (None: none); the
-    method and init are then its expansion, and the preset's name is the run's label."""
+    method and init are then its expansion, and the preset's name is the run's label.
+    ``read``: reader options the dataset is loaded with, sorted ``(name, value)`` pairs
+    (a sweep's dataset keys ``skip_unknown``, ...; empty: the defaults)."""
 
     dataset: str = DEFAULT_DATASET
     outliers: OutlierSpec | None = None
@@ -61,8 +63,10 @@ class RunSpec:
     reference: str = "auto"
     allow_disconnected: bool = False
     preset: str | None = None
+    read: tuple = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "read", tuple(sorted(tuple(kv) for kv in self.read)))
         if self.preset is None:
             return
         p = presets.expand(self.preset)
@@ -90,6 +94,8 @@ class RunSpec:
              "reference": self.reference, "allow_disconnected": self.allow_disconnected}
         if self.preset is not None:           # absent otherwise: earlier runs keep their key
             d["preset"] = self.preset
+        if self.read:                         # likewise
+            d["read"] = [list(kv) for kv in self.read]
         return d
 
     @classmethod
@@ -122,7 +128,7 @@ class RunOutcome:
 
 def build_instance(spec: RunSpec) -> instance_mod.Instance:
     return instance_mod.build(spec.dataset, spec.outliers, spec.labels,
-                              spec.allow_disconnected, optimum=clean_optimum)
+                              spec.allow_disconnected, dict(spec.read), optimum=clean_optimum)
 
 
 def clean_optimum(graph) -> np.ndarray:

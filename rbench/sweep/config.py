@@ -60,14 +60,18 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 TOP_KEYS = {"name", "description", "datasets", "adapters", "seeds", "outliers", "methods",
             "init", "options", "exclude", "include", "on_unsupported",
             "check"}        # a check config's [check] table: read by rbench.check only
-DATASET_KEYS = {"name", "labels", "reference", "allow_disconnected"}
+READ_KEYS = {"toro_dialect": ("toro", "isam"), "skip_unknown": (True, False),
+             "indefinite": ("error", "block-diagonal"), "equiv": ("ignore", "error")}
+"""Reader options a dataset table may carry (as ``rbench run --toro-dialect`` ...)."""
+DATASET_KEYS = {"name", "labels", "reference", "allow_disconnected", *READ_KEYS}
 ON_UNSUPPORTED = ("error", "record", "skip")
 METHOD_PARAMS = ("alpha", "beta", "xi", "w", "alpha_min", "tau", "steps")
 MATCH_KEYS = {"dataset", "adapter", "method", "seed", "ratio", "count", "model",
               "threshold", "probability", "init"}
 TYPE_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
 TOP_TYPES = {"name": str, "description": str, "on_unsupported": str}
-DATASET_TYPES = {"name": str, "labels": str, "reference": str, "allow_disconnected": bool}
+DATASET_TYPES = {"name": str, "labels": str, "reference": str, "allow_disconnected": bool,
+                 "skip_unknown": bool, "toro_dialect": str, "indefinite": str, "equiv": str}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,7 +228,8 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
                            options=opts, labels=ds.get("labels"),
                            reference=ds.get("reference", "auto"),
                            allow_disconnected=ds.get("allow_disconnected", False),
-                           preset=None if preset is None else mname)
+                           preset=None if preset is None else mname,
+                           read=tuple((k, ds[k]) for k in READ_KEYS if k in ds))
         except RbenchError as exc:
             raise _err(path, "methods", mname, str(exc)) from None
         la = found.get(adapter)
@@ -293,6 +298,10 @@ def _dataset(path: str, d) -> dict:
         raise _err(path, "datasets", d, "a dataset name or a table with 'name'")
     require_known(path, "datasets", entry, DATASET_KEYS)
     check_types(path, "datasets", entry, DATASET_TYPES, lists=False)
+    for k in READ_KEYS.keys() & entry.keys():
+        if entry[k] not in READ_KEYS[k]:
+            raise _err(path, f"datasets.{k}", entry[k],
+                       f"must be one of {', '.join(map(repr, READ_KEYS[k]))}")
     name = entry["name"]
     base = Path(path).parent
     out = dict(entry)

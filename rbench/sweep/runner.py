@@ -47,7 +47,7 @@ POLL_S = 1.0
 def instance_key(spec: runs.RunSpec) -> tuple:
     """What a run's instance is built from: runs with one key share one instance."""
     return (spec.dataset, None if spec.outliers is None else spec.outliers.to_dict().__repr__(),
-            spec.labels, spec.reference, spec.allow_disconnected)
+            spec.labels, spec.reference, spec.allow_disconnected, spec.read)
 
 
 def plan(sweep: SweepSpec) -> dict[tuple, list[runs.RunSpec]]:
