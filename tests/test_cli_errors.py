@@ -278,6 +278,8 @@ def test_a_missing_dataset_names_rbench_data_path_and_fetch(tmp_path, monkeypatc
     """The finding: a missing dataset suggested `datasets fetch` but never RBENCH_DATA_PATH."""
     monkeypatch.setenv("RBENCH_DATA_PATH", str(tmp_path / "data"))
     monkeypatch.setenv("RBENCH_CACHE", str(tmp_path / "cache"))
+    from rbench.graph import instance
+    instance._load_named.cache_clear()        # another test may have loaded M3500 already
     one_line_error(cli("run", "--dataset", "M3500", "--method", "l2"),
                    "dataset M3500: M3500.g2o not found", "`rbench datasets fetch M3500`",
                    "RBENCH_DATA_PATH")
