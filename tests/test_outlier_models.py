@@ -174,3 +174,17 @@ def test_inject_cli_and_a_run_of_its_file(tmp_path):
     assert file.record.graph_hash == mem.record.graph_hash
     assert file.record.labels == "sidecar" and file.record.outliers == mem.record.outliers
     assert file.record.ate_trans_m == mem.record.ate_trans_m
+
+
+def test_a_preset_instance_is_labelled_by_the_preset_name():
+    """Check ids and report columns name a riSAM instance by its preset
+    (:func:`rbench.graph.outliers.model_name`), from the spec or its stored dict; a spec
+    that only shares some of a preset's fields keeps its model's name."""
+    from rbench.graph.outliers import model_name
+
+    for name in OUTLIER_PRESETS:
+        spec = outlier_spec(name, ratio=0.5, seed=1, group_size=3)
+        assert model_name(spec) == model_name(spec.to_dict()) == name
+    assert model_name(OutlierSpec(ratio=0.3, radius=5.0)) == "random"
+    assert model_name(outlier_spec("risam-random", ratio=0.2, radius=5.0)) == "random"
+    assert model_name(outlier_spec("group", ratio=0.2, group_size=5)) == "group"

@@ -18,6 +18,7 @@ from typing import Any, Callable, Iterable
 
 from rbench.check import yardstick as yardstick_mod
 from rbench.check.config import NUMBER_FIELDS, CheckConfig
+from rbench.graph.outliers import model_name
 
 REJECT_BELOW = 0.5
 """A loop closure is rejected when its final weight is below this (as
@@ -126,7 +127,7 @@ def run_id(rec, method_name: str | None = None) -> str:
         what = "clean"
     else:
         amount = f"{o['ratio']:g}" if o.get("ratio") is not None else f"count {o['count']}"
-        what = f"{o['model']} {amount} seed {o['seed']}"
+        what = f"{model_name(o)} {amount} seed {o['seed']}"
     return f"{rec.dataset}|{what}|{method_name or rec.method}|{rec.adapter}"
 
 

@@ -91,7 +91,7 @@ from rbench.errors import ConfigError, check_keys
 from rbench.graph.model import EdgeKind, PoseGraph, information_problems
 
 __all__ = ["OutlierSpec", "SPEC_VERSION", "MODELS", "MEASUREMENTS", "OUTLIER_PRESETS",
-           "n_outliers_for", "information_matrix", "inject", "outlier_spec", "preset_spec"]
+           "model_name", "n_outliers_for", "information_matrix", "inject", "outlier_spec", "preset_spec"]
 
 #: Version of the spec's dict form *and* of the sampling procedure (salt, draw order).
 SPEC_VERSION = 1
@@ -357,6 +357,27 @@ def preset_spec(name: str, **given) -> OutlierSpec:
         raise ConfigError(f"outliers: model {name!r} fixes {', '.join(clash)} "
                           f"({', '.join(f'{k}={fixed[k]!r}' for k in clash)})")
     return OutlierSpec(**{**{k: v for k, v in given.items() if v is not None}, **fixed})
+
+
+#: the fields a preset leaves to the user (how many, which draw, how long a group)
+PRESET_FREE = ("ratio", "count", "seed", "group_size")
+
+
+def model_name(spec: "OutlierSpec | Mapping[str, Any]") -> str:
+    """The name ``spec``'s model goes by in labels (``rbench check`` ids, ...): the
+    :data:`OUTLIER_PRESETS` name it is an instance of -- every field the preset fixes as
+    fixed, every other field but :data:`PRESET_FREE` at its default -- else its
+    ``model``."""
+    if not isinstance(spec, OutlierSpec):
+        spec = OutlierSpec.from_dict(spec)
+    default = {f.name: f.default for f in dataclasses.fields(OutlierSpec)}
+    for name, fixed in OUTLIER_PRESETS.items():
+        if all(_canon(f.name, getattr(spec, f.name)) == _canon(f.name, fixed[f.name])
+               if f.name in fixed else
+               f.name in PRESET_FREE or getattr(spec, f.name) == default[f.name]
+               for f in dataclasses.fields(OutlierSpec)):
+            return name
+    return spec.model
 
 
 def _canon(name: str, v):

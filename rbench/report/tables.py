@@ -28,6 +28,7 @@ from typing import Any, Iterable, Sequence
 import pandas as pd
 
 from rbench.errors import ConfigError
+from rbench.graph.outliers import model_name
 from rbench.report import stats
 from rbench.run.record import OBJECTIVE_VERDICTS, objective_verdict, ratio_text
 
@@ -116,6 +117,13 @@ def _outlier_field(rec, name):
     return None if not o else o.get(name)
 
 
+def _model(rec) -> str:
+    """The run's outlier model by the name it goes by (a riSAM preset's name,
+    :func:`rbench.graph.outliers.model_name`), ``clean`` without outliers."""
+    o = (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
+    return model_name(o) if o else "clean"
+
+
 def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
     out = {}
     for k, v in (d or {}).items():
@@ -177,7 +185,7 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
             "level": lvl, "ratio": ratio, "count": _outlier_field(rec, "count"),
             "outliers": rec.outliers, "outlier_ratio": rec.outlier_ratio,
             "seed": _outlier_field(rec, "seed"),
-            "model": _outlier_field(rec, "model") or "clean", "init": rec.init,
+            "model": _model(rec), "init": rec.init,
             "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
             "reference": rec.reference, "reference_ok": rec.reference_ok,
             "precision": rec.precision, "recall": rec.recall, "f1": rec.f1,
