@@ -33,6 +33,7 @@ from rbench.graph import instance as instance_mod
 from rbench.run import presets
 from rbench.run import reference as reference_mod
 from rbench.run.presets import PRESETS
+from rbench.run.hints import START_GATE_SHARE, start_hint
 from rbench.solve.interface import Adapter, SolveOptions, discover, get_adapter
 from rbench.errors import ConfigError
 from rbench.robust.methods import MethodSpec

@@ -176,6 +176,9 @@ def print_record(rec) -> None:
                f"{f(rec.initial_ate_trans_m)} m; outside the chi2(0.99) gate: "
                f"{percent(rec.init_true_loops_over_gate)} of true loop closures, "
                f"{percent(rec.init_outliers_over_gate)} of outliers")
+    hint = api.start_hint(rec)
+    if hint:
+        click.echo(hint)
     if "start" in extra:                         # a guarded preset: which branch ran
         kept = f"{extra['fallback']} from the file's guess" if extra.get("fallback") else \
             f"its own answer (from {rec.initial_guess})"
