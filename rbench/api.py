@@ -121,22 +121,27 @@ def _instance(spec: RunSpec, read: dict | None = None) -> instance_mod.Instance:
                               spec.allow_disconnected, read, optimum=clean_optimum)
 
 
-def run(spec: RunSpec, threads: int = 1, read: dict | None = None) -> RunOutcome:
+def run(spec: RunSpec, threads: int = 1, read: dict | None = None,
+        progress=None) -> RunOutcome:
     """Execute ``spec`` (module doc) with ``threads`` BLAS / OpenMP threads (default 1,
     as every sweep run: a run's numbers then do not depend on the machine's cores, and
     the same instance gives the same numbers through every door).  ``read``: the reader
     options the dataset is loaded with (``rbench run --skip-unknown``, ...); the record
-    states those given under ``extra.read``."""
+    states those given under ``extra.read``.  ``progress(stage)``, if given, is told each
+    step as it starts (loading, the reference, the initial guess, each solve)."""
     from threadpoolctl import threadpool_limits
 
+    say = progress or (lambda stage: None)
     t0, started = time.perf_counter(), utc_now()
     adapter = validate(spec)
     spec = resolved(spec, adapter)
+    say(f"loading {spec.dataset}" + ("" if spec.outliers is None else " and injecting outliers"))
     inst = _instance(spec, read)
     spec.method.make_kernel(inst.graph.tangent_dim)        # kernel parameters complete?
+    say(f"reference ({spec.reference})")
     ref = reference_mod.resolve(spec.reference, inst.graph, inst.clean, inst.source_dataset)
     with threadpool_limits(limits=threads):
-        out = execute(spec, adapter, inst, ref, t0, started)
+        out = execute(spec, adapter, inst, ref, t0, started, progress=progress)
     rec = out.record.replace(blas_threads=threads)
     if reader_options(read):
         rec = rec.replace(extra={**(rec.extra or {}), "read": reader_options(read)})

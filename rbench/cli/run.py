@@ -11,6 +11,7 @@ from rbench import api
 from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, given,
                                 gnc_schedule_option, model_option, percent, read_kw,
                                 read_options, renamed, timeout_option)
+from rbench.cli.progress import StageProgress
 from rbench.output import all_or_nothing, check_folder, check_writable, guard
 
 REFERENCE_HELP = ("What ATE is measured against: auto (the clean graph's ground truth, else "
@@ -107,6 +108,8 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               help="Solve a graph whose poses are not all connected to the gauge (an error "
                    "otherwise).")
 @click.option("--json", "as_json", is_flag=True, help="Print the machine-readable record.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress on stderr (a live line on a "
+              "terminal; elsewhere a line once a step lasts 2 s, then every 10 s).")
 @click.option("-o", "--output", "output_dir", type=PATH,
               default=None, help="Directory for record.json, trajectory.g2o, trajectory.tum, "
               "reference.tum (TUM: timestamp = vertex id, for evo) and weights.csv.")
@@ -115,7 +118,7 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
         robustify, gnc_schedule, gnc_inner_iterations, gnc_inner_tol, gnc_mu0,
         pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
-        allow_disconnected, as_json, output_dir, **read):
+        allow_disconnected, as_json, quiet, output_dir, **read):
     if output_dir is not None:
         check_writable(check_folder(output_dir, "-o"), "-o")   # before the solve
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
@@ -142,7 +145,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
                        labels=labels, reference=reference,
                        allow_disconnected=allow_disconnected,
                        preset=None if preset is None else preset.name)
-    outcome = api.run(spec, read=read_kw(**read))
+    with StageProgress(enabled=not quiet) as progress:
+        outcome = api.run(spec, read=read_kw(**read), progress=progress)
     rec = outcome.record
     for w in rec.warnings:
         click.echo(f"rbench: warning: {w}", err=True)
@@ -180,12 +184,11 @@ def print_record(rec) -> None:
     if hint:
         click.echo(hint)
     if "start" in extra:                         # a guarded preset: which branch ran
-        kept = f"{extra['fallback']} from the file's guess" if extra.get("fallback") else \
-            f"its own answer (from {rec.initial_guess})"
-        click.echo(f"guard ({extra.get('guard_judge')} objective at each answer): "
-                   f"{f(extra.get('guard_objective_init'), '{:.9g}')} from {rec.initial_guess}"
-                   f", {f(extra.get('guard_objective_file'), '{:.9g}')} from the file's guess;"
-                   f" kept {kept}")
+        ran = f", running {extra['fallback']}" if extra.get("fallback") else ""
+        click.echo(f"guard (the method's objective at each start): "
+                   f"{f(extra.get('guard_objective_init'), '{:.6g}')} at {rec.initial_guess}, "
+                   f"{f(extra.get('guard_objective_file'), '{:.6g}')} at the file's guess -> "
+                   f"{used}{ran}")
     verdict = api.objective_verdict(rec)
     if verdict is not None:
         click.echo(f"objective {rec.objective_answer:.6g} at the answer, "

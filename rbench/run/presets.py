@@ -8,23 +8,23 @@ is exactly the run of its expansion -- the record keeps the expansion (``spec.me
 tables, plots and baselines show.  Asking for a preset together with a conflicting
 initial guess or GNC option is a user error, never a silent override.
 
-A guarded preset (``fallback`` set) does not trust its start blindly: a run solves its
-method from its ``init`` and its ``fallback`` from the file's own initial guess, and keeps
-the answer the ``judge`` method's objective (:func:`rbench.run.spec.objective`) scores
-lower -- its own unless the fallback's is lower by more than 1e-6 relatively
-(:func:`rbench.run.spec.guarded`).  Why: identity outliers near the trajectory (perceptual
-aliasing, the riSAM models) pull the robust chordal rotations, so that start can be worse
-than the file's, and the gated GNC then trusts it (issue 27).  For ``robust-start`` the
-fallback and the judge are ``dcs`` (Φ = 1): TLS's own objective cannot judge, since on
-INTEL-sesync at 50 % random or grouped outliers it scores GNC's answer, 0.2-1.5 m off,
-*below* the clean optimum X*, while DCS's objective scores the answer nearer X* lower there
-(BENCHMARKS.md "Guarded robust start").  So the preset is never worse than ``dcs`` by more
-than what DCS's own objective cannot tell apart.  The record states the branch:
-``extra.start`` (the init of the kept answer), ``extra.guard_judge``,
-``extra.guard_objective_init`` / ``extra.guard_objective_file`` (the judge at both
-answers), ``extra.fallback`` (when the fallback's answer was kept) and the adapter's own
-account of the kept solve (``extra.gnc_mu0``, ...); solver time and iterations are both
-solves'.
+A guarded preset (``fallback`` set) does not trust its start blindly: the run compares its
+``init`` with the file's own initial guess under the method's objective
+(:func:`rbench.run.spec.objective`: TLS at the method's threshold for GNC-TLS) and starts
+from the lower one; when the file's guess wins it runs ``fallback`` instead, at its own
+defaults (:func:`rbench.run.spec.guarded`).  Why: identity outliers near the trajectory
+(perceptual aliasing, the riSAM models) pull the robust chordal rotations, so that start
+can be worse than the file's, and the gated GNC then trusts it (issue 27).  For
+``robust-start`` the fallback is ``dcs`` (Φ = 1): from the file's guess GNC-TLS stops at
+worse minima under aliasing (M3500 with close identity outliers at 50 %: the reference
+``gnc-tls`` 12.9 m, the fast schedule 12.4 m from X*) where DCS reaches X* in 1 s.  The
+guard judges starts, not answers: neither TLS nor DCS can judge answers -- TLS scores the
+recipe's 0.2-1.5 m-off answers on INTEL at 50 % random / grouped outliers below X*, DCS
+scores its own answer 1.35 m off X* below X* on M3500 at 50 % random (seed 0), where the
+recipe reaches X* (BENCHMARKS.md "Guarded robust start").  The record states the branch:
+``extra.start`` (the init used), ``extra.guard_objective_init`` /
+``extra.guard_objective_file`` (the two objectives compared), ``extra.fallback`` (the
+method run instead, when it was) and the adapter's own account (``extra.gnc_mu0``, ...).
 """
 from __future__ import annotations
 
@@ -43,19 +43,17 @@ class Preset:
     method: str
     init: str
     about: str
-    #: the method also run from the file's own initial guess (None: unguarded) ...
+    #: the method run when the file's own initial guess beats ``init`` (None: unguarded)
     fallback: str | None = None
-    #: ... and the method whose objective decides which answer is kept
-    judge: str | None = None
 
 
 PRESETS: dict[str, Preset] = {p.name: p for p in (
     Preset("robust-start", "gnc-tls-fast-gate", "robust-chordal",
            "GNC-TLS (fast schedule, gated first control parameter) from the robust chordal "
-           "initial guess, guarded: DCS from the file's own initial guess too, keeping the "
-           "answer DCS's objective scores lower (perceptual aliasing pulls the chordal "
-           "rotations) -- BENCHMARKS.md, \"Guarded robust start\"",
-           fallback="dcs", judge="dcs"),
+           "initial guess, guarded: where the file's own initial guess has the lower TLS "
+           "objective (perceptual aliasing pulls the chordal rotations), dcs from the "
+           "file's guess instead -- BENCHMARKS.md, \"Guarded robust start\"",
+           fallback="dcs"),
 )}
 
 

@@ -34,7 +34,7 @@ from rbench.errors import ConfigError, RbenchError, check_keys
 from rbench.robust.methods import MethodSpec
 from rbench.graph.model import EdgeKind
 from rbench.graph.outliers import OutlierSpec
-from rbench.run.record import OBJECTIVE_RTOL, RunRecord, environment, spec_hash
+from rbench.run.record import RunRecord, environment, spec_hash
 
 DEFAULT_DATASET = "manhattan2d-1k"
 UNSUPPORTED, UNAVAILABLE = "unsupported", "unavailable"
@@ -139,33 +139,41 @@ def clean_optimum(graph) -> np.ndarray:
 
 def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
             ref: reference_mod.Reference, t0: float | None = None,
-            started: str | None = None, init=None) -> RunOutcome:
+            started: str | None = None, init=None, progress=None) -> RunOutcome:
     """Solve a built instance and measure it (:func:`rbench.api.run` after validation).
     ``init``: the run's initial guess when the caller has computed it already
-    (:func:`initial_guess_for`; a sweep does, once per instance and strategy)."""
+    (:func:`initial_guess_for`; a sweep does, once per instance and strategy).
+    ``progress(stage)``: told each step as it starts (None: nothing)."""
+    say = progress or (lambda stage: None)
     t0 = time.perf_counter() if t0 is None else t0
     started = started or utc_now()
     base = _base_fields(spec, inst, ref, started)
+    if init is None and spec.options.initial != "file":
+        say(f"initial guess {spec.options.initial}")
     graph, init_fields = start(inst, spec.options.initial, ref.poses, init)
     method, guard = spec.method, {}
     p = presets.PRESETS.get(spec.preset) if spec.preset else None
+    if p is not None and p.fallback is not None:
+        graph, init_fields, method, guard = guarded(inst, spec, p, graph, init_fields, ref)
+    base.update(init_fields)
     options = dataclasses.replace(spec.options, initial="file")
+    if method is not spec.method:               # the fallback: its own back-end options
+        options = driver.rebase(adapter, options, spec.method, method)
     try:
+        say(f"solving {method.label} on {adapter.name}"
+            + (" (the guard kept the file's start)" if "fallback" in guard else ""))
         result = driver.solve(adapter, graph, method, options)
-        if p is not None and p.fallback is not None:
-            result, graph, init_fields, method, guard = guarded(
-                adapter, inst, spec, p, (result, graph, init_fields), ref, options)
+        say("measuring")
         pre = result.prefilter
         if pre is not None:
             base.update(prefilter_time_s=pre.time_s, prefilter_rejected=pre.rejected)
     except RbenchError:
         raise                                   # the user's request, not the back-end
     except Exception as exc:  # a crashed back-end is a failed run, not a crashed sweep
-        rec = RunRecord(**base, **init_fields, status=Status.FAILED.value,
+        rec = RunRecord(**base, status=Status.FAILED.value,
                         message=f"{type(exc).__name__}: {exc}",
                         total_time_s=time.perf_counter() - t0)
         return RunOutcome(rec, graph, None, ref.poses)
-    base.update(init_fields)
     fields = dict(base, status=result.status.value, message=result.message,
                   iterations=int(result.iterations), solver_time_s=float(result.solver_time_s),
                   cost=float(result.cost))
@@ -208,38 +216,24 @@ def objective_fields(graph, method: MethodSpec, poses, inst, ref) -> dict[str, A
     return {"objective_answer": at_answer, "objective_reference": objective(graph, method, star)}
 
 
-def guarded(adapter: Adapter, inst: instance_mod.Instance, spec: RunSpec, preset, first,
-            ref, options: SolveOptions):
-    """A guarded preset's run (:mod:`rbench.run.presets`): ``first`` = ``(result, graph,
-    init_fields)`` of its method from its init; the preset's ``fallback`` is solved from
-    the file's own initial guess too, and the answer the preset's ``judge`` objective
-    (:func:`objective`) scores lower is kept -- the first unless the fallback's is lower
-    by more than :data:`~rbench.run.record.OBJECTIVE_RTOL` (or the first did not finish).
-    Returns ``(result, graph, init_fields, method, extra)`` of the kept branch, its times
-    and iterations the sum of both solves; ``extra`` is the record's account (``start``,
-    ``guard_objective_init`` / ``guard_objective_file``: the judge at each answer, and
-    ``fallback`` when its answer was kept)."""
-    res, graph, init_fields = first
-    fb_method = fallback_method(spec.method, preset)
-    fb_graph, fb_fields = start(inst, "file", ref.poses)
-    fb_options = driver.rebase(adapter, options, spec.method, fb_method)
-    if options.timeout_s is not None:            # one budget for the run as a whole
-        fb_options = dataclasses.replace(
-            fb_options, timeout_s=max(options.timeout_s - res.solver_time_s, 1e-3))
-    fb = driver.solve(adapter, fb_graph, fb_method, fb_options)
-    judge = MethodSpec.parse(preset.judge)
-    finished = (Status.CONVERGED, Status.MAX_ITERATIONS)
-    ja, jb = (objective(g, judge, r.poses) if r.status in finished else None
-              for g, r in ((graph, res), (fb_graph, fb)))
-    extra = {"start": spec.options.initial, "guard_judge": preset.judge,
-             "guard_objective_init": ja, "guard_objective_file": jb}
-    both = dict(solver_time_s=res.solver_time_s + fb.solver_time_s,
-                iterations=res.iterations + fb.iterations)
-    if jb is None or (ja is not None and jb >= ja - OBJECTIVE_RTOL * abs(ja)):
-        return dataclasses.replace(res, **both), graph, init_fields, spec.method, extra
-    fb_fields["init_time_s"] = init_fields.get("init_time_s")    # spent on the choice
+def guarded(inst: instance_mod.Instance, spec: RunSpec, preset, graph, init_fields: dict,
+            ref) -> tuple[Any, dict[str, Any], MethodSpec, dict[str, Any]]:
+    """A guarded preset's start (:mod:`rbench.run.presets`): ``graph`` started at the
+    preset's init (and its ``init_fields``) or, when the file's own initial guess has the
+    lower objective of ``spec.method`` (:func:`objective`), the instance's graph as given
+    with the file's start fields and the preset's ``fallback`` method.  Returns ``(graph,
+    init_fields, method, extra)``, ``extra`` the record's account of the choice (``start``,
+    both objectives, and ``fallback``: the method run instead, when it was)."""
+    robust = objective(graph, spec.method, graph.poses)
+    own = objective(inst.graph, spec.method, inst.graph.poses)
+    extra = {"start": spec.options.initial, "guard_objective_init": robust,
+             "guard_objective_file": own}
+    if robust is None or own is None or robust <= own:
+        return graph, init_fields, spec.method, extra
+    file_graph, file_fields = start(inst, "file", ref.poses)
+    file_fields["init_time_s"] = init_fields.get("init_time_s")   # spent on the choice
     extra.update(start="file", fallback=preset.fallback)
-    return dataclasses.replace(fb, **both), fb_graph, fb_fields, fb_method, extra
+    return file_graph, file_fields, fallback_method(spec.method, preset), extra
 
 
 def fallback_method(method: MethodSpec, preset) -> MethodSpec:
