@@ -32,7 +32,7 @@ LIBRARIES = ("gtsam", "gtsam_unstable", "g2o", "g2opy", "pyceres")
 #: (layer, its modules), lowest first.  A name ending in ``.*`` is a package with all its
 #: modules; other names are one module each (``rbench`` is the package's own ``__init__``).
 LAYERS: list[tuple[str, list[str]]] = [
-    ("base", ["rbench", "rbench.errors", "rbench.output", "rbench.plugins"]),
+    ("base", ["rbench", "rbench.choices", "rbench.errors", "rbench.output", "rbench.plugins"]),
     ("numerics", ["rbench.numerics.*"]),
     ("graph", ["rbench.graph.*"]),
     ("robust", ["rbench.robust.*"]),
@@ -314,8 +314,9 @@ def test_cli_runs_without_the_backend_libraries():
 
 # ------------------------------------------------------------------------------ the door
 #: what a module of the CLI may import of rbench besides ``rbench.cli.*``: the door, the
-#: error and output helpers, and the package itself (its ``__version__``)
-CLI_MAY_IMPORT = ("rbench", "rbench.api", "rbench.errors", "rbench.output")
+#: error and output helpers, the package itself (its ``__version__``) and the names its
+#: options offer (``rbench.choices``: read before the door is opened, issue 23)
+CLI_MAY_IMPORT = ("rbench", "rbench.api", "rbench.choices", "rbench.errors", "rbench.output")
 #: what a benchmark script may import of rbench (back-end packages, ``adapters.*``, are
 #: plugins beside rbench: an engine's micro-benchmark may time their parts)
 BENCHMARKS_MAY_IMPORT = ("rbench.api", "rbench.errors")
@@ -355,7 +356,8 @@ def test_the_cli_goes_through_the_door():
     bad = [b for m, p in sorted(cli.items())
            for b in past_the_door(m, p.read_text(encoding="utf-8"), p.name == "__init__.py",
                                   CLI_MAY_IMPORT)]
-    assert not bad, "the CLI imports only rbench.api (and errors, output):\n" + "\n".join(bad)
+    assert not bad, ("the CLI imports only rbench.api (and errors, output, choices):\n"
+                     + "\n".join(bad))
 
 
 def test_the_benchmarks_go_through_the_door():

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import click
 
-from rbench import api
 from rbench.cli.options import PATH, progress
 from rbench.output import atomic_write, check_parents, check_target
 
@@ -35,6 +34,8 @@ from rbench.output import atomic_write, check_parents, check_target
               default=None, help="Keep the runs in this result store (every run redone per "
               "repeat; default: a temporary store per repeat).")
 def check(config, baseline, update, markdown, junit, jobs, store_path):
+    from rbench import api
+
     for flag, path in (("--markdown", markdown), ("--junit", junit),
                        ("--baseline", baseline if update else None)):
         if path is not None:

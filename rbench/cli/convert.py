@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import click
 
-from rbench import api
 from rbench.cli.options import PATH, read_kw, read_options
 from rbench.output import atomic_output, check_target, check_writable
 
@@ -18,6 +17,8 @@ def convert(source, target, fmt, **read):
     """Convert SOURCE (file or dataset name) to TARGET (g2o or TORO).  Information is
     converted through rbench's tangent convention, so g2o's quaternion-part rotation
     information and TORO's entry order come out right."""
+    from rbench import api
+
     fmt = api.graph_format(check_writable(check_target(target, "TARGET"), "TARGET"), fmt)
     g = api.load_graph(source, read_kw(**read))
     with atomic_output(target, "TARGET") as tmp:

@@ -5,7 +5,6 @@ import json
 
 import click
 
-from rbench import api
 from rbench.cli.options import (RATIO_HELP, gnc_schedule_option, model_option, read_kw,
                                 read_options)
 
@@ -35,6 +34,8 @@ from rbench.cli.options import (RATIO_HELP, gnc_schedule_option, model_option, r
 @read_options
 def crosscheck(dataset, ratio, seed, model, method_names, adapter_names, gnc_schedule,
                as_json, **read):
+    from rbench import api
+
     rows = api.crosscheck(dataset, api.outlier_spec(model, ratio=ratio, seed=seed),
                           [m.strip() for m in method_names.split(",")],
                           None if adapter_names is None else

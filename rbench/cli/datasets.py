@@ -5,7 +5,6 @@ import json
 
 import click
 
-from rbench import api
 from rbench.cli.options import INIT_HELP, percent, read_kw, read_options
 
 
@@ -20,6 +19,8 @@ def datasets_list(as_json):
     """Table of registered dataset variants: name, dimension, poses, edges, loop closures
     (edges whose ids differ by more than one), ground truth, and where the file is
     available here (data-path, gtsam, cache, generated, fetchable, missing)."""
+    from rbench import api
+
     rows = api.datasets()
     if as_json:
         click.echo(json.dumps(rows, indent=2))
@@ -49,6 +50,8 @@ def datasets_info(dataset, as_json, init, ratio, seed, **read):
     its counts, format, reader decisions, provenance and difficulty from --init: the
     initial ATE and the fractions of true loop closures (and injected outliers) outside
     the chi2(0.99) gate there."""
+    from rbench import api
+
     outl = None if ratio is None else api.OutlierSpec(ratio=ratio, seed=seed)
     info = api.dataset_info(dataset, init, outl, read_kw(**read))
     if as_json:
@@ -82,5 +85,7 @@ def datasets_info(dataset, as_json, init, ratio, seed, **read):
 @click.option("--force", is_flag=True, help="Download again even if cached.")
 def datasets_fetch(dataset, force):
     """Download DATASET (and its ground truth) into the cache, verifying sha256."""
+    from rbench import api
+
     for p in api.fetch_dataset(dataset, force=force):
         click.echo(str(p))

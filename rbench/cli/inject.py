@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from rbench import api
+from rbench import choices
 from rbench.cli.options import PATH, RATIO_HELP, given, model_option, read_kw, read_options
 from rbench.errors import ConfigError
 from rbench.output import guard
@@ -24,7 +24,7 @@ from rbench.output import guard
               help="Local models: max index distance of the two endpoints (poses).")
 @click.option("--group-size", type=int, default=5, show_default=True,
               help="Group models: outliers per run.")
-@click.option("--measurement", type=click.Choice(api.OUTLIER_MEASUREMENTS), default="uniform",
+@click.option("--measurement", type=click.Choice(choices.OUTLIER_MEASUREMENTS), default="uniform",
               show_default=True, help="uniform: random rotation, translation uniform within "
               "the trajectory's extent; gaussian: around identity with --sigma-trans and "
               "--sigma-rot-deg.")
@@ -62,6 +62,8 @@ from rbench.output import guard
 def inject(dataset, ratio, count, seed, model, window, group_size, measurement, sigma_trans,
            sigma_rot_deg, information, reject_consistent, reject_prob, reject_test, radius,
            group_sizes, consistent_with, output, **read):
+    from rbench import api
+
     if information != "copy":
         try:
             information = tuple(float(v) for v in information.split(","))

@@ -6,8 +6,6 @@ import textwrap
 
 import click
 
-from rbench import api
-
 #: how a cell reads in the text table
 SHORT = {"native": "native", "outer-loop": "loop"}
 
@@ -20,6 +18,8 @@ SHORT = {"native": "native", "outer-loop": "loop"}
 @click.option("--pcm", "with_pcm", is_flag=True,
               help="List every pcm+<method> row (each runs where <method> runs).")
 def methods(as_json, with_pcm):
+    from rbench import api
+
     table = api.methods_table()
     if as_json:
         click.echo(json.dumps(table, indent=1))

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from rbench import api
+from rbench import choices
 from rbench.errors import ConfigError
 
 PATH = click.Path(path_type=Path)
@@ -65,12 +65,12 @@ def timeout_option(help_text: str):
 
 def model_option(help_text: str | None = None):
     """``--model``: the outlier endpoint model, or a named model from the literature
-    (``risam-close``, ...: ``api.OUTLIER_PRESETS``; default random)."""
-    return click.option("--model", type=click.Choice([*api.OUTLIER_MODELS,
-                                                     *api.OUTLIER_PRESETS]),
+    (``risam-close``, ...: ``choices.OUTLIER_PRESETS``; default random)."""
+    return click.option("--model", type=click.Choice([*choices.OUTLIER_MODELS,
+                                                     *choices.OUTLIER_PRESETS]),
                         default="random", show_default=True,
                         help=(help_text or "Outlier model.") + "  Named models: "
-                        + ", ".join(api.OUTLIER_PRESETS) + " (README 'Outlier injection').")
+                        + ", ".join(choices.OUTLIER_PRESETS) + " (README 'Outlier injection').")
 
 
 def given(*names: str) -> set[str]:
@@ -84,7 +84,7 @@ def given(*names: str) -> set[str]:
 def gnc_schedule_option(default: str | None, help_text: str):
     """``--gnc-schedule``: GNC's inner-solve schedule (None: the method's own -- the
     reference ``gtsam`` for ``gnc-tls`` / ``gnc-gm``, a variant's for a variant name)."""
-    return click.option("--gnc-schedule", type=click.Choice(api.GNC_SCHEDULES),
+    return click.option("--gnc-schedule", type=click.Choice(choices.GNC_SCHEDULES),
                         default=default, show_default=default is not None, help=help_text)
 
 
@@ -97,12 +97,16 @@ def store_option(f):
 
 def open_store(store_path):
     """The store a reading command reads, opened read-only: never created or changed."""
+    from rbench import api
+
     return api.open_store(store_path, readonly=True)
 
 
 def progress(total: int):
     """A tqdm bar on a terminal, periodic plain lines otherwise."""
     if not sys.stderr.isatty():
+        from rbench import api
+
         return api.plain_progress()
     from tqdm import tqdm
 

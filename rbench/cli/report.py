@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import click
 
-from rbench import api
 from rbench.cli.options import PATH, open_store, store_option
 from rbench.output import all_or_nothing, check_folder, check_writable, guard
 
@@ -33,6 +32,8 @@ from rbench.output import all_or_nothing, check_folder, check_writable, guard
 def report(sweep, store_path, filters, fmt, output_dir, compare, trajectories, success_factor,
            success_floor, no_plots):
     """Tables, figures and one HTML page from the result store (README "Reports")."""
+    from rbench import api
+
     if output_dir is not None:
         check_writable(check_folder(output_dir, "-o"), "-o")   # before the report is built
     with open_store(store_path) as store:

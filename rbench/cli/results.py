@@ -5,7 +5,6 @@ import json
 
 import click
 
-from rbench import api
 from rbench.cli.options import PATH, open_store, store_option
 from rbench.errors import ConfigError
 from rbench.output import atomic_output, check_target, check_writable
@@ -38,6 +37,8 @@ def results_list(store_path, sweep, dataset, method, adapter, status, as_json):
     """Table of stored runs: key prefix, dataset, outliers (the count n and the ratio R =
     n / loop closures; - without labels), method, adapter, status, ATE (translation RMSE,
     m) and the run's total time (s), in the order they were stored."""
+    from rbench import api
+
     with open_store(store_path) as store:
         entries = store.entries(**_filters(sweep, dataset, method, adapter, status))
     if as_json:

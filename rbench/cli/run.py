@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from rbench import api
+from rbench import choices
 from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, given,
                                 gnc_schedule_option, model_option, percent, read_kw,
                                 read_options, renamed, timeout_option)
@@ -78,7 +78,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--gnc-inner-tol", type=float, default=1e-3, show_default=True,
               help="fast schedule: inner steps stop once one lowers the weighted cost by "
                    "less than this fraction, in (0, 1).")
-@click.option("--gnc-mu0", type=click.Choice(api.GNC_MU0), default=None,
+@click.option("--gnc-mu0", type=click.Choice(choices.GNC_MU0), default=None,
               help="GNC's first control parameter from every robustified edge at the "
                    "initial guess (all), or from those inside the threshold (gate: trusts "
                    "a good guess such as --init robust-chordal; README: GNC).  Default: all, "
@@ -116,6 +116,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
         pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
         allow_disconnected, as_json, output_dir, **read):
+    from rbench import api
+
     if output_dir is not None:
         check_writable(check_folder(output_dir, "-o"), "-o")   # before the solve
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
@@ -161,6 +163,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
 
 
 def print_record(rec) -> None:
+    from rbench import api
+
     def f(v, fmt="{:.4g}"):
         return "-" if v is None else fmt.format(v)
 

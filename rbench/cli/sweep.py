@@ -7,7 +7,6 @@ import sys
 
 import click
 
-from rbench import api
 from rbench.cli.options import EXIT_BACKEND, PATH, progress, timeout_option
 from rbench.errors import ConfigError
 from rbench.output import OutputError, check_parents, guard
@@ -47,6 +46,8 @@ from rbench.output import OutputError, check_parents, guard
               "not depend on --jobs).")
 def sweep(config, jobs, timeout_s, dry_run, rerun, store_path, scheduler, on_unsupported,
           timing, threads):
+    from rbench import api
+
     spec = api.load_sweep(config, on_unsupported)
     for flag, value in (("--jobs", jobs), ("--threads", threads)):
         if value is not None and value < 1:
@@ -89,6 +90,8 @@ def failure_summary(name: str, failures: list, shown: int = 3) -> str:
 def create_store(store_path):
     """The result store at ``--store`` (default results/rbench.sqlite), created if missing;
     a folder that cannot be made or a file SQLite cannot open is one line naming it."""
+    from rbench import api
+
     path = check_parents(store_path or api.default_store(), "--store")
     with guard(path, "--store"):
         try:

@@ -6,7 +6,6 @@ import math
 
 import click
 
-from rbench import api
 from rbench.errors import ConfigError
 
 
@@ -37,6 +36,8 @@ from rbench.errors import ConfigError
               help="Print strict JSON instead of text (no NaN/Infinity: an infinite alpha "
                    "is the string \"inf\" / \"-inf\").")
 def thresholds(kernel, threshold, prob, dof, beta, alpha, origin, as_json):
+    from rbench import api
+
     name, info = api.kernel_info(kernel)
     given = {"--k": threshold, "--prob": prob}
     if threshold is not None and prob is not None:

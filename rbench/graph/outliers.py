@@ -87,6 +87,8 @@ import numpy as np
 from scipy import stats
 
 from rbench.numerics import lie
+from rbench.choices import OUTLIER_MEASUREMENTS as MEASUREMENTS, OUTLIER_MODELS as MODELS
+from rbench.choices import OUTLIER_PRESETS
 from rbench.errors import ConfigError, check_keys
 from rbench.graph.model import EdgeKind, PoseGraph, information_problems
 
@@ -95,8 +97,6 @@ __all__ = ["OutlierSpec", "SPEC_VERSION", "MODELS", "MEASUREMENTS", "OUTLIER_PRE
 
 #: Version of the spec's dict form *and* of the sampling procedure (salt, draw order).
 SPEC_VERSION = 1
-MODELS = ("random", "local", "group", "local-group")
-MEASUREMENTS = ("uniform", "gaussian", "identity")
 #: how a group's size is chosen: every group ``group_size`` (the last truncated), or each
 #: group 1 or ``group_size`` with equal odds (riSAM's "mixed")
 GROUP_SIZES = ("fixed", "mixed")
@@ -312,26 +312,6 @@ class OutlierSpec:
 
 
 _META_KEYS = ("n_outliers", "n_original_loops", "reference")
-
-_RISAM = {"measurement": "identity", "information": (100.0,), "reject_consistent": True,
-          "reject_test": "risam", "reject_prob": 0.99, "consistent_with": "clean-optimum"}
-#: named outlier models from the literature: the :class:`OutlierSpec` fields each fixes
-#: (``rbench inject --model NAME``, ``[outliers] model = NAME``).  The riSAM family is
-#: ``experiments/scripts/g2o-2-irl`` of rpl-cmu/risam (McGann, Rogers, Kaess, ICRA 2023):
-#: identity measurements ("the same place") with information 100·I between uniform
-#: endpoints ``|i - j| >= 2``, kept only when inconsistent with the clean optimum X*
-#: (``x >= chi2.ppf(0.99, d)``, the norm against the quantile); ``close``: the endpoints
-#: within 10 m at X*; ``groups``: runs ``(i + k, j + k)`` of ``group_size``; ``mixed``:
-#: each group 1 or ``group_size`` long.  The ratio convention is rbench's (riSAM
-#: truncates ``R L / (1 - R)``, rbench rounds it half up).
-OUTLIER_PRESETS: dict[str, dict[str, Any]] = {
-    "risam-random": {**_RISAM, "model": "random"},
-    "risam-close": {**_RISAM, "model": "random", "radius": 10.0},
-    "risam-groups": {**_RISAM, "model": "group"},
-    "risam-close-groups": {**_RISAM, "model": "group", "radius": 10.0},
-    "risam-mixed": {**_RISAM, "model": "group", "group_sizes": "mixed"},
-    "risam-close-mixed": {**_RISAM, "model": "group", "group_sizes": "mixed", "radius": 10.0},
-}
 
 
 def outlier_spec(model: str = "random", **fields) -> OutlierSpec:

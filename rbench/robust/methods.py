@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from rbench.choices import GNC_MU0, GNC_SCHEDULES
 from rbench.robust import adaptive
 from rbench.errors import ConfigError, check_keys
 from rbench.robust.pcm import DEFAULT_ODOM_PROB, DEFAULT_PAIR_PROB, PcmParams
@@ -25,12 +26,10 @@ STRATEGIES = ("irls", "gnc", "sc", "sc-sigmoid", "max-mixture", *ADAPTIVE_STRATE
 #: strategies with their own model instead of a kernel (rbench.robust.switchable)
 MODEL_STRATEGIES = STRATEGIES[2:5]
 ROBUSTIFY = ("loops", "all")
-GNC_SCHEDULES = ("gtsam", "restart", "warm", "fast")
 #: GNC's reference algorithm: the authors' implementation in GTSAM (``GncOptimizer``), which
 #: the default schedule reproduces on every adapter; the others are variants with names of
 #: their own (``gnc-tls-restart``, ``gnc-tls-fast-gate``, ...: :attr:`MethodSpec.label`)
 GNC_REFERENCE_SCHEDULE = "gtsam"
-GNC_MU0 = ("all", "gate")
 GNC_KERNELS = ("tls", "geman-mcclure")
 PREFILTERS = ("pcm",)
 
