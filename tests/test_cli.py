@@ -207,6 +207,20 @@ def test_backend_timeout_is_a_recorded_run_with_exit_3():
     assert rec["status"] == "timeout" and rec["solver_time_s"] is not None
 
 
+def test_a_timed_out_run_prints_its_status_first_and_whose_ate():
+    """Issue 23: a timeout's record opens with its status, and its ATE is that of the poses
+    the back-end returned, not the answer's."""
+    r = run("run", "--dataset", "synthetic:manhattan2d?n=2000&seed=1", "--outliers", "0.5",
+            "--method", "gnc-tls", "--timeout", "0.01", ok=False)
+    assert r.exit_code == 3, r.output
+    lines = r.output.splitlines()
+    assert lines[0].startswith("status timeout  iterations "), r.output
+    assert lines[1].startswith("synthetic:manhattan2d?n=2000&seed=1: 2000 poses"), r.output
+    assert any(x.startswith("ATE of the returned poses (timeout) ") for x in lines), r.output
+    ok = run("run", "--dataset", "synthetic:manhattan2d?n=100&seed=1", "--method", "l2").output
+    assert ok.splitlines()[1].startswith("status converged") and "\nATE " in ok, ok
+
+
 @pytest.mark.parametrize("given", [("--outliers", "0.3"), ("--count", "40")])
 def test_run_states_both_outlier_conventions(given):
     """``rbench run`` prints R = outliers / loop closures and the count n, whichever of the

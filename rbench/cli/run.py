@@ -169,11 +169,13 @@ def print_record(rec) -> None:
         return "-" if v is None else fmt.format(v)
 
     outl = api.outlier_text(rec.outliers, rec.outlier_ratio)
-    click.echo(f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {rec.loop_closures} "
-               f"loop closures, outliers {outl} | {rec.method} on {rec.adapter}")
-    click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
-               f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
-               f" s)  cost {f(rec.cost)}")
+    head = [f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {rec.loop_closures} "
+            f"loop closures, outliers {outl} | {rec.method} on {rec.adapter}",
+            f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
+            f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
+            f" s)  cost {f(rec.cost)}"]
+    for line in head if rec.ok else head[::-1]:  # a failed solve says so before anything
+        click.echo(line)
     extra = rec.extra or {}
     used = extra.get("start", rec.initial_guess)
     click.echo(f"start {used} ({f(rec.init_time_s, '{:.3f}')} s): ATE "
@@ -198,8 +200,9 @@ def print_record(rec) -> None:
     ref = rec.reference + (f" {rec.reference_source}" if rec.reference_source else "")
     if rec.reference_ok is False:
         ref += ", NOT SOUND"
-    click.echo(f"ATE {f(rec.ate_trans_m)} m / {f(rec.ate_rot_deg)} deg  RPE {f(rec.rpe_trans_m)}"
-               f" m / {f(rec.rpe_rot_deg)} deg  (reference: {ref})")
+    ate = "ATE" if rec.ok else f"ATE of the returned poses ({rec.status})"
+    click.echo(f"{ate} {f(rec.ate_trans_m)} m / {f(rec.ate_rot_deg)} deg  RPE "
+               f"{f(rec.rpe_trans_m)} m / {f(rec.rpe_rot_deg)} deg  (reference: {ref})")
     if rec.outliers is None:
         click.echo("outliers: precision -  recall -  F1 -  (no labels)")
     elif rec.tp is not None:
