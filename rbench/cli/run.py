@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from rbench import api
+from rbench import choices
 from rbench.cli.options import (EXIT_BACKEND, INIT_HELP, PATH, RATIO_HELP, given,
                                 gnc_schedule_option, model_option, percent, read_kw,
                                 read_options, renamed, timeout_option)
@@ -79,7 +79,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--gnc-inner-tol", type=float, default=1e-3, show_default=True,
               help="fast schedule: inner steps stop once one lowers the weighted cost by "
                    "less than this fraction, in (0, 1).")
-@click.option("--gnc-mu0", type=click.Choice(api.GNC_MU0), default=None,
+@click.option("--gnc-mu0", type=click.Choice(choices.GNC_MU0), default=None,
               help="GNC's first control parameter from every robustified edge at the "
                    "initial guess (all), or from those inside the threshold (gate: trusts "
                    "a good guess such as --init robust-chordal; README: GNC).  Default: all, "
@@ -119,6 +119,8 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
         pcm_odom_prob, pcm_prob, pcm_clique, adapter, algorithm,
         max_iterations, timeout_s, initial, ratio, count, seed, model, labels, reference,
         allow_disconnected, as_json, quiet, output_dir, **read):
+    from rbench import api
+
     if output_dir is not None:
         check_writable(check_folder(output_dir, "-o"), "-o")   # before the solve
     params = tuple((k, v) for k, v in (("alpha", alpha), ("beta", beta), ("xi", xi),
@@ -165,15 +167,19 @@ def run(dataset, method_name, threshold, prob, alpha, alpha_min, tau, steps, bet
 
 
 def print_record(rec) -> None:
+    from rbench import api
+
     def f(v, fmt="{:.4g}"):
         return "-" if v is None else fmt.format(v)
 
     outl = api.outlier_text(rec.outliers, rec.outlier_ratio)
-    click.echo(f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {rec.loop_closures} "
-               f"loop closures, outliers {outl} | {rec.method} on {rec.adapter}")
-    click.echo(f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
-               f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
-               f" s)  cost {f(rec.cost)}")
+    head = [f"{rec.graph_name}: {rec.poses} poses, {rec.edges} edges, {rec.loop_closures} "
+            f"loop closures, outliers {outl} | {rec.method} on {rec.adapter}",
+            f"status {rec.status}  iterations {f(rec.iterations, '{}')}  "
+            f"time {f(rec.solver_time_s, '{:.3f}')} s (total {f(rec.total_time_s, '{:.3f}')}"
+            f" s)  cost {f(rec.cost)}"]
+    for line in head if rec.ok else head[::-1]:  # a failed solve says so before anything
+        click.echo(line)
     extra = rec.extra or {}
     used = extra.get("start", rec.initial_guess)
     click.echo(f"start {used} ({f(rec.init_time_s, '{:.3f}')} s): ATE "
@@ -200,8 +206,9 @@ def print_record(rec) -> None:
     ref = rec.reference + (f" {rec.reference_source}" if rec.reference_source else "")
     if rec.reference_ok is False:
         ref += ", NOT SOUND"
-    click.echo(f"ATE {f(rec.ate_trans_m)} m / {f(rec.ate_rot_deg)} deg  RPE {f(rec.rpe_trans_m)}"
-               f" m / {f(rec.rpe_rot_deg)} deg  (reference: {ref})")
+    ate = "ATE" if rec.ok else f"ATE of the returned poses ({rec.status})"
+    click.echo(f"{ate} {f(rec.ate_trans_m)} m / {f(rec.ate_rot_deg)} deg  RPE "
+               f"{f(rec.rpe_trans_m)} m / {f(rec.rpe_rot_deg)} deg  (reference: {ref})")
     if rec.outliers is None:
         click.echo("outliers: precision -  recall -  F1 -  (no labels)")
     elif rec.tp is not None:
