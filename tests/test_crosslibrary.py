@@ -137,3 +137,19 @@ def test_m3500_and_sphere2500_at_10_percent(name, data_dir):
     10 % in any library (ATE ~20 m), and GNC-TLS with GTSAM's schedule takes 275 s for the
     four back-ends on M3500 (measured; BENCHMARKS.md gives the comparison)."""
     check(name, OutlierSpec(ratio=0.1, seed=1), methods=("l2", "cauchy"))
+
+
+def test_a_flagged_row_says_so_in_one_line():
+    """:meth:`rbench.api.CrosscheckRow.disagreement` words the flag for ``rbench
+    crosscheck``'s ``disagrees:`` lines (None when the row agrees)."""
+    from rbench import api
+
+    rec = api.run(api.RunSpec(method=MethodSpec.parse("huber"))).record
+    row = api.CrosscheckRow(rec, "log", "numpy (log)", cost_rel=0.05, flag="cost",
+                            base_cost=rec.cost / 1.05)
+    text = row.disagreement()
+    assert text.startswith("huber on numpy: cost ") and "numpy (log)'s is lower" in text
+    assert api.CrosscheckRow(rec, "log", "numpy (log)", flag=None).disagreement() is None
+    inl = api.CrosscheckRow(rec, "log", "numpy (log)", cost_rel=0.0, flag="inliers",
+                            base_cost=rec.cost, inliers_differ=3).disagreement()
+    assert "classified differently" in inl
