@@ -294,7 +294,7 @@ def test_plots_png_and_svg(rep, sweep_store, tmp_path):
         figs = report.figures(rep, tmp_path, store=st)
     pngs = [p for p, _ in figs[DS]]
     stems = {p.stem.split("-", 1)[-1] for p in pngs}
-    for kind in ("ate", "success", "time", "precision", "recall", "crosslib"):
+    for kind in ("ate", "success", "time", "tradeoff", "precision", "recall", "crosslib"):
         assert any(s.endswith(kind) for s in stems), (kind, stems)
     assert sum(p.stem.startswith("traj-") for p in pngs) == 2     # winner and L2
     for p in pngs:

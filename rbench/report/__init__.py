@@ -110,6 +110,12 @@ def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
         add(plots.metric_vs_ratio(rep.cells, ds, "solver_time_s", "median solver time (s)",
                                   out_dir, f"{slug}-time", colors, styles, log=True),
             f"{ds}: median solver time vs outlier ratio R (top axis: count n; log scale)")
+        tva = plots.time_vs_accuracy(rep.cells, ds, out_dir, f"{slug}-tradeoff", colors,
+                                     styles)
+        if tva is not None:
+            add(tva, f"{ds}: median solver time against median ATE at each outlier level, "
+                     "one point per method @ adapter (colour: method, marker: adapter; log "
+                     "scales; lower left is better)")
         for col, label in (("precision", "precision"), ("recall", "recall")):
             add(plots.metric_vs_ratio(rep.cells, ds, col, f"median {label}", out_dir,
                                       f"{slug}-{col}", colors, styles, ylim=(-0.05, 1.05)),

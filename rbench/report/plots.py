@@ -172,6 +172,50 @@ def crosslib_panel(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: str
     return save(fig, out_dir, stem)
 
 
+def time_vs_accuracy(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: str,
+                     colors: dict, styles: dict) -> list[Path] | None:
+    """Median solver time against median ATE, one point per method x adapter, one panel
+    per outlier level (both axes log; lower left is better): what each method costs for
+    what it gets.  None when no cell of ``dataset`` has both numbers."""
+    from matplotlib.ticker import NullFormatter
+
+    from rbench.report.tables import level_label, ordered_levels
+
+    plt = _plt()
+    d = cell_df[cell_df["dataset"] == dataset]
+    d = d[[t is not None and a is not None and t > 0 and a > 0
+           for t, a in zip(d["solver_time_s"], d["ate_median_m"])]]
+    if d.empty:
+        return None
+    levels = ordered_levels(d)
+    cols = min(len(levels), 3)
+    rows_ = math.ceil(len(levels) / cols)
+    fig, axes = plt.subplots(rows_, cols, figsize=(4.2 * cols, 3.6 * rows_), squeeze=False,
+                             layout="constrained")
+    for ax, lvl in zip(axes.flat, levels):
+        g = d[d["level"] == lvl]
+        for c in g.to_dict("records"):
+            _, mk = styles[c["adapter"]]
+            ax.plot([c["solver_time_s"]], [c["ate_median_m"]], marker=mk, linestyle="none",
+                    color=colors[c["method"]], markersize=7, alpha=0.85,
+                    label=f"{c['method']} @ {c['adapter']}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(level_label(lvl, c["ratio"], [c["outliers"]]), fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        _plain_log_ticks(ax)                       # y; x: decades only (labels would pile up)
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    for ax in list(axes.flat)[len(levels):]:
+        ax.set_visible(False)
+    handles = {h.get_label(): h for ax in axes.flat for h in ax.get_lines()}
+    fig.legend(list(handles.values()), list(handles), fontsize=7, ncol=1,
+               loc="outside right upper")
+    fig.supxlabel("median solver time (s)")
+    fig.supylabel("median ATE (m)")
+    fig.suptitle(f"{dataset}: time against accuracy (lower left is better)")
+    return save(fig, out_dir, stem)
+
+
 def _plain_log_ticks(ax) -> None:
     """Readable labels on a log axis, whose range spans at least a factor 2.25 (lines that
     agree to 1e-6 look flat, not far apart); within a decade (no major tick in range) the minor
