@@ -37,8 +37,7 @@ def _run(dataset, outliers, method, init, preset, timeout_s):
     spec = api.RunSpec(dataset=dataset, outliers=outliers, method=MethodSpec.parse(method),
                        adapter="numpy", reference="clean-l2-optimum", preset=preset,
                        options=api.SolveOptions(timeout_s=timeout_s, initial=init))
-    rec = api.run(spec).record
-    return rec
+    return api.run(spec).record
 
 
 def _ate(rec) -> float | None:

@@ -112,15 +112,20 @@ def _level_of(frame: pd.DataFrame, lvl: str) -> tuple[float | None, list]:
 
 
 # ------------------------------------------------------------------------------ runs
+def _spec_outliers(rec) -> dict | None:
+    """The outlier spec dict of ``rec``'s spec (None: a clean run)."""
+    return (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
+
+
 def _outlier_field(rec, name):
-    o = (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
+    o = _spec_outliers(rec)
     return None if not o else o.get(name)
 
 
 def _model(rec) -> str:
     """The run's outlier model by the name it goes by (a riSAM preset's name,
     :func:`rbench.graph.outliers.model_name`), ``clean`` without outliers."""
-    o = (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
+    o = _spec_outliers(rec)
     return model_name(o) if o else "clean"
 
 
