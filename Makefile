@@ -41,7 +41,7 @@ setup: $(STAMP)  ## create/refresh the virtual environment
 demo: $(STAMP)   ## the main job on the embedded default (no network, no ../shared)
 	RBENCH_DATA_PATH= $(VENV)/bin/rbench run --method gnc-tls --outliers 0.5
 
-# Sweeps (README "Sweeps"): results go to results/rbench.sqlite (rbench results list).
+# Sweeps (docs/sweeps.md): results go to results/rbench.sqlite (rbench results list).
 JOBS ?= 2
 sweep-quick: $(STAMP)    ## the quick sweep: synthetic data only, a few minutes on 2 cores
 	$(VENV)/bin/rbench sweep quick --jobs $(JOBS)
@@ -52,7 +52,7 @@ sweep-paper: $(STAMP) ceres   ## the classic comparison (hours; needs the public
 sweep-crosslib: $(STAMP) ceres   ## one kernel through every adapter (needs the public datasets)
 	$(VENV)/bin/rbench sweep crosslib --jobs $(JOBS)
 
-# Reports (README "Reports"): the latest sweep of results/rbench.sqlite as one HTML page,
+# Reports (docs/reports.md): the latest sweep of results/rbench.sqlite as one HTML page,
 # results/report/<sweep>/report.html (`make sweep-quick report`: the first look).
 report: $(STAMP)         ## render the latest sweep (tables, figures, one self-contained HTML page)
 	$(VENV)/bin/rbench report --format html

@@ -24,7 +24,7 @@ alternating, minimum solver time of ``--reps`` (outlier cases: ``--outlier-reps`
 
 Loop closures are the edges with ``|i - j| != 1`` in both (rbench's rule for a file without
 outlier labels).  Same objective: 2D g2o information means the same to rbench, GTSAM and g2o.
-In 3D, ``readG2o`` puts g2o's quaternion-part rotation information (4x rbench's, README "Why
+In 3D, ``readG2o`` puts g2o's quaternion-part rotation information (4x rbench's, docs/formats.md "Why
 not gtsam.readG2o") on GTSAM's rotation vector, so the GTSAM-native run reads a second file
 written with rbench's rotation information (the rotation block /4, the cross block /2) --
 the objective the GTSAM adapter minimises; g2o reads the ordinary file, whose objective is

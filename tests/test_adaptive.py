@@ -126,7 +126,7 @@ def test_weights_are_barrons_irls_weights(alpha):
 
 
 # ------------------------------------------------------------------------------ solving
-C_EXACT = 3.0   # Barron's scale for graphs with exact information (README "Adaptive kernels")
+C_EXACT = 3.0   # Barron's scale for graphs with exact information (docs/methods.md "Adaptive kernels")
 
 
 def solve(name, adapter="numpy", ratio=0.3, **kw):

@@ -302,7 +302,7 @@ def test_unwritable_outputs_are_refused_before_any_work(store, unwritable_dir):
 
 
 def test_missing_folders_of_an_output_are_created(store, tmp_path):
-    """A new path is a path: its folders are made (README "Output files")."""
+    """A new path is a path: its folders are made (docs/cli.md "Output files")."""
     new = tmp_path / "new" / "deeper"
     for args in (["inject", DATASET, "--count", "2", "-o", new / "x.g2o"],
                  ["convert", DATASET, new / "x.graph"],

@@ -1,5 +1,5 @@
 """Reader options (--skip-unknown, --toro-dialect, --indefinite, --equiv) on every command
-that loads a dataset (README "Commands": run, crosscheck, inject, convert, datasets info),
+that loads a dataset (docs/cli.md: run, crosscheck, inject, convert, datasets info),
 through click's CliRunner on real files: a reader error names an option the command has,
 and giving that option reads the file."""
 import json

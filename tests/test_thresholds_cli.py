@@ -1,4 +1,4 @@
-"""``rbench thresholds`` prints code that works when pasted (README *Threshold mapping*).
+"""``rbench thresholds`` prints code that works when pasted (docs/thresholds.md).
 
 For every kernel at several thresholds (its default, ``--k``, ``--prob 0.9 --dof 3`` and
 ``--prob 0.99 --dof 6``) the printed ``call`` strings are run, not compared with a copy:

@@ -39,7 +39,7 @@ Python (a sweep's hard limit, SIGKILL of the sweep or of ``rbench run``); its fi
 no name, so the kernel frees them with the last process holding them and nothing is left
 in ``TMPDIR``.
 
-Conventions in the helper (README "Ceres adapter"):
+Conventions in the helper (docs/adapter-ceres.md):
 
 * residual ``options.residual``: ``"g2o"`` = g2o's (SE(2) plain ``(x, y, θ)`` of
   ``E = Z⁻¹ Xi⁻¹ Xj``, θ wrapped; SE(3) translation + quaternion vector part, ``w ≥ 0``),

@@ -1,7 +1,7 @@
 """Build GTSAM problems from an rbench :class:`~rbench.graph.model.PoseGraph`, exactly.
 
 rbench's graph is the single source of truth: GTSAM never reads the file (``gtsam.readG2o``
-treats g2o's 3D rotation information differently, see README "Why not gtsam.readG2o").
+treats g2o's 3D rotation information differently, see docs/formats.md "Why not gtsam.readG2o").
 
 Conventions, and why the built problem is rbench's problem bit for bit
 ------------------------------------------------------------------------

@@ -2,8 +2,8 @@
 
 config (the ``[check]`` table) -> measure (the sweep, repeated; times in yardsticks) ->
 baseline (the committed JSON) -> compare (two-sided: any move beyond tolerance fails) ->
-render (text, Markdown, JUnit); :mod:`.run` ties them together.  README "CI regression
-check" states the tolerances, the yardstick and the measured reproducibility.
+render (text, Markdown, JUnit); :mod:`.run` ties them together.  docs/check.md
+states the tolerances, the yardstick and the measured reproducibility.
 """
 from rbench.check.baseline import (BASELINE_FORMAT, BASELINE_VERSION, Baseline, baseline_document, read_baseline, write_baseline)
 from rbench.check.compare import (BETTER, CHANGED, FAILING, FASTER, MISSING, NEW, NOTE, SLOWER, UNREPRODUCIBLE, WITHIN, WORSE, Finding, compare, compare_run)

@@ -212,8 +212,8 @@ def _reproducible(c: Measurement, tol: dict) -> Finding | None:
 
 
 def largest_spread(runs: dict) -> dict:
-    """The largest spread of each accuracy field over every run (README "CI regression
-    check" reports it: the reproducibility the tolerances are set against)."""
+    """The largest spread of each accuracy field over every run (docs/check.md
+    reports it: the reproducibility the tolerances are set against)."""
     out: dict = {}
     for m in runs.values():
         for f, v in m.spread.items():

@@ -3,7 +3,7 @@
 ``[check]`` holds ``repeats`` (how often the sweep runs), ``jobs`` (runs at a time),
 ``yardstick_repeats`` (timings of the yardstick per measurement,
 :mod:`rbench.check.yardstick`) and ``[check.tolerances]``: per compared field, how far it
-may move before the check fails (README "CI regression check" states the shipped values
+may move before the check fails (docs/check.md states the shipped values
 and the reproducibility they were measured against).
 """
 from __future__ import annotations
@@ -83,8 +83,7 @@ def load_config(name_or_path: str) -> CheckConfig:
     path, data = sweep_config.read(name_or_path)
     table = data.pop("check", None)
     if not isinstance(table, dict):
-        raise ConfigError(f"{path}: a check config needs a [check] table (README: CI "
-                          "regression check)")
+        raise ConfigError(f"{path}: a check config needs a [check] table (docs/check.md)")
     cfg = _check_table(str(path), table, sweep_config.expand(data, str(path)))
     _require_available(str(path), cfg)
     _require_datasets(str(path), cfg)
@@ -94,7 +93,7 @@ def load_config(name_or_path: str) -> CheckConfig:
 def _check_table(path: str, table: dict, sweep) -> CheckConfig:
     if "time_reference" in table:
         raise ConfigError(f"{path}: check.time_reference is gone: times are divided by an "
-                          "rbench-independent yardstick (README: CI regression check); "
+                          "rbench-independent yardstick (docs/check.md); "
                           "remove the key")
     _known(path, "check", table, CHECK_KEYS)
     ints = {k: table.get(k, d) for k, d in (("repeats", 3), ("jobs", 1),
@@ -108,7 +107,7 @@ def _check_table(path: str, table: dict, sweep) -> CheckConfig:
     for metric, t in given.items():
         if metric == "time_ratio" and isinstance(t, dict) and "floor_s" in t:
             raise ConfigError(f"{path}: check.tolerances.time_ratio.floor_s is gone: give "
-                              "`floor` in yardsticks (README: CI regression check)")
+                              "`floor` in yardsticks (docs/check.md)")
         _known(path, f"check.tolerances.{metric}", t, TOLERANCE_KEYS[metric])
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0
                    and math.isfinite(v) for v in t.values()):

@@ -14,7 +14,7 @@ from rbench.output import atomic_write, check_parents, check_target
                     "repeated) and compare status, iterations, cost, ATE, precision/recall, "
                     "the rejected loop closures and the solver time (in yardsticks, per run "
                     "and per adapter) with a committed baseline, both ways: any move beyond "
-                    "its tolerance fails, better or worse (README: CI regression check).  "
+                    "its tolerance fails, better or worse (docs/check.md).  "
                     "Exit 0: no change; 4: a change the baseline does not know (accept it "
                     "with --update); 1: a user error (bad config, missing baseline).")
 @click.option("--config", default="ci", show_default=True,

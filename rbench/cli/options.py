@@ -24,8 +24,8 @@ RATIO_HELP = ("R = fraction of loop closures in the corrupted graph that are out
 INIT_HELP = ("Initial guess, the same for every adapter: file (the dataset's vertices), "
              "odometry, spanning-tree[?edges=odometry], chordal, robust-chordal, lago (2D), "
              "ground-truth, ground-truth+noise?rot_deg=D&trans_m=M&seed=S; add "
-             "?outliers=exclude to keep the labelled outliers out of it (README 'Initial "
-             "guess').")
+             "?outliers=exclude to keep the labelled outliers out of it (docs/running.md "
+             "'Initial guess').")
 
 
 def read_options(f):
@@ -70,7 +70,7 @@ def model_option(help_text: str | None = None):
                                                      *choices.OUTLIER_PRESETS]),
                         default="random", show_default=True,
                         help=(help_text or "Outlier model.") + "  Named models: "
-                        + ", ".join(choices.OUTLIER_PRESETS) + " (README 'Outlier injection').")
+                        + ", ".join(choices.OUTLIER_PRESETS) + " (docs/outliers.md).")
 
 
 def given(*names: str) -> set[str]:

@@ -31,7 +31,7 @@ from rbench.output import all_or_nothing, check_folder, check_writable, guard
 @click.option("--no-plots", is_flag=True, help="Tables only.")
 def report(sweep, store_path, filters, fmt, output_dir, compare, trajectories, success_factor,
            success_floor, no_plots):
-    """Tables, figures and one HTML page from the result store (README "Reports")."""
+    """Tables, figures and one HTML page from the result store (docs/reports.md)."""
     from rbench import api
 
     if output_dir is not None:

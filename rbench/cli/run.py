@@ -73,7 +73,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
               show_default=True, help="Edges the kernel applies to (odometry trusted).")
 @gnc_schedule_option(None, "GNC schedule.  Default: the method's -- gtsam (GncOptimizer's, the "
                            "reference) for gnc-tls / gnc-gm; a variant name (gnc-tls-fast, ...) "
-                           "names its own (README: GNC).")
+                           "names its own (docs/methods.md: GNC).")
 @click.option("--gnc-inner-iterations", type=int, default=3, show_default=True,
               help="LM iterations per GNC outer iteration (restart and warm schedules).")
 @click.option("--gnc-inner-tol", type=float, default=1e-3, show_default=True,
@@ -82,7 +82,7 @@ LABELS_HELP = ("Outlier labels for a file DATASET: rbench's sidecar JSON, a JSON
 @click.option("--gnc-mu0", type=click.Choice(choices.GNC_MU0), default=None,
               help="GNC's first control parameter from every robustified edge at the "
                    "initial guess (all), or from those inside the threshold (gate: trusts "
-                   "a good guess such as --init robust-chordal; README: GNC).  Default: all, "
+                   "a good guess such as --init robust-chordal; docs/methods.md: GNC).  Default: all, "
                    "or the variant's (gnc-tls-fast-gate, ...).")
 @click.option("--pcm-odom-prob", type=float, default=None,
               help="pcm+ methods: chi2 probability of PCM's odometry check (default "

@@ -13,7 +13,7 @@ from rbench.output import OutputError, check_parents, guard
 
 
 @click.command(help="Run a sweep: every combination of a TOML definition's datasets, "
-                    "outliers, seeds, methods and adapters (README: Sweeps), each run in its "
+                    "outliers, seeds, methods and adapters (docs/sweeps.md), each run in its "
                     "own process, results in the store.  CONFIG: a file or a shipped config "
                     "name (quick, paper, crosslib, aliasing, sphere-exercise).  Runs already "
                     "in the store are skipped, so an interrupted sweep resumes.  Exit status: "

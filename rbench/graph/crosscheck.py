@@ -2,8 +2,8 @@
 (run by :func:`rbench.api.crosscheck`; this module holds the comparisons).
 
 This is the evidence that the mapping layer is right.  Libraries do not define the residual
-alike (GTSAM: Log(Z⁻¹Xi⁻¹Xj); g2o and rbench's Ceres helper: g2o's chart, README
-"Conventions"), so each library is compared with the NumPy engine run in *that library's*
+alike (GTSAM: Log(Z⁻¹Xi⁻¹Xj); g2o and rbench's Ceres helper: g2o's chart, docs/
+conventions.md), so each library is compared with the NumPy engine run in *that library's*
 residual convention (its ``residual`` attribute, default ``"log"``): whatever difference is
 left is the library's solver, and for robust methods its kernel.  Rows also give the
 distance to NumPy in rbench's own convention, which is what the conventions explain.

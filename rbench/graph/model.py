@@ -2,7 +2,7 @@
 
 A :class:`PoseGraph` is a frozen bundle of NumPy arrays, for SE(2) and SE(3) alike.
 
-Conventions (see :mod:`rbench.numerics.lie` and README "Conventions"):
+Conventions (see :mod:`rbench.numerics.lie` and docs/conventions.md):
 
 * ``poses`` are ``(n, 3)`` ``[x, y, theta]`` or ``(n, 7)`` ``[x, y, z, qx, qy, qz, qw]``.
 * Edge ``e`` measures ``Z_e ~= X_i^-1 X_j``; its residual is ``r_e = Log(Z_e^-1 X_i^-1 X_j)``

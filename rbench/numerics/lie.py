@@ -1,6 +1,6 @@
 """Vectorized SE(2) and SE(3) operations shared by every part of rbench.
 
-Conventions (used everywhere in rbench, see README "Conventions"):
+Conventions (used everywhere in rbench, see docs/conventions.md):
 
 * A 2D pose is ``(..., 3)`` = ``[x, y, theta]``, theta in radians.
 * A 3D pose is ``(..., 7)`` = ``[x, y, z, qx, qy, qz, qw]`` (g2o's order, ``quat_xyzw``).

@@ -45,7 +45,7 @@ class Report:
 
 
 def latest_sweep(store) -> str | None:
-    """The sweep a run was most recently added to (README "Result store", table
+    """The sweep a run was most recently added to (docs/sweeps.md "Result store", table
     ``sweep_runs``); None when no run belongs to a sweep."""
     return store.latest_sweep()
 

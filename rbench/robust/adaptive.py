@@ -73,7 +73,7 @@ DEFAULTS = {ADAPTIVE: {"alpha_min": -10.0, "tau": 10.0},
 FIELDS = {ADAPTIVE: ("gnc_max_outer", "gnc_inner_iterations"), GNC_BARRON: ("gnc_max_outer",)}
 #: Barron's scale c in σ units when the method gives no threshold: 1σ, the scale at which
 #: α = 2 is the unit Gaussian whitened inliers follow (and rbench's ``barron`` default);
-#: README "Adaptive kernels" says when a larger c is the better choice
+#: docs/methods.md "Adaptive kernels" says when a larger c is the better choice
 DEFAULT_C = 1.0
 ALPHA_MAX = 2.0
 ALPHA_STEP = 0.05          # grid spacing of the α search

@@ -44,8 +44,8 @@ LIBRARIES = ("gtsam", "g2o", "ceres")
 
 
 ORIGINS = ("native", "rbench-written", "unsupported")
-"""What a (kernel, library) row runs -- the one rule for "supported" (README *Threshold
-mapping*): ``native`` is the library's own class; ``rbench-written`` is code rbench ships
+"""What a (kernel, library) row runs -- the one rule for "supported" (docs/
+thresholds.md): ``native`` is the library's own class; ``rbench-written`` is code rbench ships
 and runs inside the library (the Ceres helper's LossFunctions and GNC loop, rbench's GNC
 outer loop around g2o); ``unsupported`` is neither, and the row's note says why.  A pair is
 supported -- every adapter's declared ``Capabilities.kernel`` and so its ``supports()``

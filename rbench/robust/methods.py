@@ -108,7 +108,7 @@ class MethodSpec:
         the initial values per outer iteration, then one full solve.  "warm": the inner iterations continue from the previous estimate.  "fast":
         safeguarded warm starts, inner steps until the cost decrease falls below
         ``gnc_inner_tol``, stop on binary weights only (:func:`rbench.robust.gnc.run_fast`).
-        The measurements behind the default: README "GNC", BENCHMARKS.md.
+        The measurements behind the default: docs/methods.md "GNC", BENCHMARKS.md.
     gnc_max_outer : int
         Cap on GNC outer iterations.
     gnc_inner_iterations : int
@@ -394,7 +394,7 @@ def reference(method: "MethodSpec") -> tuple[str, str]:
             parts.append("first mu from the robust edges inside the threshold at the start")
         if parts:
             base = "gnc-tls" if method.kernel == "tls" else "gnc-gm"
-            return (f"rbench's variant of {base}: {'; '.join(parts)}", "rbench (README 'GNC')")
+            return (f"rbench's variant of {base}: {'; '.join(parts)}", "rbench (docs/methods.md 'GNC')")
         return algo, src
     if method.strategy in STRATEGY_REFERENCES:
         return STRATEGY_REFERENCES[method.strategy]

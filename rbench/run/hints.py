@@ -1,5 +1,5 @@
 """Hints: what a run's numbers suggest the user do next, in one line each (``rbench run``
-prints them; README "Running a method" states the thresholds).
+prints them; README "Which method to start with" states the threshold).
 
 A hint is advice, never a verdict: it names the measured reason and the remedy the project
 measured best for it.

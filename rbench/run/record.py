@@ -92,7 +92,7 @@ TIMING_FIELDS = ("solver_time_s", "total_time_s", "prefilter_time_s", "init_time
 
 @dataclasses.dataclass(frozen=True)
 class RunRecord:
-    """One finished (or failed) run.  See the module doc for the rules; README "Run
+    """One finished (or failed) run.  See the module doc for the rules; docs/running.md "Run
     record" lists every field."""
 
     # identity

@@ -1,7 +1,7 @@
 """Sweep definitions: a TOML file -> a validated, frozen :class:`SweepSpec` (a tuple of
 :class:`~rbench.run.spec.RunSpec`), before anything runs.
 
-Format (README "Sweeps" has the full key list)::
+Format (docs/sweeps.md has the full key list)::
 
     name = "quick"                     # default: the file's stem
     description = "..."

@@ -25,7 +25,7 @@ error (the information is a statement about small errors):
     ``blockdiag(R_Z, W)`` in 3D, evaluated at the measurement.  The square root is not a
     guess: against the noise-free ground truth the residual spread of city10000.txt is
     sigma = (0.0199, 0.0199, 0.0100) for stated values (50, 50, 100), of
-    manhattanOlson3500.txt 0.0225 for 44.72 (README "Formats").
+    manhattanOlson3500.txt 0.0225 for 44.72 (docs/formats.md).
 
 A file with 3D ``EDGE3`` lines without information gets the identity (iSAM's rule).
 """
