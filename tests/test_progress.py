@@ -62,3 +62,56 @@ def test_quiet_and_json_keep_the_output_clean():
                            catch_exceptions=False)
     assert r.exit_code == 0
     json.loads(r.stdout)
+
+
+class _Recorder:
+    """A progress callback with a ``detail``: what ``rbench run`` hands the API."""
+
+    def __init__(self):
+        self.stages, self.details = [], []
+
+    def __call__(self, stage):
+        self.stages.append(stage)
+
+    def detail(self, text):
+        self.details.append((self.stages[-1], text))
+
+
+def test_an_outer_loop_reports_each_inner_solve():
+    """GNC (rbench's loop around the engine's inner solve) says after every inner solve
+    where it stands; the last report's kept loop closures are the record's accepted ones
+    before the final polish."""
+    rec = _Recorder()
+    out = api.run(api.RunSpec(outliers=api.OutlierSpec(ratio=0.3, seed=1),
+                              method=api.MethodSpec.parse("gnc-tls-fast")), progress=rec)
+    assert rec.details, "no per-iteration progress"
+    assert all(stage.startswith("solving gnc-tls-fast") for stage, _ in rec.details)
+    first, last = rec.details[0][1], rec.details[-1][1]
+    assert first.startswith("outer iteration 1, ")
+    n = int(last.split("outer iteration ")[1].split(",")[0])
+    assert n == len(rec.details) and n >= out.record.extra["gnc_outer_iterations"]
+    loops = out.record.loop_closures
+    assert f"of {loops} loop closures kept" in last
+
+
+def test_a_native_solve_reports_no_iterations():
+    rec = _Recorder()
+    api.run(api.RunSpec(outliers=api.OutlierSpec(ratio=0.3, seed=1),
+                        method=api.MethodSpec.parse("dcs")), progress=rec)
+    assert rec.details == []
+
+
+def test_the_detail_follows_the_step_and_a_new_step_clears_it(monkeypatch):
+    monkeypatch.setattr(progress_mod, "QUIET_S", 0.0)
+    monkeypatch.setattr(progress_mod, "EVERY_S", 0.0)
+    out = io.StringIO()
+    with StageProgress(stream=out) as p:
+        p("solving gnc-tls on numpy")
+        p.detail("outer iteration 3, 12 inner, 900 of 1368 loop closures kept, cost 1.5")
+        p._draw()
+        p("measuring")
+        p._draw()
+    lines = out.getvalue().splitlines()
+    assert any(l.startswith("rbench: solving gnc-tls on numpy: outer iteration 3, 12 inner")
+               for l in lines)
+    assert not any("measuring:" in l for l in lines)

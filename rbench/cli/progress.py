@@ -4,7 +4,10 @@
 step as it starts.  On a terminal it keeps one live line -- the step and its elapsed time,
 redrawn twice a second, erased at the end; off a terminal it prints a plain line once a
 step has lasted :data:`QUIET_S` seconds and then every :data:`EVERY_S` seconds, so that
-quick runs print nothing extra and logs of slow ones show what is happening.  Always on
+quick runs print nothing extra and logs of slow ones show what is happening.  Within the
+solve, :meth:`StageProgress.detail` is told where an outer loop stands (GNC's and the
+adaptive kernels': outer iteration, inner iterations, loop closures kept, cost), shown after
+the step.  Always on
 stderr (``--json`` keeps stdout the record); ``--quiet`` turns it off.
 """
 from __future__ import annotations
@@ -28,6 +31,7 @@ class StageProgress:
         self.enabled = enabled
         self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
         self.stage, self.since, self.t0, self.printed = None, 0.0, time.perf_counter(), 0.0
+        self.text = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = None
@@ -35,7 +39,14 @@ class StageProgress:
     def __call__(self, stage: str) -> None:
         with self._lock:
             self.stage, self.since, self.printed = stage, time.perf_counter(), 0.0
+            self.text = None
         self._draw()
+
+    def detail(self, text: str) -> None:
+        """Where the current step stands (replaces the last detail; a new step clears it).
+        Drawn at the next tick, so a loop of fast inner solves costs no output."""
+        with self._lock:
+            self.text = text
 
     def __enter__(self):
         if self.enabled:
@@ -64,11 +75,12 @@ class StageProgress:
             if stage is None:
                 return
             step, total = now - self.since, now - self.t0
+            what = stage if self.text is None else f"{stage}: {self.text}"
             if self.tty:
-                line = f"\r\033[K{stage} ({step:.0f} s; {total:.0f} s in all)"
+                line = f"\r\033[K{what} ({step:.0f} s; {total:.0f} s in all)"
             elif step >= QUIET_S and (not self.printed or now - self.printed >= EVERY_S):
                 self.printed = now
-                line = f"rbench: {stage} ({step:.0f} s so far; {total:.0f} s in all)\n"
+                line = f"rbench: {what} ({step:.0f} s so far; {total:.0f} s in all)\n"
             else:
                 return
             self.stream.write(line)

@@ -143,7 +143,8 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     """Solve a built instance and measure it (:func:`rbench.api.run` after validation).
     ``init``: the run's initial guess when the caller has computed it already
     (:func:`initial_guess_for`; a sweep does, once per instance and strategy).
-    ``progress(stage)``: told each step as it starts (None: nothing)."""
+    ``progress(stage)``: told each step as it starts (None: nothing); its ``detail(text)``,
+    if it has one, where a solve's outer loop stands after each inner solve."""
     say = progress or (lambda stage: None)
     t0 = time.perf_counter() if t0 is None else t0
     started = started or utc_now()
@@ -162,7 +163,8 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     try:
         say(f"solving {method.label} on {adapter.name}"
             + (" (the guard kept the file's start)" if "fallback" in guard else ""))
-        result = driver.solve(adapter, graph, method, options)
+        result = driver.solve(adapter, graph, method, options,
+                              getattr(progress, "detail", None))
         say("measuring")
         pre = result.prefilter
         if pre is not None:

@@ -175,18 +175,21 @@ def rebase(adapter: Adapter, options: SolveOptions, was: MethodSpec,
                                           if getattr(options, f) == old.get(f)})
 
 
-def solve(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions) -> SolveResult:
+def solve(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions,
+          on_iteration=None) -> SolveResult:
     """Solve ``graph`` with ``method`` on ``adapter`` (module doc).  Raises
-    :class:`~rbench.errors.ConfigError` when the adapter cannot honour the request."""
+    :class:`~rbench.errors.ConfigError` when the adapter cannot honour the request.
+    ``on_iteration(text)``, if given, is told after each inner solve of an outer loop
+    where the loop stands (:func:`_reported`: what a user watching a long run wants)."""
     if method.prefilter is not None:
-        return _prefiltered(adapter, graph, method, options)
+        return _prefiltered(adapter, graph, method, options, on_iteration)
     job = prepare(adapter, graph, method, options)
     t0 = job.t0
     call = getattr(job.mapped, "call", None)
     prob = adapter.problem(job)
     try:
         with prob:
-            res = prob.native() if job.support.how == NATIVE else _outer(job, prob)
+            res = prob.native() if job.support.how == NATIVE else _outer(job, prob, on_iteration)
     except Killed as exc:
         return SolveResult(poses=job.x0, status=Status.TIMEOUT, iterations=0,
                            solver_time_s=time.perf_counter() - t0, cost=math.nan,
@@ -258,11 +261,13 @@ def _mapped(adapter: Adapter, caps, method: MethodSpec, kernel, graph, how: str)
     return None
 
 
-def _outer(job: Job, prob) -> SolveResult:
+def _outer(job: Job, prob, on_iteration=None) -> SolveResult:
     """An ``outer-loop`` strategy: rbench's loop around ``prob.inner``."""
     m, x0 = job.method, job.x0
     loop = OUTER_LOOPS.get(m.strategy)
     inner = _capped(prob.inner, job.options.max_iterations)
+    if on_iteration is not None:
+        inner = _reported(inner, on_iteration, job.robust, prob.x2)
     if loop == "gnc":
         out = gnc.run(job.mapped.loss, job.mapped.threshold ** 2, job.robust, x0, inner,
                       prob.x2, m)
@@ -290,9 +295,30 @@ def _capped(inner, max_iterations: int):
     return solve
 
 
+def _reported(inner, on_iteration, robust: np.ndarray, x2):
+    """``inner`` telling ``on_iteration`` after each solve: the outer iteration (the
+    count of inner solves), the inner iterations so far, the loop closures the weights
+    keep (w >= 0.5, as precision and recall count them) and the weighted cost
+    ``½ Σ w x²`` at the solve's answer."""
+    robust = np.asarray(robust, bool)
+    count = {"outer": 0, "inner": 0}
+
+    def solve(x_from, w, cap):
+        res = inner(x_from, w, cap)
+        count["outer"] += 1
+        count["inner"] += int(res.iterations)
+        w = np.asarray(w, float)
+        kept = int(np.count_nonzero(w[robust] >= 0.5))
+        cost = 0.5 * float(np.sum(w * x2(res.poses)))
+        on_iteration(f"outer iteration {count['outer']}, {count['inner']} inner, "
+                     f"{kept} of {int(robust.sum())} loop closures kept, cost {cost:.6g}")
+        return res
+    return solve
+
+
 # ------------------------------------------------------------------------------ PCM
 def _prefiltered(adapter: Adapter, graph, method: MethodSpec,
-                 options: SolveOptions) -> SolveResult:
+                 options: SolveOptions, on_iteration=None) -> SolveResult:
     """``pcm+<method>``: PCM's consistent loop closures (:mod:`rbench.robust.pcm`), the
     inner method solved on them, and weights over the whole graph -- 0 for the loop
     closures PCM rejected, the inner method's (1 when it reports none, as plain least
@@ -305,7 +331,8 @@ def _prefiltered(adapter: Adapter, graph, method: MethodSpec,
         raise ConfigError(why)
     graph, options = _start(graph, options)
     pre = pcm.run(graph, method.pcm_params())
-    result = solve(adapter, pcm.drop_rejected(graph, pre.keep), method.inner, options)
+    result = solve(adapter, pcm.drop_rejected(graph, pre.keep), method.inner, options,
+                   on_iteration)
     w = np.zeros(pre.keep.size)
     w[pre.keep] = 1.0 if result.weights is None else result.weights
     return dataclasses.replace(result, weights=w, extra={**result.extra, **pre.summary()},
