@@ -244,10 +244,10 @@ def test_thresholds_lists_the_adaptive_rows():
 
     r = cli("thresholds", "barron", "--alpha", "0", "--k", "3", "--json")
     assert r.exit_code == 0, r.output
-    rows = {row["library"]: row for row in json.loads(r.output)["adaptive"]}
+    rows = {row["library"]: row for row in json.loads(r.stdout)["adaptive"]}
     for lib in ("g2o", "ceres", "gtsam"):
         assert rows[lib]["origin"] == "rbench-written" and "threshold=3.0" in rows[lib]["call"]
     ns: dict = {}
     exec(rows["g2o"]["imports"] + "\nspec = " + rows["g2o"]["call"], ns)
     assert ns["spec"].label == "adaptive-barron" and ns["spec"].threshold == 3.0
-    assert json.loads(cli("thresholds", "huber", "--json").output)["adaptive"] == []
+    assert json.loads(cli("thresholds", "huber", "--json").stdout)["adaptive"] == []

@@ -33,11 +33,11 @@ def test_inject_help_states_the_ratio_definition():
 def test_datasets_list_and_info(data_dir):
     out = run("datasets", "list").output
     assert "INTEL-vertigo" in out and "sphere2500" in out
-    rows = json.loads(run("datasets", "list", "--json").output)
+    rows = json.loads(run("datasets", "list", "--json").stdout)
     by = {r["name"]: r for r in rows}
     assert by["sphere2500"]["available"] in ("data-path", "gtsam")
     assert by["M3500"]["loops"] == 1954
-    info = json.loads(run("datasets", "info", "sphere2500", "--json").output)
+    info = json.loads(run("datasets", "info", "sphere2500", "--json").stdout)
     assert (info["poses"], info["edges"], info["loop_closures"]) == (2500, 4949, 2450)
     assert info["meta"]["toro_dialect"] == "isam" and info["ground_truth"] is True
     text = run("datasets", "info", "w10000").output
@@ -91,7 +91,7 @@ def test_inject_bad_ratio_is_a_clear_error(tmp_path):
 def test_run_end_to_end_json():
     r = run("run", "--dataset", "synthetic:manhattan2d?n=300&seed=4", "--outliers", "0.3",
             "--seed", "1", "--json")
-    rec = json.loads(r.output)
+    rec = json.loads(r.stdout)
     assert rec["status"] == "converged" and rec["adapter"] == "numpy"
     assert rec["method"] == "gnc-tls" and rec["reference"] == "ground-truth"
     assert rec["outliers"] > 0 and rec["precision"] > 0.9 and rec["recall"] > 0.9
@@ -107,7 +107,7 @@ def test_run_text_summary_and_unknown_adapter():
 
 
 def test_run_without_ground_truth_uses_the_clean_optimum(data_dir):
-    rec = json.loads(run("run", "--dataset", "MITb", "--method", "l2", "--json").output)
+    rec = json.loads(run("run", "--dataset", "MITb", "--method", "l2", "--json").stdout)
     assert rec["reference"] == "clean-l2-optimum"
     # the run stops at rel. cost decrease 1e-6, the reference at 1e-12: MITb's optimum is
     # flat, the two differ by ~2 cm on a map hundreds of metres across
@@ -122,7 +122,7 @@ def test_thresholds_prints_each_librarys_constructor():
     assert "optimizer.setInlierCostThresholds(1.125)" in out
     out = run("thresholds", "arctan", "--k", "2").output
     assert "new ceres::ArctanLoss(4.0)" in out and out.count("unsupported") == 2
-    d = json.loads(run("thresholds", "tls", "--prob", "0.99", "--dof", "3", "--json").output)
+    d = json.loads(run("thresholds", "tls", "--prob", "0.99", "--dof", "3", "--json").stdout)
     assert d["threshold"] == pytest.approx(3.368214, rel=1e-6)
     assert {r["library"]: r["origin"] for r in d["libraries"]} == \
         {"gtsam": "native", "g2o": "native", "ceres": "rbench-written"}
@@ -132,7 +132,7 @@ def test_thresholds_prints_each_librarys_constructor():
 
 
 def test_methods_lists_availability_per_adapter():
-    out = json.loads(run("methods", "--json").output)
+    out = json.loads(run("methods", "--json").stdout)
     d = {n: r["adapters"] for n, r in out["methods"].items()}
     assert d["huber"]["numpy"] == "native" and d["huber"]["gtsam"] == "native"
     assert d["pseudo-huber"]["gtsam"].startswith("no: ") and "mEstimator" in d["pseudo-huber"]["gtsam"]
@@ -172,7 +172,7 @@ def test_run_writes_outputs(tmp_path):
     (["--method", "tolerant", "--threshold", "2"], "tolerant needs parameter.*beta"),
     (["--method", "tolerant", "--beta", "1"], "tolerant"),
     (["--timeout", "-1"], "timeout must be positive"),
-    (["--max-iterations", "0"], "max_iterations must be >= 1"),
+    (["--max-iterations", "0"], "--max-iterations must be >= 1"),
     (["--threshold", "1", "--probability", "0.9"], "threshold or a probability, not both"),
     (["--reference", "nowhere.tum"], "--reference nowhere.tum: neither a file nor one of"),
 ])
@@ -203,7 +203,7 @@ def test_backend_timeout_is_a_recorded_run_with_exit_3():
     r = run("run", "--dataset", "synthetic:manhattan2d?n=2000&seed=1", "--outliers", "0.5",
             "--method", "gnc-tls", "--timeout", "0.01", "--json", ok=False)
     assert r.exit_code == 3, r.output
-    rec = json.loads(r.output)
+    rec = json.loads(r.stdout)
     assert rec["status"] == "timeout" and rec["solver_time_s"] is not None
 
 
@@ -227,7 +227,7 @@ def test_run_states_both_outlier_conventions(given):
     two was asked for (ratio papers and count papers line up with the same line)."""
     args = ("run", "--dataset", "synthetic:manhattan2d?n=200&seed=1", "--method", "l2",
             *given)
-    rec = json.loads(run(*args, "--json").output)
+    rec = json.loads(run(*args, "--json").stdout)
     n, loops = rec["outliers"], rec["loop_closures"]
     assert rec["outlier_ratio"] == n / loops and (n == 40 if given[0] == "--count" else
                                                    abs(n / loops - 0.3) < 0.01)
@@ -246,7 +246,7 @@ def test_unlabelled_file_prints_null_detection(tmp_path):
     out = run("run", "--dataset", str(path), "--method", "cauchy").output
     assert "unlabelled" in out and "precision -  recall -  F1 -  (no labels)" in out
     assert "reference: none" in out and "ATE - m" in out
-    rec = json.loads(run("run", "--dataset", str(path), "--method", "cauchy", "--json").output)
+    rec = json.loads(run("run", "--dataset", str(path), "--method", "cauchy", "--json").stdout)
     assert rec["precision"] is None and rec["outliers"] is None and rec["ate_trans_m"] is None
     assert rec["outlier_ratio"] is None and rec["loop_closures"] > 0   # unknown, never 0
     r = run("run", "--dataset", str(path), "--reference", "ground-truth", ok=False)

@@ -348,3 +348,16 @@ def test_inject_writes_its_graph_and_labels_or_neither(small_disk, tmp_path):
     one_line_error(cli("inject", *args, "-o", out), f"-o {out}.json: cannot write",
                    "No space left on device")
     assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]
+
+
+@pytest.mark.parametrize("args, flag", [
+    (["--max-iterations", "0"], "--max-iterations must be >= 1"),
+    (["--method", "gnc-tls", "--gnc-inner-tol", "2"], "--gnc-inner-tol must be in (0, 1)"),
+    (["--method", "huber", "--probability", "2"], "--probability must be in (0, 1)"),
+    (["--method", "pcm+dcs", "--pcm-prob", "1.5"], "--pcm-prob must be"),
+])
+def test_run_errors_name_the_flag_not_the_field(args, flag):
+    """A command-line user gave a flag: the one-line error names it (the API's message
+    names the spec field, max_iterations)."""
+    r = CliRunner().invoke(main, ["run", *args])
+    assert r.exit_code == 1 and f"rbench: error: {flag}" in r.output, r.output

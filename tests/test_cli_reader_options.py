@@ -71,9 +71,9 @@ def test_skip_unknown_is_suggested_and_honoured_on_every_loading_command(
 def test_run_records_the_reader_options_it_was_given(landmarks):
     r = cli("run", "--dataset", landmarks, "--method", "l2", "--json", "--skip-unknown")
     assert r.exit_code == 0, r.output
-    rec = json.loads(r.output)
+    rec = json.loads(r.stdout)
     assert rec["extra"]["read"] == {"skip_unknown": True} and rec["status"] == "converged"
-    plain = json.loads(cli("run", "--dataset", DATASET, "--method", "l2", "--json").output)
+    plain = json.loads(cli("run", "--dataset", DATASET, "--method", "l2", "--json").stdout)
     assert "read" not in (plain["extra"] or {})       # none given: nothing stated
 
 
@@ -90,10 +90,10 @@ def test_toro_dialect_reaches_the_reader(name, equiv, tmp_path):
     """The file is written in TORO's order; read as iSAM's, its information differs, and
     the record's cost with it."""
     args = commands(equiv, tmp_path)[name]
-    a = json.loads(cli(*args, "--toro-dialect", "toro").output)
+    a = json.loads(cli(*args, "--toro-dialect", "toro").stdout)
     b = cli(*args, "--toro-dialect", "isam")
     rec = (lambda d: d if name == "run" else d[0]["record"])
     if b.exit_code == 0:
-        assert rec(a)["cost"] != rec(json.loads(b.output))["cost"]
+        assert rec(a)["cost"] != rec(json.loads(b.stdout))["cost"]
     else:
         assert b.exit_code == 1 and "positive definite" in b.output, b.output

@@ -114,7 +114,7 @@ def test_cli_init_and_its_old_name():
     r = CliRunner().invoke(main, ["run", "--dataset", DATASET, "--outliers", "0.3", "--seed",
                                   "5", "--init", "spanning-tree?edges=odometry", "--json"])
     assert r.exit_code == 0, r.output
-    rec = json.loads(r.output)
+    rec = json.loads(r.stdout)
     assert rec["init"] == "spanning-tree?edges=odometry"
     r = CliRunner().invoke(main, ["run", "--dataset", DATASET, "--initial", "ground-truth"])
     assert r.exit_code == 0 and "start ground-truth" in r.output, r.output
@@ -126,7 +126,7 @@ def test_datasets_info_reports_the_difficulty():
     r = CliRunner().invoke(main, ["datasets", "info", DATASET, "--init", "odometry",
                                   "--outliers", "0.3", "--json"])
     assert r.exit_code == 0, r.output
-    d = json.loads(r.output)["difficulty"]
+    d = json.loads(r.stdout)["difficulty"]
     want = api.difficulty(DATASET, "odometry", OutlierSpec(ratio=0.3, seed=0))
     assert d["init"] == "odometry" and d["reference"] == "ground-truth"
     for k in ("init_ate_trans_m", "init_true_loops_over_gate", "init_outliers_over_gate"):

@@ -140,13 +140,17 @@ def test_user_labels(fmt, tmp_path):
 
 
 @pytest.mark.parametrize("text, match", [
-    ("99999\n", "labels.txt:1: line 1: edge 99999 does not exist"),
-    ("1 2\n0 150\n", "labels.txt:2: line 2: no edge joins ids 0 and 150"),
+    ("99999\n", "labels.txt:1: edge 99999 does not exist"),
+    (lambda o: f"{o[0][0]}\n0 150\n", "labels.txt:2: no edge joins ids 0 and 150"),
     ("x y\n", "labels.txt:1: .*integers"),
-    ("[1, \"a\"]", "labels.txt: entry .*integers"),
+    ("[\"a\", 1]", "labels.txt: entry .*integers"),
+    ("1 2\n", r"labels.txt:1: edge 1 \(ids 1-2\) is an odometry edge: only loop closures"),
+    ("[0]", r"labels.txt: entry \[0\]: edge 0 \(ids 0-1\) is an odometry edge"),
 ])
 def test_bad_labels_name_file_and_line(text, match, tmp_path):
-    plain, lab, _ = _labelled_copy(tmp_path, lambda o: text)
+    """One location per message (path:line, or the JSON entry), and only loop closures
+    can be outliers."""
+    plain, lab, _ = _labelled_copy(tmp_path, text if callable(text) else lambda o: text)
     with pytest.raises(FormatError, match=match):
         instance.build(str(plain), labels=str(lab))
 

@@ -383,10 +383,10 @@ def test_cli_run_pcm_dcs_and_bad_parameters():
     r = _cli("run", "--dataset", SYNTH[2], "--outliers", "0.3", "--method", "pcm+dcs",
              "--pcm-prob", "0.9999", "--json")
     assert r.exit_code == 0, r.output
-    rec = json.loads(r.output)
+    rec = json.loads(r.stdout)
     assert rec["method"] == "pcm+dcs" and rec["prefilter_rejected"] == rec["outliers"]
     assert rec["spec"]["method"]["pcm_prob"] == 0.9999
-    for bad, msg in ((["--method", "pcm+dcs", "--pcm-prob", "1.5"], "pcm_prob must be"),
+    for bad, msg in ((["--method", "pcm+dcs", "--pcm-prob", "1.5"], "--pcm-prob must be"),
                      (["--method", "dcs", "--pcm-prob", "0.9"], "pcm+ methods only"),
                      (["--method", "pcm+dcss"], "unknown method 'dcss'")):
         r = _cli("run", "--dataset", SYNTH[2], *bad)

@@ -129,7 +129,7 @@ def test_same_record_from_api_and_cli(rec):
                                     "--seed", "5", "--method", "cauchy", "--threshold", "2",
                                     "--max-iterations", "50", "--json"])
     assert out.exit_code == 0, out.output
-    cli = json.loads(out.output)
+    cli = json.loads(out.stdout)
     volatile = {*record.TIMING_FIELDS, "extra"}
     for k, v in rec.to_dict().items():
         if k not in volatile:

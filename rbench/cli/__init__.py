@@ -4,6 +4,7 @@ exit 1.  One module per command (or command group); the options several share ar
 :mod:`rbench.cli.options`."""
 from __future__ import annotations
 
+import re
 import sys
 
 import click
@@ -19,8 +20,33 @@ class _Group(click.Group):
         try:
             return super().invoke(ctx)
         except RbenchError as exc:
-            click.echo(f"rbench: error: {exc}", err=True)
+            cmd = self.get_command(ctx, ctx.invoked_subcommand or "")
+            click.echo(f"rbench: error: {flag_names(str(exc), cmd)}", err=True)
             sys.exit(1)
+
+
+def _option_strings(cmd) -> set[str]:
+    """Every option string of ``cmd`` (and of its subcommands, for a group)."""
+    if cmd is None:
+        return set()
+    out = {o for p in cmd.params if isinstance(p, click.Option) for o in p.opts}
+    for sub in getattr(cmd, "commands", {}).values():
+        out |= _option_strings(sub)
+    return out
+
+
+def flag_names(message: str, cmd) -> str:
+    """``message`` with the spec field names it uses written as ``cmd``'s flags (a user of
+    the command line gave ``--max-iterations``, not ``max_iterations``): a field whose
+    flag ``--field-name`` the command has -- any such name with an underscore, and the
+    message's first word (``timeout must be positive``)."""
+    flags = _option_strings(cmd)
+
+    def flag(m: re.Match) -> str:
+        word = m.group(0)
+        f = "--" + word.replace("_", "-")
+        return f if f in flags and ("_" in word or m.start() == 0) else word
+    return re.sub(r"(?<![\w./:'\"-])[a-z][a-z0-9]*(?:_[a-z0-9]+)*(?![\w'\"-])", flag, message)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

@@ -257,22 +257,23 @@ def read_labels(path: str, graph: PoseGraph) -> np.ndarray:
     mask = np.zeros(graph.n_edges, bool)
     pair_index = _pair_index(graph)
     for lineno, vals in rows:
-        where = f"entry {vals!r}" if lineno is None else f"line {lineno}"
+        # a text line's location is FormatError's path:line; a JSON entry names itself
+        where = f"entry {vals!r}: " if lineno is None else ""
         try:
             ints = [int(v) if not isinstance(v, float) or v == int(v) else None for v in vals]
         except (TypeError, ValueError):
             ints = [None]
         if None in ints or len(ints) not in (1, 2, 3):
-            raise FormatError(path, lineno, f"{where}: expected an edge index, an id pair or "
+            raise FormatError(path, lineno, f"{where}expected an edge index, an id pair or "
                                             "n id_i id_j (integers)")
         if len(ints) == 1 or (len(ints) == 3 and lineno is None):
             k = ints[0]
             if not 0 <= k < graph.n_edges:
-                raise FormatError(path, lineno, f"{where}: edge {k} does not exist (the graph "
+                raise FormatError(path, lineno, f"{where}edge {k} does not exist (the graph "
                                                 f"has {graph.n_edges} edges)")
             if len(ints) == 3 and (int(graph.ids[graph.edge_i[k]]), int(graph.ids[graph.edge_j[k]])) \
                     != (ints[1], ints[2]):
-                raise FormatError(path, lineno, f"{where}: edge {k} joins ids "
+                raise FormatError(path, lineno, f"{where}edge {k} joins ids "
                                                 f"{int(graph.ids[graph.edge_i[k]])}-"
                                                 f"{int(graph.ids[graph.edge_j[k]])}, not "
                                                 f"{ints[1]}-{ints[2]}")
@@ -282,10 +283,16 @@ def read_labels(path: str, graph: PoseGraph) -> np.ndarray:
             if len(hits) > 1 and len(ints) == 3:
                 hits = _at_line(graph, hits, ints[0])
             if len(hits) != 1:
-                raise FormatError(path, lineno, f"{where}: {len(hits)} edges join ids {a} and "
+                raise FormatError(path, lineno, f"{where}{len(hits)} edges join ids {a} and "
                                                 f"{b}; give edge indices instead" if hits else
-                                  f"{where}: no edge joins ids {a} and {b}")
+                                  f"{where}no edge joins ids {a} and {b}")
             k = hits[0]
+        if graph.kind[k] != EdgeKind.LOOP:
+            kind = "a prior" if graph.kind[k] == EdgeKind.PRIOR else "an odometry edge"
+            raise FormatError(path, lineno, f"{where}edge {k} (ids "
+                                            f"{int(graph.ids[graph.edge_i[k]])}-"
+                                            f"{int(graph.ids[graph.edge_j[k]])}) is {kind}: "
+                                            "only loop closures can be labelled outliers")
         mask[k] = True
     return mask
 

@@ -257,7 +257,10 @@ def describe(sweep: SweepSpec, store) -> str:
             else:
                 unknown += 1
     lines.append(f"  stored already: {len(sweep.runs) - todo}; to run: {todo}")
-    if todo:
+    if todo and unknown == todo:
+        lines.append(f"  estimate: none yet (no run of these {todo} has a stored history; "
+                     "a run's time is known once it has run in this store)")
+    elif todo:
         known = todo - unknown
         lines.append(f"  estimate: {estimate:.0f} s of run time for the {known} runs with a "
                      f"stored history" + (f"; {unknown} runs have none" if unknown else ""))
