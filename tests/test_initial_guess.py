@@ -140,6 +140,32 @@ def test_robust_chordal_recovers_exact_poses_among_gross_outliers(name, ratio):
     assert _max_error(g.dim, r.poses, g.ground_truth) < 1e-9
 
 
+def test_robust_chordal_weight_floor_leaves_weak_edges_out_of_the_solves(monkeypatch):
+    """The floor (RobustParams.floor): loop closures weighted below it are left out of the
+    linear solves -- far fewer edges in the early systems -- and the start is the same as
+    without it; a floor far too high is a different start (so the floor is used)."""
+    g = inject(generators.manhattan_2d(n_poses=400, seed=3), OutlierSpec(ratio=0.6, seed=1))
+    sizes = []
+    solve = chordal.LinearLSQ.solve
+
+    def counting(self, A, B, W, c, x_fixed, weights=None):
+        sizes.append(int(np.count_nonzero(weights > 0)) if weights is not None else A.shape[0])
+        return solve(self, A, B, W, c, x_fixed, weights)
+
+    monkeypatch.setattr(chordal.LinearLSQ, "solve", counting)
+    use = np.ones(g.n_edges, bool)
+    p0, i0 = chordal.robust_chordal(g, use, chordal.RobustParams(floor=0.0))
+    edges_without, sizes[:] = sum(sizes), []
+    p1, i1 = chordal.robust_chordal(g, use, chordal.RobustParams())
+    edges_with, sizes[:] = sum(sizes), []
+    assert edges_with < edges_without
+    assert np.array_equal(i0["weights"] < 0.5, i1["weights"] < 0.5)
+    assert _max_error(g.dim, p0, p1) < 1e-6
+    p2, i2 = chordal.robust_chordal(g, use, chordal.RobustParams(floor=0.9))
+    assert not np.array_equal(i0["weights"] < 0.5, i2["weights"] < 0.5) \
+        or _max_error(g.dim, p0, p2) > 1e-6
+
+
 def _gtsam_chordal(g: PoseGraph, scale: float = 1.0) -> np.ndarray:
     """``gtsam.InitializePose3.computeOrientationsChordal`` of ``g`` (information times
     ``scale``), through the GTSAM adapter's graph (between factors + a prior on pose 0)."""
@@ -214,7 +240,8 @@ def test_lago_close_to_chordal_in_2d():
     "file", "odometry", "odometry?outliers=exclude", "spanning-tree",
     "spanning-tree?edges=odometry", "chordal", "chordal?outliers=exclude",
     "robust-chordal", "robust-chordal?prob=0.9", "robust-chordal?outliers=exclude&step=2",
-    "robust-chordal?prob=0.99999999", "ground-truth+noise?rot_deg=0.1&seed=1",
+    "robust-chordal?prob=0.99999999", "robust-chordal?floor=0", "robust-chordal?floor=0.0001",
+    "ground-truth+noise?rot_deg=0.1&seed=1",
     "lago", "lago?outliers=exclude", "ground-truth",
     "ground-truth+noise?rot_deg=2&trans_m=0.1&seed=3"])
 def test_parse_label_round_trip(text):
@@ -240,6 +267,8 @@ def test_defaults_are_omitted_from_the_label():
     ("robust-chordal?prob=high", "not a number"),
     ("robust-chordal?prob=1.5", "probability in"),
     ("robust-chordal?step=1", "step must be > 1"),
+    ("robust-chordal?floor=1", "a weight in"),
+    ("robust-chordal?floor=-0.1", "a weight in"),
     ("odometry?outliers=maybe", "use include or exclude"),
     ("spanning-tree?edges=loops", "use all or odometry"),
     ("ground-truth+noise?rot_deg=-1", ">= 0"),

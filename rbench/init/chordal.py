@@ -212,15 +212,33 @@ def chordal(graph: PoseGraph, use: np.ndarray) -> np.ndarray:
     return c.poses(R, c.translations(R))
 
 
+#: a loop closure's GNC weight below this counts as 0 in robust chordal's linear solves
+#: (:class:`RobustParams`)
+WEIGHT_FLOOR = 1e-3
+
+
 @dataclasses.dataclass(frozen=True)
 class RobustParams:
     """``prob``: chi-square probability of the TLS threshold ``cbar2 = chi2.ppf(prob, d)``
     on the edge's full ``x^2``; ``step``: GNC's factor on mu per outer iteration;
-    ``max_outer``: cap on the outer iterations."""
+    ``max_outer``: cap on the outer iterations; ``floor``: a loop closure whose weight is
+    below it is left out of the linear solves (its weight is still recomputed from its
+    residual every outer iteration, so it comes back when the estimate moves to it).
+
+    Why the floor: GNC's first control parameter comes from the largest residual of the
+    all-edges solve, so for many outer iterations nearly every loop closure has a small but
+    non-zero weight, and every outlier among them fills in the factor (M3500 at 80 % random
+    outliers: 9770 loop closures, ~14 above 1e-3 after the first solve, yet all 9770 in the
+    system).  Edges that weak hardly move the solution and cost most of the time; with the
+    floor at 1e-3 the starts are the same to 1e-9 m and the same rejected set on INTEL-sesync,
+    M3500 and sphere2500 at 10-80 % (1e-2 is too high: sphere2500 loses its true loop
+    closures).  The measurements: BENCHMARKS.md "Robust chordal: the weight floor";
+    ``robust-chordal?floor=0`` is the solve without it."""
 
     prob: float = 0.9999
     step: float = 1.4
     max_outer: int = 100
+    floor: float = WEIGHT_FLOOR
 
 
 def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
@@ -243,6 +261,7 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
     cbar2 = float(stats.chi2.ppf(params.prob, graph.tangent_dim))
 
     def solve(w):
+        w = np.where(robust & (w < params.floor), 0.0, w)    # RobustParams: the floor
         R = c.rotations(w)
         X = c.poses(R, c.translations(R, w))
         return X, graph.mahalanobis_sq(X)[c.e]

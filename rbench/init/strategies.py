@@ -35,7 +35,9 @@ Strategies (``InitSpec.strategy``):
     known inliers.  Keys ``prob`` (default 0.9999, looser than the solvers' 0.99: chordal
     is not the ML estimate and its true loop closures' residuals run higher; too loose a
     gate admits outliers that happen to fit -- BENCHMARKS.md "Initial guess" has the
-    measurements) and ``step`` (GNC's factor on mu, default 1.4).  Needs the odometry edges and priors alone to connect the graph
+    measurements), ``step`` (GNC's factor on mu, default 1.4) and ``floor`` (a loop
+    closure weighted below it is left out of the linear solves, default 1e-3;
+    :class:`rbench.init.chordal.RobustParams` says why).  Needs the odometry edges and priors alone to connect the graph
     (it may reject every loop closure).  Why not GNC on the rotations alone, or PCM:
     :mod:`rbench.init.chordal` and BENCHMARKS.md "Initial guess".
 ``ground-truth``
@@ -77,9 +79,9 @@ from rbench.graph.model import EdgeKind, PoseGraph
 STRATEGIES = ("file", "odometry", "spanning-tree", "chordal", "robust-chordal",
               "ground-truth", "ground-truth+noise")
 #: the keys each strategy takes, beyond ``outliers`` (which all graph-based ones take)
-_KEYS = {"spanning-tree": ("edges",), "robust-chordal": ("prob", "step"),
+_KEYS = {"spanning-tree": ("edges",), "robust-chordal": ("prob", "step", "floor"),
          "ground-truth+noise": ("rot_deg", "trans_m", "seed")}
-_FLOAT_KEYS = ("rot_deg", "trans_m", "prob", "step")
+_FLOAT_KEYS = ("rot_deg", "trans_m", "prob", "step", "floor")
 #: the strategies that use no edges (every other one is graph-based: plugins' too)
 _WITHOUT_EDGES = ("file", "ground-truth", "ground-truth+noise")
 
@@ -116,6 +118,7 @@ class InitSpec:
     seed: int = 0               # ground-truth+noise
     prob: float = 0.9999        # robust-chordal: chi-square probability of the TLS gate
     step: float = 1.4           # robust-chordal: GNC's factor on mu per outer iteration
+    floor: float = chordal.WEIGHT_FLOOR   # robust-chordal: weights below it left out of the solves
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -130,6 +133,8 @@ class InitSpec:
             raise ConfigError(f"init prob={self.prob:g}: a probability in (0, 1)")
         if not self.step > 1.0:
             raise ConfigError(f"init step={self.step:g}: GNC's step must be > 1")
+        if not 0.0 <= self.floor < 1.0:
+            raise ConfigError(f"init floor={self.floor:g}: a weight in [0, 1)")
 
     @classmethod
     def parse(cls, text: "str | InitSpec | None") -> "InitSpec":
@@ -263,7 +268,8 @@ def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
         poses = chordal.chordal(graph, _edges_for(graph, spec, labelled))
     elif s == "robust-chordal":
         poses, info = chordal.robust_chordal(graph, _edges_for(graph, spec, labelled),
-                                             chordal.RobustParams(spec.prob, spec.step))
+                                             chordal.RobustParams(spec.prob, spec.step,
+                                                                  floor=spec.floor))
         info.pop("weights")
     else:
         poses = _from_plugin(plugin, graph, spec, _edges_for(graph, spec, labelled))
