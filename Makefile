@@ -17,7 +17,7 @@ CERES_BUILD := build/ceres
 RBENCH_DATA_PATH ?= $(abspath ../shared/datasets)
 export RBENCH_DATA_PATH
 
-.PHONY: setup demo test test-fast bench clean ceres sweep-quick sweep-paper sweep-crosslib report browser
+.PHONY: setup demo test test-fast bench bench-docs clean ceres sweep-quick sweep-paper sweep-crosslib report browser
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -92,15 +92,18 @@ test: $(STAMP) ceres browser  ## the whole test suite (public datasets via RBENC
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
-bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapters vs native GTSAM/g2o), writes BENCHMARKS.md (tens of minutes)
+# Benchmarks (BENCHMARKS.md): each script writes only its own benchmarks/<name>.md; bench-docs
+# assembles BENCHMARKS.md from them and the hand-written readings, benchmarks/READINGS.md.
+bench: $(STAMP) ceres  ## re-run every benchmark into benchmarks/*.md, then bench-docs (tens of minutes)
 	$(PY) -m pip install --quiet 'matplotlib>=3.9,<4'
 	$(PY) benchmarks/run.py
-	$(PY) benchmarks/ceres_bench.py --sections clean --reps 3 > benchmarks/libraries_clean.md
-	$(PY) benchmarks/ceres_bench.py --sections gnc > benchmarks/libraries_gnc.md
+	$(PY) benchmarks/ceres_bench.py --sections clean --reps 3 -o benchmarks/libraries_clean.md
+	$(PY) benchmarks/ceres_bench.py --sections gnc -o benchmarks/libraries_gnc.md
 	$(PY) benchmarks/fairness.py
 	$(PY) benchmarks/sweep_bench.py -o benchmarks/sweep.md
 	$(PY) benchmarks/pcm_bench.py -o benchmarks/pcm.md
 	$(PY) benchmarks/robust_methods_bench.py -o benchmarks/robust_methods.md
+	$(PY) benchmarks/robust_methods_bench.py --parts gtsam,callback -o benchmarks/robust_methods_gtsam.md
 	$(PY) benchmarks/adaptive_bench.py -o benchmarks/adaptive.md
 	$(PY) benchmarks/init_bench.py -o benchmarks/init.md
 	$(PY) benchmarks/gnc_exact_bench.py -o benchmarks/gnc_exact.md
@@ -108,7 +111,11 @@ bench: $(STAMP) ceres  ## benchmarks (NumPy vs GTSAM; all four libraries; adapte
 	$(PY) benchmarks/outer_loop_bench.py -o benchmarks/outer_loop.md
 	$(PY) benchmarks/high_ratio_bench.py -o benchmarks/high_ratio.md
 	$(PY) benchmarks/high_ratio_bench.py --variant gate --no-orderings -o benchmarks/high_ratio_gate.md
-	@echo "library tables: benchmarks/libraries_*.md (BENCHMARKS.md 'Libraries side by side'), benchmarks/fairness.md (BENCHMARKS.md 'Fairness')"
+	$(PY) benchmarks/guarded_start_bench.py -o benchmarks/guarded_start.md
+	$(MAKE) bench-docs
+
+bench-docs:      ## assemble BENCHMARKS.md from benchmarks/READINGS.md and benchmarks/*.md (no measuring)
+	$(PYTHON) benchmarks/assemble.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info

@@ -1,6 +1,6 @@
 """Ceres adapter vs the NumPy engine (and GTSAM, g2o where installed), side by side.
 
-    RBENCH_DATA_PATH=/work/shared/datasets .venv/bin/python benchmarks/ceres_bench.py
+    .venv/bin/python benchmarks/ceres_bench.py -o benchmarks/libraries_clean.md --sections clean
     python benchmarks/ceres_bench.py --datasets M3500 --sections clean --reps 3
 
 Sections: ``clean`` (L2 LM on the clean graph) and ``gnc`` (GNC-TLS, default ``restart``
@@ -15,6 +15,7 @@ detection.  Prints a markdown table; writes nothing.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rbench import api  # noqa: E402
+import emit  # noqa: E402  (benchmarks/emit.py)
 from run import Instance  # noqa: E402  (benchmarks/run.py)
 
 GNC_TIMEOUT_S = 300.0
@@ -60,7 +62,9 @@ def main(argv=None):
     ap.add_argument("--gtsam-gnc", action="store_true",
                     help=f"also run GTSAM's GncLMOptimizer (does not finish in "
                          f"{GNC_TIMEOUT_S:.0f} s on these sets)")
+    ap.add_argument("-o", "--output", type=Path, default=None)
     args = ap.parse_args(argv)
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
     ads = adapters(args.adapters.split(","))
     rows = []
     for name in args.datasets.split(","):
@@ -69,7 +73,7 @@ def main(argv=None):
                 inst, method, opts = Instance(name), api.MethodSpec("l2"), api.SolveOptions()
             else:
                 inst = Instance(name, 0.5)
-                method = api.MethodSpec.parse("gnc-tls")
+                method = api.MethodSpec.parse("gnc-tls-restart")
                 opts = api.SolveOptions(timeout_s=GNC_TIMEOUT_S)
             for an, a in ads.items():
                 if section == "gnc" and an == "gtsam" and not args.gtsam_gnc:
@@ -88,16 +92,19 @@ def main(argv=None):
                              f"{total:.2f}", "" if helper is None else f"{helper:.2f}",
                              str(r.iterations), f"{r.ate_trans_m:.4f}", pr, r.reference))
                 print(f"  {rows[-1]}", file=sys.stderr, flush=True)
-    print("| dataset | run | adapter | status | solver s | total s | helper s | iterations "
-          "| ATE m | P / R | reference |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for row in rows:
-        print("| " + " | ".join(row) + " |" if len(row) > 5 else
-              f"| {row[0]} | {row[1]} | {row[2]} | {row[3]} | {row[4]} | | | | | | |")
-    print("\nsolver s: the adapter's solver time (Ceres: its Solve calls); total s: the "
-          "adapter.solve call (Ceres: + g2o file, subprocess, JSON); helper s: the helper "
-          "process's own run (parse, build, solve, write).")
+    body = ["| dataset | run | adapter | status | solver s | total s | helper s | iterations "
+            "| ATE m | P / R | reference |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    body += ["| " + " | ".join(row) + " |" if len(row) > 5 else
+             f"| {row[0]} | {row[1]} | {row[2]} | {row[3]} | {row[4]} | | | | | | |"
+             for row in rows]
+    body += ["", "solver s: the adapter's solver time (Ceres: its Solve calls); total s: the "
+             "adapter.solve call (Ceres: + g2o file, subprocess, JSON); helper s: the helper "
+             "process's own run (parse, build, solve, write)."]
+    return emit.finish("ceres_bench.py", argv, t0, load0,
+                       f"{args.sections}: clean L2 LM; GNC-TLS restart schedule at 50 % random "
+                       f"outliers, seed 1, time limit {GNC_TIMEOUT_S:.0f} s; minimum of "
+                       f"{args.reps}", body, args.output)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -46,6 +46,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import emit  # noqa: E402  (benchmarks/emit.py)
 from rbench import api  # noqa: E402
 from rbench.api import MethodSpec, SolveOptions  # noqa: E402
 
@@ -247,6 +248,7 @@ def main(argv=None):
                     help="do not time the GTSAM adapter's former NonlinearEquality gauge")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "fairness.md"))
     args = ap.parse_args(argv)
+    args.t0, args.load0 = time.perf_counter(), os.getloadavg()[0]
     rows = []
     for name in args.datasets.split(","):
         clean = api.load_graph(name)
@@ -268,14 +270,14 @@ def main(argv=None):
 
 
 def write_report(rows, args, argv) -> None:
-    cmd = "python benchmarks/fairness.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    Path(args.out).write_text(
-        f"Produced by `{cmd.strip()}` on {time.strftime('%Y-%m-%d')}.\n\n" + table(rows) +
-        "\nadapter s / native s: solver time (GTSAM `optimize()`, g2o `optimize()`), minimum "
-        f"of {args.reps} alternating runs (outlier case: {args.outlier_reps}, iteration cap "
-        f"{args.outlier_iterations} for all).  Costs: ½ convention, gauge factors "
-        "included.  equality-gauge s: the GTSAM adapter's problem with its former gauge "
-        "`NonlinearEqualityPose*` instead of the prior, same runs.\n")
+    head = emit.header("fairness.py", argv, args.t0, args.load0,
+                       "clean and 50 % random outliers, seed 1")
+    emit.write(args.out, head + "\n\n" + table(rows) +
+               "\nadapter s / native s: solver time (GTSAM `optimize()`, g2o `optimize()`), "
+               f"minimum of {args.reps} alternating runs (outlier case: {args.outlier_reps}, "
+               f"iteration cap {args.outlier_iterations} for all).  Costs: ½ convention, gauge "
+               "factors included.  equality-gauge s: the GTSAM adapter's problem with its "
+               "former gauge `NonlinearEqualityPose*` instead of the prior, same runs.\n")
 
 
 if __name__ == "__main__":

@@ -39,6 +39,8 @@ from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.solver import Problem  # noqa: E402
 from rbench import api  # noqa: E402
 
+import emit  # noqa: E402  (benchmarks/emit.py)
+
 CASES = ("M3500:0", "M3500:0.5", "M3500:0.8", "sphere2500:0", "sphere2500:0.5",
          "sphere2500:0.8")
 ORDERINGS = ("amd", "colamd", "metis", "nesdis")
@@ -78,7 +80,7 @@ def orderings(H, reps: int) -> list[tuple[str, float, float, int]]:
 
 
 VARIANTS = {
-    "default": ("file", api.MethodSpec.parse("gnc-tls")),
+    "default": ("file", api.MethodSpec.parse("gnc-tls-restart")),
     "gate": ("robust-chordal", api.MethodSpec.parse("gnc-tls", gnc_schedule="fast",
                                                     gnc_mu0="gate")),
 }
@@ -103,7 +105,8 @@ def main(argv=None) -> None:
     ap.add_argument("--variant", choices=sorted(VARIANTS), default="default")
     a = ap.parse_args(argv)
     cases = [(c.split(":")[0], float(c.split(":")[1])) for c in a.cases.split(",")]
-    out = [f"Load average before: {os.getloadavg()[0]:.1f} (2 cores).", ""]
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
+    out = []
     if not a.orderings_only:
         out += [f"Variant {a.variant}: init {VARIANTS[a.variant][0]}, "
                 f"{VARIANTS[a.variant][1].to_dict()}.", "",
@@ -128,12 +131,10 @@ def main(argv=None) -> None:
         for o, ta, tf, nnz in orderings(H, a.reps):
             out.append(f"| {ds} | {ratio:.0%} | {o} | {ta:.3f} | {tf:.3f} | {nnz / 1e6:.2f} M |")
             print(out[-1], flush=True)
-    out += ["", f"Load average after: {os.getloadavg()[0]:.1f}."]
-    text = "\n".join(out) + "\n"
-    if a.output:
-        a.output.write_text(text)
-    else:
-        print(text)
+    emit.finish("high_ratio_bench.py", argv, t0, load0,
+                "NumPy GNC-TLS, c̄² = χ²(0.99, d), odometry known inliers, random outliers "
+                f"seed 1; orderings: the first GNC system, factor s = min of {a.reps}",
+                out, a.output)
 
 
 if __name__ == "__main__":

@@ -31,13 +31,14 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from rbench import api
 from rbench.api import MethodSpec, SolveOptions
 from rbench.errors import ConfigError
+
+import emit  # benchmarks/emit.py (this script's folder)
 
 DATASETS = ("M3500", "INTEL-sesync", "sphere2500")
 RATIOS = (0.1, 0.5)
@@ -143,7 +144,7 @@ def main():
             "loop-closure outlier precision / recall; methods at their defaults (NumPy "
             "engine, ≤ 200 iterations); success: P = R = 1 and ATE ≤ 1 % of the clean "
             "optimum's RMS radius (module doc).", ""]
-    Path(args.output).write_text("\n".join(head + rows) + "\n")
+    emit.write(args.output, "\n".join(head + rows) + "\n")
 
 
 if __name__ == "__main__":

@@ -6,8 +6,11 @@ to its reply minus the helper's solve; framing, pipes, the helper's x² and weig
 waiting to be scheduled) and the Python loop (weights, tests) -- as a share of the wall
 time (target < 5 %).
 
-    RBENCH_DATA_PATH=/work/shared/datasets .venv/bin/python benchmarks/outer_loop_bench.py \\
-        [--old-helper /work/main/build/ceres/rbench_ceres] [-o benchmarks/outer_loop.md]
+    .venv/bin/python benchmarks/outer_loop_bench.py \\
+        [--old-helper OLD_CHECKOUT/build/ceres/rbench_ceres] [-o benchmarks/outer_loop.md]
+
+(the public datasets from ``RBENCH_DATA_PATH``, as everywhere; ``OLD_CHECKOUT`` a checkout
+of rbench commit bba461d or older with its helper built, below)
 
 ``--per-request`` adds what one request costs on M3500 at 10 %: 40 evaluations and 40
 one-step solves from its least-squares optimum, median time beyond ``ceres::Solve``.
@@ -39,8 +42,10 @@ sys.path.insert(0, str(ROOT))
 from adapters.ceres_backend.adapter import CeresAdapter, base_spec  # noqa: E402
 from rbench import api  # noqa: E402
 
+import emit  # noqa: E402  (benchmarks/emit.py)
+
 INSTANCES = (("M3500", 0.1), ("M3500", 0.5), ("sphere2500", 0.1))
-METHOD = api.MethodSpec.parse("gnc-tls")
+METHOD = api.MethodSpec.parse("gnc-tls-restart")
 
 
 def old_loop(exe: str, graph, method: api.MethodSpec, options: api.SolveOptions) -> dict:
@@ -103,6 +108,7 @@ def main(argv=None) -> int:
         print(f"ceres unavailable: {ceres.available().reason}", file=sys.stderr)
         return 1
     opts = api.SolveOptions()
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
     head = ["dataset", "outliers", "outer it.", "requests", "wall (s)", "set-up (s)",
             "solver (s)", "round trips (s)", "Python loop (s)", "share"]
     if args.old_helper:
@@ -128,13 +134,9 @@ def main(argv=None) -> int:
         print(rows[-1], file=sys.stderr)
     if args.per_request:
         rows += ["", per_request()]
-    text = "\n".join(rows) + f"\n\nload average {os.getloadavg()[0]:.2f} on " \
-                             f"{os.cpu_count()} cores; fastest of {args.reps} run(s) per instance\n"
-    if args.output:
-        Path(args.output).write_text(text, encoding="utf-8")
-    else:
-        print(text)
-    return 0
+    return emit.finish("outer_loop_bench.py", argv, t0, load0,
+                       f"GNC-TLS restart schedule, random outliers seed 1; fastest of "
+                       f"{args.reps} run(s) per instance", rows, args.output)
 
 
 if __name__ == "__main__":

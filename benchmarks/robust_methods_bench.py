@@ -35,6 +35,8 @@ import scipy.sparse as sp
 from rbench import api
 from rbench.api import MethodSpec, OutlierSpec, SolveOptions
 
+import emit  # benchmarks/emit.py (this script's folder)
+
 FILES = ["manhattan_switchable_100", "manhattan_switchable_group10_500",
          "ring_switchable_local_100", "intel_maxmix_100", "sphere2500_switchable_100"]
 METHODS = ["sc", "max-mixture", "dcs", "gnc-tls", "huber"]
@@ -355,7 +357,7 @@ def main():
                 "with them minus time without, per callback, best of 3.", "", *rows, ""]
     out.insert(3, f"Whole run {time.perf_counter() - t_start:.0f} s; 1-minute load average "
                   f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.")
-    Path(args.output).write_text("\n".join(out) + "\n")
+    emit.write(args.output, "\n".join(out) + "\n")
 
 
 if __name__ == "__main__":

@@ -1,22 +1,29 @@
 """rbench benchmarks: NumPy engine vs GTSAM, measured side by side in one run.
 
-    make bench                      # everything, writes BENCHMARKS.md and benchmarks/*.png
+    python benchmarks/run.py                        # every section (part of make bench)
     python benchmarks/run.py --only clean,gnc --quick
+
+Each section writes its own ``benchmarks/run_<section>.md`` (the command, date, wall time
+and load on its first line, then the table; the ``scaling`` section also
+``benchmarks/scaling.png``); ``make bench-docs`` puts them into BENCHMARKS.md.  Measured
+rows are kept in ``benchmarks/results.json``, so a ``--only`` run rewrites only its
+sections' files.
 
 Sections: ``clean`` (L2 LM/GN on clean M3500 and sphere2500, with the time of one sparse
 factorization of the same system as the floor), ``gnc`` (GNC-TLS at 50 % outliers, NumPy vs
 GTSAM's GncLMOptimizer: time, ATE, precision, recall), ``ratio`` (time per iteration
 against the outlier ratio), ``scaling`` (time and peak memory per LM iteration on synthetic
 graphs from 1e3 to 1e6 poses, each size in its own process).  Times are wall-clock seconds,
-minimum over repetitions; ratios are NumPy / GTSAM from the same run.
+minimum over repetitions; ratios are NumPy / GTSAM from the same run.  The NumPy GNC-TLS
+rows use the ``restart`` schedule (``gnc-tls-restart``) against GTSAM's
+``GncLMOptimizer``; the NumPy reproduction of GTSAM's schedule is measured by
+benchmarks/gnc_exact_bench.py.
 """
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -27,6 +34,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import emit  # noqa: E402
 
 from adapters.numpy_irls.normal_equations import assemble  # noqa: E402
 from adapters.numpy_irls.linearize import jacobians  # noqa: E402
@@ -108,10 +118,8 @@ def gnc(datasets, ratio, timeout_s):
     for name in datasets:
         inst = Instance(name, ratio)
         runs = {
-            "numpy": inst.run("numpy", MethodSpec.parse("gnc-tls"), opts),
-            "numpy (gtsam schedule)": inst.run(
-                "numpy", MethodSpec.parse("gnc-tls", gnc_schedule="gtsam"), opts),
-            "gtsam": inst.run("gtsam", MethodSpec.parse("gnc-tls", gnc_schedule="gtsam"), opts),
+            "numpy (restart)": inst.run("numpy", MethodSpec.parse("gnc-tls-restart"), opts),
+            "gtsam": inst.run("gtsam", MethodSpec.parse("gnc-tls"), opts),
         }
         for who, r in runs.items():
             rows.append({"dataset": name, "ratio": ratio, "who": who, "status": r.status,
@@ -128,7 +136,7 @@ def ratio_sweep(datasets, ratios, timeout_s):
     for name in datasets:
         for R in ratios:
             inst = Instance(name, R)
-            ours = inst.run("numpy", MethodSpec.parse("gnc-tls"),
+            ours = inst.run("numpy", MethodSpec.parse("gnc-tls-restart"),
                             SolveOptions(timeout_s=timeout_s))
             lm = inst.run("gtsam", MethodSpec("l2"),
                           SolveOptions(max_iterations=2, timeout_s=timeout_s))
@@ -209,60 +217,50 @@ def table(rows, cols, fmt):
     return head + body
 
 
-def write_report(results, command, path):
-    f3 = "{:.3f}"
-    lines = [f"# BENCHMARKS\n\nProduced by `{command}` on {datetime.date.today()} "
-             f"({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}). "
-             "All numbers of one section come from one run, side by side; times are wall "
-             "clock, solver only (GTSAM: `optimize()`), minimum of the repetitions.\n"]
-    if "clean" in results:
-        lines.append("## Clean L2: NumPy LM/GN vs GTSAM LM/GN\n\nTarget: NumPy LM at or under "
-                     "1.5x GTSAM LM.  `factor_s` is one numeric CHOLMOD factorization of the "
-                     "same system (the floor of an iteration).\n")
-        lines.append(table(results["clean"], ["dataset", "algorithm", "numpy_s", "numpy_it",
-                                              "gtsam_s", "gtsam_it", "ratio", "numpy_s_per_it",
-                                              "gtsam_s_per_it", "factor_s", "cost_rel_diff"],
-                           {"numpy_s": f3, "gtsam_s": f3, "ratio": "{:.2f}",
-                            "numpy_s_per_it": "{:.4f}", "gtsam_s_per_it": "{:.4f}",
-                            "factor_s": "{:.4f}", "cost_rel_diff": "{:.1e}"}))
-    if "gnc" in results:
-        lines.append("\n## GNC-TLS at 50 % outliers: NumPy vs GTSAM GncLMOptimizer\n\nTarget: "
-                     "at least 5x faster with equal or better ATE.  Same corrupted instance "
-                     "(random model, seed 1), same threshold (chi2 0.99), odometry known "
-                     "inliers.  ATE against the ground truth (sphere2500, M3500's Olson ground "
-                     "truth).\n")
-        lines.append(table(results["gnc"], ["dataset", "who", "status", "solver_time_s",
-                                            "iterations", "ate_trans_m", "ate_rot_deg",
-                                            "precision", "recall"],
-                           {"solver_time_s": "{:.2f}", "ate_trans_m": "{:.4f}",
-                            "ate_rot_deg": "{:.3f}", "precision": "{:.3f}",
-                            "recall": "{:.3f}"}))
-    if "ratio" in results:
-        lines.append("\n## Time per iteration against the outlier ratio\n\nNumPy GNC-TLS "
-                     "(whole solve / iterations; zero-weight edges leave the normal equations) "
-                     "and GTSAM LM on the same corrupted graph (2 iterations).\n")
-        lines.append(table(results["ratio"], ["dataset", "ratio", "numpy_gnc_s_per_it",
-                                              "numpy_gnc_s", "numpy_gnc_it", "numpy_gnc_status",
-                                              "gtsam_lm_s_per_it", "gtsam_lm_it"],
-                           {"numpy_gnc_s_per_it": "{:.4f}", "numpy_gnc_s": "{:.2f}",
-                            "gtsam_lm_s_per_it": "{:.4f}"}))
-    if "scaling" in results:
-        lines.append("\n## Scaling\n\n![scaling](benchmarks/scaling.png)\n\n")
-        lines.append(table(results["scaling"], ["generator", "poses", "edges", "s_per_it",
-                                                "factor_s", "peak_rss_mb", "error"],
-                           {"s_per_it": "{:.4f}", "factor_s": "{:.4f}",
-                            "peak_rss_mb": "{:.0f}"}))
-    notes = ROOT / "benchmarks" / "NOTES.md"
-    if notes.exists():
-        lines.append("\n" + notes.read_text())
-    Path(path).write_text("\n".join(lines))
+#: per section: its file under benchmarks/, its columns, their formats, what holds for every row
+SECTIONS = {
+    "clean": ("run_clean.md",
+              ["dataset", "algorithm", "numpy_s", "numpy_it", "gtsam_s", "gtsam_it", "ratio",
+               "numpy_s_per_it", "gtsam_s_per_it", "factor_s", "cost_rel_diff"],
+              {"numpy_s": "{:.3f}", "gtsam_s": "{:.3f}", "ratio": "{:.2f}",
+               "numpy_s_per_it": "{:.4f}", "gtsam_s_per_it": "{:.4f}", "factor_s": "{:.4f}",
+               "cost_rel_diff": "{:.1e}"},
+              "clean L2, NumPy and GTSAM alternating, minimum of the repetitions"),
+    "gnc": ("run_gnc.md",
+            ["dataset", "who", "status", "solver_time_s", "iterations", "ate_trans_m",
+             "ate_rot_deg", "precision", "recall"],
+            {"solver_time_s": "{:.2f}", "ate_trans_m": "{:.4f}", "ate_rot_deg": "{:.3f}",
+             "precision": "{:.3f}", "recall": "{:.3f}"},
+            "50 % random outliers, seed 1, χ²(0.99), odometry known inliers, one run each"),
+    "ratio": ("run_ratio.md",
+              ["dataset", "ratio", "numpy_gnc_s_per_it", "numpy_gnc_s", "numpy_gnc_it",
+               "numpy_gnc_status", "gtsam_lm_s_per_it", "gtsam_lm_it", "gtsam_over_numpy"],
+              {"numpy_gnc_s_per_it": "{:.4f}", "numpy_gnc_s": "{:.2f}",
+               "gtsam_lm_s_per_it": "{:.4f}", "gtsam_over_numpy": "{:.2g}"},
+              "random outliers, seed 1; NumPy GNC-TLS restart schedule, GTSAM L2 LM "
+              "2 iterations"),
+    "scaling": ("run_scaling.md",
+                ["generator", "poses", "edges", "s_per_it", "factor_s", "peak_rss_mb", "error"],
+                {"s_per_it": "{:.4f}", "factor_s": "{:.4f}", "peak_rss_mb": "{:.0f}"},
+                "synthetic graphs, L2 LM, 3 iterations, each size in its own process"),
+}
+
+
+def section_text(name: str, rows, head: str) -> str:
+    """Section ``name``'s file: the ``head`` line (:func:`emit.header`), then its table."""
+    _, cols, fmt, _ = SECTIONS[name]
+    if name == "ratio":
+        rows = [dict(r, gtsam_over_numpy=r["gtsam_lm_s_per_it"] / r["numpy_gnc_s_per_it"])
+                for r in rows]
+    return head + "\n\n" + table(rows, cols, fmt)
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", default="clean,gnc,ratio,scaling")
     ap.add_argument("--quick", action="store_true", help="fewer repetitions and sizes")
-    ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--out-dir", default=str(ROOT / "benchmarks"),
+                    help="where each section's run_<section>.md goes")
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results.json"))
     ap.add_argument("--timeout", type=float, default=300.0)
     ap.add_argument("--scaling-one", nargs=2, metavar=("GEN", "N"))
@@ -281,30 +279,29 @@ def main():
     results = json.loads(res_path.read_text()) if res_path.exists() else {}
     results = {sec: [{RENAMED.get(k, k): v for k, v in row.items()} for row in rows]
                for sec, rows in results.items()}
-    t0 = time.time()
-    if "clean" in only:
-        results["clean"] = clean(["M3500", "sphere2500"], reps)
-    if "gnc" in only:
-        results["gnc"] = gnc(["M3500", "sphere2500"], 0.5, a.timeout)
-    if "ratio" in only:
-        ratios = [float(v) for v in a.ratios.split(",")]
-        names = a.datasets.split(",")
-        new = ratio_sweep(names, ratios, a.timeout)
-        keep = [r for r in results.get("ratio", [])
-                if r["ratio"] not in ratios or r["dataset"] not in names]
-        results["ratio"] = sorted(keep + new, key=lambda r: (r["dataset"], r["ratio"]))
-    if "scaling" in only:
-        sizes = {"manhattan2d": [1000, 10000, 100000] + ([] if a.quick else [1000000]),
-                 "sphere3d": [1024, 10000, 99856]}
-        results["scaling"] = scaling(sizes, ["manhattan2d", "sphere3d"])
-        plot_scaling(results["scaling"], ROOT / "benchmarks" / "scaling.png")
-    res_path.write_text(json.dumps(results, indent=1))
-    cmd = "make bench" if not a.quick and only == {"clean", "gnc", "ratio", "scaling"} \
-        and a.ratios == ap.get_default("ratios") \
-        and a.datasets == ap.get_default("datasets") else \
-        "python benchmarks/run.py " + " ".join(sys.argv[1:])
-    write_report(results, cmd, a.out)
-    print(f"wrote {a.out} in {time.time() - t0:.0f} s")
+    for name in [n for n in SECTIONS if n in only]:
+        t0, load0 = time.perf_counter(), os.getloadavg()[0]
+        if name == "clean":
+            results["clean"] = clean(["M3500", "sphere2500"], reps)
+        elif name == "gnc":
+            results["gnc"] = gnc(["M3500", "sphere2500"], 0.5, a.timeout)
+        elif name == "ratio":
+            ratios = [float(v) for v in a.ratios.split(",")]
+            names = a.datasets.split(",")
+            new = ratio_sweep(names, ratios, a.timeout)
+            keep = [r for r in results.get("ratio", [])
+                    if r["ratio"] not in ratios or r["dataset"] not in names]
+            results["ratio"] = sorted(keep + new, key=lambda r: (r["dataset"], r["ratio"]))
+        else:
+            sizes = {"manhattan2d": [1000, 10000, 100000] + ([] if a.quick else [1000000]),
+                     "sphere3d": [1024, 10000, 99856]}
+            results["scaling"] = scaling(sizes, ["manhattan2d", "sphere3d"])
+            plot_scaling(results["scaling"], ROOT / "benchmarks" / "scaling.png")
+        res_path.write_text(json.dumps(results, indent=1))
+        head = emit.header("run.py", None, t0, load0, SECTIONS[name][3])
+        out = Path(a.out_dir) / SECTIONS[name][0]
+        emit.write(out, section_text(name, results[name], head))
+        print(f"wrote {out}")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ from pathlib import Path
 
 from rbench import api
 
+import emit  # benchmarks/emit.py (this script's folder)
+
 METHODS = ("l2", "huber", "cauchy", "dcs", "gnc-tls")
 
 
@@ -51,17 +53,11 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         api.sweep(api.expand_sweep(definition(1), "warm-up"), api.open_store(root / "w.sqlite"))
-        load0 = os.getloadavg()[0]
+        t0, load0 = time.perf_counter(), os.getloadavg()[0]
         rows = [timed(spec, j, t, root) for j, t in ((1, 2), (1, 1), (2, 1))]
-        load1 = os.getloadavg()[0]
     default, single, par = rows
     eff = single["wall"] / (2.0 * par["wall"])
-    cmd = "python benchmarks/sweep_bench.py " + " ".join(argv or sys.argv[1:])
     lines = [
-        f"Command: `{cmd.strip()}`; {par['n']} runs (INTEL-sesync, 10 % random outliers, "
-        f"{', '.join(METHODS)} x {args.runs_per_method} seeds, NumPy); load average "
-        f"{load0:.2f} before, {load1:.2f} after.",
-        "",
         "| jobs | threads per run | runs | failed | sweep wall s | solver s (sum) | "
         "solver share |",
         "|---|---|---|---|---|---|---|"]
@@ -71,12 +67,11 @@ def main(argv=None) -> int:
                      f"{r['solver'] / r['wall'] / r['jobs']:.3f} |")
     lines += ["", f"Parallel efficiency of `--jobs 2` (one thread per run in both): "
               f"{eff:.3f}; speed-up of `--jobs 2` over the default `--jobs 1` (two threads "
-              f"per run): {default['wall'] / par['wall']:.2f}x.", ""]
-    text = "\n".join(lines)
-    print(text)
-    if args.output:
-        args.output.write_text(text)
-    return 0
+              f"per run): {default['wall'] / par['wall']:.2f}x."]
+    return emit.finish("sweep_bench.py", argv, t0, load0,
+                       f"{par['n']} runs: INTEL-sesync, 10 % random outliers, "
+                       f"{', '.join(METHODS)} x {args.runs_per_method} seeds, NumPy engine",
+                       lines, args.output)
 
 
 if __name__ == "__main__":
