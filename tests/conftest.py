@@ -1,5 +1,5 @@
-"""Shared fixtures.  Public datasets come from RBENCH_DATA_PATH (``.ci/run`` points it at
-``../shared/datasets``).  Without it the tests that need them skip -- except when
+"""Shared fixtures.  Public datasets come from RBENCH_DATA_PATH (``.ci/run`` and the Makefile
+set it to the data folder beside the repository).  Without it the tests that need them skip -- except when
 RBENCH_REQUIRE_DATA=1 (CI), where a missing folder is a failure."""
 import os
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Every dataset of ../shared/datasets/MANIFEST.md and every pose-graph file of the gtsam
+"""Every dataset of the data folder's MANIFEST.md and every pose-graph file of the gtsam
 wheel loads, with the manifest's vertex / edge / loop-closure counts."""
 import re
 

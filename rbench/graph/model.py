@@ -35,8 +35,8 @@ class EdgeKind(IntEnum):
 
 def classify_edges(id_i: np.ndarray, id_j: np.ndarray) -> np.ndarray:
     """Edge kinds from the file ids of both ends: ``|id_i - id_j| == 1`` is odometry,
-    ``id_i == id_j`` a prior, anything else a loop closure (the counting rule of
-    ``../shared/datasets/MANIFEST.md``)."""
+    ``id_i == id_j`` a prior, anything else a loop closure (the counting rule of the data
+    folder's ``MANIFEST.md``, in ``RBENCH_DATA_PATH``)."""
     d = np.abs(np.asarray(id_i, dtype=np.int64) - np.asarray(id_j, dtype=np.int64))
     kind = np.full(d.shape, EdgeKind.LOOP, dtype=np.int8)
     kind[d == 1] = EdgeKind.ODOMETRY

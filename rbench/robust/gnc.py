@@ -5,8 +5,9 @@ functions shared by every adapter that runs GNC as an outer loop (NumPy, g2o, Ce
 Notation: ``x2`` is the squared whitened residual ``x^2 = r^T Omega r`` of each edge,
 ``cbar`` the TLS / GM threshold in sigma units (``cbar2 = cbar**2``), ``mu`` the control
 parameter.  GTSAM (GncOptimizer, 4.3.0) calls it lambda and states thresholds as a cost
-``barcSq = cbar**2 / 2``; with that substitution its formulas are exactly these (checked in
-``../shared/reference/kernel-conventions.md`` section 4).
+``barcSq = cbar**2 / 2``; with that substitution its formulas are exactly these (checked
+against GTSAM's own ``GncLMOptimizer`` by ``tests/test_gnc_exact.py``: same outer
+iterations, weights and poses).
 
 * GNC-TLS (paper eq. 14): ``w = 1`` if ``x2 <= mu/(mu+1) cbar2``; ``w = 0`` if
   ``x2 >= (mu+1)/mu cbar2``; otherwise ``w = cbar/x sqrt(mu(mu+1)) - mu``.

@@ -3,7 +3,8 @@ r"""Canonical robust kernels, defined once for every back-end.
 This module is rbench's single source of truth for robust kernels (NumPy/SciPy only; it
 imports no back-end).  The NumPy engine evaluates these functions directly, and the
 GTSAM / g2o / Ceres mapping layer translates a :class:`Kernel` into library constructors
-(``/work/shared/reference/kernel-conventions.md`` §3 and §6).
+(:mod:`rbench.robust.mapping`: what each library feeds its kernel and the mapping, each
+supported pair re-checked against the installed library by ``tests/test_mapping_*.py``).
 
 Conventions
 -----------

@@ -3,10 +3,10 @@ r"""The threshold-mapping layer: one canonical kernel, each library's constructo
 rbench states every kernel once (:mod:`rbench.robust.kernels`: σ units, DCS's Φ squared, or a χ²
 probability) and this module -- the only place that knows library units -- says what to pass
 to GTSAM, g2o and Ceres so that the library's IRLS weight equals the canonical ``w(x)`` of
-the whitened norm ``x``.  The facts behind every row are in
-``../shared/reference/kernel-conventions.md`` (§1 what each library feeds its kernel, §3 the
-verified mapping, §5 the pitfalls P1-P16); ``tests/test_mapping_*.py`` re-checks each
-supported pair against the installed library, not a copy of its formula.
+the whitened norm ``x``.  What each library feeds its kernel is below; P1-P16 label the
+pitfalls this layer avoids, each stated where it is cited (here and in the rows' notes);
+``tests/test_mapping_*.py`` re-checks each supported pair against the installed library,
+not a copy of its formula.
 
 What each library feeds its kernel (why the arguments differ):
 

@@ -48,8 +48,9 @@ contract runs in seconds per adapter.  Every check is a test method:
 ``test_timeout``
     ``SolveOptions(timeout_s=1e-3)`` on a problem that takes tens of iterations (Huber on a
     500-pose grid world with 50 % outliers, tight tolerance; GNC-TLS on 300 poses with
-    40 %) returns ``Status.TIMEOUT``, in less than half the wall time of the same solve
-    without a limit.  An adapter that
+    40 %) returns ``Status.TIMEOUT`` after at most half the iterations of the same solve
+    without a limit (work done, not wall time: a subprocess back-end's fixed start-up cost
+    or a loaded machine can dominate either wall time).  An adapter that
     cannot honour a time limit says why in :attr:`timeout_unsupported` (the check skips
     with that reason).
 ``test_failure``
