@@ -41,23 +41,26 @@ def generated(root: Path) -> list[str]:
                   if p.relative_to(root).as_posix() != OUTLINE)
 
 
-def included(name: str, text: str, level: int) -> list[str]:
-    """``text`` of the generated file ``name`` as it goes under a heading of ``level``
-    (number of ``#``): its ``# `` title dropped, its headings moved below ``level``."""
-    lines = text.rstrip().splitlines()
-    if lines and lines[0].startswith("# "):
-        lines = lines[1:]
-    while lines and not lines[0].strip():
-        lines = lines[1:]
-    fenced, heads = False, []
-    for k, line in enumerate(lines):
+def included(text: str, level: int) -> list[str]:
+    """A generated file's ``text`` as it goes under a heading of ``level`` (number of
+    ``#``): its ``# `` title dropped (the section names it), its other headings moved to
+    start one level below ``level``, leading blank lines dropped."""
+    fenced, lines, heads, after_title = False, [], [], False
+    for line in text.rstrip().splitlines():
         fenced ^= line.startswith("```")
-        m = re.match(r"^(#+) ", line)
-        if m and not fenced:
-            heads.append((k, len(m.group(1))))
+        m = None if fenced else re.match(r"^(#+) ", line)
+        if (m and len(m.group(1)) == 1) or (after_title and not line.strip()):
+            after_title = bool(m)
+            continue
+        after_title = False
+        if m:
+            heads.append((len(lines), len(m.group(1))))
+        lines.append(line)
     shift = level + 1 - min((n for _, n in heads), default=level + 1)
     for k, n in heads:
         lines[k] = "#" * (n + shift) + lines[k][n:]
+    while lines and not lines[0].strip():
+        lines.pop(0)
     return lines
 
 
@@ -85,7 +88,7 @@ def assemble(root: Path = ROOT) -> str:
         if name in seen:
             raise AssemblyError(f"{OUTLINE}:{no}: {name} is already included")
         seen.append(name)
-        out += included(name, path.read_text(encoding="utf-8"), level)
+        out += included(path.read_text(encoding="utf-8"), level)
     missing = [n for n in generated(root) if n not in seen]
     if missing:
         raise AssemblyError(f"{OUTLINE}: not included: {', '.join(missing)} (add an "

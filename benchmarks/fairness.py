@@ -276,8 +276,8 @@ def write_report(rows, args, argv) -> None:
                "\nadapter s / native s: solver time (GTSAM `optimize()`, g2o `optimize()`), "
                f"minimum of {args.reps} alternating runs (outlier case: {args.outlier_reps}, "
                f"iteration cap {args.outlier_iterations} for all).  Costs: ½ convention, gauge "
-               "factors included.  equality-gauge s: the GTSAM adapter's problem with its "
-               "former gauge `NonlinearEqualityPose*` instead of the prior, same runs.\n")
+               "factors included.  equality-gauge s: the GTSAM adapter's problem with a "
+               "`NonlinearEqualityPose*` gauge instead of its prior, same runs.\n")
 
 
 if __name__ == "__main__":
