@@ -46,7 +46,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import emit  # noqa: E402  (benchmarks/emit.py)
+from benchmarks import emit  # noqa: E402  (also when imported as benchmarks.fairness)
 from rbench import api  # noqa: E402
 from rbench.api import MethodSpec, SolveOptions  # noqa: E402
 
@@ -271,7 +271,7 @@ def main(argv=None):
 
 def write_report(rows, args, argv) -> None:
     head = emit.header("fairness.py", argv, args.t0, args.load0,
-                       "clean and 50 % random outliers, seed 1")
+                       f"cases {args.cases}; outliers random, seed 1")
     emit.write(args.out, head + "\n\n" + table(rows) +
                "\nadapter s / native s: solver time (GTSAM `optimize()`, g2o `optimize()`), "
                f"minimum of {args.reps} alternating runs (outlier case: {args.outlier_reps}, "
