@@ -307,7 +307,7 @@ def test_cli_runs_without_the_backend_libraries():
         r = _cli_without_libraries("run", "--adapter", adapter, "--method", "huber")
         assert r.returncode == 1, r.stderr
         assert r.stdout == "" and len(r.stderr.splitlines()) == 1, r.stderr
-        assert r.stderr.startswith(f"rbench: error: adapter '{adapter}' is unavailable: "), \
+        assert r.stderr.startswith(f"rbench: error: --adapter '{adapter}' is unavailable: "), \
             r.stderr
         assert library in r.stderr, r.stderr
 
