@@ -94,7 +94,7 @@ def _max_trans_diff(dim: int, a: np.ndarray, b: np.ndarray) -> float:
 
 
 # ---------------------------------------------------------------------------- (a) losses
-# thresholds != 1 so that a k / k² mix-up cannot pass (kernel-conventions.md §3)
+# thresholds != 1 so that a k / k² mix-up cannot pass (docs/kernel-conventions.md §3)
 LOSS_CASES = {
     "l2": (None, {}),
     "huber": (1.5, {}),

@@ -1,6 +1,6 @@
 """Tests of the canonical robust kernels (rbench.robust.kernels).
 
-The closed-form table of kernel-conventions.md §2 is written out again here,
+The closed-form table of docs/kernel-conventions.md §2 is written out again here,
 independently of the implementation (in x, ½-convention), and thresholds are never 1 so
 that a k versus k² mix-up cannot pass.
 """
@@ -59,7 +59,7 @@ def _kinks(name, k):
     return []
 
 
-# -- independent closed-form table (kernel-conventions.md §2), in x, ½-convention --------
+# -- independent closed-form table (docs/kernel-conventions.md §2), in x, ½-convention --------
 def table(name, k, x, beta=None, alpha=None):
     """(w(x), ρ_½(x)) from the §2 table (and Barron 2019 for barron)."""
     x = np.asarray(x, float)
@@ -376,7 +376,7 @@ def test_other_defaults():
     assert make_kernel("dcs").threshold == 1.0
     assert make_kernel("l2-deadzone").threshold == 1.0
     assert make_kernel("barron", alpha=0.0).threshold == 1.0
-    # tls: chi2 0.99 quantile of the edge dimension (GTSAM GNC, kernel-conventions §4)
+    # tls: chi2 0.99 quantile of the edge dimension (GTSAM GNC, docs/kernel-conventions.md §4)
     for dof, cbar in [(1, 2.576), (2, 3.035), (3, 3.368), (6, 4.100)]:
         assert make_kernel("tls", dof=dof).threshold == pytest.approx(cbar, abs=5e-4)
 

@@ -1,7 +1,7 @@
 """The mapping layer against the installed g2o (g2opy): for every kernel that
 ``map_kernel(..., "g2o")`` supports, the weight g2o applies inside a real solve equals
 rbench's canonical weight over x in [0, 20] (2001 points) to 1e-12
-(kernel-conventions.md section 3), and g2o's DCS is shown not to be the canonical one.
+(docs/kernel-conventions.md section 3), and g2o's DCS is shown not to be the canonical one.
 
 g2opy's ``robustify()`` is a no-op from Python (P6), so the weight is observed through one
 Gauss-Newton iteration of a two-vertex SE(2) problem: vertex 0 fixed at the identity,

@@ -1,6 +1,6 @@
 """The mapping layer against the installed GTSAM: for every kernel GTSAM supports, the weight
 GTSAM applies when it linearizes a robust factor equals rbench's canonical weight over
-x in [0, 20] to 1e-12 (kernel-conventions.md section 3), and GNC's cost threshold is c̄²/2.
+x in [0, 20] to 1e-12 (docs/kernel-conventions.md section 3), and GNC's cost threshold is c̄²/2.
 
 The weight is observed where the optimizer uses it: a ``PriorFactorVector`` with a full
 information matrix and ``noiseModel.Robust`` is linearized at a point whose whitened norm

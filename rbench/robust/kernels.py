@@ -15,11 +15,11 @@ s = x²
 s-convention
     :meth:`Kernel.rho` returns a ``(3, m)`` array: row 0 ``ρ(s)``, row 1 ``ρ′(s)``,
     row 2 ``ρ″(s)``, with L2 being ``ρ(s) = s``.  This is the g2o/Ceres scale, i.e.
-    twice the GTSAM ½-convention cost of kernel-conventions.md §2:
+    twice the GTSAM ½-convention cost of docs/kernel-conventions.md §2:
     ``ρ(s) = 2·ρ_GTSAM(√s)``.
 IRLS weight
     ``w(x) = ρ′(x²)``.  This is the identity ``w_GTSAM(x) = ρ′_g2o(x²) = ρ′_Ceres(x²)``
-    (kernel-conventions.md §1); :meth:`Kernel.weight` derives it, never re-implements it.
+    (docs/kernel-conventions.md §1); :meth:`Kernel.weight` derives it, never re-implements it.
 ½-convention cost
     :meth:`Kernel.cost` is ``½·ρ(x²)`` (GTSAM ``loss(x)``); its x-derivative is
     ``w(x)·x`` (the influence ψ).
@@ -40,12 +40,12 @@ Units of the user-facing threshold
 σ units (``KernelInfo.units == "sigma"``): huber, cauchy, geman-mcclure, tukey, welsch,
 fair, pseudo-huber, tls, l2-deadzone, arctan, tolerant (its k; β is squared), barron (c).
 Squared units (``"squared"``): dcs (Φ).  Note the library mappings that differ
-(kernel-conventions.md §3): g2o GemanMcClure takes ``k²``, Ceres Arctan ``k²``, Ceres
+(docs/kernel-conventions.md §3): g2o GemanMcClure takes ``k²``, Ceres Arctan ``k²``, Ceres
 Tolerant ``(k², β)``.
 
 Non-differentiable points
 -------------------------
-All boundaries are inclusive (kernel-conventions.md P16): the point ``s = q`` itself belongs
+All boundaries are inclusive (docs/kernel-conventions.md P16): the point ``s = q`` itself belongs
 to the inner branch, and every row at ``s = q`` is the inner one-sided value:
 
 * huber at x = k: ρ″ = 0 (outer limit −1/(2k²));  w is continuous (= 1).
