@@ -22,7 +22,7 @@ from rbench import api
 from rbench.api import MethodSpec
 
 CASES = tuple(f"{ds}:{r}" for ds in ("INTEL-sesync", "M3500", "sphere2500")
-              for r in (0.1, 0.5, 0.8))
+              for r in (0.1, 0.3, 0.5, 0.8))
 STARTS = (("floor 1e-3 (default)", "robust-chordal"), ("no floor", "robust-chordal?floor=0"))
 
 
@@ -33,6 +33,16 @@ def _start(dataset, outliers, init, seed):
                        method=MethodSpec.parse("l2"),
                        options=api.SolveOptions(initial=init, max_iterations=1))
     return api.run(spec).record
+
+
+def _compare(new, old) -> str:
+    """``same``, ``better`` or ``WORSE``: the start with the floor against the one without,
+    by ATE₀ (1e-6 m apart counts) and the share of true loop closures over the gate."""
+    da = new.init_ate_trans_m - old.init_ate_trans_m
+    dg = new.init_true_loops_over_gate - old.init_true_loops_over_gate
+    if da > 1e-6 or dg > 0:
+        return "WORSE"
+    return "better" if da < -1e-6 or dg < 0 else "same"
 
 
 def _clean(dataset):
@@ -51,7 +61,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     clean: dict[str, float] = {}
-    rows, worst = [], 0.0
+    rows, worst, verdicts = [], 0.0, {}
     for case in args.cases:
         ds, ratio = case.split(":")
         if ds not in clean:
@@ -65,22 +75,24 @@ def main(argv=None) -> int:
         new, old = best[STARTS[0][0]], best[STARTS[1][0]]
         ratio_clean = new.init_time_s / clean[ds]
         worst = max(worst, ratio_clean)
-        same = (abs(new.init_ate_trans_m - old.init_ate_trans_m) <= 1e-6
-                and new.init_true_loops_over_gate == old.init_true_loops_over_gate)
+        verdict = _compare(new, old)
+        verdicts[verdict] = verdicts.get(verdict, 0) + 1
         rows.append(
             f"| {ds} | {float(ratio):g} | {new.outliers} | {old.init_time_s:.2f} | "
             f"{new.init_time_s:.2f} | {old.init_time_s / new.init_time_s:.1f}x | "
             f"{clean[ds]:.3f} | {ratio_clean:.0f}x | {old.init_ate_trans_m:.4f} / "
             f"{100 * old.init_true_loops_over_gate:.2f} % | {new.init_ate_trans_m:.4f} / "
-            f"{100 * new.init_true_loops_over_gate:.2f} % | {'yes' if same else 'NO'} |")
+            f"{100 * new.init_true_loops_over_gate:.2f} % | {verdict} |")
     body = [
         "| dataset | R | outliers n | robust-chordal, no floor (s) | with the floor (s) | "
         "speed-up | clean chordal + L2 (s) | floor / clean | ATE₀ (m) / true LC over gate, "
-        "no floor | with the floor | same start |",
+        "no floor | with the floor | start with the floor |",
         "|---|---|---|---|---|---|---|---|---|---|---|", *rows, "",
         f"Largest ratio to the clean chordal + L2 solve, with the floor: {worst:.0f}x "
-        "(issue 25's goal: <= 10x; moonshot 3x).  'same start': ATE₀ within 1e-6 m and the "
-        "same share of true loop closures over the gate."]
+        "(issue 25's goal: <= 10x; moonshot 3x).  Starts with the floor: "
+        + ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items()))
+        + " (same: ATE₀ within 1e-6 m and the same share of true loop closures over the gate; "
+        "better: neither worse and one lower; worse: either higher)."]
     return finish("robust_chordal_bench.py", argv, t0, load0,
                   f"NumPy engine, 1 thread, seed {args.seed}, random outliers, minimum of "
                   f"{args.reps} alternating runs", body, args.output)

@@ -229,11 +229,11 @@ class RobustParams:
     all-edges solve, so for many outer iterations nearly every loop closure has a small but
     non-zero weight, and every outlier among them fills in the factor (M3500 at 80 % random
     outliers: 9770 loop closures, ~14 above 1e-3 after the first solve, yet all 9770 in the
-    system).  Edges that weak hardly move the solution and cost most of the time; with the
-    floor at 1e-3 the starts are the same to 1e-9 m and the same rejected set on INTEL-sesync,
-    M3500 and sphere2500 at 10-80 % (1e-2 is too high: sphere2500 loses its true loop
-    closures).  The measurements: BENCHMARKS.md "Robust chordal: the weight floor";
-    ``robust-chordal?floor=0`` is the solve without it."""
+    system).  Edges that weak hardly move the solution and cost most of the time.  With the
+    floor at 1e-3 the start is the same or better (an outlier the solve without it kept is
+    rejected) on the instances measured, at a fraction of the time; 1e-2 is too high (true
+    loop closures are lost on sphere2500).  The measurements: BENCHMARKS.md "Robust
+    chordal: the weight floor"; ``robust-chordal?floor=0`` is the solve without it."""
 
     prob: float = 0.9999
     step: float = 1.4
