@@ -80,9 +80,28 @@ def build(store, sweep: str | None = None, filters: dict[str, list[str]] | None 
 
 
 # ------------------------------------------------------------------------------ figures
+def _adapters_note(plots, cells: pd.DataFrame, ds: str, column: str | None,
+                   styles: dict) -> str:
+    """A caption's account of the adapters' styles and of the methods whose adapters'
+    lines of ``column`` coincide (:func:`plots.coinciding`), so that no reader looks for a
+    hidden line; the markers alone without ``column`` (a scatter)."""
+    mine = {a: st for a, st in styles.items() if a in set(cells[cells["dataset"] == ds]
+                                                         ["adapter"])}
+    if len(mine) < 2:
+        return ""
+    text = f"; adapters: {plots.styles_text(mine, lines=column is not None)}"
+    same = plots.coinciding(cells, ds, column) if column else []
+    if same:
+        text += (f"; {', '.join(same)}: the adapters agree within 1 % at every level, "
+                 "their markers drawn one inside the other")
+    return text
+
+
 def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
-            store=None) -> dict[str, list[tuple[Path, str]]]:
-    """Write every figure; ``{dataset: [(png, caption)]}`` (PNG and SVG side by side)."""
+            store=None, exts: Sequence[str] = ("png", "svg")
+            ) -> dict[str, list[tuple[Path, str]]]:
+    """Write every figure; ``{dataset: [(png, caption)]}`` (each figure in every format of
+    ``exts``, side by side; ``pdf`` for LaTeX)."""
     from rbench.report import plots
 
     colors = plots.method_colors(rep.cells["method"])
@@ -92,44 +111,48 @@ def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
         slug = f"{i:02d}-{tables.slug(ds)}"
         figs = []
 
-        def add(paths, caption):
-            figs.append((paths[0], caption))
+        def add(paths, caption, column="", scatter=False):
+            note = _adapters_note(plots, rep.cells, ds, None if scatter else column,
+                                  styles) if column or scatter else ""
+            figs.append((paths[0], caption + note))
 
-        add(plots.metric_vs_ratio(rep.cells, ds, "ate_median_m", "median ATE (m)", out_dir,
-                                  f"{slug}-ate", colors, styles, log=True,
-                                  band=("ate_q25_m", "ate_q75_m")),
+        def vs_ratio(column, ylabel, name, **kw):
+            return plots.metric_vs_ratio(rep.cells, ds, column, ylabel, out_dir,
+                                         f"{slug}-{name}", colors, styles, exts=exts, **kw)
+
+        add(vs_ratio("ate_median_m", "median ATE (m)", "ate", log=True,
+                     band=("ate_q25_m", "ate_q75_m")),
             f"{ds}: median ATE vs outlier ratio R (top axis: outlier count n; log scale; "
             "band: IQR over seeds; hollow markers at the bottom: cells with failed runs, "
-            "with their count)")
+            "with their count)", "ate_median_m")
         bound = rep.bound(ds)
         if bound is not None:
-            add(plots.metric_vs_ratio(rep.cells, ds, "success_rate", "success rate", out_dir,
-                                      f"{slug}-success", colors, styles, ylim=(-0.05, 1.05)),
+            add(vs_ratio("success_rate", "success rate", "success", ylim=(-0.05, 1.05)),
                 f"{ds}: success rate vs outlier ratio R (top axis: count n; ATE <= "
-                f"{bound:.4g} m; {rep.rule.text()})")
-        add(plots.metric_vs_ratio(rep.cells, ds, "solver_time_s", "median solver time (s)",
-                                  out_dir, f"{slug}-time", colors, styles, log=True),
-            f"{ds}: median solver time vs outlier ratio R (top axis: count n; log scale)")
+                f"{bound:.4g} m; {rep.rule.text()})", "success_rate")
+        add(vs_ratio("solver_time_s", "median solver time (s)", "time", log=True),
+            f"{ds}: median solver time vs outlier ratio R (top axis: count n; log scale)",
+            "solver_time_s")
         tva = plots.time_vs_accuracy(rep.cells, ds, out_dir, f"{slug}-tradeoff", colors,
-                                     styles)
+                                     styles, exts)
         if tva is not None:
             add(tva, f"{ds}: median solver time against median ATE at each outlier level, "
                      "one point per method @ adapter (colour: method, marker: adapter; log "
-                     "scales; lower left is better)")
+                     "scales; lower left is better)", scatter=True)
         for col, label in (("precision", "precision"), ("recall", "recall")):
-            add(plots.metric_vs_ratio(rep.cells, ds, col, f"median {label}", out_dir,
-                                      f"{slug}-{col}", colors, styles, ylim=(-0.05, 1.05)),
+            add(vs_ratio(col, f"median {label}", col, ylim=(-0.05, 1.05)),
                 f"{ds}: outlier-detection {label} vs outlier ratio R (top axis: count n; "
-                "loop closures, weight < 0.5 = rejected)")
+                "loop closures, weight < 0.5 = rejected)", col)
         if rep.cells[rep.cells["dataset"] == ds]["adapter"].nunique() > 1:
             add(plots.crosslib_panel(rep.cells, ds, out_dir, f"{slug}-crosslib", colors,
-                                     styles),
-                f"{ds}: cross-library panel, each method through every adapter")
+                                     styles, exts),
+                f"{ds}: cross-library panel, each method through every adapter (median "
+                "ATE, log scale)", "ate_median_m")
         out[ds] = figs
     keys = list(trajectories) or default_trajectory_keys(rep)
     if keys and store is not None:
         for key in keys:
-            made = trajectory_figure(store, key, out_dir)
+            made = trajectory_figure(store, key, out_dir, exts)
             if made is not None:
                 ds, png, caption = made
                 out.setdefault(ds, []).append((png, caption))
@@ -158,7 +181,7 @@ def default_trajectory_keys(rep: Report) -> list[str]:
     return keys
 
 
-def trajectory_figure(store, key: str, out_dir: Path):
+def trajectory_figure(store, key: str, out_dir: Path, exts: Sequence[str] = ("png", "svg")):
     """``(dataset, png, caption)`` of one run's overlay, or None without its trajectory."""
     import numpy as np
 
@@ -184,9 +207,8 @@ def trajectory_figure(store, key: str, out_dir: Path):
              f"{outlier_text(rec.outliers, rec.outlier_ratio)} seed {o.get('seed', '-')} "
              f"({rec.status}, ATE {tables.fmt(rec.ate_trans_m)} m) run {entry.key[:12]}")
     paths = plots.trajectory_overlay(est, ref_xyz, stamps, weights, out_dir,
-                                     f"traj-{entry.key[:12]}", title, rec.dim)
-    caption = (title + ": reference (black) vs estimate (blue, aligned); loop closures "
-               "accepted grey, rejected red, accepted outliers (false accepts) thick purple"
+                                     f"traj-{entry.key[:12]}", title, rec.dim, exts)
+    caption = (f"{title}: {plots.TRAJECTORY_KEY}"
                + ("; 3D: x-y and x-z projections" if rec.dim == 3 else ""))
     return rec.dataset, paths[0], caption
 
@@ -225,9 +247,10 @@ def _intro(rep: Report) -> list[str]:
 
 def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
           trajectories: Sequence[str] = (), store=None) -> list[Path]:
-    """Render ``rep`` into ``out_dir``: ``report.md`` / ``report.tex`` / ``report.html``
-    (self-contained) or ``cells.csv`` + ``runs.csv``; figures under ``figures/``.  The
-    main files are replaced atomically (:mod:`rbench.output`).  Returns them."""
+    """Render ``rep`` into ``out_dir``: ``report.md`` / ``report.tex`` (a pdflatex document:
+    booktabs tables, PDF figures) / ``report.html`` (self-contained) or ``cells.csv`` +
+    ``runs.csv``; figures under ``figures/``.  The main files are replaced atomically
+    (:mod:`rbench.output`).  Returns them."""
     from rbench.report import render
 
     if fmt not in FORMATS:
@@ -243,7 +266,8 @@ def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
             with atomic_output(out_dir / name) as tmp:
                 frame.to_csv(tmp, index=False)
         return [out_dir / name for name in frames]
-    figs = figures(rep, out_dir / "figures", trajectories, store) if plots else {}
+    exts = ("png", "svg", "pdf") if fmt == "latex" else ("png", "svg")
+    figs = figures(rep, out_dir / "figures", trajectories, store, exts) if plots else {}
     extra = [rep.comparison] if rep.comparison is not None else []
     if fmt == "html":
         from rbench.report import html as html_mod
@@ -260,16 +284,49 @@ def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
             parts += [f"![{cap}](figures/{png.name})\n" for png, cap in figs.get(ds, [])]
             parts += [render.markdown(t) for t in rep.tables[ds]]
         return [atomic_write(out_dir / "report.md", "\n".join(parts))]
-    body = [r"% rbench report: \usepackage{booktabs,graphicx}", ""]
+    return [atomic_write(out_dir / "report.tex", _latex(rep, figs, extra))]
+
+
+def _latex_figure(png: Path, caption: str) -> str:
+    """A figure environment of ``png``'s PDF twin: at its drawn size (its text as large as
+    drawn), or the line's width when wider."""
+    from rbench.report.html import png_info
+
+    width = png_info(png).width_in
+    size = r"width=\linewidth" if width > LATEX_TEXT_WIDTH_IN else f"width={width:.2f}in"
+    return (f"\\begin{{figure}}[htbp]\\centering\n"
+            f"\\includegraphics[{size}]{{figures/{png.with_suffix('.pdf').name}}}\n"
+            f"\\caption{{{render.latex_escape(caption)}}}\n\\end{{figure}}\n")
+
+
+#: the text width of :func:`_latex`'s page (A4, 2 cm margins)
+LATEX_TEXT_WIDTH_IN = (21.0 - 4.0) / 2.54
+LATEX_PREAMBLE = r"""% rbench report: pdflatex report.tex (packages geometry, booktabs, array, graphicx).
+% Each table environment below can be pasted into a paper that loads booktabs and array.
+\documentclass[a4paper,10pt]{article}
+\usepackage[T1]{fontenc}
+\usepackage[margin=2cm]{geometry}
+\usepackage{booktabs}
+\usepackage{array}
+\usepackage{graphicx}
+\begin{document}
+"""
+
+
+def _latex(rep: Report, figs: dict, extra: Sequence[tables.Table]) -> str:
+    """The whole report as one compilable LaTeX document."""
+    from rbench.report import render
+
+    body = [LATEX_PREAMBLE, f"\\section*{{{render.latex_escape(rep.title)}}}"]
+    body += [render.latex_escape(line) + "\n" for line in _intro(rep)]
     body.append(render.latex(rep.summary))
     body += [render.latex(t) for t in extra]
     for ds in rep.datasets:
-        for png, cap in figs.get(ds, []):
-            body.append("\\begin{figure}[htbp]\\centering\n\\includegraphics[width=.7\\linewidth]"
-                        f"{{figures/{png.name}}}\n"
-                        f"\\caption{{{render.latex_escape(cap)}}}\n\\end{{figure}}\n")
+        body.append(f"\\clearpage\n\\section*{{{render.latex_escape(ds)}}}")
+        body += [_latex_figure(png, cap) for png, cap in figs.get(ds, [])]
         body += [render.latex(t) for t in rep.tables[ds]]
-    return [atomic_write(out_dir / "report.tex", "\n".join(body))]
+    body.append("\\end{document}")
+    return "\n".join(body) + "\n"
 
 
 def default_output(store_path: Path, sweep: str | None) -> Path:

@@ -1,8 +1,15 @@
 """One self-contained HTML page: figures embedded as base64 PNG, tables sortable by a few
-lines of inline JavaScript (click a header), no network access."""
+lines of inline JavaScript (click a header), no network access.
+
+A figure is shown at its drawn size, one figure inch per CSS inch (96 px; its width from
+the PNG's pixels and dpi, :func:`png_info`), so its text is as large on the page as
+:mod:`.plots` drew it (at least 9 pt); the page is wide enough (1280 px) for two
+one-panel figures side by side or one row of panels, and shrinks them only in a narrower
+window."""
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 from pathlib import Path
 from typing import Sequence
@@ -11,15 +18,15 @@ from rbench.report import render
 from rbench.report.tables import Table
 
 _CSS = """
-body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1200px;padding:0 1em;color:#222}
+body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1280px;padding:0 1em;color:#222}
 table{border-collapse:collapse;margin:.5em 0;font-size:.85em}
 th,td{border:1px solid #ccc;padding:.25em .5em;text-align:left;vertical-align:top}
 th{background:#f2f2f2;cursor:pointer;user-select:none}
 th.asc::after{content:" \\25B2"}th.desc::after{content:" \\25BC"}
 p.note{font-size:.8em;color:#555;margin:.2em 0}
-figure{display:inline-block;margin:.5em;vertical-align:top}
-figure img{max-width:560px;height:auto;border:1px solid #eee}
-figcaption{font-size:.8em;color:#555;max-width:560px}
+figure{display:inline-block;margin:.5em;vertical-align:top;max-width:100%}
+figure img{max-width:100%;height:auto;border:1px solid #eee;box-sizing:border-box}
+figcaption{font-size:.8em;color:#555}
 nav a{margin-right:1em}
 """
 
@@ -37,9 +44,42 @@ document.querySelectorAll('table.sortable th').forEach(function(th){th.addEventL
 """
 
 
-def image_tag(png: Path, alt: str) -> str:
+CSS_PX_PER_IN = 96
+
+
+@dataclasses.dataclass(frozen=True)
+class PngInfo:
+    width_in: float           # the drawn width (pixels / dpi)
+    height_in: float
+    min_font_pt: float | None  # the smallest text, as :func:`plots.save` recorded it
+
+
+def png_info(png: Path) -> PngInfo:
+    """A figure's drawn size and smallest text size, from its PNG (Pillow reads it)."""
+    from PIL import Image
+
+    with Image.open(png) as im:
+        dpi = float((im.info.get("dpi") or (CSS_PX_PER_IN,))[0]) or CSS_PX_PER_IN
+        font = im.info.get("rbench-min-font-pt")
+        return PngInfo(im.width / dpi, im.height / dpi, float(font) if font else None)
+
+
+def image_tag(png: Path, alt: str, info: PngInfo | None = None) -> str:
+    """``<img>`` at the figure's drawn size (``width`` in CSS px; ``data-font-pt``: its
+    smallest text at that size)."""
+    info = info or png_info(png)
     data = base64.b64encode(png.read_bytes()).decode("ascii")
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+    font = "" if info.min_font_pt is None else f' data-font-pt="{info.min_font_pt:g}"'
+    return (f'<img alt="{html.escape(alt)}" width="{round(info.width_in * CSS_PX_PER_IN)}"'
+            f'{font} src="data:image/png;base64,{data}">')
+
+
+def figure_tag(png: Path, caption: str) -> str:
+    """A ``<figure>`` as wide as its image, so that the caption wraps under it."""
+    info = png_info(png)
+    return (f'<figure style="width:{round(info.width_in * CSS_PX_PER_IN)}px">'
+            f"{image_tag(png, caption, info)}"
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
 def page(title: str, intro: Sequence[str], summary: Table | None,
@@ -59,9 +99,7 @@ def page(title: str, intro: Sequence[str], summary: Table | None,
         out.append(render.html_table(t))
     for i, (heading, tables, figures) in enumerate(sections):
         out.append(f'<h2 id="ds-{i}">{e(heading)}</h2><div class="figures">')
-        for png, caption in figures:
-            out.append(f"<figure>{image_tag(png, caption)}<figcaption>{e(caption)}"
-                       "</figcaption></figure>")
+        out += [figure_tag(png, caption) for png, caption in figures]
         out.append("</div>")
         out += [render.html_table(t) for t in tables]
     out.append(f"<script>{_JS}</script></body></html>")

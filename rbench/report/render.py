@@ -22,15 +22,36 @@ def markdown(t: Table) -> str:
 
 _LATEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
           "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-          "^": r"\textasciicircum{}", "<": r"$<$", ">": r"$>$", "†": r"$^\dagger$", "–": "--", "✗": "x"}
+          "^": r"\textasciicircum{}", "<": r"$<$", ">": r"$>$", "†": r"$^\dagger$", "–": "--", "✗": "x",
+          "‡": r"$^\ddagger$", "≤": r"$\le$", "≥": r"$\ge$", "×": r"$\times$",
+          "±": r"$\pm$", "μ": r"$\mu$", "χ": r"$\chi$", "²": r"$^2$", "—": "---"}
 
 
 def latex_escape(s: str) -> str:
+    """``s`` as LaTeX text (pdflatex: the special characters and the few non-ASCII ones
+    the report writes)."""
     return "".join(_LATEX.get(ch, ch) for ch in s)
 
 
+#: a table whose widest cells add up to more characters than this (at ``\scriptsize`` on
+#: the report's 17 cm line) gets wrapping columns, as wide as their widest cells
+LATEX_LINE_CHARS = 110
+
+
+def _latex_columns(t: Table) -> str:
+    """``lll`` for a table that fits the line, else ragged-right ``p`` columns (package
+    array) sharing 90 % of the line by their widest cells."""
+    widths = [max(len(c) for c in col) for col in zip(t.header, *t.rows)]
+    total = sum(widths)
+    if total <= LATEX_LINE_CHARS:
+        return "l" * len(widths)
+    return "".join(rf">{{\raggedright\arraybackslash}}p{{{0.9 * w / total:.3f}\linewidth}}"
+                   for w in widths)
+
+
 def latex(t: Table) -> str:
-    cols = "l" * len(t.header)
+    """A booktabs ``table`` environment of ``t`` (needs booktabs and array)."""
+    cols = _latex_columns(t)
     out = [r"\begin{table}[htbp]", r"\centering", r"\scriptsize",
            rf"\caption{{{latex_escape(t.title)}}}", rf"\label{{tab:{t.anchor}}}",
            rf"\begin{{tabular}}{{{cols}}}", r"\toprule",

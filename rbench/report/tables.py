@@ -30,6 +30,7 @@ import pandas as pd
 from rbench.errors import ConfigError
 from rbench.graph.outliers import model_name
 from rbench.report import stats
+from rbench.run.hints import START_GATE_SHARE, start_hint
 from rbench.run.record import OBJECTIVE_VERDICTS, objective_verdict, ratio_text
 
 OK_STATUSES = ("converged", "max-iterations")
@@ -39,6 +40,10 @@ FILTER_KEYS = ("dataset", "method", "adapter", "status", "ratio", "count", "seed
 UNSOUND_MARK = "†"
 UNSOUND_NOTE = (f"{UNSOUND_MARK} at least one run of the row has a reference flagged unsound "
                 "(reference_ok = false): its ATE may be measured against a wrong trajectory.")
+START_MARK = "‡"
+#: a cell's bootstrap CI of the median is shown only from this many finished runs (seeds):
+#: from fewer it is too wide and too thin to quote
+CI_MIN_RUNS = 5
 CLEAN, GIVEN, UNLABELLED = "clean", "as given", "unlabelled"
 OUTLIER_NOTE = ("Outliers: R = outliers / loop closures of the solved graph (as riSAM and IPC "
                 "state them), n = their number (as Vertigo and the switchable-constraints "
@@ -112,6 +117,32 @@ def _level_of(frame: pd.DataFrame, lvl: str) -> tuple[float | None, list]:
 
 
 # ------------------------------------------------------------------------------ runs
+def _detection(rec) -> tuple[float | None, float | None, float | None]:
+    """``(precision, recall, F1)`` of ``rec``.  Plain least squares without a pre-filter
+    weighs every loop closure 1 on every adapter, so a labelled L2 run an adapter recorded
+    without weights gets the detection of all-ones weights (undefined precision, recall and
+    F1 0 with outliers): the same numbers, and the same rendering, on every adapter."""
+    method = (rec.spec or {}).get("method") or {}
+    if rec.tp is not None or rec.outliers is None or not rec.loop_closures \
+            or method.get("kernel") != "l2" or rec.prefilter_rejected is not None:
+        return rec.precision, rec.recall, rec.f1
+    import numpy as np
+
+    from rbench.graph.metrics import detection
+
+    truth = np.arange(rec.loop_closures) < rec.outliers
+    d = detection(truth, np.ones(rec.loop_closures))
+    return d.precision, d.recall, d.f1
+
+
+def _rejected_share(rec) -> float | None:
+    """The share of the solved graph's loop closures the run rejected (weight < 0.5), None
+    without detection counts."""
+    if rec.tp is None or rec.fp is None or not rec.loop_closures:
+        return None
+    return (rec.tp + rec.fp) / rec.loop_closures
+
+
 def _spec_outliers(rec) -> dict | None:
     """The outlier spec dict of ``rec``'s spec (None: a clean run)."""
     return (rec.spec or {}).get("outliers") if isinstance(rec.spec, dict) else None
@@ -185,6 +216,7 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
     names = method_names([rec for _, rec in pairs])
     for (key, rec), method in zip(pairs, names):
         lvl, ratio = level(rec)
+        precision, recall, f1 = _detection(rec)
         rows.append({
             "key": key, "dataset": rec.dataset, "method": method, "adapter": rec.adapter,
             "level": lvl, "ratio": ratio, "count": _outlier_field(rec, "count"),
@@ -193,14 +225,15 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
             "model": _model(rec), "init": rec.init,
             "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
             "reference": rec.reference, "reference_ok": rec.reference_ok,
-            "precision": rec.precision, "recall": rec.recall, "f1": rec.f1,
+            "precision": precision, "recall": recall, "f1": f1,
+            "rejected_share": _rejected_share(rec), "start_hint": start_hint(rec),
             "solver_time_s": rec.solver_time_s, "iterations": rec.iterations,
             "dim": rec.dim, "verdict": objective_verdict(rec),
         })
     cols = ["key", "dataset", "method", "adapter", "level", "ratio", "count", "outliers",
             "outlier_ratio", "seed", "model", "init", "status",
             "ok", "ate_m", "reference", "reference_ok", "precision", "recall", "f1",
-            "solver_time_s", "iterations", "dim", "verdict"]
+            "rejected_share", "start_hint", "solver_time_s", "iterations", "dim", "verdict"]
     return pd.DataFrame(rows, columns=cols, dtype=object)
 
 
@@ -294,7 +327,9 @@ def cells(runs: pd.DataFrame) -> pd.DataFrame:
             "successes": sum(bool(s) for s in succ), "success_of": len(succ),
             "success_rate": (sum(bool(s) for s in succ) / len(succ)) if succ else None,
             "precision": stats.median(ok["precision"]), "recall": stats.median(ok["recall"]),
-            "f1": stats.median(ok["f1"]), "solver_time_s": stats.median(ok["solver_time_s"]),
+            "f1": stats.median(ok["f1"]), "rejected_share": stats.median(ok["rejected_share"]),
+            "start_hint": next((h for h in ok["start_hint"] if h), None),
+            "solver_time_s": stats.median(ok["solver_time_s"]),
             "iterations": stats.median(ok["iterations"]),
             "reference": ",".join(sorted({str(r) for r in g["reference"]})),
             "reference_unsound": bool((g["reference_ok"] == False).any()),  # noqa: E712
@@ -344,9 +379,23 @@ def _ate_cell(c) -> str:
         else:
             text = "–"
     else:
-        text = (f"{fmt(c['ate_median_m'])} [IQR {fmt(c['ate_iqr_m'], '{:.2g}')}; CI "
-                f"{fmt(c['ate_ci95_lo_m'])}–{fmt(c['ate_ci95_hi_m'])}]")
+        seeds = c["finished"] - c["ate_null"]
+        text = fmt(c["ate_median_m"])
+        if seeds > 1:
+            text += f" ({spread_text(c['ate_median_m'], c['ate_iqr_m'])})"
+        if seeds >= CI_MIN_RUNS:
+            text += f" [{fmt(c['ate_ci95_lo_m'])}–{fmt(c['ate_ci95_hi_m'])}]"
     return text + _status_suffix(c)
+
+
+def spread_text(median: float, spread: float | None) -> str:
+    """``spread`` (an IQR) to the decimals of ``median`` at 3 significant digits (``3.27
+    (0.00)``, ``13.4 (4.0)``): a spread below the median's last digit shows as 0, not as
+    ``5.6e-17``."""
+    if spread is None or _nan(spread):
+        return "–"
+    mag = math.floor(math.log10(abs(median))) if median else 0
+    return f"{spread:.{max(0, 2 - mag)}f}"
 
 
 def _success_cell(c) -> str:
@@ -356,8 +405,8 @@ def _success_cell(c) -> str:
 
 
 def _detection_cell(c) -> str:
-    if c["precision"] is None and c["recall"] is None and c["f1"] is None:
-        return "–" + _status_suffix(c)
+    """Always ``precision / recall / F1``, an undefined one (0/0, or no run with weights)
+    as ``–``, never 0."""
     return (f"{fmt(c['precision'], '{:.2f}')} / {fmt(c['recall'], '{:.2f}')} / "
             f"{fmt(c['f1'], '{:.2f}')}" + _status_suffix(c))
 
@@ -385,7 +434,8 @@ OBJECTIVE_NOTE = ("The method's own objective at its answer against at the clean
                       f"{VERDICT_WORDS[v]}: {t}" for v, t in OBJECTIVE_VERDICTS.items()) + ".")
 
 METRICS = (
-    ("ate", "ATE (m): median [IQR; bootstrap 95 % CI of the median] over seeds", _ate_cell),
+    ("ate", f"ATE (m): median (IQR) over seeds; [bootstrap 95 % CI of the median] where "
+            f"a cell has at least {CI_MIN_RUNS} seeds", _ate_cell),
     ("success", "Success (runs within the ATE bound / runs)", _success_cell),
     ("detection", "Outlier detection: precision / recall / F1 (medians)", _detection_cell),
     ("time", "Solver time (median, s) / iterations (median)", _time_cell),
@@ -416,6 +466,7 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
     notes = [bound_note, "ATE is measured against: " + ", ".join(refs) + ". Failed runs "
              "(status other than converged / max-iterations) are counted, never in a median."]
     out = []
+    starts = start_notes(d)
     unsound = any(bool(c["reference_unsound"]) for c in by.values())
     diagnosed = any(c.get("objective_of") for c in by.values())
     for name, title, cell in METRICS:
@@ -426,6 +477,7 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
             cs = [by.get((m, a, lvl)) for lvl in levels]
             mark = f" {UNSOUND_MARK}" if any(c is not None and c["reference_unsound"]
                                              for c in cs) else ""
+            mark += f" {START_MARK}" if (m, a) in starts else ""
             row = [row_label(m, a) + mark]
             for c in cs:
                 if c is None:
@@ -437,8 +489,30 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
             rows.append(row)
         out.append(Table(f"{dataset}: {title}", header, rows,
                          notes + ([UNSOUND_NOTE] if unsound else [])
+                         + list(dict.fromkeys(starts.values()))
                          + ([OBJECTIVE_NOTE] if name == "objective" else []),
                          anchor=f"{slug(dataset)}-{name}"))
+    return out
+
+
+def start_notes(d: pd.DataFrame) -> dict[tuple[str, str], str]:
+    """Per method @ adapter whose runs on the clean graph rejected more than
+    :data:`~rbench.run.hints.START_GATE_SHARE` of the loop closures (all true ones) while
+    the start put more than that share of them outside the gate (the run's
+    :func:`~rbench.run.hints.start_hint`), a note saying why and what to do."""
+    hit: dict[str, list[dict]] = {}
+    for c in d[d["level"] == CLEAN].to_dict("records"):
+        if c["rejected_share"] is not None and c["rejected_share"] > START_GATE_SHARE \
+                and c["start_hint"]:
+            hit.setdefault(c["method"], []).append(c)
+    out = {}
+    for method, cs in hit.items():     # one note per method: its adapters start alike
+        shares = sorted({f"{c['rejected_share']:.0%}" for c in cs})
+        rows = ", ".join(row_label(method, c["adapter"]) for c in cs)
+        note = (f"{START_MARK} {rows}: {' to '.join(shares[::max(1, len(shares) - 1)])} of the "
+                f"clean graph's loop closures rejected, all of them true: "
+                f"{cs[0]['start_hint'].removeprefix('hint: ')}.")
+        out.update({(method, c["adapter"]): note for c in cs})
     return out
 
 
