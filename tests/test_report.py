@@ -397,6 +397,11 @@ def _browser():
 
 
 def test_html_in_a_headless_browser(broken_store, tmp_path):
+    """The page in chromium at a laptop's width (1280 px): every figure shown at its drawn
+    size, so its smallest text is at least 9 pt on the page (the cross-library panel and
+    the trajectories included), tables that sort, and a screenshot that shows it."""
+    import matplotlib.image as mpimg
+
     sync_playwright, exe = _browser()
     out = tmp_path / "html"
     cli("report", "--store", broken_store, "--format", "html", "-o", out)
@@ -406,11 +411,18 @@ def test_html_in_a_headless_browser(broken_store, tmp_path):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=exe, args=["--no-sandbox"])
         try:
-            page = browser.new_page()
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
             page.goto(page_path.resolve().as_uri())
             page.wait_for_load_state("load")
             images = page.evaluate("""Array.from(document.images).map(i => [i.complete,
                 i.naturalWidth, i.naturalHeight])""")
+            shown = page.evaluate("""Array.from(document.images).map(i => [i.alt,
+                i.naturalWidth, i.getBoundingClientRect().width,
+                parseFloat(i.dataset.fontPt)])""")
+            page.screenshot(path=str(tmp_path / "page.png"), full_page=True)
+            cross = page.locator("img[alt*='cross-library']").first
+            cross.screenshot(path=str(tmp_path / "crosslib.png"))
+            cross_css = cross.bounding_box()["width"]
             tables_ = page.evaluate("""Array.from(document.querySelectorAll('table')).map(
                 t => [t.tHead.rows[0].cells.length, t.tBodies[0].rows.length])""")
             first_before = page.evaluate(
@@ -429,6 +441,17 @@ def test_html_in_a_headless_browser(broken_store, tmp_path):
     # each with the clean / 20 % / 50 % columns
     assert tables_ == [[4, 1]] + [[4, 7]] * 5, tables_   # + the objective diagnostic
     assert first_before != first_after           # the table sorted in the browser
+    for alt, natural, width, font in shown:
+        drawn_css = natural / plots.DPI * 96      # one figure inch is one CSS inch
+        assert width >= drawn_css - 1.5, (alt[:60], natural, width)
+        assert font * width / drawn_css >= plots.MIN_FONT_PT, (alt[:60], font, width)
+    assert any("cross-library" in a for a, *_ in shown)
+    assert any(a.startswith(DS + ": ") and "@" in a and "seed" in a for a, *_ in shown)
+    shot = mpimg.imread(tmp_path / "page.png")
+    assert shot.shape[1] == 1280 and shot.shape[0] > 3000      # the whole page
+    crop = mpimg.imread(tmp_path / "crosslib.png")
+    assert abs(crop.shape[1] - cross_css) <= 2 and cross_css > 1000   # not shrunk to a column
+    assert crop[..., :3].std() > 0.05                              # drawn, not blank
 
 
 def test_latest_sweep_is_the_last_one_added_to(sweep_store, tmp_path):
@@ -458,3 +481,247 @@ def test_baseline_without_a_clean_l2_run(rep):
     assert tables.baselines(runs) == {DS: None}              # ground truth: no bound
     runs["reference"] = "clean-l2-optimum"
     assert tables.baselines(runs) == {DS: 0.0}               # the floor decides
+
+
+# ------------------------------------------------------------------------------ issue 23
+def _svg_text_sizes(svg: Path) -> tuple[float, list[float], list[str]]:
+    """An SVG figure's width (inches), its texts' font sizes (pt) and its mathtext
+    strings, read from what matplotlib wrote: each text is a group scaled by fontsize /
+    100, preceded by a comment with the text."""
+    import re
+
+    s = svg.read_text()
+    width_pt = float(re.search(r'<svg[^>]* width="([\d.]+)pt"', s).group(1))
+    sizes = [100 * float(a) for a, b in re.findall(r"scale\(([\d.]+) -([\d.]+)\)", s)
+             if a == b]
+    maths = [t for t in re.findall(r"<!-- (.*?) -->", s) if "$" in t]
+    return width_pt / 72, sizes, maths
+
+
+def test_figure_text_is_legible_at_page_width(rep, sweep_store, tmp_path):
+    """Every figure (one-panel, cross-library, time-accuracy, 2D and 3D trajectories) is
+    drawn no wider than the page and with no text under 9 pt, measured in the SVG
+    matplotlib wrote (independent of rbench's own account in the PNG); no mathtext
+    (``10^k`` draws its exponent at 70 %)."""
+    from rbench.report import html
+
+    with Store(sweep_store) as st:
+        figs = report.figures(rep, tmp_path, store=st)
+    rng = np.random.default_rng(1)
+    ref = np.cumsum(rng.normal(size=(40, 3)), axis=0)
+    three_d = plots.trajectory_overlay(ref + 0.1, ref, np.arange(40), None, tmp_path, "t3",
+                                       "a 3D title long enough to need wrapping on a panel "
+                                       "of the page, like a run's own title with its key", 3)
+    pngs = [p for p, _ in figs[DS]] + [three_d[0]]
+    assert any("crosslib" in p.stem for p in pngs) and any("traj-" in p.stem for p in pngs)
+    for png in pngs:
+        width_in, sizes, maths = _svg_text_sizes(png.with_suffix(".svg"))
+        assert sizes and min(sizes) >= plots.MIN_FONT_PT - 1e-6, (png.name, sorted(set(sizes)))
+        assert width_in <= plots.PAGE_WIDTH_IN + 0.5, (png.name, width_in)
+        assert not maths, (png.name, maths)
+        info = html.png_info(png)                 # the PNG records the same smallest size
+        assert info.min_font_pt >= plots.MIN_FONT_PT
+        assert info.width_in == pytest.approx(width_in, abs=0.05)
+
+
+def test_adapters_that_agree_stay_visible(rep, tmp_path):
+    """Each adapter's line differs in style, width, marker and size, the first two in fill
+    too; the larger marker
+    lies below, so two equal lines show one marker inside the other; the caption names the
+    styles and the methods whose adapters coincide."""
+    styles = plots.adapter_styles(["numpy", "gtsam", "g2o", "ceres"])
+    kws = [plots.line_style(st, "#000000") for st in styles.values()]
+    keys = [(k["linestyle"], k["linewidth"], k["marker"], k["markersize"]) for k in kws]
+    for i, a in enumerate(keys):
+        for b in keys[i + 1:]:
+            assert all(x != y for x, y in zip(a, b)), (a, b)
+    first, second = kws[0], kws[1]            # the two of a two-adapter report
+    assert first["markerfacecolor"] == "none" and second["markerfacecolor"] == "#000000"
+    assert first["markersize"] > 2 * second["markersize"] and first["zorder"] < second["zorder"]
+    same = plots.coinciding(rep.cells, DS, "ate_median_m")
+    cells = rep.cells[rep.cells["method"] == "l2"]
+    assert "l2" in same                     # numpy and gtsam agree on L2's optimum
+    assert set(cells["adapter"]) == {"numpy", "gtsam"}
+    captions = [cap for _, cap in report.figures(rep, tmp_path)[DS]]
+    ate = next(c for c in captions if "median ATE vs outlier ratio" in c)
+    assert "gtsam: solid thick line, large hollow circles" in ate
+    assert "numpy: dashed line, small filled squares" in ate
+    assert f"{', '.join(same)}: the adapters agree within 1 %" in ate
+
+
+def _hue_name(hex_color: str) -> str:
+    """The everyday name of a colour's hue (the words captions use)."""
+    import colorsys
+
+    import matplotlib.colors as mcolors
+
+    h, s, v = colorsys.rgb_to_hsv(*mcolors.to_rgb(hex_color))
+    if v < 0.2:
+        return "black"
+    if s < 0.15:
+        return "grey"
+    deg = h * 360
+    for name, top in (("red", 15), ("orange", 45), ("yellow", 70), ("green", 170),
+                      ("cyan", 195), ("blue", 250), ("purple", 290), ("pink-purple", 345)):
+        if deg < top:
+            return name
+    return "red"
+
+
+def test_trajectory_captions_name_the_drawn_colours(rep, sweep_store, tmp_path):
+    """The trajectory caption's colour words are the hues the overlay draws (rejected
+    loop closures are vermillion, an orange: never called red)."""
+    import re
+
+    with Store(sweep_store) as st:
+        figs = report.figures(rep, tmp_path, store=st)
+    (png, cap), *_ = [(p, c) for p, c in figs[DS] if p.stem.startswith("traj-")]
+    words = {"reference": r"reference \(([\w-]+)\)", "estimate": r"estimate \(([\w-]+),",
+             "accepted": r"accepted ([\w-]+),", "rejected": r"rejected ([\w-]+),",
+             "false accept": r"false accepts\) thick ([\w-]+)"}
+    drawn = {"reference": plots.REFERENCE, "estimate": plots.ESTIMATE,
+             "accepted": plots.ACCEPTED, "rejected": plots.REJECTED,
+             "false accept": plots.FALSE_ACCEPT}
+    svg = png.with_suffix(".svg").read_text().lower()
+    for cls, pattern in words.items():
+        said = re.search(pattern, cap).group(1)
+        assert said == _hue_name(drawn[cls]), (cls, said, drawn[cls])
+    assert f"stroke: {plots.REJECTED.lower()}" in svg   # the run rejected loop closures
+
+
+def test_precision_recall_render_alike_on_every_adapter(rep):
+    """L2 (which weighs every loop closure 1) reads the same on NumPy, which records the
+    weights, and GTSAM, which does not: precision undefined (–, never 0), recall and F1 0
+    with outliers, all three undefined on the clean graph."""
+    detection = next(t for t in rep.tables[DS] if t.anchor.endswith("-detection"))
+    rows = {r[0]: r[1:] for r in detection.rows}
+    assert rows["l2 @ numpy"] == rows["l2 @ gtsam"] == [
+        "– / – / –", "– / 0.00 / 0.00", "– / 0.00 / 0.00"]
+    for row in detection.rows:
+        for cell in row[1:]:
+            assert cell.count(" / ") == 2, cell      # one layout, whatever is undefined
+    l2 = rep.cells[(rep.cells["method"] == "l2") & (rep.cells["level"] == "clean")]
+    assert set(l2["precision"]) == {None} and set(l2["recall"]) == {None}
+
+
+def test_ate_cells_are_compact_and_quote_a_ci_from_five_seeds(sweep_store, tmp_path):
+    """A cell reads ``median (IQR)``; the bootstrap CI of the median joins it only from
+    5 seeds (here gnc-tls @ numpy at R 0.2 with 5 seeds, every other cell with 1 or 2)."""
+    import re
+
+    path = tmp_path / "rbench.sqlite"
+    with Store(sweep_store) as src, Store(path) as dst:
+        recs = src.records()
+        for r in recs:
+            dst.put(r, sweep="five")
+        (base,) = [r for r in recs if (r.method, r.adapter) == ("gnc-tls", "numpy")
+                   and (r.spec["outliers"] or {}).get("ratio") == 0.2
+                   and r.spec["outliers"]["seed"] == 0]
+        ates = [r.ate_trans_m for r in recs if (r.method, r.adapter) == ("gnc-tls", "numpy")
+                and (r.spec["outliers"] or {}).get("ratio") == 0.2]
+        for seed in (2, 3, 4):
+            spec = {**base.spec, "outliers": {**base.spec["outliers"], "seed": seed}}
+            ate = base.ate_trans_m * (1 + 0.01 * seed)
+            ates.append(ate)
+            dst.put(base.replace(spec=spec, spec_hash=record.spec_hash(spec),
+                                 ate_trans_m=ate), sweep="five")
+        rep5 = report.build(dst)
+    ate_table = rep5.tables[DS][0]
+    col = next(i for i, h in enumerate(ate_table.header) if h.startswith("R 0.2"))
+    rows = {r[0]: r for r in ate_table.rows}
+    lo, hi = min(ates), max(ates)
+    q25, q75 = np.percentile(ates, [25, 75])
+    (c,) = rep5.cells[(rep5.cells["method"] == "gnc-tls") & (rep5.cells["adapter"] == "numpy")
+                      & (rep5.cells["level"] == "ratio=0.2")].to_dict("records")
+    assert c["finished"] == 5 and c["ate_median_m"] == pytest.approx(np.median(ates))
+    assert c["ate_iqr_m"] == pytest.approx(q75 - q25)
+    assert lo <= c["ate_ci95_lo_m"] <= c["ate_ci95_hi_m"] <= hi       # resampling order aside
+    five = rows["gnc-tls @ numpy"][col]
+    assert five == (f"{c['ate_median_m']:.3g} "
+                    f"({tables.spread_text(c['ate_median_m'], c['ate_iqr_m'])}) "
+                    f"[{c['ate_ci95_lo_m']:.3g}–{c['ate_ci95_hi_m']:.3g}]")
+    two = rows["gnc-tls @ gtsam"][col]
+    assert re.fullmatch(r"[\d.]+ \([\d.]+\)", two), two              # no CI from 2 seeds
+    assert re.fullmatch(r"[\d.]+", rows["l2 @ numpy"][1])          # clean: one run
+    assert "IQR" not in five and "CI" not in five
+    assert "at least 5 seeds" in ate_table.title
+    assert tables.spread_text(0.249, 5.6e-17) == "0.000"         # not 5.6e-17
+    assert tables.spread_text(13.4, 4.0) == "4.0" and tables.spread_text(3.27, 3e-5) == "0.00"
+
+
+def _tex_structure(tex: str, folder: Path) -> None:
+    """A whole booktabs document whose figures are PDFs that exist."""
+    import re
+
+    assert tex.startswith("%") and "\\documentclass" in tex
+    assert tex.index("\\begin{document}") < tex.rindex("\\end{document}")
+    assert tex.rstrip().endswith("\\end{document}")
+    for pkg in ("booktabs", "graphicx", "array"):
+        assert f"\\usepackage{{{pkg}}}" in tex
+    n = tex.count("\\begin{tabular}")
+    assert n >= 6 and n == tex.count("\\end{tabular}") == tex.count("\\toprule") \
+        == tex.count("\\midrule") == tex.count("\\bottomrule")
+    assert tex.count("\\begin{table}") == tex.count("\\end{table}") == n
+    assert tex.count("{") - tex.count("\\{") == tex.count("}") - tex.count("\\}")
+    assert tex.isascii()                                  # pdflatex without inputenc
+    graphics = re.findall(r"\\includegraphics\[[^]]*\]\{([^}]*)\}", tex)
+    assert len(graphics) >= 7 and all(g.endswith(".pdf") for g in graphics), graphics
+    for g in graphics:
+        assert (folder / g).read_bytes().startswith(b"%PDF"), g
+    assert ".png" not in tex
+
+
+def test_latex_is_a_compilable_document_with_pdf_figures(sweep_store, tmp_path):
+    out = tmp_path / "tex"
+    cli("report", "--store", sweep_store, "--format", "latex", "-o", out)
+    tex = (out / "report.tex").read_text()
+    _tex_structure(tex, out)
+    pdflatex = shutil.which("pdflatex")
+    if pdflatex is None:
+        pytest.skip("pdflatex is not installed (apt-get install texlive-latex-recommended "
+                    "to compile the report); the document's structure was checked")
+    import subprocess
+
+    r = subprocess.run([pdflatex, "-interaction=nonstopmode", "-halt-on-error", "report.tex"],
+                       cwd=out, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:]
+    assert (out / "report.pdf").read_bytes().startswith(b"%PDF")
+
+
+@pytest.fixture(scope="session")
+def clean_start_store(tmp_path_factory):
+    """Real runs on the default dataset's clean graph from its odometry start: DCS rejects
+    hundreds of true loop closures there, Huber a few, L2 none."""
+    from rbench import api
+
+    path = tmp_path_factory.mktemp("clean-start") / "rbench.sqlite"
+    with Store(path) as st:
+        for m in ("l2", "huber", "dcs"):
+            st.put(api.run(api.RunSpec(method=api.MethodSpec.parse(m))).record, sweep="start")
+    return path
+
+
+def test_the_report_says_why_a_robust_method_rejects_a_clean_graph(clean_start_store,
+                                                                  monkeypatch):
+    """The tables mark a method that rejects more than START_GATE_SHARE of a clean graph's
+    loop closures from a start that puts more than that share outside the gate, and say
+    why and what to do (the run's own hint); the threshold is the run hint's."""
+    from rbench.run import hints
+
+    with Store(clean_start_store) as st:
+        (dcs,) = st.records(method="dcs")
+        rep_ = report.build(st)
+    share = (dcs.tp + dcs.fp) / dcs.loop_closures
+    assert share > hints.START_GATE_SHARE and dcs.init_true_loops_over_gate > share
+    ds = rep_.datasets[0]
+    for t in rep_.tables[ds]:
+        rows = {r[0] for r in t.rows}
+        assert f"dcs @ numpy {tables.START_MARK}" in rows and "huber @ numpy" in rows
+        (note,) = [n for n in t.notes if n.startswith(tables.START_MARK)]
+        assert f"{share:.0%} of the clean graph's loop closures rejected" in note
+        assert f"{dcs.init_true_loops_over_gate:.0%}" in note
+        assert "--init robust-chordal" in note and "robust-start" in note
+    monkeypatch.setattr(hints, "START_GATE_SHARE", share + 0.01)    # one threshold
+    with Store(clean_start_store) as st:
+        again = report.build(st)
+    assert not any(tables.START_MARK in n for t in again.tables[ds] for n in t.notes)

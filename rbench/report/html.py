@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import dataclasses
 import html
+import math
 from pathlib import Path
 from typing import Sequence
 
@@ -64,20 +65,25 @@ def png_info(png: Path) -> PngInfo:
         return PngInfo(im.width / dpi, im.height / dpi, float(font) if font else None)
 
 
+def _css_width(info: PngInfo) -> int:
+    """The figure's drawn width in CSS px, rounded up (never shown below its size)."""
+    return math.ceil(info.width_in * CSS_PX_PER_IN - 1e-6)
+
+
 def image_tag(png: Path, alt: str, info: PngInfo | None = None) -> str:
     """``<img>`` at the figure's drawn size (``width`` in CSS px; ``data-font-pt``: its
     smallest text at that size)."""
     info = info or png_info(png)
     data = base64.b64encode(png.read_bytes()).decode("ascii")
     font = "" if info.min_font_pt is None else f' data-font-pt="{info.min_font_pt:g}"'
-    return (f'<img alt="{html.escape(alt)}" width="{round(info.width_in * CSS_PX_PER_IN)}"'
+    return (f'<img alt="{html.escape(alt)}" width="{_css_width(info)}"'
             f'{font} src="data:image/png;base64,{data}">')
 
 
 def figure_tag(png: Path, caption: str) -> str:
     """A ``<figure>`` as wide as its image, so that the caption wraps under it."""
     info = png_info(png)
-    return (f'<figure style="width:{round(info.width_in * CSS_PX_PER_IN)}px">'
+    return (f'<figure style="width:{_css_width(info)}px">'
             f"{image_tag(png, caption, info)}"
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 

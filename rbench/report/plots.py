@@ -269,6 +269,8 @@ def time_vs_accuracy(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: s
 
     from rbench.report.tables import level_label, ordered_levels
 
+    PLAIN = _plain_formatter()
+
     plt = _plt()
     d = cell_df[cell_df["dataset"] == dataset]
     d = d[[t is not None and a is not None and t > 0 and a > 0
@@ -291,6 +293,7 @@ def time_vs_accuracy(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: s
         ax.set_title(level_label(lvl, c["ratio"], [c["outliers"]]))
         ax.grid(True, which="both", alpha=0.3)
         _plain_log_ticks(ax)                       # y; x: decades only (labels would pile up)
+        ax.xaxis.set_major_formatter(PLAIN)
         ax.xaxis.set_minor_formatter(NullFormatter())
     for ax in list(axes.flat)[len(levels):]:
         ax.set_visible(False)
@@ -304,13 +307,23 @@ def time_vs_accuracy(cell_df: pd.DataFrame, dataset: str, out_dir: Path, stem: s
     return save(fig, out_dir, stem, exts)
 
 
+def _plain_formatter():
+    """Tick labels as plain numbers (``0.1``, ``10``): matplotlib's log labels are
+    ``10^k`` with the exponent drawn at 70 %, under the 9 pt minimum."""
+    from matplotlib.ticker import FuncFormatter
+
+    return FuncFormatter(lambda v, _: f"{v:g}")
+
+
 def _plain_log_ticks(ax) -> None:
-    """Readable labels on a log axis, whose range spans at least a factor 2.25 (lines that
+    """Readable labels on a log y axis: plain numbers on the decades
+    (:func:`_plain_formatter`), a range of at least a factor 2.25 (lines that
     agree to 1e-6 look flat, not far apart); within a decade (no major tick in range) the minor
     ticks get plain ``%.3g`` labels, otherwise none (matplotlib's default mantissa x 10^e
     labels pile up on near-constant lines)."""
     from matplotlib.ticker import FuncFormatter, NullFormatter
 
+    ax.yaxis.set_major_formatter(_plain_formatter())
     lo, hi = ax.get_ylim()
     if lo > 0 and hi / lo < 2.25:   # at least a factor 2.25: no magnified 1e-6 differences
         mid = math.sqrt(lo * hi)

@@ -30,7 +30,7 @@ import pandas as pd
 from rbench.errors import ConfigError
 from rbench.graph.outliers import model_name
 from rbench.report import stats
-from rbench.run.hints import START_GATE_SHARE, start_hint
+from rbench.run import hints
 from rbench.run.record import OBJECTIVE_VERDICTS, objective_verdict, ratio_text
 
 OK_STATUSES = ("converged", "max-iterations")
@@ -226,7 +226,7 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
             "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
             "reference": rec.reference, "reference_ok": rec.reference_ok,
             "precision": precision, "recall": recall, "f1": f1,
-            "rejected_share": _rejected_share(rec), "start_hint": start_hint(rec),
+            "rejected_share": _rejected_share(rec), "start_hint": hints.start_hint(rec),
             "solver_time_s": rec.solver_time_s, "iterations": rec.iterations,
             "dim": rec.dim, "verdict": objective_verdict(rec),
         })
@@ -502,7 +502,7 @@ def start_notes(d: pd.DataFrame) -> dict[tuple[str, str], str]:
     :func:`~rbench.run.hints.start_hint`), a note saying why and what to do."""
     hit: dict[str, list[dict]] = {}
     for c in d[d["level"] == CLEAN].to_dict("records"):
-        if c["rejected_share"] is not None and c["rejected_share"] > START_GATE_SHARE \
+        if c["rejected_share"] is not None and c["rejected_share"] > hints.START_GATE_SHARE \
                 and c["start_hint"]:
             hit.setdefault(c["method"], []).append(c)
     out = {}
