@@ -15,7 +15,9 @@ from rbench.output import all_or_nothing, check_folder, check_writable, guard
               "model, init) = VALUE (ratio: R as asked, or of the solved graph; count: as "
               "asked); repeat (same key: any of, different keys: all of).")
 @click.option("--format", "fmt", type=click.Choice(["md", "csv", "html", "latex"]),
-              default="html", show_default=True)
+              default="html", show_default=True,
+              help="html: one self-contained page; latex: a pdflatex document (booktabs "
+              "tables, PDF figures).")
 @click.option("-o", "--output", "output_dir", type=PATH,
               default=None, help="Output folder (default: <store dir>/report/<sweep>).")
 @click.option("--compare", nargs=2, default=None, metavar="A B",
