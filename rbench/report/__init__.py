@@ -299,6 +299,8 @@ def _latex_figure(png: Path, caption: str) -> str:
             f"\\caption{{{render.latex_escape(caption)}}}\n\\end{{figure}}\n")
 
 
+#: figures between two ``\clearpage`` (LaTeX's limit of pending floats is 18)
+LATEX_FLOATS = 8
 #: the text width of :func:`_latex`'s page (A4, 2 cm margins)
 LATEX_TEXT_WIDTH_IN = (21.0 - 4.0) / 2.54
 LATEX_PREAMBLE = r"""% rbench report: pdflatex report.tex (packages geometry, booktabs, array, graphicx).
@@ -323,7 +325,12 @@ def _latex(rep: Report, figs: dict, extra: Sequence[tables.Table]) -> str:
     body += [render.latex(t) for t in extra]
     for ds in rep.datasets:
         body.append(f"\\clearpage\n\\section*{{{render.latex_escape(ds)}}}")
-        body += [_latex_figure(png, cap) for png, cap in figs.get(ds, [])]
+        for i, (png, cap) in enumerate(figs.get(ds, [])):
+            if i and not i % LATEX_FLOATS:      # LaTeX holds at most 18 pending floats
+                body.append("\\clearpage")
+            body.append(_latex_figure(png, cap))
+        if figs.get(ds):
+            body.append("\\clearpage")
         body += [render.latex(t) for t in rep.tables[ds]]
     body.append("\\end{document}")
     return "\n".join(body) + "\n"

@@ -118,11 +118,13 @@ def coinciding(cell_df: pd.DataFrame, dataset: str, column: str,
     return out
 
 
-def text_sizes(fig) -> list[float]:
-    """The distinct font sizes (pt) of every non-empty text a drawn ``fig`` shows."""
+def text_sizes(fig, drawn: bool = False) -> list[float]:
+    """The distinct font sizes (pt) of every non-empty text ``fig`` shows (drawn first
+    unless ``drawn``: tick labels exist only once it is)."""
     from matplotlib.text import Text
 
-    fig.draw_without_rendering()
+    if not drawn:
+        fig.draw_without_rendering()
     return sorted({float(t.get_fontsize()) for t in fig.findobj(Text)
                    if t.get_visible() and t.get_text().strip()
                    and (t.axes is None or t.axes.get_visible())})
@@ -133,15 +135,16 @@ def save(fig, out_dir: Path, stem: str, exts: Sequence[str] = ("png", "svg")) ->
     size under :data:`MIN_FONT_KEY`; SVG; PDF for LaTeX) in ``out_dir``; closes the
     figure."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    meta = {"png": {MIN_FONT_KEY: f"{min(text_sizes(fig), default=0.0):g}"},
-            "svg": {"Date": None}, "pdf": {"CreationDate": None, "ModDate": None}}
-    paths = []
-    for ext in exts:
-        p = out_dir / f"{stem}.{ext}"
-        fig.savefig(p, dpi=DPI, bbox_inches="tight", metadata=meta.get(ext))
-        paths.append(p)
+    meta = {"svg": {"Date": None}, "pdf": {"CreationDate": None, "ModDate": None}}
+    paths = {}
+    for ext in sorted(exts, key=lambda e: e == "png"):   # PNG last: the others drew it
+        if ext == "png":
+            small = min(text_sizes(fig, drawn=len(paths) > 0), default=0.0)
+            meta["png"] = {MIN_FONT_KEY: f"{small:g}"}
+        paths[ext] = out_dir / f"{stem}.{ext}"
+        fig.savefig(paths[ext], dpi=DPI, bbox_inches="tight", metadata=meta.get(ext))
     _plt().close(fig)
-    return paths
+    return [paths[ext] for ext in exts]
 
 
 RATIO_AXIS = "outlier ratio R = outliers / loop closures"
