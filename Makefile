@@ -17,7 +17,7 @@ CERES_BUILD := build/ceres
 RBENCH_DATA_PATH ?= $(abspath ../shared/datasets)
 export RBENCH_DATA_PATH
 
-.PHONY: setup demo test test-fast bench bench-docs clean ceres sweep-quick sweep-paper sweep-crosslib report browser
+.PHONY: setup demo test test-fast bench bench-docs clean ceres sweep-quick sweep-paper sweep-crosslib report browser latex
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -86,7 +86,19 @@ ceres:           ## build the Ceres helper into build/ceres (installs libceres-d
 	cmake -S $(CERES_SRC) -B $(CERES_BUILD) -DCMAKE_BUILD_TYPE=Release >/dev/null && \
 	cmake --build $(CERES_BUILD) -j2
 
-test: $(STAMP) ceres browser  ## the whole test suite (public datasets via RBENCH_DATA_PATH)
+# TeX Live's pdflatex for the LaTeX report's compile test: installed when missing, as root
+# only (about 30 s).  Without it and not root the test skips (fails under RBENCH_REQUIRE_DATA=1).
+latex:           ## install pdflatex for tests/test_report.py (as root, when missing)
+	@if ! command -v pdflatex >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    export DEBIAN_FRONTEND=noninteractive; \
+	    apt-get update -q && apt-get install -y -q --no-install-recommends texlive-latex-base texlive-latex-recommended; \
+	  else \
+	    echo "warning: the LaTeX report test needs pdflatex (not root, not installing): apt-get install texlive-latex-recommended" >&2; \
+	  fi; \
+	fi
+
+test: $(STAMP) ceres browser latex  ## the whole test suite (public datasets via RBENCH_DATA_PATH)
 	$(PY) -m pytest -q
 
 test-fast: $(STAMP)

@@ -542,12 +542,14 @@ def report_folder(store_path, sweep: str | None) -> Path:
 
 
 def write_report(rep, folder, fmt: str = "html", plots: bool = True, trajectories=(),
-                 store=None) -> list[Path]:
+                 store=None, progress=None) -> list[Path]:
     """Render ``rep`` into ``folder`` as md, csv, html or latex (figures unless not
-    ``plots``; ``trajectories``: run keys to draw); returns the files written."""
+    ``plots``; ``trajectories``: run keys to draw); returns the files written.
+    ``progress(stage)``: told each step as it starts (each dataset's figures, the page)."""
     from rbench.report import write
 
-    return write(rep, folder, fmt, plots=plots, trajectories=trajectories, store=store)
+    return write(rep, folder, fmt, plots=plots, trajectories=trajectories, store=store,
+                 progress=progress)
 
 
 def render_check(result, fmt: str = "text", colour: bool = False) -> str:

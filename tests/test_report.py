@@ -678,8 +678,12 @@ def test_latex_is_a_compilable_document_with_pdf_figures(sweep_store, tmp_path):
     _tex_structure(tex, out)
     pdflatex = shutil.which("pdflatex")
     if pdflatex is None:
-        pytest.skip("pdflatex is not installed (apt-get install texlive-latex-recommended "
-                    "to compile the report); the document's structure was checked")
+        msg = ("pdflatex is not installed (make latex, or apt-get install "
+               "texlive-latex-recommended, to compile the report); the document's structure "
+               "was checked")
+        if os.environ.get("RBENCH_REQUIRE_DATA") == "1":       # CI: make test installs it
+            pytest.fail(msg)
+        pytest.skip(msg)
     import subprocess
 
     r = subprocess.run([pdflatex, "-interaction=nonstopmode", "-halt-on-error", "report.tex"],
@@ -725,3 +729,18 @@ def test_the_report_says_why_a_robust_method_rejects_a_clean_graph(clean_start_s
     with Store(clean_start_store) as st:
         again = report.build(st)
     assert not any(tables.START_MARK in n for t in again.tables[ds] for n in t.notes)
+
+
+def test_rendering_shows_its_progress_on_stderr(sweep_store, tmp_path, monkeypatch):
+    """Issue 23: report rendering is no longer silent -- each dataset's figures and the page
+    are named on stderr (off a terminal once a step lasts; here at once), never on stdout;
+    --quiet silences it."""
+    from rbench.cli import progress as progress_mod
+
+    monkeypatch.setattr(progress_mod, "QUIET_S", 0.0)
+    r = cli("report", "--store", sweep_store, "--format", "md", "-o", tmp_path / "a")
+    assert f"rbench: drawing the figures of {DS} (1 of 1 datasets)" in r.stderr
+    assert "rbench: writing report.md" in r.stderr
+    assert "drawing" not in r.stdout and f"wrote {tmp_path / 'a' / 'report.md'}" in r.stdout
+    r = cli("report", "--store", sweep_store, "--format", "md", "-o", tmp_path / "b", "-q")
+    assert r.stderr == ""

@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from rbench.cli.options import PATH, open_store, store_option
+from rbench.cli.progress import StageProgress
 from rbench.output import all_or_nothing, check_folder, check_writable, guard
 
 
@@ -31,8 +32,10 @@ from rbench.output import all_or_nothing, check_folder, check_writable, guard
 @click.option("--success-floor", type=float, default=0.05, show_default=True,
               help="The success bound's absolute floor (m).")
 @click.option("--no-plots", is_flag=True, help="Tables only.")
+@click.option("-q", "--quiet", is_flag=True,
+              help="No progress on stderr (each dataset's figures, the page).")
 def report(sweep, store_path, filters, fmt, output_dir, compare, trajectories, success_factor,
-           success_floor, no_plots):
+           success_floor, no_plots, quiet):
     """Tables, figures and one HTML page from the result store (docs/reports.md)."""
     from rbench import api
 
@@ -42,9 +45,10 @@ def report(sweep, store_path, filters, fmt, output_dir, compare, trajectories, s
         rep = api.report(store, sweep, filters, success_factor, success_floor, compare)
         keys = [store.resolve(k) for k in trajectories]
         out = output_dir or api.report_folder(store.path, rep.sweep)
-        with guard(out, "-o" if output_dir else ""), all_or_nothing(out):
+        with guard(out, "-o" if output_dir else ""), all_or_nothing(out), \
+                StageProgress(enabled=not quiet) as progress:
             written = api.write_report(rep, out, fmt, plots=not no_plots,
-                                       trajectories=keys, store=store)
+                                       trajectories=keys, store=store, progress=progress)
     if rep.sign_test is not None:
         click.echo(rep.sign_test.text(*compare))
     for p in written:

@@ -98,16 +98,19 @@ def _adapters_note(plots, cells: pd.DataFrame, ds: str, column: str | None,
 
 
 def figures(rep: Report, out_dir: Path, trajectories: Sequence[str] = (),
-            store=None, exts: Sequence[str] = ("png", "svg")
+            store=None, exts: Sequence[str] = ("png", "svg"), progress=None
             ) -> dict[str, list[tuple[Path, str]]]:
     """Write every figure; ``{dataset: [(png, caption)]}`` (each figure in every format of
-    ``exts``, side by side; ``pdf`` for LaTeX)."""
+    ``exts``, side by side; ``pdf`` for LaTeX).  ``progress(stage)``, if given, is told
+    each dataset as its figures start."""
     from rbench.report import plots
 
     colors = plots.method_colors(rep.cells["method"])
     styles = plots.adapter_styles(rep.cells["adapter"])
     out: dict[str, list[tuple[Path, str]]] = {}
     for i, ds in enumerate(rep.datasets):
+        if progress is not None:
+            progress(f"drawing the figures of {ds} ({i + 1} of {len(rep.datasets)} datasets)")
         slug = f"{i:02d}-{tables.slug(ds)}"
         figs = []
 
@@ -246,11 +249,12 @@ def _intro(rep: Report) -> list[str]:
 
 
 def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
-          trajectories: Sequence[str] = (), store=None) -> list[Path]:
+          trajectories: Sequence[str] = (), store=None, progress=None) -> list[Path]:
     """Render ``rep`` into ``out_dir``: ``report.md`` / ``report.tex`` (a pdflatex document:
     booktabs tables, PDF figures) / ``report.html`` (self-contained) or ``cells.csv`` +
     ``runs.csv``; figures under ``figures/``.  The main files are replaced atomically
-    (:mod:`rbench.output`).  Returns them."""
+    (:mod:`rbench.output`).  Returns them.  ``progress(stage)``: told each step (each
+    dataset's figures, the page) as it starts."""
     from rbench.report import render
 
     if fmt not in FORMATS:
@@ -267,8 +271,11 @@ def write(rep: Report, out_dir: Path, fmt: str = "md", plots: bool = True,
                 frame.to_csv(tmp, index=False)
         return [out_dir / name for name in frames]
     exts = ("png", "svg", "pdf") if fmt == "latex" else ("png", "svg")
-    figs = figures(rep, out_dir / "figures", trajectories, store, exts) if plots else {}
+    figs = figures(rep, out_dir / "figures", trajectories, store, exts,
+                   progress) if plots else {}
     extra = [rep.comparison] if rep.comparison is not None else []
+    if progress is not None:
+        progress(f"writing report.{'tex' if fmt == 'latex' else fmt}")
     if fmt == "html":
         from rbench.report import html as html_mod
 
