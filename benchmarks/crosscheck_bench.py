@@ -16,7 +16,10 @@ Usage: ``python benchmarks/crosscheck_bench.py [-o benchmarks/crosscheck.md]
 [--datasets M3500 sphere2500] [--ratios 0.1 0.5] [--methods dcs ...] [--only]
 [--seed 0] [--timeout S]``.  ``--methods`` adds to the crosscheck's defaults (``--only``:
 runs just those).  Every run has the per-run timeout (a timed-out run is a row with status
-``timeout``, listed in the summary, never a gap).
+``timeout``, listed in the summary, never a gap).  A timeout is not quite free: with a
+deadline g2o runs ``optimize()`` in chunks and its LM re-initialises its damping at each
+(:func:`adapters.g2o_backend.graph.optimize`), so g2o's rows can differ slightly from an
+untimed ``rbench crosscheck``; ``--timeout 0`` runs without one, exactly as the CLI does.
 """
 from __future__ import annotations
 
@@ -109,7 +112,7 @@ def run_instance(dataset: str, ratio: float, seed: int, methods, timeout_s: floa
     crosscheck's own options plus the per-run timeout, one method at a time (each with its
     own baselines, as in one call; the progress goes to stderr); and the wall time."""
     t0 = time.perf_counter()
-    opts = dataclasses.replace(api.CROSSCHECK_OPTIONS, timeout_s=timeout_s)
+    opts = dataclasses.replace(api.CROSSCHECK_OPTIONS, timeout_s=timeout_s or None)
     outliers = api.outlier_spec("random", ratio=ratio, seed=seed)
     rows = []
     for m in methods:
@@ -130,7 +133,7 @@ def main(argv=None) -> int:
                     help="methods added to the defaults " + ",".join(DEFAULT_METHODS))
     ap.add_argument("--only", action="store_true", help="run only --methods")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--timeout", type=float, default=600.0, help="per-run timeout (s)")
+    ap.add_argument("--timeout", type=float, default=600.0, help="per-run timeout (s; 0: none)")
     args = ap.parse_args(argv)
     methods = list(args.methods) if args.only else \
         list(dict.fromkeys([*DEFAULT_METHODS, *args.methods]))
@@ -147,7 +150,8 @@ def main(argv=None) -> int:
     body += ["### Summary", "", *lines]
     return finish("crosscheck_bench.py", argv, t0, load0,
                   f"api.crosscheck defaults (rel_cost_tol 1e-12, max 500 iterations), every "
-                  f"available adapter, per-run timeout {args.timeout:g} s", body, args.output)
+                  + (f"available adapter, per-run timeout {args.timeout:g} s" if args.timeout
+                     else "available adapter, no timeout"), body, args.output)
 
 
 if __name__ == "__main__":
