@@ -12,7 +12,7 @@ disagree (``cost``: different minima; ``inliers``: same cost, other classificati
 also compare runs across residual conventions: two rows of one method with different
 counts kept different inlier sets.
 
-Usage: ``python benchmarks/crosscheck_bench.py [-o benchmarks/crosscheck.md]
+Usage: ``python benchmarks/crosscheck_bench.py [-o benchmarks/crosscheck_DATASET.md]
 [--datasets M3500 sphere2500] [--ratios 0.1 0.5] [--methods dcs ...] [--only]
 [--seed 0] [--timeout S]``.  ``--methods`` adds to the crosscheck's defaults (``--only``:
 runs just those).  Every run has the per-run timeout (a timed-out run is a row with status
