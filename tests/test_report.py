@@ -590,9 +590,9 @@ def test_trajectory_captions_name_the_drawn_colours(rep, sweep_store, tmp_path):
 
 
 def test_precision_recall_render_alike_on_every_adapter(rep):
-    """L2 (which weighs every loop closure 1) reads the same on NumPy, which records the
-    weights, and GTSAM, which does not: precision undefined (–, never 0), recall and F1 0
-    with outliers, all three undefined on the clean graph."""
+    """L2 (which weighs every loop closure 1, and every adapter records it so) reads the
+    same on NumPy and GTSAM: precision undefined (–, never 0), recall and F1 0 with
+    outliers, all three undefined on the clean graph."""
     detection = next(t for t in rep.tables[DS] if t.anchor.endswith("-detection"))
     rows = {r[0]: r[1:] for r in detection.rows}
     assert rows["l2 @ numpy"] == rows["l2 @ gtsam"] == [

@@ -166,8 +166,9 @@ class GtsamProblem(BaseProblem):
                             barc_sq=j.mapped.library_threshold, known_inliers=~j.robust,
                             max_outer_iterations=m.gnc_max_outer, lambda_step=m.gnc_step)
             return res                 # its extra: GncLMParams' account, schedule gtsam
-        if j.kernel.name == "l2":
-            return solve_least_squares(g, j.options)
+        if j.kernel.name == "l2":      # every edge weighs 1, as on every other adapter
+            return dataclasses.replace(solve_least_squares(g, j.options),
+                                       weights=np.ones(g.n_edges))
         mest = getattr(gtsam.noiseModel.mEstimator, j.mapped.name)(*j.mapped.args)
         res = solve_least_squares(g, j.options, robust=(mest, j.robust))
         x = np.sqrt(g.mahalanobis_sq(res.poses))

@@ -117,24 +117,6 @@ def _level_of(frame: pd.DataFrame, lvl: str) -> tuple[float | None, list]:
 
 
 # ------------------------------------------------------------------------------ runs
-def _detection(rec) -> tuple[float | None, float | None, float | None]:
-    """``(precision, recall, F1)`` of ``rec``.  Plain least squares without a pre-filter
-    weighs every loop closure 1 on every adapter, so a labelled L2 run an adapter recorded
-    without weights gets the detection of all-ones weights (undefined precision, recall and
-    F1 0 with outliers): the same numbers, and the same rendering, on every adapter."""
-    method = (rec.spec or {}).get("method") or {}
-    if rec.tp is not None or rec.outliers is None or not rec.loop_closures \
-            or method.get("kernel") != "l2" or rec.prefilter_rejected is not None:
-        return rec.precision, rec.recall, rec.f1
-    import numpy as np
-
-    from rbench.graph.metrics import detection
-
-    truth = np.arange(rec.loop_closures) < rec.outliers
-    d = detection(truth, np.ones(rec.loop_closures))
-    return d.precision, d.recall, d.f1
-
-
 def _rejected_share(rec) -> float | None:
     """The share of the solved graph's loop closures the run rejected (weight < 0.5), None
     without detection counts."""
@@ -216,7 +198,6 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
     names = method_names([rec for _, rec in pairs])
     for (key, rec), method in zip(pairs, names):
         lvl, ratio = level(rec)
-        precision, recall, f1 = _detection(rec)
         rows.append({
             "key": key, "dataset": rec.dataset, "method": method, "adapter": rec.adapter,
             "level": lvl, "ratio": ratio, "count": _outlier_field(rec, "count"),
@@ -225,7 +206,7 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
             "model": _model(rec), "init": rec.init,
             "status": rec.status, "ok": rec.ok, "ate_m": rec.ate_trans_m,
             "reference": rec.reference, "reference_ok": rec.reference_ok,
-            "precision": precision, "recall": recall, "f1": f1,
+            "precision": rec.precision, "recall": rec.recall, "f1": rec.f1,
             "rejected_share": _rejected_share(rec), "start_hint": hints.start_hint(rec),
             "solver_time_s": rec.solver_time_s, "iterations": rec.iterations,
             "dim": rec.dim, "verdict": objective_verdict(rec),

@@ -267,6 +267,9 @@ class AdapterContract:
         assert abs(r.cost - ref.cost) <= self.cost_rtol * ref.cost, (r.cost, ref.cost)
         dt, dr = pose_difference(dim, r.poses, ref.poses)
         assert dt <= self.pose_tol_m and dr <= self.rot_tol_deg, (dt, dr)
+        # plain least squares weighs every edge 1, and says so (its detection is defined)
+        assert r.weights is not None and np.shape(r.weights) == (g.n_edges,), "no weights"
+        np.testing.assert_array_equal(r.weights, 1.0)
 
     def test_robust_weights(self, ready):
         g = corrupted_graph()
