@@ -284,9 +284,10 @@ class CrosscheckRow:
     cost_rel: float | None = None
     inliers_differ: int | None = None
     #: why this run and its baseline disagree (:func:`rbench.graph.crosscheck.flag`:
-    #: "cost", "inliers"; None: they agree or there is no baseline)
+    #: "cost", "inliers", "unfinished"; None: they agree or there is no baseline)
     flag: str | None = None
     base_cost: float | None = None
+    base_status: str | None = None
     poses: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -301,7 +302,8 @@ class CrosscheckRow:
         if self.flag is None:
             return None
         return flag_text(self.record.method, self.record.adapter, self.baseline,
-                         self.record.cost, self.base_cost, self.cost_rel, self.flag)
+                         self.record.cost, self.base_cost, self.cost_rel, self.flag,
+                         (self.record.status, self.base_status))
 
 
 CROSSCHECK_OPTIONS = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)
@@ -380,7 +382,7 @@ def _xrow(out: RunOutcome, conv, label, base, base_log, with_poses) -> Crosschec
 
     nums = {} if out.result is None or base is None or base.result is None else \
         {**compare(out.graph, out.result, base.result, base_log.result),
-         "base_cost": base.result.cost}
+         "base_cost": base.result.cost, "base_status": base.record.status}
     return CrosscheckRow(out.record, conv, label if base is not None else None, **nums,
                          poses=out.result.poses if with_poses and out.result else None)
 

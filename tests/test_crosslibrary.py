@@ -28,7 +28,7 @@ import dataclasses
 import pytest
 
 from rbench.graph import metrics, registry
-from rbench.solve.interface import SolveOptions, discover, get_adapter
+from rbench.solve.interface import SolveOptions, Status, discover, get_adapter
 from rbench.api import crosscheck
 from rbench.graph.crosscheck import pose_difference
 from rbench.solve.driver import own_residual
@@ -98,23 +98,33 @@ def check(name, spec, methods=("l2",) + ROBUST, same_minimum=("cauchy", "gnc-tls
 
 def test_a_solver_stopped_at_another_cost_is_flagged():
     """:func:`rbench.graph.crosscheck.compare` flags a run that ends at another cost than
-    its baseline from the same start on the same objective (here: the same NumPy solve
-    cut short after 2 iterations) and words it; the converged run against itself is not
-    flagged."""
+    its baseline from the same start on the same objective and words it: ``cost`` where
+    both converged (different minima), ``unfinished`` where one was stopped (here: the same
+    NumPy solve cut short after 2 iterations: not a minimum, so not "different minima");
+    the converged run against itself is not flagged."""
     from rbench.graph.crosscheck import COST_RTOL, compare, flag, flag_text
 
     g = inject(registry.load_dataset("manhattan2d-1k"), OutlierSpec(ratio=0.1, seed=1))
     numpy, m = get_adapter("numpy"), MethodSpec.parse("cauchy")
     done = numpy.solve(g, m, SolveOptions(rel_cost_tol=1e-12, max_iterations=500))
     cut = numpy.solve(g, m, SolveOptions(max_iterations=2))
+    assert done.status is Status.CONVERGED and cut.status is Status.MAX_ITERATIONS
     assert compare(g, done, done, done)["flag"] is None
     out = compare(g, cut, done, done)
-    assert out["cost_rel"] > COST_RTOL and out["flag"] == "cost"
+    assert out["cost_rel"] > COST_RTOL and out["flag"] == "unfinished"
+    text = flag_text("cauchy", "numpy-cut", "numpy (log)", cut.cost, done.cost,
+                     out["cost_rel"], out["flag"], ("max-iterations", "converged"))
+    assert "not both converged (numpy-cut max-iterations, numpy (log) converged)" in text
+    assert "different minima" not in text
+    other = dataclasses.replace(cut, status=Status.CONVERGED)     # as if a minimum
+    out = compare(g, other, done, done)
+    assert out["flag"] == "cost"
     text = flag_text("cauchy", "numpy-cut", "numpy (log)", cut.cost, done.cost,
                      out["cost_rel"], out["flag"])
     assert "different minima" in text and "numpy (log)'s is lower" in text
     assert flag(0.0, 3) == "inliers" and flag(float("nan"), 0) == "cost"
-    assert flag(0.5 * COST_RTOL, 0) is None
+    assert flag(0.0, 3, finished=False) == "unfinished"
+    assert flag(0.5 * COST_RTOL, 0) is None and flag(0.5 * COST_RTOL, 0, False) is None
 
 
 def test_synthetic_default_instance():

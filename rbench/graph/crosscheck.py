@@ -55,28 +55,45 @@ def compare(graph, res, base, base_log) -> dict:
         m = graph.loop_mask
         out["inliers_differ"] = int(np.count_nonzero((res.weights[m] > 0.5)
                                                      != (base.weights[m] > 0.5)))
-    out["flag"] = flag(out["cost_rel"], out.get("inliers_differ"))
+    finished = all(_status(r) == "converged" for r in (res, base))
+    out["flag"] = flag(out["cost_rel"], out.get("inliers_differ"), finished)
     return out
 
 
-def flag(cost_rel: float, inliers_differ: int | None) -> str | None:
+def _status(res) -> str:
+    return getattr(res.status, "value", str(res.status))
+
+
+def flag(cost_rel: float, inliers_differ: int | None, finished: bool = True) -> str | None:
     """Why two runs of one method from one start on one objective disagree (None: they
     agree): ``"cost"`` -- their final costs differ beyond :data:`COST_RTOL`, so (at least)
     one library's solver stopped at a different minimum; ``"inliers"`` -- the same cost
-    but loop closures classified differently.  A non-finite cost is ``"cost"``."""
+    but loop closures classified differently; ``"unfinished"`` -- either, where not both
+    converged (an iteration cap or a time limit stopped one): then the two are not minima
+    and the difference says nothing about the libraries.  A non-finite cost is
+    ``"cost"``."""
     if not np.isfinite(cost_rel) or abs(cost_rel) > COST_RTOL:
-        return "cost"
-    if inliers_differ:
-        return "inliers"
-    return None
+        kind = "cost"
+    elif inliers_differ:
+        kind = "inliers"
+    else:
+        return None
+    return kind if finished else "unfinished"
 
 
 def flag_text(method: str, adapter: str, baseline: str, cost: float, base_cost: float,
-              cost_rel: float, kind: str) -> str:
-    """One line saying what :func:`flag` found, for ``rbench crosscheck``."""
+              cost_rel: float, kind: str, statuses: tuple[str, str] | None = None) -> str:
+    """One line saying what :func:`flag` found, for ``rbench crosscheck`` (``statuses``:
+    the run's and the baseline's, for ``"unfinished"``)."""
     if kind == "inliers":
         return (f"{method} on {adapter}: the same cost as {baseline} but loop closures "
                 f"classified differently (inliers_differ)")
+    if kind == "unfinished":
+        run, base = statuses or ("?", "?")
+        return (f"{method} on {adapter}: cost {cost:.6g} against {baseline}'s "
+                f"{base_cost:.6g} ({cost_rel:+.2e} relative), but not both converged "
+                f"({adapter} {run}, {baseline} {base}): not a comparison of minima -- raise "
+                f"--max-iterations (or the time limit) to compare")
     lower = adapter if cost < base_cost else baseline
     return (f"{method} on {adapter}: cost {cost:.6g} against {baseline}'s {base_cost:.6g} "
             f"({cost_rel:+.2e} relative) from the same start on the same objective -- "
