@@ -1,8 +1,10 @@
-"""Robust chordal's weight floor (issue 25): the ``robust-chordal`` start with its default
-floor (loop closures weighted below 1e-3 left out of the linear solves) against the same
-start without it (``robust-chordal?floor=0``) and against the clean graph's chordal start
-plus its L2 solve (the issue's yardstick: robust chordal should cost at most 10x that), on
-the same corrupted instances, side by side in one run.  Start quality: ATE of the start
+"""Robust chordal's speed (issue 25): the ``robust-chordal`` start as it runs by default --
+loop closures weighted below 1e-3 left out of the linear solves (the floor) and the first,
+all-edges solve by conjugate gradients (``rbench.init.chordal.PCG_MAXITER``) -- against the
+same start with the first solve factored (``PCG_MAXITER = 0``), without the floor either
+(``robust-chordal?floor=0``), and against the clean graph's chordal start plus its L2 solve
+(the issue's yardstick: robust chordal should cost at most 10x that), on the same corrupted
+instances, side by side in one run.  Start quality: ATE of the start
 against the run's reference (ground truth where there is one, else the clean L2 optimum)
 and the share of true loop closures outside the chi2(0.99) gate there.
 
@@ -20,15 +22,21 @@ from pathlib import Path
 from emit import finish
 from rbench import api
 from rbench.api import MethodSpec
+from rbench.init import chordal
 
 CASES = tuple(f"{ds}:{r}" for ds in ("INTEL-sesync", "M3500", "sphere2500")
               for r in (0.1, 0.3, 0.5, 0.8))
-STARTS = (("floor 1e-3 (default)", "robust-chordal"), ("no floor", "robust-chordal?floor=0"))
+#: (column, init, conjugate-gradient iterations of the all-edges solve): the default first
+STARTS = (("default", "robust-chordal", chordal.PCG_MAXITER),
+          ("factored", "robust-chordal", 0),
+          ("no floor", "robust-chordal?floor=0", 0))
 
 
-def _start(dataset, outliers, init, seed):
-    """The run record of a one-iteration L2 solve from ``init``: its init_* fields are the
+def _start(dataset, outliers, init, seed, cg):
+    """The run record of a one-iteration L2 solve from ``init`` (with ``cg`` conjugate-
+    gradient iterations allowed in robust chordal's first solve): its init_* fields are the
     start's time and quality (the solve itself is not what is measured)."""
+    chordal.PCG_MAXITER = cg
     spec = api.RunSpec(dataset=dataset, outliers=api.OutlierSpec(ratio=outliers, seed=seed),
                        method=MethodSpec.parse("l2"),
                        options=api.SolveOptions(initial=init, max_iterations=1))
@@ -36,8 +44,7 @@ def _start(dataset, outliers, init, seed):
 
 
 def _compare(new, old) -> str:
-    """``same``, ``better`` or ``WORSE``: the start with the floor against the one without,
-    by ATE₀ (1e-6 m apart counts) and the share of true loop closures over the gate."""
+    """``same``, ``better`` or ``WORSE``: the start ``new`` against ``old``, by ATE₀ (1e-6 m apart counts) and the share of true loop closures over the gate."""
     da = new.init_ate_trans_m - old.init_ate_trans_m
     dg = new.init_true_loops_over_gate - old.init_true_loops_over_gate
     if da > 1e-6 or dg > 0:
@@ -68,29 +75,31 @@ def main(argv=None) -> int:
             clean[ds] = min(_clean(ds) for _ in range(args.reps))
         best: dict[str, object] = {}
         for _ in range(args.reps):                      # alternating, minimum time
-            for col, init in STARTS:
-                rec = _start(ds, float(ratio), init, args.seed)
+            for col, init, cg in STARTS:
+                rec = _start(ds, float(ratio), init, args.seed, cg)
                 if col not in best or rec.init_time_s < best[col].init_time_s:
                     best[col] = rec
-        new, old = best[STARTS[0][0]], best[STARTS[1][0]]
+        new, fac, old = (best[c] for c, _, _ in STARTS)
         ratio_clean = new.init_time_s / clean[ds]
         worst = max(worst, ratio_clean)
-        verdict = _compare(new, old)
-        verdicts[verdict] = verdicts.get(verdict, 0) + 1
+        pair = f"{_compare(new, fac)} / {_compare(new, old)}"
+        verdicts[pair] = verdicts.get(pair, 0) + 1
         rows.append(
             f"| {ds} | {float(ratio):g} | {new.outliers} | {old.init_time_s:.2f} | "
-            f"{new.init_time_s:.2f} | {old.init_time_s / new.init_time_s:.1f}x | "
+            f"{fac.init_time_s:.2f} | {new.init_time_s:.2f} | "
+            f"{old.init_time_s / new.init_time_s:.1f}x | "
             f"{clean[ds]:.3f} | {ratio_clean:.0f}x | {old.init_ate_trans_m:.4f} / "
             f"{100 * old.init_true_loops_over_gate:.2f} % | {new.init_ate_trans_m:.4f} / "
-            f"{100 * new.init_true_loops_over_gate:.2f} % | {verdict} |")
+            f"{100 * new.init_true_loops_over_gate:.2f} % | {pair} |")
     body = [
-        "| dataset | R | outliers n | robust-chordal, no floor (s) | with the floor (s) | "
-        "speed-up | clean chordal + L2 (s) | floor / clean | ATE₀ (m) / true LC over gate, "
-        "no floor | with the floor | start with the floor |",
-        "|---|---|---|---|---|---|---|---|---|---|---|", *rows, "",
-        f"Largest ratio to the clean chordal + L2 solve, with the floor: {worst:.0f}x "
-        "(issue 25's goal: <= 10x; moonshot 3x).  Starts with the floor: "
-        + ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items()))
+        "| dataset | R | outliers n | no floor, factored (s) | floor, factored (s) | "
+        "default: floor, CG first (s) | speed-up on no floor | clean chordal + L2 (s) | "
+        "default / clean | ATE₀ (m) / true LC over gate, no floor | default | "
+        "default vs factored / vs no floor |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, "",
+        f"Largest ratio of the default to the clean chordal + L2 solve: {worst:.0f}x "
+        "(issue 25's goal: <= 10x; moonshot 3x).  Default start against the floor factored / "
+        "against no floor: " + ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items()))
         + " (same: ATE₀ within 1e-6 m and the same share of true loop closures over the gate; "
         "better: neither worse and one lower; worse: either higher)."]
     return finish("robust_chordal_bench.py", argv, t0, load0,

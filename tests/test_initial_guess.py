@@ -148,9 +148,9 @@ def test_robust_chordal_weight_floor_leaves_weak_edges_out_of_the_solves(monkeyp
     sizes = []
     solve = chordal.LinearLSQ.solve
 
-    def counting(self, A, B, W, c, x_fixed, weights=None):
+    def counting(self, A, B, W, c, x_fixed, weights=None, whole=None):
         sizes.append(int(np.count_nonzero(weights > 0)) if weights is not None else A.shape[0])
-        return solve(self, A, B, W, c, x_fixed, weights)
+        return solve(self, A, B, W, c, x_fixed, weights, whole)
 
     monkeypatch.setattr(chordal.LinearLSQ, "solve", counting)
     use = np.ones(g.n_edges, bool)
@@ -164,6 +164,43 @@ def test_robust_chordal_weight_floor_leaves_weak_edges_out_of_the_solves(monkeyp
     p2, i2 = chordal.robust_chordal(g, use, chordal.RobustParams(floor=0.9))
     assert not np.array_equal(i0["weights"] < 0.5, i2["weights"] < 0.5) \
         or _max_error(g.dim, p0, p2) > 1e-6
+
+
+def test_2d_rotation_projection_is_the_svd_one():
+    """project_rotations' closed form in 2D is the nearest rotation (the SVD's answer):
+    orthonormal with determinant 1, and equal to the SVD projection."""
+    M = np.random.default_rng(0).normal(size=(2000, 2, 2))
+    R = chordal.project_rotations(M)
+    U, _, Vt = np.linalg.svd(M)
+    U[..., -1] *= np.sign(np.linalg.det(U @ Vt))[:, None]
+    np.testing.assert_allclose(R, U @ Vt, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-14)
+
+
+def test_robust_chordal_solves_its_first_system_by_conjugate_gradients(monkeypatch):
+    """The all-edges first solve (every outlier in) is done by preconditioned conjugate
+    gradients (chordal.PCG_MAXITER) and the start is the one the factored solve gives;
+    with no iterations allowed it is factored instead."""
+    g = inject(generators.manhattan_2d(n_poses=400, seed=3), OutlierSpec(ratio=0.8, seed=1))
+    answers = []
+    pcg = chordal.pcg
+
+    def recording(*args, **kwargs):
+        x = pcg(*args, **kwargs)
+        answers.append(x is not None)
+        return x
+
+    monkeypatch.setattr(chordal, "pcg", recording)
+    use = np.ones(g.n_edges, bool)
+    p1, i1 = chordal.robust_chordal(g, use, chordal.RobustParams())
+    assert answers == [True, True]         # rotations and translations, converged
+    monkeypatch.setattr(chordal, "PCG_MAXITER", 0)
+    answers.clear()
+    p0, i0 = chordal.robust_chordal(g, use, chordal.RobustParams())
+    assert answers == [False, False]       # not tried: factored
+    assert np.array_equal(i0["weights"] < 0.5, i1["weights"] < 0.5)
+    assert i1["rejected"] == g.n_outliers
+    assert _max_error(g.dim, p0, p1) < 1e-8
 
 
 def _gtsam_chordal(g: PoseGraph, scale: float = 1.0) -> np.ndarray:

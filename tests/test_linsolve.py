@@ -281,3 +281,23 @@ def test_not_positive_definite_is_picklable():
     import pickle
     e = pickle.loads(pickle.dumps(NotPositiveDefinite("boom", 3, "scipy")))
     assert (e.message, e.column, e.backend) == ("boom", 3, "scipy") and "column 3" in str(e)
+
+
+# ------------------------------------------------------------------ conjugate gradients
+def test_pcg_solves_to_the_factored_answer_or_says_it_did_not():
+    """linsolve.pcg: every right-hand side at once, to the factored solve's answer with a
+    block-diagonal preconditioner; None (never a half-converged x) within too few
+    iterations, and at once with none allowed."""
+    H, b = normal_equations(*small_graph())
+    B = np.stack([b, 2 * b + 1], axis=1)
+    k = 3                                      # small_graph's block size (d)
+    blk = np.arange(H.shape[0]) // k
+    Hc = H.tocoo()
+    on = blk[Hc.row] == blk[Hc.col]
+    P = sp.csc_matrix((Hc.data[on], (Hc.row[on], Hc.col[on])), shape=H.shape)
+    P.sort_indices()
+    x = linsolve.pcg(H.tocsc(), B, SPDSolver("auto"), P, rtol=1e-12, maxiter=10 * H.shape[0])
+    assert x is not None and x.shape == B.shape
+    np.testing.assert_allclose(x, SPDSolver("auto").solve(H, B), rtol=1e-8, atol=1e-10)
+    assert linsolve.pcg(H.tocsc(), B, SPDSolver("auto"), P, rtol=1e-12, maxiter=1) is None
+    assert linsolve.pcg(H.tocsc(), B, SPDSolver("auto"), P, maxiter=0) is None

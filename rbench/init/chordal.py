@@ -58,7 +58,7 @@ from scipy.sparse import csgraph
 from rbench.robust import gnc
 from rbench.numerics import lie
 from rbench.errors import ConfigError
-from rbench.numerics.linsolve import SPDSolver
+from rbench.numerics.linsolve import SPDSolver, pcg
 from rbench.graph.model import EdgeKind, PoseGraph
 
 
@@ -85,6 +85,13 @@ def check_connected(graph: PoseGraph, use: np.ndarray, what: str, edges: str = "
                           f"{free} poses unconnected to the first pose ({ncomp} parts)")
 
 
+#: conjugate-gradient iterations :meth:`LinearLSQ.solve` tries before it factors instead:
+#: enough for robust chordal's all-edges solve under many random outliers (a nearly dense
+#: factor), too few for a graph that is mostly its odometry chain (a cheap factor); the
+#: measurement: BENCHMARKS.md "Robust chordal: the weight floor and the all-edges solve"
+PCG_MAXITER = 80
+
+
 class LinearLSQ:
     """``min sum_e w_e (A_e x_i + B_e x_j - c_e)^T W_e (A_e x_i + B_e x_j - c_e)`` over
     per-pose unknowns ``x_v`` of size k (``r`` right-hand-side columns), the anchors'
@@ -108,9 +115,15 @@ class LinearLSQ:
         self.solver = SPDSolver("auto")
 
     def solve(self, A: np.ndarray, B: np.ndarray, W: np.ndarray, c: np.ndarray,
-              x_fixed: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+              x_fixed: np.ndarray, weights: np.ndarray | None = None,
+              whole: np.ndarray | None = None) -> np.ndarray:
         """``x (n, k, r)`` given ``A, B, W (m, k, k)``, ``c (m, k, r)``, the anchors'
-        values ``x_fixed (n_fixed, k, r)`` and per-edge ``weights`` (default 1)."""
+        values ``x_fixed (n_fixed, k, r)`` and per-edge ``weights`` (default 1).
+
+        ``whole`` (a mask over the edges) asks for conjugate gradients first
+        (:func:`~rbench.numerics.linsolve.pcg`), preconditioned by the system of the
+        ``whole`` edges plus only the diagonal blocks of the others; when it does not
+        converge within :data:`PCG_MAXITER` iterations the system is factored as without."""
         on = np.ones(A.shape[0], bool) if weights is None else weights > 0
         if weights is not None:
             W = weights[on, None, None] * W[on]
@@ -122,6 +135,13 @@ class LinearLSQ:
         N = self.n * self.k
         H = sp.csc_matrix((blocks.ravel(), (self.rows[:, on].ravel(),
                                             self.cols[:, on].ravel())), shape=(N, N))
+        P = None
+        if whole is not None:     # the preconditioner: off-diagonal blocks of `whole` only
+            keep = np.ones((4, int(on.sum())), bool)
+            keep[2:] = whole[on]
+            P = sp.csc_matrix((blocks[keep].ravel(), (self.rows[:, on][keep].ravel(),
+                                                      self.cols[:, on][keep].ravel())),
+                              shape=(N, N))
         r = c.shape[2]
         g = np.zeros((self.n, self.k, r))
         np.add.at(g, self.ei[on], At @ c)
@@ -133,12 +153,25 @@ class LinearLSQ:
         rhs = g[self.free] - Hf[:, self.fixed] @ x[self.fixed]
         Hff = Hf[:, self.free].tocsc()
         Hff.sort_indices()
-        x[self.free] = self.solver.solve(Hff, rhs).reshape(-1, r)
+        xf = None
+        if P is not None:
+            Pff = P[self.free][:, self.free].tocsc()
+            Pff.sort_indices()
+            xf = pcg(Hff, rhs, SPDSolver("auto"), Pff, maxiter=PCG_MAXITER)
+        if xf is None:
+            xf = self.solver.solve(Hff, rhs)
+        x[self.free] = xf.reshape(-1, r)
         return x.reshape(self.n, self.k, r)
 
 
 def project_rotations(M: np.ndarray) -> np.ndarray:
-    """The nearest rotations (Frobenius) of ``(n, d, d)`` matrices, by batched SVD."""
+    """The nearest rotations (Frobenius) of ``(n, d, d)`` matrices: in 2D in closed form
+    (the angle ``atan2(m10 - m01, m00 + m11)``, ~10x faster than the SVD), in 3D by
+    batched SVD."""
+    if M.shape[-1] == 2:
+        th = np.arctan2(M[:, 1, 0] - M[:, 0, 1], M[:, 0, 0] + M[:, 1, 1])
+        c, s = np.cos(th), np.sin(th)
+        return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
     U, _, Vt = np.linalg.svd(M)
     s = np.sign(np.linalg.det(U @ Vt))
     U[..., -1] *= s[:, None]
@@ -176,11 +209,13 @@ class Chordal:
         self.A_tr = np.where(self.prior[:, None, None], eye, -eye)
         self.B_tr = self.B_rot
 
-    def rotations(self, weights: np.ndarray | None = None) -> np.ndarray:
-        """Rotation matrices ``(n, d, d)``: the chordal relaxation, projected."""
+    def rotations(self, weights: np.ndarray | None = None,
+                  whole: np.ndarray | None = None) -> np.ndarray:
+        """Rotation matrices ``(n, d, d)``: the chordal relaxation, projected (``whole``:
+        :meth:`LinearLSQ.solve`)."""
         W = self.w_rot[:, None, None] * np.eye(self.d)
         U = self.lsq.solve(self.A_rot, self.B_rot, W, self.c_rot,
-                           np.swapaxes(self.R_fix, 1, 2), weights)
+                           np.swapaxes(self.R_fix, 1, 2), weights, whole)
         return project_rotations(np.swapaxes(U, 1, 2))
 
     def _frame(self, R: np.ndarray) -> np.ndarray:
@@ -190,12 +225,14 @@ class Chordal:
         rel = np.einsum("eab,eb->ea", R[self.ei], self.Z_t)
         return np.where(self.prior[:, None], self.Z_t, rel)
 
-    def translations(self, R: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-        """Translations ``(n, d)`` with the rotations ``R`` fixed."""
+    def translations(self, R: np.ndarray, weights: np.ndarray | None = None,
+                     whole: np.ndarray | None = None) -> np.ndarray:
+        """Translations ``(n, d)`` with the rotations ``R`` fixed (``whole``:
+        :meth:`LinearLSQ.solve`)."""
         Q = self._frame(R)
         W = Q @ self.info_tt @ np.swapaxes(Q, 1, 2)
         x = self.lsq.solve(self.A_tr, self.B_tr, W, self._target(R)[:, :, None],
-                           self.t_fix[:, :, None], weights)
+                           self.t_fix[:, :, None], weights, whole)
         return x[:, :, 0]
 
     def poses(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -233,7 +270,8 @@ class RobustParams:
     floor at 1e-3 the start is the same or better (an outlier the solve without it kept is
     rejected) on the instances measured, at a fraction of the time; 1e-2 is too high (true
     loop closures are lost on sphere2500).  The measurements: BENCHMARKS.md "Robust
-    chordal: the weight floor"; ``robust-chordal?floor=0`` is the solve without it."""
+    chordal: the weight floor and the all-edges solve"; ``robust-chordal?floor=0`` is the
+    solve without it."""
 
     prob: float = 0.9999
     step: float = 1.4
@@ -253,21 +291,24 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
     :data:`rbench.robust.gnc.MU_MIN` (at the clamp all those edges would start at weight 0 and
     never recover), and the weights count as converged only when exactly binary (every
     ``x^2`` outside GNC's band; at such a small ``mu`` every loop closure's weight is
-    below the usual 1e-4 tolerance without being decided)."""
+    below the usual 1e-4 tolerance without being decided).  That first solve, every
+    outlier in it, is tried by conjugate gradients first (:meth:`LinearLSQ.solve`'s
+    ``whole``: the odometry and priors; why: BENCHMARKS.md "Robust chordal: the weight
+    floor and the all-edges solve"); the later ones, on the floor's edges, are factored."""
     check_connected(graph, use & ~graph.loop_mask, "robust-chordal",
                     "odometry edges and priors (the loop closures may all be rejected)")
     c = Chordal(graph, use)
     robust = graph.kind[c.e] == EdgeKind.LOOP
     cbar2 = float(stats.chi2.ppf(params.prob, graph.tangent_dim))
 
-    def solve(w):
+    def solve(w, whole=None):
         w = np.where(robust & (w < params.floor), 0.0, w)    # RobustParams: the floor
-        R = c.rotations(w)
-        X = c.poses(R, c.translations(R, w))
+        R = c.rotations(w, whole)
+        X = c.poses(R, c.translations(R, w, whole))
         return X, graph.mahalanobis_sq(X)[c.e]
 
     w = np.ones(c.e.size)
-    X, x2 = solve(w)
+    X, x2 = solve(w, whole=~robust)    # every outlier in: conjugate gradients first
     mu = gnc.initial_mu("tls", x2[robust], cbar2, mu_min=0.0)
     outer = 0
     while mu is not None and outer < params.max_outer:

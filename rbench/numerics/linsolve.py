@@ -37,7 +37,7 @@ import scipy.sparse.linalg as spla
 
 from rbench.errors import ConfigError, RbenchError
 
-__all__ = ["BACKENDS", "NotPositiveDefinite", "SPDSolver", "available_backends",
+__all__ = ["BACKENDS", "NotPositiveDefinite", "SPDSolver", "available_backends", "pcg",
            "CHOLMOD_INSTALL_HINT"]
 
 BACKENDS = ("cholmod", "scipy")
@@ -185,6 +185,16 @@ class SPDSolver:
         self._factorize(H)
         t = time.perf_counter()
         x = self._solve_factored(rhs)
+        self.stats["solve_calls"] += 1
+        self.stats["solve_seconds"] += time.perf_counter() - t
+        return x
+
+    def solve_again(self, b: np.ndarray) -> np.ndarray:
+        """Solve with the factor of the last :meth:`solve`'s matrix (no factorization)."""
+        if self._factor is None and self._lu is None:
+            raise ValueError("solve_again before any solve")
+        t = time.perf_counter()
+        x = self._solve_factored(np.asarray(b, dtype=np.float64))
         self.stats["solve_calls"] += 1
         self.stats["solve_seconds"] += time.perf_counter() - t
         return x
@@ -377,3 +387,39 @@ class SPDSolver:
         x = np.empty_like(y)
         x[q] = y
         return x
+
+
+def pcg(H: sp.spmatrix, b: np.ndarray, precondition: SPDSolver, P: sp.csc_matrix,
+        rtol: float = 1e-10, maxiter: int = 100) -> np.ndarray | None:
+    """``H x = b`` by conjugate gradients preconditioned with ``P`` (factored once by
+    ``precondition``), every column of ``b (n, r)`` at once; ``None`` when some column's
+    residual is not below ``rtol`` of its right-hand side within ``maxiter`` iterations
+    (the caller then factors ``H`` itself).
+
+    Why: a system filled in by many random long loop closures (an outlier-ridden pose
+    graph) has a nearly dense Cholesky factor, yet is well conditioned against a sparse
+    ``P`` that keeps the graph's odometry whole and only the diagonal blocks of the loop
+    closures (:class:`rbench.init.chordal.LinearLSQ`): a few dozen matrix products then
+    replace a factorization that costs seconds.  Deterministic: a fixed iteration rule."""
+    if maxiter < 1:
+        return None
+    b = np.asarray(b, float).reshape(H.shape[0], -1)
+    x = np.zeros_like(b)
+    r = b.copy()
+    bound = rtol * np.linalg.norm(b, axis=0)
+    if np.all(np.linalg.norm(r, axis=0) <= bound):
+        return x
+    z = precondition.solve(P, r)
+    p = z.copy()
+    rz = np.einsum("ij,ij->j", r, z)
+    for _ in range(maxiter):
+        Hp = H @ p
+        alpha = rz / np.einsum("ij,ij->j", p, Hp)
+        x += alpha * p
+        r -= alpha * Hp
+        if np.all(np.linalg.norm(r, axis=0) <= bound):
+            return x
+        z = precondition.solve_again(r)
+        rz, rz_old = np.einsum("ij,ij->j", r, z), rz
+        p = z + (rz / rz_old) * p
+    return None
