@@ -4,8 +4,19 @@ line on a terminal, plain lines off one once a step lasts, nothing with ``--quie
 never on stdout."""
 from __future__ import annotations
 
+import fcntl
 import io
 import json
+import os
+import pty
+import struct
+import subprocess
+import sys
+import termios
+import threading
+from pathlib import Path
+
+import pytest
 
 from click.testing import CliRunner
 
@@ -13,6 +24,8 @@ from rbench import api
 from rbench.cli import main
 from rbench.cli import progress as progress_mod
 from rbench.cli.progress import StageProgress
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_api_names_each_step():
@@ -45,12 +58,18 @@ def test_plain_lines_off_a_terminal_once_a_step_lasts(monkeypatch):
 
 
 def test_a_live_line_on_a_terminal_erased_at_the_end():
+    """tqdm draws the step, its detail and the elapsed times; closing erases the line."""
     out = _Tty()
     with StageProgress(stream=out) as p:
         p("initial guess robust-chordal")
-    text = out.getvalue()
-    assert "\rinitial guess robust-chordal" in text.replace("\033[K", "")
-    assert text.endswith("\r\033[K")
+        p.detail("iteration 3, cost 12.5")
+        p._draw()
+    frames = out.getvalue().split("\r")
+    assert any(f.startswith("initial guess robust-chordal (00:00, 00:00 in all)")
+               for f in frames)
+    assert any(f.startswith("initial guess robust-chordal: iteration 3, cost 12.5 (00:00")
+               for f in frames)
+    assert frames[-1] == "" and frames[-2].strip() == ""       # blanked, cursor at column 0
 
 
 def test_quiet_and_json_keep_the_output_clean():
@@ -99,6 +118,59 @@ def test_a_native_solve_reports_no_iterations():
     api.run(api.RunSpec(outliers=api.OutlierSpec(ratio=0.3, seed=1),
                         method=api.MethodSpec.parse("dcs")), progress=rec)
     assert rec.details == []
+
+
+def _on_a_terminal(*args: str, columns: int = 0) -> tuple[bytes, str]:
+    """``rbench run ARGS --json`` in a subprocess whose stderr is a pseudo-terminal of
+    ``columns`` columns (0: never sized): what it drew there, and its stdout."""
+    master, slave = pty.openpty()
+    if columns:
+        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    proc = subprocess.Popen([sys.executable, "-m", "rbench.cli", "run", *args, "--json"],
+                            stdout=subprocess.PIPE, stderr=slave, stdin=subprocess.DEVNULL,
+                            env=env, cwd=ROOT)
+    os.close(slave)
+    drawn = []
+    reader = threading.Thread(target=lambda: drawn.extend(iter(_reads(master), b"")))
+    reader.start()
+    stdout = proc.communicate()[0].decode()
+    reader.join()
+    os.close(master)
+    assert proc.returncode == 0, stdout
+    return b"".join(drawn), stdout
+
+
+def _reads(fd: int):
+    """``os.read`` of ``fd`` until the other end is closed (Linux reports EIO)."""
+    def read():
+        try:
+            return os.read(fd, 65536)
+        except OSError:
+            return b""
+    return read
+
+
+@pytest.mark.parametrize("columns", [0, 60])
+def test_a_terminal_gets_tqdm_s_live_line(columns):
+    """On a pseudo-terminal the run draws tqdm's line (carriage returns, each step with its
+    elapsed times; cut to the terminal's width when it has one) and erases it; stdout is
+    the JSON record."""
+    drawn, stdout = _on_a_terminal("--method", "l2", columns=columns)
+    frames = drawn.decode().split("\r")
+    assert any(f.startswith("loading manhattan2d-1k") and "(00:0" in f for f in frames)
+    assert any(f.startswith("solving l2 on numpy") for f in frames)
+    assert frames[-1] == "" and frames[-2].strip() == ""
+    if columns:
+        assert max(len(f) for f in frames) < columns
+    assert json.loads(stdout)["method"] == "l2"
+
+
+def test_quiet_draws_nothing_on_a_terminal():
+    drawn, stdout = _on_a_terminal("--method", "l2", "-q")
+    assert drawn == b""
+    assert json.loads(stdout)["status"] == "converged"
 
 
 def test_the_detail_follows_the_step_and_a_new_step_clears_it(monkeypatch):
