@@ -105,19 +105,78 @@ def test_an_outer_loop_reports_each_inner_solve():
                               method=api.MethodSpec.parse("gnc-tls-fast")), progress=rec)
     assert rec.details, "no per-iteration progress"
     assert all(stage.startswith("solving gnc-tls-fast") for stage, _ in rec.details)
-    first, last = rec.details[0][1], rec.details[-1][1]
+    solved = [text for _, text in rec.details if " inner, " in text]   # after each solve
+    first, last = solved[0], solved[-1]
     assert first.startswith("outer iteration 1, ")
     n = int(last.split("outer iteration ")[1].split(",")[0])
-    assert n == len(rec.details) and n >= out.record.extra["gnc_outer_iterations"]
+    assert n == len(solved) and n >= out.record.extra["gnc_outer_iterations"]
     loops = out.record.loop_closures
     assert f"of {loops} loop closures kept" in last
 
 
-def test_a_native_solve_reports_no_iterations():
+def _details(method: str, adapter: str = "numpy", **options):
+    """The record and the details one run reports (numpy or gtsam, 30 % outliers)."""
     rec = _Recorder()
-    api.run(api.RunSpec(outliers=api.OutlierSpec(ratio=0.3, seed=1),
-                        method=api.MethodSpec.parse("dcs")), progress=rec)
-    assert rec.details == []
+    out = api.run(api.RunSpec(outliers=api.OutlierSpec(ratio=0.3, seed=1), adapter=adapter,
+                              method=api.MethodSpec.parse(method),
+                              options=api.SolveOptions(**options)), progress=rec)
+    return out.record, [text for _, text in rec.details]
+
+
+@pytest.mark.parametrize("adapter", ["numpy", "gtsam"])
+def test_a_native_solve_reports_each_iteration(adapter):
+    """The library's own solve (here LM with the DCS kernel) says after every iteration
+    where it stands: the number, the cost, LM's lambda."""
+    record, details = _details("dcs", adapter)
+    assert len(details) == record.iterations > 1
+    assert details[0].startswith("iteration 1, cost ") and ", lambda " in details[0]
+    assert details[-1].startswith(f"iteration {record.iterations}, cost ")
+
+
+def test_gauss_newton_reports_no_lambda():
+    record, details = _details("l2", algorithm="gn")
+    assert len(details) == record.iterations and "lambda" not in details[0]
+
+
+def test_the_engines_inner_solves_report_each_iteration():
+    """Within rbench's outer loop the engine's inner iterations are reported too, each
+    with its outer iteration and the loop closures that iteration's weights keep; the
+    inner lines of an outer iteration add up to its count."""
+    record, details = _details("gnc-tls")
+    inner = [d for d in details if ", inner iteration " in d]
+    after = [d for d in details if " inner, " in d]
+    assert inner[0].startswith("outer iteration 1, inner iteration 1, cost ")
+    assert "loop closures kept" in inner[0] and ", lambda " in inner[0]
+    total = int(after[-1].split(", ")[1].split(" inner")[0])
+    assert len(inner) == total
+
+
+def test_gtsam_gnc_reports_its_inner_lm_iterations():
+    """GncLMOptimizer runs its own loop: the iteration hook on its base LM parameters sees
+    every inner iteration, and a new inner solve starts where GTSAM's count restarts at 1
+    (outer iteration 1 is the least-squares solve, as rbench's loop counts)."""
+    record, details = _details("gnc-tls", "gtsam")
+    assert len(details) == record.extra["inner_iterations"]
+    assert details[0].startswith("outer iteration 1, inner iteration 1, cost ")
+    last = int(details[-1].split(",")[0].removeprefix("outer iteration "))
+    assert last == record.iterations + 1          # GTSAM counts the solves after the first
+    assert "kept" not in details[0]                # GTSAM exposes no weights before the end
+
+
+@pytest.mark.parametrize("adapter", ["numpy", "gtsam"])
+def test_off_a_terminal_a_run_prints_inner_iterations(adapter, monkeypatch):
+    """``rbench run`` off a terminal prints a plain line when one is due with the newest
+    detail (here every one is due): inner iterations on stderr, the record alone on
+    stdout."""
+    monkeypatch.setattr(progress_mod, "QUIET_S", 0.0)
+    monkeypatch.setattr(progress_mod, "EVERY_S", 0.0)
+    r = CliRunner().invoke(main, ["run", "--method", "gnc-tls", "--outliers", "0.3",
+                                  "--seed", "1", "--adapter", adapter, "--json"],
+                           catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    assert f"rbench: solving gnc-tls on {adapter}: outer iteration 1, inner iteration 1, " \
+           "cost " in r.stderr
+    assert json.loads(r.stdout)["adapter"] == adapter
 
 
 def _on_a_terminal(*args: str, columns: int = 0) -> tuple[bytes, str]:

@@ -134,14 +134,15 @@ class G2oProblem(BaseProblem):
         G.set_poses(gg, x_from)
         G.set_weights(gg, w, prune=PRUNE)
         run = G.optimize(gg, cap or self.max_iterations, j.options.rel_cost_tol,
-                         j.deadline, j.t0, weights=w)
+                         j.deadline, j.t0, weights=w, on_step=j.on_step)
         return gnc.Inner(G.get_poses(gg), run.status, run.iterations, run.message, run.log)
 
     def native(self) -> SolveResult:
         """IRLS with g2o's kernel from the mapping (:attr:`Job.mapped`)."""
         G, gg, j = self.G, self.gg, self.job
         G.set_kernel(gg, j.robust, j.mapped.name, j.mapped.args)
-        run = G.optimize(gg, self.max_iterations, j.options.rel_cost_tol, j.deadline, j.t0)
+        run = G.optimize(gg, self.max_iterations, j.options.rel_cost_tol, j.deadline, j.t0,
+                         on_step=j.on_step)
         poses = G.get_poses(gg)
         weights = np.ones(j.graph.n_edges)
         weights[j.robust] = j.kernel.weight(np.sqrt(self.x2(poses)[j.robust]))

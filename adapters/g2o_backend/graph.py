@@ -255,7 +255,7 @@ def account(gg: G2oGraph, max_iterations: int) -> dict:
 
 def optimize(gg: G2oGraph, max_iterations: int, rel_cost_tol: float,
              deadline: float | None = None, t0: float | None = None,
-             weights: np.ndarray | None = None) -> Run:
+             weights: np.ndarray | None = None, on_step=None) -> Run:
     """Run g2o's LM/GN from the current estimates, on the edges at level 0.
 
     Convergence: an iteration that lowers the robust chi2 by less than ``rel_cost_tol``
@@ -272,6 +272,9 @@ def optimize(gg: G2oGraph, max_iterations: int, rel_cost_tol: float,
     ``weights`` (GNC) only fill the log's weight columns.  The log has one record per
     iteration, from g2o's batch statistics: cost ½·chi2 (robust), step norm and damping
     NaN (g2o does not expose them), ``time_s`` since ``t0`` (g2o's own iteration times).
+    ``on_step`` (:data:`~rbench.solve.interface.OnStep`) is told those records after each
+    ``optimize()`` call: per chunk with a ``deadline``, at the end without one (g2opy takes
+    no per-iteration callback, and chunking an untimed run would change its iterates).
     """
     opt = gg.optimizer
     t0 = time.perf_counter() if t0 is None else t0
@@ -299,6 +302,8 @@ def optimize(gg: G2oGraph, max_iterations: int, rel_cost_tol: float,
             elapsed += float(s.time_iteration)
             log.append(IterationRecord(done + k + 1, 0.5 * float(s.chi2), np.nan, np.nan,
                                        n_active, wmin, wmean, elapsed))
+            if on_step is not None:
+                on_step(done + k + 1, 0.5 * float(s.chi2), np.nan)
         done += len(stats)
         short = len(stats) < todo
         if n <= 0 or short or opt.force_stop_flag() or \

@@ -146,7 +146,7 @@ class GtsamProblem(BaseProblem):
         sub = sub.replace(information=sub.information * w[keep, None, None])
         res = solve_least_squares(sub, dataclasses.replace(
             j.options, initial="file", timeout_s=left,
-            max_iterations=cap or j.options.max_iterations))
+            max_iterations=cap or j.options.max_iterations), on_step=j.on_step)
         self._solver_time += res.solver_time_s
         return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
 
@@ -160,16 +160,17 @@ class GtsamProblem(BaseProblem):
         if m.strategy == "sc":
             from .switchable import solve_switchable
 
-            return solve_switchable(g, j.mapped, j.options)
+            return solve_switchable(g, j.mapped, j.options, on_step=j.on_step)
         if m.strategy == "gnc":
             res = solve_gnc(g, j.options, loss=j.mapped.loss.upper(),
                             barc_sq=j.mapped.library_threshold, known_inliers=~j.robust,
-                            max_outer_iterations=m.gnc_max_outer, lambda_step=m.gnc_step)
+                            max_outer_iterations=m.gnc_max_outer, lambda_step=m.gnc_step,
+                            on_step=j.on_step)
             return res                 # its extra: GncLMParams' account, schedule gtsam
         if j.kernel.name == "l2":
-            return solve_least_squares(g, j.options)
+            return solve_least_squares(g, j.options, on_step=j.on_step)
         mest = getattr(gtsam.noiseModel.mEstimator, j.mapped.name)(*j.mapped.args)
-        res = solve_least_squares(g, j.options, robust=(mest, j.robust))
+        res = solve_least_squares(g, j.options, robust=(mest, j.robust), on_step=j.on_step)
         x = np.sqrt(g.mahalanobis_sq(res.poses))
         w = np.ones(g.n_edges)
         w[j.robust] = [mest.weight(float(v)) for v in x[j.robust]]

@@ -104,15 +104,18 @@ def params_account(params) -> dict[str, Any]:
 
 
 class _Recorder:
-    """Iteration hook: records (iteration, error before, error after, lambda, time) and
-    enforces the timeout."""
+    """Iteration hook: records (iteration, error before, error after, lambda, time),
+    enforces the timeout and tells ``on_step`` (:data:`~rbench.solve.interface.OnStep`;
+    under GNC, ``outer``: the count of inner LM solves so far, a new one starting where
+    GTSAM's iteration count starts again at 1)."""
 
-    def __init__(self, timeout_s: float | None):
+    def __init__(self, timeout_s: float | None, on_step=None, gnc: bool = False):
         self.timeout_s = timeout_s
         self.rows: list[tuple[int, float, float, float, float]] = []
         self.optimizer = None          # set after construction (for LM's lambda)
         self.t0 = 0.0
         self.timed_out = False
+        self.on_step, self.gnc, self.solves = on_step, gnc, 0
 
     def start(self):
         self.t0 = time.perf_counter()
@@ -124,6 +127,10 @@ class _Recorder:
         else:                          # GN has no lambda
             lam = self.optimizer.lambda_() if hasattr(self.optimizer, "lambda_") else 0.0
         self.rows.append((int(iteration), float(before), float(after), float(lam), now))
+        if self.on_step is not None:
+            self.solves += int(iteration) == 1
+            self.on_step(int(iteration), float(after), float(lam),
+                         **({"outer": self.solves} if self.gnc else {}))
         if self.timeout_s is not None and now > self.timeout_s:
             self.timed_out = True
             raise _Timeout()
@@ -175,18 +182,19 @@ def _gnc_log(rec: _Recorder, m: int, lambda0: float) -> tuple[IterationRecord, .
 
 
 def solve_least_squares(graph: PoseGraph, options: SolveOptions | None = None, robust=None,
-                        *, gauge: str = "prior") -> SolveResult:
+                        *, gauge: str = "prior", on_step=None) -> SolveResult:
     """Least squares (or M-estimation with ``robust``) with GTSAM LM or GN.
 
     ``robust`` is passed to :func:`graph.build`: an mEstimator (applied to loop closures)
     or ``(mEstimator, mask)``.  ``cost`` is ``factor_graph.error(result)`` (½ convention,
     robust if ``robust``, gauge factors included; they are ~0); ``extra["rbench_cost"]`` is
-    rbench's plain ½ Σ rᵀΩr at the result.
+    rbench's plain ½ Σ rᵀΩr at the result.  ``on_step``: told each iteration
+    (:func:`optimize`).
     """
     options = options or SolveOptions()
     P0 = initial_poses(graph, options)
     fg, values, info = G.build(graph, robust=robust, gauge=gauge, poses=P0)
-    run = optimize(fg, values, options)
+    run = optimize(fg, values, options, on_step)
     cost = float(fg.error(run.result))
     poses = G.poses_from_values(run.result, graph.dim, graph.n_poses)
     status, msg = run.outcome(options, cost)
@@ -229,10 +237,11 @@ class Run:
         }
 
 
-def optimize(fg, values, options: SolveOptions) -> Run:
+def optimize(fg, values, options: SolveOptions, on_step=None) -> Run:
     """GTSAM's LM (or GN, ``options.algorithm``) on ``fg`` from ``values``, configured and
-    timed as the module doc says."""
-    rec = _Recorder(options.timeout_s)
+    timed as the module doc says; ``on_step`` (:data:`~rbench.solve.interface.OnStep`) is
+    told each iteration from the iteration hook."""
+    rec = _Recorder(options.timeout_s, on_step)
     params, Optimizer = make_params(options)
     lambda0 = params.getlambdaInitial() if options.algorithm == "lm" else 0.0
     params.iterationHook = rec
@@ -283,7 +292,7 @@ def gnc_account(params) -> dict[str, Any]:
 def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str = "TLS",
               barc_sq: float | None = None, known_inliers="odometry", *,
               max_outer_iterations: int | None = None, lambda_step: float | None = None,
-              gauge: str = "prior") -> SolveResult:
+              gauge: str = "prior", on_step=None) -> SolveResult:
     """Graduated non-convexity with ``gtsam.GncLMOptimizer``.
 
     Parameters
@@ -301,6 +310,9 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
 
     ``options`` configure the inner LM (max_iterations, rel_cost_tol); ``timeout_s`` is
     checked after every inner iteration (on timeout the initial poses are returned).
+    ``on_step`` is told every inner LM iteration with its solve's count as ``outer`` (1:
+    the initial least-squares solve, as rbench's loop counts; the lambda is NaN and the
+    weights unknown: GTSAM exposes neither before the end).
 
     Returns a :class:`SolveResult` with ``weights`` per edge, ``iterations`` = GNC outer
     iterations (inner LM runs after the initial least-squares run), ``cost`` = the final
@@ -321,7 +333,7 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
 
     base = gtsam.LevenbergMarquardtParams()
     _configure(base, options)
-    rec = _Recorder(options.timeout_s)
+    rec = _Recorder(options.timeout_s, on_step, gnc=True)
     base.iterationHook = rec
     params = gtsam.GncLMParams(base)
     params.setLossType(getattr(gtsam.GncLossType, _LOSSES[loss]))

@@ -98,14 +98,15 @@ def build(graph: PoseGraph, sw: SwitchParams, poses: np.ndarray):
 
 
 def solve_switchable(graph: PoseGraph, sw: SwitchParams,
-                     options: SolveOptions | None = None) -> SolveResult:
+                     options: SolveOptions | None = None, on_step=None) -> SolveResult:
     """Switchable constraints with GTSAM's LM / GN (module doc).  ``weights`` are
     ``Ψ(clip(s))`` on the switchable edges, 1 elsewhere; ``cost`` is the factor graph's
-    error (switch priors included; the gauge prior is ~0)."""
+    error (switch priors included; the gauge prior is ~0); ``on_step``: told each
+    iteration (:func:`.solve.optimize`)."""
     options = options or SolveOptions()
     P0 = initial_poses(graph, options)
     fg, values, info = build(graph, sw, P0)
-    run = optimize(fg, values, options)
+    run = optimize(fg, values, options, on_step)
     cost = float(fg.error(run.result))
     poses = G.poses_from_values(run.result, graph.dim, graph.n_poses)
     s = np.array([run.result.atDouble(switch_key(k)) for k in range(sw.edges.size)])

@@ -115,13 +115,13 @@ class NumpyProblem(BaseProblem):
         damping every call: what the outer loops drive."""
         j = self.job
         res = self._lm(self.prob, x_from, _fixed_weigh(w), j.options, max_iterations=cap,
-                       deadline=j.deadline, t0=j.t0)
+                       deadline=j.deadline, t0=j.t0, on_step=j.on_step)
         return gnc.Inner(res.poses, res.status, res.iterations, res.message, res.log)
 
     def native(self) -> SolveResult:
         """IRLS with the canonical kernel, switchable constraints or max-mixture."""
         j = self.job
-        s, kw = j.method.strategy, dict(deadline=j.deadline, t0=j.t0)
+        s, kw = j.method.strategy, dict(deadline=j.deadline, t0=j.t0, on_step=j.on_step)
         extra = {}
         if s in switchable.SC_STRATEGIES:
             sw = Switches(j.mapped, j.graph.edge_i, j.graph.edge_j)

@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from rbench.solve.interface import IterationRecord, SolveOptions, Status
+from rbench.solve.interface import IterationRecord, OnStep, SolveOptions, Status
 from rbench.numerics.linsolve import NotPositiveDefinite
 from rbench.robust.mapping import GTSAM_LM
 
@@ -62,8 +62,9 @@ def account(opts: SolveOptions) -> dict:
 
 def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOptions, *,
                   max_iterations: int | None = None, deadline: float | None = None,
-                  t0: float | None = None) -> LoopResult:
-    """Minimize ``sum cost_terms`` from ``poses0`` as GTSAM's LM does (module doc)."""
+                  t0: float | None = None, on_step: OnStep | None = None) -> LoopResult:
+    """Minimize ``sum cost_terms`` from ``poses0`` as GTSAM's LM does (module doc);
+    ``on_step`` as in :func:`.solver.least_squares`."""
     t0 = time.perf_counter() if t0 is None else t0
     max_it = opts.max_iterations if max_iterations is None else max_iterations
     rel_tol = opts.rel_cost_tol
@@ -134,6 +135,8 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
                                    int(np.count_nonzero(w > 0)), float(w.min(initial=1.0)),
                                    float(w.mean()) if w.size else 1.0,
                                    time.perf_counter() - t0))
+        if on_step is not None:
+            on_step(len(log), cost, lam)
         if not np.isfinite(cost):
             status, message = Status.DIVERGED, "cost is not finite"
             break

@@ -26,7 +26,7 @@ from typing import Callable
 import numpy as np
 
 from rbench.numerics import lie
-from rbench.solve.interface import IterationRecord, SolveOptions, Status
+from rbench.solve.interface import IterationRecord, OnStep, SolveOptions, Status
 from rbench.graph.io.parametrization import from_tangent
 from rbench.numerics.linsolve import NotPositiveDefinite, SPDSolver
 
@@ -131,12 +131,14 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
                   t0: float | None = None, damping: float | None = None,
                   it_offset: int = 0, switches: Switches | None = None,
                   tolerance_cost: Callable[[np.ndarray, np.ndarray], float] | None = None,
-                  ) -> LoopResult:
+                  on_step: OnStep | None = None) -> LoopResult:
     """Minimize ``sum cost_terms`` from ``poses0`` (see module doc).  With ``switches``
     the cost is theirs (``weigh`` is not used) and the switches are solved for too.
     ``tolerance_cost(x2, w)``, if given, is the cost the relative-decrease test compares
     the decrease with (default: the cost itself; max-mixture's is its cost without the
-    components' constants, :func:`rbench.robust.switchable.mm_tolerance_cost`)."""
+    components' constants, :func:`rbench.robust.switchable.mm_tolerance_cost`).
+    ``on_step(iteration, cost, lambda)``, if given, is told after each iteration
+    (:data:`~rbench.solve.interface.OnStep`; the numbers the log records anyway)."""
     t0 = time.perf_counter() if t0 is None else t0
     if opts.step_tol is None:           # unset: the engine's own (what the driver resolves)
         opts = dataclasses.replace(opts, step_tol=STEP_TOL)
@@ -237,6 +239,8 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
         log.append(IterationRecord(it_offset + it, cost, step if accepted else 0.0, lam,
                                    int(np.count_nonzero(w > 0)), float(w.min(initial=1.0)),
                                    float(w.mean()) if w.size else 1.0, now))
+        if on_step is not None:
+            on_step(it, cost, lam)
         if not np.isfinite(cost):
             status, message = Status.DIVERGED, "cost is not finite"
             break

@@ -179,17 +179,22 @@ def solve(adapter: Adapter, graph, method: MethodSpec, options: SolveOptions,
           on_iteration=None) -> SolveResult:
     """Solve ``graph`` with ``method`` on ``adapter`` (module doc).  Raises
     :class:`~rbench.errors.ConfigError` when the adapter cannot honour the request.
-    ``on_iteration(text)``, if given, is told after each inner solve of an outer loop
-    where the loop stands (:func:`_reported`: what a user watching a long run wants)."""
+    ``on_iteration(text)``, if given, is told where the solve stands after each iteration
+    the library reports and after each inner solve of an outer loop (:class:`Reporter`:
+    what a user watching a long run wants)."""
     if method.prefilter is not None:
         return _prefiltered(adapter, graph, method, options, on_iteration)
     job = prepare(adapter, graph, method, options)
     t0 = job.t0
     call = getattr(job.mapped, "call", None)
+    reporter = None
+    if on_iteration is not None:
+        reporter = Reporter(on_iteration, job.robust)
+        job.on_step = reporter.step
     prob = adapter.problem(job)
     try:
         with prob:
-            res = prob.native() if job.support.how == NATIVE else _outer(job, prob, on_iteration)
+            res = prob.native() if job.support.how == NATIVE else _outer(job, prob, reporter)
     except Killed as exc:
         return SolveResult(poses=job.x0, status=Status.TIMEOUT, iterations=0,
                            solver_time_s=time.perf_counter() - t0, cost=math.nan,
@@ -261,13 +266,13 @@ def _mapped(adapter: Adapter, caps, method: MethodSpec, kernel, graph, how: str)
     return None
 
 
-def _outer(job: Job, prob, on_iteration=None) -> SolveResult:
+def _outer(job: Job, prob, reporter: "Reporter | None" = None) -> SolveResult:
     """An ``outer-loop`` strategy: rbench's loop around ``prob.inner``."""
     m, x0 = job.method, job.x0
     loop = OUTER_LOOPS.get(m.strategy)
     inner = _capped(prob.inner, job.options.max_iterations)
-    if on_iteration is not None:
-        inner = _reported(inner, on_iteration, job.robust, prob.x2)
+    if reporter is not None:
+        inner = reporter.wrap(inner, prob.x2)
     if loop == "gnc":
         out = gnc.run(job.mapped.loss, job.mapped.threshold ** 2, job.robust, x0, inner,
                       prob.x2, m)
@@ -295,25 +300,48 @@ def _capped(inner, max_iterations: int):
     return solve
 
 
-def _reported(inner, on_iteration, robust: np.ndarray, x2):
-    """``inner`` telling ``on_iteration`` after each solve: the outer iteration (the
-    count of inner solves), the inner iterations so far, the loop closures the weights
-    keep (w >= 0.5, as precision and recall count them) and the weighted cost
-    ``½ Σ w x²`` at the solve's answer."""
-    robust = np.asarray(robust, bool)
-    count = {"outer": 0, "inner": 0}
+class Reporter:
+    """Where a solve stands, told to ``on_iteration(text)``: after each iteration of the
+    library's solve (:meth:`step`, the job's ``on_step``: ``iteration 12, cost 5.36e+07,
+    lambda 1e-05``) and, in an outer loop (:meth:`wrap`), with the outer iteration (the
+    count of inner solves) and the loop closures its weights keep (w >= 0.5, as precision
+    and recall count them) during each inner solve, and after it the inner iterations so
+    far and the weighted cost ``½ Σ w x²`` at its answer.  A library's own loop of solves
+    (GTSAM's ``GncLMOptimizer``) names the solve (``outer``) but not its weights."""
 
-    def solve(x_from, w, cap):
-        res = inner(x_from, w, cap)
-        count["outer"] += 1
-        count["inner"] += int(res.iterations)
-        w = np.asarray(w, float)
-        kept = int(np.count_nonzero(w[robust] >= 0.5))
-        cost = 0.5 * float(np.sum(w * x2(res.poses)))
-        on_iteration(f"outer iteration {count['outer']}, {count['inner']} inner, "
-                     f"{kept} of {int(robust.sum())} loop closures kept, cost {cost:.6g}")
-        return res
-    return solve
+    def __init__(self, on_iteration, robust: np.ndarray):
+        self.say = on_iteration
+        self.robust = np.asarray(robust, bool)
+        self.loops = int(self.robust.sum())
+        self.outer, self.inner, self.kept = 0, 0, None
+
+    def step(self, iteration: int, cost: float, damping: float = 0.0,
+             outer: int | None = None) -> None:
+        """One iteration of the library's solve (:data:`~rbench.solve.interface.OnStep`)."""
+        at = f"iteration {iteration}, cost {cost:.6g}"
+        if damping and math.isfinite(damping):
+            at += f", lambda {damping:.3g}"
+        if outer is not None:
+            at = f"outer iteration {outer}, inner {at}"
+        elif self.kept is not None:
+            at = (f"outer iteration {self.outer + 1}, inner {at}, {self.kept} of "
+                  f"{self.loops} loop closures kept")
+        self.say(at)
+
+    def wrap(self, inner, x2):
+        """``inner`` (an outer loop's solve with fixed weights) reporting as the class doc
+        says."""
+        def solve(x_from, w, cap):
+            w = np.asarray(w, float)
+            self.kept = int(np.count_nonzero(w[self.robust] >= 0.5))
+            res = inner(x_from, w, cap)
+            self.outer += 1
+            self.inner += int(res.iterations)
+            cost = 0.5 * float(np.sum(w * x2(res.poses)))
+            self.say(f"outer iteration {self.outer}, {self.inner} inner, {self.kept} of "
+                     f"{self.loops} loop closures kept, cost {cost:.6g}")
+            return res
+        return solve
 
 
 # ------------------------------------------------------------------------------ PCM

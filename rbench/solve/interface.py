@@ -224,6 +224,13 @@ class Capabilities:
         return Support(UNSUPPORTED, "")
 
 
+#: ``on_step(iteration, cost, damping, outer=None)``: one iteration of a library's solve
+#: -- its number within that solve (from 1), the solve's cost after it (½ convention), LM's
+#: lambda (0 for Gauss-Newton, NaN when the library does not expose it) and, for a library's
+#: own loop of solves (GTSAM's ``GncLMOptimizer``), which solve of that loop it is (from 1)
+OnStep = Callable[..., None]
+
+
 @dataclasses.dataclass
 class Job:
     """One solve as the driver prepared it, handed to :meth:`Adapter.problem`: the graph
@@ -231,7 +238,9 @@ class Job:
     robustifies, the canonical kernel, ``mapped`` (the kernel, or for native GNC the GNC
     row, in the library's units; None for a canonical back-end), the strategy's
     :class:`Support` and the deadline (``time.perf_counter()`` seconds; None: no limit),
-    counted from ``t0``."""
+    counted from ``t0``.  ``on_step``, when the driver sets it (someone watches the solve),
+    is what the library's solve calls after each of its iterations (:data:`OnStep`); an
+    adapter does no I/O, and one that cannot see its library's iterations ignores it."""
 
     graph: PoseGraph
     method: MethodSpec
@@ -242,6 +251,7 @@ class Job:
     support: Support
     t0: float
     deadline: float | None
+    on_step: "OnStep | None" = None
 
     @property
     def x0(self) -> np.ndarray:
