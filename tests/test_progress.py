@@ -133,6 +133,43 @@ def test_a_native_solve_reports_each_iteration(adapter):
     assert details[-1].startswith(f"iteration {record.iterations}, cost ")
 
 
+def test_a_one_shot_ceres_solve_relays_the_helper_s_iterations():
+    """The Ceres helper prints a progress line per iteration on stderr (SPEC's
+    ``progress``, asked for only when someone watches); the adapter relays each as it comes
+    and keeps it out of the stderr a failure would carry."""
+    from adapters.ceres_backend.adapter import CeresAdapter
+
+    av = CeresAdapter().available()
+    if not av.ok:
+        if os.environ.get("RBENCH_REQUIRE_CERES") == "1":
+            pytest.fail(f"RBENCH_REQUIRE_CERES=1 but {av.reason}")
+        pytest.skip(av.reason)
+    record, details = _details("dcs", "ceres")
+    assert len(details) == record.iterations > 1
+    assert details[0].startswith("iteration 1, cost ") and ", lambda " in details[0]
+    assert "progress" not in record.message
+
+
+def test_relayed_progress_lines_come_as_written_and_a_timeout_still_kills():
+    """The relay reads the helper's stderr while it runs: a line written before the helper
+    hangs arrives, other stderr is kept, and overrunning the time limit still gives None
+    (the group killed), as without progress."""
+    from adapters.ceres_backend.adapter import _run
+
+    got = []
+    child = ("import sys, time\n"
+             "print('rbench_ceres progress {\"iteration\": 1, \"cost\": 2.5}', file=sys.stderr,"
+             " flush=True)\n"
+             "print('a warning', file=sys.stderr, flush=True)\n"
+             "END")
+    assert _run([sys.executable, "-c", child.replace("END", "time.sleep(60)")], 1.0, [],
+                got.append) is None
+    assert got == [{"iteration": 1, "cost": 2.5}]
+    done = _run([sys.executable, "-c", child.replace("END", "print('out')")], 60.0, [],
+                got.append)
+    assert done.stdout == "out\n" and done.stderr == "a warning\n" and len(got) == 2
+
+
 def test_gauss_newton_reports_no_lambda():
     record, details = _details("l2", algorithm="gn")
     assert len(details) == record.iterations and "lambda" not in details[0]

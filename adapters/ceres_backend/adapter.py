@@ -14,7 +14,9 @@ of method:
   with an argument list (never a shell) and a timeout of ``options.timeout_s + grace_s``.
   OUT becomes the :class:`~rbench.solve.interface.SolveResult`: poses in ``graph.ids`` order,
   weights in edge order, iterations, the helper's status, ``solver_time_s`` = the
-  helper's wall time of its ``ceres::Solve`` call.
+  helper's wall time of its ``ceres::Solve`` call.  With the job's ``on_step`` the spec
+  asks for a progress line per iteration on stderr, read and handed on as it comes
+  (:func:`_relayed`).
 * **Outer loops** (GNC-TLS / GM with every schedule, adaptive-barron, gnc-barron): rbench's
   one implementation, :func:`rbench.robust.gnc.run` / :func:`rbench.robust.adaptive.run` -- the loops
   that also drive the NumPy engine and g2o -- around ``rbench_ceres --serve GRAPH SPEC``,
@@ -70,6 +72,7 @@ import hashlib
 import json
 import math
 import os
+import select
 import subprocess
 import time
 from pathlib import Path
@@ -96,8 +99,11 @@ NOT_BUILT = "rbench_ceres helper not built: run `make ceres` (needs libceres-dev
 #: the helper interface this adapter speaks (``rbench_ceres --version``'s second word);
 #: 2: ``--serve`` and no C++ GNC loop; 3: the helper reads back the Solver::Options it sets
 #: (OUT's ``solver_options``, the serve mode's options request); 4: the switches clamped by
-#: their retraction (Vertigo's algorithm) instead of bounds
-HELPER_VERSION = 4
+#: their retraction (Vertigo's algorithm) instead of bounds; 5: SPEC's ``progress`` (a line on
+#: stderr per iteration of a one-shot solve, :data:`PROGRESS`)
+HELPER_VERSION = 5
+#: what starts the helper's progress lines on stderr (then a JSON object)
+PROGRESS = b"rbench_ceres progress "
 
 # Ceres' LM starts at damping 1/initial_trust_region_radius relative to diag(JᵀJ) (its
 # default radius 1e4 means 1e-4).  The NumPy engine starts at 1e-6
@@ -113,18 +119,20 @@ def helper_path() -> Path:
     return Path(env) if env else DEFAULT_HELPER
 
 
-def _run(cmd: list[str], timeout: float | None,
-         files: list) -> subprocess.CompletedProcess | None:
+def _run(cmd: list[str], timeout: float | None, files: list,
+         on_progress=None) -> subprocess.CompletedProcess | None:
     """Run ``cmd`` (no shell; ``files`` inherited) in a :class:`~.lifetime.Group`, which
     dies with this process; None when it overran ``timeout``, after the whole group -- the
     helper and anything it started -- was killed (SIGKILL).  Killing only the helper could
     leave a child holding the pipes open, and reading them would then block.  Whatever the
-    helper leaves running when it exits is killed too."""
+    helper leaves running when it exits is killed too.  ``on_progress(dict)``, if given,
+    is handed each progress line's object as the helper writes it (:func:`_relayed`)."""
     with lifetime.Group() as group, group.popen(
             cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True, pass_fds=[f.fileno() for f in files]) as p:
+            text=on_progress is None, pass_fds=[f.fileno() for f in files]) as p:
         try:
-            out, err = p.communicate(timeout=timeout)
+            out, err = p.communicate(timeout=timeout) if on_progress is None \
+                else _relayed(p, timeout, on_progress)
         except subprocess.TimeoutExpired:
             group.close()
             p.communicate()
@@ -133,6 +141,61 @@ def _run(cmd: list[str], timeout: float | None,
             group.close()
             raise
     return subprocess.CompletedProcess(cmd, p.returncode, out, err)
+
+
+def _on_progress(on_step):
+    """The helper's progress object -> ``on_step`` (LM's lambda: Ceres' regularizer
+    ``1 / trust_region_radius``); None without ``on_step``."""
+    if on_step is None:
+        return None
+
+    def relay(obj: dict) -> None:
+        radius = obj.get("trust_region_radius")
+        on_step(int(obj.get("iteration", 0)), float(obj.get("cost", math.nan)),
+                1.0 / radius if isinstance(radius, (int, float)) and radius > 0 else math.nan)
+    return relay
+
+
+def _relayed(p: subprocess.Popen, timeout: float | None, on_progress) -> tuple[str, str]:
+    """``p``'s stdout and stderr (binary pipes) read until both close, the stderr lines
+    that start with :data:`PROGRESS` handed to ``on_progress`` as they come and left out
+    of the stderr returned; ``subprocess.TimeoutExpired`` past ``timeout``."""
+    end = None if timeout is None else time.monotonic() + timeout
+    out_fd, err_fd = p.stdout.fileno(), p.stderr.fileno()
+    data = {out_fd: bytearray(), err_fd: bytearray()}
+    kept, open_fds = bytearray(), {out_fd, err_fd}
+    while open_fds:
+        left = None if end is None else end - time.monotonic()
+        ready = select.select(list(open_fds), [], [], left)[0] if left is None or left > 0 \
+            else []
+        if not ready:
+            raise subprocess.TimeoutExpired(p.args, timeout)
+        for fd in ready:
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                open_fds.discard(fd)
+            data[fd] += chunk
+        while b"\n" in data[err_fd]:
+            line, _, rest = data[err_fd].partition(b"\n")
+            data[err_fd] = rest
+            if not _progress_line(bytes(line), on_progress):
+                kept += line + b"\n"
+    p.wait()
+    return data[out_fd].decode(), (kept + data[err_fd]).decode("utf-8", "replace")
+
+
+def _progress_line(line: bytes, on_progress) -> bool:
+    """Whether ``line`` is a well-formed progress line (then handed to ``on_progress``)."""
+    if not line.startswith(PROGRESS):
+        return False
+    try:
+        obj = json.loads(line[len(PROGRESS):])
+    except ValueError:
+        return False
+    if not isinstance(obj, dict):
+        return False
+    on_progress(obj)
+    return True
 
 
 #: Ceres' step test as rbench sets it when none is asked (``parameter_tolerance``)
@@ -384,12 +447,14 @@ class CeresProblem:
         method in one helper run."""
         j = self.job
         spec, call = helper_spec(j)
+        if j.on_step is not None:
+            spec["progress"] = True
         with lifetime.unnamed() as gf, lifetime.unnamed(json.dumps(spec)) as sf, \
                 lifetime.unnamed() as of:                 # graph, spec, result
             writer.write(j.graph, lifetime.path(gf), "g2o")
             limit = None if j.options.timeout_s is None else j.options.timeout_s + self.grace_s
             cmd = [str(self.exe), *(lifetime.path(f) for f in (gf, sf, of))]
-            proc = _run(cmd, limit, [gf, sf, of])
+            proc = _run(cmd, limit, [gf, sf, of], _on_progress(j.on_step))
             if proc is None:
                 raise self._killed()
             if proc.returncode != 0:

@@ -9,7 +9,7 @@
 //   rbench_ceres --serve GRAPH.g2o SPEC.json    binary requests on stdin, replies on stdout
 //   rbench_ceres --eval-loss NAME [ARGS...] -- S1 [S2 ...]
 //       prints "rho rho' rho''" (%.17g) per s, from the same loss objects a solve uses
-//   rbench_ceres --version                     "rbench_ceres 4 ceres X.Y.Z" (4: interface)
+//   rbench_ceres --version                     "rbench_ceres 5 ceres X.Y.Z" (5: interface)
 //
 // SPEC (JSON; every key but "loss" optional):
 //   {"loss": {"name": "huber", "args": [1.345]},   names and units: losses.h
@@ -26,8 +26,12 @@
 //               "function_tolerance": 1e-6, "parameter_tolerance": 1e-8,
 //               "gradient_tolerance": 1e-10, "max_time_s": null,
 //               "initial_trust_region_radius": 1e4, "threads": 1},
-//    "fixed": [vertex ids]}       the gauge; absent: the file's FIX lines, else the
+//    "fixed": [vertex ids],       the gauge; absent: the file's FIX lines, else the
 //                                  first vertex
+//    "progress": false}           true: one line on stderr after every iteration of the
+//                                  solve, "rbench_ceres progress " and a JSON object
+//                                  {"iteration", "cost", "trust_region_radius"} (the
+//                                  adapter relays it to rbench's progress line)
 // "max_iterations" is Ceres' max_num_iterations per Solve call (rejected steps included).
 // OUT (JSON): ids, poses (rbench order), weights (per edge, file order; 1 off the robust
 // set; IRLS: the loss's rho'(s) at the final residual; switchable: Psi(s)), switches
@@ -120,6 +124,7 @@ struct Spec {
   SolverSpec solver;
   bool has_fixed = false;
   std::vector<long long> fixed;
+  bool progress = false;
 };
 
 [[noreturn]] void SpecError(const std::string& where, const std::string& msg) {
@@ -188,7 +193,8 @@ Spec ParseSpec(const std::string& path) {
   }
   Spec s;
   CheckKeys(path, j,
-            {"loss", "robust", "residual", "strategy", "solver", "fixed", "switches"},
+            {"loss", "robust", "residual", "strategy", "solver", "fixed", "switches",
+             "progress"},
             "the spec");
   if (j.contains("loss")) {
     const json& l = j["loss"];
@@ -201,6 +207,10 @@ Spec ParseSpec(const std::string& path) {
     }
   }
   if (j.contains("robust")) s.robust = IntList(path, j["robust"], "robust");
+  if (j.contains("progress")) {
+    if (!j["progress"].is_boolean()) SpecError(path, "'progress' must be true or false");
+    s.progress = j["progress"].get<bool>();
+  }
   if (j.contains("residual")) {
     s.log_residual = String(path, j["residual"], "residual", {"g2o", "log"}) == "log";
   }
@@ -535,6 +545,21 @@ class SuccessfulStepCap final : public ceres::IterationCallback {
   int cap_, done_ = 0;
 };
 
+// The spec's "progress": one line on stderr after every iteration (header comment), flushed
+// so that the adapter can relay it while the solve runs.
+class ProgressLines final : public ceres::IterationCallback {
+ public:
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary& it) override {
+    if (it.iteration > 0) {
+      const json line = {{"iteration", it.iteration}, {"cost", it.cost},
+                         {"trust_region_radius", it.trust_region_radius}};
+      std::fprintf(stderr, "rbench_ceres progress %s\n", line.dump().c_str());
+      std::fflush(stderr);
+    }
+    return ceres::SOLVER_CONTINUE;
+  }
+};
+
 // Max-mixture's relative-cost test (rbench/switchable.py, "Stopping rule"): after an
 // accepted step, stop when the decrease is at most `tol` times the cost without the
 // components' constants.  Needs update_state_every_iteration (the constants are evaluated
@@ -616,12 +641,15 @@ class Runner {
   // (initial_trust_region_radius) and at most `max_time_s` seconds (<= 0: no limit):
   // `successful_cap` <= 0: up to the spec's max_iterations (Ceres counts rejected steps);
   // otherwise until `successful_cap` accepted steps, max_iterations bounding all steps.
-  SolveStats Solve(int successful_cap, double max_time_s) {
+  // `progress`: ProgressLines after every iteration.
+  SolveStats Solve(int successful_cap, double max_time_s, bool progress = false) {
     SolveStats st;
     ceres::Solver::Options opt;
     Configure(&opt);
     SuccessfulStepCap stop(successful_cap);
     if (successful_cap > 0) opt.callbacks.push_back(&stop);
+    ProgressLines lines;
+    if (progress) opt.callbacks.push_back(&lines);
     MixtureCostTolerance mixture(gp_, o_.function_tolerance);
     if (Mixture()) opt.callbacks.push_back(&mixture);  // max-mixture: its own test
     if (max_time_s > 0.0) opt.max_solver_time_in_seconds = max_time_s;
@@ -696,9 +724,10 @@ struct Outcome {
 };
 
 // One solve: IRLS with the spec's loss, or switchable constraints (`switchable`).
-Outcome RunIrls(GraphProblem& gp, Runner& run, bool switchable, double max_time_s) {
+Outcome RunIrls(GraphProblem& gp, Runner& run, bool switchable, double max_time_s,
+                bool progress) {
   Outcome out;
-  const SolveStats st = run.Solve(0, max_time_s);
+  const SolveStats st = run.Solve(0, max_time_s, progress);
   out.status = st.status;
   out.message = st.termination;
   if (switchable) {
@@ -754,7 +783,7 @@ int RunSolve(const std::string& graph_path, const std::string& spec_path,
     }
   }
   Runner run(gp, spec.solver);
-  const Outcome res = RunIrls(gp, run, sc, spec.solver.max_time_s);
+  const Outcome res = RunIrls(gp, run, sc, spec.solver.max_time_s, spec.progress);
   json out;
   out["ids"] = g.ids;
   out["poses"] = OutputPoses(g);
@@ -902,7 +931,7 @@ int main(int argc, char** argv) {
   FLAGS_minloglevel = google::GLOG_WARNING;
   try {
     if (argc >= 2 && std::string(argv[1]) == "--version") {
-      std::printf("rbench_ceres 4 ceres %s\n", CERES_VERSION_STRING);
+      std::printf("rbench_ceres 5 ceres %s\n", CERES_VERSION_STRING);
       return 0;
     }
     if (argc >= 2 && std::string(argv[1]) == "--eval-loss") return rbench::EvalLoss(argc, argv);
