@@ -77,15 +77,18 @@ def main(argv=None) -> int:
         verdict = api.objective_verdict(pre) or "–"
         rows.append(f"| {ds} | {model} | {float(ratio):g} | {seed} | "
                     + " | ".join(_cell(recs[c]) for c, *_ in METHODS)
-                    + f" | {pre.extra.get('start', '–')} | {verdict} | "
+                    + f" | {pre.extra.get('guard_start', pre.extra.get('start', '–'))} | "
+                    f"{pre.extra.get('answer', '–')} | {verdict} | "
                     + ("–" if ok is None else "yes" if ok else "**no**") + " |")
         print(rows[-1], file=sys.stderr, flush=True)
     body = ["| dataset | model | R | seed | robust-start | unguarded recipe | gnc-tls | dcs | "
-            "start chosen | preset's objective | within bound |",
-            "|---|---|---|---|---|---|---|---|---|---|---|", *rows, "",
+            "start chosen | answer kept | preset's objective | within bound |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, "",
             f"Cells: ATE (m) against the clean L2 optimum X* (total time of the run). The "
             f"preset is within {args.bound:g} m of the better of gnc-tls and dcs in "
-            f"{held} of {total} cases."]
+            f"{held} of {total} cases.  Start chosen: the start guard's choice (robust-chordal, "
+            f"or the file's, then dcs runs from it); answer kept: the answer guard's (the "
+            f"preset's or dcs's from the file's guess, by the known inliers' strain)."]
     return finish("guarded_start_bench.py", argv, t0, load0,
                   f"NumPy engine, per-run timeout {args.timeout:g} s", body, args.output)
 

@@ -72,8 +72,27 @@ def test_a_run_records_its_branch():
     else:
         assert e["fallback"] == "dcs" and "gnc_mu0" not in e
     lower = min(e["guard_objective_init"], e["guard_objective_file"])
-    assert lower == (e["guard_objective_init"] if e["start"] == "robust-chordal"
+    assert lower == (e["guard_objective_init"] if e["guard_start"] == "robust-chordal"
                      else e["guard_objective_file"])
+    if e["guard_start"] == "robust-chordal":        # the answer guard judged the answer
+        assert e["answer"] in ("preset", "fallback") and e["answer_against"] == "dcs"
+        assert (e["start"] == "file") == (e["answer"] == "fallback")
+        wins = presets.fallback_wins((e["answer_strain_preset"], e["answer_kept_preset"]),
+                                     (e["answer_strain_fallback"], e["answer_kept_fallback"]))
+        assert wins == (e["answer"] == "fallback")
+
+
+def test_the_answer_guard_rule():
+    """presets.fallback_wins: the fallback's answer only when the preset's strains the
+    known inliers clearly more (over JUDGE_STRAIN_FACTOR) and the fallback keeps nearly as
+    many loop closures (JUDGE_KEEP_SHARE); scale-free."""
+    f, k = presets.JUDGE_STRAIN_FACTOR, presets.JUDGE_KEEP_SHARE
+    assert presets.fallback_wins((23.7, 786), (19.3, 785))          # bent by one outlier
+    assert not presets.fallback_wins((19.32, 785), (19.31, 785))     # the same answer
+    assert not presets.fallback_wins((76.7, 1955), (72.7, 1846))     # dropped true LCs
+    assert not presets.fallback_wins((f * 10.0, 100), (10.0, 100))   # not clearly more
+    assert presets.fallback_wins((f * 10.0 + 1e-9, 100), (10.0, int(np.ceil(k * 100))))
+    assert presets.fallback_wins((1e6 * 23.7, 786), (1e6 * 19.3, 785))   # any scale
 
 
 @pytest.mark.shared_data
@@ -102,6 +121,26 @@ def test_the_preset_is_unsupported_where_its_fallback_is():
 
 
 @pytest.mark.shared_data
+@pytest.mark.parametrize("model,ratio", [("random", 0.5), ("risam-close", 0.1)])
+def test_an_answer_bent_by_accepted_outliers_gives_way_to_dcs(data_dir, model, ratio):
+    """INTEL-sesync, seed 1: the robust start wins the start guard, yet the recipe's answer
+    is bent by outliers it accepted (0.2 m off X* at 50 % random, 1.1 m with close identity
+    outliers at 10 %), and strains the odometry more than DCS's answer from the file's
+    start, which keeps as many loop closures: the answer guard keeps DCS's (0.012 and
+    0.0005 m off)."""
+    rec = api.run(RunSpec(dataset="INTEL-sesync",
+                          outliers=api.outlier_spec(model, ratio=ratio, seed=1),
+                          method=api.MethodSpec.parse(PRESET.method),
+                          options=api.SolveOptions(initial=PRESET.init), preset=PRESET.name,
+                          reference="clean-l2-optimum")).record
+    e = rec.extra
+    assert e["guard_start"] == "robust-chordal" and e["answer"] == "fallback"
+    assert e["start"] == "file" and e["fallback"] == "dcs"
+    assert e["answer_strain_preset"] > presets.JUDGE_STRAIN_FACTOR * e["answer_strain_fallback"]
+    assert rec.ate_trans_m < 0.02
+
+
+@pytest.mark.shared_data
 @pytest.mark.parametrize("seed", [0, 1])
 def test_random_outliers_keep_the_robust_start(data_dir, seed):
     """M3500 at 50 % random outliers: robust-chordal's start scores far lower under TLS
@@ -113,4 +152,5 @@ def test_random_outliers_keep_the_robust_start(data_dir, seed):
                           options=api.SolveOptions(initial=PRESET.init), preset=PRESET.name,
                           reference="clean-l2-optimum")).record
     assert rec.extra["start"] == "robust-chordal" and "fallback" not in rec.extra
+    assert rec.extra["answer"] == "preset"          # X*: the odometry fits it best
     assert rec.ate_trans_m < 1e-4

@@ -190,11 +190,20 @@ def print_record(rec) -> None:
     if hint:
         click.echo(hint)
     if "start" in extra:                         # a guarded preset: which branch ran
-        ran = f", running {extra['fallback']}" if extra.get("fallback") else ""
+        chose = extra.get("guard_start", used)
+        ran = f", running {extra['fallback']}" if chose == "file" and extra.get("fallback") \
+            else ""
         click.echo(f"guard (the method's objective at each start): "
                    f"{f(extra.get('guard_objective_init'), '{:.6g}')} at {rec.initial_guess}, "
                    f"{f(extra.get('guard_objective_file'), '{:.6g}')} at the file's guess -> "
-                   f"{used}{ran}")
+                   f"{chose}{ran}")
+    if "answer" in extra:                        # the answer guard (rbench.run.presets)
+        click.echo(f"answer guard (odometry and priors' x^2 / loop closures kept): "
+                   f"{f(extra.get('answer_strain_preset'), '{:.6g}')} / "
+                   f"{extra.get('answer_kept_preset')} at the preset's answer, "
+                   f"{f(extra.get('answer_strain_fallback'), '{:.6g}')} / "
+                   f"{extra.get('answer_kept_fallback')} at {extra.get('answer_against')}'s "
+                   f"from the file's guess -> {extra['answer']}")
     verdict = api.objective_verdict(rec)
     if verdict is not None:
         click.echo(f"objective {rec.objective_answer:.6g} at the answer, "

@@ -165,6 +165,12 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
             + (" (the guard kept the file's start)" if "fallback" in guard else ""))
         result = driver.solve(adapter, graph, method, options,
                               getattr(progress, "detail", None))
+        if p is not None and p.fallback is not None and "fallback" not in guard:
+            say(f"judging the answer against {p.fallback} from the file's start")
+            graph, result, method, init_fields = judged(
+                inst, spec, p, adapter, options, graph, result, init_fields, ref, guard,
+                getattr(progress, "detail", None))
+            base.update(init_fields)
         say("measuring")
         pre = result.prefilter
         if pre is not None:
@@ -228,14 +234,61 @@ def guarded(inst: instance_mod.Instance, spec: RunSpec, preset, graph, init_fiel
     both objectives, and ``fallback``: the method run instead, when it was)."""
     robust = objective(graph, spec.method, graph.poses)
     own = objective(inst.graph, spec.method, inst.graph.poses)
-    extra = {"start": spec.options.initial, "guard_objective_init": robust,
-             "guard_objective_file": own}
+    extra = {"start": spec.options.initial, "guard_start": spec.options.initial,
+             "guard_objective_init": robust, "guard_objective_file": own}
     if robust is None or own is None or robust <= own:
         return graph, init_fields, spec.method, extra
     file_graph, file_fields = start(inst, "file", ref.poses)
     file_fields["init_time_s"] = init_fields.get("init_time_s")   # spent on the choice
-    extra.update(start="file", fallback=preset.fallback)
+    extra.update(start="file", guard_start="file", fallback=preset.fallback)
     return file_graph, file_fields, fallback_method(spec.method, preset), extra
+
+
+def known_inlier_strain(graph, method: MethodSpec, poses) -> tuple[float, int]:
+    """How well an answer fits the edges ``method`` does not robustify -- odometry and
+    priors, inliers by assumption -- and how many robustified loop closures it keeps:
+    ``(sum x^2 over the known inliers, loop closures with x^2 <= chi2.ppf(0.99, d))``
+    (:func:`judged`)."""
+    from scipy import stats
+
+    x2 = graph.mahalanobis_sq(poses)
+    robust = method.robust_mask(graph)
+    gate = stats.chi2.ppf(presets.JUDGE_GATE_PROB, graph.tangent_dim)
+    return float(np.sum(x2[~robust])), int(np.count_nonzero(x2[robust] <= gate))
+
+
+def judged(inst, spec: RunSpec, preset, adapter, options, graph, result, init_fields,
+           ref, guard: dict, detail=None):
+    """A guarded preset's answer judged against its ``fallback``'s from the file's start
+    (:mod:`rbench.run.presets`, "the answer guard"): returns ``(graph, result, method,
+    init_fields)`` of the kept answer, the result's solver time the sum of both solves;
+    ``guard`` gets ``answer`` ("preset" or "fallback") and both answers' strains."""
+    if result.status not in (Status.CONVERGED, Status.MAX_ITERATIONS):
+        return graph, result, spec.method, init_fields
+    file_graph, file_fields = start(inst, "file", ref.poses)
+    method = fallback_method(spec.method, preset)
+    fb_options = driver.rebase(adapter, options, spec.method, method)
+    try:
+        other = driver.solve(adapter, file_graph, method, fb_options, detail)
+    except RbenchError:
+        raise
+    except Exception as exc:        # a crashed fallback leaves the preset's answer
+        guard.update(answer="preset", answer_message=f"{type(exc).__name__}: {exc}")
+        return graph, result, spec.method, init_fields
+    mine = known_inlier_strain(graph, spec.method, result.poses)
+    theirs = known_inlier_strain(file_graph, spec.method, other.poses)
+    guard.update(answer_against=preset.fallback,
+                 answer_strain_preset=mine[0], answer_strain_fallback=theirs[0],
+                 answer_kept_preset=mine[1], answer_kept_fallback=theirs[1])
+    both = float(result.solver_time_s) + float(other.solver_time_s)
+    if other.status in (Status.CONVERGED, Status.MAX_ITERATIONS) \
+            and presets.fallback_wins(mine, theirs):
+        guard.update(answer="fallback", start="file", fallback=preset.fallback)
+        file_fields["init_time_s"] = init_fields.get("init_time_s")  # spent on the choice
+        return (file_graph, dataclasses.replace(other, solver_time_s=both), method,
+                file_fields)
+    guard["answer"] = "preset"
+    return graph, dataclasses.replace(result, solver_time_s=both), spec.method, init_fields
 
 
 def fallback_method(method: MethodSpec, preset) -> MethodSpec:
