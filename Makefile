@@ -17,7 +17,7 @@ CERES_BUILD := build/ceres
 RBENCH_DATA_PATH ?= $(abspath ../shared/datasets)
 export RBENCH_DATA_PATH
 
-.PHONY: setup demo test test-fast bench bench-docs clean ceres sweep-quick sweep-paper sweep-crosslib report browser latex
+.PHONY: setup demo test test-fast bench bench-docs clean ceres sweep-quick sweep-paper sweep-crosslib results results-docs report browser latex
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -51,6 +51,29 @@ sweep-paper: $(STAMP) ceres   ## the classic comparison (hours; needs the public
 
 sweep-crosslib: $(STAMP) ceres   ## one kernel through every adapter (needs the public datasets)
 	$(VENV)/bin/rbench sweep crosslib --jobs $(JOBS)
+
+# The published comparison (docs/results/README.md): configs/results.toml into RESULTS_STORE
+# (first the runs of the checked-in archive, docs/results/runs.jsonl.gz, imported: a fresh
+# clone resumes the published run instead of redoing it; the sweep skips stored runs), then
+# docs/results/ rendered from the store: report.md with its PNG figures, report.html, and
+# the archive again (the files of the runs whose trajectories the report draws with it).
+RESULTS_STORE ?= results/results.sqlite
+RESULTS_DIR   := docs/results
+results: $(STAMP) ceres  ## the published comparison: run it (resumes) and render docs/results/ (hours; public datasets)
+	@if [ -f $(RESULTS_DIR)/runs.jsonl.gz ]; then \
+	  echo "$(VENV)/bin/rbench results import $(RESULTS_DIR)/runs.jsonl.gz --store $(RESULTS_STORE)"; \
+	  $(VENV)/bin/rbench results import $(RESULTS_DIR)/runs.jsonl.gz --store $(RESULTS_STORE); \
+	fi
+	$(VENV)/bin/rbench sweep results --jobs $(JOBS) --store $(RESULTS_STORE)
+	$(MAKE) results-docs
+
+results-docs: $(STAMP)   ## render docs/results/ from RESULTS_STORE (no solving: minutes)
+	rm -rf $(RESULTS_DIR)/figures
+	$(VENV)/bin/rbench report --sweep results --store $(RESULTS_STORE) --format md -o $(RESULTS_DIR) -q
+	$(VENV)/bin/rbench report --sweep results --store $(RESULTS_STORE) --format html -o $(RESULTS_DIR) -q
+	rm -f $(RESULTS_DIR)/figures/*.svg
+	$(VENV)/bin/rbench results export --sweep results --store $(RESULTS_STORE) -o $(RESULTS_DIR)/runs.jsonl.gz \
+	  $$(ls $(RESULTS_DIR)/figures | sed -n 's/^traj-\(.*\)\.png$$/--artifacts \1/p')
 
 # Reports (docs/reports.md): the latest sweep of results/rbench.sqlite as one HTML page,
 # results/report/<sweep>/report.html (`make sweep-quick report`: the first look).

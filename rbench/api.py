@@ -524,6 +524,29 @@ def open_store(path=None, readonly: bool = False):
     return Store(path or default_store(), readonly=readonly)
 
 
+def export_runs(store, path, artifacts_of=(), **filters) -> int:
+    """The matching runs of ``store`` as a results archive (gzip JSON lines,
+    :func:`rbench.store.export_archive`); returns their number."""
+    from rbench.store import export_archive
+
+    return export_archive(store, path, artifacts_of, **filters)
+
+
+def import_runs(store, path) -> tuple[int, int]:
+    """The runs of a results archive put into ``store`` (:func:`rbench.store.import_archive`):
+    ``(added, already stored)``."""
+    from rbench.store import import_archive
+
+    return import_archive(store, path)
+
+
+def check_archive(path) -> None:
+    """A FormatError unless ``path`` begins as a results archive does (its header line)."""
+    from rbench.store import check_archive as check
+
+    check(path)
+
+
 # ------------------------------------------------------------------------------ report
 def report(store, sweep: str | None = None, filters=(), success_factor: float = 2.0,
            success_floor: float = 0.05, compare=None):

@@ -51,7 +51,7 @@ import uuid
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from rbench.errors import RbenchError
+from rbench.errors import FormatError, RbenchError
 from rbench.run.record import OLD_NAMES, RENAMED, RunRecord, canonical_json, record_key, upgrade
 
 DEFAULT_PATH = Path("results/rbench.sqlite")
@@ -509,19 +509,22 @@ class Store:
         return self._root / (row[0] if row and row[0] else key)
 
     def put(self, record: RunRecord, key: str | None = None, sweep: str | None = None,
-            artifacts: dict[str, str | bytes] | None = None) -> str:
+            artifacts: dict[str, str | bytes] | None = None,
+            stored_at_utc: str | None = None) -> str:
         """Store ``record`` under ``key`` (default :func:`record_key`), replacing a row with
         the same key (its sweep memberships stay); add it to ``sweep``; release this
         process's claim on the key.  ``artifacts`` (``{file name: text or bytes}``) go to
         a fresh folder the row names; the replaced row's folder is deleted after the
         commit.  Record and files change together whenever the process dies (module
-        doc).  Returns the key."""
+        doc).  ``stored_at_utc`` (default now): an imported run keeps its time, so its
+        store lists the runs in the same order.  Returns the key."""
         key = check_key(key or record_key(record))
         _check_names(artifacts or {})
         d = record.to_dict()
         row = {"key": key, **{n: _column_value(k, d[n]) for n, k in record_columns().items()},
                "record_json": canonical_json(d), "artifact_names": json.dumps(sorted(
-                   artifacts or {})), "stored_at_utc": utc_now(), "artifact_folder": None}
+                   artifacts or {})), "stored_at_utc": stored_at_utc or utc_now(),
+               "artifact_folder": None}
         if artifacts:
             row["artifact_folder"] = self._reserve(key)
         try:
@@ -790,6 +793,113 @@ class Store:
                      "artifacts folder holds the row's files is unknown"
                      for old in sorted(self._root.glob(".old-*"))]
         return problems
+
+
+# ------------------------------------------------------------------------------ archives
+ARCHIVE_FORMAT = "rbench-results"
+ARCHIVE_VERSION = 1
+
+
+def export_archive(store: Store, path: Path, artifacts_of: Iterable[str] = (),
+                   **filters) -> int:
+    """Write the matching runs to ``path`` as gzip-compressed JSON lines (a header line
+    ``{format, format_version, runs}``, then per run ``{key, sweeps, stored_at_utc,
+    record, artifacts}``; ``artifacts`` holds the files, as text, of the runs whose key
+    or key prefix is in ``artifacts_of`` only, ``{}`` for the others): a compact copy of
+    a store that :func:`import_archive` turns back into one.  Byte-for-byte the same for
+    the same store (gzip without a time stamp).  Returns the number of runs."""
+    import gzip
+
+    wanted = {store.resolve(k) for k in artifacts_of}
+    entries = store.entries(**filters)
+    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0,
+                                                filename="") as gz:
+        head = {"format": ARCHIVE_FORMAT, "format_version": ARCHIVE_VERSION,
+                "runs": len(entries)}
+        gz.write((canonical_json(head) + "\n").encode())
+        for e in entries:
+            files = _artifact_texts(store, e) if e.key in wanted else {}
+            line = {"key": e.key, "sweeps": list(e.sweeps), "stored_at_utc": e.stored_at_utc,
+                    "record": e.record.to_dict(), "artifacts": files}
+            gz.write((canonical_json(line) + "\n").encode())
+    return len(entries)
+
+
+def _artifact_texts(store: Store, entry: "Entry") -> dict[str, str]:
+    """``{name: text}`` of a stored run's files; a missing or binary one is a StoreError."""
+    folder = store.artifact_dir(entry.key)
+    try:
+        return {n: (folder / n).read_text(encoding="utf-8") for n in entry.artifact_names}
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StoreError(f"run {entry.key[:12]}: cannot read its files in {folder} ({exc})"
+                         ) from None
+
+
+def check_archive(path: Path) -> None:
+    """A FormatError unless ``path`` starts like an :func:`export_archive` file (its
+    header line only: checked before a store is created for it)."""
+    for _ in read_archive(path, header_only=True):
+        pass
+
+
+def read_archive(path: Path, header_only: bool = False) -> Iterable[tuple[int, dict]]:
+    """``(line number, run)`` of each run of an :func:`export_archive` file (none with
+    ``header_only``); a file that is not one, or a bad line, is a
+    :class:`~rbench.errors.FormatError` naming the line."""
+    import gzip
+    import zlib
+
+    try:
+        with gzip.open(path, "rt", encoding="utf-8") as fh:
+            _check_header(path, _json_line(path, 1, fh.readline()))
+            if header_only:
+                return
+            for number, text in enumerate(fh, 2):
+                obj = _json_line(path, number, text)
+                if not isinstance(obj, dict) or not {"key", "record"} <= set(obj):
+                    raise FormatError(str(path), number, "a run line needs 'key' and 'record'")
+                yield number, obj
+    except (OSError, EOFError, zlib.error, UnicodeDecodeError) as exc:
+        raise FormatError(str(path), None, f"cannot read the archive ({exc})") from None
+
+
+def _json_line(path: Path, number: int, text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise FormatError(str(path), number, f"not a JSON line: {exc.msg}") from None
+
+
+def _check_header(path: Path, head) -> None:
+    if not isinstance(head, dict) or head.get("format") != ARCHIVE_FORMAT:
+        raise FormatError(str(path), 1, f"not an rbench results archive (no "
+                          f"{ARCHIVE_FORMAT!r} header line)")
+    if head.get("format_version") != ARCHIVE_VERSION:
+        raise FormatError(str(path), 1, f"format_version {head.get('format_version')!r}: "
+                          f"this rbench reads {ARCHIVE_VERSION}")
+
+
+def import_archive(store: Store, path: Path) -> tuple[int, int]:
+    """Put every run of an :func:`export_archive` file into ``store`` with its key, its
+    sweeps, its time stored and its files; runs the store has already are left as they
+    are (so a sweep resumed on the imported store skips them).  Returns ``(added,
+    already stored)``."""
+    added = kept = 0
+    for number, run in read_archive(path):
+        try:
+            key = check_key(run["key"])
+            rec = RunRecord.from_dict(run["record"])
+        except (RbenchError, TypeError, KeyError, ValueError) as exc:
+            raise FormatError(str(path), number, f"not a run record ({exc})") from None
+        if store.has(key):
+            kept += 1
+        else:
+            store.put(rec, key=key, artifacts=run.get("artifacts") or None,
+                      stored_at_utc=run.get("stored_at_utc"))
+            added += 1
+        for sweep in run.get("sweeps", []):
+            store.add_to_sweep(key, sweep)
+    return added, kept
 
 
 DERIVED = {"outlier_ratio": "(CASE WHEN outliers IS NULL OR NOT loop_closures THEN NULL "

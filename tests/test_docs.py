@@ -30,7 +30,8 @@ import click
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")),
+         ROOT / "docs" / "results" / "README.md"]      # the published comparison
 MARKER = re.compile(r"<!--\s*doc-test:\s*([\w-]+)")
 
 

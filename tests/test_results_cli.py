@@ -125,7 +125,7 @@ def test_export_reads_back_the_same_rows(filled, tmp_path, name, fmt):
 def test_export_format_must_be_known(filled, tmp_path):
     path, _, _ = filled
     r = run("results", "export", "--store", path, "-o", tmp_path / "runs.xlsx", ok=False)
-    assert r.exit_code == 1 and "give --format csv or --format parquet" in r.output
+    assert r.exit_code == 1 and "give --format csv, parquet or jsonl" in r.output
 
 
 

@@ -61,6 +61,42 @@ seed = 4
     assert len(inc) == 1 and inc[0].outliers.seed == 4 and inc[0].outliers.ratio == 0.5
 
 
+@pytest.mark.parametrize("rule", ["ratio = [0.0, 0.3]", "ratio = 0", "count = 0"])
+def test_exclude_ratio_or_count_zero_matches_the_clean_graph(tmp_path, rule):
+    """A ratio (or count) of 0 is the clean graph in [[exclude]] as in [outliers]: 'this
+    adapter at these ratios only' drops its clean runs too."""
+    s = sweep.load(write(tmp_path, BASE + f'[[exclude]]\nadapter = "gtsam"\n{rule}\n'))
+    gtsam = [r for r in s.runs if r.adapter == "gtsam"]
+    assert all(r.outliers is not None for r in gtsam)
+    assert len(gtsam) == (0 if "0.3" in rule else 2 * 3)
+    assert sum(r.outliers is None for r in s.runs) == 3          # numpy's clean runs stay
+
+
+def test_the_results_config_is_the_published_grid(data_dir):
+    """configs/results.toml (docs/results/): 12 methods on NumPy at every level; the other
+    libraries only where they run a method natively, at R 0.1 and 0.5, random outliers;
+    90 % only on the cheap graphs; pairs a library lacks recorded as unsupported."""
+    s = sweep.load("results")
+    assert s.on_unsupported == "record"
+    labels = {r.preset or r.method.label for r in s.runs}
+    assert len(labels) == 12 and {"robust-start", "pcm+gnc-tls", "sc", "max-mixture",
+                                   "adaptive-barron", "gnc-tls", "gnc-gm"} <= labels
+    numpy = [r for r in s.runs if r.adapter == "numpy"]
+    assert len(numpy) == 5 * 12 * (1 + 8 * 5) + 2 * 12 * 5
+    assert {r.outliers.seed for r in numpy if r.outliers} == set(range(5))
+    assert {r.dataset for r in numpy if r.outliers and r.outliers.ratio == 0.9} == \
+        {"INTEL-sesync", "CSAIL"}
+    other = [r for r in s.runs if r.adapter != "numpy"]
+    assert {(r.outliers.model, r.outliers.ratio) for r in other if r.outliers} == \
+        {("random", 0.1), ("random", 0.5)} and all(r.outliers for r in other)
+    native = {(r.preset or r.method.label, r.adapter) for r in other}
+    assert len(native) == 20 and ("gnc-tls", "gtsam") in native
+    assert not {m for m, a in native if a in ("g2o", "ceres")} & {"gnc-tls", "gnc-gm",
+                                                                 "pcm+gnc-tls"}
+    assert {(spec.method.label, spec.adapter) for spec, _ in s.unsupported} == \
+        {("dcs", "g2o"), ("sc", "g2o"), ("max-mixture", "g2o"), ("max-mixture", "gtsam")}
+
+
 @pytest.mark.parametrize("text, match", [
     ('datasets = ["manhattan2d-1k"]\n[[methods]]\nname = "dcss"\n', r"methods\[0\] = .*dcss"),
     ('datasets = ["nope"]\n[[methods]]\nname = "l2"\n', r"datasets = 'nope': unknown dataset"),

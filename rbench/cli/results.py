@@ -76,27 +76,70 @@ def results_show(key, store_path):
     click.echo(json.dumps(rec.to_dict(), indent=1))
 
 
+EXTENSIONS = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet", ".jsonl.gz": "jsonl"}
+
+
+def _format_of(output) -> str | None:
+    name = output.name.lower()
+    return next((f for ext, f in EXTENSIONS.items() if name.endswith(ext)), None)
+
+
 @results.command("export")
 @click.option("-o", "--output", type=PATH, required=True,
               help="The file to write: a regular file (replaced atomically) or a new path.")
-@click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default=None,
-              help="Default: from the extension (.csv; .parquet or .pq).")
+@click.option("--format", "fmt", type=click.Choice(["csv", "parquet", "jsonl"]), default=None,
+              help="Default: from the extension (.csv; .parquet or .pq; .jsonl.gz, the "
+              "archive `rbench results import` reads back).")
+@click.option("--artifacts", "artifacts_of", multiple=True, metavar="KEY",
+              help="jsonl: also keep this run's files (key or prefix; repeat), e.g. the "
+              "runs whose trajectories a report draws.")
 @store_options
-def results_export(output, fmt, store_path, sweep, dataset, method, adapter, status):
+def results_export(output, fmt, artifacts_of, store_path, sweep, dataset, method, adapter,
+                   status):
     """Write the matching runs as CSV or Parquet (pandas; Parquet through pyarrow): one row
     per run, one column per record field plus key, artifact_names and stored_at_utc;
-    dict and tuple fields (spec, versions, warnings, extra) as JSON text."""
+    dict and tuple fields (spec, versions, warnings, extra) as JSON text.  Or as a results
+    archive (jsonl: gzip-compressed JSON lines, one whole record per run with its key and
+    sweeps), which `rbench results import` turns back into a store."""
+    from rbench import api
+
     check_writable(check_target(output, "-o"), "-o")
-    fmt = fmt or {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}.get(
-        output.suffix.lower())
+    fmt = fmt or _format_of(output)
     if fmt is None:
         raise ConfigError(f"cannot tell the format of {output} from its extension: "
-                          "give --format csv or --format parquet")
+                          "give --format csv, parquet or jsonl")
+    if artifacts_of and fmt != "jsonl":
+        raise ConfigError(f"--artifacts: only a jsonl archive keeps run files, not {fmt}")
+    filters = _filters(sweep, dataset, method, adapter, status)
     with open_store(store_path) as store:
-        df = store.dataframe(**_filters(sweep, dataset, method, adapter, status))
+        if fmt == "jsonl":
+            with atomic_output(output, "-o") as tmp:
+                n = api.export_runs(store, tmp, artifacts_of, **filters)
+            click.echo(f"exported {n} runs to {output} ({fmt})")
+            return
+        df = store.dataframe(**filters)
     with atomic_output(output, "-o") as tmp:
         if fmt == "csv":
             df.to_csv(tmp, index=False)
         else:
             df.to_parquet(tmp, index=False, engine="pyarrow")
     click.echo(f"exported {len(df)} runs to {output} ({fmt})")
+
+
+@results.command("import")
+@click.argument("archive", type=PATH)
+@store_option
+def results_import(archive, store_path):
+    """Put the runs of ARCHIVE (a `rbench results export` .jsonl.gz file) into the store
+    (created if missing), with their keys, sweeps and files; runs the store has already
+    stay as they are, so a sweep run on it afterwards resumes where the archive ends."""
+    from rbench import api
+    from rbench.cli.sweep import create_store
+
+    if not archive.is_file():
+        raise ConfigError(f"{archive}: no such archive file")
+    api.check_archive(archive)           # before a store is created for it
+    with create_store(store_path) as store:
+        added, kept = api.import_runs(store, archive)
+    click.echo(f"imported {added} runs from {archive} into {store.path} "
+               f"({kept} already stored)")

@@ -39,7 +39,7 @@ import numpy as np
 from rbench import plugins
 from rbench.errors import ConfigError
 from rbench.robust import adaptive, gnc, mapping, switchable
-from rbench.robust.methods import MethodSpec
+from rbench.robust.methods import STRATEGIES, MethodSpec
 from rbench.solve.interface import (BACKEND_OPTIONS, NATIVE, OUTER_LOOP, UNSUPPORTED, Adapter,
                                     Job, Killed, SolveOptions, SolveResult, Status)
 
@@ -94,6 +94,8 @@ def loop_fields(method: MethodSpec) -> tuple[str, ...] | None:
         return ("gnc_schedule", *gnc.SCHEDULE_FIELDS[method.gnc_schedule])
     if s in adaptive.STRATEGIES:
         return adaptive.FIELDS[s]
+    if s in STRATEGIES:        # rbench's own without a loop: no plugin scan (a sweep asks
+        return ()              # thousands of times, and each scan reads every package's metadata)
     return None if s in plugins.strategies() else ()
 
 

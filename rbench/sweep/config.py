@@ -216,8 +216,8 @@ def expand(data: dict[str, Any], path: str = "<sweep>",
             opts = dataclasses.replace(opts, initial=preset.init)
         axes = {"dataset": ds["name"], "adapter": adapter, "method": mname,
                 "seed": None if outl is None else outl.seed,
-                "ratio": None if outl is None else outl.ratio,
-                "count": None if outl is None else outl.count,
+                "ratio": 0 if outl is None else outl.ratio,       # the clean graph is
+                "count": 0 if outl is None else outl.count,       # ratio 0 and count 0
                 "model": None if outl is None else outl.model,
                 "threshold": method.threshold, "probability": method.probability,
                 "init": opts.initial}
