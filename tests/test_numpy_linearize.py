@@ -92,3 +92,28 @@ def test_assembly_matches_dense(dim):
     only3 = not any({ei[k], ej[k]} == {ei[3], ej[3]} for k in active)
     if only3 and pi >= 0 and pj >= 0:
         assert not dense_pattern[pi * d, pj * d]
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("drop", [[], [3], [7]])
+def test_block_pattern_is_the_scalar_pattern(dim, drop):
+    """H's pattern from its block pattern (every free vertex touched) is, array for array,
+    the pattern from sorting every scalar entry; with a vertex no active edge touches
+    (drop [7]: vertex 8's only edge) build_pattern sorts scalars, and still agrees."""
+    from adapters.numpy_irls import normal_equations as ne
+
+    X, ei, ej, Z, info = random_problem(dim, n=9, rng=np.random.default_rng(5))
+    d = lie.tangent_size(dim)
+    var = free_index(X.shape[0], np.array([4]))
+    active = np.setdiff1d(np.arange(ei.size), drop)
+    p = build_pattern(var, ei, ej, active, d)
+    vi, vj = var[ei[active]], var[ej[active]]
+    A, B = np.stack([vi, vi, vj, vj], 1), np.stack([vi, vj, vi, vj], 1)
+    ok = (A >= 0) & (B >= 0)
+    ref = ne._scalar_pattern(A, B, ok, p.n_free, d)
+    for got, want in zip((p.indptr, p.indices, p.slots, p.diag_slots), ref):
+        np.testing.assert_array_equal(got, want)
+    if 7 not in drop:   # every free vertex touched: the block builder, compared directly
+        blk = ne._block_pattern(A, B, ok, p.n_free, d)
+        for got, want in zip(blk, ref):
+            np.testing.assert_array_equal(got, want)

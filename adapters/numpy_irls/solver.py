@@ -118,6 +118,17 @@ class LoopResult:
     switches: np.ndarray | None = None      # final switch values (switchable constraints)
 
 
+def _active_terms(p: Pattern, w, r, Ji, Jj, information):
+    """``r, Ji, Jj, W`` of the pattern's edges, ``W = w Omega``: the arrays themselves when
+    the pattern holds every edge (no gather copies), ``Omega`` itself when every weight
+    is 1 (L2: ``1 * Omega`` is ``Omega`` bit for bit)."""
+    if p.edges.size == w.size:          # p.edges is 0..m-1 in order (np.flatnonzero)
+        W = information if np.all(w == 1.0) else w[:, None, None] * information
+        return r, Ji, Jj, W
+    a = p.edges
+    return r[a], Ji[a], Jj[a], w[a, None, None] * information[a]
+
+
 def account(opts: SolveOptions) -> dict:
     """What :func:`least_squares` reads of ``opts``: its part of the engine's account
     (:func:`rbench.solve.interface.solver_account`)."""
@@ -158,9 +169,7 @@ def least_squares(prob: Problem, poses0: np.ndarray, weigh: Weigh, opts: SolveOp
         Ji, Jj = prob.jacobians(T, r)
         active = w > 0.0
         p = prob.pattern(active)
-        a = p.edges
-        W = w[a, None, None] * prob.information[a]
-        H, g = assemble(p, r[a], Ji[a], Jj[a], W)
+        H, g = assemble(p, *_active_terms(p, w, r, Ji, Jj, prob.information))
         h_diag = H.data[p.diag_slots].copy()
         # a free vertex that no active edge touches (all its edges weighted 0) stays put
         h_diag[h_diag == 0.0] = 1.0
