@@ -13,15 +13,16 @@ For each dataset, alternating ``--reps`` times, minimum kept (issue 25's measure
   the ``PriorFactor`` of GTSAM's ``Pose2SLAMExample_g2o.py`` / ``Pose3SLAMExample_g2o.py`` on
   the first pose, default ``LevenbergMarquardtParams``; time of ``optimize()``.
 
-Then one more NumPy solve with every phase timed (the engine's functions wrapped for that
-run only): per iteration, the residuals and cost of each trial point (the step test; an
+Every NumPy solve has its phases timed (the engine's functions wrapped; the split shown
+is the fastest run's): per iteration, the residuals and cost of each trial point (the step test; an
 accepted point's residuals are also the next linearization's), the Jacobians, the assembly
 of H and g, the symbolic part (H's pattern and CHOLMOD's analysis, once per solve), the
 numeric factorization, the triangular solves, and the rest of the loop.  The floor is one
 numeric factorization of the first system (``SPDSolver.factor_only``), the least one LM
-iteration can cost.  ``gtsam it @1e-6``: GTSAM's iterations with the NumPy engine's
-relative-decrease tolerance (1e-6; GTSAM's default is 1e-5), one untimed run -- the
-iteration gap's cause.
+iteration can cost.  ``GTSAM @1e-6``: GTSAM with the NumPy engine's stopping rule
+(relative decrease 1e-6, no absolute tolerance; GTSAM's defaults are 1e-5 relative and
+1e-5 absolute), a third run in the same alternation -- what the iteration gap owes to the
+rule, and GTSAM where its default stops short of the optimum.
 """
 from __future__ import annotations
 
@@ -57,7 +58,8 @@ PHASES = (("evaluate", "Problem.evaluate"), ("jacobians", "Problem.jacobians"),
 
 def gtsam_native(path, dim: int, rel_tol: float | None = None):
     """``(seconds, iterations, cost)`` of GTSAM's LM on ``path`` as its examples run it;
-    ``rel_tol`` replaces the default relative-error tolerance."""
+    ``rel_tol`` replaces the default relative-error tolerance and turns the absolute one
+    off (the NumPy engine's stopping rule)."""
     import gtsam
 
     graph, initial = gtsam.readG2o(str(path), dim == 3)
@@ -71,6 +73,7 @@ def gtsam_native(path, dim: int, rel_tol: float | None = None):
     params = gtsam.LevenbergMarquardtParams()
     if rel_tol is not None:
         params.setRelativeErrorTol(rel_tol)
+        params.setAbsoluteErrorTol(0.0)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
     t0 = time.perf_counter()
     result = opt.optimize()
@@ -111,55 +114,69 @@ def phase_clock(spent: dict):
             setattr(owner, attr, f)
 
 
-def split(graph) -> dict:
-    """One NumPy solve with its phases timed: seconds per iteration of each, and of the rest."""
+def numpy_split(graph):
+    """:func:`numpy_solve` with its phases timed: ``(seconds, iterations, cost, split)``,
+    ``split`` the seconds per iteration of each phase, of the rest, of the whole, and the
+    number of numeric factorizations (one per iteration, more where LM rejects a step)."""
     spent = dict.fromkeys([c for c, _ in PHASES], 0.0)
-    with phase_clock(spent):
-        total, it, _ = numpy_solve(graph)
-    # a pattern built inside Problem.pattern and analysed in SPDSolver is counted once
+    calls = {"n": 0}
+    numeric = SPDSolver._numeric
+
+    def counted(self, H):
+        calls["n"] += 1
+        return numeric(self, H)
+
+    SPDSolver._numeric = counted
+    try:
+        with phase_clock(spent):
+            total, it, cost = numpy_solve(graph)
+    finally:
+        SPDSolver._numeric = numeric
     out = {c: s / it for c, s in spent.items()}
-    out["other"] = (total - sum(spent.values())) / it
-    out["per_it"] = total / it
-    return out
+    out.update(other=(total - sum(spent.values())) / it, per_it=total / it,
+               factorizations=calls["n"])
+    return total, it, cost, out
 
 
 def measure(name: str, reps: int, tmp: str) -> dict:
     graph = api.load_graph(name)
     path = os.path.join(tmp, f"{name}.g2o")
     write_plain(graph, path, gtsam_3d=True)
-    best_n = best_g = None
+    best = [None, None, None]
     for _ in range(reps):
-        n, g = numpy_solve(graph), gtsam_native(path, graph.dim)
-        best_n = n if best_n is None or n[0] < best_n[0] else best_n
-        best_g = g if best_g is None or g[0] < best_g[0] else best_g
+        runs = (numpy_split(graph), gtsam_native(path, graph.dim),
+                gtsam_native(path, graph.dim, 1e-6))
+        best = [r if b is None or r[0] < b[0] else b for r, b in zip(runs, best)]
+    n, g, t = best
     row = {"dataset": name, "dim": graph.dim, "poses": graph.n_poses, "edges": graph.n_edges,
-           "numpy_s": best_n[0], "numpy_it": best_n[1], "gtsam_s": best_g[0],
-           "gtsam_it": best_g[1], "ratio": best_n[0] / best_g[0],
-           "ratio_per_it": (best_n[0] / best_n[1]) / (best_g[0] / best_g[1]),
-           "cost_rel_diff": abs(best_n[2] - best_g[2]) / best_g[2],
-           "numpy_cost": best_n[2], "gtsam_cost": best_g[2],
-           "gtsam_it_tight": gtsam_native(path, graph.dim, 1e-6)[1],
-           "floor": factor_floor(graph)}
-    row.update(split(graph))
+           "numpy_s": n[0], "numpy_it": n[1], "gtsam_s": g[0], "gtsam_it": g[1],
+           "ratio": n[0] / g[0], "ratio_per_it": (n[0] / n[1]) / (g[0] / g[1]),
+           "cost_rel_diff": abs(n[2] - g[2]) / g[2], "numpy_cost": n[2], "gtsam_cost": g[2],
+           "tight_s": t[0], "tight_it": t[1], "tight_ratio": n[0] / t[0],
+           "tight_cost_rel_diff": abs(n[2] - t[2]) / t[2], "floor": factor_floor(graph)}
+    row.update(n[3])
     return row
 
 
 def tables(rows) -> list[str]:
     """The comparison table and the split table."""
-    out = ["| dataset | poses / edges | NumPy it | GTSAM it | GTSAM it @1e-6 | NumPy s | GTSAM s "
-           "| ratio | ratio per it | cost rel diff |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+    out = ["| dataset | poses / edges | NumPy it | GTSAM it | NumPy s | GTSAM s | ratio "
+           "| ratio per it | cost rel diff | GTSAM @1e-6: it | s | ratio | cost rel diff |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     out += [f"| {r['dataset']} | {r['poses']} / {r['edges']} | {r['numpy_it']} | {r['gtsam_it']} "
-            f"| {r['gtsam_it_tight']} | {r['numpy_s']:.3f} | {r['gtsam_s']:.3f} | "
-            f"**{r['ratio']:.2f}** | {r['ratio_per_it']:.2f} | {r['cost_rel_diff']:.1e} |"
+            f"| {r['numpy_s']:.3f} | {r['gtsam_s']:.3f} | **{r['ratio']:.2f}** | "
+            f"{r['ratio_per_it']:.2f} | {r['cost_rel_diff']:.1e} | {r['tight_it']} | "
+            f"{r['tight_s']:.3f} | {r['tight_ratio']:.2f} | {r['tight_cost_rel_diff']:.1e} |"
             for r in rows]
     cols = [c for c, _ in PHASES] + ["other", "per_it"]
-    out += ["", "NumPy LM, ms per iteration (one instrumented solve; symbolic: once per solve, "
-            "spread over its iterations):", "",
-            "| dataset | " + " | ".join(cols) + " | floor (1 factorization) | per it / floor |",
-            "|---|" + "---|" * (len(cols) + 2)]
+    out += ["", "NumPy LM, ms per iteration of the fastest run (symbolic: once per solve, "
+            "spread over its iterations); factorizations: numeric factorizations in the "
+            "solve (one per iteration plus one per rejected LM step):", "",
+            "| dataset | " + " | ".join(cols) + " | factorizations | floor (1 factorization) "
+            "| per it / floor |", "|---|" + "---|" * (len(cols) + 3)]
     out += [f"| {r['dataset']} | " + " | ".join(f"{1e3 * r[c]:.1f}" for c in cols)
-            + f" | {1e3 * r['floor']:.1f} | {r['per_it'] / r['floor']:.1f} |" for r in rows]
+            + f" | {r['factorizations']} | {1e3 * r['floor']:.1f} | "
+            f"{r['per_it'] / r['floor']:.1f} |" for r in rows]
     return out
 
 
