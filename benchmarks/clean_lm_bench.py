@@ -22,7 +22,10 @@ numeric factorization of the first system (``SPDSolver.factor_only``), the least
 iteration can cost.  ``GTSAM @1e-6``: GTSAM with the NumPy engine's stopping rule
 (relative decrease 1e-6, no absolute tolerance; GTSAM's defaults are 1e-5 relative and
 1e-5 absolute), a third run in the same alternation -- what the iteration gap owes to the
-rule, and GTSAM where its default stops short of the optimum.
+rule, and GTSAM where its default stops short of the optimum.  ``NumPy it, GTSAM's LM
+rules``: the engine's reproduction of GTSAM's LM (:mod:`adapters.numpy_irls.gtsam_lm`:
+its damping and convergence test, the engine's tolerance) on the engine's problem, one
+untimed run -- what the gap owes to the damping rule.
 """
 from __future__ import annotations
 
@@ -44,7 +47,7 @@ import emit  # noqa: E402
 from fairness import write_plain  # noqa: E402
 from run import factor_floor  # noqa: E402
 
-from adapters.numpy_irls import solver  # noqa: E402
+from adapters.numpy_irls import gtsam_lm, solver  # noqa: E402
 from rbench import api  # noqa: E402
 from rbench.api import MethodSpec, SolveOptions  # noqa: E402
 from rbench.numerics.linsolve import SPDSolver  # noqa: E402
@@ -78,6 +81,16 @@ def gtsam_native(path, dim: int, rel_tol: float | None = None):
     t0 = time.perf_counter()
     result = opt.optimize()
     return time.perf_counter() - t0, int(opt.iterations()), float(graph.error(result))
+
+
+def gtsam_rules_iterations(graph) -> int:
+    """Iterations of GTSAM's LM rules reproduced in the engine (:mod:`.gtsam_lm`: lambda*I
+    damping from 1e-5, x/÷10, GTSAM's convergence test) at the engine's default tolerance,
+    on the engine's problem: the iteration count the engine's own damping rule is
+    compared with (untimed)."""
+    prob = solver.Problem.from_graph(graph)
+    return gtsam_lm.least_squares(prob, graph.poses, lambda x2: (0.5 * x2, np.ones_like(x2)),
+                                  SolveOptions()).iterations
 
 
 def numpy_solve(graph):
@@ -153,17 +166,20 @@ def measure(name: str, reps: int, tmp: str) -> dict:
            "ratio": n[0] / g[0], "ratio_per_it": (n[0] / n[1]) / (g[0] / g[1]),
            "cost_rel_diff": abs(n[2] - g[2]) / g[2], "numpy_cost": n[2], "gtsam_cost": g[2],
            "tight_s": t[0], "tight_it": t[1], "tight_ratio": n[0] / t[0],
-           "tight_cost_rel_diff": abs(n[2] - t[2]) / t[2], "floor": factor_floor(graph)}
+           "tight_cost_rel_diff": abs(n[2] - t[2]) / t[2], "floor": factor_floor(graph),
+           "rules_it": gtsam_rules_iterations(graph)}
     row.update(n[3])
     return row
 
 
 def tables(rows) -> list[str]:
     """The comparison table and the split table."""
-    out = ["| dataset | poses / edges | NumPy it | GTSAM it | NumPy s | GTSAM s | ratio "
-           "| ratio per it | cost rel diff | GTSAM @1e-6: it | s | ratio | cost rel diff |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    out += [f"| {r['dataset']} | {r['poses']} / {r['edges']} | {r['numpy_it']} | {r['gtsam_it']} "
+    out = ["| dataset | poses / edges | NumPy it | NumPy it, GTSAM's LM rules | GTSAM it "
+           "| NumPy s | GTSAM s | ratio | ratio per it | cost rel diff | GTSAM @1e-6: it | s "
+           "| ratio | cost rel diff |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    out += [f"| {r['dataset']} | {r['poses']} / {r['edges']} | {r['numpy_it']} | "
+            f"{r['rules_it']} | {r['gtsam_it']} "
             f"| {r['numpy_s']:.3f} | {r['gtsam_s']:.3f} | **{r['ratio']:.2f}** | "
             f"{r['ratio_per_it']:.2f} | {r['cost_rel_diff']:.1e} | {r['tight_it']} | "
             f"{r['tight_s']:.3f} | {r['tight_ratio']:.2f} | {r['tight_cost_rel_diff']:.1e} |"
