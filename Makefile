@@ -109,6 +109,7 @@ test-fast: $(STAMP)
 bench: $(STAMP) ceres  ## re-run every benchmark into benchmarks/*.md, then bench-docs (tens of minutes)
 	$(PY) -m pip install --quiet 'matplotlib>=3.9,<4'
 	$(PY) benchmarks/run.py
+	$(PY) benchmarks/clean_lm_bench.py
 	$(PY) benchmarks/ceres_bench.py --sections clean --reps 3 -o benchmarks/libraries_clean.md
 	$(PY) benchmarks/ceres_bench.py --sections gnc -o benchmarks/libraries_gnc.md
 	$(PY) benchmarks/fairness.py

@@ -19,7 +19,9 @@ accepted point's residuals are also the next linearization's), the Jacobians, th
 of H and g, the symbolic part (H's pattern and CHOLMOD's analysis, once per solve), the
 numeric factorization, the triangular solves, and the rest of the loop.  The floor is one
 numeric factorization of the first system (``SPDSolver.factor_only``), the least one LM
-iteration can cost.  ``GTSAM @1e-6``: GTSAM with the NumPy engine's stopping rule
+iteration can cost; ``factor / GTSAM it`` is the engine's factorization time per iteration
+over GTSAM's whole iteration: the ratio the engine would reach if all else were free.
+``GTSAM @1e-6``: GTSAM with the NumPy engine's stopping rule
 (relative decrease 1e-6, no absolute tolerance; GTSAM's defaults are 1e-5 relative and
 1e-5 absolute), a third run in the same alternation -- what the iteration gap owes to the
 rule, and GTSAM where its default stops short of the optimum.  ``NumPy it, GTSAM's LM
@@ -189,10 +191,11 @@ def tables(rows) -> list[str]:
             "spread over its iterations); factorizations: numeric factorizations in the "
             "solve (one per iteration plus one per rejected LM step):", "",
             "| dataset | " + " | ".join(cols) + " | factorizations | floor (1 factorization) "
-            "| per it / floor |", "|---|" + "---|" * (len(cols) + 3)]
+            "| per it / floor | factor / GTSAM it |", "|---|" + "---|" * (len(cols) + 4)]
     out += [f"| {r['dataset']} | " + " | ".join(f"{1e3 * r[c]:.1f}" for c in cols)
             + f" | {r['factorizations']} | {1e3 * r['floor']:.1f} | "
-            f"{r['per_it'] / r['floor']:.1f} |" for r in rows]
+            f"{r['per_it'] / r['floor']:.1f} | "
+            f"{r['factor'] / (r['gtsam_s'] / r['gtsam_it']):.2f} |" for r in rows]
     return out
 
 
