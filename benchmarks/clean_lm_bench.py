@@ -52,7 +52,7 @@ from run import factor_floor  # noqa: E402
 from adapters.numpy_irls import gtsam_lm, solver  # noqa: E402
 from rbench import api  # noqa: E402
 from rbench.api import MethodSpec, SolveOptions  # noqa: E402
-from rbench.numerics.linsolve import SPDSolver  # noqa: E402
+from rbench.api import SPDSolver  # noqa: E402
 
 DATASETS = "sphere2500,parking-garage,torus3D,M3500,INTEL-sesync,city10000"
 #: the per-iteration phases, in the order of the table: (column, what is timed)
