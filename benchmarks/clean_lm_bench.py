@@ -52,13 +52,12 @@ from run import factor_floor  # noqa: E402
 from adapters.numpy_irls import gtsam_lm, solver  # noqa: E402
 from rbench import api  # noqa: E402
 from rbench.api import MethodSpec, SolveOptions  # noqa: E402
-from rbench.api import SPDSolver  # noqa: E402
 
 DATASETS = "sphere2500,parking-garage,torus3D,M3500,INTEL-sesync,city10000"
 #: the per-iteration phases, in the order of the table: (column, what is timed)
 PHASES = (("evaluate", "Problem.evaluate"), ("jacobians", "Problem.jacobians"),
-          ("assemble", "assemble"), ("symbolic", "Problem.pattern, SPDSolver analysis"),
-          ("factor", "SPDSolver numeric factorization"), ("solve", "SPDSolver solve"))
+          ("assemble", "assemble"), ("symbolic", "Problem.pattern, SPDSolver.stats analyze_seconds"),
+          ("factor", "SPDSolver.stats factor_seconds"), ("solve", "SPDSolver.stats solve_seconds"))
 
 
 def gtsam_native(path, dim: int, rel_tol: float | None = None):
@@ -102,14 +101,15 @@ def numpy_solve(graph):
 
 
 @contextlib.contextmanager
-def phase_clock(spent: dict):
-    """Wrap the engine's phases (:data:`PHASES`) so that each call adds its seconds to
-    ``spent[column]``; restores them on exit."""
+def phase_clock(spent: dict, problems: list):
+    """Wrap the engine's own phases (``Problem.evaluate``, ``jacobians``, ``pattern`` and
+    ``assemble``) so that each call adds its seconds to ``spent[column]``, and keep every
+    :class:`~adapters.numpy_irls.solver.Problem` built meanwhile in ``problems`` (its
+    ``linear.stats`` time the analysis, factorizations and solves); restores them on exit."""
     targets = [(solver.Problem, "evaluate", "evaluate"), (solver.Problem, "jacobians", "jacobians"),
-               (solver, "assemble", "assemble"), (solver.Problem, "pattern", "symbolic"),
-               (SPDSolver, "_analyze_cholmod", "symbolic"), (SPDSolver, "_analyze_scipy", "symbolic"),
-               (SPDSolver, "_numeric", "factor"), (SPDSolver, "_solve_factored", "solve")]
+               (solver, "assemble", "assemble"), (solver.Problem, "pattern", "symbolic")]
     saved = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in targets]
+    from_graph = solver.Problem.__dict__["from_graph"]
 
     def timed(f, column):
         def wrapper(*a, **k):
@@ -120,13 +120,19 @@ def phase_clock(spent: dict):
                 spent[column] += time.perf_counter() - t
         return wrapper
 
+    def kept(cls, *a, **k):
+        problems.append(from_graph.__func__(cls, *a, **k))
+        return problems[-1]
+
     try:
         for (owner, attr, column), (_, _, f) in zip(targets, saved):
             setattr(owner, attr, timed(f, column))
+        solver.Problem.from_graph = classmethod(kept)
         yield spent
     finally:
         for owner, attr, f in saved:
             setattr(owner, attr, f)
+        solver.Problem.from_graph = from_graph
 
 
 def numpy_split(graph):
@@ -134,19 +140,14 @@ def numpy_split(graph):
     ``split`` the seconds per iteration of each phase, of the rest, of the whole, and the
     number of numeric factorizations (one per iteration, more where LM rejects a step)."""
     spent = dict.fromkeys([c for c, _ in PHASES], 0.0)
-    calls = {"n": 0}
-    numeric = SPDSolver._numeric
-
-    def counted(self, H):
-        calls["n"] += 1
-        return numeric(self, H)
-
-    SPDSolver._numeric = counted
-    try:
-        with phase_clock(spent):
-            total, it, cost = numpy_solve(graph)
-    finally:
-        SPDSolver._numeric = numeric
+    problems: list = []
+    with phase_clock(spent, problems):
+        total, it, cost = numpy_solve(graph)
+    stats = [p.linear.stats for p in problems]
+    spent["symbolic"] += sum(st["analyze_seconds"] for st in stats)
+    spent["factor"] += sum(st["factor_seconds"] for st in stats)
+    spent["solve"] += sum(st["solve_seconds"] for st in stats)
+    calls = {"n": sum(st["factor_calls"] for st in stats)}
     out = {c: s / it for c, s in spent.items()}
     out.update(other=(total - sum(spent.values())) / it, per_it=total / it,
                factorizations=calls["n"])
