@@ -1,8 +1,7 @@
 """Robust chordal's speed (issue 25): the ``robust-chordal`` start as it runs by default --
 loop closures weighted below 1e-3 left out of the linear solves (the floor) and the first,
-all-edges solve by conjugate gradients (``rbench.init.chordal.PCG_MAXITER``) -- against the
-same start with the first solve factored (``PCG_MAXITER = 0``), without the floor either
-(``robust-chordal?floor=0``), and against the clean graph's chordal start plus its L2 solve
+all-edges solve by conjugate gradients -- against the same start with the first solve
+factored (``robust-chordal?cg=0``), without the floor either (``robust-chordal?floor=0&cg=0``), and against the clean graph's chordal start plus its L2 solve
 (the issue's yardstick: robust chordal should cost at most 10x that), on the same corrupted
 instances, side by side in one run.  Start quality: ATE of the start
 against the run's reference (ground truth where there is one, else the clean L2 optimum)
@@ -22,21 +21,18 @@ from pathlib import Path
 from emit import finish
 from rbench import api
 from rbench.api import MethodSpec
-from rbench.init import chordal
 
 CASES = tuple(f"{ds}:{r}" for ds in ("INTEL-sesync", "M3500", "sphere2500")
               for r in (0.1, 0.3, 0.5, 0.8))
-#: (column, init, conjugate-gradient iterations of the all-edges solve): the default first
-STARTS = (("default", "robust-chordal", chordal.PCG_MAXITER),
-          ("factored", "robust-chordal", 0),
-          ("no floor", "robust-chordal?floor=0", 0))
+#: (column, init): the default first
+STARTS = (("default", "robust-chordal"),
+          ("factored", "robust-chordal?cg=0"),
+          ("no floor", "robust-chordal?floor=0&cg=0"))
 
 
-def _start(dataset, outliers, init, seed, cg):
-    """The run record of a one-iteration L2 solve from ``init`` (with ``cg`` conjugate-
-    gradient iterations allowed in robust chordal's first solve): its init_* fields are the
+def _start(dataset, outliers, init, seed):
+    """The run record of a one-iteration L2 solve from ``init``: its init_* fields are the
     start's time and quality (the solve itself is not what is measured)."""
-    chordal.PCG_MAXITER = cg
     spec = api.RunSpec(dataset=dataset, outliers=api.OutlierSpec(ratio=outliers, seed=seed),
                        method=MethodSpec.parse("l2"),
                        options=api.SolveOptions(initial=init, max_iterations=1))
@@ -75,11 +71,11 @@ def main(argv=None) -> int:
             clean[ds] = min(_clean(ds) for _ in range(args.reps))
         best: dict[str, object] = {}
         for _ in range(args.reps):                      # alternating, minimum time
-            for col, init, cg in STARTS:
-                rec = _start(ds, float(ratio), init, args.seed, cg)
+            for col, init in STARTS:
+                rec = _start(ds, float(ratio), init, args.seed)
                 if col not in best or rec.init_time_s < best[col].init_time_s:
                     best[col] = rec
-        new, fac, old = (best[c] for c, _, _ in STARTS)
+        new, fac, old = (best[c] for c, _ in STARTS)
         ratio_clean = new.init_time_s / clean[ds]
         worst = max(worst, ratio_clean)
         pair = f"{_compare(new, fac)} / {_compare(new, old)}"

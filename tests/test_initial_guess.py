@@ -148,9 +148,9 @@ def test_robust_chordal_weight_floor_leaves_weak_edges_out_of_the_solves(monkeyp
     sizes = []
     solve = chordal.LinearLSQ.solve
 
-    def counting(self, A, B, W, c, x_fixed, weights=None, whole=None):
+    def counting(self, A, B, W, c, x_fixed, weights=None, *args):
         sizes.append(int(np.count_nonzero(weights > 0)) if weights is not None else A.shape[0])
-        return solve(self, A, B, W, c, x_fixed, weights, whole)
+        return solve(self, A, B, W, c, x_fixed, weights, *args)
 
     monkeypatch.setattr(chordal.LinearLSQ, "solve", counting)
     use = np.ones(g.n_edges, bool)
@@ -180,7 +180,7 @@ def test_2d_rotation_projection_is_the_svd_one():
 def test_robust_chordal_solves_its_first_system_by_conjugate_gradients(monkeypatch):
     """The all-edges first solve (every outlier in) is done by preconditioned conjugate
     gradients (chordal.PCG_MAXITER) and the start is the one the factored solve gives;
-    with no iterations allowed it is factored instead."""
+    with no iterations allowed (``robust-chordal?cg=0``) it is factored instead."""
     g = inject(generators.manhattan_2d(n_poses=400, seed=3), OutlierSpec(ratio=0.8, seed=1))
     answers = []
     pcg = chordal.pcg
@@ -194,10 +194,9 @@ def test_robust_chordal_solves_its_first_system_by_conjugate_gradients(monkeypat
     use = np.ones(g.n_edges, bool)
     p1, i1 = chordal.robust_chordal(g, use, chordal.RobustParams())
     assert answers == [True, True]         # rotations and translations, converged
-    monkeypatch.setattr(chordal, "PCG_MAXITER", 0)
     answers.clear()
-    p0, i0 = chordal.robust_chordal(g, use, chordal.RobustParams())
-    assert answers == [False, False]       # not tried: factored
+    p0, i0 = chordal.robust_chordal(g, use, chordal.RobustParams(cg=0))
+    assert answers == [False, False]       # not tried: factored (robust-chordal?cg=0)
     assert np.array_equal(i0["weights"] < 0.5, i1["weights"] < 0.5)
     assert i1["rejected"] == g.n_outliers
     assert _max_error(g.dim, p0, p1) < 1e-8

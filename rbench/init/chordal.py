@@ -116,14 +116,14 @@ class LinearLSQ:
 
     def solve(self, A: np.ndarray, B: np.ndarray, W: np.ndarray, c: np.ndarray,
               x_fixed: np.ndarray, weights: np.ndarray | None = None,
-              whole: np.ndarray | None = None) -> np.ndarray:
+              whole: np.ndarray | None = None, cg: int = PCG_MAXITER) -> np.ndarray:
         """``x (n, k, r)`` given ``A, B, W (m, k, k)``, ``c (m, k, r)``, the anchors'
         values ``x_fixed (n_fixed, k, r)`` and per-edge ``weights`` (default 1).
 
         ``whole`` (a mask over the edges) asks for conjugate gradients first
         (:func:`~rbench.numerics.linsolve.pcg`), preconditioned by the system of the
         ``whole`` edges plus only the diagonal blocks of the others; when it does not
-        converge within :data:`PCG_MAXITER` iterations the system is factored as without."""
+        converge within ``cg`` iterations the system is factored as without."""
         on = np.ones(A.shape[0], bool) if weights is None else weights > 0
         if weights is not None:
             W = weights[on, None, None] * W[on]
@@ -157,7 +157,7 @@ class LinearLSQ:
         if P is not None:
             Pff = P[self.free][:, self.free].tocsc()
             Pff.sort_indices()
-            xf = pcg(Hff, rhs, SPDSolver("auto"), Pff, maxiter=PCG_MAXITER)
+            xf = pcg(Hff, rhs, SPDSolver("auto"), Pff, maxiter=cg)
         if xf is None:
             xf = self.solver.solve(Hff, rhs)
         x[self.free] = xf.reshape(-1, r)
@@ -210,12 +210,12 @@ class Chordal:
         self.B_tr = self.B_rot
 
     def rotations(self, weights: np.ndarray | None = None,
-                  whole: np.ndarray | None = None) -> np.ndarray:
+                  whole: np.ndarray | None = None, cg: int = PCG_MAXITER) -> np.ndarray:
         """Rotation matrices ``(n, d, d)``: the chordal relaxation, projected (``whole``:
         :meth:`LinearLSQ.solve`)."""
         W = self.w_rot[:, None, None] * np.eye(self.d)
         U = self.lsq.solve(self.A_rot, self.B_rot, W, self.c_rot,
-                           np.swapaxes(self.R_fix, 1, 2), weights, whole)
+                           np.swapaxes(self.R_fix, 1, 2), weights, whole, cg)
         return project_rotations(np.swapaxes(U, 1, 2))
 
     def _frame(self, R: np.ndarray) -> np.ndarray:
@@ -226,13 +226,13 @@ class Chordal:
         return np.where(self.prior[:, None], self.Z_t, rel)
 
     def translations(self, R: np.ndarray, weights: np.ndarray | None = None,
-                     whole: np.ndarray | None = None) -> np.ndarray:
+                     whole: np.ndarray | None = None, cg: int = PCG_MAXITER) -> np.ndarray:
         """Translations ``(n, d)`` with the rotations ``R`` fixed (``whole``:
         :meth:`LinearLSQ.solve`)."""
         Q = self._frame(R)
         W = Q @ self.info_tt @ np.swapaxes(Q, 1, 2)
         x = self.lsq.solve(self.A_tr, self.B_tr, W, self._target(R)[:, :, None],
-                           self.t_fix[:, :, None], weights, whole)
+                           self.t_fix[:, :, None], weights, whole, cg)
         return x[:, :, 0]
 
     def poses(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -258,8 +258,9 @@ WEIGHT_FLOOR = 1e-3
 class RobustParams:
     """``prob``: chi-square probability of the TLS threshold ``cbar2 = chi2.ppf(prob, d)``
     on the edge's full ``x^2``; ``step``: GNC's factor on mu per outer iteration;
-    ``max_outer``: cap on the outer iterations; ``floor``: a loop closure whose weight is
-    below it is left out of the linear solves (its weight is still recomputed from its
+    ``max_outer``: cap on the outer iterations; ``cg``: conjugate-gradient iterations
+    the first, all-edges solve tries before it factors (:data:`PCG_MAXITER`; 0: factored);
+    ``floor``: a loop closure whose weight is below it is left out of the linear solves (its weight is still recomputed from its
     residual every outer iteration, so it comes back when the estimate moves to it).
 
     Why the floor: GNC's first control parameter comes from the largest residual of the
@@ -277,6 +278,7 @@ class RobustParams:
     step: float = 1.4
     max_outer: int = 100
     floor: float = WEIGHT_FLOOR
+    cg: int = PCG_MAXITER
 
 
 def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
@@ -303,8 +305,8 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
 
     def solve(w, whole=None):
         w = np.where(robust & (w < params.floor), 0.0, w)    # RobustParams: the floor
-        R = c.rotations(w, whole)
-        X = c.poses(R, c.translations(R, w, whole))
+        R = c.rotations(w, whole, params.cg)
+        X = c.poses(R, c.translations(R, w, whole, params.cg))
         return X, graph.mahalanobis_sq(X)[c.e]
 
     w = np.ones(c.e.size)

@@ -37,7 +37,9 @@ Strategies (``InitSpec.strategy``):
     gate admits outliers that happen to fit -- BENCHMARKS.md "Initial guess" has the
     measurements), ``step`` (GNC's factor on mu, default 1.4) and ``floor`` (a loop
     closure weighted below it is left out of the linear solves, default 1e-3;
-    :class:`rbench.init.chordal.RobustParams` says why).  Needs the odometry edges and priors alone to connect the graph
+    :class:`rbench.init.chordal.RobustParams` says why) and ``cg`` (conjugate-gradient
+    iterations tried on the first, all-edges solve before it is factored, default 80;
+    ``cg=0``: factored).  Needs the odometry edges and priors alone to connect the graph
     (it may reject every loop closure).  Why not GNC on the rotations alone, or PCM:
     :mod:`rbench.init.chordal` and BENCHMARKS.md "Initial guess".
 ``ground-truth``
@@ -79,7 +81,7 @@ from rbench.graph.model import EdgeKind, PoseGraph
 STRATEGIES = ("file", "odometry", "spanning-tree", "chordal", "robust-chordal",
               "ground-truth", "ground-truth+noise")
 #: the keys each strategy takes, beyond ``outliers`` (which all graph-based ones take)
-_KEYS = {"spanning-tree": ("edges",), "robust-chordal": ("prob", "step", "floor"),
+_KEYS = {"spanning-tree": ("edges",), "robust-chordal": ("prob", "step", "floor", "cg"),
          "ground-truth+noise": ("rot_deg", "trans_m", "seed")}
 _FLOAT_KEYS = ("rot_deg", "trans_m", "prob", "step", "floor")
 #: the strategies that use no edges (every other one is graph-based: plugins' too)
@@ -119,6 +121,7 @@ class InitSpec:
     prob: float = 0.9999        # robust-chordal: chi-square probability of the TLS gate
     step: float = 1.4           # robust-chordal: GNC's factor on mu per outer iteration
     floor: float = chordal.WEIGHT_FLOOR   # robust-chordal: weights below it left out of the solves
+    cg: int = chordal.PCG_MAXITER         # robust-chordal: CG iterations of the all-edges solve
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -135,6 +138,8 @@ class InitSpec:
             raise ConfigError(f"init step={self.step:g}: GNC's step must be > 1")
         if not 0.0 <= self.floor < 1.0:
             raise ConfigError(f"init floor={self.floor:g}: a weight in [0, 1)")
+        if self.cg < 0:
+            raise ConfigError(f"init cg={self.cg}: an iteration count >= 0")
 
     @classmethod
     def parse(cls, text: "str | InitSpec | None") -> "InitSpec":
@@ -154,7 +159,7 @@ class InitSpec:
                                   + (f" (takes {', '.join(allowed)})" if allowed
                                      else f" ({name} takes none)"))
             try:
-                kw[key] = (int(value) if key == "seed"
+                kw[key] = (int(value) if key in ("seed", "cg")
                            else float(value) if key in _FLOAT_KEYS else value)
             except ValueError:
                 raise ConfigError(f"initial guess {text!r}: {key}={value!r} is not a "
@@ -269,7 +274,8 @@ def initial_poses(graph: PoseGraph, spec: "InitSpec | str | None" = None,
     elif s == "robust-chordal":
         poses, info = chordal.robust_chordal(graph, _edges_for(graph, spec, labelled),
                                              chordal.RobustParams(spec.prob, spec.step,
-                                                                  floor=spec.floor))
+                                                                  floor=spec.floor,
+                                                                  cg=spec.cg))
         info.pop("weights")
     else:
         poses = _from_plugin(plugin, graph, spec, _edges_for(graph, spec, labelled))
