@@ -46,7 +46,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import emit  # noqa: E402
-from fairness import write_plain  # noqa: E402
+from fairness import add_example_prior, write_plain  # noqa: E402
 from run import factor_floor  # noqa: E402
 
 from adapters.numpy_irls import gtsam_lm, solver  # noqa: E402
@@ -67,13 +67,7 @@ def gtsam_native(path, dim: int, rel_tol: float | None = None):
     import gtsam
 
     graph, initial = gtsam.readG2o(str(path), dim == 3)
-    first = min(initial.keys())
-    if dim == 2:   # gtsam/examples/Pose2SLAMExample_g2o.py
-        prior = gtsam.noiseModel.Diagonal.Variances(gtsam.Point3(1e-6, 1e-6, 1e-8))
-        graph.add(gtsam.PriorFactorPose2(first, initial.atPose2(first), prior))
-    else:          # gtsam/examples/Pose3SLAMExample_g2o.py
-        prior = gtsam.noiseModel.Diagonal.Variances(np.array([1e-6] * 3 + [1e-4] * 3))
-        graph.add(gtsam.PriorFactorPose3(first, initial.atPose3(first), prior))
+    add_example_prior(graph, initial, dim)
     params = gtsam.LevenbergMarquardtParams()
     if rel_tol is not None:
         params.setRelativeErrorTol(rel_tol)

@@ -82,6 +82,20 @@ class NativeRun:
             solver_time_s, cost, iterations, poses
 
 
+def add_example_prior(graph, initial, dim: int) -> None:
+    """The prior on the first pose that GTSAM's own g2o examples add (the gauge), into
+    ``graph``: what a GTSAM user solving a g2o file does."""
+    import gtsam
+
+    first = min(initial.keys())
+    if dim == 2:   # gtsam/examples/Pose2SLAMExample_g2o.py
+        prior = gtsam.noiseModel.Diagonal.Variances(gtsam.Point3(1e-6, 1e-6, 1e-8))
+        graph.add(gtsam.PriorFactorPose2(first, initial.atPose2(first), prior))
+    else:          # gtsam/examples/Pose3SLAMExample_g2o.py
+        prior = gtsam.noiseModel.Diagonal.Variances(np.array([1e-6] * 3 + [1e-4] * 3))
+        graph.add(gtsam.PriorFactorPose3(first, initial.atPose3(first), prior))
+
+
 def gtsam_native(path, dim: int, kernel, options: SolveOptions) -> NativeRun:
     """``readG2o`` + robust loop closures + the example's prior + LM (module doc)."""
     import gtsam
@@ -102,13 +116,7 @@ def gtsam_native(path, dim: int, kernel, options: SolveOptions) -> NativeRun:
         if mest is not None and is_loop(i, j):
             f = Between(i, j, f.measured(), gtsam.noiseModel.Robust.Create(mest, f.noiseModel()))
         graph.add(f)
-    first = min(initial.keys())
-    if dim == 2:   # gtsam/examples/Pose2SLAMExample_g2o.py
-        prior = gtsam.noiseModel.Diagonal.Variances(gtsam.Point3(1e-6, 1e-6, 1e-8))
-        graph.add(gtsam.PriorFactorPose2(first, initial.atPose2(first), prior))
-    else:          # gtsam/examples/Pose3SLAMExample_g2o.py
-        prior = gtsam.noiseModel.Diagonal.Variances(np.array([1e-6] * 3 + [1e-4] * 3))
-        graph.add(gtsam.PriorFactorPose3(first, initial.atPose3(first), prior))
+    add_example_prior(graph, initial, dim)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(int(options.max_iterations))
     params.setRelativeErrorTol(float(options.rel_cost_tol))
