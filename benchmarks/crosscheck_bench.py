@@ -7,7 +7,10 @@ Each library is compared with the NumPy engine run in that library's residual co
 (:mod:`rbench.graph.crosscheck`): ``dpose_m`` the largest pose difference, ``ate_between_m``
 the aligned RMSE between the two, ``cost_rel`` the relative cost difference,
 ``inliers_differ`` loop closures classified differently at weight 0.5, ``flag`` why the two
-disagree (``cost``: different minima; ``inliers``: same cost, other classification).  The
+disagree (``cost``: different minima; ``inliers``: same cost, other classification;
+``unfinished``: not both converged; ``first-solve``: GNC's reference loop whose first,
+least-squares solve already ended apart, ``first_rel`` -- each library's own LM stopping
+elsewhere on that ill-posed problem, the inner solver and not the mapping).  The
 ``tp``/``fp`` columns (true / false positive loop closures against the injected labels)
 also compare runs across residual conventions: two rows of one method with different
 counts kept different inlier sets.
@@ -43,7 +46,8 @@ SKIPPED = ("unsupported", "unavailable")
 #: (column, format) of each instance table
 COLUMNS = (("method", "{}"), ("adapter", "{}"), ("status", "{}"), ("iterations", "{}"),
            ("gnc_outer", "{}"), ("solver_time_s", "{:.2f}"), ("dpose_m", "{:.2e}"), ("ate_between_m", "{:.1e}"),
-           ("cost_rel", "{:+.1e}"), ("inliers_differ", "{}"), ("flag", "{}"), ("tp", "{}"),
+           ("cost_rel", "{:+.1e}"), ("first_rel", "{:+.1e}"), ("inliers_differ", "{}"),
+           ("flag", "{}"), ("tp", "{}"),
            ("fp", "{}"))
 
 
@@ -60,7 +64,8 @@ def facts(row) -> dict:
             "status": rec.status, "iterations": rec.iterations, "gnc_outer": outer,
             "solver_time_s": rec.solver_time_s,
             "dpose_m": row.dpose_m, "ate_between_m": row.ate_between_m,
-            "cost_rel": row.cost_rel, "inliers_differ": row.inliers_differ, "flag": row.flag,
+            "cost_rel": row.cost_rel, "first_rel": row.first_cost_rel,
+            "inliers_differ": row.inliers_differ, "flag": row.flag,
             "tp": rec.tp, "fp": rec.fp, "baseline": row.baseline, "message": rec.message}
 
 

@@ -283,8 +283,10 @@ class CrosscheckRow:
     ate_between_m: float | None = None
     cost_rel: float | None = None
     inliers_differ: int | None = None
+    #: GNC's reference loop: its first (least-squares) solve's cost against the baseline's
+    first_cost_rel: float | None = None
     #: why this run and its baseline disagree (:func:`rbench.graph.crosscheck.flag`:
-    #: "cost", "inliers", "unfinished"; None: they agree or there is no baseline)
+    #: "cost", "inliers", "unfinished", "first-solve"; None: they agree or no baseline)
     flag: str | None = None
     base_cost: float | None = None
     base_status: str | None = None
@@ -303,7 +305,7 @@ class CrosscheckRow:
             return None
         return flag_text(self.record.method, self.record.adapter, self.baseline,
                          self.record.cost, self.base_cost, self.cost_rel, self.flag,
-                         (self.record.status, self.base_status))
+                         (self.record.status, self.base_status), self.first_cost_rel)
 
 
 CROSSCHECK_OPTIONS = SolveOptions(rel_cost_tol=1e-12, max_iterations=500)

@@ -15,7 +15,7 @@ def _row(method="gnc-tls", adapter="g2o", status="converged", flag=None, tp=700,
          baseline="numpy (g2o)", **kw):
     r = {"method": method, "adapter": adapter, "status": status, "iterations": 12,
          "gnc_outer": 3, "residual": "g2o" if "g2o" in adapter else "log",
-         "solver_time_s": 1.5, "dpose_m": 1e-9, "ate_between_m": 1e-10, "cost_rel": 1e-12,
+         "solver_time_s": 1.5, "dpose_m": 1e-9, "ate_between_m": 1e-10, "cost_rel": 1e-12, "first_rel": None,
          "inliers_differ": 0, "flag": flag, "tp": tp, "fp": fp, "baseline": baseline,
          "message": ""}
     return {**r, **kw}

@@ -127,6 +127,33 @@ def test_a_solver_stopped_at_another_cost_is_flagged():
     assert flag(0.5 * COST_RTOL, 0) is None and flag(0.5 * COST_RTOL, 0, False) is None
 
 
+def test_gnc_parted_at_its_first_solve_is_flagged_as_such():
+    """Two runs of the reference GNC whose first solve (least squares, every weight 1)
+    ended at different costs are flagged ``first-solve``, not ``cost``: here the same NumPy
+    loop with every inner solve held to 2 LM iterations, against tight inner solves (both
+    loops end "converged" by GNC's own test).  Runs whose first solves agree keep their
+    flag; a method without a first solve has no ``first_cost_rel``."""
+    from rbench.graph.crosscheck import compare, flag, flag_text
+
+    g = inject(registry.load_dataset("manhattan2d-1k"), OutlierSpec(ratio=0.3, seed=1))
+    numpy, m = get_adapter("numpy"), MethodSpec.parse("gnc-tls")
+    tight = numpy.solve(g, m, SolveOptions(rel_cost_tol=1e-12, max_iterations=500))
+    short = numpy.solve(g, m, SolveOptions(max_iterations=2))
+    assert tight.status is short.status is Status.CONVERGED
+    assert tight.extra["gnc_first_solve"]["iterations"] > 2
+    assert short.extra["gnc_first_solve"]["iterations"] == 2
+    out = compare(g, short, tight, tight)
+    assert abs(out["first_cost_rel"]) > 1e-3 and out["flag"] == "first-solve"
+    assert compare(g, tight, tight, tight)["first_cost_rel"] == 0.0
+    text = flag_text("gnc-tls", "numpy-short", "numpy (log)", short.cost, tight.cost,
+                     out["cost_rel"], out["flag"], first_cost_rel=out["first_cost_rel"])
+    assert "first solve" in text and "not the mapping" in text
+    cauchy = numpy.solve(g, MethodSpec.parse("cauchy"), SolveOptions())
+    assert "first_cost_rel" not in compare(g, cauchy, cauchy, cauchy)
+    assert flag(0.1, 3, True, 0.0) == "cost" and flag(0.0, 3, True, 1e-9) == "inliers"
+    assert flag(0.1, 0, False, 0.2) == "unfinished" and flag(0.0, 0, True, 0.2) is None
+
+
 def test_synthetic_default_instance():
     check("manhattan2d-1k", OutlierSpec(ratio=0.1, seed=1))
 

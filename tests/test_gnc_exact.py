@@ -90,6 +90,11 @@ def test_gnc_tls_gtsam_schedule_is_gnclmoptimizer(dim, seed, ratio):
     np.testing.assert_array_equal(ours.weights > 0.5, ref.weights > 0.5)
     np.testing.assert_allclose(ours.weights, ref.weights, atol=1e-6)
     assert np.max(np.abs(ours.poses - ref.poses)) < POSE_TOL
+    # both record the first (least-squares) solve alike: what crosscheck's "first-solve"
+    # flag compares (rbench.graph.crosscheck.flag)
+    a, b = ours.extra["gnc_first_solve"], ref.extra["gnc_first_solve"]
+    assert a["iterations"] == b["iterations"] > 0
+    assert a["cost"] == pytest.approx(b["cost"], rel=1e-8)
 
 
 @pytest.mark.parametrize("dim,ratio", [(2, 0.5), (3, 0.1)])

@@ -55,36 +55,67 @@ def compare(graph, res, base, base_log) -> dict:
         m = graph.loop_mask
         out["inliers_differ"] = int(np.count_nonzero((res.weights[m] > 0.5)
                                                      != (base.weights[m] > 0.5)))
+    first, first_base = _first_cost(res), _first_cost(base)
+    if first is not None and first_base is not None:
+        out["first_cost_rel"] = (first - first_base) / max(abs(first_base), 1e-300)
     finished = all(_status(r) == "converged" for r in (res, base))
-    out["flag"] = flag(out["cost_rel"], out.get("inliers_differ"), finished)
+    out["flag"] = flag(out["cost_rel"], out.get("inliers_differ"), finished,
+                       out.get("first_cost_rel"))
     return out
+
+
+def _first_cost(res) -> float | None:
+    """The final cost of the first solve of GNC's reference loop (least squares, every
+    weight 1; ``extra["gnc_first_solve"]``, recorded by rbench's loop and by the GTSAM
+    adapter alike), None for any other method."""
+    first = (res.extra or {}).get("gnc_first_solve")
+    return None if not first else float(first["cost"])
 
 
 def _status(res) -> str:
     return getattr(res.status, "value", str(res.status))
 
 
-def flag(cost_rel: float, inliers_differ: int | None, finished: bool = True) -> str | None:
+def flag(cost_rel: float, inliers_differ: int | None, finished: bool = True,
+         first_cost_rel: float | None = None) -> str | None:
     """Why two runs of one method from one start on one objective disagree (None: they
     agree): ``"cost"`` -- their final costs differ beyond :data:`COST_RTOL`, so (at least)
     one library's solver stopped at a different minimum; ``"inliers"`` -- the same cost
     but loop closures classified differently; ``"unfinished"`` -- either, where not both
     converged (an iteration cap or a time limit stopped one): then the two are not minima
-    and the difference says nothing about the libraries.  A non-finite cost is
-    ``"cost"``."""
+    and the difference says nothing about the libraries; ``"first-solve"`` -- either,
+    where GNC's reference loop already ended its first solve (least squares with every
+    outlier at weight 1, ``first_cost_rel``) at different costs: each library's own LM
+    stopped at a different point of that ill-posed problem (GTSAM's LM gives up at its
+    lambda bound, Ceres' runs on to a lower cost), so the two loops started from
+    different weights -- the same algorithm, parted by the inner solver, not the
+    mapping (docs/crosscheck.md "Where libraries part").  A non-finite cost is ``"cost"``."""
     if not np.isfinite(cost_rel) or abs(cost_rel) > COST_RTOL:
         kind = "cost"
     elif inliers_differ:
         kind = "inliers"
     else:
         return None
-    return kind if finished else "unfinished"
+    if not finished:
+        return "unfinished"
+    if first_cost_rel is not None and not abs(first_cost_rel) <= COST_RTOL:
+        return "first-solve"
+    return kind
 
 
 def flag_text(method: str, adapter: str, baseline: str, cost: float, base_cost: float,
-              cost_rel: float, kind: str, statuses: tuple[str, str] | None = None) -> str:
+              cost_rel: float, kind: str, statuses: tuple[str, str] | None = None,
+              first_cost_rel: float | None = None) -> str:
     """One line saying what :func:`flag` found, for ``rbench crosscheck`` (``statuses``:
-    the run's and the baseline's, for ``"unfinished"``)."""
+    the run's and the baseline's, for ``"unfinished"``; ``first_cost_rel`` for
+    ``"first-solve"``)."""
+    if kind == "first-solve":
+        return (f"{method} on {adapter}: cost {cost:.6g} against {baseline}'s "
+                f"{base_cost:.6g} ({cost_rel:+.2e} relative), but GNC's first solve (least "
+                f"squares, every loop closure at weight 1) already ended "
+                f"{first_cost_rel:+.2e} apart: each library's own LM stops elsewhere on "
+                f"that ill-posed problem, so the outer loops start from different weights "
+                f"-- the inner solver, not the mapping")
     if kind == "inliers":
         return (f"{method} on {adapter}: the same cost as {baseline} but loop closures "
                 f"classified differently (inliers_differ)")

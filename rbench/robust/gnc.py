@@ -131,6 +131,10 @@ class Result:
     log: list
     outer_iterations: int
     mu: float | None
+    #: the ``gtsam`` schedule's first solve (least squares, every weight 1): its final
+    #: cost (½ convention), iterations and status -- where two libraries' runs of the same
+    #: GNC part, this says whether their own LMs already parted there
+    first_solve: dict | None = None
 
 
 #: ``solve(x_from, weights, max_iterations)``: the adapter's inner weighted least squares
@@ -288,9 +292,11 @@ def run_gtsam(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve
     X = base.poses
     mu = gtsam_initial_mu(loss, x2(start), cbar2)
     prev_cost = float(0.5 * np.sum(x2(X)))
+    first = {"cost": prev_cost, "iterations": int(base.iterations),
+             "status": base.status.value}
     if base.status in _STOPS or mu <= 0 or not robust.any():
         return Result(X, base.status, inner.iterations, prev_cost, w, base.message,
-                      inner.log, 0, None)
+                      inner.log, 0, None, first)
     status, message = Status.MAX_ITERATIONS, f"reached {method.gnc_max_outer} GNC iterations"
     outer = 0
     for outer in range(1, method.gnc_max_outer + 1):
@@ -314,7 +320,7 @@ def run_gtsam(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve
         mu = update_mu(loss, mu, method.gnc_step)
         prev_cost = cost
     return Result(X, status, inner.iterations, float(0.5 * np.sum(w * x2(X))), w, message,
-                  inner.log, outer, mu)
+                  inner.log, outer, mu, first)
 
 
 def run_fast(loss: str, cbar2: float, robust: np.ndarray, x0: np.ndarray, solve: Solve,
