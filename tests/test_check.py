@@ -249,6 +249,28 @@ def test_shipped_ci_config_loads(data_dir):
         "numpy", "gtsam", "g2o", "ceres"}
 
 
+def test_the_baseline_holds_like_for_like():
+    """The committed baseline's like-for-like guard (configs/ci.toml): the reference
+    ``gnc-tls`` runs on all four adapters on a corrupted instance, and on every instance
+    each adapter keeps the same inlier set.  A baseline re-made after a change that parts
+    one library from the others fails here, not only in a later ``rbench check``."""
+    from collections import defaultdict
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "results" / "baseline.json"
+    runs = json.loads(path.read_text())["runs"]
+    rejected = defaultdict(dict)
+    for key, run in runs.items():
+        dataset, outliers, method, adapter = key.split("|")
+        if method == "gnc-tls":
+            rejected[(dataset, outliers)][adapter] = run["rejected"]
+    corrupted = [k for k in rejected if k[1] != "clean"]
+    assert corrupted, "no corrupted instance guards gnc-tls across adapters"
+    for inst, by_adapter in rejected.items():
+        assert set(by_adapter) == {"numpy", "gtsam", "g2o", "ceres"}, inst
+        assert len(set(by_adapter.values())) == 1, (inst, by_adapter)
+
+
 def test_baseline_errors(tmp_path):
     with pytest.raises(ConfigError, match="no baseline at .*rbench check --update"):
         check.read_baseline(tmp_path / "none.json")
