@@ -140,8 +140,8 @@ def test_gnc_parted_at_its_first_solve_is_flagged_as_such():
     tight = numpy.solve(g, m, SolveOptions(rel_cost_tol=1e-12, max_iterations=500))
     short = numpy.solve(g, m, SolveOptions(max_iterations=2))
     assert tight.status is short.status is Status.CONVERGED
-    assert tight.extra["gnc_first_solve"]["iterations"] > 2
-    assert short.extra["gnc_first_solve"]["iterations"] == 2
+    assert tight.extra["gnc_first_iterations"] > 2
+    assert short.extra["gnc_first_iterations"] == 2
     out = compare(g, short, tight, tight)
     assert abs(out["first_cost_rel"]) > 1e-3 and out["flag"] == "first-solve"
     assert compare(g, tight, tight, tight)["first_cost_rel"] == 0.0

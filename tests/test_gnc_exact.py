@@ -92,9 +92,9 @@ def test_gnc_tls_gtsam_schedule_is_gnclmoptimizer(dim, seed, ratio):
     assert np.max(np.abs(ours.poses - ref.poses)) < POSE_TOL
     # both record the first (least-squares) solve alike: what crosscheck's "first-solve"
     # flag compares (rbench.graph.crosscheck.flag)
-    a, b = ours.extra["gnc_first_solve"], ref.extra["gnc_first_solve"]
-    assert a["iterations"] == b["iterations"] > 0
-    assert a["cost"] == pytest.approx(b["cost"], rel=1e-8)
+    a, b = ours.extra, ref.extra
+    assert a["gnc_first_iterations"] == b["gnc_first_iterations"] > 0
+    assert a["gnc_first_cost"] == pytest.approx(b["gnc_first_cost"], rel=1e-8)
 
 
 @pytest.mark.parametrize("dim,ratio", [(2, 0.5), (3, 0.1)])

@@ -317,8 +317,8 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
     Returns a :class:`SolveResult` with ``weights`` per edge, ``iterations`` = GNC outer
     iterations (inner LM runs after the initial least-squares run), ``cost`` = the final
     weighted cost Σ w u (½ convention), and in ``extra``: ``inner_iterations`` (total),
-    ``runs`` (inner iterations and final cost per LM run), ``gnc_first_solve`` (the
-    first run's, as rbench's loops record it), ``barc_sq``, ``l2_cost``.
+    ``runs`` (inner iterations and final cost per LM run), ``gnc_first_cost`` and
+    ``gnc_first_iterations`` (the first run's, as rbench's loops record it), ``barc_sq``, ``l2_cost``.
     """
     options = options or SolveOptions()
     if loss not in _LOSSES:
@@ -373,8 +373,7 @@ def solve_gnc(graph: PoseGraph, options: SolveOptions | None = None, loss: str =
         "gauge_vertices": info["gauge_vertices"].tolist(), **gnc_account(params),
     }
     if runs:                           # the least-squares solve GncOptimizer starts with
-        extra["gnc_first_solve"] = {"cost": runs[0]["cost"],
-                                    "iterations": runs[0]["iterations"]}
+        extra.update(gnc_first_cost=runs[0]["cost"], gnc_first_iterations=runs[0]["iterations"])
     if result is None:
         timeout = error == "timeout"
         return SolveResult(poses=P0.copy(), status=Status.TIMEOUT if timeout else Status.FAILED,

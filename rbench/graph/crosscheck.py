@@ -66,10 +66,10 @@ def compare(graph, res, base, base_log) -> dict:
 
 def _first_cost(res) -> float | None:
     """The final cost of the first solve of GNC's reference loop (least squares, every
-    weight 1; ``extra["gnc_first_solve"]``, recorded by rbench's loop and by the GTSAM
+    weight 1; ``extra["gnc_first_cost"]``, recorded by rbench's loop and by the GTSAM
     adapter alike), None for any other method."""
-    first = (res.extra or {}).get("gnc_first_solve")
-    return None if not first else float(first["cost"])
+    first = (res.extra or {}).get("gnc_first_cost")
+    return None if first is None else float(first)
 
 
 def _status(res) -> str:

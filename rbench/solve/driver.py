@@ -280,8 +280,8 @@ def _outer(job: Job, prob, reporter: "Reporter | None" = None) -> SolveResult:
                       prob.x2, m)
         extra = {"gnc_outer_iterations": out.outer_iterations, "gnc_mu_final": out.mu,
                  **gnc.settings(m)}
-        if out.first_solve is not None:
-            extra["gnc_first_solve"] = out.first_solve
+        if out.first_solve is not None:     # flat: a record keeps scalars only
+            extra.update({f"gnc_first_{k}": v for k, v in out.first_solve.items()})
     elif loop == "adaptive":
         out = adaptive.run(m, float(job.kernel.threshold), job.graph.tangent_dim, job.robust,
                            x0, inner, prob.x2)
