@@ -5,8 +5,11 @@ git revision exported to a temporary folder, and AFTER, this working tree.  Runs
 alternate (before, after, before, ...) so that a drift of the machine's speed hits both;
 the table gives each one's minimum and median wall time and the ratio of the medians.
 
-Usage: ``python benchmarks/cli_startup_bench.py [--before REV] [--runs N]
-[-o benchmarks/cli_startup.md]``.  Each process is what the console script runs,
+``--set run`` times whole ``rbench run`` processes instead (issue 25: per-run overhead):
+a NumPy run's imports, its record's environment and the run itself.
+
+Usage: ``python benchmarks/cli_startup_bench.py [--before REV] [--runs N] [--set
+startup|run] [-o benchmarks/cli_startup.md]``.  Each process is what the console script runs,
 ``from rbench.cli import main; main()``, under this interpreter with ``PYTHONPATH`` set
 to the tree, its output thrown away.  The exit status of each command must be the same
 for both trees (a difference is printed in the table).
@@ -32,16 +35,21 @@ COMMANDS = (("rbench --version", ["--version"]),
             ("argument error: rbench run --no-such-flag", ["run", "--no-such-flag"]),
             ("argument error: rbench inject --model nonsense",
              ["inject", "--model", "nonsense"]))
+#: whole runs on the embedded default dataset (manhattan2d-1k), NumPy engine
+RUNS = (("rbench run --method l2 -q", ["run", "--method", "l2", "-q"]),
+        ("rbench run --method robust-start --outliers 0.5 -q",
+         ["run", "--method", "robust-start", "--outliers", "0.5", "-q"]))
+SETS = {"startup": COMMANDS, "run": RUNS}
 MAIN = "import sys; from rbench.cli import main; sys.exit(main(prog_name='rbench'))"
 
 
 def export(rev: str, folder: Path) -> str:
-    """Write the ``rbench`` package of git revision ``rev`` into ``folder``; its short
-    commit id."""
+    """Write the ``rbench`` and ``adapters`` packages of git revision ``rev`` into
+    ``folder``; its short commit id."""
     sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True,
                          capture_output=True, text=True).stdout.strip()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", sha, "rbench"], check=True,
-                             capture_output=True).stdout
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", sha, "rbench", "adapters"],
+                             check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
     return sha
 
@@ -84,17 +92,21 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", default="main", help="git revision of the BEFORE tree")
     ap.add_argument("--runs", type=int, default=7, help="counted runs per command and tree")
+    ap.add_argument("--set", choices=sorted(SETS), default="startup",
+                    help="startup: commands that do no work; run: whole NumPy runs")
     ap.add_argument("-o", "--output", type=Path, default=None)
     args = ap.parse_args(argv)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     after = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                            check=True, capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "rbench"],
+    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "rbench",
+                            "adapters"],
                            check=True, capture_output=True, text=True).stdout.strip()
     with tempfile.TemporaryDirectory() as tmp:
         before = export(args.before, Path(tmp))
         trees = {"before": Path(tmp), "after": ROOT}
-        rows = [row(label, paired(trees, cli_args, args.runs)) for label, cli_args in COMMANDS]
+        rows = [row(label, paired(trees, cli_args, args.runs))
+                for label, cli_args in SETS[args.set]]
     for r in rows:
         print(r, file=sys.stderr)
     body = ["| command | before min (s) | before median (s) | after min (s) | "
@@ -102,7 +114,7 @@ def main(argv=None) -> int:
             "|---|---|---|---|---|---|---|", *rows, "",
             f"Before: git {args.before}" + ("" if before.startswith(args.before) else
                                             f" ({before})") + f"; after: this tree at {after}"
-            + (" with uncommitted changes under rbench/" if dirty else "") + "."]
+            + (" with uncommitted changes under rbench/ or adapters/" if dirty else "") + "."]
     return finish("cli_startup_bench.py", argv, t0, load0,
                   f"whole process, Python {sys.version.split()[0]}, {args.runs} alternating "
                   f"runs per command and tree after one warm-up each", body, args.output)

@@ -57,3 +57,23 @@ def test_help_version_and_argument_errors_load_no_heavy_module():
     assert out["codes"] == [0, 0, 0, 2, 2, 2], out     # each one ran, the errors as usage errors
     assert out["heavy"] == [], ("the CLI's start-up imports " + ", ".join(out["heavy"])
                                 + ": import them inside the command that needs them")
+
+
+def test_a_run_on_numpy_loads_neither_scipy_stats_nor_gtsam():
+    """A whole ``rbench run`` on the NumPy engine (with the robust chordal start and a
+    gated GNC, which state their gates as chi-square quantiles) loads neither
+    ``scipy.stats`` (0.3-1 s to import: rbench.numerics.chi2 computes the quantile) nor
+    GTSAM (0.2-0.4 s: the record lists its version without importing it; g2opy's import
+    check stays, 0.01 s)."""
+    code = ("import json, sys\nfrom rbench.cli import main\n"
+            "try:\n    main(['run', '--method', 'gnc-tls-fast-gate', '--init', 'robust-chordal',"
+            " '--outliers', '0.1', '-q', '--json'], prog_name='rbench')\n"
+            "except SystemExit as exc:\n    assert not exc.code, exc.code\n"
+            "print(json.dumps(sorted(m for m in ('scipy.stats', 'gtsam')"
+            " if m in sys.modules)))")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == []

@@ -13,9 +13,9 @@ import pytest
 
 import gtsam  # noqa: E402  (a core dependency: missing is a failure, not a skip)
 
-from adapters.gtsam_backend import build, poses_from_values, rbench_cost  # noqa: E402
+from adapters.gtsam_backend.graph import build, poses_from_values, rbench_cost  # noqa: E402
 from adapters.gtsam_backend import graph as G  # noqa: E402
-from adapters.gtsam_backend import solve_gnc, solve_least_squares  # noqa: E402
+from adapters.gtsam_backend.solve import solve_gnc, solve_least_squares  # noqa: E402
 from rbench.graph import generators, outliers, registry
 from rbench.numerics import lie  # noqa: E402
 from rbench.solve.interface import SolveOptions, Status  # noqa: E402

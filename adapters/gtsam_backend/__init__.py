@@ -1,7 +1,5 @@
-"""GTSAM back-end of rbench: exact problem construction (:mod:`.graph`) and solvers
-(:mod:`.solve`).  ``gtsam`` is imported only inside this package; rbench's core never
-imports it."""
-from .graph import build, poses_from_values, rbench_cost
-from .solve import solve_gnc, solve_least_squares
-
-__all__ = ["build", "poses_from_values", "rbench_cost", "solve_least_squares", "solve_gnc"]
+"""GTSAM back-end of rbench (``--adapter gtsam``): exact problem construction (:mod:`.graph`)
+and solvers (:mod:`.solve`).  ``gtsam`` is imported only inside this package's modules, and
+not by the package itself: loading the entry point (:mod:`.adapter`) must not import the
+library (rbench.plugins), so a run on another back-end never pays GTSAM's 0.2-0.4 s import.
+rbench's core never imports it."""

@@ -24,8 +24,9 @@
   the factor graph its users run: ``benchmarks/fairness.py`` times the adapter against
   ``gtsam.readG2o`` + that prior on the same file (BENCHMARKS.md "Fairness").
 
-The library is imported only in :meth:`GtsamAdapter.available` and the solves, so that
-listing adapters never imports GTSAM.
+The library is imported only in the solves (:meth:`GtsamAdapter.available` finds it
+without importing it), so that listing adapters, or a run on another back-end, never
+imports GTSAM.
 """
 from __future__ import annotations
 
@@ -87,12 +88,14 @@ class GtsamAdapter(Backend):
     initial_guesses = ("lago",)
 
     def available(self) -> Availability:
-        try:
-            import gtsam  # noqa: F401  (the check itself)
-        except ImportError as exc:  # pragma: no cover - gtsam is a core dependency
-            return Availability(False, f"gtsam is not importable ({exc}); pip install gtsam")
-        from importlib import metadata
+        """Installed (found on the path, with its version), not imported: every run's record
+        lists every back-end's version (rbench.run.record.environment), and importing GTSAM
+        costs 0.2-0.4 s a process; a GTSAM that is installed but fails to import fails the
+        run that asks for it, with the import error as its message."""
+        from importlib import metadata, util
 
+        if util.find_spec("gtsam") is None:  # pragma: no cover - gtsam is a core dependency
+            return Availability(False, "gtsam is not installed; pip install gtsam")
         return Availability(True, "", {"gtsam": metadata.version("gtsam")})
 
     def capabilities(self) -> Capabilities:

@@ -84,9 +84,8 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
-from rbench.numerics import lie
+from rbench.numerics import chi2, lie
 from rbench.choices import OUTLIER_MEASUREMENTS as MEASUREMENTS, OUTLIER_MODELS as MODELS
 from rbench.choices import OUTLIER_PRESETS
 from rbench.errors import ConfigError, check_keys
@@ -634,7 +633,7 @@ def inject(graph: PoseGraph, spec: OutlierSpec,
                               "odometry to copy information from; give explicit information")
         src_info = graph.information[src]
     extent = np.ptp(lie.translations(dim, ref), axis=0)
-    threshold = float(stats.chi2.ppf(spec.reject_prob, d)) if spec.reject_consistent else None
+    threshold = float(chi2.ppf(spec.reject_prob, d)) if spec.reject_consistent else None
     filtering = spec.reject_consistent or spec.radius is not None
     start_i = np.zeros(n_groups, np.int64)
     start_j = np.zeros(n_groups, np.int64)

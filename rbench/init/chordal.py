@@ -52,11 +52,10 @@ import dataclasses
 
 import numpy as np
 import scipy.sparse as sp
-from scipy import stats
 from scipy.sparse import csgraph
 
 from rbench.robust import gnc
-from rbench.numerics import lie
+from rbench.numerics import chi2, lie
 from rbench.errors import ConfigError
 from rbench.numerics.linsolve import SPDSolver, pcg
 from rbench.graph.model import EdgeKind, PoseGraph
@@ -301,7 +300,7 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
                     "odometry edges and priors (the loop closures may all be rejected)")
     c = Chordal(graph, use)
     robust = graph.kind[c.e] == EdgeKind.LOOP
-    cbar2 = float(stats.chi2.ppf(params.prob, graph.tangent_dim))
+    cbar2 = float(chi2.ppf(params.prob, graph.tangent_dim))
 
     def solve(w, whole=None):
         w = np.where(robust & (w < params.floor), 0.0, w)    # RobustParams: the floor

@@ -68,10 +68,9 @@ import time
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from rbench.init import chordal
-from rbench.numerics import lie
+from rbench.numerics import chi2, lie
 from rbench import plugins
 from rbench.errors import ConfigError, RbenchError
 from rbench.graph.spanning_tree import DisconnectedGraph, chain_poses
@@ -290,7 +289,7 @@ def gate_fractions(graph: PoseGraph, poses: np.ndarray, labelled: bool,
     Without outlier labels the true loop closures are unknown: both are None (never 0).
     A graph with labels but no outliers has ``outliers_over_gate`` None."""
     x2 = graph.mahalanobis_sq(poses)
-    over = x2 > stats.chi2.ppf(prob, lie.tangent_size(graph.dim))
+    over = x2 > chi2.ppf(prob, lie.tangent_size(graph.dim))
     loops, out = graph.loop_mask, graph.loop_mask & graph.is_outlier
     true = loops & ~graph.is_outlier
     frac = (lambda m: float(np.count_nonzero(over & m)) / int(m.sum()) if m.any() else None)

@@ -83,9 +83,10 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy import special, stats
+from scipy import special
 
 from rbench.errors import ConfigError
+from rbench.numerics import chi2
 
 __all__ = [
     "KernelInfo",
@@ -716,7 +717,7 @@ def threshold_from_probability(name: str, probability: float, dof: int) -> float
     if not (0.0 < p < 1.0):
         raise ConfigError(f"probability must be in (0, 1), got {probability!r}")
     d = _check_dof(dof)
-    q = float(stats.chi2.ppf(p, d))
+    q = float(chi2.ppf(p, d))
     return q if info.units == "squared" else math.sqrt(q)
 
 

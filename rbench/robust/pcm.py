@@ -82,9 +82,9 @@ class PcmParams:
 
     def thresholds(self, dof: int) -> tuple[float, float]:
         """The chi-square thresholds (squared sigma units) of the two tests."""
-        from scipy import stats
+        from rbench.numerics import chi2
 
-        return float(stats.chi2.ppf(self.odom_prob, dof)), float(stats.chi2.ppf(self.prob, dof))
+        return float(chi2.ppf(self.odom_prob, dof)), float(chi2.ppf(self.prob, dof))
 
 
 @dataclasses.dataclass(frozen=True)

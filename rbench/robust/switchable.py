@@ -70,9 +70,10 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import optimize
 
 from rbench.errors import ConfigError
+from rbench.numerics import chi2
 
 #: method name -> strategy of :class:`rbench.robust.methods.MethodSpec`
 SC_STRATEGIES = ("sc", "sc-sigmoid")
@@ -125,7 +126,7 @@ def _threshold(method, dof: int) -> float | None:
     if method.threshold is not None:
         return float(method.threshold)
     if method.probability is not None:
-        return math.sqrt(float(stats.chi2.ppf(method.probability, dof)))
+        return math.sqrt(float(chi2.ppf(method.probability, dof)))
     return None
 
 

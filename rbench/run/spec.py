@@ -249,11 +249,11 @@ def known_inlier_strain(graph, method: MethodSpec, poses) -> tuple[float, int]:
     priors, inliers by assumption -- and how many robustified loop closures it keeps:
     ``(sum x^2 over the known inliers, loop closures with x^2 <= chi2.ppf(0.99, d))``
     (:func:`judged`)."""
-    from scipy import stats
+    from rbench.numerics import chi2
 
     x2 = graph.mahalanobis_sq(poses)
     robust = method.robust_mask(graph)
-    gate = stats.chi2.ppf(presets.JUDGE_GATE_PROB, graph.tangent_dim)
+    gate = chi2.ppf(presets.JUDGE_GATE_PROB, graph.tangent_dim)
     return float(np.sum(x2[~robust])), int(np.count_nonzero(x2[robust] <= gate))
 
 
