@@ -78,9 +78,9 @@ def _num(v, fmt: str) -> str:
 
 
 def _adapter_cell(r: dict) -> str:
-    """``adapter kept (ATE)``, and the status where the run did not finish."""
+    """``adapter kept (ATE)``, and the status where the run did not converge."""
     n = "–" if r["kept"] is None else len(r["kept"])
-    tail = "" if r["status"] in api.OK_STATUSES else f" {r['status']}"
+    tail = "" if r["status"] == "converged" else f" {r['status']}"
     return f"{r['adapter']} {n} ({_num(r['ate'], '{:.3g}')}){tail}"
 
 

@@ -44,12 +44,12 @@ MAIN = "import sys; from rbench.cli import main; sys.exit(main(prog_name='rbench
 
 
 def export(rev: str, folder: Path) -> str:
-    """Write the ``rbench`` and ``adapters`` packages of git revision ``rev`` into
-    ``folder``; its short commit id."""
+    """Write the ``rbench`` and ``adapters`` packages and the dataset registry of git
+    revision ``rev`` into ``folder``; its short commit id."""
     sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True,
                          capture_output=True, text=True).stdout.strip()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", sha, "rbench", "adapters"],
-                             check=True, capture_output=True).stdout
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", sha, "rbench", "adapters",
+                              "datasets"], check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
     return sha
 
