@@ -3,7 +3,11 @@ config, then, per instance (dataset, outliers, seed) and method run by more than
 adapter, whether every adapter kept the same inlier set (loop closures at final weight
 >= 0.5, as precision and recall count them) and how far their costs and ATEs are apart.
 
-The runs are the config's own (``rbench.api.load_sweep``: its options, timeouts and
+Adapters are compared within one residual convention (the record's
+``spec.options.residual``: GTSAM, Ceres and the NumPy engine by default use ``log``, g2o its
+own chart, ``g2o``): two conventions are two objectives, which under outliers can prefer
+different inlier sets (docs/conventions.md), so a g2o row is set apart, not counted as a
+disagreement.  The runs are the config's own (``rbench.api.load_sweep``: its options, timeouts and
 exclusions), each through ``rbench.api.run`` as a sweep runs it, so a row here is what a
 user's report shows.  A method whose adapters disagree is listed with the adapters'
 inlier counts and, for GNC's reference loop, whether their first (least-squares) solves
@@ -57,9 +61,10 @@ def first_cost(rec) -> float | None:
 
 
 def compare(rows: list[dict]) -> dict:
-    """One method on one instance, ``rows`` per adapter: ``same`` (every adapter that
-    finished kept one inlier set), the largest symmetric difference to the first adapter's
-    set, the relative cost spread, and whether the first solves agreed (None: no GNC)."""
+    """One method on one instance in one residual convention, ``rows`` per adapter:
+    ``same`` (every adapter that finished kept one inlier set), the largest symmetric
+    difference to the first adapter's set, the relative cost spread, and whether the first
+    solves agreed (None: no GNC)."""
     done = [r for r in rows if r["kept"] is not None and r["status"] in api.OK_STATUSES]
     if len(done) < 2:
         return {"same": None, "differ": None, "cost_spread": None, "first_apart": None}
@@ -107,32 +112,33 @@ def main(argv=None) -> int:
     for i, spec in enumerate(specs, 1):
         out = api.run(spec)
         rec = out.record
-        groups[(*instance_key(spec), rec.method)].append(
+        residual = (rec.spec.get("options") or {}).get("residual") or "log"
+        groups[(*instance_key(spec), rec.method, residual)].append(
             {"adapter": rec.adapter, "status": rec.status, "kept": kept(out),
              "cost": rec.cost, "ate": rec.ate_trans_m, "first": first_cost(rec),
              "time": rec.solver_time_s})
         print(f"[{i}/{len(specs)}] {spec.dataset} {outliers_text(instance_key(spec)[1])} "
               f"{rec.method} @ {rec.adapter}: {rec.status}, {rec.solver_time_s:.1f} s",
               file=sys.stderr, flush=True)
-    body = ["| dataset | outliers | method | adapters: kept (ATE m) | same inlier set | "
-            "most differ | cost spread | first solves apart |", "|---|---|---|---|---|---|---|---|"]
+    body = ["| dataset | outliers | method | residual | adapters: kept (ATE m) | same inlier set "
+            "| most differ | cost spread | first solves apart |",
+            "|---|---|---|---|---|---|---|---|---|"]
     n_same = n_all = 0
-    for (ds, o, method), rows in groups.items():
-        if len(rows) < 2:
-            continue
+    for (ds, o, method, residual), rows in groups.items():
         c = compare(rows)
         cells = ", ".join(_adapter_cell(r) for r in rows)
         if c["same"] is not None:
             n_all += 1
             n_same += bool(c["same"])
         body.append(
-            f"| {ds} | {outliers_text(o)} | {method} | {cells} | "
+            f"| {ds} | {outliers_text(o)} | {method} | {residual} | {cells} | "
             f"{'–' if c['same'] is None else 'yes' if c['same'] else '**no**'} | "
             f"{'–' if c['differ'] is None else c['differ']} | "
             f"{_num(c['cost_spread'], '{:.1e}')} | "
             f"{'–' if c['first_apart'] is None else 'yes' if c['first_apart'] else 'no'} |")
     body += ["", f"The same inlier set on every adapter that finished: {n_same} of {n_all} "
-                 f"(method, instance) pairs run by more than one adapter.  Kept: loop closures "
+                 f"(instance, method, residual convention) cells run by more than one adapter "
+                 f"(a row with one adapter is alone in its convention: `–`).  Kept: loop closures "
                  f"at final weight >= {KEPT_WEIGHT:g}; cost spread: (max - min) / min of the "
                  f"adapters' final costs (each in its own residual convention); first solves "
                  f"apart: GNC's reference loop, first least-squares solves more than 1e-6 "
