@@ -309,4 +309,4 @@ def run(method, c: float, dof: int, robust: np.ndarray, x0: np.ndarray, solve, x
     cost = float(np.sum(np.where(robust, c * c * rho(x2(X) / (c * c),
                                                      alphas[-1] if alphas else 2.0),
                                  0.5 * x2(X))))
-    return Result(X, status, iterations, cost, w, message, log, outer, None, alphas)
+    return Result(X, status, iterations, cost, w, message, log, outer, None, alphas=alphas)
