@@ -79,22 +79,7 @@ def test_a_run_records_its_branch():
         assert (e["start"] == "file") == (e["answer"] == "fallback")
         wins = presets.fallback_wins((e["answer_strain_preset"], e["answer_kept_preset"]),
                                      (e["answer_strain_fallback"], e["answer_kept_fallback"]))
-        converged = e["answer_fallback_status"] == "converged"
-        assert (wins and converged) == (e["answer"] == "fallback")
-        budget = e["answer_fallback_budget"]        # the preset's count; the fallback's within
-        if e["answer"] == "preset":
-            assert budget == presets.fallback_budget(rec.iterations, 100)
-        else:
-            assert rec.iterations <= budget
-
-
-def test_the_fallback_budget():
-    """The answer guard's fallback gets the preset's iteration count (a count, never a
-    time), at least 1 and within the run's cap."""
-    share = presets.JUDGE_ITERATION_SHARE
-    assert presets.fallback_budget(8, 100) == max(1, round(share * 8))
-    assert presets.fallback_budget(0, 100) == max(1, round(share))
-    assert presets.fallback_budget(10**6, 100) == 100
+        assert wins == (e["answer"] == "fallback")
 
 
 def test_the_answer_guard_rule():
@@ -169,22 +154,3 @@ def test_random_outliers_keep_the_robust_start(data_dir, seed):
     assert rec.extra["start"] == "robust-chordal" and "fallback" not in rec.extra
     assert rec.extra["answer"] == "preset"          # X*: the odometry fits it best
     assert rec.ate_trans_m < 1e-4
-
-
-@pytest.mark.shared_data
-def test_a_fallback_that_needs_more_iterations_than_the_preset_is_not_compared(data_dir):
-    """CSAIL with close identity outliers at 50 % (seed 1): the recipe reaches X* (1e-5 m)
-    in 8 iterations; DCS from the file's guess needs 30 to its 0.03 m answer, which relaxes
-    the odometry just enough to have won the strain comparison.  Held to the preset's 8
-    iterations it has not converged, so it is not compared and the preset's answer stands
-    (presets.fallback_budget)."""
-    rec = api.run(RunSpec(dataset="CSAIL", outliers=api.outlier_spec("risam-close", ratio=0.5,
-                                                                     seed=1),
-                          method=api.MethodSpec.parse(PRESET.method),
-                          options=api.SolveOptions(initial=PRESET.init), preset=PRESET.name,
-                          reference="clean-l2-optimum")).record
-    e = rec.extra
-    assert e["guard_start"] == "robust-chordal" and e["answer"] == "preset"
-    assert e["answer_fallback_budget"] == presets.fallback_budget(rec.iterations, 100)
-    assert e["answer_fallback_status"] == "max-iterations"
-    assert rec.ate_trans_m < 1e-3

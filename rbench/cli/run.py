@@ -198,16 +198,12 @@ def print_record(rec) -> None:
                    f"{f(extra.get('guard_objective_file'), '{:.6g}')} at the file's guess -> "
                    f"{chose}{ran}")
     if "answer" in extra:                        # the answer guard (rbench.run.presets)
-        status = extra.get("answer_fallback_status")
-        unfinished = "" if status in (None, "converged") else \
-            f" (unfinished in the preset's {extra.get('answer_fallback_budget')} " \
-            f"iterations: not compared)"
         click.echo(f"answer guard (odometry and priors' x^2 / loop closures kept): "
                    f"{f(extra.get('answer_strain_preset'), '{:.6g}')} / "
                    f"{extra.get('answer_kept_preset')} at the preset's answer, "
                    f"{f(extra.get('answer_strain_fallback'), '{:.6g}')} / "
                    f"{extra.get('answer_kept_fallback')} at {extra.get('answer_against')}'s "
-                   f"from the file's guess{unfinished} -> {extra['answer']}")
+                   f"from the file's guess -> {extra['answer']}")
     verdict = api.objective_verdict(rec)
     if verdict is not None:
         click.echo(f"objective {rec.objective_answer:.6g} at the answer, "

@@ -29,14 +29,7 @@ below X* (they accept a few outliers), and DCS scores its own answer 1.35 m off 
 on M3500 at 50 % random (seed 0), where the recipe reaches X*; an answer bent by accepted
 outliers must bend the odometry, and one that keeps fewer loop closures is not preferred
 for fitting it (BENCHMARKS.md "Guarded robust start").  It costs one ``fallback`` solve
-(counted in the run's solver time), held to the preset's own iteration count
-(:func:`fallback_budget`): the fallback is a check on the preset's answer, not a second
-method, and one that has not converged within that budget is not compared.  Why: where the
-guard changes the answer, DCS from the file's guess converges in fewer iterations than the
-recipe took (3-12 against 8-62, BENCHMARKS.md "Guarded robust start"); where it needs many
-more (sphere2500 at 50 % random: 50 against 8, 27 m off, 20x the recipe's time; CSAIL at
-50 %: 30-34 against 8, 0.03 m off where the recipe reaches 1e-5 m) it cost much and gave no
-better answer on any instance measured.
+(counted in the run's solver time).
 
 The record states the branches: ``extra.guard_start`` (the start guard's choice) with
 ``extra.guard_objective_init`` / ``extra.guard_objective_file``; ``extra.answer``
@@ -58,18 +51,6 @@ from rbench.errors import ConfigError
 JUDGE_GATE_PROB = 0.99
 JUDGE_STRAIN_FACTOR = 1.05
 JUDGE_KEEP_SHARE = 0.98
-#: the fallback's iteration budget as a multiple of the preset's iterations
-#: (:func:`fallback_budget`)
-JUDGE_ITERATION_SHARE = 1.0
-
-
-def fallback_budget(preset_iterations: int, max_iterations: int) -> int:
-    """The answer guard's fallback solve's iteration cap: :data:`JUDGE_ITERATION_SHARE`
-    times the iterations the preset's own solve took, at least 1 and at most the run's
-    ``max_iterations`` (a count, not a time: the same instance gives the same record on
-    any machine)."""
-    want = int(round(JUDGE_ITERATION_SHARE * max(int(preset_iterations), 1)))
-    return max(1, min(want, int(max_iterations)))
 
 
 def fallback_wins(preset: tuple[float, int], fallback: tuple[float, int]) -> bool:

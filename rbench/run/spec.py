@@ -262,17 +262,12 @@ def judged(inst, spec: RunSpec, preset, adapter, options, graph, result, init_fi
     """A guarded preset's answer judged against its ``fallback``'s from the file's start
     (:mod:`rbench.run.presets`, "the answer guard"): returns ``(graph, result, method,
     init_fields)`` of the kept answer, the result's solver time the sum of both solves;
-    ``guard`` gets ``answer`` ("preset" or "fallback"), both answers' strains and the
-    fallback's iteration budget (:func:`rbench.run.presets.fallback_budget`) and status:
-    only a fallback that converged within it is compared."""
+    ``guard`` gets ``answer`` ("preset" or "fallback") and both answers' strains."""
     if result.status not in (Status.CONVERGED, Status.MAX_ITERATIONS):
         return graph, result, spec.method, init_fields
     file_graph, file_fields = start(inst, "file", ref.poses)
     method = fallback_method(spec.method, preset)
     fb_options = driver.rebase(adapter, options, spec.method, method)
-    budget = presets.fallback_budget(result.iterations, fb_options.max_iterations)
-    fb_options = dataclasses.replace(fb_options, max_iterations=budget)
-    guard["answer_fallback_budget"] = budget
     try:
         other = driver.solve(adapter, file_graph, method, fb_options, detail)
     except RbenchError:
@@ -284,10 +279,10 @@ def judged(inst, spec: RunSpec, preset, adapter, options, graph, result, init_fi
     theirs = known_inlier_strain(file_graph, spec.method, other.poses)
     guard.update(answer_against=preset.fallback,
                  answer_strain_preset=mine[0], answer_strain_fallback=theirs[0],
-                 answer_kept_preset=mine[1], answer_kept_fallback=theirs[1],
-                 answer_fallback_status=other.status.value)
+                 answer_kept_preset=mine[1], answer_kept_fallback=theirs[1])
     both = float(result.solver_time_s) + float(other.solver_time_s)
-    if other.status is Status.CONVERGED and presets.fallback_wins(mine, theirs):
+    if other.status in (Status.CONVERGED, Status.MAX_ITERATIONS) \
+            and presets.fallback_wins(mine, theirs):
         guard.update(answer="fallback", start="file", fallback=preset.fallback)
         file_fields["init_time_s"] = init_fields.get("init_time_s")  # spent on the choice
         return (file_graph, dataclasses.replace(other, solver_time_s=both), method,
