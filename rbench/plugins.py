@@ -54,9 +54,25 @@ def initial_guesses(loaded: dict[str, Plugin] | None = None) -> dict[str, Plugin
     it cannot.  The first plugin by name offering a strategy computes it."""
     out: dict[str, Plugin] = {}
     for p in (load() if loaded is None else loaded).values():
-        for strategy in getattr(p.obj, "initial_guesses", ()) if p.obj is not None else ():
+        if p.obj is None or unavailable(p) is not None:
+            continue
+        for strategy in getattr(p.obj, "initial_guesses", ()):
             out.setdefault(strategy, p)
     return out
+
+
+def unavailable(p: Plugin) -> str | None:
+    """Why the loaded plugin ``p`` cannot work here (its ``available()``: a library it
+    needs is missing), None when it can or says nothing.  Loading a plugin does not import
+    its library, so a plugin that loaded may still be unusable."""
+    check = getattr(p.obj, "available", None)
+    if check is None:
+        return None
+    try:
+        av = check()
+    except Exception as exc:  # a broken plugin must not break rbench
+        return f"{type(exc).__name__}: {exc}"
+    return None if getattr(av, "ok", True) else str(getattr(av, "reason", "unavailable"))
 
 
 def strategies(loaded: dict[str, Plugin] | None = None) -> dict[str, Plugin]:

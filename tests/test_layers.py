@@ -290,7 +290,7 @@ except ConfigError as exc:
     status, error = out.splitlines()
     assert status == "converged 1.0", out
     assert error.startswith("unknown initial guess 'lago'; choose from file, ") and \
-        "plugins that failed to load: " in error and "gtsam (failed to load: " in error, out
+        "plugins unavailable here: " in error and "gtsam (gtsam is not importable" in error, out
 
 
 def test_cli_runs_without_the_backend_libraries():

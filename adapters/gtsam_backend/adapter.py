@@ -94,7 +94,11 @@ class GtsamAdapter(Backend):
         run that asks for it, with the import error as its message."""
         from importlib import metadata, util
 
-        if util.find_spec("gtsam") is None:  # pragma: no cover - gtsam is a core dependency
+        try:
+            found = util.find_spec("gtsam") is not None
+        except (ImportError, ValueError) as exc:   # a finder that refuses it, a bad entry
+            return Availability(False, f"gtsam is not importable ({exc}); pip install gtsam")
+        if not found:  # pragma: no cover - gtsam is a core dependency
             return Availability(False, "gtsam is not installed; pip install gtsam")
         return Availability(True, "", {"gtsam": metadata.version("gtsam")})
 

@@ -102,9 +102,12 @@ def _plugin(strategy: str) -> plugins.Plugin:
     if strategy in offered:
         return offered[strategy]
     broken = [f"{p.name} ({p.error})" for p in loaded.values() if p.obj is None]
+    idle = [f"{p.name} ({why})" for p in loaded.values()
+            if p.obj is not None and (why := plugins.unavailable(p)) is not None]
     raise ConfigError(f"unknown initial guess {strategy!r}; choose from "
                       + ", ".join(strategies(offered))
-                      + (f"; plugins that failed to load: {'; '.join(broken)}" if broken else ""))
+                      + (f"; plugins that failed to load: {'; '.join(broken)}" if broken else "")
+                      + (f"; plugins unavailable here: {'; '.join(idle)}" if idle else ""))
 
 
 @dataclasses.dataclass(frozen=True)
