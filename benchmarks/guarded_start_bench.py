@@ -7,8 +7,9 @@ preset is within ``--bound`` metres of the better of ``gnc-tls`` and ``dcs`` (th
 goal), and the objective diagnostic of the preset's answer.
 
 Usage: ``python benchmarks/guarded_start_bench.py [-o benchmarks/guarded_start.md]
-[--cases INTEL-sesync:0.5:risam-close:1 ...] [--timeout S] [--bound M]``.  A case is
-DATASET:RATIO:MODEL:SEED.  NumPy engine, one run per method and case, each with the
+[--grid DATASET ... [--models M ...] [--ratios R ...]] [--cases INTEL-sesync:0.5:risam-close:1
+...] [--timeout S] [--bound M]``.  A case is DATASET:RATIO:MODEL:SEED; ``--grid`` gives
+issue 27's: every model at every ratio with seed 1, and at 50 % with seeds 0 and 2 too.  NumPy engine, one run per method and case, each with the
 per-run timeout (a timeout is a row, never a gap).
 """
 from __future__ import annotations
@@ -23,9 +24,17 @@ from emit import finish
 from rbench import api
 from rbench.api import MethodSpec
 
-MODELS = ("random", "group", "risam-close", "risam-close-groups")
-CASES = tuple(f"{ds}:{r}:{m}:1" for ds in ("INTEL-sesync", "M3500") for m in MODELS
+MODELS = ("random", "local", "group", "risam-close", "risam-close-groups", "risam-close-mixed")
+RATIOS = (0.1, 0.5, 0.8)
+CASES = tuple(f"{ds}:{r}:{m}:1" for ds in ("INTEL-sesync", "M3500") for m in ("random", "group", "risam-close", "risam-close-groups")
               for r in (0.1, 0.5))
+
+
+def grid(datasets, models=MODELS, ratios=RATIOS) -> list[str]:
+    """Issue 27's cases on ``datasets``: each model at each ratio with seed 1, and at 50 %
+    with seeds 0 and 2 as well."""
+    return [f"{ds}:{r:g}:{m}:{seed}" for ds in datasets for m in models for r in ratios
+            for seed in ((0, 1, 2) if r == 0.5 else (1,))]
 #: (column, method name, init, preset)
 METHODS = (("robust-start", "gnc-tls-fast-gate", "robust-chordal", "robust-start"),
            ("unguarded", "gnc-tls-fast-gate", "robust-chordal", None),
@@ -55,11 +64,17 @@ def _cell(rec) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", type=Path, default=None)
-    ap.add_argument("--cases", nargs="+", default=list(CASES))
+    ap.add_argument("--cases", nargs="+", default=None)
+    ap.add_argument("--grid", nargs="+", default=None, metavar="DATASET")
+    ap.add_argument("--models", nargs="+", default=list(MODELS))
+    ap.add_argument("--ratios", nargs="+", type=float, default=list(RATIOS))
     ap.add_argument("--timeout", type=float, default=300.0)
     ap.add_argument("--bound", type=float, default=0.05,
                     help="metres the preset may be worse than the better of gnc-tls and dcs")
     args = ap.parse_args(argv)
+    args.cases = (args.cases or []) + (grid(args.grid, args.models, args.ratios)
+                                       if args.grid else [])
+    args.cases = args.cases or list(CASES)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     rows, held, total = [], 0, 0
     for case in args.cases:
@@ -87,8 +102,10 @@ def main(argv=None) -> int:
             f"Cells: ATE (m) against the clean L2 optimum X* (total time of the run). The "
             f"preset is within {args.bound:g} m of the better of gnc-tls and dcs in "
             f"{held} of {total} cases.  Start chosen: the start guard's choice (robust-chordal, "
-            f"or the file's, then dcs runs from it); answer kept: the answer guard's (the "
-            f"preset's or dcs's from the file's guess, by the known inliers' strain)."]
+            f"or the file's, then dcs runs from it); answer kept: the answer guard's -- preset "
+            f"(the preset's own), fallback (dcs's from the file's guess) or second (gnc-tls's "
+            f"from the file's guess, weighed where either guard doubts the robust start) -- "
+            f"by the known inliers' strain and the TLS objective (rbench.run.presets)."]
     return finish("guarded_start_bench.py", argv, t0, load0,
                   f"NumPy engine, per-run timeout {args.timeout:g} s", body, args.output)
 

@@ -1,8 +1,12 @@
 """The guarded robust start (issue 27): the ``robust-start`` preset compares its robust
 chordal start with the file's own initial guess under the method's TLS objective, starts
 from the lower one, and gates the first GNC parameter only from its own start
-(:func:`rbench.run.spec.guarded`); the record says which branch ran."""
+(:func:`rbench.run.guard.start_guard`), then weighs its answer against DCS's (and, in
+doubt, GNC-TLS's) from the file's guess (:func:`rbench.run.presets.choose`); the record
+says which branch ran."""
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -12,8 +16,14 @@ from rbench.graph import registry
 from rbench.graph.outliers import OutlierSpec
 from rbench.run import presets
 from rbench.run import reference as reference_mod
-from rbench.run.spec import (RunSpec, build_instance, clean_optimum, fallback_method, guarded,
-                             objective, start)
+from rbench.run.guard import branch_method, start_guard
+from rbench.run.objective import objective
+from rbench.run.spec import RunSpec, build_instance, clean_optimum, start
+
+
+def guarded(inst, spec, preset, graph, init_fields, ref):
+    return start_guard(spec, preset, graph, init_fields, inst.graph,
+                       lambda: start(inst, "file", ref.poses))
 
 DATASET = "synthetic:manhattan2d?n_poses=200&seed=2"
 PRESET = presets.PRESETS["robust-start"]
@@ -56,8 +66,9 @@ def test_the_lower_objective_start_wins(inst):
 
 def test_the_fallback_runs_at_its_own_defaults():
     m = api.MethodSpec.parse(PRESET.method, probability=0.95, robustify="all")
-    f = fallback_method(m, PRESET)
-    assert f == api.MethodSpec.parse("dcs", robustify="all")
+    assert branch_method(m, PRESET.fallback) == api.MethodSpec.parse("dcs", robustify="all")
+    assert branch_method(m, PRESET.second_opinion) == api.MethodSpec.parse("gnc-tls",
+                                                                          robustify="all")
 
 
 def test_a_run_records_its_branch():
@@ -74,25 +85,49 @@ def test_a_run_records_its_branch():
     lower = min(e["guard_objective_init"], e["guard_objective_file"])
     assert lower == (e["guard_objective_init"] if e["guard_start"] == "robust-chordal"
                      else e["guard_objective_file"])
-    if e["guard_start"] == "robust-chordal":        # the answer guard judged the answer
-        assert e["answer"] in ("preset", "fallback") and e["answer_against"] == "dcs"
-        assert (e["start"] == "file") == (e["answer"] == "fallback")
-        wins = presets.fallback_wins((e["answer_strain_preset"], e["answer_kept_preset"]),
-                                     (e["answer_strain_fallback"], e["answer_kept_fallback"]))
-        assert wins == (e["answer"] == "fallback")
+    weighed = [r for r in ("preset", "fallback", "second") if f"answer_strain_{r}" in e]
+    assert e["answer"] in weighed and e["answer_against"] == "dcs"
+    assert ("preset" in weighed) == (e["guard_start"] == "robust-chordal")
+    assert (e["start"] == "file") == (e["answer"] != "preset")
+    answers = [presets.Answer(e[f"answer_strain_{r}"], e[f"answer_kept_{r}"],
+                              e[f"answer_objective_{r}"]) for r in weighed]
+    assert weighed[presets.choose(answers)] == e["answer"]
+    doubt = e["guard_start"] == "file" or presets.choose(answers[:2]) != 0
+    assert ("answer_second" in e) == doubt          # the second opinion only in doubt
 
 
 def test_the_answer_guard_rule():
-    """presets.fallback_wins: the fallback's answer only when the preset's strains the
-    known inliers clearly more (over JUDGE_STRAIN_FACTOR) and the fallback keeps nearly as
-    many loop closures (JUDGE_KEEP_SHARE); scale-free."""
+    """presets.choose: of two answers keeping nearly as many loop closures, one that
+    strains the known inliers over JUDGE_STRAIN_FACTOR times more gives way; of two
+    keeping clearly different numbers, the one with the higher objective; the earliest
+    left wins; scale-free.  The pairs are measured ones (BENCHMARKS.md "Guarded robust
+    start")."""
+    A, choose, bent = presets.Answer, presets.choose, presets.bent
     f, k = presets.JUDGE_STRAIN_FACTOR, presets.JUDGE_KEEP_SHARE
-    assert presets.fallback_wins((23.7, 786), (19.3, 785))          # bent by one outlier
-    assert not presets.fallback_wins((19.32, 785), (19.31, 785))     # the same answer
-    assert not presets.fallback_wins((76.7, 1955), (72.7, 1846))     # dropped true LCs
-    assert not presets.fallback_wins((f * 10.0, 100), (10.0, 100))   # not clearly more
-    assert presets.fallback_wins((f * 10.0 + 1e-9, 100), (10.0, int(np.ceil(k * 100))))
-    assert presets.fallback_wins((1e6 * 23.7, 786), (1e6 * 19.3, 785))   # any scale
+    # INTEL 50 % random: the recipe's answer accepted an outlier; TLS prefers it anyway
+    assert choose([A(23.7, 786, 4472.5), A(19.3, 785, 4475.4)]) == 1
+    # M3500 50 % random, seed 0: the recipe's X* against DCS's answer, which accepted an
+    # outlier and bent the odometry 0.75 % -- at a lower TLS objective
+    assert choose([A(75.14, 1954, 11152.9), A(75.70, 1955, 11147.8)]) == 0
+    # the same answer twice: the preset's
+    assert choose([A(19.32, 785, 4475.4), A(19.31, 785, 4475.4)]) == 0
+    # M3500 80 % random: DCS dropped true loop closures, the recipe's answer is X*
+    assert choose([A(76.7, 1955, 44400.7), A(72.7, 1846, 45014.5)]) == 0
+    # CSAIL close-mixed 50 %: 30x the strain, a few loop closures more, a higher objective
+    assert choose([A(436.1, 136, 932.6), A(11.41, 126, 756.5)]) == 1
+    # CSAIL close-groups 50 %: DCS kept 51 loop closures, GNC-TLS 128 (X*)
+    assert choose([A(9.42, 51, 1171.0), A(17.27, 128, 746.3)]) == 1
+    # INTEL close 50 %: GNC-TLS took one outlier (4 % more strain) at a lower objective
+    assert choose([A(19.31, 785, 4475.36), A(20.08, 786, 4470.12)]) == 0
+    assert not bent(A(f * 10.0, 100), A(10.0, 100))                 # not clearly more
+    assert bent(A(f * 10.0 + 1e-9, 100), A(10.0, int(np.ceil(k * 100))))
+    assert not bent(A(f * 10.0 + 1e-9, 100), A(10.0, int(np.ceil(k * 100)) - 1))
+    assert choose([A(1e6 * 23.7, 786, 1.0), A(1e6 * 19.3, 785, 2.0)]) == 1   # any scale
+    assert choose([A(1.0, 10, None), A(1.0, 50, 5.0)]) == 0     # no objective: no verdict
+    assert choose([A(2.0, 10, 1.0), A(1.0, 10, 2.0), A(1.5, 10, 1.5)]) == 1   # least strain
+    assert choose([A(1.0, 100, 3.0), A(1.0, 50, 2.0), A(1.0, 25, 1.0)]) == 2
+    with pytest.raises(ValueError):
+        choose([])
 
 
 @pytest.mark.shared_data
@@ -111,11 +146,18 @@ def test_perceptual_aliasing_keeps_the_file_start(data_dir):
     assert rec.init_ate_trans_m < 0.5 and rec.ate_trans_m < 0.01
 
 
-def test_the_preset_is_unsupported_where_its_fallback_is():
+def test_the_preset_is_unsupported_where_a_branch_is():
     from rbench.solve.interface import get_adapter
 
     why = presets.refusal("robust-start", get_adapter("g2o"))
     assert why is not None and "dcs" in why
+    no_gnc = dataclasses.replace(PRESET, fallback="l2", second_opinion="dcs")
+    presets.PRESETS["test-no-gnc"] = no_gnc
+    try:
+        why = presets.refusal("test-no-gnc", get_adapter("g2o"))
+        assert why is not None and "second opinion dcs" in why
+    finally:
+        del presets.PRESETS["test-no-gnc"]
     assert presets.refusal("robust-start", get_adapter("numpy")) is None
     assert presets.refusal("gnc-tls", get_adapter("g2o")) is None
 
@@ -134,8 +176,8 @@ def test_an_answer_bent_by_accepted_outliers_gives_way_to_dcs(data_dir, model, r
                           options=api.SolveOptions(initial=PRESET.init), preset=PRESET.name,
                           reference="clean-l2-optimum")).record
     e = rec.extra
-    assert e["guard_start"] == "robust-chordal" and e["answer"] == "fallback"
-    assert e["start"] == "file" and e["fallback"] == "dcs"
+    assert e["guard_start"] == "robust-chordal" and e["answer"] in ("fallback", "second")
+    assert e["start"] == "file" and e["fallback"] in ("dcs", "gnc-tls")
     assert e["answer_strain_preset"] > presets.JUDGE_STRAIN_FACTOR * e["answer_strain_fallback"]
     assert rec.ate_trans_m < 0.02
 

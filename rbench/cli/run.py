@@ -191,19 +191,15 @@ def print_record(rec) -> None:
         click.echo(hint)
     if "start" in extra:                         # a guarded preset: which branch ran
         chose = extra.get("guard_start", used)
-        ran = f", running {extra['fallback']}" if chose == "file" and extra.get("fallback") \
-            else ""
+        fallback = extra.get("answer_against", extra.get("fallback"))
+        ran = f", running {fallback}" if chose == "file" and fallback else ""
         click.echo(f"guard (the method's objective at each start): "
                    f"{f(extra.get('guard_objective_init'), '{:.6g}')} at {rec.initial_guess}, "
                    f"{f(extra.get('guard_objective_file'), '{:.6g}')} at the file's guess -> "
                    f"{chose}{ran}")
     if "answer" in extra:                        # the answer guard (rbench.run.presets)
-        click.echo(f"answer guard (odometry and priors' x^2 / loop closures kept): "
-                   f"{f(extra.get('answer_strain_preset'), '{:.6g}')} / "
-                   f"{extra.get('answer_kept_preset')} at the preset's answer, "
-                   f"{f(extra.get('answer_strain_fallback'), '{:.6g}')} / "
-                   f"{extra.get('answer_kept_fallback')} at {extra.get('answer_against')}'s "
-                   f"from the file's guess -> {extra['answer']}")
+        click.echo("answer guard (odometry and priors' x^2 / loop closures kept / the "
+                   "preset's objective): " + answer_guard_text(extra))
     verdict = api.objective_verdict(rec)
     if verdict is not None:
         click.echo(f"objective {rec.objective_answer:.6g} at the answer, "
@@ -226,3 +222,20 @@ def print_record(rec) -> None:
                    f"fp {rec.fp}, fn {rec.fn}; labels: {rec.labels})")
     if rec.status not in ("converged",) and rec.message:
         click.echo(f"message: {rec.message}")
+
+
+def answer_guard_text(extra: dict) -> str:
+    """The answer guard's account (:mod:`rbench.run.guard`): each answer weighed, by the
+    method that gave it, and the one kept."""
+    f = lambda v: "-" if v is None else f"{v:.6g}"      # noqa: E731
+    names = {"preset": "the preset", "fallback": extra.get("answer_against")
+             or extra.get("fallback"), "second": extra.get("answer_second")}
+    parts = []
+    for role, name in names.items():
+        if f"answer_strain_{role}" in extra:
+            parts.append(f"{name} {f(extra[f'answer_strain_{role}'])} / "
+                         f"{extra.get(f'answer_kept_{role}')} / "
+                         f"{f(extra.get(f'answer_objective_{role}'))}")
+        elif f"answer_{role}_status" in extra:
+            parts.append(f"{name}: {extra[f'answer_{role}_status']}")
+    return ", ".join(parts) + f" -> {names.get(extra['answer'], extra['answer'])}"

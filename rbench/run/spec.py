@@ -26,7 +26,9 @@ import numpy as np
 
 from rbench.graph import instance as instance_mod
 from rbench.graph import metrics
+from rbench.run import guard as guard_mod
 from rbench.run import presets
+from rbench.run.objective import objective
 from rbench.run import reference as reference_mod
 from rbench.solve import driver
 from rbench.solve.interface import Adapter, SolveOptions, SolveResult, Status
@@ -154,23 +156,30 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     graph, init_fields = start(inst, spec.options.initial, ref.poses, init)
     method, guard = spec.method, {}
     p = presets.PRESETS.get(spec.preset) if spec.preset else None
-    if p is not None and p.fallback is not None:
-        graph, init_fields, method, guard = guarded(inst, spec, p, graph, init_fields, ref)
+    guarded = p is not None and p.fallback is not None
+
+    def file_start():
+        return start(inst, "file", ref.poses)
+
+    if guarded:
+        graph, init_fields, method, guard = guard_mod.start_guard(
+            spec, p, graph, init_fields, inst.graph, file_start)
     base.update(init_fields)
-    options = dataclasses.replace(spec.options, initial="file")
+    options = own = dataclasses.replace(spec.options, initial="file")
     if method is not spec.method:               # the fallback: its own back-end options
-        options = driver.rebase(adapter, options, spec.method, method)
+        options = driver.rebase(adapter, own, spec.method, method)
     try:
         say(f"solving {method.label} on {adapter.name}"
             + (" (the guard kept the file's start)" if "fallback" in guard else ""))
         result = driver.solve(adapter, graph, method, options,
                               getattr(progress, "detail", None))
-        if p is not None and p.fallback is not None and "fallback" not in guard:
-            say(f"judging the answer against {p.fallback} from the file's start")
-            graph, result, method, init_fields = judged(
-                inst, spec, p, adapter, options, graph, result, init_fields, ref, guard,
-                getattr(progress, "detail", None))
-            base.update(init_fields)
+        if guarded:
+            first = guard_mod.Branch("fallback" if "fallback" in guard else "preset",
+                                     method, graph, result, init_fields)
+            kept = guard_mod.answer_guard(spec, p, adapter, own, first, file_start,
+                                          guard, getattr(progress, "detail", None), say)
+            graph, result, method = kept.graph, kept.result, kept.method
+            base.update(kept.init_fields)
         say("measuring")
         pre = result.prefilter
         if pre is not None:
@@ -193,22 +202,6 @@ def execute(spec: RunSpec, adapter: Adapter, inst: instance_mod.Instance,
     return RunOutcome(RunRecord(**fields), graph, result, ref.poses)
 
 
-def objective(graph, method: MethodSpec, poses: np.ndarray) -> float | None:
-    """``method``'s own objective at ``poses``, ``1/2 sum rho(x^2)`` over the edges it
-    robustifies (its canonical kernel; GNC-TLS / GNC-GM: TLS / Geman-McClure at its
-    threshold, the objective GNC minimises) plus ``1/2 sum x^2`` over the others, in
-    rbench's Log residual -- GTSAM's cost convention.  None for methods whose objective has
-    variables of its own or changes during the solve (switchable constraints,
-    max-mixture, adaptive kernels, plugins) and for ``pcm+`` methods (PCM's choice is not
-    a cost)."""
-    if method.prefilter is not None or method.strategy not in ("irls", "gnc"):
-        return None
-    x2 = graph.mahalanobis_sq(poses)
-    robust = method.robust_mask(graph)
-    rho = method.make_kernel(graph.tangent_dim).rho(x2[robust])[0]
-    return float(0.5 * (np.sum(rho) + np.sum(x2[~robust])))
-
-
 def objective_fields(graph, method: MethodSpec, poses, inst, ref) -> dict[str, Any]:
     """The objective diagnostic (record fields ``objective_answer``,
     ``objective_reference``): :func:`objective` at the answer and at the clean optimum X*
@@ -222,80 +215,6 @@ def objective_fields(graph, method: MethodSpec, poses, inst, ref) -> dict[str, A
     if star.shape != np.asarray(poses).shape:
         return {"objective_answer": at_answer}
     return {"objective_answer": at_answer, "objective_reference": objective(graph, method, star)}
-
-
-def guarded(inst: instance_mod.Instance, spec: RunSpec, preset, graph, init_fields: dict,
-            ref) -> tuple[Any, dict[str, Any], MethodSpec, dict[str, Any]]:
-    """A guarded preset's start (:mod:`rbench.run.presets`): ``graph`` started at the
-    preset's init (and its ``init_fields``) or, when the file's own initial guess has the
-    lower objective of ``spec.method`` (:func:`objective`), the instance's graph as given
-    with the file's start fields and the preset's ``fallback`` method.  Returns ``(graph,
-    init_fields, method, extra)``, ``extra`` the record's account of the choice (``start``,
-    both objectives, and ``fallback``: the method run instead, when it was)."""
-    robust = objective(graph, spec.method, graph.poses)
-    own = objective(inst.graph, spec.method, inst.graph.poses)
-    extra = {"start": spec.options.initial, "guard_start": spec.options.initial,
-             "guard_objective_init": robust, "guard_objective_file": own}
-    if robust is None or own is None or robust <= own:
-        return graph, init_fields, spec.method, extra
-    file_graph, file_fields = start(inst, "file", ref.poses)
-    file_fields["init_time_s"] = init_fields.get("init_time_s")   # spent on the choice
-    extra.update(start="file", guard_start="file", fallback=preset.fallback)
-    return file_graph, file_fields, fallback_method(spec.method, preset), extra
-
-
-def known_inlier_strain(graph, method: MethodSpec, poses) -> tuple[float, int]:
-    """How well an answer fits the edges ``method`` does not robustify -- odometry and
-    priors, inliers by assumption -- and how many robustified loop closures it keeps:
-    ``(sum x^2 over the known inliers, loop closures with x^2 <= chi2.ppf(0.99, d))``
-    (:func:`judged`)."""
-    from rbench.numerics import chi2
-
-    x2 = graph.mahalanobis_sq(poses)
-    robust = method.robust_mask(graph)
-    gate = chi2.ppf(presets.JUDGE_GATE_PROB, graph.tangent_dim)
-    return float(np.sum(x2[~robust])), int(np.count_nonzero(x2[robust] <= gate))
-
-
-def judged(inst, spec: RunSpec, preset, adapter, options, graph, result, init_fields,
-           ref, guard: dict, detail=None):
-    """A guarded preset's answer judged against its ``fallback``'s from the file's start
-    (:mod:`rbench.run.presets`, "the answer guard"): returns ``(graph, result, method,
-    init_fields)`` of the kept answer, the result's solver time the sum of both solves;
-    ``guard`` gets ``answer`` ("preset" or "fallback") and both answers' strains."""
-    if result.status not in (Status.CONVERGED, Status.MAX_ITERATIONS):
-        return graph, result, spec.method, init_fields
-    file_graph, file_fields = start(inst, "file", ref.poses)
-    method = fallback_method(spec.method, preset)
-    fb_options = driver.rebase(adapter, options, spec.method, method)
-    try:
-        other = driver.solve(adapter, file_graph, method, fb_options, detail)
-    except RbenchError:
-        raise
-    except Exception as exc:        # a crashed fallback leaves the preset's answer
-        guard.update(answer="preset", answer_message=f"{type(exc).__name__}: {exc}")
-        return graph, result, spec.method, init_fields
-    mine = known_inlier_strain(graph, spec.method, result.poses)
-    theirs = known_inlier_strain(file_graph, spec.method, other.poses)
-    guard.update(answer_against=preset.fallback,
-                 answer_strain_preset=mine[0], answer_strain_fallback=theirs[0],
-                 answer_kept_preset=mine[1], answer_kept_fallback=theirs[1])
-    both = float(result.solver_time_s) + float(other.solver_time_s)
-    if other.status in (Status.CONVERGED, Status.MAX_ITERATIONS) \
-            and presets.fallback_wins(mine, theirs):
-        guard.update(answer="fallback", start="file", fallback=preset.fallback)
-        file_fields["init_time_s"] = init_fields.get("init_time_s")  # spent on the choice
-        return (file_graph, dataclasses.replace(other, solver_time_s=both), method,
-                file_fields)
-    guard["answer"] = "preset"
-    return graph, dataclasses.replace(result, solver_time_s=both), spec.method, init_fields
-
-
-def fallback_method(method: MethodSpec, preset) -> MethodSpec:
-    """The preset's ``fallback`` method at its own defaults, on the edges ``method``
-    robustifies (a threshold set on the preset is its method's, in that method's units,
-    and does not carry over)."""
-    return dataclasses.replace(MethodSpec.parse(preset.fallback), robustify=method.robustify)
 
 
 def initial_guess_for(inst: instance_mod.Instance, init: str):

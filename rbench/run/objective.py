@@ -1,0 +1,39 @@
+"""The numbers answers are judged by: a method's own objective at some poses (the record's
+objective diagnostic, the guarded preset's two guards) and how an answer fits the edges a
+method does not robustify (the answer guard, :mod:`rbench.run.guard`)."""
+from __future__ import annotations
+
+import numpy as np
+
+from rbench.numerics import chi2
+from rbench.robust.methods import MethodSpec
+
+#: the chi-square probability of the gate a loop closure must pass to count as kept by an
+#: answer (:func:`known_inlier_strain`)
+KEPT_GATE_PROB = 0.99
+
+
+def objective(graph, method: MethodSpec, poses: np.ndarray) -> float | None:
+    """``method``'s own objective at ``poses``, ``1/2 sum rho(x^2)`` over the edges it
+    robustifies (its canonical kernel; GNC-TLS / GNC-GM: TLS / Geman-McClure at its
+    threshold, the objective GNC minimises) plus ``1/2 sum x^2`` over the others, in
+    rbench's Log residual -- GTSAM's cost convention.  None for methods whose objective has
+    variables of its own or changes during the solve (switchable constraints,
+    max-mixture, adaptive kernels, plugins) and for ``pcm+`` methods (PCM's choice is not
+    a cost)."""
+    if method.prefilter is not None or method.strategy not in ("irls", "gnc"):
+        return None
+    x2 = graph.mahalanobis_sq(poses)
+    robust = method.robust_mask(graph)
+    rho = method.make_kernel(graph.tangent_dim).rho(x2[robust])[0]
+    return float(0.5 * (np.sum(rho) + np.sum(x2[~robust])))
+
+
+def known_inlier_strain(graph, method: MethodSpec, poses) -> tuple[float, int]:
+    """How well an answer fits the edges ``method`` does not robustify -- odometry and
+    priors, inliers by assumption -- and how many robustified loop closures it keeps:
+    ``(sum x^2 over the known inliers, loop closures with x^2 <= chi2.ppf(0.99, d))``."""
+    x2 = graph.mahalanobis_sq(poses)
+    robust = method.robust_mask(graph)
+    gate = chi2.ppf(KEPT_GATE_PROB, graph.tangent_dim)
+    return float(np.sum(x2[~robust])), int(np.count_nonzero(x2[robust] <= gate))
