@@ -217,7 +217,7 @@ def test_a_timed_out_run_prints_its_status_first_and_whose_ate():
     assert lines[0].startswith("status timeout  iterations "), r.output
     assert lines[1].startswith("synthetic:manhattan2d?n=2000&seed=1: 2000 poses"), r.output
     assert any(x.startswith("ATE of the returned poses (timeout) ") for x in lines), r.output
-    ok = run("run", "--dataset", "synthetic:manhattan2d?n=100&seed=1", "--method", "l2").output
+    ok = run("run", "--dataset", "synthetic:manhattan2d?n=100&seed=1", "--method", "l2").stdout
     assert ok.splitlines()[1].startswith("status converged") and "\nATE " in ok, ok
 
 
@@ -231,7 +231,7 @@ def test_run_states_both_outlier_conventions(given):
     n, loops = rec["outliers"], rec["loop_closures"]
     assert rec["outlier_ratio"] == n / loops and (n == 40 if given[0] == "--count" else
                                                    abs(n / loops - 0.3) < 0.01)
-    first = run(*args).output.splitlines()[0]
+    first = run(*args).stdout.splitlines()[0]      # progress (stderr) can come first
     assert f"{loops} loop closures, outliers R {n / loops:.3g} (n = {n}) |" in first
 
 
