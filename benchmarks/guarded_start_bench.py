@@ -7,7 +7,7 @@ preset is within ``--bound`` metres of the better of ``gnc-tls`` and ``dcs`` (th
 goal), and the objective diagnostic of the preset's answer.
 
 Usage: ``python benchmarks/guarded_start_bench.py [-o benchmarks/guarded_start.md]
-[--grid DATASET ... [--models M ...] [--ratios R ...]] [--cases INTEL-sesync:0.5:risam-close:1
+[--grid DATASET ... [--models M ...] [--ratios R ...] [--seeds S ...]] [--cases INTEL-sesync:0.5:risam-close:1
 ...] [--timeout S] [--bound M]``.  A case is DATASET:RATIO:MODEL:SEED; ``--grid`` gives
 issue 27's: every model at every ratio with seed 1, and at 50 % with seeds 0 and 2 too.  NumPy engine, one run per method and case, each with the
 per-run timeout (a timeout is a row, never a gap).
@@ -30,11 +30,11 @@ CASES = tuple(f"{ds}:{r}:{m}:1" for ds in ("INTEL-sesync", "M3500") for m in ("r
               for r in (0.1, 0.5))
 
 
-def grid(datasets, models=MODELS, ratios=RATIOS) -> list[str]:
+def grid(datasets, models=MODELS, ratios=RATIOS, seeds=None) -> list[str]:
     """Issue 27's cases on ``datasets``: each model at each ratio with seed 1, and at 50 %
-    with seeds 0 and 2 as well."""
+    with seeds 0 and 2 as well (``seeds``: these seeds at every ratio instead)."""
     return [f"{ds}:{r:g}:{m}:{seed}" for ds in datasets for m in models for r in ratios
-            for seed in ((0, 1, 2) if r == 0.5 else (1,))]
+            for seed in (seeds or ((0, 1, 2) if r == 0.5 else (1,)))]
 #: (column, method name, init, preset)
 METHODS = (("robust-start", "gnc-tls-fast-gate", "robust-chordal", "robust-start"),
            ("unguarded", "gnc-tls-fast-gate", "robust-chordal", None),
@@ -68,11 +68,12 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", nargs="+", default=None, metavar="DATASET")
     ap.add_argument("--models", nargs="+", default=list(MODELS))
     ap.add_argument("--ratios", nargs="+", type=float, default=list(RATIOS))
+    ap.add_argument("--seeds", nargs="+", type=int, default=None)
     ap.add_argument("--timeout", type=float, default=300.0)
     ap.add_argument("--bound", type=float, default=0.05,
                     help="metres the preset may be worse than the better of gnc-tls and dcs")
     args = ap.parse_args(argv)
-    args.cases = (args.cases or []) + (grid(args.grid, args.models, args.ratios)
+    args.cases = (args.cases or []) + (grid(args.grid, args.models, args.ratios, args.seeds)
                                        if args.grid else [])
     args.cases = args.cases or list(CASES)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
