@@ -101,15 +101,17 @@ def answer_guard(spec, preset, adapter, options, first: Branch,
             return
         branches.append(Branch(role, method, graph, result, fields))
 
+    weighed: dict[str, presets.Answer] = {}     # each branch measured once
+
     def pick() -> Branch:
-        answers = []
         for b in branches:
-            strain, kept = known_inlier_strain(b.graph, spec.method, b.result.poses)
-            answers.append(presets.Answer(strain, kept,
-                                          objective(b.graph, spec.method, b.result.poses)))
-            guard.update({f"answer_strain_{b.role}": strain, f"answer_kept_{b.role}": kept,
-                          f"answer_objective_{b.role}": answers[-1].objective})
-        return branches[presets.choose(answers)]
+            if b.role not in weighed:
+                strain, kept = known_inlier_strain(b.graph, spec.method, b.result.poses)
+                a = weighed[b.role] = presets.Answer(
+                    strain, kept, objective(b.graph, spec.method, b.result.poses))
+                guard.update({f"answer_strain_{b.role}": strain, f"answer_kept_{b.role}": kept,
+                              f"answer_objective_{b.role}": a.objective})
+        return branches[presets.choose([weighed[b.role] for b in branches])]
 
     guard["answer_against"] = preset.fallback
     if first.role == "preset":
