@@ -81,7 +81,7 @@ def test_a_run_records_its_branch():
     if e["start"] == "robust-chordal":
         assert e["gnc_mu0"] == "gate" and "fallback" not in e
     else:
-        assert e["fallback"] == "dcs" and "gnc_mu0" not in e
+        assert e["fallback"] == {"fallback": "dcs", "second": "gnc-tls"}[e["answer"]]
     lower = min(e["guard_objective_init"], e["guard_objective_file"])
     assert lower == (e["guard_objective_init"] if e["guard_start"] == "robust-chordal"
                      else e["guard_objective_file"])
@@ -92,7 +92,8 @@ def test_a_run_records_its_branch():
     answers = [presets.Answer(e[f"answer_strain_{r}"], e[f"answer_kept_{r}"],
                               e[f"answer_objective_{r}"]) for r in weighed]
     assert weighed[presets.choose(answers)] == e["answer"]
-    doubt = e["guard_start"] == "file" or presets.choose(answers[:2]) != 0
+    doubt = e["guard_start"] == "file" or presets.choose(answers[:2]) != 0 \
+        or presets.strained(answers[0], answers[1:2])
     assert ("answer_second" in e) == doubt          # the second opinion only in doubt
 
 
@@ -119,6 +120,13 @@ def test_the_answer_guard_rule():
     assert choose([A(9.42, 51, 1171.0), A(17.27, 128, 746.3)]) == 1
     # INTEL close 50 %: GNC-TLS took one outlier (4 % more strain) at a lower objective
     assert choose([A(19.31, 785, 4475.36), A(20.08, 786, 4470.12)]) == 0
+    # INTEL 80 % random, seed 2: the recipe's answer accepted one outlier (0.175 m off X*)
+    # and strains the odometry 2.0 % more than DCS's (0.017 m off)
+    assert choose([A(19.7041, 786, 17828.5), A(19.3201, 785, 17833.9)]) == 1
+    # CSAIL close-groups 10 %, seed 0: the recipe's answer accepted five outliers and beats
+    # DCS's (31 loop closures kept) on the objective; GNC-TLS's (X*) beats both
+    assert choose([A(282.433, 133, 209.668), A(1.77622, 31, 631.549),
+                   A(17.2669, 128, 99.6895)]) == 2
     assert not bent(A(f * 10.0, 100), A(10.0, 100))                 # not clearly more
     assert bent(A(f * 10.0 + 1e-9, 100), A(10.0, int(np.ceil(k * 100))))
     assert not bent(A(f * 10.0 + 1e-9, 100), A(10.0, int(np.ceil(k * 100)) - 1))
@@ -128,6 +136,22 @@ def test_the_answer_guard_rule():
     assert choose([A(1.0, 100, 3.0), A(1.0, 50, 2.0), A(1.0, 25, 1.0)]) == 2
     with pytest.raises(ValueError):
         choose([])
+
+
+def test_the_second_opinion_is_asked_where_the_kept_answer_is_strained():
+    """presets.strained: the kept answer strains the known inliers over
+    DOUBT_STRAIN_FACTOR times another's, whatever that one keeps -- so the guard asks
+    the second opinion even where the objective prefers the kept answer."""
+    A, strained, d = presets.Answer, presets.strained, presets.DOUBT_STRAIN_FACTOR
+    assert d > presets.JUDGE_STRAIN_FACTOR          # one-sided, so wider than bent()
+    # M3500 50 % random, seed 0: DCS's answer (one outlier accepted) strains 0.75 % more
+    assert not strained(A(75.70, 1955, 11147.8), [A(75.14, 1954, 11152.9)])
+    assert strained(A(d * 10.0 + 1e-9, 100), [A(10.0, 1)])
+    assert not strained(A(d * 10.0, 100), [A(10.0, 1), A(11.0, 100)])
+    assert strained(A(d * 10.0 + 1e-9, 100), [A(11.0, 100), A(10.0, 1)])
+    assert not strained(A(1.0, 10), [])
+    # CSAIL close-groups 10 %, seed 0 (above): the preset's answer against DCS's
+    assert strained(A(282.433, 133, 209.668), [A(1.77622, 31, 631.549)])
 
 
 @pytest.mark.shared_data
