@@ -146,6 +146,8 @@ def test_the_second_opinion_is_asked_where_the_kept_answer_is_strained():
     assert d > presets.JUDGE_STRAIN_FACTOR          # one-sided, so wider than bent()
     # M3500 50 % random, seed 0: DCS's answer (one outlier accepted) strains 0.75 % more
     assert not strained(A(75.70, 1955, 11147.8), [A(75.14, 1954, 11152.9)])
+    # M3500 80 % random: X* against DCS's answer, which dropped 109 true loop closures
+    assert not strained(A(76.7, 1955, 44400.7), [A(72.7, 1846, 45014.5)])
     assert strained(A(d * 10.0 + 1e-9, 100), [A(10.0, 1)])
     assert not strained(A(d * 10.0, 100), [A(10.0, 1), A(11.0, 100)])
     assert strained(A(d * 10.0 + 1e-9, 100), [A(11.0, 100), A(10.0, 1)])

@@ -65,9 +65,13 @@ JUDGE_STRAIN_FACTOR = 1.01
 JUDGE_KEEP_SHARE = 0.98
 #: the answer guard asks its second opinion (:func:`strained`) where the answer it keeps
 #: strains the known inliers over this factor times another's, whatever the other kept:
-#: one-sided, so wider than :data:`JUDGE_STRAIN_FACTOR` -- an answer that dropped true
-#: loop closures relaxes the odometry a little, which alone is no reason to doubt
-DOUBT_STRAIN_FACTOR = 1.05
+#: one-sided, so much wider than :data:`JUDGE_STRAIN_FACTOR`.  An answer that dropped
+#: true loop closures relaxes the odometry a little, which alone is no reason to doubt
+#: (X* strains it 1.055 times DCS's answer on M3500 at 80 % random outliers); one that
+#: accepted outliers strains it many times over (159 times DCS's on CSAIL, below).  At
+#: 1.05 the second opinion ran, up to the timeout, on M3500 at 80 % random and grouped
+#: outliers and on sphere2500, and changed no answer (BENCHMARKS.md "Guarded robust start")
+DOUBT_STRAIN_FACTOR = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
