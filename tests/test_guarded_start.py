@@ -92,8 +92,7 @@ def test_a_run_records_its_branch():
     answers = [presets.Answer(e[f"answer_strain_{r}"], e[f"answer_kept_{r}"],
                               e[f"answer_objective_{r}"]) for r in weighed]
     assert weighed[presets.choose(answers)] == e["answer"]
-    doubt = e["guard_start"] == "file" or presets.choose(answers[:2]) != 0 \
-        or presets.strained(answers[0], answers[1:2])
+    doubt = e["guard_start"] == "file" or presets.choose(answers[:2]) != 0
     assert ("answer_second" in e) == doubt          # the second opinion only in doubt
 
 
@@ -124,9 +123,18 @@ def test_the_answer_guard_rule():
     # and strains the odometry 2.0 % more than DCS's (0.017 m off)
     assert choose([A(19.7041, 786, 17828.5), A(19.3201, 785, 17833.9)]) == 1
     # CSAIL close-groups 10 %, seed 0: the recipe's answer accepted five outliers and beats
-    # DCS's (31 loop closures kept) on the objective; GNC-TLS's (X*) beats both
+    # DCS's (31 loop closures kept) on the objective, so the guard is not in doubt (a miss);
+    # GNC-TLS's (X*) would beat both
+    assert choose([A(282.433, 133, 209.668), A(1.77622, 31, 631.549)]) == 0
     assert choose([A(282.433, 133, 209.668), A(1.77622, 31, 631.549),
                    A(17.2669, 128, 99.6895)]) == 2
+    # README's walkthrough (manhattan2d-1k, 50 %): the recipe's X* against DCS's answer,
+    # which dropped 317 true loop closures: no doubt.  Were GNC-TLS asked, its answer (8
+    # outliers accepted) would win by every measure the guard has -- why the strain of an
+    # answer far apart in what it keeps is no reason to doubt
+    assert choose([A(848.982, 456, 3301.73), A(92.4791, 139, 4601.62)]) == 0
+    assert choose([A(848.982, 456, 3301.73), A(92.4791, 139, 4601.62),
+                   A(805.79, 448, 3295.11)]) == 2
     assert not bent(A(f * 10.0, 100), A(10.0, 100))                 # not clearly more
     assert bent(A(f * 10.0 + 1e-9, 100), A(10.0, int(np.ceil(k * 100))))
     assert not bent(A(f * 10.0 + 1e-9, 100), A(10.0, int(np.ceil(k * 100)) - 1))
@@ -136,24 +144,6 @@ def test_the_answer_guard_rule():
     assert choose([A(1.0, 100, 3.0), A(1.0, 50, 2.0), A(1.0, 25, 1.0)]) == 2
     with pytest.raises(ValueError):
         choose([])
-
-
-def test_the_second_opinion_is_asked_where_the_kept_answer_is_strained():
-    """presets.strained: the kept answer strains the known inliers over
-    DOUBT_STRAIN_FACTOR times another's, whatever that one keeps -- so the guard asks
-    the second opinion even where the objective prefers the kept answer."""
-    A, strained, d = presets.Answer, presets.strained, presets.DOUBT_STRAIN_FACTOR
-    assert d > presets.JUDGE_STRAIN_FACTOR          # one-sided, so wider than bent()
-    # M3500 50 % random, seed 0: DCS's answer (one outlier accepted) strains 0.75 % more
-    assert not strained(A(75.70, 1955, 11147.8), [A(75.14, 1954, 11152.9)])
-    # M3500 80 % random: X* against DCS's answer, which dropped 109 true loop closures
-    assert not strained(A(76.7, 1955, 44400.7), [A(72.7, 1846, 45014.5)])
-    assert strained(A(d * 10.0 + 1e-9, 100), [A(10.0, 1)])
-    assert not strained(A(d * 10.0, 100), [A(10.0, 1), A(11.0, 100)])
-    assert strained(A(d * 10.0 + 1e-9, 100), [A(11.0, 100), A(10.0, 1)])
-    assert not strained(A(1.0, 10), [])
-    # CSAIL close-groups 10 %, seed 0 (above): the preset's answer against DCS's
-    assert strained(A(282.433, 133, 209.668), [A(1.77622, 31, 631.549)])
 
 
 @pytest.mark.shared_data

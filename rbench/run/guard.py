@@ -67,7 +67,7 @@ def answer_guard(spec, preset, adapter, options, first: Branch,
     """The answer kept (:func:`rbench.run.presets.choose`): ``first`` is the branch the
     start guard chose (the preset's, or the fallback's); the fallback from the file's
     guess joins the preset's, and the second opinion joins when the robust start is in
-    doubt (the fallback's answer kept, or the preset's :func:`rbench.run.presets.strained`).  ``guard`` gets ``answer`` and, per branch weighed, its strain, loop closures
+    doubt.  ``guard`` gets ``answer`` and, per branch weighed, its strain, loop closures
     kept and objective (a branch that did not finish: its status); the kept branch's
     result carries the solver time of every solve."""
     if first.result.status not in ANSWER_STATUSES:
@@ -117,9 +117,7 @@ def answer_guard(spec, preset, adapter, options, first: Branch,
     if first.role == "preset":
         join("fallback", preset.fallback)
     kept = pick()
-    doubt = kept.role != "preset" or presets.strained(
-        weighed["preset"], [weighed[b.role] for b in branches if b.role != "preset"])
-    if doubt and preset.second_opinion is not None:
+    if kept.role != "preset" and preset.second_opinion is not None:     # in doubt
         guard["answer_second"] = preset.second_opinion
         join("second", preset.second_opinion)
         kept = pick()

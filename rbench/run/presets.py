@@ -22,8 +22,7 @@ worse minima under aliasing where DCS reaches X*.
 
 *The answer guard* (:func:`choose`): the preset's answer is weighed against the
 fallback's from the file's guess, and -- when the robust start is in doubt (the start
-guard rejected it, the fallback's answer was preferred, or the preset's answer strains
-the odometry clearly more than the fallback's: :func:`strained`) -- against a
+guard rejected it, or the fallback's answer was preferred) -- against a
 ``second_opinion`` from the file's guess too (``gnc-tls``, GTSAM's schedule).  Two
 answers that keep nearly as many loop closures are told apart by the edges no method
 robustifies (odometry, priors: inliers by assumption): the one that strains them clearly
@@ -63,15 +62,6 @@ from rbench.errors import ConfigError
 #: differs by far less (0.05 % on INTEL; BENCHMARKS.md "Guarded robust start")
 JUDGE_STRAIN_FACTOR = 1.01
 JUDGE_KEEP_SHARE = 0.98
-#: the answer guard asks its second opinion (:func:`strained`) where the answer it keeps
-#: strains the known inliers over this factor times another's, whatever the other kept:
-#: one-sided, so much wider than :data:`JUDGE_STRAIN_FACTOR`.  An answer that dropped
-#: true loop closures relaxes the odometry a little, which alone is no reason to doubt
-#: (X* strains it 1.055 times DCS's answer on M3500 at 80 % random outliers); one that
-#: accepted outliers strains it many times over (159 times DCS's on CSAIL, below).  At
-#: 1.05 the second opinion ran, up to the timeout, on M3500 at 80 % random and grouped
-#: outliers and on sphere2500, and changed no answer (BENCHMARKS.md "Guarded robust start")
-DOUBT_STRAIN_FACTOR = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,15 +102,6 @@ def loses(a: Answer, b: Answer) -> bool:
         return True
     return not near(a, b) and a.objective is not None and b.objective is not None \
         and b.objective < a.objective
-
-
-def strained(a: Answer, others: list[Answer]) -> bool:
-    """``a`` strains the known inliers over :data:`DOUBT_STRAIN_FACTOR` times as much as
-    one of ``others``, however many loop closures that one keeps: the guard then doubts
-    ``a`` even where the objective prefers it (the recipe's answer on CSAIL with grouped
-    close identity outliers at 10 %, seed 0: five outliers accepted, 16x X*'s strain, a
-    lower objective than DCS's answer, which dropped 31 true loop closures)."""
-    return any(a.strain > DOUBT_STRAIN_FACTOR * b.strain for b in others)
 
 
 def choose(answers: list[Answer]) -> int:
