@@ -59,7 +59,7 @@ from rbench.errors import ConfigError
 #: nearly as many loop closures (:func:`near`) from two that do not.  1 % is enough
 #: because the test is two-sided: an answer that accepted a single outlier bends the
 #: odometry 2 % (INTEL 80 % random, seed 2), while one optimum reached by two solvers
-#: differs by far less (0.05 % on INTEL; BENCHMARKS.md "Guarded robust start")
+#: differs by far less (BENCHMARKS.md "Guarded robust start", the strain factor)
 JUDGE_STRAIN_FACTOR = 1.01
 JUDGE_KEEP_SHARE = 0.98
 
