@@ -442,3 +442,54 @@ def test_chordal_on_a_disconnected_graph_is_a_config_error():
     for s in ("chordal", "robust-chordal"):
         with pytest.raises(ConfigError, match="unconnected to the first pose"):
             initial_poses(g, s)
+
+
+def _dense_lsq(n, k, ei, ej, A, B, W, c, fixed, x_fixed, w):
+    """The weighted linear least squares of :class:`chordal.LinearLSQ`, by dense normal
+    equations over every pose, the anchors eliminated by hand."""
+    r = c.shape[2]
+    H, g = np.zeros((n * k, n * k)), np.zeros((n * k, r))
+    for e in range(ei.size):
+        J = np.zeros((k, n * k))
+        J[:, ei[e] * k:(ei[e] + 1) * k] += A[e]
+        J[:, ej[e] * k:(ej[e] + 1) * k] += B[e]
+        H += w[e] * J.T @ W[e] @ J
+        g += w[e] * J.T @ W[e] @ c[e]
+    fix = (fixed[:, None] * k + np.arange(k)).ravel()
+    free = np.setdiff1d(np.arange(n * k), fix)
+    x = np.zeros((n * k, r))
+    x[fix] = x_fixed.reshape(-1, r)
+    x[free] = np.linalg.solve(H[np.ix_(free, free)], g[free] - H[np.ix_(free, fix)] @ x[fix])
+    return x.reshape(n, k, r)
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_linear_lsq_is_the_dense_weighted_least_squares_solution(k):
+    """LinearLSQ (its edges' blocks filled into a kept CSC pattern) solves the same problem
+    as dense normal equations: anchors held, priors (i == j, B = 0), zero-weight edges left
+    out; the pattern kept across a change of weights and rebuilt when an edge drops; the
+    conjugate-gradient path (``whole``) gives the factored answer."""
+    rng = np.random.default_rng(7)
+    n, r = 12, 2
+    ring = np.arange(n)
+    ei = np.concatenate([ring[:-1], rng.integers(0, n, 10), [3, 5]])
+    ej = np.concatenate([ring[1:], rng.integers(0, n, 10), [3, 5]])
+    m = ei.size
+    prior = ei == ej
+    A = rng.normal(size=(m, k, k))
+    B = np.where(prior[:, None, None], 0.0, rng.normal(size=(m, k, k)))
+    M = rng.normal(size=(m, k, k))
+    W = M @ np.swapaxes(M, 1, 2) + k * np.eye(k)
+    c = rng.normal(size=(m, k, r))
+    fixed = np.array([0, 7])
+    x_fixed = rng.normal(size=(2, k, r))
+    lsq = chordal.LinearLSQ(n, k, ei, ej, fixed)
+    loops = np.arange(m) >= n - 1
+    for w in (np.ones(m), np.where(loops, rng.uniform(0.1, 1, m), 1.0),
+              np.where(loops & (np.arange(m) % 3 == 0), 0.0, 1.0)):
+        want = _dense_lsq(n, k, ei, ej, A, B, W, c, fixed, x_fixed, w)
+        got = lsq.solve(A, B, W, c, x_fixed, w)
+        assert np.abs(got - want).max() < 1e-9 * max(1.0, np.abs(want).max())
+        cg = lsq.solve(A, B, W, c, x_fixed, w, whole=~loops, cg=200)
+        assert np.abs(cg - want).max() < 1e-7 * max(1.0, np.abs(want).max())
+    assert lsq.solver.stats["analyze_calls"] == 2      # weights changed, then an edge set

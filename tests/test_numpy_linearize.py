@@ -100,7 +100,7 @@ def test_block_pattern_is_the_scalar_pattern(dim, drop):
     """H's pattern from its block pattern (every free vertex touched) is, array for array,
     the pattern from sorting every scalar entry; with a vertex no active edge touches
     (drop [7]: vertex 8's only edge) build_pattern sorts scalars, and still agrees."""
-    from adapters.numpy_irls import normal_equations as ne
+    from rbench.numerics import block_pattern as ne
 
     X, ei, ej, Z, info = random_problem(dim, n=9, rng=np.random.default_rng(5))
     d = lie.tangent_size(dim)

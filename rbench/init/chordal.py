@@ -55,7 +55,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from rbench.robust import gnc
-from rbench.numerics import chi2, lie
+from rbench.numerics import block_pattern, chi2, lie
 from rbench.errors import ConfigError
 from rbench.numerics.linsolve import SPDSolver, pcg
 from rbench.graph.model import EdgeKind, PoseGraph
@@ -94,24 +94,41 @@ PCG_MAXITER = 80
 class LinearLSQ:
     """``min sum_e w_e (A_e x_i + B_e x_j - c_e)^T W_e (A_e x_i + B_e x_j - c_e)`` over
     per-pose unknowns ``x_v`` of size k (``r`` right-hand-side columns), the anchors'
-    ``x`` given.  The normal equations are assembled block-sparse, vectorized over edges,
-    from the edges of non-zero weight only (random outlier loop closures cause most of
-    the factor's fill); one :class:`~rbench.numerics.linsolve.SPDSolver` is kept so
-    that solves on an unchanged pattern reuse the symbolic analysis."""
+    ``x`` given.  The normal equations of the free poses are filled block-sparse, vectorized
+    over edges, from the edges of non-zero weight only (random outlier loop closures cause
+    most of the factor's fill): their CSC pattern, and each block entry's slot in it, is
+    built once per such edge set (:func:`rbench.numerics.block_pattern.build_pattern`; GNC
+    keeps the set for several outer iterations, and the rotation and translation stages
+    share it), so a solve is one ``np.bincount`` and a numeric factorization.  One
+    :class:`~rbench.numerics.linsolve.SPDSolver` is kept so that solves on an unchanged
+    pattern reuse the symbolic analysis."""
 
     def __init__(self, n: int, k: int, edge_i: np.ndarray, edge_j: np.ndarray,
                  fixed: np.ndarray):
         self.n, self.k = n, k
         self.ei, self.ej = edge_i, edge_j
-        free = np.ones(n, bool)
-        free[fixed] = False
-        dof = lambda v: (v[:, None] * k + np.arange(k)).ravel()  # noqa: E731
-        self.free, self.fixed = dof(np.flatnonzero(free)), dof(np.asarray(fixed))
-        b = np.arange(k)
-        ends = [(edge_i, edge_i), (edge_j, edge_j), (edge_i, edge_j), (edge_j, edge_i)]
-        self.rows = np.stack([p[:, None, None] * k + b[:, None] + 0 * b for p, _ in ends])
-        self.cols = np.stack([q[:, None, None] * k + 0 * b[:, None] + b for _, q in ends])
+        self.fixed_poses = np.asarray(fixed, np.int64)
+        self.var = block_pattern.free_index(n, self.fixed_poses)
+        self.n_free = int(np.count_nonzero(self.var >= 0))
+        self._on: np.ndarray | None = None            # edge set of the kept pattern
+        self._pattern: block_pattern.Pattern | None = None
         self.solver = SPDSolver("auto")
+
+    def _pattern_for(self, on: np.ndarray) -> block_pattern.Pattern:
+        if self._on is None or not np.array_equal(self._on, on):
+            self._pattern = block_pattern.build_pattern(self.var, self.ei, self.ej,
+                                                        np.flatnonzero(on), self.k)
+            self._on = on.copy()
+        return self._pattern
+
+    def _free_rows(self, v: np.ndarray, vals: np.ndarray) -> np.ndarray:
+        """``sum`` of the per-edge ``vals (m, k, r)`` into the rows of free poses ``v``
+        (``-1``: fixed, dropped), as ``(n_free * k, r)``."""
+        k, r = self.k, vals.shape[2]
+        sel = v >= 0
+        idx = ((v[sel, None, None] * k + np.arange(k)[:, None]) * r + np.arange(r)).ravel()
+        return np.bincount(idx, weights=vals[sel].ravel(),
+                           minlength=self.n_free * k * r).reshape(-1, r)
 
     def solve(self, A: np.ndarray, B: np.ndarray, W: np.ndarray, c: np.ndarray,
               x_fixed: np.ndarray, weights: np.ndarray | None = None,
@@ -124,43 +141,52 @@ class LinearLSQ:
         ``whole`` edges plus only the diagonal blocks of the others; when it does not
         converge within ``cg`` iterations the system is factored as without."""
         on = np.ones(A.shape[0], bool) if weights is None else weights > 0
-        if weights is not None:
-            W = weights[on, None, None] * W[on]
-        else:
-            W = W[on]
+        W = W[on] if weights is None else weights[on, None, None] * W[on]
         A, B, c = A[on], B[on], c[on]
         At, Bt = np.swapaxes(A, 1, 2) @ W, np.swapaxes(B, 1, 2) @ W
-        blocks = np.stack([At @ A, Bt @ B, At @ B, Bt @ A])
-        N = self.n * self.k
-        H = sp.csc_matrix((blocks.ravel(), (self.rows[:, on].ravel(),
-                                            self.cols[:, on].ravel())), shape=(N, N))
-        P = None
-        if whole is not None:     # the preconditioner: off-diagonal blocks of `whole` only
-            keep = np.ones((4, int(on.sum())), bool)
-            keep[2:] = whole[on]
-            P = sp.csc_matrix((blocks[keep].ravel(), (self.rows[:, on][keep].ravel(),
-                                                      self.cols[:, on][keep].ravel())),
-                              shape=(N, N))
-        r = c.shape[2]
-        g = np.zeros((self.n, self.k, r))
-        np.add.at(g, self.ei[on], At @ c)
-        np.add.at(g, self.ej[on], Bt @ c)
-        g = g.reshape(N, r)
-        x = np.zeros((N, r))
-        x[self.fixed] = x_fixed.reshape(-1, r)
-        Hf = H[self.free]
-        rhs = g[self.free] - Hf[:, self.fixed] @ x[self.fixed]
-        Hff = Hf[:, self.free].tocsc()
-        Hff.sort_indices()
+        p = self._pattern_for(on)
+        blocks = np.stack([At @ A, At @ B, Bt @ A, Bt @ B], axis=1)   # ii, ij, ji, jj
+        data = np.bincount(p.slots.ravel(), weights=blocks.ravel(),
+                           minlength=p.nnz + 1)[:p.nnz]
+        N = self.n_free * self.k
+        H = sp.csc_matrix((data, p.indices, p.indptr), shape=(N, N))
+        H.has_sorted_indices = True       # by construction
+        # right-hand side of the free poses: A^T W c and B^T W c, less the anchors' coupling
+        xa = np.zeros((self.n, self.k, c.shape[2]))
+        xa[self.fixed_poses] = x_fixed
+        vi, vj = p.var_i, p.var_j
+        gi, gj = At @ c, Bt @ c
+        ij, ji = (vi >= 0) & (vj < 0), (vj >= 0) & (vi < 0)
+        gi[ij] -= blocks[ij, 1] @ xa[self.ej[on][ij]]
+        gj[ji] -= blocks[ji, 2] @ xa[self.ei[on][ji]]
+        rhs = self._free_rows(vi, gi) + self._free_rows(vj, gj)
         xf = None
-        if P is not None:
-            Pff = P[self.free][:, self.free].tocsc()
-            Pff.sort_indices()
-            xf = pcg(Hff, rhs, SPDSolver("auto"), Pff, maxiter=cg)
+        if whole is not None:
+            xf = pcg(H, rhs, SPDSolver("auto"), self._preconditioner(p, blocks, whole[on]),
+                     maxiter=cg)
         if xf is None:
-            xf = self.solver.solve(Hff, rhs)
-        x[self.free] = xf.reshape(-1, r)
-        return x.reshape(self.n, self.k, r)
+            xf = self.solver.solve(H, rhs)
+        x = xa.reshape(self.n * self.k, -1)
+        free = (np.flatnonzero(self.var >= 0)[:, None] * self.k + np.arange(self.k)).ravel()
+        x[free] = xf
+        return x.reshape(self.n, self.k, -1)
+
+    def _preconditioner(self, p: block_pattern.Pattern, blocks: np.ndarray,
+                        whole: np.ndarray) -> sp.csc_matrix:
+        """The system of the ``whole`` edges plus the diagonal blocks of the others (a
+        sparse factor however many loop closures there are), on its own pattern."""
+        k = self.k
+        vi, vj = p.var_i, p.var_j
+        rb, cb = np.stack([vi, vi, vj, vj], 1), np.stack([vi, vj, vi, vj], 1)   # (m, 4)
+        shape = rb.shape + (k, k)
+        rows = np.broadcast_to(rb[:, :, None, None] * k + np.arange(k)[:, None], shape)
+        cols = np.broadcast_to(cb[:, :, None, None] * k + np.arange(k), shape)
+        keep = np.broadcast_to(((rb >= 0) & (cb >= 0))[:, :, None, None], shape).copy()
+        keep[~whole, 1:3] = False
+        N = self.n_free * k
+        P = sp.csc_matrix((blocks[keep], (rows[keep], cols[keep])), shape=(N, N))
+        P.sort_indices()
+        return P
 
 
 def project_rotations(M: np.ndarray) -> np.ndarray:
