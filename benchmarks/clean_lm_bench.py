@@ -19,7 +19,8 @@ accepted point's residuals are also the next linearization's), the Jacobians, th
 of H and g, the symbolic part (H's pattern and CHOLMOD's analysis, once per solve), the
 numeric factorization, the triangular solves, and the rest of the loop.  The floor is one
 numeric factorization of the first system (``SPDSolver.factor_only``), the least one LM
-iteration can cost; ``factor / GTSAM it`` is the engine's factorization time per iteration
+iteration can cost (at one BLAS thread, as the solve; ``floor, all cores``: the same with
+OpenBLAS on every core, what threads would buy); ``factor / GTSAM it`` is the engine's factorization time per iteration
 over GTSAM's whole iteration: the ratio the engine would reach if all else were free.
 ``GTSAM @1e-6``: GTSAM with the NumPy engine's stopping rule
 (relative decrease 1e-6, no absolute tolerance; GTSAM's defaults are 1e-5 relative and
@@ -149,21 +150,29 @@ def numpy_split(graph):
 
 
 def measure(name: str, reps: int, tmp: str) -> dict:
+    """One dataset's row; the NumPy side at one BLAS thread, as every ``api.run`` (GTSAM's
+    wheel is single-threaded: no TBB)."""
+    from threadpoolctl import threadpool_limits
+
     graph = api.load_graph(name)
     path = os.path.join(tmp, f"{name}.g2o")
     write_plain(graph, path, gtsam_3d=True)
     best = [None, None, None]
     for _ in range(reps):
-        runs = (numpy_split(graph), gtsam_native(path, graph.dim),
-                gtsam_native(path, graph.dim, 1e-6))
+        with threadpool_limits(limits=1):
+            ours = numpy_split(graph)
+        runs = (ours, gtsam_native(path, graph.dim), gtsam_native(path, graph.dim, 1e-6))
         best = [r if b is None or r[0] < b[0] else b for r, b in zip(runs, best)]
     n, g, t = best
+    with threadpool_limits(limits=1):
+        floor = factor_floor(graph)
+    floor_all = factor_floor(graph)        # every core: what BLAS threads would buy
     row = {"dataset": name, "dim": graph.dim, "poses": graph.n_poses, "edges": graph.n_edges,
            "numpy_s": n[0], "numpy_it": n[1], "gtsam_s": g[0], "gtsam_it": g[1],
            "ratio": n[0] / g[0], "ratio_per_it": (n[0] / n[1]) / (g[0] / g[1]),
            "cost_rel_diff": abs(n[2] - g[2]) / g[2], "numpy_cost": n[2], "gtsam_cost": g[2],
            "tight_s": t[0], "tight_it": t[1], "tight_ratio": n[0] / t[0],
-           "tight_cost_rel_diff": abs(n[2] - t[2]) / t[2], "floor": factor_floor(graph),
+           "tight_cost_rel_diff": abs(n[2] - t[2]) / t[2], "floor": floor, "floor_all": floor_all,
            "rules_it": gtsam_rules_iterations(graph)}
     row.update(n[3])
     return row
@@ -186,11 +195,13 @@ def tables(rows) -> list[str]:
             "spread over its iterations); factorizations: numeric factorizations in the "
             "solve (one per iteration plus one per rejected LM step):", "",
             "| dataset | " + " | ".join(cols) + " | factorizations | floor (1 factorization) "
-            "| per it / floor | factor / GTSAM it |", "|---|" + "---|" * (len(cols) + 4)]
+            "| per it / floor | factor / GTSAM it | floor, all cores |",
+            "|---|" + "---|" * (len(cols) + 5)]
     out += [f"| {r['dataset']} | " + " | ".join(f"{1e3 * r[c]:.1f}" for c in cols)
             + f" | {r['factorizations']} | {1e3 * r['floor']:.1f} | "
             f"{r['per_it'] / r['floor']:.1f} | "
-            f"{r['factor'] / (r['gtsam_s'] / r['gtsam_it']):.2f} |" for r in rows]
+            f"{r['factor'] / (r['gtsam_s'] / r['gtsam_it']):.2f} | "
+            f"{1e3 * r['floor_all']:.1f} |" for r in rows]
     return out
 
 
@@ -208,7 +219,7 @@ def main(argv=None) -> int:
         for name in a.datasets.split(","):
             rows.append(measure(name, a.reps, tmp))
             print(rows[-1], file=sys.stderr, flush=True)
-    cond = (f"clean L2 LM, NumPy (adapter solver time, default options) and GTSAM natively "
+    cond = (f"clean L2 LM, NumPy (adapter solver time, default options, 1 BLAS thread) and GTSAM natively "
             f"(optimize(), default LevenbergMarquardtParams) alternating, minimum of {a.reps}")
     return emit.finish("clean_lm_bench.py", argv, t0, load0, cond, tables(rows), Path(a.out))
 
