@@ -149,6 +149,7 @@ bench: $(STAMP) ceres  ## re-run every benchmark into benchmarks/*.md, then benc
 	$(PY) benchmarks/high_ratio_bench.py --variant gate --no-orderings -o benchmarks/high_ratio_gate.md
 	$(PY) benchmarks/guarded_start_bench.py -o benchmarks/guarded_start.md
 	$(PY) benchmarks/robust_chordal_bench.py -o benchmarks/robust_chordal.md
+	$(PY) benchmarks/recipe_speed_bench.py -o benchmarks/recipe_speed.md
 	$(MAKE) bench-docs
 
 bench-docs:      ## assemble BENCHMARKS.md from benchmarks/READINGS.md and benchmarks/*.md (no measuring)
