@@ -26,23 +26,19 @@ def assemble(p: Pattern, r: np.ndarray | None, Ji: np.ndarray, Jj: np.ndarray, W
     ``W r`` in ``g = J^T W r`` when given (the switchable-constraints reduction needs a
     gradient that is not ``W r``)."""
     d = p.d
-    WJi, WJj = W @ Ji, W @ Jj
-    JiT, JjT = np.swapaxes(Ji, 1, 2), np.swapaxes(Jj, 1, 2)
-    Hij = JiT @ WJj
-    blocks = np.stack([JiT @ WJi, Hij, np.swapaxes(Hij, 1, 2), JjT @ WJj], axis=1)
-    data = np.bincount(p.slots.ravel(), weights=blocks.ravel(), minlength=p.nnz + 1)[:p.nnz]
+    N = p.n_free * d
+    # each edge's [[Hii, Hij], [Hji, Hjj]] = A^T W A with A = [J_i J_j]: two batched
+    # products instead of five and a stack (2x faster; BENCHMARKS.md "Clean LM against GTSAM
+    # used natively"); Hji is mirrored from Hij so that H is exactly symmetric
+    A = np.concatenate([Ji, Jj], axis=2)                     # (k, d, 2d)
+    He = np.swapaxes(A, 1, 2) @ (W @ A)                      # (k, 2d, 2d)
+    He[:, d:, :d] = np.swapaxes(He[:, :d, d:], 1, 2)
+    data = np.bincount(p.square_slots.ravel(), weights=He.ravel(),
+                       minlength=p.nnz + 1)[:p.nnz]
     if Wr is None:
         Wr = np.einsum("kab,kb->ka", W, r)
-    gi = np.einsum("kba,kb->ka", Ji, Wr)
-    gj = np.einsum("kba,kb->ka", Jj, Wr)
-    N = p.n_free * d
-    g = np.zeros(N)
-    sel = p.var_i >= 0
-    idx = (p.var_i[sel, None] * d + np.arange(d)).ravel()
-    g += np.bincount(idx, weights=gi[sel].ravel(), minlength=N)
-    sel = p.var_j >= 0
-    idx = (p.var_j[sel, None] * d + np.arange(d)).ravel()
-    g += np.bincount(idx, weights=gj[sel].ravel(), minlength=N)
+    ge = np.einsum("kab,ka->kb", A, Wr)                      # [J_i J_j]^T W r, (k, 2d)
+    g = np.bincount(p.row_slots.ravel(), weights=ge.ravel(), minlength=N + 1)[:N]
     H = sp.csc_matrix((data, p.indices, p.indptr), shape=(N, N))
     H.has_sorted_indices = True       # by construction; spares the solver an O(nnz) check
     return H, g

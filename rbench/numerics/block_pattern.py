@@ -12,6 +12,7 @@ initialization's linear stages (:mod:`rbench.init.chordal`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -35,6 +36,24 @@ class Pattern:
     @property
     def nnz(self) -> int:
         return int(self.indices.shape[0])
+
+    @functools.cached_property
+    def square_slots(self) -> np.ndarray:
+        """``(k, 2d, 2d)``: :attr:`slots` laid out as each edge's ``[[ii, ij], [ji, jj]]``
+        block matrix, for an assembly that forms ``[J_i J_j]^T W [J_i J_j]`` whole."""
+        d, S = self.d, self.slots
+        out = np.empty((S.shape[0], 2 * d, 2 * d), S.dtype)
+        out[:, :d, :d], out[:, :d, d:], out[:, d:, :d], out[:, d:, d:] = S.transpose(1, 0, 2, 3)
+        return out
+
+    @functools.cached_property
+    def row_slots(self) -> np.ndarray:
+        """``(k, 2d)``: the rows of H (= entries of g) of each edge's ``[x_i, x_j]``;
+        ``n_free * d`` (a spare bin) for a fixed end."""
+        d, N = self.d, self.n_free * self.d
+        ends = np.concatenate([self.var_i[:, None], self.var_j[:, None]], axis=1)   # (k, 2)
+        rows = np.where(ends[:, :, None] >= 0, ends[:, :, None] * d + np.arange(d), N)
+        return rows.reshape(-1, 2 * d)
 
 
 def free_index(n: int, fixed: np.ndarray) -> np.ndarray:
