@@ -43,8 +43,6 @@ from emit import finish  # noqa: E402
 from fairness import gtsam_native, write_plain  # noqa: E402
 from rbench import api  # noqa: E402
 from rbench.api import MethodSpec, SolveOptions  # noqa: E402
-from rbench.graph import instance as instance_mod  # noqa: E402
-from rbench.graph.metrics import ate  # noqa: E402
 
 CASES = tuple(f"{ds}:{r}" for ds in ("INTEL-sesync", "M3500", "sphere2500")
               for r in (0.1, 0.5, 0.8))
@@ -75,7 +73,7 @@ def _dcs_native(inst, ref_poses, path):
     with threadpool_limits(limits=1):
         n = gtsam_native(path, g.dim, kernel, SolveOptions())
     P = np.array([n.poses[int(i)] for i in range(g.n_poses)])
-    return n.solver_time_s, ate(g.dim, P, ref_poses).trans_rmse_m
+    return n.solver_time_s, api.ate(g.dim, P, ref_poses).trans_rmse_m
 
 
 def _verdict(ate_m, seconds, dcs_s, gnc_s, dcs_at_opt: bool, bound: float) -> str:
@@ -106,7 +104,7 @@ def main(argv=None) -> int:
         for case in args.cases:
             ds, ratio = case.split(":")
             out = api.OutlierSpec(ratio=float(ratio), seed=args.seed)
-            inst = instance_mod.build(ds, out, None, False, None)
+            inst = api.build_instance(api.RunSpec(dataset=ds, outliers=out))
             ref = api.resolve_reference(inst, "clean-l2-optimum")
             path = os.path.join(tmp, f"{ds}-{ratio}.g2o")
             write_plain(inst.graph, path, gtsam_3d=True)
