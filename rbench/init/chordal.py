@@ -121,15 +121,6 @@ class LinearLSQ:
             self._on = on.copy()
         return self._pattern
 
-    def _free_rows(self, v: np.ndarray, vals: np.ndarray) -> np.ndarray:
-        """``sum`` of the per-edge ``vals (m, k, r)`` into the rows of free poses ``v``
-        (``-1``: fixed, dropped), as ``(n_free * k, r)``."""
-        k, r = self.k, vals.shape[2]
-        sel = v >= 0
-        idx = ((v[sel, None, None] * k + np.arange(k)[:, None]) * r + np.arange(r)).ravel()
-        return np.bincount(idx, weights=vals[sel].ravel(),
-                           minlength=self.n_free * k * r).reshape(-1, r)
-
     def solve(self, A: np.ndarray, B: np.ndarray, W: np.ndarray, c: np.ndarray,
               x_fixed: np.ndarray, weights: np.ndarray | None = None,
               whole: np.ndarray | None = None, cg: int = PCG_MAXITER) -> np.ndarray:
@@ -159,7 +150,10 @@ class LinearLSQ:
         ij, ji = (vi >= 0) & (vj < 0), (vj >= 0) & (vi < 0)
         gi[ij] -= blocks[ij, 1] @ xa[self.ej[on][ij]]
         gj[ji] -= blocks[ji, 2] @ xa[self.ei[on][ji]]
-        rhs = self._free_rows(vi, gi) + self._free_rows(vj, gj)
+        r = c.shape[2]
+        rows = p.row_slots[:, :, None] * r + np.arange(r)       # spare bin: N (fixed end)
+        rhs = np.bincount(rows.ravel(), weights=np.concatenate([gi, gj], axis=1).ravel(),
+                          minlength=(N + 1) * r)[:N * r].reshape(N, r)
         xf = None
         if whole is not None:
             xf = pcg(H, rhs, SPDSolver("auto"), self._preconditioner(p, blocks, whole[on]),
