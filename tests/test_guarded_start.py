@@ -90,9 +90,11 @@ def test_a_run_records_its_branch():
     assert ("preset" in weighed) == (e["guard_start"] == "robust-chordal")
     assert (e["start"] == "file") == (e["answer"] != "preset")
     answers = [presets.Answer(e[f"answer_strain_{r}"], e[f"answer_kept_{r}"],
-                              e[f"answer_objective_{r}"]) for r in weighed]
+                              e[f"answer_objective_{r}"], e[f"answer_outside_{r}"])
+               for r in weighed]
     assert weighed[presets.choose(answers)] == e["answer"]
-    doubt = e["guard_start"] == "file" or presets.choose(answers[:2]) != 0
+    doubt = e["guard_start"] == "file" or presets.choose(answers[:2]) != 0 \
+        or presets.doubts(answers[0], answers[1])
     assert ("answer_second" in e) == doubt          # the second opinion only in doubt
 
 
@@ -123,18 +125,26 @@ def test_the_answer_guard_rule():
     # and strains the odometry 2.0 % more than DCS's (0.017 m off)
     assert choose([A(19.7041, 786, 17828.5), A(19.3201, 785, 17833.9)]) == 1
     # CSAIL close-groups 10 %, seed 0: the recipe's answer accepted five outliers and beats
-    # DCS's (31 loop closures kept) on the objective, so the guard is not in doubt (a miss);
-    # GNC-TLS's (X*) would beat both
-    assert choose([A(282.433, 133, 209.668), A(1.77622, 31, 631.549)]) == 0
-    assert choose([A(282.433, 133, 209.668), A(1.77622, 31, 631.549),
-                   A(17.2669, 128, 99.6895)]) == 2
+    # DCS's (31 loop closures kept) on the objective; it pushes 11 odometry edges outside
+    # the gate where DCS's pushes none, so the guard is in doubt and asks GNC-TLS, whose
+    # answer (X*, none outside) beats both
+    recipe, dcs, gnc = (A(282.433, 133, 209.668, 11), A(1.77622, 31, 631.549, 0),
+                        A(17.2669, 128, 99.6895, 0))
+    assert choose([recipe, dcs]) == 0 and presets.doubts(recipe, dcs)
+    assert choose([recipe, dcs, gnc]) == 2
     # README's walkthrough (manhattan2d-1k, 50 %): the recipe's X* against DCS's answer,
     # which dropped 317 true loop closures: no doubt.  Were GNC-TLS asked, its answer (8
     # outliers accepted) would win by every measure the guard has -- why the strain of an
     # answer far apart in what it keeps is no reason to doubt
     assert choose([A(848.982, 456, 3301.73), A(92.4791, 139, 4601.62)]) == 0
+    assert not presets.doubts(A(848.982, 456, 3301.73), A(92.4791, 139, 4601.62))
     assert choose([A(848.982, 456, 3301.73), A(92.4791, 139, 4601.62),
                    A(805.79, 448, 3295.11)]) == 2
+    # the doubt from known inliers outside the gate: only where the fallback has none
+    assert presets.doubts(A(1.0, 10, 1.0, 1), A(1.0, 10, 1.0, 0))
+    assert not presets.doubts(A(1.0, 10, 1.0, 20), A(1.0, 10, 1.0, 3))      # torus3D-like
+    assert not presets.doubts(A(1.0, 10, 1.0, 0), A(1.0, 10, 1.0, 0))
+    assert choose([A(1.0, 10, 1.0, 5), A(1.0, 10, 1.0, 0)]) == 0    # no rule of choose
     assert not bent(A(f * 10.0, 100), A(10.0, 100))                 # not clearly more
     assert bent(A(f * 10.0 + 1e-9, 100), A(10.0, int(np.ceil(k * 100))))
     assert not bent(A(f * 10.0 + 1e-9, 100), A(10.0, int(np.ceil(k * 100)) - 1))
@@ -196,6 +206,26 @@ def test_an_answer_bent_by_accepted_outliers_gives_way_to_dcs(data_dir, model, r
     assert e["start"] == "file" and e["fallback"] in ("dcs", "gnc-tls")
     assert e["answer_strain_preset"] > presets.JUDGE_STRAIN_FACTOR * e["answer_strain_fallback"]
     assert rec.ate_trans_m < 0.02
+
+
+@pytest.mark.shared_data
+def test_a_bent_answer_that_keeps_more_is_doubted(data_dir):
+    """CSAIL with grouped close identity outliers at 10 %, seed 0: the recipe's answer
+    accepted a group of five (1.14 m off X*) and keeps 133 loop closures against DCS's 31,
+    at a lower objective -- but pushes odometry edges outside the gate, where DCS's pushes
+    none.  In doubt, the guard asks GNC-TLS from the file's start, which reaches X* at a
+    lower objective still, and keeps its answer."""
+    rec = api.run(RunSpec(dataset="CSAIL",
+                          outliers=api.outlier_spec("risam-close-groups", ratio=0.1, seed=0),
+                          method=api.MethodSpec.parse(PRESET.method),
+                          options=api.SolveOptions(initial=PRESET.init), preset=PRESET.name,
+                          reference="clean-l2-optimum")).record
+    e = rec.extra
+    assert e["guard_start"] == "robust-chordal"
+    assert e["answer_outside_preset"] > 0 and e["answer_outside_fallback"] == 0
+    assert e["answer_kept_preset"] > e["answer_kept_fallback"]
+    assert e["answer"] == "second" and e["fallback"] == "gnc-tls"
+    assert rec.ate_trans_m < 1e-3
 
 
 @pytest.mark.shared_data

@@ -198,8 +198,9 @@ def print_record(rec) -> None:
                    f"{f(extra.get('guard_objective_file'), '{:.6g}')} at the file's guess -> "
                    f"{chose}{ran}")
     if "answer" in extra:                        # the answer guard (rbench.run.presets)
-        click.echo("answer guard (odometry and priors' x^2 / loop closures kept / the "
-                   "preset's objective): " + answer_guard_text(extra))
+        click.echo("answer guard (odometry and priors' x^2 / loop closures kept / odometry "
+                   "and priors outside the gate / the preset's objective): "
+                   + answer_guard_text(extra))
     verdict = api.objective_verdict(rec)
     if verdict is not None:
         click.echo(f"objective {rec.objective_answer:.6g} at the answer, "
@@ -235,6 +236,7 @@ def answer_guard_text(extra: dict) -> str:
         if f"answer_strain_{role}" in extra:
             parts.append(f"{name} {f(extra[f'answer_strain_{role}'])} / "
                          f"{extra.get(f'answer_kept_{role}')} / "
+                         f"{extra.get(f'answer_outside_{role}', '-')} / "
                          f"{f(extra.get(f'answer_objective_{role}'))}")
         elif f"answer_{role}_status" in extra:
             parts.append(f"{name}: {extra[f'answer_{role}_status']}")

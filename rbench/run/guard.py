@@ -106,18 +106,29 @@ def answer_guard(spec, preset, adapter, options, first: Branch,
     def pick() -> Branch:
         for b in branches:
             if b.role not in weighed:
-                strain, kept = known_inlier_strain(b.graph, spec.method, b.result.poses)
+                strain, kept, outside = known_inlier_strain(b.graph, spec.method,
+                                                            b.result.poses)
                 a = weighed[b.role] = presets.Answer(
-                    strain, kept, objective(b.graph, spec.method, b.result.poses))
+                    strain, kept, objective(b.graph, spec.method, b.result.poses), outside)
                 guard.update({f"answer_strain_{b.role}": strain, f"answer_kept_{b.role}": kept,
+                              f"answer_outside_{b.role}": outside,
                               f"answer_objective_{b.role}": a.objective})
         return branches[presets.choose([weighed[b.role] for b in branches])]
+
+    def in_doubt(kept: Branch) -> bool:
+        """The start guard or the answer guard set the robust start aside, or its answer
+        pushes known inliers outside the gate where the fallback's does not
+        (:func:`rbench.run.presets.doubts`)."""
+        if kept.role != "preset":
+            return True
+        other = weighed.get("fallback")
+        return other is not None and presets.doubts(weighed["preset"], other)
 
     guard["answer_against"] = preset.fallback
     if first.role == "preset":
         join("fallback", preset.fallback)
     kept = pick()
-    if kept.role != "preset" and preset.second_opinion is not None:     # in doubt
+    if preset.second_opinion is not None and in_doubt(kept):
         guard["answer_second"] = preset.second_opinion
         join("second", preset.second_opinion)
         kept = pick()

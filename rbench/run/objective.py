@@ -29,11 +29,17 @@ def objective(graph, method: MethodSpec, poses: np.ndarray) -> float | None:
     return float(0.5 * (np.sum(rho) + np.sum(x2[~robust])))
 
 
-def known_inlier_strain(graph, method: MethodSpec, poses) -> tuple[float, int]:
+def known_inlier_strain(graph, method: MethodSpec, poses) -> tuple[float, int, int]:
     """How well an answer fits the edges ``method`` does not robustify -- odometry and
     priors, inliers by assumption -- and how many robustified loop closures it keeps:
-    ``(sum x^2 over the known inliers, loop closures with x^2 <= chi2.ppf(0.99, d))``."""
+    ``(sum x^2 over the known inliers, loop closures with x^2 <= chi2.ppf(0.99, d), known
+    inliers with x^2 above that gate)``.  The last counts the inliers the answer would
+    reject were they robustified: at the clean optimum of every standard dataset but
+    torus3D it is 0 (BENCHMARKS.md "Guarded robust start"), and an answer bent by
+    accepted outliers pushes odometry edges past the gate."""
     x2 = graph.mahalanobis_sq(poses)
     robust = method.robust_mask(graph)
     gate = chi2.ppf(KEPT_GATE_PROB, graph.tangent_dim)
-    return float(np.sum(x2[~robust])), int(np.count_nonzero(x2[robust] <= gate))
+    known = x2[~robust]
+    return (float(np.sum(known)), int(np.count_nonzero(x2[robust] <= gate)),
+            int(np.count_nonzero(known > gate)))

@@ -23,7 +23,14 @@ worse minima under aliasing where DCS reaches X*.
 *The answer guard* (:func:`choose`): the preset's answer is weighed against the
 fallback's from the file's guess, and -- when the robust start is in doubt (the start
 guard rejected it, or the fallback's answer was preferred) -- against a
-``second_opinion`` from the file's guess too (``gnc-tls``, GTSAM's schedule).  Two
+``second_opinion`` from the file's guess too (``gnc-tls``, GTSAM's schedule).  The
+robust start is in doubt, too, where its answer pushes known inliers (odometry, priors)
+outside the chi2(0.99) gate a loop closure must pass to count as kept while the
+fallback's answer keeps every one inside (:func:`doubts`): an answer bent by a group of
+mutually consistent outliers can keep far more loop closures than a ``dcs`` answer that
+dropped true ones, and win on the objective against it, while only a third answer shows
+that it lost on the objective to X* (CSAIL with grouped close identity outliers at
+10 %).  Two
 answers that keep nearly as many loop closures are told apart by the edges no method
 robustifies (odometry, priors: inliers by assumption): the one that strains them clearly
 more is *bent* -- an answer bent by accepted outliers must bend the odometry.  Two that
@@ -41,7 +48,8 @@ costs one ``fallback`` solve, and a ``second_opinion`` solve where it is in doub
 The record states the branches: ``extra.guard_start`` (the start guard's choice) with
 ``extra.guard_objective_init`` / ``extra.guard_objective_file``; ``extra.answer``
 ("preset", "fallback" or "second") with ``extra.answer_strain_<branch>`` /
-``answer_kept_<branch>`` / ``answer_objective_<branch>`` for each answer weighed;
+``answer_kept_<branch>`` / ``answer_outside_<branch>`` (known inliers outside the gate) /
+``answer_objective_<branch>`` for each answer weighed;
 ``extra.start`` (the start of the answer kept), ``extra.fallback`` (the method whose
 answer it is, when it is not the preset's) and the adapter's own account
 (``extra.gnc_mu0``, ...).
@@ -66,14 +74,15 @@ JUDGE_KEEP_SHARE = 0.98
 
 @dataclasses.dataclass(frozen=True)
 class Answer:
-    """An answer as the answer guard weighs it: ``strain`` (the known inliers' sum of x^2)
-    and ``kept`` (loop closures inside the gate), :func:`rbench.run.objective.
-    known_inlier_strain`; ``objective``: the preset method's own objective there (None:
-    the method has none)."""
+    """An answer as the answer guard weighs it: ``strain`` (the known inliers' sum of x^2),
+    ``kept`` (loop closures inside the gate) and ``outside`` (known inliers outside it),
+    :func:`rbench.run.objective.known_inlier_strain`; ``objective``: the preset method's
+    own objective there (None: the method has none)."""
 
     strain: float
     kept: int
     objective: float | None = None
+    outside: int = 0
 
 
 def bent(a: Answer, b: Answer) -> bool:
@@ -88,6 +97,18 @@ def near(a: Answer, b: Answer) -> bool:
     """``a`` and ``b`` keep nearly as many loop closures: the fewer is at least
     :data:`JUDGE_KEEP_SHARE` of the more."""
     return min(a.kept, b.kept) >= JUDGE_KEEP_SHARE * max(a.kept, b.kept)
+
+
+def doubts(preset: Answer, fallback: Answer) -> bool:
+    """The preset's answer puts known inliers outside the gate and the fallback's puts none
+    there: the robust start is in doubt, and the second opinion is asked (module doc).
+    Only as doubt, never as a rule of :func:`loses`: a fallback that dropped true loop
+    closures relaxes the odometry too, so the objective, with the second opinion beside
+    it, decides.  Zero is where every standard dataset's clean optimum is (torus3D's
+    has 20 odometry edges outside: there, as wherever the fallback's answer has some,
+    no doubt is raised); a doubt raised by noise costs the second opinion's solve, not
+    the answer."""
+    return preset.outside > 0 and fallback.outside == 0
 
 
 def loses(a: Answer, b: Answer) -> bool:
@@ -137,7 +158,7 @@ PRESETS: dict[str, Preset] = {p.name: p for p in (
            "initial guess, guarded: where the file's own initial guess has the lower TLS "
            "objective (perceptual aliasing pulls the chordal rotations), dcs from the "
            "file's guess instead; its answer weighed against dcs's from the file's guess "
-           "(and, where either guard doubts the robust start, gnc-tls's too) by the "
+           "(and, where a guard doubts the robust start, gnc-tls's too) by the "
            "odometry's strain and the TLS objective -- BENCHMARKS.md, \"Guarded robust "
            "start\"",
            fallback="dcs", second_opinion="gnc-tls"),
