@@ -60,6 +60,8 @@ from rbench.robust.pcm import DEFAULT_PAIR_PROB as PCM_DEFAULT_PAIR_PROB
 from rbench.robust.pcm import PcmParams, clique_exact, clique_heuristic, drop_rejected
 from rbench.robust.pcm import consistency as pcm_consistency
 from rbench.robust.switchable import switch_parameters
+from rbench.run.objective import Fit, known_inlier_fit as _known_inlier_fit
+from rbench.run.objective import objective as method_objective
 
 
 # ------------------------------------------------------------------------------ run
@@ -169,6 +171,14 @@ def resolve_reference(inst, kind: str = "auto"):
     """The :class:`~rbench.run.reference.Reference` a run of the built instance ``inst``
     measures ATE against under ``--reference kind`` (for :func:`execute`)."""
     return reference_mod.resolve(kind, inst.graph, inst.clean, inst.source_dataset)
+
+
+def answer_fit(graph, poses, method: MethodSpec | str = "gnc-tls") -> Fit:
+    """How ``poses`` fit ``graph``'s known inliers (odometry, priors) under ``method``'s
+    robust mask, and the loop closures they keep (:class:`rbench.run.objective.Fit`):
+    what a guarded preset's answer guard weighs."""
+    m = MethodSpec.parse(method) if isinstance(method, str) else method
+    return _known_inlier_fit(graph, m, poses)
 
 
 def reference(clean, cache: bool = True):

@@ -64,6 +64,31 @@ def test_the_lower_objective_start_wins(inst):
     assert objective(inst.graph, spec.method, inst.graph.poses) == extra["guard_objective_file"]
 
 
+def test_the_known_inliers_fit(inst):
+    """known_inlier_fit at X* and at X* with one pose moved: the odometry edges touching
+    it leave the chi2(0.99) gate (x^2 counted by hand from the graph's own residuals), the
+    strain rises, and api.answer_fit is the same measure."""
+    from rbench.numerics import chi2
+    from rbench.run.objective import known_inlier_fit
+
+    g, method = inst.graph, api.MethodSpec.parse("gnc-tls")
+    xstar = clean_optimum(inst.clean)
+    robust = method.robust_mask(g)
+    gate = chi2.ppf(0.99, g.tangent_dim)
+    at = known_inlier_fit(g, method, xstar)
+    x2 = g.mahalanobis_sq(xstar)
+    assert at.known == int((~robust).sum()) and at.gate == pytest.approx(gate)
+    assert at.strain == pytest.approx(x2[~robust].sum()) and at.outside == 0
+    assert at.kept == int((x2[robust] <= gate).sum()) and at.largest < gate
+    moved = xstar.copy()
+    moved[100, :2] += 5.0                   # 5 m off: its two odometry edges leave the gate
+    off = known_inlier_fit(g, method, moved)
+    x2m = g.mahalanobis_sq(moved)
+    assert off.outside == int((x2m[~robust] > gate).sum()) >= 2
+    assert off.strain > at.strain and off.largest > gate
+    assert api.answer_fit(g, moved) == off
+
+
 def test_the_fallback_runs_at_its_own_defaults():
     m = api.MethodSpec.parse(PRESET.method, probability=0.95, robustify="all")
     assert branch_method(m, PRESET.fallback) == api.MethodSpec.parse("dcs", robustify="all")

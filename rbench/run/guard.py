@@ -14,7 +14,7 @@ from typing import Any, Callable
 from rbench.errors import RbenchError
 from rbench.robust.methods import MethodSpec
 from rbench.run import presets
-from rbench.run.objective import known_inlier_strain, objective
+from rbench.run.objective import known_inlier_fit, objective
 from rbench.solve import driver
 from rbench.solve.interface import SolveResult, Status
 
@@ -106,12 +106,13 @@ def answer_guard(spec, preset, adapter, options, first: Branch,
     def pick() -> Branch:
         for b in branches:
             if b.role not in weighed:
-                strain, kept, outside = known_inlier_strain(b.graph, spec.method,
-                                                            b.result.poses)
+                fit = known_inlier_fit(b.graph, spec.method, b.result.poses)
                 a = weighed[b.role] = presets.Answer(
-                    strain, kept, objective(b.graph, spec.method, b.result.poses), outside)
-                guard.update({f"answer_strain_{b.role}": strain, f"answer_kept_{b.role}": kept,
-                              f"answer_outside_{b.role}": outside,
+                    fit.strain, fit.kept, objective(b.graph, spec.method, b.result.poses),
+                    fit.outside)
+                guard.update({f"answer_strain_{b.role}": fit.strain,
+                              f"answer_kept_{b.role}": fit.kept,
+                              f"answer_outside_{b.role}": fit.outside,
                               f"answer_objective_{b.role}": a.objective})
         return branches[presets.choose([weighed[b.role] for b in branches])]
 

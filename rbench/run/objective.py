@@ -3,13 +3,15 @@ objective diagnostic, the guarded preset's two guards) and how an answer fits th
 method does not robustify (the answer guard, :mod:`rbench.run.guard`)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from rbench.numerics import chi2
 from rbench.robust.methods import MethodSpec
 
 #: the chi-square probability of the gate a loop closure must pass to count as kept by an
-#: answer (:func:`known_inlier_strain`)
+#: answer (:func:`known_inlier_fit`)
 KEPT_GATE_PROB = 0.99
 
 
@@ -29,17 +31,32 @@ def objective(graph, method: MethodSpec, poses: np.ndarray) -> float | None:
     return float(0.5 * (np.sum(rho) + np.sum(x2[~robust])))
 
 
-def known_inlier_strain(graph, method: MethodSpec, poses) -> tuple[float, int, int]:
-    """How well an answer fits the edges ``method`` does not robustify -- odometry and
-    priors, inliers by assumption -- and how many robustified loop closures it keeps:
-    ``(sum x^2 over the known inliers, loop closures with x^2 <= chi2.ppf(0.99, d), known
-    inliers with x^2 above that gate)``.  The last counts the inliers the answer would
-    reject were they robustified: at the clean optimum of every standard dataset but
-    torus3D it is 0 (BENCHMARKS.md "Guarded robust start"), and an answer bent by
-    accepted outliers pushes odometry edges past the gate."""
+@dataclasses.dataclass(frozen=True)
+class Fit:
+    """How an answer fits the edges a method does not robustify -- odometry and priors,
+    inliers by assumption -- and how many robustified loop closures it keeps
+    (:func:`known_inlier_fit`): ``strain`` (the known inliers' sum of x^2), ``kept`` (loop
+    closures with x^2 <= chi2.ppf(0.99, d)), ``outside`` (known inliers with x^2 above that
+    gate: those the answer would reject were they robustified), ``largest`` (the largest
+    known inlier's x^2), ``known`` (their number) and ``gate`` (the x^2 of the gate)."""
+
+    strain: float
+    kept: int
+    outside: int
+    largest: float
+    known: int
+    gate: float
+
+
+def known_inlier_fit(graph, method: MethodSpec, poses) -> Fit:
+    """:class:`Fit` of ``poses`` on ``graph`` under ``method``'s robust mask.  At the clean
+    optimum of every standard dataset but torus3D no known inlier is outside the gate
+    (BENCHMARKS.md "Guarded robust start"); an answer bent by accepted outliers pushes
+    odometry edges past it."""
     x2 = graph.mahalanobis_sq(poses)
     robust = method.robust_mask(graph)
     gate = chi2.ppf(KEPT_GATE_PROB, graph.tangent_dim)
     known = x2[~robust]
-    return (float(np.sum(known)), int(np.count_nonzero(x2[robust] <= gate)),
-            int(np.count_nonzero(known > gate)))
+    return Fit(float(np.sum(known)), int(np.count_nonzero(x2[robust] <= gate)),
+               int(np.count_nonzero(known > gate)), float(known.max(initial=0.0)),
+               int(known.size), float(gate))

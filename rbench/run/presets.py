@@ -76,7 +76,7 @@ JUDGE_KEEP_SHARE = 0.98
 class Answer:
     """An answer as the answer guard weighs it: ``strain`` (the known inliers' sum of x^2),
     ``kept`` (loop closures inside the gate) and ``outside`` (known inliers outside it),
-    :func:`rbench.run.objective.known_inlier_strain`; ``objective``: the preset method's
+    :func:`rbench.run.objective.known_inlier_fit`; ``objective``: the preset method's
     own objective there (None: the method has none)."""
 
     strain: float
