@@ -30,10 +30,9 @@ fallback's answer keeps every one inside (:func:`doubts`): an answer bent by a g
 mutually consistent outliers can keep far more loop closures than a ``dcs`` answer that
 dropped true ones, and win on the objective against it, while only a third answer shows
 that it lost on the objective to X* (CSAIL with grouped close identity outliers at
-10 %).  Two
-answers that keep nearly as many loop closures are told apart by the edges no method
-robustifies (odometry, priors: inliers by assumption): the one that strains them clearly
-more is *bent* -- an answer bent by accepted outliers must bend the odometry.  Two that
+10 %).  Two answers that keep nearly as many loop closures are told apart by the edges no
+method robustifies (odometry, priors: inliers by assumption): the one that strains them
+clearly more is *bent* -- an answer bent by accepted outliers must bend the odometry.  Two that
 keep clearly different numbers are told apart by the preset method's own objective,
 which counts the loop closures one of them dropped.  The earliest answer that gives way
 to no other is kept (the preset's first).  Why not the objective alone: TLS scores
