@@ -31,10 +31,10 @@ BRANCHES = (("recipe", "gnc-tls-fast-gate", "robust-chordal"), ("dcs", "dcs", "f
 TLS = MethodSpec.parse("gnc-tls")
 
 
-def _run(dataset, outliers, method, init, timeout_s):
+def _run(dataset, outliers, method, init, timeout_s, preset=None):
     return api.run(api.RunSpec(dataset=dataset, outliers=outliers,
                                method=MethodSpec.parse(method), adapter="numpy",
-                               reference="clean-l2-optimum",
+                               reference="clean-l2-optimum", preset=preset,
                                options=api.SolveOptions(timeout_s=timeout_s, initial=init)))
 
 
@@ -46,29 +46,24 @@ def clean_row(dataset: str, timeout_s: float) -> str:
 
 
 def case_rows(case: str, timeout_s: float) -> list[str]:
+    """Each branch's answer, X*'s, and the preset's own (what it kept, whether it asked)."""
     ds, ratio, model, seed = case.split(":")
     outl = api.outlier_spec(model, ratio=float(ratio), seed=int(seed))
-    rows, ref = [], None
-    for name, method, init in BRANCHES:
-        out = _run(ds, outl, method, init, timeout_s)
-        ref = out.reference
-        if out.result is None or out.record.status not in api.OK_STATUSES:
-            rows.append(f"| {case} | {name} | {out.record.status} | – | – | – | – | – |")
-            continue
-        rows.append(_fit_row(case, name, out.graph, out.result.poses, out.record.ate_trans_m))
-    rows.append(_fit_row(case, "X*", out.graph, ref, 0.0))
-    pre = api.run(api.RunSpec(dataset=ds, outliers=outl, method=MethodSpec.parse(
-        "gnc-tls-fast-gate"), adapter="numpy", reference="clean-l2-optimum",
-        preset="robust-start", options=api.SolveOptions(timeout_s=timeout_s,
-                                                        initial="robust-chordal")))
-    kept = pre.record.extra.get("answer", "–")
-    asked = "second asked" if "answer_second" in pre.record.extra else "no second"
-    if pre.result is None or pre.record.status not in api.OK_STATUSES:
-        rows.append(f"| {case} | robust-start | {pre.record.status} | – | – | – | – | – |")
-    else:
-        rows.append(_fit_row(case, f"**robust-start** (kept: {kept}; {asked})", pre.graph,
-                             pre.result.poses, pre.record.ate_trans_m))
+    outs = [(name, _run(ds, outl, method, init, timeout_s)) for name, method, init in BRANCHES]
+    last = outs[-1][1]
+    rows = [_row(case, name, out) for name, out in outs]
+    rows.append(_fit_row(case, "X*", last.graph, last.reference, 0.0))
+    pre = _run(ds, outl, "gnc-tls-fast-gate", "robust-chordal", timeout_s, "robust-start")
+    e = pre.record.extra
+    asked = "second asked" if "answer_second" in e else "no second"
+    rows.append(_row(case, f"**robust-start** (kept: {e.get('answer', '–')}; {asked})", pre))
     return rows
+
+
+def _row(case, name, out) -> str:
+    if out.result is None or out.record.status not in api.OK_STATUSES:
+        return f"| {case} | {name} | {out.record.status} | – | – | – | – | – |"
+    return _fit_row(case, name, out.graph, out.result.poses, out.record.ate_trans_m)
 
 
 def _fit_row(case, name, graph, poses, ate_m) -> str:

@@ -32,8 +32,8 @@ dropped true ones, and win on the objective against it, while only a third answe
 that it lost on the objective to X* (CSAIL with grouped close identity outliers at
 10 %).  Two answers that keep nearly as many loop closures are told apart by the edges no
 method robustifies (odometry, priors: inliers by assumption): the one that strains them
-clearly more is *bent* -- an answer bent by accepted outliers must bend the odometry.  Two that
-keep clearly different numbers are told apart by the preset method's own objective,
+clearly more is *bent* -- an answer bent by accepted outliers must bend the odometry.
+Two that keep clearly different numbers are told apart by the preset method's own objective,
 which counts the loop closures one of them dropped.  The earliest answer that gives way
 to no other is kept (the preset's first).  Why not the objective alone: TLS scores
 answers that accepted an outlier or two below X* (the recipe's 0.2-1.5 m-off answers on
