@@ -211,6 +211,22 @@ def test_whitened_residuals_are_chi_square(gen, kw):
     assert stats.kstest(z.ravel(), "norm").pvalue > 1e-3
 
 
+@pytest.mark.parametrize("gen", ["manhattan2d", "sphere3d"])
+def test_residuals_of_some_edges_are_those_edges_rows(gen):
+    """``residuals`` / ``mahalanobis_sq`` of an edge subset (robust chordal weighs only the
+    loop closures) are exactly those rows of the whole, priors included."""
+    g = G.generate(gen, seed=5)
+    g = g.replace(**{f: np.concatenate([getattr(g, f), getattr(g, f)[:1]])
+                     for f in ("measurements", "information", "is_outlier")},
+                  edge_i=np.append(g.edge_i, 4), edge_j=np.append(g.edge_j, 4),
+                  kind=np.append(g.kind, EdgeKind.PRIOR))
+    X = g.poses
+    some = np.flatnonzero(np.arange(g.n_edges) % 3 == 1)
+    some = np.append(some, g.n_edges - 1)                    # the prior
+    assert np.array_equal(g.residuals(X, some), g.residuals(X)[some])
+    assert np.array_equal(g.mahalanobis_sq(X, some), g.mahalanobis_sq(X)[some])
+
+
 # ----------------------------------------------------------------------------- prefix scan
 def naive_chain(dim, first, steps):
     out = [np.asarray(first, float)]

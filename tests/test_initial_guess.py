@@ -146,13 +146,13 @@ def test_robust_chordal_weight_floor_leaves_weak_edges_out_of_the_solves(monkeyp
     without it; a floor far too high is a different start (so the floor is used)."""
     g = inject(generators.manhattan_2d(n_poses=400, seed=3), OutlierSpec(ratio=0.6, seed=1))
     sizes = []
-    solve = chordal.LinearLSQ.solve
+    solve = chordal.LinearLSQ.solve_normal
 
-    def counting(self, A, B, W, c, x_fixed, weights=None, *args):
-        sizes.append(int(np.count_nonzero(weights > 0)) if weights is not None else A.shape[0])
-        return solve(self, A, B, W, c, x_fixed, weights, *args)
+    def counting(self, on, *args):
+        sizes.append(int(np.count_nonzero(on)))
+        return solve(self, on, *args)
 
-    monkeypatch.setattr(chordal.LinearLSQ, "solve", counting)
+    monkeypatch.setattr(chordal.LinearLSQ, "solve_normal", counting)
     use = np.ones(g.n_edges, bool)
     p0, i0 = chordal.robust_chordal(g, use, chordal.RobustParams(floor=0.0))
     edges_without, sizes[:] = sum(sizes), []

@@ -203,21 +203,27 @@ class PoseGraph:
     def tangent_dim(self) -> int:
         return lie.tangent_size(self.dim)
 
-    def residuals(self, poses: np.ndarray | None = None) -> np.ndarray:
-        """``r_e = Log(Z_e^-1 X_i^-1 X_j)`` for all edges, ``(m, d)``; priors use
-        ``Log(Z_e^-1 X_i)``."""
+    def residuals(self, poses: np.ndarray | None = None,
+                  edges: np.ndarray | None = None) -> np.ndarray:
+        """``r_e = Log(Z_e^-1 X_i^-1 X_j)`` for all edges (or the edge indices ``edges``),
+        ``(m, d)``; priors use ``Log(Z_e^-1 X_i)``."""
         X = self.poses if poses is None else poses
-        rel = lie.between(self.dim, X[self.edge_i], X[self.edge_j])
-        prior = self.kind == EdgeKind.PRIOR
+        e = slice(None) if edges is None else edges
+        ei, ej = self.edge_i[e], self.edge_j[e]
+        rel = lie.between(self.dim, X[ei], X[ej])
+        prior = self.kind[e] == EdgeKind.PRIOR
         if np.any(prior):
             rel = rel.copy()
-            rel[prior] = X[self.edge_i[prior]]
-        return lie.log(self.dim, lie.between(self.dim, self.measurements, rel))
+            rel[prior] = X[ei[prior]]
+        return lie.log(self.dim, lie.between(self.dim, self.measurements[e], rel))
 
-    def mahalanobis_sq(self, poses: np.ndarray | None = None) -> np.ndarray:
-        """Squared whitened residual ``x^2 = r^T Omega r`` per edge, ``(m,)``."""
-        r = self.residuals(poses)
-        return np.einsum("ei,eij,ej->e", r, self.information, r)
+    def mahalanobis_sq(self, poses: np.ndarray | None = None,
+                       edges: np.ndarray | None = None) -> np.ndarray:
+        """Squared whitened residual ``x^2 = r^T Omega r`` per edge (or of the edge indices
+        ``edges``), ``(m,)``."""
+        r = self.residuals(poses, edges)
+        info = self.information if edges is None else self.information[edges]
+        return np.einsum("ei,eij,ej->e", r, info, r)
 
     def summary(self) -> dict[str, Any]:
         """Counts shown by ``rbench datasets info`` (plain types, JSON-ready)."""

@@ -110,11 +110,13 @@ class LinearLSQ:
         self.fixed_poses = np.asarray(fixed, np.int64)
         self.var = block_pattern.free_index(n, self.fixed_poses)
         self.n_free = int(np.count_nonzero(self.var >= 0))
+        self.free_rows = (np.flatnonzero(self.var >= 0)[:, None] * k + np.arange(k)).ravel()
         self._on: np.ndarray | None = None            # edge set of the kept pattern
         self._pattern: block_pattern.Pattern | None = None
         self.solver = SPDSolver("auto")
 
     def _pattern_for(self, on: np.ndarray) -> block_pattern.Pattern:
+        """The pattern of the edges ``on``, kept while they stay the same."""
         if self._on is None or not np.array_equal(self._on, on):
             self._pattern = block_pattern.build_pattern(self.var, self.ei, self.ej,
                                                         np.flatnonzero(on), self.k)
@@ -135,42 +137,53 @@ class LinearLSQ:
         W = W[on] if weights is None else weights[on, None, None] * W[on]
         A, B, c = A[on], B[on], c[on]
         At, Bt = np.swapaxes(A, 1, 2) @ W, np.swapaxes(B, 1, 2) @ W
-        p = self._pattern_for(on)
         blocks = np.stack([At @ A, At @ B, Bt @ A, Bt @ B], axis=1)   # ii, ij, ji, jj
+        return self.solve_normal(on, blocks, At @ c, Bt @ c, x_fixed,
+                                 None if whole is None else whole[on], cg)
+
+    def solve_normal(self, on: np.ndarray, blocks: np.ndarray, gi: np.ndarray,
+                     gj: np.ndarray, x_fixed: np.ndarray, whole: np.ndarray | None = None,
+                     cg: int = PCG_MAXITER) -> np.ndarray:
+        """:meth:`solve` from the normal equations' parts of the edges ``on`` (a mask over
+        the edges), weights applied: ``blocks (m_on, 4, k, k)`` = ``A^T W A, A^T W B,
+        B^T W A, B^T W B`` and ``gi, gj (m_on, k, r)`` = ``A^T W c, B^T W c``, for a caller
+        that has them cheaper than from ``A, B, W`` (:class:`Chordal`'s stages: rotation
+        blocks that only scale with the weights, translation ``A, B`` that are +-I).
+        ``whole``: a mask over the edges ``on``.  ``gi`` and ``gj`` are modified."""
+        p = self._pattern_for(on)
+        vi, vj = p.var_i, p.var_j
         data = np.bincount(p.slots.ravel(), weights=blocks.ravel(),
                            minlength=p.nnz + 1)[:p.nnz]
         N = self.n_free * self.k
         H = sp.csc_matrix((data, p.indices, p.indptr), shape=(N, N))
         H.has_sorted_indices = True       # by construction
         # right-hand side of the free poses: A^T W c and B^T W c, less the anchors' coupling
-        xa = np.zeros((self.n, self.k, c.shape[2]))
+        r = gi.shape[2]
+        xa = np.zeros((self.n, self.k, r))
         xa[self.fixed_poses] = x_fixed
-        vi, vj = p.var_i, p.var_j
-        gi, gj = At @ c, Bt @ c
         ij, ji = (vi >= 0) & (vj < 0), (vj >= 0) & (vi < 0)
-        gi[ij] -= blocks[ij, 1] @ xa[self.ej[on][ij]]
-        gj[ji] -= blocks[ji, 2] @ xa[self.ei[on][ji]]
-        r = c.shape[2]
+        if ij.any():
+            gi[ij] -= blocks[ij, 1] @ xa[self.ej[on][ij]]
+        if ji.any():
+            gj[ji] -= blocks[ji, 2] @ xa[self.ei[on][ji]]
         rows = p.row_slots[:, :, None] * r + np.arange(r)       # spare bin: N (fixed end)
         rhs = np.bincount(rows.ravel(), weights=np.concatenate([gi, gj], axis=1).ravel(),
                           minlength=(N + 1) * r)[:N * r].reshape(N, r)
         xf = None
         if whole is not None:
-            xf = pcg(H, rhs, SPDSolver("auto"), self._preconditioner(p, blocks, whole[on]),
+            xf = pcg(H, rhs, SPDSolver("auto"), self._preconditioner(vi, vj, blocks, whole),
                      maxiter=cg)
         if xf is None:
             xf = self.solver.solve(H, rhs)
         x = xa.reshape(self.n * self.k, -1)
-        free = (np.flatnonzero(self.var >= 0)[:, None] * self.k + np.arange(self.k)).ravel()
-        x[free] = xf
+        x[self.free_rows] = xf
         return x.reshape(self.n, self.k, -1)
 
-    def _preconditioner(self, p: block_pattern.Pattern, blocks: np.ndarray,
+    def _preconditioner(self, vi: np.ndarray, vj: np.ndarray, blocks: np.ndarray,
                         whole: np.ndarray) -> sp.csc_matrix:
         """The system of the ``whole`` edges plus the diagonal blocks of the others (a
         sparse factor however many loop closures there are), on its own pattern."""
         k = self.k
-        vi, vj = p.var_i, p.var_j
         rb, cb = np.stack([vi, vi, vj, vj], 1), np.stack([vi, vj, vi, vj], 1)   # (m, 4)
         shape = rb.shape + (k, k)
         rows = np.broadcast_to(rb[:, :, None, None] * k + np.arange(k)[:, None], shape)
@@ -225,33 +238,55 @@ class Chordal:
         self.A_rot = np.where(self.prior[:, None, None], eye, -np.swapaxes(self.Z_R, 1, 2))
         self.B_rot = np.where(self.prior[:, None, None], 0.0, eye)
         self.c_rot = np.where(self.prior[:, None, None], np.swapaxes(self.Z_R, 1, 2), 0.0)
-        self.A_tr = np.where(self.prior[:, None, None], eye, -eye)
-        self.B_tr = self.B_rot
+        self._rot: tuple[np.ndarray, ...] | None = None    # rotation stage's normal parts
+        self._rot_w: np.ndarray | None = None               # ... for these weights
 
     def rotations(self, weights: np.ndarray | None = None,
                   whole: np.ndarray | None = None, cg: int = PCG_MAXITER) -> np.ndarray:
         """Rotation matrices ``(n, d, d)``: the chordal relaxation, projected (``whole``:
-        :meth:`LinearLSQ.solve`)."""
-        W = self.w_rot[:, None, None] * np.eye(self.d)
-        U = self.lsq.solve(self.A_rot, self.B_rot, W, self.c_rot,
-                           np.swapaxes(self.R_fix, 1, 2), weights, whole, cg)
+        :meth:`LinearLSQ.solve`).  Its normal equations' blocks do not depend on the
+        estimate, only scale with the weights: they are formed once."""
+        if self._rot is None or self._rot_w is not self.w_rot:     # w_rot may be replaced
+            self._rot_w = self.w_rot
+            W = self.w_rot[:, None, None] * np.eye(self.d)
+            At, Bt = np.swapaxes(self.A_rot, 1, 2) @ W, np.swapaxes(self.B_rot, 1, 2) @ W
+            self._rot = (np.stack([At @ self.A_rot, At @ self.B_rot, Bt @ self.A_rot,
+                                   Bt @ self.B_rot], axis=1), At @ self.c_rot, Bt @ self.c_rot)
+        on, s = self._on(weights)
+        blocks, gi, gj = (a[on] for a in self._rot)
+        if s is not None:
+            blocks, gi, gj = s[:, None, None, None] * blocks, s[:, None, None] * gi, \
+                s[:, None, None] * gj
+        U = self.lsq.solve_normal(on, blocks, gi, gj, np.swapaxes(self.R_fix, 1, 2),
+                                  None if whole is None else whole[on], cg)
         return project_rotations(np.swapaxes(U, 1, 2))
 
-    def _frame(self, R: np.ndarray) -> np.ndarray:
-        return np.where(self.prior[:, None, None], self.Z_R, R[self.ei] @ self.Z_R)
-
-    def _target(self, R: np.ndarray) -> np.ndarray:
-        rel = np.einsum("eab,eb->ea", R[self.ei], self.Z_t)
-        return np.where(self.prior[:, None], self.Z_t, rel)
+    def _on(self, weights: np.ndarray | None):
+        """The edges in a weighted solve (weight > 0) and their weights (None: all, 1)."""
+        if weights is None:
+            return np.ones(self.e.size, bool), None
+        on = weights > 0
+        return on, weights[on]
 
     def translations(self, R: np.ndarray, weights: np.ndarray | None = None,
                      whole: np.ndarray | None = None, cg: int = PCG_MAXITER) -> np.ndarray:
         """Translations ``(n, d)`` with the rotations ``R`` fixed (``whole``:
-        :meth:`LinearLSQ.solve`)."""
-        Q = self._frame(R)
-        W = Q @ self.info_tt @ np.swapaxes(Q, 1, 2)
-        x = self.lsq.solve(self.A_tr, self.B_tr, W, self._target(R)[:, :, None],
-                           self.t_fix[:, :, None], weights, whole, cg)
+        :meth:`LinearLSQ.solve`).  ``A = -I, B = I`` (a prior: ``A = I, B = 0``), so the
+        normal equations' blocks are ``+-W`` and are formed on the solve's edges only."""
+        on, s = self._on(weights)
+        prior, ei = self.prior[on], self.ei[on]
+        Z_R, Z_t = self.Z_R[on], self.Z_t[on]
+        Q = np.where(prior[:, None, None], Z_R, R[ei] @ Z_R)      # the residual's frame
+        W = Q @ self.info_tt[on] @ np.swapaxes(Q, 1, 2)
+        if s is not None:
+            W *= s[:, None, None]
+        target = np.where(prior[:, None], Z_t, np.einsum("eab,eb->ea", R[ei], Z_t))
+        Wc = np.einsum("eab,eb->ea", W, target)[:, :, None]
+        a = np.where(prior, 1.0, -1.0)[:, None, None]            # A = a I, B = b I
+        b = np.where(prior, 0.0, 1.0)[:, None, None]
+        blocks = np.stack([W, a * b * W, a * b * W, b * W], axis=1)   # a^2 = 1, b^2 = b
+        x = self.lsq.solve_normal(on, blocks, a * Wc, b * Wc, self.t_fix[:, :, None],
+                                  None if whole is None else whole[on], cg)
         return x[:, :, 0]
 
     def poses(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -321,20 +356,21 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
     c = Chordal(graph, use)
     robust = graph.kind[c.e] == EdgeKind.LOOP
     cbar2 = float(chi2.ppf(params.prob, graph.tangent_dim))
+    loops = c.e[robust]
 
     def solve(w, whole=None):
         w = np.where(robust & (w < params.floor), 0.0, w)    # RobustParams: the floor
         R = c.rotations(w, whole, params.cg)
         X = c.poses(R, c.translations(R, w, whole, params.cg))
-        return X, graph.mahalanobis_sq(X)[c.e]
+        return X, graph.mahalanobis_sq(X, loops)      # the loop closures' only: weighed
 
     w = np.ones(c.e.size)
     X, x2 = solve(w, whole=~robust)    # every outlier in: conjugate gradients first
-    mu = gnc.initial_mu("tls", x2[robust], cbar2, mu_min=0.0)
+    mu = gnc.initial_mu("tls", x2, cbar2, mu_min=0.0)
     outer = 0
     while mu is not None and outer < params.max_outer:
         outer += 1
-        w[robust] = gnc.weights("tls", x2[robust], mu, cbar2)
+        w[robust] = gnc.weights("tls", x2, mu, cbar2)
         X, x2 = solve(w)
         if gnc.converged("tls", w[robust], mu, weights_tol=0.0):
             break
