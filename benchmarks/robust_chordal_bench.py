@@ -84,7 +84,7 @@ def main(argv=None) -> int:
             f"| {ds} | {float(ratio):g} | {new.outliers} | {old.init_time_s:.2f} | "
             f"{fac.init_time_s:.2f} | {new.init_time_s:.2f} | "
             f"{old.init_time_s / new.init_time_s:.1f}x | "
-            f"{clean[ds]:.3f} | {ratio_clean:.0f}x | {old.init_ate_trans_m:.4f} / "
+            f"{clean[ds]:.3f} | {ratio_clean:.1f}x | {old.init_ate_trans_m:.4f} / "
             f"{100 * old.init_true_loops_over_gate:.2f} % | {new.init_ate_trans_m:.4f} / "
             f"{100 * new.init_true_loops_over_gate:.2f} % | {pair} |")
     body = [
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
         "default / clean | ATE₀ (m) / true LC over gate, no floor | default | "
         "default vs factored / vs no floor |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, "",
-        f"Largest ratio of the default to the clean chordal + L2 solve: {worst:.0f}x "
+        f"Largest ratio of the default to the clean chordal + L2 solve: {worst:.1f}x "
         "(issue 25's goal: <= 10x; moonshot 3x).  Default start against the floor factored / "
         "against no floor: " + ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items()))
         + " (same: ATE₀ within 1e-6 m and the same share of true loop closures over the gate; "
