@@ -463,6 +463,36 @@ def _dense_lsq(n, k, ei, ej, A, B, W, c, fixed, x_fixed, w):
     return x.reshape(n, k, r)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_chordal_stages_weighted_are_their_generic_linear_least_squares(dim):
+    """Chordal's stages form their normal equations the cheap way (rotation blocks formed
+    once and scaled by the weights, translation blocks +-W on the solve's edges only); with
+    weights, some 0, and a prior, they solve what :meth:`chordal.LinearLSQ.solve` solves
+    from the stages' ``A, B, W, c`` written out."""
+    g = _noisy_small(dim)
+    c = chordal.Chordal(g, np.ones(g.n_edges, bool))
+    rng = np.random.default_rng(4)
+    w = np.where(g.loop_mask, rng.uniform(0.0, 1.0, g.n_edges), 1.0)
+    w[np.flatnonzero(g.loop_mask)[::3]] = 0.0
+    w[g.kind == EdgeKind.PRIOR] = 0.5                  # its right-hand side is weighed too
+    eye = np.broadcast_to(np.eye(dim), c.Z_R.shape)
+    lsq = chordal.LinearLSQ(g.n_poses, dim, c.ei, c.ej, c.fix)
+    W_rot = c.w_rot[:, None, None] * np.eye(dim)
+    U = lsq.solve(c.A_rot, c.B_rot, W_rot, c.c_rot, np.swapaxes(c.R_fix, 1, 2), w)
+    R_want = chordal.project_rotations(np.swapaxes(U, 1, 2))
+    R = c.rotations(w)
+    assert np.abs(R - R_want).max() < 1e-12
+    Q = np.where(c.prior[:, None, None], c.Z_R, R[c.ei] @ c.Z_R)
+    target = np.where(c.prior[:, None], c.Z_t, np.einsum("eab,eb->ea", R[c.ei], c.Z_t))
+    A = np.where(c.prior[:, None, None], eye, -eye)
+    B = np.where(c.prior[:, None, None], 0.0, eye)
+    t_want = lsq.solve(A, B, Q @ c.info_tt @ np.swapaxes(Q, 1, 2), target[:, :, None],
+                       c.t_fix[:, :, None], w)[:, :, 0]
+    t = c.translations(R, w)
+    assert np.abs(t - t_want).max() < 1e-9 * max(1.0, np.abs(t_want).max())
+    assert np.abs(t - c.translations(R, np.ones(g.n_edges))).max() > 1e-6   # weights used
+
+
 @pytest.mark.parametrize("k", [2, 3])
 def test_linear_lsq_is_the_dense_weighted_least_squares_solution(k):
     """LinearLSQ (its edges' blocks filled into a kept CSC pattern) solves the same problem
