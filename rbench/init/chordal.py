@@ -162,10 +162,8 @@ class LinearLSQ:
         xa = np.zeros((self.n, self.k, r))
         xa[self.fixed_poses] = x_fixed
         ij, ji = (vi >= 0) & (vj < 0), (vj >= 0) & (vi < 0)
-        if ij.any():
-            gi[ij] -= blocks[ij, 1] @ xa[self.ej[on][ij]]
-        if ji.any():
-            gj[ji] -= blocks[ji, 2] @ xa[self.ei[on][ji]]
+        gi[ij] -= blocks[ij, 1] @ xa[self.ej[on][ij]]
+        gj[ji] -= blocks[ji, 2] @ xa[self.ei[on][ji]]
         rows = p.row_slots[:, :, None] * r + np.arange(r)       # spare bin: N (fixed end)
         rhs = np.bincount(rows.ravel(), weights=np.concatenate([gi, gj], axis=1).ravel(),
                           minlength=(N + 1) * r)[:N * r].reshape(N, r)
@@ -284,7 +282,8 @@ class Chordal:
         Wc = np.einsum("eab,eb->ea", W, target)[:, :, None]
         a = np.where(prior, 1.0, -1.0)[:, None, None]            # A = a I, B = b I
         b = np.where(prior, 0.0, 1.0)[:, None, None]
-        blocks = np.stack([W, a * b * W, a * b * W, b * W], axis=1)   # a^2 = 1, b^2 = b
+        bW = b * W
+        blocks = np.stack([W, -bW, -bW, bW], axis=1)             # a^2 = 1, ab = -b, b^2 = b
         x = self.lsq.solve_normal(on, blocks, a * Wc, b * Wc, self.t_fix[:, :, None],
                                   None if whole is None else whole[on], cg)
         return x[:, :, 0]
@@ -362,7 +361,7 @@ def robust_chordal(graph: PoseGraph, use: np.ndarray, params: RobustParams):
         w = np.where(robust & (w < params.floor), 0.0, w)    # RobustParams: the floor
         R = c.rotations(w, whole, params.cg)
         X = c.poses(R, c.translations(R, w, whole, params.cg))
-        return X, graph.mahalanobis_sq(X, loops)      # the loop closures' only: weighed
+        return X, graph.mahalanobis_sq(X, loops)      # only the weighed edges' x^2
 
     w = np.ones(c.e.size)
     X, x2 = solve(w, whole=~robust)    # every outlier in: conjugate gradients first
