@@ -28,7 +28,11 @@ over GTSAM's whole iteration: the ratio the engine would reach if all else were 
 rule, and GTSAM where its default stops short of the optimum.  ``NumPy it, GTSAM's LM
 rules``: the engine's reproduction of GTSAM's LM (:mod:`adapters.numpy_irls.gtsam_lm`:
 its damping and convergence test, the engine's tolerance) on the engine's problem, one
-untimed run -- what the gap owes to the damping rule.
+untimed run -- what the gap owes to the damping rule.  ``GTSAM: elimination`` and
+``linearization``: GTSAM's ``eliminateMultifrontal`` of the first linear system (LM's
+default COLAMD ordering) and its ``linearize``, minimum of ``--reps``, at one thread (the
+wheel has no TBB): what the engine's factorization floor and its evaluate + Jacobians +
+assembly are set against inside GTSAM's iteration.
 """
 from __future__ import annotations
 
@@ -77,6 +81,29 @@ def gtsam_native(path, dim: int, rel_tol: float | None = None):
     t0 = time.perf_counter()
     result = opt.optimize()
     return time.perf_counter() - t0, int(opt.iterations()), float(graph.error(result))
+
+
+def gtsam_elimination(path, dim: int, reps: int = 3) -> tuple[float, float]:
+    """``(eliminate, linearize)`` seconds, minimum of ``reps``: GTSAM's multifrontal
+    Cholesky elimination of the first linear system (``eliminateMultifrontal`` with the
+    COLAMD ordering LM computes by default) and its linearization, the two parts of a GTSAM
+    iteration that the engine's factorization and its evaluate + Jacobians + assembly
+    correspond to (the engine's floor against GTSAM's own)."""
+    import gtsam
+
+    graph, initial = gtsam.readG2o(str(path), dim == 3)
+    add_example_prior(graph, initial, dim)
+    lin = graph.linearize(initial)
+    ordering = gtsam.Ordering.ColamdGaussianFactorGraph(lin)
+    elim, linz = [], []
+    for _ in range(reps):
+        t = time.perf_counter()
+        lin.eliminateMultifrontal(ordering)
+        elim.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        graph.linearize(initial)
+        linz.append(time.perf_counter() - t)
+    return min(elim), min(linz)
 
 
 def gtsam_rules_iterations(graph) -> int:
@@ -166,6 +193,7 @@ def measure(name: str, reps: int, tmp: str) -> dict:
     n, g, t = best
     with threadpool_limits(limits=1):
         floor = factor_floor(graph)
+    g_elim, g_lin = gtsam_elimination(path, graph.dim, reps)
     floor_all = factor_floor(graph)        # every core: what BLAS threads would buy
     row = {"dataset": name, "dim": graph.dim, "poses": graph.n_poses, "edges": graph.n_edges,
            "numpy_s": n[0], "numpy_it": n[1], "gtsam_s": g[0], "gtsam_it": g[1],
@@ -173,6 +201,7 @@ def measure(name: str, reps: int, tmp: str) -> dict:
            "cost_rel_diff": abs(n[2] - g[2]) / g[2], "numpy_cost": n[2], "gtsam_cost": g[2],
            "tight_s": t[0], "tight_it": t[1], "tight_ratio": n[0] / t[0],
            "tight_cost_rel_diff": abs(n[2] - t[2]) / t[2], "floor": floor, "floor_all": floor_all,
+           "gtsam_elim": g_elim, "gtsam_lin": g_lin,
            "rules_it": gtsam_rules_iterations(graph)}
     row.update(n[3])
     return row
@@ -195,13 +224,15 @@ def tables(rows) -> list[str]:
             "spread over its iterations); factorizations: numeric factorizations in the "
             "solve (one per iteration plus one per rejected LM step):", "",
             "| dataset | " + " | ".join(cols) + " | factorizations | floor (1 factorization) "
-            "| per it / floor | factor / GTSAM it | floor, all cores |",
-            "|---|" + "---|" * (len(cols) + 5)]
+            "| per it / floor | factor / GTSAM it | floor, all cores | GTSAM: elimination "
+            "| linearization | floor / GTSAM elimination |",
+            "|---|" + "---|" * (len(cols) + 8)]
     out += [f"| {r['dataset']} | " + " | ".join(f"{1e3 * r[c]:.1f}" for c in cols)
             + f" | {r['factorizations']} | {1e3 * r['floor']:.1f} | "
             f"{r['per_it'] / r['floor']:.1f} | "
             f"{r['factor'] / (r['gtsam_s'] / r['gtsam_it']):.2f} | "
-            f"{1e3 * r['floor_all']:.1f} |" for r in rows]
+            f"{1e3 * r['floor_all']:.1f} | {1e3 * r['gtsam_elim']:.1f} | "
+            f"{1e3 * r['gtsam_lin']:.1f} | {r['floor'] / r['gtsam_elim']:.2f} |" for r in rows]
     return out
 
 
