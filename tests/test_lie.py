@@ -142,3 +142,28 @@ def test_adjoint_conjugates_exp(dim):
     np.testing.assert_allclose(lie.to_matrix(dim, lhs), lie.to_matrix(dim, rhs), atol=1e-12)
     np.testing.assert_allclose(lie.adjoint(dim, lie.compose(dim, X, Y)),
                                lie.adjoint(dim, X) @ lie.adjoint(dim, Y), atol=1e-12)
+
+
+def test_cross_hat_and_normalize_are_numpys_to_the_bit():
+    """The entry-by-entry hat3 / cross3 / norm3 / quat_normalize / quat_to_rotmat (faster on
+    thousands of edges) give exactly what np.cross, a stacked hat and np.linalg.norm give,
+    broadcasting included: the engine's iterates did not move by a bit."""
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
+    assert np.array_equal(lie.cross3(a, b), np.cross(a, b))
+    assert np.array_equal(lie.cross3(a[:1], b), np.cross(a[:1], b))
+    assert np.array_equal(lie.cross3(a[0], b[1]), np.cross(a[0], b[1]))
+    assert np.array_equal(lie.norm3(a * 1e3), np.linalg.norm(a * 1e3, axis=-1))
+    z = np.zeros(len(a))
+    stacked = np.stack([np.stack([z, -a[:, 2], a[:, 1]], -1),
+                        np.stack([a[:, 2], z, -a[:, 0]], -1),
+                        np.stack([-a[:, 1], a[:, 0], z], -1)], -2)
+    assert np.array_equal(lie.hat3(a), stacked)
+    assert np.allclose((lie.hat3(a) @ b[:, :, None])[..., 0], np.cross(a, b), atol=1e-14)
+    q = rng.normal(size=(500, 4)) * rng.uniform(0.1, 10.0, size=(500, 1))
+    n = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    assert np.array_equal(lie.quat_normalize(q), np.where(n[:, 3:4] < 0, -n, n))
+    x, y, zq, w = lie.quat_normalize(q).T
+    R = lie.quat_to_rotmat(q)
+    assert np.array_equal(R[:, 0, 1], 2 * (x * y - zq * w))
+    assert np.allclose(R @ np.swapaxes(R, 1, 2), np.eye(3), atol=1e-12)

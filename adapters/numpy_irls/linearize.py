@@ -101,7 +101,7 @@ def _se3_q(rho: np.ndarray, w: np.ndarray) -> np.ndarray:
                   (2 * t - 3 * np.sin(t) + t * np.cos(t)) / (2 * t ** 5))
     wr = np.einsum("ki,ki->k", w, rho)
     W = lie.hat3(w)
-    Wr = np.cross(w, rho)
+    Wr = lie.cross3(w, rho)
     c = lambda v: v[:, None, None]  # noqa: E731
     out = 0.5 * lie.hat3(rho)
     out += c(c1) * (_outer(rho, w) + _outer(w, rho) - c(wr) * W)

@@ -29,17 +29,38 @@ def wrap_angle(theta: np.ndarray) -> np.ndarray:
 
 
 def hat3(w: np.ndarray) -> np.ndarray:
-    """Skew-symmetric matrix ``[w]x`` of ``(..., 3)`` vectors, shape ``(..., 3, 3)``."""
+    """Skew-symmetric matrix ``[w]x`` of ``(..., 3)`` vectors, shape ``(..., 3, 3)``.
+
+    Written entry by entry into one array: a nested ``np.stack`` of the nine entries was
+    3-4x slower on thousands of edges (BENCHMARKS.md "Clean LM against GTSAM used
+    natively"); the values are the same to the bit."""
     w = np.asarray(w, dtype=float)
-    z = np.zeros(w.shape[:-1])
-    return np.stack(
-        [
-            np.stack([z, -w[..., 2], w[..., 1]], -1),
-            np.stack([w[..., 2], z, -w[..., 0]], -1),
-            np.stack([-w[..., 1], w[..., 0], z], -1),
-        ],
-        -2,
-    )
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -w[..., 2]
+    out[..., 0, 2] = w[..., 1]
+    out[..., 1, 0] = w[..., 2]
+    out[..., 1, 2] = -w[..., 0]
+    out[..., 2, 0] = -w[..., 1]
+    out[..., 2, 1] = w[..., 0]
+    return out
+
+
+def norm3(v: np.ndarray) -> np.ndarray:
+    """``|v|`` of ``(..., 3)`` vectors, summed as ``np.linalg.norm`` sums them (in order:
+    the same bits) without its reduction machinery, slow on a 3-long axis."""
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of ``(..., 3)`` vectors: ``np.cross``'s products and differences, to the
+    bit, without its axis handling (2x faster on thousands of edges)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def rot2(theta: np.ndarray) -> np.ndarray:
@@ -52,7 +73,11 @@ def rot2(theta: np.ndarray) -> np.ndarray:
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternions ``[qx, qy, qz, qw]`` with ``qw >= 0`` (the canonical hemisphere)."""
     q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    # the norm as np.linalg.norm sums it (in order: the same bits), without its reduction
+    # machinery, slow on a 4-long axis
+    n = np.sqrt(q[..., 0] * q[..., 0] + q[..., 1] * q[..., 1] + q[..., 2] * q[..., 2]
+                + q[..., 3] * q[..., 3])
+    q = q / n[..., None]
     return np.where(q[..., 3:4] < 0.0, -q, q)
 
 
@@ -60,8 +85,9 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` of ``[qx, qy, qz, qw]`` quaternions."""
     av, aw = a[..., :3], a[..., 3:4]
     bv, bw = b[..., :3], b[..., 3:4]
-    v = aw * bv + bw * av + np.cross(av, bv)
-    w = aw * bw - np.sum(av * bv, axis=-1, keepdims=True)
+    v = aw * bv + bw * av + cross3(av, bv)
+    w = aw * bw - (av[..., 0] * bv[..., 0] + av[..., 1] * bv[..., 1]
+                   + av[..., 2] * bv[..., 2])[..., None]
     return np.concatenate([v, w], axis=-1)
 
 
@@ -72,22 +98,25 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v`` by unit quaternions ``q`` (``R(q) v``)."""
     qv, qw = q[..., :3], q[..., 3:4]
-    t = 2.0 * np.cross(qv, v)
-    return v + qw * t + np.cross(qv, t)
+    t = 2.0 * cross3(qv, v)
+    return v + qw * t + cross3(qv, t)
 
 
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` of (not necessarily unit) quaternions ``xyzw``."""
     q = quat_normalize(q)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - z * w)
+    out[..., 0, 2] = 2 * (x * z + y * w)
+    out[..., 1, 0] = 2 * (x * y + z * w)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - x * w)
+    out[..., 2, 0] = 2 * (x * z - y * w)
+    out[..., 2, 1] = 2 * (y * z + x * w)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
 
 
 def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
@@ -154,7 +183,7 @@ def rotmat_to_euler(R: np.ndarray) -> np.ndarray:
 def so3_exp_quat(w: np.ndarray) -> np.ndarray:
     """Unit quaternion ``xyzw`` of the rotation vector ``w`` (..., 3)."""
     w = np.asarray(w, dtype=float)
-    th = np.linalg.norm(w, axis=-1, keepdims=True)
+    th = norm3(w)[..., None]
     small = th < _SMALL
     th_safe = np.where(small, 1.0, th)
     k = np.where(small, 0.5 - th * th / 48.0, np.sin(0.5 * th_safe) / th_safe)
@@ -165,7 +194,7 @@ def so3_log_quat(q: np.ndarray) -> np.ndarray:
     """Rotation vector (..., 3) of quaternions ``xyzw``, angle in [0, pi]."""
     q = quat_normalize(q)
     v, w = q[..., :3], q[..., 3:4]
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = norm3(v)[..., None]
     small = n < _SMALL
     n_safe = np.where(small, 1.0, n)
     w_safe = np.where(small, w, 1.0)
@@ -198,7 +227,7 @@ def _so3_coeffs(th: np.ndarray):
 def so3_right_jacobian(w: np.ndarray) -> np.ndarray:
     """Right Jacobian ``Jr(w)`` of SO(3): ``Exp(w + d) ~= Exp(w) Exp(Jr(w) d)``."""
     w = np.asarray(w, dtype=float)
-    th = np.linalg.norm(w, axis=-1)
+    th = norm3(w)
     _, B, C = _so3_coeffs(th)
     W = hat3(w)
     return np.eye(3) - B[..., None, None] * W + C[..., None, None] * (W @ W)
@@ -283,7 +312,7 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     """Group exponential of ``[rho, omega]`` (GTSAM ``Pose3.Expmap`` with its halves swapped)."""
     xi = np.asarray(xi, dtype=float)
     rho, w = xi[..., :3], xi[..., 3:]
-    th = np.linalg.norm(w, axis=-1)
+    th = norm3(w)
     _, B, C = _so3_coeffs(th)
     W = hat3(w)
     V = np.eye(3) + B[..., None, None] * W + C[..., None, None] * (W @ W)
@@ -295,7 +324,7 @@ def se3_log(p: np.ndarray) -> np.ndarray:
     """Group logarithm ``[rho, omega]`` of 3D poses (GTSAM ``Pose3.Logmap``, halves swapped)."""
     p = np.asarray(p, dtype=float)
     w = so3_log_quat(p[..., 3:])
-    th = np.linalg.norm(w, axis=-1)
+    th = norm3(w)
     A, B, _ = _so3_coeffs(th)
     small = th < 1e-4
     ts = np.where(small, 1.0, th)
