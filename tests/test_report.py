@@ -811,3 +811,30 @@ def test_rendering_shows_its_progress_on_stderr(sweep_store, tmp_path, monkeypat
     assert "drawing" not in r.stdout and f"wrote {tmp_path / 'a' / 'report.md'}" in r.stdout
     r = cli("report", "--store", sweep_store, "--format", "md", "-o", tmp_path / "b", "-q")
     assert r.stderr == ""
+
+
+def test_the_time_table_adds_the_start_and_the_pre_filter(sweep_store, tmp_path):
+    """A method with its own initial guess (not the file's) or a PCM pre-filter spends time
+    outside its solver time: the Solver time cell adds both (medians over the finished
+    runs), with a note saying so; a method from the file's start adds nothing."""
+    path = tmp_path / "rbench.sqlite"
+    with Store(sweep_store) as src, Store(path) as dst:
+        for e in src.entries():
+            r = e.record
+            seed = (r.spec.get("outliers") or {}).get("seed") or 0
+            if r.method == "gnc-tls" and r.adapter == "numpy":
+                r = r.replace(init="robust-chordal", init_time_s=1.0 + seed)
+            if r.method == "huber" and r.adapter == "numpy":
+                r = r.replace(prefilter_time_s=0.25, init_time_s=9.0)    # file start: not added
+            dst.put(r, key=e.key, sweep="timed")
+        rep = report.build(dst)
+    table = next(t for t in rep.tables[DS] if t.title.endswith("Solver time (median, s) / "
+                                                                  "iterations (median)"))
+    rows = {row[0]: row[1:] for row in table.rows}
+    own = "gnc-tls(init=robust-chordal) @ numpy"       # a variant: named by its start
+    assert all(c.endswith("+ start 1.5 s") for c in rows[own][1:])           # seeds 0, 1
+    assert rows[own][0].endswith("+ start 1 s")                     # clean
+    assert all(c.endswith("+ PCM 0.25 s") and "start" not in c for c in rows["huber @ numpy"])
+    assert not any("+" in c for c in rows["l2 @ numpy"] + rows["gnc-tls(init=file) @ gtsam"])
+    assert tables.TIME_NOTE in table.notes
+    assert not any(tables.TIME_NOTE in t.notes for t in rep.tables[DS] if t is not table)

@@ -214,12 +214,15 @@ def runs_frame(entries: Iterable) -> pd.DataFrame:
             "precision": rec.precision, "recall": rec.recall, "f1": rec.f1,
             "rejected_share": _rejected_share(rec), "start_hint": hints.start_hint(rec),
             "solver_time_s": rec.solver_time_s, "iterations": rec.iterations,
+            "start_time_s": None if rec.init == "file" else rec.init_time_s,
+            "prefilter_time_s": rec.prefilter_time_s,
             "dim": rec.dim, "verdict": objective_verdict(rec),
         })
     cols = ["key", "dataset", "method", "adapter", "level", "ratio", "count", "outliers",
             "outlier_ratio", "seed", "model", "init", "status",
             "ok", "ate_m", "reference", "reference_ok", "precision", "recall", "f1",
-            "rejected_share", "start_hint", "solver_time_s", "iterations", "dim", "verdict"]
+            "rejected_share", "start_hint", "solver_time_s", "iterations", "start_time_s",
+            "prefilter_time_s", "dim", "verdict"]
     return by_model(pd.DataFrame(rows, columns=cols, dtype=object))
 
 
@@ -343,6 +346,8 @@ def cells(runs: pd.DataFrame) -> pd.DataFrame:
             "start_hint": next((h for h in ok["start_hint"] if h), None),
             "solver_time_s": stats.median(ok["solver_time_s"]),
             "iterations": stats.median(ok["iterations"]),
+            "start_time_s": stats.median(ok["start_time_s"]),
+            "prefilter_time_s": stats.median(ok["prefilter_time_s"]),
             "reference": ",".join(sorted({str(r) for r in g["reference"]})),
             "reference_unsound": bool((g["reference_ok"] == False).any()),  # noqa: E712
             **{verdict_column(v): verdicts.get(v, 0) for v in OBJECTIVE_VERDICTS},
@@ -425,8 +430,20 @@ def _detection_cell(c) -> str:
 
 
 def _time_cell(c) -> str:
+    extra = "".join(f" + {word} {c[k]:.3g} s" for k, word in _OUTSIDE_SOLVER
+                    if c.get(k) is not None)
     return (f"{fmt(c['solver_time_s'], '{:.3g}')} s / {fmt(c['iterations'], '{:.0f}')} it"
-            + _status_suffix(c))
+            + extra + _status_suffix(c))
+
+
+#: the time a run spends outside its solver time, shown beside it (cell column, word): the
+#: method's own initial guess (``--init`` other than the file's, e.g. ``robust-start``'s
+#: robust chordal) and a ``pcm+`` method's pre-filter; what a user waits for is the sum
+_OUTSIDE_SOLVER = (("start_time_s", "start"), ("prefilter_time_s", "PCM"))
+
+TIME_NOTE = ("+ start: the method's own initial guess (not the file's; robust-start's "
+             "robust chordal), + PCM: a pcm+ method's pre-filter, medians over the finished "
+             "runs, outside the solver time: what a user waits for is the sum.")
 
 
 #: the objective diagnostic's short words in a cell (:data:`OBJECTIVE_VERDICTS` in full)
@@ -482,6 +499,7 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
     starts = start_notes(d)
     unsound = any(bool(c["reference_unsound"]) for c in by.values())
     diagnosed = any(c.get("objective_of") for c in by.values())
+    timed_outside = any(c.get(k) is not None for c in by.values() for k, _ in _OUTSIDE_SOLVER)
     for name, title, cell in METRICS:
         if name == "objective" and not diagnosed:     # no run has the diagnostic
             continue
@@ -503,7 +521,8 @@ def dataset_tables(cell_df: pd.DataFrame, dataset: str, rule: stats.SuccessRule,
         out.append(Table(f"{dataset}: {title}", header, rows,
                          notes + ([UNSOUND_NOTE] if unsound else [])
                          + list(dict.fromkeys(starts.values()))
-                         + ([OBJECTIVE_NOTE] if name == "objective" else []),
+                         + ([OBJECTIVE_NOTE] if name == "objective" else [])
+                         + ([TIME_NOTE] if name == "time" and timed_outside else []),
                          anchor=f"{slug(dataset)}-{name}"))
     return out
 
