@@ -45,10 +45,15 @@ def hat3(w: np.ndarray) -> np.ndarray:
     return out
 
 
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a . b`` of ``(..., 3)`` vectors, summed in order as numpy's reductions sum a 3-long
+    axis (the same bits) without their machinery, slow on so short an axis."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 def norm3(v: np.ndarray) -> np.ndarray:
-    """``|v|`` of ``(..., 3)`` vectors, summed as ``np.linalg.norm`` sums them (in order:
-    the same bits) without its reduction machinery, slow on a 3-long axis."""
-    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+    """``|v|`` of ``(..., 3)`` vectors: ``np.linalg.norm``'s bits (:func:`dot3`)."""
+    return np.sqrt(dot3(v, v))
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -73,10 +78,8 @@ def rot2(theta: np.ndarray) -> np.ndarray:
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternions ``[qx, qy, qz, qw]`` with ``qw >= 0`` (the canonical hemisphere)."""
     q = np.asarray(q, dtype=float)
-    # the norm as np.linalg.norm sums it (in order: the same bits), without its reduction
-    # machinery, slow on a 4-long axis
-    n = np.sqrt(q[..., 0] * q[..., 0] + q[..., 1] * q[..., 1] + q[..., 2] * q[..., 2]
-                + q[..., 3] * q[..., 3])
+    # np.linalg.norm's bits, summed in the same order (:func:`dot3`)
+    n = np.sqrt(dot3(q, q) + q[..., 3] * q[..., 3])
     q = q / n[..., None]
     return np.where(q[..., 3:4] < 0.0, -q, q)
 
@@ -86,8 +89,7 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     av, aw = a[..., :3], a[..., 3:4]
     bv, bw = b[..., :3], b[..., 3:4]
     v = aw * bv + bw * av + cross3(av, bv)
-    w = aw * bw - (av[..., 0] * bv[..., 0] + av[..., 1] * bv[..., 1]
-                   + av[..., 2] * bv[..., 2])[..., None]
+    w = aw * bw - dot3(av, bv)[..., None]
     return np.concatenate([v, w], axis=-1)
 
 
